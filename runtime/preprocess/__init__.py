@@ -1,0 +1,1 @@
+"""Camera and radar preprocessing into the graphs' input arrays (numpy/OpenCV only)."""

@@ -1,0 +1,1 @@
+"""Recorded-drive sources: nuScenes / TruckScenes readers and the generated recording."""

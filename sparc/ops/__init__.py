@@ -1,0 +1,18 @@
+"""The three custom-op kinds the model uses, as torch reference implementations.
+
+- `knn`: k nearest valid keys per query (LSA, the radar encoder's neighbourhoods).
+- `column_topk`: per image column the k projected points nearest to the column (SFF).
+- `topk_gather`: top-k of a score vector and the table rows they index (memory push, decoding).
+- `gather_rows`: Gather on flattened indices (never Expand + GatherElements); a plain helper.
+
+The model calls these functions only through this module, so the exporter can route them to the
+`sparc` ONNX domain or to their standard decomposition (see sparc.export). The reference code is the
+semantics every other implementation is tested against.
+"""
+
+from sparc.ops.column_topk import column_topk
+from sparc.ops.gather import gather_rows
+from sparc.ops.knn import knn
+from sparc.ops.topk_gather import topk_gather
+
+__all__ = ["knn", "column_topk", "topk_gather", "gather_rows"]

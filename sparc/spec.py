@@ -1,0 +1,164 @@
+"""The three graph interfaces, declared once (DESIGN.md, "The three graphs").
+
+The exporter names graph inputs/outputs from these specs, the manifest records them, the runtime
+builds its feeds and its state from them, and the tests check all three against them. Torch-free.
+
+Conventions (batch size 1, static shapes):
+- `N` cameras, `P` radar slots (`max_radar_points`), `M` memory slots (`memory_len`), `D` detections.
+- Radar points are (x, y, z, rcs, vx_comp, vy_comp, dt) in the reference frame; padded slots are
+  zero and `radar_valid` is False there.
+- `ego2img[n]` maps a homogeneous reference-frame point to pixels of the *network input* of camera n
+  (after resize and crop): (u*z, v*z, z, 1) = ego2img @ (x, y, z, 1).
+- The memory state is stored in the current reference frame. Before a frame the decoder moves it by
+  `ego_delta` (previous reference frame -> current reference frame), ages it by `dt` (seconds) and
+  multiplies it by `prev_exists` (0 at a scene start). Outputs `new_<state>` replace the state.
+- `mem_pose[i]` is the accumulated transform from the frame where entry i was stored to the current
+  frame (identity when stored); it feeds the motion-aware layer norm.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from sparc.config import SpaRCConfig
+
+GRAPH_NAMES = ("camera_backbone", "radar_encoder", "fusion_decoder")
+PRECISIONS = ("fp32", "fp16")
+
+
+@dataclass(frozen=True)
+class TensorSpec:
+    name: str
+    shape: tuple[int, ...]
+    dtype: str  # numpy dtype name: uint8, bool, int64, float32, float16
+    doc: str = ""
+    state: str | None = None  # for a state input: "zeros" or "identity" (its initial value); outputs: None
+    state_of: str | None = None  # for a state output: the input it replaces next frame
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "shape": list(self.shape), "dtype": self.dtype, "doc": self.doc,
+                "state": self.state, "state_of": self.state_of}
+
+
+@dataclass(frozen=True)
+class GraphSpec:
+    name: str
+    inputs: tuple[TensorSpec, ...]
+    outputs: tuple[TensorSpec, ...]
+
+    @property
+    def input_names(self) -> list[str]:
+        return [t.name for t in self.inputs]
+
+    @property
+    def output_names(self) -> list[str]:
+        return [t.name for t in self.outputs]
+
+    @property
+    def state_inputs(self) -> list[TensorSpec]:
+        return [t for t in self.inputs if t.state is not None]
+
+    def state_pairs(self) -> list[tuple[str, str]]:
+        """(state input name, output name that replaces it next frame)."""
+        return [(t.state_of, t.name) for t in self.outputs if t.state_of is not None]
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "inputs": [t.to_dict() for t in self.inputs],
+                "outputs": [t.to_dict() for t in self.outputs]}
+
+
+def feature_dtype(precision: str) -> str:
+    """dtype of the feature tensors passed between graphs (geometry and state stay float32)."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision={precision!r}: use one of {PRECISIONS}")
+    return "float16" if precision == "fp16" else "float32"
+
+
+MEMORY_STATE = (
+    # name, per-slot shape, initial value, doc
+    ("mem_embed", ("C",), "zeros", "query embeddings of the memory queue"),
+    ("mem_ref", (3,), "zeros", "reference points (metres, current reference frame)"),
+    ("mem_vel", (2,), "zeros", "velocities (m/s, current reference frame)"),
+    ("mem_age", (1,), "zeros", "seconds since the entry was stored"),
+    ("mem_pose", (4, 4), "zeros", "transform from the entry's frame to the current frame"),
+)
+
+
+def _memory_specs(cfg: SpaRCConfig) -> tuple[list[TensorSpec], list[TensorSpec]]:
+    ins, outs = [], []
+    for name, shape, init, doc in MEMORY_STATE:
+        shp = (cfg.memory_len, *(cfg.embed_dims if s == "C" else s for s in shape))
+        ins.append(TensorSpec(name, shp, "float32", doc, state=init))
+        outs.append(TensorSpec(f"new_{name}", shp, "float32", f"{doc}, after this frame", state_of=name))
+    return ins, outs
+
+
+def camera_backbone_spec(cfg: SpaRCConfig, precision: str = "fp32") -> GraphSpec:
+    n, (h, w) = cfg.num_cams, cfg.image_size
+    fd = feature_dtype(precision)
+    (h16, w16), (h32, w32) = cfg.feature_sizes()
+    return GraphSpec(
+        "camera_backbone",
+        inputs=(TensorSpec("images", (n, h, w, 3), "uint8", "BGR images in camera_names order"),),
+        outputs=(
+            TensorSpec("img_feats_s16", (n, cfg.embed_dims, h16, w16), fd, "FPN level, stride 16"),
+            TensorSpec("img_feats_s32", (n, cfg.embed_dims, h32, w32), fd, "FPN level, stride 32"),
+        ),
+    )
+
+
+def radar_encoder_spec(cfg: SpaRCConfig, precision: str = "fp32") -> GraphSpec:
+    p = cfg.max_radar_points
+    return GraphSpec(
+        "radar_encoder",
+        inputs=(
+            TensorSpec("radar_points", (p, 7), "float32", "x, y, z, rcs, vx_comp, vy_comp, dt; zero padded"),
+            TensorSpec("radar_valid", (p,), "bool", "True for real points"),
+        ),
+        outputs=(TensorSpec("radar_feats", (p, cfg.radar.out_channels), feature_dtype(precision),
+                            "per-point features; zero in padded slots"),),
+    )
+
+
+def fusion_decoder_spec(cfg: SpaRCConfig, precision: str = "fp32") -> GraphSpec:
+    cam = camera_backbone_spec(cfg, precision)
+    rad = radar_encoder_spec(cfg, precision)
+    mem_in, mem_out = _memory_specs(cfg)
+    d = cfg.num_detections
+    inputs = (
+        *cam.outputs, *rad.outputs, *rad.inputs,
+        TensorSpec("ego2img", (cfg.num_cams, 4, 4), "float32", "reference frame -> network-input pixels"),
+        *mem_in,
+        TensorSpec("ego_delta", (4, 4), "float32", "previous reference frame -> current reference frame"),
+        TensorSpec("dt", (1,), "float32", "seconds since the previous frame"),
+        TensorSpec("prev_exists", (1,), "float32", "0 at a scene start (memory zeroed), else 1"),
+    )
+    outputs = (
+        TensorSpec("scores", (d,), "float32", "sigmoid class score, descending"),
+        TensorSpec("labels", (d,), "int64", "index into class_names"),
+        TensorSpec("boxes", (d, 9), "float32", "x, y, z, w, l, h, yaw, vx, vy in the reference frame"),
+        TensorSpec("box_valid", (d,), "bool", "centre inside post_center_range"),
+        *mem_out,
+    )
+    return GraphSpec("fusion_decoder", inputs, outputs)
+
+
+def graph_specs(cfg: SpaRCConfig, precision: str = "fp32") -> dict[str, GraphSpec]:
+    return {
+        "camera_backbone": camera_backbone_spec(cfg, precision),
+        "radar_encoder": radar_encoder_spec(cfg, precision),
+        "fusion_decoder": fusion_decoder_spec(cfg, precision),
+    }
+
+
+def initial_state(spec: GraphSpec) -> dict:
+    """Numpy arrays for every state input of `spec`, at their declared initial value."""
+    import numpy as np
+
+    state = {}
+    for t in spec.state_inputs:
+        arr = np.zeros(t.shape, dtype=t.dtype)
+        if t.state == "identity":
+            arr[...] = np.eye(t.shape[-1], dtype=t.dtype)
+        state[t.name] = arr
+    return state
