@@ -1,0 +1,109 @@
+"""Typed input errors and the record of a degraded-but-processed input (DESIGN.md, "Bad input").
+
+Every problem with a recorded input is an `InputError` subclass whose message names the file, the
+sensor and the frame and says what to do. Under the `on_error="degrade"` policy the reader turns the
+error into a `FrameIssue` on the frame and goes on; under `on_error="fail"` it raises it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from sparc.calib.errors import CalibrationError as _CalibCalibrationError
+
+POLICIES = ("degrade", "fail")
+
+
+class InputError(Exception):
+    """A recorded input that cannot be used as it is."""
+
+    kind = "input"
+    action = "check the recording; rerun with on_error='degrade' to skip the input and go on"
+
+    def __init__(self, reason: str, *, file: str | None = None, sensor: str | None = None,
+                 frame: str | None = None, action: str | None = None) -> None:
+        self.reason, self.file, self.sensor, self.frame = reason, file, sensor, frame
+        if action is not None:
+            self.action = action
+        Exception.__init__(self, self._message())
+
+    def _message(self) -> str:
+        where = f"sensor {self.sensor or '-'}, file {self.file or '-'}, frame {self.frame or '-'}"
+        return f"{self.kind}: {self.reason} [{where}]; {self.action}"
+
+    def to_issue(self, action: str) -> FrameIssue:
+        """The FrameIssue recorded when this error is degraded instead of raised."""
+        return FrameIssue(kind=self.kind, sensor=self.sensor, file=self.file, message=self.reason,
+                          action=action)
+
+
+class MissingFileError(InputError):
+    kind = "missing_file"
+    action = "restore the file (or remove its sample_data record) and rerun"
+
+
+class CorruptFileError(InputError):
+    kind = "corrupt_file"
+    action = "re-extract or re-record the file and rerun"
+
+
+class ImageSizeError(InputError):
+    kind = "image_size"
+    action = "use images of the recorded size, or fix the width/height of its sample_data record"
+
+
+class TimestampOrderError(InputError):
+    kind = "timestamp_order"
+    action = "fix the timestamps or the prev/next chain of this scene and rerun"
+
+
+class CalibrationError(InputError, _CalibCalibrationError):
+    """Broken calibration of a sensor; also a `sparc.calib.CalibrationError`."""
+
+    kind = "calibration"
+    action = _CalibCalibrationError.action
+
+    def __init__(self, reason: str, *, file: str | None = None, sensor: str | None = None,
+                 frame: str | None = None, action: str | None = None) -> None:
+        InputError.__init__(self, reason, file=file, sensor=sensor, frame=frame, action=action)
+
+    @classmethod
+    def from_calib(cls, err: _CalibCalibrationError, *, sensor: str | None = None,
+                   file: str | None = None, frame: str | None = None) -> CalibrationError:
+        """calib/'s error with the reader's location fields added."""
+        return cls(err.reason, sensor=err.sensor or sensor, file=err.file or file, frame=err.frame or frame)
+
+
+class SelectionError(ValueError):
+    """An unknown scene, split, channel or policy was requested; the message lists the valid names."""
+
+
+@dataclass
+class FrameIssue:
+    """An input problem that was degraded, not raised: the frame was still processed.
+
+    kind: InputError.kind or a radar report kind ("radar_nan", "radar_limit", "radar_empty").
+    action: what the runtime did about it ("camera zero-filled", "sweep skipped", ...).
+    """
+
+    kind: str
+    sensor: str | None
+    file: str | None
+    message: str
+    action: str
+
+    def __str__(self) -> str:
+        return f"{self.kind} [{self.sensor or '-'}, {self.file or '-'}]: {self.message} -> {self.action}"
+
+
+def check_policy(on_error: str) -> str:
+    if on_error not in POLICIES:
+        raise SelectionError(f"on_error={on_error!r}: use one of {POLICIES}")
+    return on_error
+
+
+def handle(err: InputError, on_error: str, issues: list[FrameIssue], action: str) -> None:
+    """Raise `err` under policy "fail"; under "degrade" append its FrameIssue (with `action`)."""
+    if on_error == "fail":
+        raise err
+    issues.append(err.to_issue(action))
