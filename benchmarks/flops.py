@@ -1,0 +1,105 @@
+"""FLOPs and bytes moved per graph, counted from an ONNX file (static shapes).
+
+A multiply-add counts as 2 FLOPs. Counted exactly: Conv, ConvTranspose, MatMul, Gemm, Einsum-free graphs.
+Element-wise and reduction ops count one FLOP per output element (softmax / normalisation a few), which
+is small beside the matrix products but keeps attention-heavy graphs honest. "Bytes moved" is the sum of
+every node's input and output tensor sizes: an unfused upper bound of memory traffic, the number that
+matters for the gather-bound stages.
+
+Model-local functions (the `sparc` custom-op fallbacks) are inlined before counting.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import onnx
+from onnx import TensorProto, numpy_helper
+
+ELEMENTWISE_FLOPS = {
+    "Add": 1, "Sub": 1, "Mul": 1, "Div": 1, "Relu": 1, "Sigmoid": 4, "Tanh": 4, "Exp": 1, "Log": 1,
+    "Sqrt": 1, "Pow": 1, "Erf": 4, "Gelu": 8, "Softmax": 5, "LayerNormalization": 8, "ReduceMean": 1,
+    "ReduceSum": 1, "ReduceMax": 1, "Max": 1, "Min": 1, "Abs": 1, "Neg": 1, "Clip": 1, "Where": 1,
+    "Sin": 4, "Cos": 4, "Atan": 4, "BatchNormalization": 2, "Reciprocal": 1,
+}
+
+
+@dataclass
+class GraphCost:
+    flops: int = 0
+    bytes_moved: int = 0
+    by_op: dict[str, int] = field(default_factory=dict)  # FLOPs per op type
+
+    def add(self, op: str, flops: int, nbytes: int) -> None:
+        self.flops += flops
+        self.bytes_moved += nbytes
+        if flops:
+            self.by_op[op] = self.by_op.get(op, 0) + flops
+
+
+def _shapes(model: onnx.ModelProto) -> dict[str, tuple[list[int], int]]:
+    """name -> (shape, element size in bytes) for every tensor with a known static shape."""
+    info = {}
+    g = model.graph
+    for vi in list(g.input) + list(g.output) + list(g.value_info):
+        tt = vi.type.tensor_type
+        if not tt.HasField("shape"):
+            continue
+        dims = [d.dim_value if d.HasField("dim_value") else -1 for d in tt.shape.dim]
+        if all(d >= 0 for d in dims):
+            info[vi.name] = (dims, _itemsize(tt.elem_type))
+    for init in g.initializer:
+        info[init.name] = (list(init.dims), _itemsize(init.data_type))
+    return info
+
+
+def _itemsize(elem_type: int) -> int:
+    try:
+        return np.dtype(onnx.helper.tensor_dtype_to_np_dtype(elem_type)).itemsize
+    except (KeyError, TypeError):
+        return 4 if elem_type != TensorProto.UNDEFINED else 0
+
+
+def _numel(shape: list[int]) -> int:
+    return int(np.prod(shape)) if shape else 1
+
+
+def _node_flops(node: onnx.NodeProto, shp: dict) -> int:
+    ins = [shp.get(n, (None, 0))[0] for n in node.input]
+    outs = [shp.get(n, (None, 0))[0] for n in node.output]
+    if node.op_type == "Conv" and ins[1] is not None and outs[0] is not None:
+        w = ins[1]  # (C_out, C_in / groups, kh, kw)
+        return 2 * _numel(outs[0]) * _numel(w[1:])
+    if node.op_type == "ConvTranspose" and ins[1] is not None and ins[0] is not None:
+        w = ins[1]  # (C_in, C_out / groups, kh, kw)
+        return 2 * _numel(ins[0]) * _numel(w[1:])
+    if node.op_type == "MatMul" and ins[0] is not None and ins[1] is not None and outs[0] is not None:
+        k = ins[0][-1]
+        return 2 * _numel(outs[0]) * k
+    if node.op_type == "Gemm" and ins[0] is not None and outs[0] is not None:
+        trans_a = next((a.i for a in node.attribute if a.name == "transA"), 0)
+        k = ins[0][0] if trans_a else ins[0][-1]
+        return 2 * _numel(outs[0]) * k
+    if node.op_type in ELEMENTWISE_FLOPS and outs and outs[0] is not None:
+        return ELEMENTWISE_FLOPS[node.op_type] * _numel(outs[0])
+    return 0
+
+
+def count(model: onnx.ModelProto | str) -> GraphCost:
+    """FLOPs and bytes moved of a whole graph."""
+    if not isinstance(model, onnx.ModelProto):
+        model = onnx.load(str(model))
+    if model.functions:
+        model = onnx.inliner.inline_local_functions(model)
+    model = onnx.shape_inference.infer_shapes(model, data_prop=True)
+    shp = _shapes(model)
+    cost = GraphCost()
+    for node in model.graph.node:
+        nbytes = sum(_numel(shp[n][0]) * shp[n][1] for n in list(node.input) + list(node.output) if n in shp)
+        cost.add(node.op_type, _node_flops(node, shp), nbytes)
+    return cost
+
+
+def initializer_bytes(model: onnx.ModelProto) -> int:
+    return sum(numpy_helper.to_array(t).nbytes for t in model.graph.initializer)
