@@ -1,9 +1,7 @@
 """The FLOP counter against hand counts."""
 
 import numpy as np
-import onnx
 from onnx import TensorProto, helper, numpy_helper
-
 from sparc.benchmarks.flops import count
 
 
