@@ -1,0 +1,215 @@
+"""Native kernels for the `sparc` custom ops, and the automatic fallback when there are none.
+
+An export made with `--ops custom` holds nodes `sparc::KNN`, `sparc::ColumnTopK` and
+`sparc::TopKGather`. Every such graph also carries, for each of them, a model-local ONNX function
+with the same domain and name whose body is the standard-ONNX decomposition. ONNX Runtime uses a
+registered kernel for a node when one exists and otherwise inlines the function (measured on
+onnxruntime 1.32: a kernel registered for (domain, op) wins over a model-local function of the same
+name). So a graph always runs; a kernel only makes it faster. Torch-free.
+
+Plug-in protocol for a target
+-----------------------------
+1. Build a kernel that implements the op's semantics (sparc.ops.* is the reference; the ONNX
+   function bodies in the graph are the same semantics in standard ONNX) for the op's inputs,
+   outputs and attributes as they appear in the exported graph.
+2. Describe it with a `Kernel` and call `register_kernel(kernel)` before sessions are made, e.g. in
+   the target's package import or a plug-in module the runtime imports:
+
+   - ONNX Runtime custom-op shared library (C/C++ API, domain "sparc"):
+     `Kernel(op="KNN", target="onnxruntime", library="/opt/sparc/libsparc_ort.so")`;
+     `session_options_for` calls `SessionOptions.register_custom_ops_library(library)`.
+   - onnxruntime-extensions Python op (`@onnx_op`), which always lives in the domain
+     "ai.onnx.contrib": `Kernel(op="KNN", target="onnxruntime", setup=define_pyop,
+     library=onnxruntime_extensions.get_library_path(), domain="ai.onnx.contrib")`; `setup` runs
+     once (it defines the op) and `model_for_session` renames the graph's `sparc::KNN` nodes into
+     that domain so ORT finds the kernel. (Python ops copy outputs slowly: a correctness hook, not a
+     speed path.)
+   - TensorRT (later): `Kernel(op="KNN", target="tensorrt", plugin="SparcKNN",
+     providers=("TensorrtExecutionProvider",), library="/opt/sparc/libsparc_trt_plugins.so")`; the
+     TensorRT EP loads plugin libraries through its `trt_extra_plugin_lib_paths` provider option,
+     which `provider_options_for` fills in.
+3. `kernel_plan(manifest, providers)` reports, per op, the kernel chosen or "fallback"; the runtime
+   prints it. Nothing else changes: graph inputs/outputs are the same either way.
+A kernel is chosen for an op when its `providers` intersect the session's providers and (for a
+library) the file exists; otherwise the op falls back to its function body.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+CUSTOM_DOMAIN = "sparc"
+CUSTOM_OPS = ("KNN", "ColumnTopK", "TopKGather")
+FALLBACK = "fallback (model-local function, standard ONNX)"
+
+
+class KernelError(ValueError):
+    """A kernel registration is malformed or its library cannot be loaded; the message says which."""
+
+
+@dataclass(frozen=True)
+class Kernel:
+    """A native implementation of one `sparc` op for one target (see the module docstring)."""
+
+    op: str  # one of CUSTOM_OPS
+    target: str = "onnxruntime"  # "onnxruntime", "tensorrt", ...
+    providers: tuple[str, ...] = ("CPUExecutionProvider",)  # execution providers the kernel serves
+    library: str | None = None  # shared library with the kernel (ORT custom-op lib or TRT plugin lib)
+    setup: Callable[[], None] | None = None  # run once before the first session (e.g. define a PyOp)
+    domain: str = CUSTOM_DOMAIN  # domain the kernel answers to; graph nodes are renamed when different
+    plugin: str | None = None  # TensorRT plugin name
+    name: str = ""  # human-readable description for kernel_plan
+
+    def describe(self) -> str:
+        where = self.plugin or (Path(self.library).name if self.library else "python")
+        return self.name or f"{self.target}:{self.domain}::{self.op} ({where})"
+
+
+_REGISTRY: list[Kernel] = []
+_SETUP_DONE: set[int] = set()
+
+
+def register_kernel(kernel: Kernel) -> None:
+    """Adds a kernel; a later registration for the same (op, target, providers) replaces the earlier."""
+    if kernel.op not in CUSTOM_OPS:
+        raise KernelError(f"Kernel.op={kernel.op!r}: sparc ops are {CUSTOM_OPS}")
+    if not kernel.providers:
+        raise KernelError(f"Kernel for {kernel.op}: name the execution providers it serves")
+    _REGISTRY[:] = [k for k in _REGISTRY
+                    if (k.op, k.target, k.providers) != (kernel.op, kernel.target, kernel.providers)]
+    _REGISTRY.append(kernel)
+
+
+def unregister_kernel(op: str, target: str | None = None) -> None:
+    """Removes the kernels for `op` (of one target, or all)."""
+    _REGISTRY[:] = [k for k in _REGISTRY if not (k.op == op and target in (None, k.target))]
+
+
+def clear_kernels() -> None:
+    _REGISTRY.clear()
+
+
+def registered_kernels() -> list[Kernel]:
+    return list(_REGISTRY)
+
+
+def _manifest_ops(manifest) -> list[str]:
+    return [c["name"] for c in manifest.custom_ops if c.get("domain", CUSTOM_DOMAIN) == CUSTOM_DOMAIN]
+
+
+def _usable(kernel: Kernel, providers: Sequence[str]) -> bool:
+    if not set(kernel.providers) & set(providers):
+        return False
+    return kernel.library is None or os.path.isfile(kernel.library)
+
+
+def kernels_for(manifest, providers: Sequence[str] = ("CPUExecutionProvider",)) -> dict[str, Kernel]:
+    """{op: kernel} for the manifest's custom ops that have a usable kernel (latest registration wins)."""
+    chosen = {}
+    for op in _manifest_ops(manifest):
+        for k in reversed(_REGISTRY):
+            if k.op == op and _usable(k, providers):
+                chosen[op] = k
+                break
+    return chosen
+
+
+def kernel_plan(manifest, providers: Sequence[str] = ("CPUExecutionProvider",)) -> dict[str, str]:
+    """{op: the kernel that will run it, or FALLBACK} for every custom op in the export."""
+    chosen = kernels_for(manifest, providers)
+    return {op: chosen[op].describe() if op in chosen else FALLBACK for op in _manifest_ops(manifest)}
+
+
+def _run_setup(kernel: Kernel) -> None:
+    if kernel.setup is not None and id(kernel.setup) not in _SETUP_DONE:
+        kernel.setup()
+        _SETUP_DONE.add(id(kernel.setup))
+
+
+def session_options_for(manifest, providers: Sequence[str] = ("CPUExecutionProvider",), *,
+                        intra_op_threads: int | None = None, inter_op_threads: int | None = None,
+                        allow_spinning: bool | None = None):
+    """onnxruntime.SessionOptions with the available kernels of the manifest's custom ops registered.
+
+    Ops without a usable kernel need nothing: ORT inlines their model-local functions. Thread counts
+    and spinning are passed through (spinning off when ORT shares cores with other thread pools).
+    """
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    if intra_op_threads is not None:
+        so.intra_op_num_threads = int(intra_op_threads)
+    if inter_op_threads is not None:
+        so.inter_op_num_threads = int(inter_op_threads)
+    if allow_spinning is not None:
+        so.add_session_config_entry("session.intra_op.allow_spinning", "1" if allow_spinning else "0")
+    libraries = []
+    for kernel in kernels_for(manifest, providers).values():
+        _run_setup(kernel)
+        if kernel.library and kernel.target == "onnxruntime" and kernel.library not in libraries:
+            libraries.append(kernel.library)
+    for lib in libraries:
+        try:
+            so.register_custom_ops_library(lib)
+        except Exception as e:  # ORT raises a plain RuntimeError/Fail here
+            raise KernelError(f"could not load custom-op library {lib}: {e}; unregister the kernel "
+                              f"or fix the library (the graphs also run without it)") from e
+    return so
+
+
+def provider_options_for(manifest, providers: Sequence[str]) -> list[dict]:
+    """Per-provider options (same order as `providers`) that plug registered plugin libraries in."""
+    chosen = kernels_for(manifest, providers).values()
+    out = []
+    for p in providers:
+        opts = {}
+        if p == "TensorrtExecutionProvider":
+            libs = sorted({k.library for k in chosen if k.target == "tensorrt" and k.library})
+            if libs:
+                opts["trt_extra_plugin_lib_paths"] = ";".join(libs)
+        out.append(opts)
+    return out
+
+
+def model_for_session(manifest, graph: str, precision: str,
+                      providers: Sequence[str] = ("CPUExecutionProvider",)) -> str | bytes:
+    """What to hand to onnxruntime.InferenceSession: the graph path, or (when a chosen kernel answers
+    to another domain, e.g. an onnxruntime-extensions PyOp) the serialized model with those nodes
+    renamed into the kernel's domain."""
+    path = manifest.graph_path(graph, precision)
+    renames = {op: k.domain for op, k in kernels_for(manifest, providers).items() if k.domain != CUSTOM_DOMAIN}
+    if not renames:
+        return str(path)
+    import onnx
+
+    model = onnx.load(str(path))
+    used = set()
+    for node in _all_nodes(model):
+        if node.domain == CUSTOM_DOMAIN and node.op_type in renames:
+            node.domain = renames[node.op_type]
+            used.add(node.domain)
+    have = {o.domain for o in model.opset_import}
+    for dom in sorted(used - have):
+        model.opset_import.add(domain=dom, version=1)
+    return model.SerializeToString()
+
+
+def _all_nodes(model):
+    yield from model.graph.node
+    for fn in model.functions:
+        yield from fn.node
+
+
+def make_session(manifest, graph: str, precision: str,
+                 providers: Sequence[str] = ("CPUExecutionProvider",), **session_kw):
+    """An onnxruntime.InferenceSession for one graph of an export, kernels plugged in where available.
+    `session_kw` go to `session_options_for` (intra_op_threads, inter_op_threads, allow_spinning)."""
+    import onnxruntime as ort
+
+    so = session_options_for(manifest, providers, **session_kw)
+    model = model_for_session(manifest, graph, precision, providers)
+    return ort.InferenceSession(model, so, providers=list(providers),
+                                provider_options=provider_options_for(manifest, providers))

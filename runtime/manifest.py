@@ -1,0 +1,275 @@
+"""The export manifest: what `sparc-export` wrote and everything the runtime needs to run it.
+
+`manifest.json` sits at the root of an export directory and is the runtime's only input besides the
+graph files. Torch-free and onnx-free (json + hashlib + the spec/config modules).
+
+Schema (format "sparc-export", format_version 1)::
+
+    {
+      "format": "sparc-export", "format_version": 1,
+      "variant": "tiny", "config": SpaRCConfig.to_dict(),
+      "checkpoint": {"path": str, "sha256": str},
+      "opset": 18, "ops_mode": "custom" | "standard",
+      "custom_ops": [{"domain": "sparc", "name": "KNN", "graphs": ["fusion_decoder", ...],
+                      "fallback": "model-local function"}],
+      "precisions": {
+        "fp32": {"graphs": {graph_name: {"file": relative path, "sha256": str,
+                                         "inputs": [TensorSpec.to_dict()], "outputs": [...]}},
+                 "kept_fp32": []},
+        "fp16": {"graphs": {...}, "kept_fp32": [{"node": str, "op_type": str, "reason": str}]}
+      },
+      "validation": {...},   # the exporter's parity report (free-form, see sparc.export.validate)
+      "tools": {"torch": "2.13.0", "onnx": ..., "onnxruntime": ..., ...},
+      "created": ISO-8601 UTC timestamp
+    }
+
+The graph interfaces are declared once in `sparc.spec`; `Manifest.graph_spec` rebuilds them from the
+recorded config and refuses an export whose recorded interface differs (an export made by an older
+code version): the fix is always to re-export.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from sparc.config import ConfigError, SpaRCConfig
+from sparc.spec import GRAPH_NAMES, PRECISIONS, GraphSpec, TensorSpec, graph_specs
+
+FORMAT = "sparc-export"
+FORMAT_VERSION = 1
+MANIFEST_NAME = "manifest.json"
+OPS_MODES = ("custom", "standard")
+CUSTOM_DOMAIN = "sparc"
+# Fields of a TensorSpec that define the interface (doc strings may change without a re-export).
+_INTERFACE_FIELDS = ("name", "shape", "dtype", "state", "state_of")
+
+
+class ManifestError(ValueError):
+    """The export directory or its manifest is missing, malformed or stale; the message says what to do."""
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """Hex SHA-256 of a file, read in 1 MiB chunks."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _interface(tensors: list[dict]) -> list[tuple]:
+    return [tuple(tuple(t.get(k)) if k == "shape" else t.get(k) for k in _INTERFACE_FIELDS) for t in tensors]
+
+
+def _spec_from_dict(name: str, entry: dict) -> GraphSpec:
+    def ts(d: dict) -> TensorSpec:
+        return TensorSpec(d["name"], tuple(d["shape"]), d["dtype"], d.get("doc", ""), d.get("state"),
+                          d.get("state_of"))
+
+    return GraphSpec(name, tuple(ts(t) for t in entry["inputs"]), tuple(ts(t) for t in entry["outputs"]))
+
+
+class Manifest:
+    """A loaded, checked `manifest.json` of one export directory (see the module docstring)."""
+
+    def __init__(self, export_dir: str | os.PathLike, data: dict[str, Any]):
+        self.export_dir = Path(export_dir)
+        self.data = data
+        try:
+            self.config = SpaRCConfig.from_dict(data["config"])
+        except (ConfigError, TypeError, KeyError) as e:
+            raise ManifestError(f"{self.path}: the recorded model config is invalid ({e}); re-export "
+                                f"the checkpoint with sparc-export") from e
+
+    @property
+    def path(self) -> Path:
+        return self.export_dir / MANIFEST_NAME
+
+    @classmethod
+    def load(cls, export_dir: str | os.PathLike) -> Manifest:
+        """Reads and checks EXPORT_DIR/manifest.json; raises ManifestError with what to do."""
+        path = Path(export_dir) / MANIFEST_NAME
+        if not path.is_file():
+            raise ManifestError(f"{path} not found: {export_dir} is not a complete sparc-export directory "
+                                f"(run `sparc-export CHECKPOINT -o {export_dir}`)")
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise ManifestError(f"{path} is not valid JSON ({e}); re-export with sparc-export") from e
+        _check_structure(path, data)
+        return cls(export_dir, data)
+
+    # --- recorded facts -------------------------------------------------------------------------
+    @property
+    def variant(self) -> str:
+        return self.data["variant"]
+
+    @property
+    def opset(self) -> int:
+        return int(self.data["opset"])
+
+    @property
+    def ops_mode(self) -> str:
+        return self.data["ops_mode"]
+
+    @property
+    def precisions(self) -> list[str]:
+        """Precisions present in this export, in sparc.spec order."""
+        return [p for p in PRECISIONS if p in self.data["precisions"]]
+
+    @property
+    def custom_ops(self) -> list[dict]:
+        """[{"domain", "name", "graphs", "fallback"}] of the custom ops the graphs contain (empty in
+        standard mode)."""
+        return list(self.data.get("custom_ops", []))
+
+    @property
+    def checkpoint(self) -> dict:
+        return dict(self.data.get("checkpoint", {}))
+
+    @property
+    def validation(self) -> dict:
+        return dict(self.data.get("validation", {}))
+
+    @property
+    def tools(self) -> dict:
+        return dict(self.data.get("tools", {}))
+
+    def kept_fp32(self, precision: str) -> list[dict]:
+        """[{"node", "op_type", "reason"}] of nodes left in FP32 in a reduced-precision graph."""
+        return list(self._precision(precision).get("kept_fp32", []))
+
+    # --- graphs ---------------------------------------------------------------------------------
+    def _precision(self, precision: str) -> dict:
+        if precision not in self.data["precisions"]:
+            raise ManifestError(f"{self.path}: precision {precision!r} was not exported (have "
+                                f"{self.precisions}); re-export with --precision {precision}")
+        return self.data["precisions"][precision]
+
+    def _graph_entry(self, graph: str, precision: str) -> dict:
+        graphs = self._precision(precision)["graphs"]
+        if graph not in graphs:
+            raise ManifestError(f"{self.path}: no {graph!r} graph for {precision} (have {sorted(graphs)})")
+        return graphs[graph]
+
+    def graph_path(self, graph: str, precision: str) -> Path:
+        """Absolute path of a graph file; raises ManifestError if the file is missing."""
+        path = self.export_dir / self._graph_entry(graph, precision)["file"]
+        if not path.is_file():
+            raise ManifestError(f"{path} listed in {self.path} is missing; re-export with sparc-export")
+        return path
+
+    def recorded_spec(self, graph: str, precision: str) -> GraphSpec:
+        """The interface exactly as recorded in the manifest."""
+        return _spec_from_dict(graph, self._graph_entry(graph, precision))
+
+    def graph_spec(self, graph: str, precision: str) -> GraphSpec:
+        """The graph interface from sparc.spec for the recorded config, checked against the manifest."""
+        entry = self._graph_entry(graph, precision)
+        spec = graph_specs(self.config, precision)[graph]
+        for side in ("inputs", "outputs"):
+            want = _interface([t.to_dict() for t in getattr(spec, side)])
+            have = _interface(entry[side])
+            if want != have:
+                raise ManifestError(
+                    f"{self.path}: the {side} of {graph} ({precision}) recorded at export differ from "
+                    f"what this code version declares (sparc.spec): recorded {have}, expected {want}. "
+                    f"Re-export the checkpoint with this version of sparc-export.")
+        return spec
+
+    def graph_specs(self, precision: str) -> dict[str, GraphSpec]:
+        return {g: self.graph_spec(g, precision) for g in GRAPH_NAMES}
+
+    def verify_files(self) -> None:
+        """Checks that every graph file exists and matches its recorded SHA-256."""
+        for precision in self.precisions:
+            for graph, entry in self._precision(precision)["graphs"].items():
+                path = self.graph_path(graph, precision)
+                if file_sha256(path) != entry["sha256"]:
+                    raise ManifestError(f"{path} does not match its SHA-256 in {self.path} (modified or "
+                                        f"truncated); re-export with sparc-export")
+
+
+def _check_structure(path: Path, data: Any) -> None:
+    def need(cond: bool, what: str) -> None:
+        if not cond:
+            raise ManifestError(f"{path}: {what}; re-export with sparc-export")
+
+    need(isinstance(data, dict), "top level is not an object")
+    need(data.get("format") == FORMAT, f"format is {data.get('format')!r}, expected {FORMAT!r}")
+    need(data.get("format_version") == FORMAT_VERSION,
+         f"format_version {data.get('format_version')!r} is not supported (this code reads {FORMAT_VERSION})")
+    for key in ("variant", "config", "opset", "ops_mode", "precisions"):
+        need(key in data, f"missing field {key!r}")
+    need(data["ops_mode"] in OPS_MODES, f"ops_mode {data['ops_mode']!r} not in {OPS_MODES}")
+    precs = data["precisions"]
+    need(isinstance(precs, dict) and precs and set(precs) <= set(PRECISIONS),
+         f"precisions must be a non-empty subset of {PRECISIONS}")
+    for prec, block in precs.items():
+        need(isinstance(block, dict) and isinstance(block.get("graphs"), dict), f"precisions.{prec}.graphs missing")
+        need(set(block["graphs"]) == set(GRAPH_NAMES),
+             f"precisions.{prec} has graphs {sorted(block['graphs'])}, expected {list(GRAPH_NAMES)}")
+        for g, entry in block["graphs"].items():
+            for key in ("file", "sha256", "inputs", "outputs"):
+                need(key in entry, f"precisions.{prec}.graphs.{g} lacks {key!r}")
+
+
+def graph_entry(export_dir: str | os.PathLike, file: str, spec: GraphSpec) -> dict:
+    """The manifest entry of one written graph file (relative path, hash, interface)."""
+    return {"file": str(file), "sha256": file_sha256(Path(export_dir) / file),
+            "inputs": [t.to_dict() for t in spec.inputs], "outputs": [t.to_dict() for t in spec.outputs]}
+
+
+def write_manifest(export_dir: str | os.PathLike, *, cfg: SpaRCConfig,
+                   graph_files: dict[str, dict[str, str]], checkpoint_path: str = "",
+                   checkpoint_sha256: str = "", opset: int = 18, ops_mode: str = "custom",
+                   custom_ops: list[dict] | None = None, kept_fp32: dict[str, list[dict]] | None = None,
+                   validation: dict | None = None, tools: dict | None = None,
+                   created: str | None = None) -> Path:
+    """Writes EXPORT_DIR/manifest.json atomically and returns its path.
+
+    graph_files: {precision: {graph_name: file path relative to export_dir}}; the files must exist
+    (their SHA-256 is recorded) and their interfaces are taken from sparc.spec for `cfg`.
+    kept_fp32: {precision: [{"node", "op_type", "reason"}]}.
+    """
+    if ops_mode not in OPS_MODES:
+        raise ManifestError(f"ops_mode={ops_mode!r}: use one of {OPS_MODES}")
+    precisions = {}
+    for prec in PRECISIONS:
+        if prec not in graph_files:
+            continue
+        specs = graph_specs(cfg, prec)
+        precisions[prec] = {
+            "graphs": {g: graph_entry(export_dir, graph_files[prec][g], specs[g]) for g in GRAPH_NAMES},
+            "kept_fp32": list((kept_fp32 or {}).get(prec, [])),
+        }
+    if not precisions:
+        raise ManifestError(f"graph_files names no known precision (use {PRECISIONS})")
+    data = {
+        "format": FORMAT, "format_version": FORMAT_VERSION, "variant": cfg.name, "config": cfg.to_dict(),
+        "checkpoint": {"path": str(checkpoint_path), "sha256": checkpoint_sha256},
+        "opset": int(opset), "ops_mode": ops_mode, "custom_ops": list(custom_ops or []),
+        "precisions": precisions, "validation": validation or {}, "tools": tools or {},
+        "created": created or _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+    }
+    path = Path(export_dir) / MANIFEST_NAME
+    _atomic_write_text(path, json.dumps(data, indent=2, sort_keys=False) + "\n")
+    return path
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
