@@ -110,7 +110,11 @@ class SFFLevel(nn.Module):
         return kv, kv
 
     def _attend(self, queries, keys, values, sel_valid):
-        """Multi-head attention of each column's H pixels over its K keys, invalid keys weighted zero."""
+        """Multi-head attention of each column's H pixels over its K keys, invalid keys weighted zero.
+
+        A masked score is the dtype's lowest value, so exp(score - max) underflows to exactly 0 when the
+        column has a valid key; a column without one gets uniform weights over zeroed values and is
+        zeroed again after the output projection."""
         n, w, h, c = queries.shape
         k, nh = keys.shape[2], self.heads
         dh = c // nh
@@ -120,7 +124,7 @@ class SFFLevel(nn.Module):
         scores = torch.matmul(q, kk) * (dh ** -0.5)  # (N, W, nh, H, K)
         key_mask = sel_valid[:, :, None, None, :]  # (N, W, 1, 1, K)
         scores = torch.where(key_mask, scores, torch.full_like(scores, torch.finfo(scores.dtype).min))
-        weights = torch.softmax(scores, dim=-1) * key_mask.to(scores.dtype)  # (N, W, nh, H, K)
+        weights = torch.softmax(scores, dim=-1)  # (N, W, nh, H, K); exactly 0 on masked keys
         out = torch.matmul(weights, v)  # (N, W, nh, H, dh)
         return out.permute(0, 1, 3, 2, 4).reshape(n, w, h, c)  # (N, W, H, C)
 
