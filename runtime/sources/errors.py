@@ -42,6 +42,13 @@ class MissingFileError(InputError):
     action = "restore the file (or remove its sample_data record) and rerun"
 
 
+class MissingRecordError(InputError):
+    """A table record the frame needs is absent (a sensor without a keyframe, a broken prev link)."""
+
+    kind = "missing_record"
+    action = "add the missing sample_data record (or drop the channel from the selection) and rerun"
+
+
 class CorruptFileError(InputError):
     kind = "corrupt_file"
     action = "re-extract or re-record the file and rerun"

@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from sparc.runtime.sources.errors import FrameIssue
+from sparc.runtime.sources.errors import FrameIssue, InputError
 
 
 @dataclass
@@ -42,6 +42,8 @@ class Frame:
     camera's). ref2ego: reference frame -> ego frame (identity when the reference frame is the ego).
     cameras: in the requested channel order, None for a camera missing from the tables.
     radars: every sweep of every radar, newest first within a radar.
+    error: under on_error="degrade", the reason a frame could not be built (no usable reference pose);
+    its cameras and radars are then empty and it must be recorded as failed, not run.
     """
 
     scene_name: str
@@ -55,6 +57,7 @@ class Frame:
     cameras: list[CameraRecord | None] = field(default_factory=list)
     radars: list[RadarSweepRecord] = field(default_factory=list)
     issues: list[FrameIssue] = field(default_factory=list)
+    error: InputError | None = None  # set when the frame cannot be processed at all (record it as failed)
 
     @property
     def label(self) -> str:
