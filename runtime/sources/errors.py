@@ -31,6 +31,16 @@ class InputError(Exception):
         where = f"sensor {self.sensor or '-'}, file {self.file or '-'}, frame {self.frame or '-'}"
         return f"{self.kind}: {self.reason} [{where}]; {self.action}"
 
+    def located(self, *, file: str | None = None, sensor: str | None = None,
+                frame: str | None = None) -> InputError:
+        """Fills the location fields that are still unset (in place) and refreshes the message."""
+        self.file, self.sensor, self.frame = self.file or file, self.sensor or sensor, self.frame or frame
+        self.args = (self._message(),)
+        return self
+
+    def __str__(self) -> str:
+        return self._message()
+
     def to_issue(self, action: str) -> FrameIssue:
         """The FrameIssue recorded when this error is degraded instead of raised."""
         return FrameIssue(kind=self.kind, sensor=self.sensor, file=self.file, message=self.reason,

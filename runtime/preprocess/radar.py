@@ -1,0 +1,272 @@
+"""Radar sweeps of a Frame -> the radar encoder's inputs (`radar_points` [P, 7], `radar_valid` [P]).
+
+Per sweep: read the file (nuScenes 18-field PCD with the devkit's default filters, or TruckScenes
+fields by name), drop rows with NaN, move positions and velocities into the frame's reference frame
+(sweep sensor -> sweep ego -> global -> keyframe ego -> reference, float64), and add dt (seconds the
+sweep is older than the keyframe, clipped at 0). Then the point_cloud_range filter, and, when more
+than `max_points` remain, a deterministic reduction: newest sweep first, then nearest (xy distance
+from the reference origin), then input order. Every dropped point is counted per radar in the report;
+a limit reduction is also logged and recorded as a FrameIssue (never silent).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from sparc.calib import apply_points, apply_vectors, sweep_to_reference
+from sparc.runtime.sources.errors import (
+    CorruptFileError,
+    FrameIssue,
+    InputError,
+    MissingFileError,
+    check_policy,
+    handle,
+)
+from sparc.runtime.sources.frame import Frame, RadarSweepRecord
+from sparc.runtime.sources.pcd import (
+    NUSCENES_RADAR_FIELDS,
+    default_radar_filter,
+    read_nuscenes_radar_pcd,
+    read_pcd_fields,
+)
+
+log = logging.getLogger(__name__)
+
+FEATURES = ("x", "y", "z", "rcs", "vx_comp", "vy_comp", "dt")  # radar_points columns (sparc.spec)
+TRUCKSCENES_RADAR_FIELDS = ("x", "y", "z", "vrel_x", "vrel_y", "vrel_z", "rcs")
+_NUS = {name: i for i, name in enumerate(NUSCENES_RADAR_FIELDS)}
+
+
+@dataclass
+class SweepPoints:
+    """One sweep in its sensor frame, after the format's filters: xyz [n, 3], vel [n, 3], rcs [n]."""
+
+    xyz: np.ndarray
+    vel: np.ndarray
+    rcs: np.ndarray
+    num_read: int  # points in the file
+    num_filtered: int  # removed by the format's state filters
+
+
+def read_nuscenes_sweep(path: str) -> SweepPoints:
+    """nuScenes radar PCD; devkit default filters; velocity = (vx_comp, vy_comp, 0) in the radar frame."""
+    pts = read_nuscenes_radar_pcd(path)  # (n, 18)
+    keep = default_radar_filter(pts)
+    p = pts[keep].astype(np.float64)
+    vel = np.stack([p[:, _NUS["vx_comp"]], p[:, _NUS["vy_comp"]], np.zeros(len(p))], axis=1)  # (n, 3)
+    return SweepPoints(xyz=p[:, 0:3], vel=vel, rcs=p[:, _NUS["rcs"]], num_read=len(pts),
+                       num_filtered=int((~keep).sum()))
+
+
+def read_truckscenes_sweep(path: str) -> SweepPoints:
+    """TruckScenes 4D radar PCD, fields by name; velocity = (vrel_x, vrel_y, vrel_z). No state filters."""
+    fields = read_pcd_fields(path)
+    missing = [f for f in TRUCKSCENES_RADAR_FIELDS if f not in fields]
+    if missing:
+        raise CorruptFileError(f"radar PCD lacks fields {missing} (has {sorted(fields)})", file=str(path))
+    col = {f: np.asarray(fields[f], dtype=np.float64).reshape(-1) for f in TRUCKSCENES_RADAR_FIELDS}
+    xyz = np.stack([col["x"], col["y"], col["z"]], axis=1)  # (n, 3)
+    vel = np.stack([col["vrel_x"], col["vrel_y"], col["vrel_z"]], axis=1)  # (n, 3)
+    return SweepPoints(xyz=xyz, vel=vel, rcs=col["rcs"], num_read=len(xyz), num_filtered=0)
+
+
+RADAR_READERS: dict[str, Callable[[str], SweepPoints]] = {
+    "nuscenes": read_nuscenes_sweep,
+    "truckscenes": read_truckscenes_sweep,
+}
+
+
+@dataclass
+class RadarChannelStats:
+    sweeps_used: int = 0
+    sweeps_skipped: int = 0
+    points_read: int = 0
+    dropped_filter: int = 0
+    dropped_nan: int = 0
+    dropped_range: int = 0
+    dropped_limit: int = 0
+    kept: int = 0
+
+
+@dataclass
+class RadarReport:
+    """What happened to the frame's radar points; `per_radar` is keyed by channel."""
+
+    per_radar: dict[str, RadarChannelStats] = field(default_factory=dict)
+    issues: list[FrameIssue] = field(default_factory=list)
+
+    @property
+    def num_valid(self) -> int:
+        return sum(s.kept for s in self.per_radar.values())
+
+    @property
+    def dropped_limit(self) -> int:
+        return sum(s.dropped_limit for s in self.per_radar.values())
+
+    def to_dict(self) -> dict:
+        return {"per_radar": {ch: vars(s).copy() for ch, s in self.per_radar.items()},
+                "num_valid": self.num_valid, "dropped_limit": self.dropped_limit,
+                "issues": [vars(i).copy() for i in self.issues]}
+
+
+@dataclass
+class RadarInput:
+    points: np.ndarray  # (P, 7) float32, zero padded
+    valid: np.ndarray  # (P,) bool
+    report: RadarReport
+
+
+@dataclass
+class AccumulatedPoints:
+    """All sweeps of a frame in the reference frame, before the range filter and the limit."""
+
+    feats: np.ndarray  # (n, 7) float64: FEATURES
+    rank: np.ndarray  # (n,) int: sweep age within its radar (0 = keyframe sweep)
+    radar: np.ndarray  # (n,) int: index into `channels`
+    sensor_xyz: np.ndarray  # (n, 3) float64: positions in the sweep's sensor frame
+    channels: list[str]
+
+
+class RadarPreprocessor:
+    """Frame -> RadarInput with P = max_points slots; `radar_format` picks the sweep reader."""
+
+    def __init__(self, max_points: int, point_cloud_range: Sequence[float], radar_format: str = "nuscenes",
+                 on_error: str = "degrade") -> None:
+        if max_points < 1:
+            raise ValueError(f"max_points={max_points}: need at least 1 slot")
+        if len(point_cloud_range) != 6:
+            raise ValueError(f"point_cloud_range={point_cloud_range}: need (xmin, ymin, zmin, xmax, ymax, zmax)")
+        if radar_format not in RADAR_READERS:
+            raise ValueError(f"radar_format={radar_format!r}: use one of {sorted(RADAR_READERS)}")
+        self.max_points = int(max_points)
+        self.pcr = np.asarray(point_cloud_range, dtype=np.float64)
+        self.reader = RADAR_READERS[radar_format]
+        self.on_error = check_policy(on_error)
+
+    @classmethod
+    def from_config(cls, cfg, radar_format: str = "nuscenes", on_error: str = "degrade") -> RadarPreprocessor:
+        """From a SpaRCConfig (max_radar_points, point_cloud_range)."""
+        return cls(cfg.max_radar_points, cfg.point_cloud_range, radar_format, on_error)
+
+    def __call__(self, frame: Frame) -> RadarInput:
+        report = RadarReport()
+        acc = self.accumulate(frame, report)
+        keep = self._in_range(acc.feats[:, :3])
+        self._count(report, acc, ~keep, "dropped_range")
+        idx = np.nonzero(keep)[0]
+        idx = self._reduce(frame, acc, idx, report)
+        kept_counts = np.bincount(acc.radar[idx], minlength=len(acc.channels))
+        for r, ch in enumerate(acc.channels):
+            report.per_radar[ch].kept = int(kept_counts[r])
+        points = np.zeros((self.max_points, len(FEATURES)), dtype=np.float32)  # (P, 7)
+        valid = np.zeros(self.max_points, dtype=bool)  # (P,)
+        points[:len(idx)] = acc.feats[idx]
+        valid[:len(idx)] = True
+        if len(idx) == 0:
+            report.issues.append(FrameIssue("radar_empty", None, None, "no radar point survived reading and "
+                                            "filtering", "radar encoder runs on padding only"))
+        return RadarInput(points=points, valid=valid, report=report)
+
+    # ------------------------------------------------------------------ steps
+
+    def accumulate(self, frame: Frame, report: RadarReport | None = None) -> AccumulatedPoints:
+        """Every readable sweep of the frame, NaN rows dropped, in the reference frame (float64)."""
+        report = RadarReport() if report is None else report
+        channels = list(dict.fromkeys(s.channel for s in frame.radars))
+        parts, ranks, radars, raws = [], [], [], []
+        rank_of: dict[str, int] = {}
+        for sweep in frame.radars:
+            stats = report.per_radar.setdefault(sweep.channel, RadarChannelStats())
+            rank = rank_of.get(sweep.channel, 0)
+            rank_of[sweep.channel] = rank + 1
+            got = self._sweep(frame, sweep, stats, report)
+            if got is None:
+                continue
+            feats, raw = got
+            parts.append(feats)
+            raws.append(raw)
+            ranks.append(np.full(len(feats), rank))
+            radars.append(np.full(len(feats), channels.index(sweep.channel)))
+        if not parts:
+            empty = np.zeros(0, dtype=int)
+            return AccumulatedPoints(np.zeros((0, 7)), empty, empty, np.zeros((0, 3)), channels)
+        return AccumulatedPoints(np.concatenate(parts), np.concatenate(ranks), np.concatenate(radars),
+                                 np.concatenate(raws), channels)
+
+    def _sweep(self, frame: Frame, sweep: RadarSweepRecord, stats: RadarChannelStats,
+               report: RadarReport) -> tuple[np.ndarray, np.ndarray] | None:
+        """(feats [n, 7], sensor xyz [n, 3]) of one sweep, or None when it is skipped."""
+        try:
+            pts = self._read(sweep)
+            finite = self._finite_rows(frame, sweep, pts, report)
+        except InputError as err:
+            handle(err.located(sensor=sweep.channel, frame=frame.label, file=sweep.path),
+                   self.on_error, report.issues, "sweep skipped")
+            stats.sweeps_skipped += 1
+            return None
+        stats.sweeps_used += 1
+        stats.points_read += pts.num_read
+        stats.dropped_filter += pts.num_filtered
+        stats.dropped_nan += int((~finite).sum())
+        xyz, vel, rcs = pts.xyz[finite], pts.vel[finite], pts.rcs[finite]
+        to_ref = sweep_to_reference(sweep.sensor2ego, sweep.ego2global, frame.ego2global, frame.ref2ego)
+        dt = max(0.0, (frame.timestamp_us - sweep.timestamp_us) * 1e-6)
+        feats = np.concatenate([
+            apply_points(to_ref, xyz),  # (n, 3)
+            rcs[:, None],  # (n, 1)
+            apply_vectors(to_ref, vel)[:, :2],  # (n, 2): velocity rotated into the reference frame
+            np.full((len(xyz), 1), dt),  # (n, 1)
+        ], axis=1)  # (n, 7)
+        return feats, xyz
+
+    def _read(self, sweep: RadarSweepRecord) -> SweepPoints:
+        if not os.path.exists(sweep.path):
+            raise MissingFileError("radar sweep file does not exist", file=sweep.path, sensor=sweep.channel)
+        return self.reader(sweep.path)
+
+    def _finite_rows(self, frame: Frame, sweep: RadarSweepRecord, pts: SweepPoints,
+                     report: RadarReport) -> np.ndarray:
+        """Mask of rows without NaN/inf; under "fail" a NaN row is a CorruptFileError."""
+        finite = np.isfinite(pts.xyz).all(1) & np.isfinite(pts.vel).all(1) & np.isfinite(pts.rcs)
+        bad = int((~finite).sum())
+        if bad:
+            err = CorruptFileError(f"{bad} of {len(finite)} radar points hold NaN or inf", file=sweep.path,
+                                   sensor=sweep.channel, frame=frame.label)
+            if self.on_error == "fail":
+                raise err
+            report.issues.append(FrameIssue("radar_nan", sweep.channel, sweep.path, err.reason,
+                                            f"{bad} rows dropped"))
+        return finite
+
+    def _in_range(self, xyz: np.ndarray) -> np.ndarray:
+        lo, hi = self.pcr[:3], self.pcr[3:]
+        return ((xyz >= lo) & (xyz < hi)).all(axis=1)
+
+    def _reduce(self, frame: Frame, acc: AccumulatedPoints, idx: np.ndarray, report: RadarReport) -> np.ndarray:
+        """At most max_points of `idx`: newest sweep first, then nearest, then input order; kept sorted."""
+        if len(idx) <= self.max_points:
+            return idx
+        dist = np.hypot(acc.feats[idx, 0], acc.feats[idx, 1])
+        order = np.lexsort((idx, dist, acc.rank[idx]))  # last key is primary
+        kept = np.sort(idx[order[:self.max_points]])
+        dropped = np.zeros(len(acc.feats), dtype=bool)
+        dropped[idx] = True
+        dropped[kept] = False
+        self._count(report, acc, dropped, "dropped_limit")
+        msg = (f"{len(idx)} radar points in range exceed max_points={self.max_points}: kept the newest sweeps, "
+               f"nearest first; dropped {len(idx) - self.max_points}")
+        log.warning("%s [%s]", msg, frame.label)
+        report.issues.append(FrameIssue("radar_limit", None, None, msg,
+                                        f"{len(idx) - self.max_points} points dropped"))
+        return kept
+
+    @staticmethod
+    def _count(report: RadarReport, acc: AccumulatedPoints, mask: np.ndarray, attr: str) -> None:
+        counts = np.bincount(acc.radar[mask], minlength=len(acc.channels))
+        for r, ch in enumerate(acc.channels):
+            stats = report.per_radar[ch]
+            setattr(stats, attr, getattr(stats, attr) + int(counts[r]))

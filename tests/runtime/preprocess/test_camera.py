@@ -1,0 +1,104 @@
+"""CameraPreprocessor on hand-built frames: decode, size checks, resize + crop, ego2img, bad images."""
+
+import cv2
+import numpy as np
+import pytest
+from sparc.calib import ImageAug, ego2img, make_transform, project
+from sparc.runtime.preprocess.camera import CameraPreprocessor
+from sparc.runtime.sources.errors import CorruptFileError, ImageSizeError, MissingFileError, SelectionError
+from sparc.runtime.sources.frame import CameraRecord, Frame
+
+K = np.array([[1266.0, 0.0, 800.0], [0.0, 1266.0, 450.0], [0.0, 0.0, 1.0]])
+CAM2EGO = make_transform(np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]), [1.5, 0.0, 1.6])
+CAMS = ("CAM_FRONT", "CAM_BACK")
+
+
+def _frame(tmp_path, images, sizes=((1600, 900), (1600, 900))):
+    """images: per camera an (h, w, 3) array, raw bytes, or None (file not written)."""
+    cams = []
+    for ch, img, size in zip(CAMS, images, sizes):
+        path = tmp_path / f"{ch}.jpg"
+        if isinstance(img, np.ndarray):
+            cv2.imwrite(str(path), img)
+        elif isinstance(img, bytes):
+            path.write_bytes(img)
+        cams.append(CameraRecord(ch, str(path), 0, K, CAM2EGO, np.eye(4), size))
+    return Frame("scene-c", "sc", "sample-c", 2, False, 0, np.eye(4), np.eye(4), cams, [], [])
+
+
+def _image(color=(255, 0, 0)):
+    img = np.zeros((900, 1600, 3), np.uint8)
+    img[:] = color
+    return img
+
+
+def test_output_has_network_shape_and_keeps_bgr_order(tmp_path):
+    out = CameraPreprocessor((256, 704), CAMS)(_frame(tmp_path, [_image((255, 0, 0)), _image((0, 0, 255))]))
+    assert out.images.shape == (2, 256, 704, 3) and out.images.dtype == np.uint8
+    assert abs(int(out.images[0, 100, 100, 0]) - 255) <= 2 and out.images[0, 100, 100, 2] <= 2
+    assert abs(int(out.images[1, 100, 100, 2]) - 255) <= 2 and out.valid.all() and not out.issues
+
+
+def test_ego2img_is_calibs_matrix_for_the_network_input(tmp_path):
+    out = CameraPreprocessor((256, 704), CAMS)(_frame(tmp_path, [_image(), _image()]))
+    expected = ego2img(K, CAM2EGO, np.eye(4), ImageAug.for_network((1600, 900), (256, 704)))
+    np.testing.assert_allclose(out.ego2img[0], expected, rtol=1e-6)
+    assert out.ego2img.dtype == np.float32
+
+
+def test_a_dot_projects_onto_itself_in_the_network_image(tmp_path):
+    (u, v), = project(ego2img(K, CAM2EGO, np.eye(4)), [[25.0, 2.0, 0.0]])[0]
+    img = np.zeros((900, 1600, 3), np.uint8)
+    cv2.circle(img, (int(round(u)), int(round(v))), 8, (255, 255, 255), -1)
+    out = CameraPreprocessor((256, 704), CAMS)(_frame(tmp_path, [img, img]))
+    (un, vn), = project(out.ego2img[0], [[25.0, 2.0, 0.0]])[0]
+    ys, xs = np.nonzero(out.images[0, :, :, 1] > 127)
+    assert abs(xs.mean() - un) < 1.0 and abs(ys.mean() - vn) < 1.0
+
+
+def test_missing_image_is_zero_filled_and_flagged_under_degrade(tmp_path):
+    out = CameraPreprocessor((256, 704), CAMS)(_frame(tmp_path, [_image(), None]))
+    assert out.valid.tolist() == [True, False] and not out.images[1].any()
+    assert out.issues[0].kind == "missing_file" and out.issues[0].sensor == "CAM_BACK"
+    assert out.ego2img[1].any()  # geometry stays valid: the camera simply saw nothing
+
+
+def test_missing_image_raises_under_fail_naming_file_sensor_and_frame(tmp_path):
+    with pytest.raises(MissingFileError) as info:
+        CameraPreprocessor((256, 704), CAMS, on_error="fail")(_frame(tmp_path, [_image(), None]))
+    assert all(s in str(info.value) for s in ("CAM_BACK", "CAM_BACK.jpg", "scene-c", "sample-c"))
+
+
+def test_truncated_jpeg_raises_corrupt_file_error(tmp_path):
+    ok, buf = cv2.imencode(".jpg", _image())
+    frame = _frame(tmp_path, [_image(), buf.tobytes()[: len(buf) // 2]])
+    with pytest.raises(CorruptFileError, match="truncated"):
+        CameraPreprocessor((256, 704), CAMS, on_error="fail")(frame)
+
+
+def test_garbage_bytes_are_zero_filled_as_corrupt_under_degrade(tmp_path):
+    out = CameraPreprocessor((256, 704), CAMS)(_frame(tmp_path, [b"not an image", _image()]))
+    assert out.valid.tolist() == [False, True] and out.issues[0].kind == "corrupt_file"
+
+
+def test_wrong_image_size_raises_image_size_error_under_fail(tmp_path):
+    small = np.zeros((450, 800, 3), np.uint8)
+    with pytest.raises(ImageSizeError, match="800x450"):
+        CameraPreprocessor((256, 704), CAMS, on_error="fail")(_frame(tmp_path, [_image(), small]))
+
+
+def test_wrong_image_size_is_zero_filled_under_degrade(tmp_path):
+    out = CameraPreprocessor((256, 704), CAMS)(_frame(tmp_path, [np.zeros((450, 800, 3), np.uint8), _image()]))
+    assert out.valid.tolist() == [False, True] and out.issues[0].kind == "image_size"
+
+
+def test_camera_absent_from_the_tables_gets_zero_image_and_zero_ego2img(tmp_path):
+    frame = _frame(tmp_path, [_image(), _image()])
+    frame.cameras[1] = None
+    out = CameraPreprocessor((256, 704), CAMS)(frame)
+    assert not out.images[1].any() and not out.ego2img[1].any() and not out.valid[1]
+
+
+def test_camera_order_mismatch_is_rejected(tmp_path):
+    with pytest.raises(SelectionError, match="camera order"):
+        CameraPreprocessor((256, 704), CAMS[::-1])(_frame(tmp_path, [_image(), _image()]))

@@ -1,0 +1,141 @@
+"""RadarPreprocessor on hand-built frames: transforms, dt, filters, NaN/missing handling, limit reduction."""
+
+import numpy as np
+import pytest
+from sparc.calib import make_transform
+from sparc.runtime.preprocess.radar import RadarPreprocessor
+from sparc.runtime.sources.errors import CorruptFileError, MissingFileError
+from sparc.runtime.sources.frame import Frame, RadarSweepRecord
+from sparc.runtime.sources.pcd import NUSCENES_RADAR_FIELDS, write_nuscenes_radar_pcd
+
+F = {n: i for i, n in enumerate(NUSCENES_RADAR_FIELDS)}
+PCR = (-50.0, -50.0, -5.0, 50.0, 50.0, 3.0)
+YAW90 = [np.sqrt(0.5), 0.0, 0.0, np.sqrt(0.5)]
+
+
+def _points(xyz, vel=None, rcs=None):
+    """[n, 18] radar points that pass the devkit's default filters."""
+    xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
+    p = np.zeros((len(xyz), 18))
+    p[:, 0:3] = xyz
+    p[:, F["ambig_state"]] = 3
+    if vel is not None:
+        p[:, [F["vx_comp"], F["vy_comp"]]] = vel
+    p[:, F["rcs"]] = 5.0 if rcs is None else rcs
+    return p
+
+
+def _frame(tmp_path, sweeps, ts=1_000_000):
+    """sweeps: list of (channel, points [n, 18], age_us, sensor2ego); newest first per channel."""
+    recs = []
+    for k, (ch, pts, age, s2e) in enumerate(sweeps):
+        path = tmp_path / f"{ch}_{k}.pcd"
+        if pts is not None:
+            write_nuscenes_radar_pcd(path, pts)
+        recs.append(RadarSweepRecord(ch, str(path), ts - age, s2e, np.eye(4), age == 0))
+    return Frame("scene-t", "st", "sample-t", 3, False, ts, np.eye(4), np.eye(4), [], recs, [])
+
+
+def test_positions_and_velocities_are_rotated_into_the_reference_frame(tmp_path):
+    s2e = make_transform(YAW90, [1.0, 2.0, 0.5])  # radar looks left
+    frame = _frame(tmp_path, [("RADAR_FRONT_LEFT", _points([[10.0, 0.0, 0.0]], vel=[[4.0, 1.0]]), 0, s2e)])
+    out = RadarPreprocessor(8, PCR)(frame)
+    np.testing.assert_allclose(out.points[0], [1.0, 12.0, 0.5, 5.0, -1.0, 4.0, 0.0], atol=1e-5)
+    assert out.valid.tolist() == [True] + [False] * 7 and not out.points[1:].any()
+
+
+def test_dt_is_seconds_before_the_keyframe(tmp_path):
+    frame = _frame(tmp_path, [("RADAR_FRONT", _points([[5.0, 0, 0]]), 0, np.eye(4)),
+                              ("RADAR_FRONT", _points([[6.0, 0, 0]]), 75_000, np.eye(4))])
+    out = RadarPreprocessor(4, PCR)(frame)
+    np.testing.assert_allclose(out.points[:2, 6], [0.0, 0.075], atol=1e-7)
+
+
+def test_sweep_ego_motion_moves_points_into_the_keyframe_ego(tmp_path):
+    frame = _frame(tmp_path, [("RADAR_FRONT", _points([[5.0, 0, 0]]), 75_000, np.eye(4))])
+    frame.radars[0].ego2global = make_transform([1, 0, 0, 0], [-1.0, 0.0, 0.0])  # 1 m behind the keyframe pose
+    out = RadarPreprocessor(4, PCR)(frame)
+    np.testing.assert_allclose(out.points[0, :3], [4.0, 0.0, 0.0], atol=1e-6)
+
+
+def test_default_filters_and_range_filter_are_counted_per_radar(tmp_path):
+    pts = _points([[1.0, 0, 0], [2.0, 0, 0], [80.0, 0, 0]])
+    pts[0, F["invalid_state"]] = 1  # filtered by the devkit's default filters
+    frame = _frame(tmp_path, [("RADAR_FRONT", pts, 0, np.eye(4))])
+    out = RadarPreprocessor(4, PCR)(frame)
+    st = out.report.per_radar["RADAR_FRONT"]
+    assert (st.points_read, st.dropped_filter, st.dropped_range, st.kept) == (3, 1, 1, 1)
+    assert out.valid.sum() == 1 and out.points[0, 0] == pytest.approx(2.0)
+
+
+def test_nan_rows_are_dropped_and_reported_under_degrade(tmp_path):
+    pts = _points([[1.0, 0, 0], [np.nan, 0, 0]])
+    frame = _frame(tmp_path, [("RADAR_FRONT", pts, 0, np.eye(4))])
+    out = RadarPreprocessor(4, PCR)(frame)
+    assert out.valid.sum() == 1 and out.report.per_radar["RADAR_FRONT"].dropped_nan == 1
+    assert [i.kind for i in out.report.issues] == ["radar_nan"]
+
+
+def test_nan_rows_raise_under_fail_naming_file_sensor_and_frame(tmp_path):
+    frame = _frame(tmp_path, [("RADAR_FRONT", _points([[np.nan, 0, 0]]), 0, np.eye(4))])
+    with pytest.raises(CorruptFileError) as info:
+        RadarPreprocessor(4, PCR, on_error="fail")(frame)
+    assert all(s in str(info.value) for s in ("RADAR_FRONT", "RADAR_FRONT_0.pcd", "sample-t"))
+
+
+def test_missing_sweep_is_skipped_and_reported_under_degrade(tmp_path):
+    frame = _frame(tmp_path, [("RADAR_FRONT", _points([[3.0, 0, 0]]), 0, np.eye(4)),
+                              ("RADAR_FRONT", None, 70_000, np.eye(4))])
+    out = RadarPreprocessor(4, PCR)(frame)
+    assert out.valid.sum() == 1 and out.report.per_radar["RADAR_FRONT"].sweeps_skipped == 1
+    assert out.report.issues[0].kind == "missing_file" and out.report.issues[0].action == "sweep skipped"
+
+
+def test_missing_sweep_raises_under_fail(tmp_path):
+    frame = _frame(tmp_path, [("RADAR_FRONT", None, 0, np.eye(4))])
+    with pytest.raises(MissingFileError, match="RADAR_FRONT"):
+        RadarPreprocessor(4, PCR, on_error="fail")(frame)
+
+
+def test_truncated_sweep_is_skipped_with_corrupt_file_issue(tmp_path):
+    frame = _frame(tmp_path, [("RADAR_FRONT", _points(np.ones((5, 3))), 0, np.eye(4))])
+    path = frame.radars[0].path
+    data = open(path, "rb").read()
+    open(path, "wb").write(data[:-60])
+    out = RadarPreprocessor(4, PCR)(frame)
+    assert out.valid.sum() == 0 and out.report.issues[0].kind == "corrupt_file"
+
+
+def _crowded_frame(tmp_path):
+    rng = np.random.default_rng(0)
+    sweeps = [(ch, _points(rng.uniform(-40, 40, size=(30, 3)) * [1, 1, 0.05]), age, np.eye(4))
+              for ch in ("RADAR_FRONT", "RADAR_BACK_LEFT") for age in (0, 70_000, 140_000)]
+    return _frame(tmp_path, sweeps)
+
+
+def test_limit_reduction_keeps_newest_sweeps_then_nearest_and_is_reported(tmp_path):
+    frame = _crowded_frame(tmp_path)
+    pre = RadarPreprocessor(100, PCR)
+    out = pre(frame)
+    acc = pre.accumulate(frame)
+    newest = acc.rank == 0
+    nxt = np.sort(np.hypot(*acc.feats[acc.rank == 1, :2].T))[100 - newest.sum() - 1]
+    kept = out.points[out.valid]
+    assert len(kept) == 100 and out.report.dropped_limit == 80
+    assert (kept[:, 6] <= 0.07 + 1e-6).all()  # only the two newest sweeps of each radar survive
+    assert np.isin(acc.feats[newest, 0].astype(np.float32), kept[:, 0]).all()
+    assert (np.hypot(kept[kept[:, 6] > 0.01, 0], kept[kept[:, 6] > 0.01, 1]) <= nxt + 1e-4).all()
+    assert [i.kind for i in out.report.issues] == ["radar_limit"]
+
+
+def test_limit_reduction_is_deterministic(tmp_path):
+    frame = _crowded_frame(tmp_path)
+    a, b = RadarPreprocessor(100, PCR)(frame), RadarPreprocessor(100, PCR)(frame)
+    np.testing.assert_array_equal(a.points, b.points)
+    assert a.report.to_dict() == b.report.to_dict()
+
+
+def test_limit_reduction_is_logged(tmp_path, caplog):
+    with caplog.at_level("WARNING"):
+        RadarPreprocessor(10, PCR)(_crowded_frame(tmp_path))
+    assert "max_points=10" in caplog.text
