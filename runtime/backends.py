@@ -1,0 +1,147 @@
+"""The two ways to run the three stages, behind one small interface.
+
+`Backend.run(graph, feeds)` takes numpy arrays named as in `sparc.spec` and returns the graph's
+outputs by spec name, whatever runs underneath:
+
+- `OrtBackend`: the exported ONNX graphs in ONNX Runtime (the edge path; no torch);
+- `TorchBackend`: the torch stage modules of the checkpoint the export came from, on the same
+  preprocessed arrays, so reference detections and timings come from the same frames. torch is
+  imported only when this backend is built.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from pathlib import Path
+
+import numpy as np
+from sparc.runtime.manifest import file_sha256
+from sparc.runtime.sessions import GraphSession, ThreadBudget, cpu_cores, open_sessions, resolve_providers
+
+from sparc.spec import GRAPH_NAMES, GraphSpec, graph_specs
+
+BACKENDS = ("ort", "torch")
+
+
+class BackendError(RuntimeError):
+    """A backend cannot be built (missing torch, checkpoint, precision); the message says what to do."""
+
+
+class Backend(ABC):
+    """Runs camera_backbone / radar_encoder / fusion_decoder on spec-named numpy arrays."""
+
+    name: str = ""
+    precision: str = "fp32"
+    specs: dict[str, GraphSpec]
+
+    @abstractmethod
+    def run(self, graph: str, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Outputs of `graph` by spec name; feeds may hold extra arrays (only the graph's are used)."""
+
+    def describe(self) -> dict:
+        """What runs, for the report (backend, precision, providers/device, threads)."""
+        return {"backend": self.name, "precision": self.precision}
+
+    def close(self) -> None:  # noqa: B027 - optional hook, nothing to release by default
+        """Releases sessions or models."""
+
+
+class OrtBackend(Backend):
+    """The export's ONNX graphs in ONNX Runtime sessions (providers and threads explicit)."""
+
+    name = "ort"
+
+    def __init__(self, manifest, precision: str = "fp32", providers: list[str] | None = None,
+                 budget: ThreadBudget | None = None):
+        self.precision = precision
+        self.providers = resolve_providers(providers)
+        self.budget = budget or ThreadBudget({g: cpu_cores() for g in GRAPH_NAMES})
+        self.sessions: dict[str, GraphSession] = open_sessions(manifest, precision, self.providers, self.budget)
+        self.specs = {g: s.spec for g, s in self.sessions.items()}
+        self.kernel_plan = _kernel_plan(manifest, self.providers)
+
+    def run(self, graph: str, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        return self.sessions[graph].run(feeds)
+
+    def describe(self) -> dict:
+        return {"backend": self.name, "precision": self.precision, "requested_providers": self.providers,
+                "providers": {g: s.providers for g, s in self.sessions.items()},
+                "threads": self.budget.to_dict(), "custom_ops": self.kernel_plan}
+
+    def close(self) -> None:
+        self.sessions.clear()
+
+
+def _kernel_plan(manifest, providers: list[str]) -> dict[str, str]:
+    from sparc.runtime import kernels
+
+    return kernels.kernel_plan(manifest, providers)
+
+
+def find_checkpoint(manifest, checkpoint: str | None = None) -> Path:
+    """The checkpoint the export came from: `checkpoint` if given, else the manifest's recorded path
+    (as recorded, then relative to the export directory); its SHA-256 must match the manifest's."""
+    recorded = manifest.checkpoint
+    if checkpoint:
+        candidates = [Path(checkpoint)]
+    else:
+        rec = Path(recorded.get("path", ""))
+        candidates = [rec, manifest.export_dir / rec, manifest.export_dir / rec.name] if rec.name else []
+    path = next((c for c in candidates if c.is_file()), None)
+    if path is None:
+        raise BackendError(f"--backend torch needs the checkpoint the export was made from; not found at "
+                           f"{[str(c) for c in candidates] or 'no recorded path'}: pass --checkpoint PATH")
+    want = recorded.get("sha256")
+    if want and file_sha256(path) != want:
+        raise BackendError(f"{path} is not the checkpoint this export was made from (SHA-256 differs from "
+                           f"{manifest.path}); pass the right --checkpoint or re-export")
+    return path
+
+
+class TorchBackend(Backend):
+    """The torch stage modules (sparc.reference.TorchReference) of the export's checkpoint."""
+
+    name = "torch"
+
+    def __init__(self, manifest, precision: str = "fp32", checkpoint: str | None = None,
+                 threads: int | None = None, device: str | None = None):
+        try:
+            import torch
+
+            from sparc.checkpoint import load_model
+            from sparc.reference import TorchReference
+        except ImportError as e:
+            raise BackendError(f"--backend torch needs torch ({e}); install the export extra "
+                               f"(pip install 'sparc-deploy[export]') or use --backend ort") from e
+        self.precision = precision
+        self.threads = threads or cpu_cores()
+        torch.set_num_threads(self.threads)
+        self.device = device or ("cuda" if torch.cuda.is_available() else "cpu")
+        self.checkpoint = find_checkpoint(manifest, checkpoint)
+        model = load_model(self.checkpoint)
+        if model.cfg != manifest.config:
+            raise BackendError(f"{self.checkpoint}: its config differs from the export's ({manifest.path}); "
+                               f"pass the checkpoint the export was made from")
+        dtype = torch.float16 if precision == "fp16" else torch.float32
+        self.reference = TorchReference(model, dtype=dtype, device=self.device)
+        self.specs = graph_specs(manifest.config, "fp32")  # torch hands features on as float32
+        self.torch_version = torch.__version__
+
+    def run(self, graph: str, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        return self.reference.run_graph(graph, feeds)
+
+    def describe(self) -> dict:
+        return {"backend": self.name, "precision": self.precision, "device": self.device,
+                "threads": {"torch": self.threads}, "checkpoint": str(self.checkpoint),
+                "torch": self.torch_version}
+
+
+def make_backend(kind: str, manifest, precision: str = "fp32", *, providers: list[str] | None = None,
+                 budget: ThreadBudget | None = None, checkpoint: str | None = None) -> Backend:
+    """--backend ort | torch."""
+    if kind == "ort":
+        return OrtBackend(manifest, precision, providers, budget)
+    if kind == "torch":
+        threads = max(budget.intra.values()) if budget and budget.intra else None
+        return TorchBackend(manifest, precision, checkpoint, threads)
+    raise BackendError(f"backend={kind!r}: use one of {BACKENDS}")

@@ -1,0 +1,301 @@
+"""The frame loop: the one place that wires and times the stages (DESIGN.md, "Scheduling").
+
+Per frame: read -> camera preprocess -> radar preprocess -> camera backbone -> radar encoder ->
+fusion decoder (with the memory state) -> postprocess (global boxes) -> write. Schedules:
+
+- `sequential`: every stage on the main thread, one after the other.
+- `concurrent`: the camera branch (preprocess + backbone) and the radar branch (preprocess + encoder)
+  run at the same time on two worker threads; the decoder waits for both.
+- `pipelined`: a prefetch thread reads and preprocesses frame i+1 while frame i is inferred; the
+  backbone and the radar encoder run at the same time as under `concurrent`.
+
+ONNX Runtime (and torch) release the GIL while they compute, so threads overlap for real. Every
+schedule computes the same function of the same arrays, so detections are identical; only the
+timing differs. A frame that fails (bad input, a stage error) is recorded with its reason and an
+empty box list, and the loop goes on; KeyboardInterrupt stops it with every finished frame written.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+from sparc.runtime.backends import Backend
+from sparc.runtime.postprocess import to_submission_boxes
+from sparc.runtime.sessions import SCHEDULES
+from sparc.runtime.state import MemoryState
+from sparc.runtime.timing import Timings
+
+# A preprocessing step: frame -> (spec-named arrays, issue messages of inputs that were degraded).
+Preprocess = Callable[[object], tuple[dict[str, np.ndarray], list[str]]]
+OK, DEGRADED, FAILED = "ok", "degraded", "failed"
+
+
+class SchedulerError(ValueError):
+    """An unknown schedule or a wiring mistake."""
+
+
+@dataclass
+class FrameStatus:
+    """What happened to one frame; goes into the report JSON."""
+
+    index: int
+    scene: str = ""
+    sample_token: str = ""
+    status: str = OK
+    reasons: list[str] = field(default_factory=list)
+    memory: str = ""
+    boxes: int = 0
+    dropped: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+_PARTS = ("read", "camera", "radar", "decode")
+
+
+@dataclass
+class _Work:
+    """A frame in flight: its arrays so far, and issues / errors per part (kept apart so that the
+    branches, which may run at the same time, report in the same order under every schedule)."""
+
+    index: int
+    frame: object = None
+    arrays: dict[str, np.ndarray] = field(default_factory=dict)
+    issues: dict[str, list[str]] = field(default_factory=lambda: {p: [] for p in _PARTS})
+    errors: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def error(self) -> str | None:
+        """The first error in data-flow order, None when the frame is fine so far."""
+        return next((self.errors[p] for p in _PARTS if p in self.errors), None)
+
+    def all_issues(self) -> list[str]:
+        return [i for p in _PARTS for i in self.issues[p]]
+
+
+def _describe(e: BaseException) -> str:
+    return f"{type(e).__name__}: {e}"
+
+
+class Runner:
+    """Runs frames through preprocessing, a backend, the memory, postprocessing and a results sink.
+
+    camera_pre / radar_pre: Preprocess callables (images + ego2img / radar_points + radar_valid).
+    sink: has `add(sample_token, boxes)` (e.g. a ResultsWriter). on_frame(status) after each frame;
+    on_outputs(status, frame, outputs) gets every graph output of a processed frame (tests, checks).
+    """
+
+    def __init__(self, backend: Backend, camera_pre: Preprocess, radar_pre: Preprocess, state: MemoryState,
+                 sink, class_names: tuple[str, ...], *, schedule: str = "sequential",
+                 timings: Timings | None = None, score_threshold: float = 0.0, max_boxes: int = 500,
+                 on_frame: Callable[[FrameStatus], None] | None = None,
+                 on_outputs: Callable[[FrameStatus, object, dict], None] | None = None):
+        if schedule not in SCHEDULES:
+            raise SchedulerError(f"schedule={schedule!r}: use one of {SCHEDULES}")
+        self.backend, self.camera_pre, self.radar_pre = backend, camera_pre, radar_pre
+        self.state, self.sink, self.class_names = state, sink, tuple(class_names)
+        self.schedule = schedule
+        self.timings = timings or Timings()
+        self.score_threshold, self.max_boxes = score_threshold, max_boxes
+        self.on_frame, self.on_outputs = on_frame, on_outputs
+        self.statuses: list[FrameStatus] = []
+
+    # --- stages -------------------------------------------------------------------------------
+    def _read(self, it: Iterator, index: int) -> _Work | None:
+        """Next frame from the source, None at the end; a source error becomes a failed frame."""
+        work = _Work(index)
+        with self.timings.stage("read", index):
+            try:
+                work.frame = next(it)
+            except StopIteration:
+                return None
+            except Exception as e:  # a source that cannot produce this frame
+                work.errors["read"] = f"read: {_describe(e)}"
+                return work
+        work.issues["read"] += [str(i) for i in getattr(work.frame, "issues", [])]
+        if getattr(work.frame, "error", None) is not None:  # the source could not build this frame
+            work.errors["read"] = f"read: {work.frame.error}"
+        return work
+
+    def _pre(self, work: _Work, which: str) -> None:
+        if "read" in work.errors or work.frame is None:
+            return
+        fn = self.camera_pre if which == "camera" else self.radar_pre
+        with self.timings.stage(f"{which}_preprocess", work.index):
+            try:
+                arrays, issues = fn(work.frame)
+            except Exception as e:
+                work.errors[which] = f"{which} preprocess: {_describe(e)}"
+                return
+        work.arrays.update(arrays)
+        work.issues[which] += [str(i) for i in issues]
+
+    def _infer(self, work: _Work, graph: str, part: str) -> None:
+        if work.errors.get(part) is not None or work.errors.get("read") is not None:
+            return
+        with self.timings.stage(graph, work.index):
+            try:
+                work.arrays.update(self.backend.run(graph, work.arrays))
+            except Exception as e:
+                work.errors[part] = f"{graph}: {_describe(e)}"
+
+    def _camera_branch(self, work: _Work, preprocess: bool) -> None:
+        if preprocess:
+            self._pre(work, "camera")
+        self._infer(work, "camera_backbone", "camera")
+
+    def _radar_branch(self, work: _Work, preprocess: bool) -> None:
+        if preprocess:
+            self._pre(work, "radar")
+        self._infer(work, "radar_encoder", "radar")
+
+    def _decode(self, work: _Work, status: FrameStatus) -> list[dict]:
+        """Decoder with the memory, then postprocessing; returns the submission boxes."""
+        frame = work.frame
+        with self.timings.stage("fusion_decoder", work.index):
+            try:
+                feeds, info = self.state.feeds(frame)
+                outs = self.backend.run("fusion_decoder", {**work.arrays, **feeds})
+                self.state.commit(frame, outs)
+            except Exception as e:
+                work.errors["decode"] = f"fusion_decoder: {_describe(e)}"
+                return []
+        status.memory = info.to_dict()["memory"]
+        if info.reset_reason and info.reset_reason.startswith("timestamp"):
+            work.issues["decode"].append(f"memory {status.memory}")
+        work.arrays.update(outs)
+        with self.timings.stage("postprocess", work.index):
+            try:
+                boxes, report = to_submission_boxes(outs, frame.ref2global, frame.sample_token,
+                                                    self.class_names, self.score_threshold, self.max_boxes)
+            except Exception as e:
+                work.errors["decode"] = f"postprocess: {_describe(e)}"
+                return []
+        status.dropped = report.to_dict()
+        if report.nonfinite:
+            work.issues["decode"].append(f"{report.nonfinite} boxes with NaN/inf values or non-positive sizes dropped")
+        return boxes
+
+    def _finish(self, work: _Work, boxes: list[dict], status: FrameStatus) -> None:
+        issues = work.all_issues()
+        if work.error is not None:
+            status.status, boxes = FAILED, []
+        elif issues:
+            status.status = DEGRADED
+        status.reasons = ([work.error] if work.error else []) + issues
+        if work.frame is not None:
+            with self.timings.stage("write", work.index):
+                try:
+                    self.sink.add(work.frame.sample_token, boxes)
+                    status.boxes = len(boxes)
+                except Exception as e:
+                    status.status = FAILED
+                    status.reasons.insert(0, f"write: {_describe(e)}")
+        self.timings.frame_done(work.index)
+        self.statuses.append(status)
+        if self.on_outputs is not None and status.status != FAILED:
+            self.on_outputs(status, work.frame, work.arrays)
+        if self.on_frame is not None:
+            self.on_frame(status)
+
+    def _complete(self, work: _Work) -> None:
+        """Decoder, postprocess and write of a frame whose branches ran."""
+        frame = work.frame
+        status = FrameStatus(work.index, getattr(frame, "scene_name", ""), getattr(frame, "sample_token", ""))
+        boxes = self._decode(work, status) if work.error is None else []
+        self._finish(work, boxes, status)
+
+    # --- schedules ----------------------------------------------------------------------------
+    def run(self, frames: Iterable) -> list[FrameStatus]:
+        """Runs every frame; returns the statuses (also kept in self.statuses)."""
+        it = iter(frames)
+        if self.schedule == "sequential":
+            self._run_sequential(it)
+        else:
+            with ThreadPoolExecutor(1, thread_name_prefix="camera") as cam, \
+                    ThreadPoolExecutor(1, thread_name_prefix="radar") as rad:
+                if self.schedule == "concurrent":
+                    self._run_concurrent(it, cam, rad)
+                else:
+                    self._run_pipelined(it, cam, rad)
+        return self.statuses
+
+    def _run_sequential(self, it: Iterator) -> None:
+        index = 0
+        while (work := self._read(it, index)) is not None:
+            self._pre(work, "camera")
+            self._pre(work, "radar")
+            self._infer(work, "camera_backbone", "camera")
+            self._infer(work, "radar_encoder", "radar")
+            self._complete(work)
+            index += 1
+
+    def _branches(self, work: _Work, cam: ThreadPoolExecutor, rad: ThreadPoolExecutor, preprocess: bool) -> None:
+        if work.error is None:
+            fc = cam.submit(self._camera_branch, work, preprocess)
+            fr = rad.submit(self._radar_branch, work, preprocess)
+            fc.result()
+            fr.result()
+
+    def _run_concurrent(self, it: Iterator, cam: ThreadPoolExecutor, rad: ThreadPoolExecutor) -> None:
+        index = 0
+        while (work := self._read(it, index)) is not None:
+            self._branches(work, cam, rad, preprocess=True)
+            self._complete(work)
+            index += 1
+
+    def _run_pipelined(self, it: Iterator, cam: ThreadPoolExecutor, rad: ThreadPoolExecutor) -> None:
+        ready: queue.Queue = queue.Queue(maxsize=1)
+        stop = threading.Event()
+        producer = threading.Thread(target=self._prefetch, args=(it, ready, stop), name="prefetch", daemon=True)
+        producer.start()
+        try:
+            while (work := ready.get()) is not None:
+                if isinstance(work, BaseException):
+                    raise work
+                self._branches(work, cam, rad, preprocess=False)
+                self._complete(work)
+        finally:
+            stop.set()
+            _drain(ready)
+            producer.join(timeout=10)
+
+    def _prefetch(self, it: Iterator, ready: queue.Queue, stop: threading.Event) -> None:
+        """Producer thread: read and preprocess frames ahead of inference (None marks the end)."""
+        index = 0
+        try:
+            while not stop.is_set():
+                work = self._read(it, index)
+                if work is not None:
+                    self._pre(work, "camera")
+                    self._pre(work, "radar")
+                if not _put(ready, work, stop) or work is None:
+                    return
+                index += 1
+        except BaseException as e:  # hand unexpected errors to the main thread
+            _put(ready, e, stop)
+
+
+def _put(q: queue.Queue, item, stop: threading.Event) -> bool:
+    """Puts item unless `stop` is set first; True when it was put."""
+    while not stop.is_set():
+        try:
+            q.put(item, timeout=0.1)
+            return True
+        except queue.Full:
+            continue
+    return False
+
+
+def _drain(q: queue.Queue) -> None:
+    try:
+        while True:
+            q.get_nowait()
+    except queue.Empty:
+        pass
