@@ -10,9 +10,12 @@ The model calls these functions only through this module, so the exporter can ro
 semantics every other implementation is tested against.
 """
 
-from sparc.ops.column_topk import column_topk
+from sparc.ops.custom import dispatching
 from sparc.ops.gather import gather_rows
-from sparc.ops.knn import knn
-from sparc.ops.topk_gather import topk_gather
+
+# Each op runs its reference code, or torch.ops.sparc.* inside sparc.ops.custom.custom_ops_enabled().
+knn = dispatching("knn")
+column_topk = dispatching("column_topk")
+topk_gather = dispatching("topk_gather")
 
 __all__ = ["knn", "column_topk", "topk_gather", "gather_rows"]
