@@ -41,16 +41,26 @@ def column_neighbours(u: torch.Tensor, usable: torch.Tensor, width: int, stride:
     """The k usable points nearest each column of a level: idx [N, W, k] into P, sel_valid [N, W, k]."""
     centres = column_centres(width, stride, u.device)  # (W,)
     # Unusable points get a finite u so the distance stays finite; column_topk masks them anyway.
-    u_safe = torch.where(usable, u, torch.zeros_like(u))  # (N, P)
+    u_safe = torch.where(usable, u, 0.0)  # (N, P)
     return column_topk(u_safe, usable, centres, k)
 
 
-def _mlp(in_dims: int, dims: int) -> nn.Sequential:
-    return nn.Sequential(nn.Linear(in_dims, dims), nn.ReLU(inplace=True), nn.Linear(dims, dims))
+# Hidden width of the positional MLPs: their inputs are two scalars, so a narrow layer suffices and
+# keeps the per-key cost (N * W * K rows) small.
+POS_HIDDEN = 64
+
+
+def _pos_mlp(dims: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(2, POS_HIDDEN), nn.ReLU(inplace=True), nn.Linear(POS_HIDDEN, dims))
 
 
 class SFFLevel(nn.Module):
-    """Column cross-attention of one FPN level (pixels of a column -> its K radar keys)."""
+    """Column cross-attention of one FPN level (pixels of a column -> its K radar keys).
+
+    Keys and values are linear maps of (radar feature projected to C + learned embedding of depth and
+    horizontal offset); both maps are folded into the two parts, so the radar part is computed once
+    per point ([P, 2C], then gathered) and the embedding directly yields key and value terms.
+    """
 
     def __init__(self, cfg: SpaRCConfig, stride: int, feature_size: tuple[int, int]):
         super().__init__()
@@ -60,13 +70,11 @@ class SFFLevel(nn.Module):
         self.heads = cfg.sff_heads
         self.image_size = tuple(cfg.image_size)
         self.depth_max = float(cfg.sff_depth_max)
-        self.radar_proj = nn.Linear(cfg.radar.out_channels, c)
-        self.key_pos = _mlp(2, c)  # (depth / depth_max, (u - centre) / image width)
-        self.query_pos = _mlp(2, c)  # (x / image width, y / image height) of the pixel centre
+        self.radar_kv = nn.Linear(cfg.radar.out_channels, 2 * c)  # per point: key and value parts
+        self.key_pos = _pos_mlp(2 * c)  # (depth / depth_max, (u - centre) / image width) -> key, value
+        self.query_pos = _pos_mlp(c)  # (x / image width, y / image height) of the pixel centre
         self.query_norm = nn.LayerNorm(c)
         self.q_proj = nn.Linear(c, c)
-        self.k_proj = nn.Linear(c, c)
-        self.v_proj = nn.Linear(c, c)
         self.out_proj = nn.Linear(c, c)
         self.register_buffer("pixel_xy", self._pixel_xy(feature_size), persistent=False)
 
@@ -78,52 +86,49 @@ class SFFLevel(nn.Module):
         y = column_centres(h, self.stride) / hin  # (H,)
         return torch.stack(torch.meshgrid(x, y, indexing="ij"), dim=-1)  # (W, H, 2)
 
-    def forward(self, feat, radar_c, geo, u, usable):
-        """feat [N, C, H, W]; radar_c [P, C] projected radar features; geo [N*P, 2] (depth, u) per view
-        and point; u, usable [N, P]. Returns the fusion term [N, C, H, W] (zero where a view has no
-        usable point)."""
+    def forward(self, feat, radar_feats, geo, u, usable):
+        """feat [N, C, H, W]; radar_feats [P, Cr] (zero at invalid points); geo [N*P, 2] (depth, u) per
+        view and point; u, usable [N, P]. Returns the fusion term [N, C, H, W] (zero in a view without
+        usable points)."""
         w = feat.shape[3]
         idx, sel_valid = column_neighbours(u, usable, w, self.stride, self.k)  # (N, W, K) each
-        keys, values = self._keys(radar_c, geo, idx, sel_valid)  # (N, W, K, C) each
-        queries = feat.permute(0, 3, 2, 1)  # (N, W, H, C)
-        queries = self.query_norm(queries) + self.query_pos(self.pixel_xy.to(feat.dtype))  # (N, W, H, C)
+        keys, values = self._keys(radar_feats.to(feat.dtype), geo, idx, sel_valid)  # (N, W, K, C) each
+        queries = self.query_norm(feat.permute(0, 3, 2, 1))  # (N, W, H, C)
+        queries = self.q_proj(queries + self.query_pos(self.pixel_xy.to(feat.dtype)))  # (N, W, H, C)
         out = self._attend(queries, keys, values, sel_valid)  # (N, W, H, C)
         col_has_key = sel_valid[..., :1].to(out.dtype)  # (N, W, 1): nearest slot valid <=> any valid
         out = self.out_proj(out) * col_has_key[..., None]  # (N, W, H, C)
         return out.permute(0, 3, 2, 1)  # (N, C, H, W)
 
-    def _keys(self, radar_c, geo, idx, sel_valid):
-        """Gathers the selected points' features and geometry; slots without a valid point are zero."""
+    def _keys(self, radar_feats, geo, idx, sel_valid):
+        """Keys and values of the selected points, [N, W, K, C] each."""
         n, w, k = idx.shape
-        p = radar_c.shape[0]
+        p = radar_feats.shape[0]
         view_offset = torch.arange(n, device=idx.device)[:, None, None] * p  # (N, 1, 1)
         sel_geo = gather_rows(geo, idx + view_offset)  # (N, W, K, 2): depth, u
-        sel_feat = gather_rows(radar_c, idx)  # (N, W, K, C)
         centres = column_centres(w, self.stride, idx.device)[None, :, None]  # (1, W, 1)
         depth_n = sel_geo[..., 0] / self.depth_max  # (N, W, K)
         offset_n = (sel_geo[..., 1] - centres) / float(self.image_size[1])  # (N, W, K)
         pos_in = torch.stack([depth_n, offset_n], dim=-1)  # (N, W, K, 2)
-        mask = sel_valid[..., None]  # (N, W, K, 1)
-        pos_in = torch.where(mask, pos_in, torch.zeros_like(pos_in)).to(radar_c.dtype)
-        sel_feat = torch.where(mask, sel_feat, torch.zeros_like(sel_feat))
-        kv = sel_feat + self.key_pos(pos_in)  # (N, W, K, C)
-        return kv, kv
+        # Unselected slots may hold any geometry (behind the camera: huge u); zero it before the MLP.
+        pos_in = torch.where(sel_valid[..., None], pos_in, 0.0).to(radar_feats.dtype)  # (N, W, K, 2)
+        kv = gather_rows(self.radar_kv(radar_feats), idx) + self.key_pos(pos_in)  # (N, W, K, 2C)
+        return kv.chunk(2, dim=-1)  # (N, W, K, C) each
 
-    def _attend(self, queries, keys, values, sel_valid):
-        """Multi-head attention of each column's H pixels over its K keys, invalid keys weighted zero.
+    def _attend(self, q, keys, values, sel_valid):
+        """Multi-head attention of each column's H pixels (projected queries) over its K keys.
 
         A masked score is the dtype's lowest value, so exp(score - max) underflows to exactly 0 when the
-        column has a valid key; a column without one gets uniform weights over zeroed values and is
-        zeroed again after the output projection."""
-        n, w, h, c = queries.shape
+        column has a valid key; a column without one is zeroed after the output projection."""
+        n, w, h, c = q.shape
         k, nh = keys.shape[2], self.heads
         dh = c // nh
-        q = self.q_proj(queries).reshape(n, w, h, nh, dh).permute(0, 1, 3, 2, 4)  # (N, W, nh, H, dh)
-        kk = self.k_proj(keys).reshape(n, w, k, nh, dh).permute(0, 1, 3, 4, 2)  # (N, W, nh, dh, K)
-        v = self.v_proj(values).reshape(n, w, k, nh, dh).permute(0, 1, 3, 2, 4)  # (N, W, nh, K, dh)
+        q = q.reshape(n, w, h, nh, dh).permute(0, 1, 3, 2, 4)  # (N, W, nh, H, dh)
+        kk = keys.reshape(n, w, k, nh, dh).permute(0, 1, 3, 4, 2)  # (N, W, nh, dh, K)
+        v = values.reshape(n, w, k, nh, dh).permute(0, 1, 3, 2, 4)  # (N, W, nh, K, dh)
         scores = torch.matmul(q, kk) * (dh ** -0.5)  # (N, W, nh, H, K)
         key_mask = sel_valid[:, :, None, None, :]  # (N, W, 1, 1, K)
-        scores = torch.where(key_mask, scores, torch.full_like(scores, torch.finfo(scores.dtype).min))
+        scores = torch.where(key_mask, scores, torch.finfo(scores.dtype).min)
         weights = torch.softmax(scores, dim=-1)  # (N, W, nh, H, K); exactly 0 on masked keys
         out = torch.matmul(weights, v)  # (N, W, nh, H, dh)
         return out.permute(0, 1, 3, 2, 4).reshape(n, w, h, c)  # (N, W, H, C)
@@ -146,11 +151,9 @@ class SparseFrustumFusion(nn.Module):
         u = uv[..., 0]  # (N, P)
         usable = usable_points(u, in_front, radar_valid, self.cfg.image_size[1])  # (N, P)
         geo = torch.stack([depth, u], dim=-1).reshape(-1, 2)  # (N*P, 2): float32 geometry
-        out = []
-        for feat, level in zip(feats, self.levels):
-            radar_c = level.radar_proj(radar_feats.to(feat.dtype))  # (P, C)
-            out.append(feat + level(feat, radar_c, geo, u, usable))
-        return out
+        # Padded slots may hold anything; zero them so a masked key never multiplies a NaN or inf.
+        radar_feats = torch.where(radar_valid[:, None], radar_feats, 0.0)  # (P, Cr)
+        return [feat + level(feat, radar_feats, geo, u, usable) for feat, level in zip(feats, self.levels)]
 
     def _check_shapes(self, feats, radar_feats, radar_points, radar_valid, ego2img) -> None:
         cfg = self.cfg

@@ -126,13 +126,15 @@ def test_invalid_points_do_not_change_output(cfg, model):
 
 
 def test_points_behind_the_cameras_do_not_change_output(cfg, model):
-    feats, radar_feats, points, valid, ego2img = sff_inputs(cfg, seed=4)
+    # Few valid points, so columns also hold unselected slots, which may point at behind points.
+    feats, radar_feats, points, valid, ego2img = sff_inputs(cfg, seed=4, valid_frac=0.1)
     ego2img = ego2img[:1].expand_as(ego2img).clone()  # every view looks along ego x
     behind = points[:, 0] < 0
     points[:5, :3] = torch.tensor([0.0, 0.0, 0.5])  # the optical centre: depth 0, u = 0 inside the image
     valid[:5] = True
     behind[:5] = True
     base = run_sff(model, (feats, radar_feats, points, valid, ego2img))
+    assert not torch.equal(base[0], feats[0])  # the points in front do fuse
     radar2 = radar_feats.clone()
     radar2[behind] = 1e3
     points2 = points.clone()
@@ -141,6 +143,21 @@ def test_points_behind_the_cameras_do_not_change_output(cfg, model):
     out = run_sff(model, (feats, radar2, points2, valid, ego2img))
     for a, b in zip(base, out):
         assert torch.equal(a, b)
+
+
+def test_unselected_slots_ignore_non_finite_geometry(cfg, model):
+    # Three points in front, all others behind: every unselected key slot points at a behind point.
+    feats, radar_feats, points, valid, ego2img = sff_inputs(cfg, seed=9)
+    ego2img = ego2img[:1].expand_as(ego2img).clone()  # every view looks along ego x
+    valid[:] = True
+    points[:, 0] = -5.0 - points[:, 0].abs()
+    points[:3, :3] = torch.tensor([[10.0, 0.0, 0.0], [20.0, 3.0, 0.0], [15.0, -4.0, 1.0]])
+    base = run_sff(model, (feats, radar_feats, points, valid, ego2img))
+    points2 = points.clone()
+    points2[3:, 0] *= 1e36  # projects to u = -inf
+    out = run_sff(model, (feats, radar_feats, points2, valid, ego2img))
+    for a, b, f in zip(base, out, feats):
+        assert torch.equal(a, b) and not torch.equal(a, f)
 
 
 @pytest.mark.parametrize("name,overrides", [
