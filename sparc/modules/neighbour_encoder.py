@@ -1,0 +1,62 @@
+"""Tiny's radar encoder: no serialization, one hierarchical aggregation of direct neighbours (FRNet-like).
+
+Paper (Inference Optimization): "The Tiny configuration drops the point serialization for a single
+hierarchical downsampling aggregation of direct neighboring points". Here:
+1. per-point MLP embedding (Linear + LN + GELU, `embed_depth` layers, `neighbour_channels` wide);
+2. fine level: every point max-aggregates its `neighbour_k` nearest valid points (`NeighbourConv`,
+   residual);
+3. coarse level: centres = every `CENTRE_STRIDE`-th valid point along the z-order curve (a spatially
+   spread, permutation-invariant subset with a static count of ceil(P / stride) slots); each centre
+   max-aggregates its `neighbour_k` nearest points' fine features, and every point gathers the
+   features of its nearest centre back;
+4. output: Linear(fine ++ gathered coarse) + LN.
+Cost: three kNN searches (P x P, P/4 x P, P x P/4) and O(P k C) aggregation; shapes are static.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from sparc.config import RadarEncoderConfig
+from sparc.modules.ptv3 import NeighbourConv, point_stem
+from sparc.modules.serialization import serialize
+from sparc.ops import gather_rows, knn
+
+CENTRE_STRIDE = 4  # one coarse centre per 4 valid points along the z-order (not in the paper)
+
+
+def coarse_centres(grid: torch.Tensor, valid: torch.Tensor, depth: int):
+    """Every CENTRE_STRIDE-th valid point along the z-order: slots [M] int64 and valid [M] bool."""
+    perm, _ = serialize(grid, valid, depth, "z")  # valid points first
+    picks = torch.arange(0, perm.shape[0], CENTRE_STRIDE, dtype=torch.int64, device=grid.device)  # (M,)
+    slots = gather_rows(perm, picks)  # (M,)
+    return slots, gather_rows(valid, slots)
+
+
+class NeighbourEncoder(nn.Module):
+    """Tiny's radar encoder: features [P, 7] -> [P, neighbour_channels]."""
+
+    def __init__(self, r: RadarEncoderConfig, depth: int):
+        super().__init__()
+        c = r.neighbour_channels
+        self.depth = depth
+        self.k = r.neighbour_k
+        self.embed = point_stem(r.in_channels, c, r.embed_depth)
+        self.fine = NeighbourConv(c, c)
+        self.coarse = NeighbourConv(c, c)
+        self.fuse = nn.Linear(2 * c, c)
+        self.norm = nn.LayerNorm(c)
+
+    def forward(self, feats: torch.Tensor, xyz: torch.Tensor, grid: torch.Tensor,
+                valid: torch.Tensor) -> torch.Tensor:
+        k = min(self.k, xyz.shape[0])
+        x = self.embed(feats)  # (P, C)
+        x = x + self.fine(x, xyz, xyz, *knn(xyz, xyz, valid, k))
+        slots, centre_valid = coarse_centres(grid, valid, self.depth)  # (M,)
+        centre_xyz = gather_rows(xyz, slots)  # (M, 3)
+        centre = self.coarse(x, xyz, centre_xyz, *knn(centre_xyz, xyz, valid, k))  # (M, C)
+        nearest, _ = knn(xyz, centre_xyz, centre_valid, 1)  # (P, 1)
+        up = gather_rows(centre, nearest[:, 0])  # (P, C)
+        return self.norm(self.fuse(torch.cat([x, up], dim=1)))  # (P, 2C) -> (P, C)
+
