@@ -9,7 +9,7 @@ for the selection and O(N * W * H * K * C) for the attention; no [N, W, H, P] te
 Per-level modules: the two levels have their own parameters (`SFFLevel` each). FPN levels carry
 features of different receptive fields and a column of the stride-32 map spans twice the image width of
 a stride-16 column, so the association a level learns (how far a point may be from its column, how depth
-maps to rows) differs; the extra cost is ~6 C^2 parameters per level and no extra compute.
+maps to rows) differs; the extra cost is ~2 C^2 + 2 C_r C parameters per level and no extra compute.
 """
 
 from __future__ import annotations

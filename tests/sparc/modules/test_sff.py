@@ -8,7 +8,7 @@ import torch
 
 from sparc.config import reduced_config
 from sparc.modules.projection import project_points
-from sparc.modules.sff import SparseFrustumFusion, column_neighbours, usable_points
+from sparc.modules.sff import SFFShapeError, SparseFrustumFusion, column_neighbours, usable_points
 
 torch.set_num_threads(2)
 
@@ -202,3 +202,9 @@ def test_padding_key_slots_carry_no_weight(cfg, model):
     wider.load_state_dict(model.state_dict())
     for a, b in zip(run_sff(model, inputs), run_sff(wider, inputs)):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+
+
+def test_feature_map_of_the_wrong_size_is_rejected(cfg, model):
+    feats, radar_feats, points, valid, ego2img = sff_inputs(cfg, seed=10)
+    with pytest.raises(SFFShapeError, match=r"feats\[1\]"):
+        model([feats[0], feats[1][..., :-1]], radar_feats, points, valid, ego2img)
