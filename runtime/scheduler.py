@@ -12,7 +12,8 @@ fusion decoder (with the memory state) -> postprocess (global boxes) -> write. S
 ONNX Runtime (and torch) release the GIL while they compute, so threads overlap for real. Every
 schedule computes the same function of the same arrays, so detections are identical; only the
 timing differs. A frame that fails (bad input, a stage error) is recorded with its reason and an
-empty box list, and the loop goes on; KeyboardInterrupt stops it with every finished frame written.
+empty box list, and the loop goes on. `stop()` (e.g. from a signal handler) ends the run after the
+frame in progress; a KeyboardInterrupt ends it at once; either way every finished frame is written.
 """
 
 from __future__ import annotations
@@ -30,8 +31,9 @@ from sparc.runtime.sessions import SCHEDULES
 from sparc.runtime.state import MemoryState
 from sparc.runtime.timing import Timings
 
-# A preprocessing step: frame -> (spec-named arrays, issue messages of inputs that were degraded).
-Preprocess = Callable[[object], tuple[dict[str, np.ndarray], list[str]]]
+# A preprocessing step: frame -> (spec-named arrays, issue messages of inputs that were degraded) or
+# (arrays, issues, info) where info is a small dict for the frame's report (e.g. radar point counts).
+Preprocess = Callable[[object], tuple]
 OK, DEGRADED, FAILED = "ok", "degraded", "failed"
 
 
@@ -51,6 +53,7 @@ class FrameStatus:
     memory: str = ""
     boxes: int = 0
     dropped: dict = field(default_factory=dict)
+    inputs: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
@@ -69,6 +72,7 @@ class _Work:
     arrays: dict[str, np.ndarray] = field(default_factory=dict)
     issues: dict[str, list[str]] = field(default_factory=lambda: {p: [] for p in _PARTS})
     errors: dict[str, str] = field(default_factory=dict)
+    info: dict = field(default_factory=dict)
 
     @property
     def error(self) -> str | None:
@@ -105,6 +109,16 @@ class Runner:
         self.score_threshold, self.max_boxes = score_threshold, max_boxes
         self.on_frame, self.on_outputs = on_frame, on_outputs
         self.statuses: list[FrameStatus] = []
+        self._stop = threading.Event()
+
+    def stop(self) -> None:
+        """Asks the loop to end after the frame in progress (thread- and signal-handler-safe)."""
+        self._stop.set()
+
+    @property
+    def stopped(self) -> bool:
+        """True when the run ended because stop() was called."""
+        return self._stop.is_set()
 
     # --- stages -------------------------------------------------------------------------------
     def _read(self, it: Iterator, index: int) -> _Work | None:
@@ -129,11 +143,13 @@ class Runner:
         fn = self.camera_pre if which == "camera" else self.radar_pre
         with self.timings.stage(f"{which}_preprocess", work.index):
             try:
-                arrays, issues = fn(work.frame)
+                arrays, issues, *info = fn(work.frame)
             except Exception as e:
                 work.errors[which] = f"{which} preprocess: {_describe(e)}"
                 return
         work.arrays.update(arrays)
+        if info:
+            work.info[which] = dict(info[0])
         work.issues[which] += [str(i) for i in issues]
 
     def _infer(self, work: _Work, graph: str, part: str) -> None:
@@ -189,6 +205,8 @@ class Runner:
         elif issues:
             status.status = DEGRADED
         status.reasons = ([work.error] if work.error else []) + issues
+        status.memory = status.memory or "not run"
+        status.inputs = {k: work.info[k] for k in _PARTS if k in work.info}
         if work.frame is not None:
             with self.timings.stage("write", work.index):
                 try:
@@ -228,7 +246,7 @@ class Runner:
 
     def _run_sequential(self, it: Iterator) -> None:
         index = 0
-        while (work := self._read(it, index)) is not None:
+        while not self._stop.is_set() and (work := self._read(it, index)) is not None:
             self._pre(work, "camera")
             self._pre(work, "radar")
             self._infer(work, "camera_backbone", "camera")
@@ -245,7 +263,7 @@ class Runner:
 
     def _run_concurrent(self, it: Iterator, cam: ThreadPoolExecutor, rad: ThreadPoolExecutor) -> None:
         index = 0
-        while (work := self._read(it, index)) is not None:
+        while not self._stop.is_set() and (work := self._read(it, index)) is not None:
             self._branches(work, cam, rad, preprocess=True)
             self._complete(work)
             index += 1
@@ -256,7 +274,7 @@ class Runner:
         producer = threading.Thread(target=self._prefetch, args=(it, ready, stop), name="prefetch", daemon=True)
         producer.start()
         try:
-            while (work := ready.get()) is not None:
+            while not self._stop.is_set() and (work := ready.get()) is not None:
                 if isinstance(work, BaseException):
                     raise work
                 self._branches(work, cam, rad, preprocess=False)

@@ -31,3 +31,13 @@ def dummy():
 def dummy_export(dummy, tmp_path_factory):
     """An export directory with the stand-in graphs and a manifest (fp32)."""
     return dummy.write_dummy_export(tmp_path_factory.mktemp("dummy_export"))
+
+
+@pytest.fixture(scope="session")
+def small_recording(tmp_path_factory):
+    """A generated nuScenes-format recording: 2 scenes x 3 frames plus the faults scene (3 frames)."""
+    from sparc.runtime.sources.synthetic import make_recording
+
+    root = tmp_path_factory.mktemp("recording")
+    make_recording(root, scenes=2, frames=3, seed=0, faults=True)
+    return root

@@ -29,7 +29,7 @@ _DT = {"uint8": TensorProto.UINT8, "bool": TensorProto.BOOL, "int64": TensorProt
 
 def tiny_cfg():
     return reduced_config("tiny", image_size=(64, 96), num_cams=2, camera_names=("CAM_FRONT", "CAM_BACK"),
-                          max_radar_points=32, memory_len=8, num_propagated=4, num_queries=8,
+                          max_radar_points=1024, memory_len=8, num_propagated=4, num_queries=8,
                           num_detections=12, lsa_k=4, sff_k=4)
 
 

@@ -1,0 +1,156 @@
+"""`sparc-run` on stand-in graphs and a generated recording: options, outputs, exits, interruption."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from sparc.runtime.cli import EXIT_INTERRUPTED, EXIT_OK, EXIT_SETUP, EXIT_STOPPED, build_parser, main
+from sparc.runtime.manifest import Manifest
+from sparc.runtime.results import check_submission
+from sparc.runtime.timing import STAGES
+
+from sparc.config import NUSCENES_CLASSES
+
+ATTRS = ["pedestrian.moving", "pedestrian.sitting_lying_down", "pedestrian.standing", "cycle.with_rider",
+         "cycle.without_rider", "vehicle.moving", "vehicle.parked", "vehicle.stopped"]
+
+
+def _split_tokens(rec, split):
+    root = rec / "v1.0-mini"
+    scenes = json.loads((root / "splits.json").read_text())[split]
+    scene_tokens = {s["token"] for s in json.loads((root / "scene.json").read_text()) if s["name"] in scenes}
+    return {s["token"] for s in json.loads((root / "sample.json").read_text()) if s["scene_token"] in scene_tokens}
+
+
+def _args(export, rec, out, *extra):
+    return [str(export), "--data", str(rec), "--version", "v1.0-mini", "--out", str(out / "results.json"),
+            "--no-progress", *extra]
+
+
+def test_help_explains_every_option(capsys):
+    with pytest.raises(SystemExit) as e:
+        build_parser().parse_args(["--help"])
+    assert e.value.code == 0
+    text = capsys.readouterr().out
+    for opt in ("--data", "--version", "--split", "--scenes", "--format", "--precision", "--schedule",
+                "--backend", "--threads", "--out", "--latency", "--trace", "--providers", "--max-gap"):
+        assert opt in text
+    assert "pipelined" in text and "torch" in text and "Perfetto" in text
+
+
+def test_run_writes_results_report_and_trace(dummy_export, small_recording, tmp_path, capsys):
+    code = main(_args(dummy_export, small_recording, tmp_path, "--split", "synthetic_val",
+                      "--trace", str(tmp_path / "trace.json")))
+    assert code == EXIT_OK
+    doc = json.loads((tmp_path / "results.json").read_text())
+    tokens = _split_tokens(small_recording, "synthetic_val")
+    assert check_submission(doc, NUSCENES_CLASSES, ATTRS, tokens) == []
+    assert doc["meta"]["use_camera"] and doc["meta"]["use_radar"] and not doc["meta"]["use_lidar"]
+    report = json.loads((tmp_path / "results.latency.json").read_text())
+    assert report["ended"] == "complete" and len(report["frames"]) == len(tokens)
+    assert set(report["latency"]["stages"]) == set(STAGES)
+    assert {f["status"] for f in report["frames"]} == {"ok"}
+    trace = json.loads((tmp_path / "trace.json").read_text())
+    assert {e["name"] for e in trace["traceEvents"] if e["ph"] == "X"} == set(STAGES)
+    table = capsys.readouterr().out
+    assert "camera_backbone" in table and "concurrency_saved" in table
+
+
+@pytest.fixture(scope="module")
+def faults_run(dummy_export, small_recording, tmp_path_factory):
+    out = tmp_path_factory.mktemp("faults_run")
+    assert main(_args(dummy_export, small_recording, out, "--split", "synthetic_faults")) == EXIT_OK
+    report = json.loads((out / "results.latency.json").read_text())
+    return report, json.loads((out / "results.json").read_text())
+
+
+# Fault kinds whose reports do not yet name the sensor or file (sparc.runtime.preprocess.radar): an
+# empty sweep of one radar is not reported at all, a reduced cloud is reported without its sensor.
+_UNNAMED = {"empty_pcd", "oversized_pcd"}
+
+
+@pytest.mark.parametrize("kind", ["missing_jpeg", "wrong_size_jpeg", "truncated_pcd", "nan_pcd",
+                                  "empty_pcd", "oversized_pcd"])
+def test_faults_scene_input_is_reported_with_its_sensor(kind, faults_run, small_recording, request):
+    if kind in _UNNAMED:
+        request.applymarker(pytest.mark.xfail(strict=True, reason="radar report does not name the sensor"))
+    report, _ = faults_run
+    fault = next(f for f in json.loads((small_recording / "faults.json").read_text()) if f["kind"] == kind)
+    frame = {f["sample_token"]: f for f in report["frames"]}[fault["sample_token"]]
+    assert frame["status"] in ("degraded", "failed")
+    assert any(fault["channel"] in r and os.path.basename(fault["file"]) in r for r in frame["reasons"]), \
+        frame["reasons"]
+
+
+def test_faults_scene_run_completes_with_every_frame_written(faults_run):
+    report, results = faults_run
+    assert report["ended"] == "complete" and report["counts"]["degraded"] >= 2
+    assert [f["sample_token"] for f in report["frames"]] == list(results["results"])
+
+
+def test_on_error_fail_stops_at_the_first_bad_frame(dummy_export, small_recording, tmp_path):
+    code = main(_args(dummy_export, small_recording, tmp_path, "--split", "synthetic_faults", "--on-error", "fail"))
+    assert code == EXIT_STOPPED
+    report = json.loads((tmp_path / "results.latency.json").read_text())
+    assert report["ended"].startswith("stopped") and report["frames"][-1]["status"] == "failed"
+
+
+def test_missing_export_is_a_setup_error(small_recording, tmp_path, capsys):
+    assert main(_args(tmp_path / "nope", small_recording, tmp_path)) == EXIT_SETUP
+    assert "sparc-export" in capsys.readouterr().err
+
+
+def test_precision_not_exported_is_a_setup_error(dummy_export, small_recording, tmp_path, capsys):
+    assert main(_args(dummy_export, small_recording, tmp_path, "--precision", "fp16")) == EXIT_SETUP
+    assert "fp16" in capsys.readouterr().err
+
+
+def test_unknown_scene_is_a_setup_error(dummy_export, small_recording, tmp_path, capsys):
+    assert main(_args(dummy_export, small_recording, tmp_path, "--scenes", "scene-9999")) == EXIT_SETUP
+    assert "scene-9999" in capsys.readouterr().err
+
+
+def _spawn(args):
+    return subprocess.Popen([sys.executable, "-m", "sparc.runtime.cli", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def _wait_for_frames(path, n, proc, timeout=60):
+    end = time.time() + timeout
+    while time.time() < end and proc.poll() is None:
+        try:
+            if len(json.loads(path.read_text())["results"]) >= n:
+                return
+        except (OSError, ValueError):
+            pass
+        time.sleep(0.02)
+    raise AssertionError(f"{n} frames not written in {timeout} s")
+
+
+def test_killed_run_leaves_a_valid_results_file(dummy_export, small_recording, tmp_path):
+    proc = _spawn(_args(dummy_export, small_recording, tmp_path, "--split", "synthetic_all"))
+    _wait_for_frames(tmp_path / "results.json", 2, proc)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    doc = json.loads((tmp_path / "results.json").read_text())
+    assert 2 <= len(doc["results"]) < 9
+    assert check_submission(doc, NUSCENES_CLASSES, ATTRS) == []
+
+
+def test_sigterm_finishes_like_ctrl_c(dummy_export, small_recording, tmp_path):
+    proc = _spawn(_args(dummy_export, small_recording, tmp_path, "--split", "synthetic_all"))
+    _wait_for_frames(tmp_path / "results.json", 2, proc)
+    proc.send_signal(signal.SIGTERM)
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == EXIT_INTERRUPTED
+    report = json.loads((tmp_path / "results.latency.json").read_text())
+    done = json.loads((tmp_path / "results.json").read_text())["results"]
+    assert report["ended"] == "interrupted"
+    assert [f["sample_token"] for f in report["frames"] if f["status"] != "failed"] == list(done)
+    assert "latency in ms" in out

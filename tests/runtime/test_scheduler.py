@@ -1,0 +1,174 @@
+"""The frame loop on stand-in graphs: schedules agree exactly, memory carries and resets, bad frames
+are recorded and the run goes on, an interrupt keeps the finished frames."""
+
+from __future__ import annotations
+
+import json
+import threading
+
+import numpy as np
+import pytest
+from sparc.runtime.backends import OrtBackend
+from sparc.runtime.manifest import Manifest
+from sparc.runtime.results import ResultsWriter, submission_meta
+from sparc.runtime.scheduler import DEGRADED, FAILED, OK, Runner, SchedulerError
+from sparc.runtime.sessions import SCHEDULES, parse_threads
+from sparc.runtime.state import MemoryState
+from sparc.runtime.timing import Timings
+
+DECODER_OUTS = ("scores", "labels", "boxes", "box_valid")
+
+
+class ListSink:
+    def __init__(self, fail_on: str | None = None, interrupt_at: int | None = None):
+        self.results, self.fail_on, self.interrupt_at = {}, fail_on, interrupt_at
+
+    def add(self, token, boxes):
+        if self.interrupt_at is not None and len(self.results) == self.interrupt_at:
+            raise KeyboardInterrupt
+        if token == self.fail_on:
+            raise OSError("disk full")
+        self.results[token] = boxes
+
+
+def _run(dummy_export, dummy, frames, schedule="sequential", sink=None, max_gap=2.0, camera=None, radar=None):
+    manifest = Manifest.load(dummy_export)
+    cfg = manifest.config
+    backend = OrtBackend(manifest, "fp32", ["cpu"], parse_threads(None, schedule, cores=2))
+    outputs = {}
+
+    def keep(status, frame, arrays):
+        outputs[frame.sample_token] = {k: arrays[k].copy() for k in DECODER_OUTS}
+
+    runner = Runner(backend, camera or dummy.DummyCamera(cfg), radar or dummy.DummyRadar(cfg),
+                    MemoryState(backend.specs["fusion_decoder"], max_gap), sink or ListSink(),
+                    cfg.class_names, schedule=schedule, timings=Timings(warmup=0), on_outputs=keep)
+    statuses = runner.run(frames)
+    return statuses, outputs, runner
+
+
+def _two_scenes(dummy):
+    return dummy.make_frames("A", 4) + dummy.make_frames("B", 3, start_us=9_000_000)
+
+
+def test_every_schedule_gives_identical_detections(dummy_export, dummy):
+    runs = {s: _run(dummy_export, dummy, _two_scenes(dummy), s) for s in SCHEDULES}
+    ref = runs["sequential"][1]
+    assert len(ref) == 7
+    for schedule, (_, outputs, _) in runs.items():
+        assert outputs.keys() == ref.keys(), schedule
+        for token in ref:
+            for name in DECODER_OUTS:
+                np.testing.assert_array_equal(outputs[token][name], ref[token][name], err_msg=schedule)
+
+
+def test_schedules_write_identical_results_files(dummy_export, dummy, tmp_path):
+    texts = []
+    for schedule in SCHEDULES:
+        path = tmp_path / f"{schedule}.json"
+        with ResultsWriter(path, submission_meta()) as w:
+            _run(dummy_export, dummy, _two_scenes(dummy), schedule, sink=w)
+        texts.append(path.read_text())
+    assert texts[0] == texts[1] == texts[2]
+    assert len(json.loads(texts[0])["results"]) == 7
+
+
+def test_scene_alone_equals_scene_after_another(dummy_export, dummy):
+    _, alone, _ = _run(dummy_export, dummy, dummy.make_frames("B", 3, start_us=9_000_000))
+    _, after, _ = _run(dummy_export, dummy, _two_scenes(dummy))
+    for token, out in alone.items():
+        for name in DECODER_OUTS:
+            np.testing.assert_array_equal(after[token][name], out[name])
+
+
+def test_memory_changes_detections_within_a_scene(dummy_export, dummy):
+    frames = dummy.make_frames("A", 2)
+    _, carried, _ = _run(dummy_export, dummy, frames)
+    frames[1].scene_start = True  # same inputs, memory dropped
+    _, fresh, _ = _run(dummy_export, dummy, dummy.make_frames("A", 2)[:1] + [frames[1]])
+    assert not np.array_equal(carried["A-001"]["scores"], fresh["A-001"]["scores"])
+
+
+def test_long_time_gap_resets_memory(dummy_export, dummy):
+    frames = dummy.make_frames("A", 3)
+    for f in frames[2:]:
+        f.timestamp_us += 10_000_000  # 10 s gap before the third frame
+    statuses, gap, _ = _run(dummy_export, dummy, frames, max_gap=2.0)
+    assert statuses[2].memory.startswith("reset (time gap")
+    _, alone, _ = _run(dummy_export, dummy, [_as_scene_start(frames[2])])
+    np.testing.assert_array_equal(gap["A-002"]["scores"], alone["A-002"]["scores"])
+
+
+def _as_scene_start(frame):
+    frame = type(frame)(**{**frame.__dict__, "scene_start": True})
+    return frame
+
+
+def test_broken_camera_fails_the_frame_and_the_run_goes_on(dummy_export, dummy):
+    cfg = Manifest.load(dummy_export).config
+    sink = ListSink()
+    statuses, _, _ = _run(dummy_export, dummy, dummy.make_frames("A", 3), sink=sink,
+                          camera=dummy.DummyCamera(cfg, broken={"A-001"}))
+    assert [s.status for s in statuses] == [OK, FAILED, OK]
+    assert "camera preprocess" in statuses[1].reasons[0] and "corrupt" in statuses[1].reasons[0]
+    assert sink.results["A-001"] == [] and len(sink.results["A-002"]) > 0
+
+
+def test_degraded_input_is_reported(dummy_export, dummy):
+    cfg = Manifest.load(dummy_export).config
+    statuses, _, _ = _run(dummy_export, dummy, dummy.make_frames("A", 2),
+                          radar=dummy.DummyRadar(cfg, degraded={"A-000"}))
+    assert [s.status for s in statuses] == [DEGRADED, OK]
+    assert "radar_nan" in statuses[0].reasons[0]
+
+
+@pytest.mark.parametrize("schedule", SCHEDULES)
+def test_frame_the_source_could_not_build_is_failed(dummy_export, dummy, schedule):
+    frames = dummy.make_frames("A", 3)
+    frames[1].error = ValueError("no usable reference pose")
+    statuses, _, _ = _run(dummy_export, dummy, frames, schedule)
+    assert [s.status for s in statuses] == [OK, FAILED, OK]
+    assert "no usable reference pose" in statuses[1].reasons[0]
+
+
+def test_source_error_is_a_failed_frame_not_a_crash(dummy_export, dummy):
+    def frames():
+        yield from dummy.make_frames("A", 2)
+        raise OSError("recording disk went away")
+
+    statuses, _, _ = _run(dummy_export, dummy, frames(), "pipelined")
+    assert [s.status for s in statuses] == [OK, OK, FAILED]
+    assert "recording disk went away" in statuses[2].reasons[0]
+
+
+def test_write_error_fails_only_that_frame(dummy_export, dummy):
+    sink = ListSink(fail_on="A-001")
+    statuses, _, _ = _run(dummy_export, dummy, dummy.make_frames("A", 3), sink=sink)
+    assert [s.status for s in statuses] == [OK, FAILED, OK]
+    assert statuses[1].reasons[0].startswith("write: OSError")
+
+
+@pytest.mark.parametrize("schedule", SCHEDULES)
+def test_interrupt_keeps_finished_frames_and_stops_threads(dummy_export, dummy, schedule):
+    sink = ListSink(interrupt_at=2)
+    before = threading.active_count()
+    with pytest.raises(KeyboardInterrupt):
+        _run(dummy_export, dummy, dummy.make_frames("A", 6), schedule, sink=sink)
+    assert list(sink.results) == ["A-000", "A-001"]
+    assert threading.active_count() == before
+
+
+def test_concurrent_branches_run_on_their_own_threads(dummy_export, dummy):
+    _, _, runner = _run(dummy_export, dummy, dummy.make_frames("A", 2), "pipelined")
+    threads = {s.stage: s.thread for s in runner.timings.spans}
+    assert threads["camera_backbone"].startswith("camera")
+    assert threads["radar_encoder"].startswith("radar")
+    assert threads["camera_preprocess"] == threads["read"] == "prefetch"
+
+
+def test_unknown_schedule_is_refused(dummy_export, dummy):
+    manifest = Manifest.load(dummy_export)
+    backend = OrtBackend(manifest, "fp32", ["cpu"])
+    with pytest.raises(SchedulerError, match="schedule"):
+        Runner(backend, None, None, MemoryState(backend.specs["fusion_decoder"]), ListSink(), (),
+               schedule="parallel")
