@@ -1,0 +1,60 @@
+"""One SpaRC decoder layer in the paper's order (post-norm):
+
+RAR (queries -> radar points) -> add&norm -> perspective aggregation (queries -> image features)
+-> add&norm -> local self-attention (queries -> nearest queries and memory) -> add&norm -> FFN -> add&norm.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from sparc.config import SpaRCConfig
+from sparc.modules.lsa import LocalSelfAttention
+from sparc.modules.perspective import PerspectiveAggregation
+from sparc.modules.rar import RangeAdaptiveRadarAttention
+
+
+@dataclass
+class FrameContext:
+    """Per-frame tensors every decoder layer reads (computed once in FusionDecoder).
+
+    radar [P, C] tokens, radar_pos [P, C], radar_xyz [P, 3] metres, radar_valid [P];
+    table: feature_table of both fused levels; ego2img [N, 4, 4];
+    mem_key, mem_key_pos [K, C]: memory entries that are keys only; nbr_idx, nbr_valid [Q, k] into
+    (queries ++ memory keys)."""
+
+    radar: torch.Tensor
+    radar_pos: torch.Tensor
+    radar_xyz: torch.Tensor
+    radar_valid: torch.Tensor
+    table: torch.Tensor
+    ego2img: torch.Tensor
+    mem_key: torch.Tensor
+    mem_key_pos: torch.Tensor
+    nbr_idx: torch.Tensor
+    nbr_valid: torch.Tensor
+
+
+class DecoderLayer(nn.Module):
+    def __init__(self, cfg: SpaRCConfig):
+        super().__init__()
+        c = cfg.embed_dims
+        self.rar = RangeAdaptiveRadarAttention(cfg)
+        self.perspective = PerspectiveAggregation(cfg)
+        self.lsa = LocalSelfAttention(c, cfg.num_heads)
+        self.ffn = nn.Sequential(nn.Linear(c, cfg.ffn_dims), nn.ReLU(inplace=True), nn.Linear(cfg.ffn_dims, c))
+        self.norms = nn.ModuleList(nn.LayerNorm(c) for _ in range(4))
+
+    def forward(self, query: torch.Tensor, query_pos: torch.Tensor, ref_xyz: torch.Tensor,
+                ctx: FrameContext) -> torch.Tensor:
+        """query, query_pos [Q, C]; ref_xyz [Q, 3] metres (float32). Returns the updated query [Q, C]."""
+        x = self.norms[0](query + self.rar(query, query_pos, ref_xyz, ctx.radar, ctx.radar_pos,
+                                           ctx.radar_xyz, ctx.radar_valid))
+        x = self.norms[1](x + self.perspective(x, query_pos, ref_xyz, ctx.table, ctx.ego2img))
+        key = torch.cat([x, ctx.mem_key], dim=0)  # (Q + K, C)
+        key_pos = torch.cat([query_pos, ctx.mem_key_pos], dim=0)  # (Q + K, C)
+        x = self.norms[2](x + self.lsa(x, query_pos, key, key_pos, ctx.nbr_idx, ctx.nbr_valid))
+        return self.norms[3](x + self.ffn(x))

@@ -1,0 +1,100 @@
+"""Detection head: box coding, per-layer classification/regression branches, NMS-free decoding.
+
+Box code per query: (dx, dy, dz, log w, log l, log h, sin yaw, cos yaw, vx, vy). The centre is
+sigmoid(d + inverse_sigmoid(ref)) with `ref` normalised to the point-cloud range, so a layer's centre is
+also the next layer's reference point. Decoding takes the top `num_detections` of the sigmoid scores
+over queries x classes (static shape) and flags centres outside `post_center_range` in `box_valid`.
+Geometry and the exp/atan2 decoding run in float32.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from sparc.config import SpaRCConfig
+from sparc.ops import topk_gather
+
+CODE_SIZE = 10
+INVERSE_SIGMOID_EPS = 1e-5
+CLS_PRIOR = 0.01  # initial foreground probability of the classification bias (focal-loss convention)
+
+
+def inverse_sigmoid(x: torch.Tensor, eps: float = INVERSE_SIGMOID_EPS) -> torch.Tensor:
+    x = x.float().clamp(0.0, 1.0)
+    return torch.log(x.clamp_min(eps) / (1.0 - x).clamp_min(eps))
+
+
+class BoxCoder:
+    """Maps between metres and the normalised point-cloud range; decodes box codes."""
+
+    def __init__(self, cfg: SpaRCConfig):
+        pcr = cfg.point_cloud_range
+        self.lo = torch.tensor(pcr[:3], dtype=torch.float32)
+        self.span = torch.tensor([pcr[3] - pcr[0], pcr[4] - pcr[1], pcr[5] - pcr[2]], dtype=torch.float32)
+        self.post = tuple(float(v) for v in cfg.post_center_range)
+
+    def normalise(self, xyz: torch.Tensor) -> torch.Tensor:
+        """metres [..., 3] -> [0, 1] over the point-cloud range (values outside are not clamped)."""
+        return (xyz.float() - self.lo.to(xyz.device)) / self.span.to(xyz.device)
+
+    def denormalise(self, ref: torch.Tensor) -> torch.Tensor:
+        return ref.float() * self.span.to(ref.device) + self.lo.to(ref.device)
+
+    def refine(self, code: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
+        """New normalised centre [Q, 3] = sigmoid(code[:, :3] + inverse_sigmoid(ref))."""
+        return torch.sigmoid(code[:, :3].float() + inverse_sigmoid(ref))
+
+    def decode(self, code: torch.Tensor, ref_new: torch.Tensor) -> torch.Tensor:
+        """code [Q, 10], refined centre [Q, 3] (normalised) -> boxes [Q, 9] (x, y, z, w, l, h, yaw, vx, vy)."""
+        c = code.float()
+        centre = self.denormalise(ref_new)  # (Q, 3)
+        size = torch.exp(c[:, 3:6])  # (Q, 3): w, l, h
+        yaw = torch.atan2(c[:, 6:7], c[:, 7:8])  # (Q, 1)
+        return torch.cat([centre, size, yaw, c[:, 8:10]], dim=1)
+
+    def inside_post_range(self, centre: torch.Tensor) -> torch.Tensor:
+        """[D] bool: centre [D, 3] within post_center_range (inclusive)."""
+        lo = torch.tensor(self.post[:3], dtype=torch.float32, device=centre.device)
+        hi = torch.tensor(self.post[3:], dtype=torch.float32, device=centre.device)
+        return ((centre >= lo) & (centre <= hi)).all(dim=1)
+
+
+def _cls_branch(c: int, num_classes: int) -> nn.Sequential:
+    """StreamPETR's classification branch: 2 x (Linear, LayerNorm, ReLU), Linear."""
+    layers: list[nn.Module] = []
+    for _ in range(2):
+        layers += [nn.Linear(c, c), nn.LayerNorm(c), nn.ReLU(inplace=True)]
+    last = nn.Linear(c, num_classes)
+    nn.init.constant_(last.bias, -math.log((1.0 - CLS_PRIOR) / CLS_PRIOR))
+    return nn.Sequential(*layers, last)
+
+
+def _reg_branch(c: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(c, c), nn.ReLU(inplace=True), nn.Linear(c, c), nn.ReLU(inplace=True),
+                         nn.Linear(c, CODE_SIZE))
+
+
+class DetectionHead(nn.Module):
+    """One classification and one regression branch per decoder layer (box refinement needs the
+    regression of every layer; inference needs the classification of the last layer only)."""
+
+    def __init__(self, cfg: SpaRCConfig):
+        super().__init__()
+        c, n = cfg.embed_dims, cfg.num_decoder_layers
+        self.cls_branches = nn.ModuleList(_cls_branch(c, cfg.num_classes) for _ in range(n))
+        self.reg_branches = nn.ModuleList(_reg_branch(c) for _ in range(n))
+        self.coder = BoxCoder(cfg)
+
+
+def decode_detections(coder: BoxCoder, scores: torch.Tensor, boxes: torch.Tensor, k: int):
+    """NMS-free decoding. scores [Q, K] sigmoid scores, boxes [Q, 9] float32.
+
+    Returns (scores [k] descending, labels [k] int64, boxes [k, 9], box_valid [k] bool).
+    """
+    num_classes = scores.shape[1]
+    top, idx, rows = topk_gather(scores.float().reshape(-1), boxes.float(), k, row_divisor=num_classes)
+    labels = torch.remainder(idx, num_classes)  # (k,)
+    return top, labels, rows, coder.inside_post_range(rows[:, :3])

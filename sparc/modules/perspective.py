@@ -1,0 +1,152 @@
+"""Perspective aggregation (Far3D / SparseBEV style) with a Gather-based bilinear sampler.
+
+Each query predicts `num_points` metric offsets around its 3D reference point. Every sampling point is
+projected into all views; only its `MAX_VIEWS_PER_POINT` best views are kept (visible first, then the
+one nearest the image centre), and views where it is not visible are masked. Features are sampled
+bilinearly on both FPN levels and summed with weights from a softmax over views x levels x points per
+group (`num_groups` groups of C / G channels). The weight head sees query + query_pos + a camera
+embedding (MLP + LN of the flattened top 3x4 of ego2img); it is linear, so the camera term is computed
+once per camera and added (exactly Linear(query + pos + cam)).
+
+Sampling is a flattened-index Gather on NHWC features (`feature_table`) with the four bilinear corners,
+zero padding and `grid_sample(align_corners=False)` semantics; ONNX Runtime's GridSample is much slower
+on CPU and would sample every view. Geometry is float32.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from sparc.config import SpaRCConfig
+from sparc.modules.embeddings import mlp2
+from sparc.modules.projection import project_points
+from sparc.ops import gather_rows
+
+# Views sampled per point. nuScenes cameras overlap pairwise only, so 2 keeps every view a point is
+# visible in; 1 would be SparseBEV's single-view choice (half the gathered bytes).
+MAX_VIEWS_PER_POINT = 2
+MASKED_LOGIT = -1.0e4
+OFFSET_INIT_RANGE = 2.0  # metres; offset bias ~ U(-2, 2) (Far3D)
+
+
+def feature_table(feats: list[torch.Tensor]) -> torch.Tensor:
+    """[N, C, H_l, W_l] per level -> one row table [sum_l N*H_l*W_l, C] (level-major, then view, y, x)."""
+    rows = [f.permute(0, 2, 3, 1).reshape(-1, f.shape[1]) for f in feats]  # (N*H*W, C) each
+    return torch.cat(rows, dim=0)
+
+
+def level_offsets(num_cams: int, sizes: list[tuple[int, int]]) -> list[int]:
+    """First table row of each level in `feature_table`."""
+    offs, start = [], 0
+    for h, w in sizes:
+        offs.append(start)
+        start += num_cams * h * w
+    return offs
+
+
+def bilinear_corners(uv: torch.Tensor, view: torch.Tensor, size: tuple[int, int], offset: int):
+    """Table rows and weights of the 4 bilinear corners, grid_sample(align_corners=False, zeros).
+
+    uv [...,2] in [0, 1] of the image (u along the width), view [...] int64, size (H, W) of the level,
+    offset its first table row. Returns idx [..., 4] int64 and w [..., 4] float32 (0 for corners off
+    the map; idx is then clamped to a valid row).
+    """
+    h, w = size
+    x = (uv[..., 0].float() * w - 0.5).clamp(-2.0, w + 1.0)  # (...,): clamped far outside, still zero
+    y = (uv[..., 1].float() * h - 0.5).clamp(-2.0, h + 1.0)
+    x0, y0 = torch.floor(x), torch.floor(y)
+    fx, fy = x - x0, y - y0
+    xs = torch.stack([x0, x0 + 1, x0, x0 + 1], dim=-1)  # (..., 4)
+    ys = torch.stack([y0, y0, y0 + 1, y0 + 1], dim=-1)
+    wts = torch.stack([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy], dim=-1)
+    inside = (xs >= 0) & (xs <= w - 1) & (ys >= 0) & (ys <= h - 1)
+    xi = xs.clamp(0, w - 1).to(torch.int64)
+    yi = ys.clamp(0, h - 1).to(torch.int64)
+    idx = offset + view[..., None] * (h * w) + yi * w + xi  # (..., 4)
+    return idx, torch.where(inside, wts, torch.zeros_like(wts))
+
+
+def bilinear_sample(table: torch.Tensor, idx: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """table [R, C], idx/w [S, 4] -> [S, C] (the corners' weighted sum)."""
+    corners = gather_rows(table, idx)  # (S, 4, C)
+    return (corners * w[..., None].to(corners.dtype)).sum(1)
+
+
+class PerspectiveAggregation(nn.Module):
+    """Deformable multi-view, multi-level sampling around each query's reference point."""
+
+    def __init__(self, cfg: SpaRCConfig, num_views: int = MAX_VIEWS_PER_POINT):
+        super().__init__()
+        c = cfg.embed_dims
+        self.points, self.groups = cfg.num_points, cfg.num_groups
+        self.sizes = list(cfg.feature_sizes())
+        self.offsets_row = level_offsets(cfg.num_cams, self.sizes)
+        self.views = min(num_views, cfg.num_cams)
+        self.image_size = tuple(cfg.image_size)
+        self.offset = nn.Linear(c, self.points * 3)
+        self.weight = nn.Linear(c, self.groups * len(self.sizes) * self.points)
+        self.cam_embed = nn.Sequential(mlp2(12, c // 2, c), nn.LayerNorm(c))
+        self.out_proj = nn.Linear(c, c)
+        nn.init.zeros_(self.offset.weight)
+        nn.init.uniform_(self.offset.bias, -OFFSET_INIT_RANGE, OFFSET_INIT_RANGE)
+        nn.init.zeros_(self.weight.weight)
+        nn.init.zeros_(self.weight.bias)
+
+    def select_views(self, pts: torch.Tensor, ego2img: torch.Tensor):
+        """pts [S, 3] metres -> view [S, V] int64, uv [S, V, 2] in [0, 1], visible [S, V] bool."""
+        hi, wi = self.image_size
+        uv, _, in_front = project_points(pts, ego2img, self.image_size)  # (N, S, 2), (N, S)
+        uv = (uv / torch.tensor([wi, hi], dtype=torch.float32, device=pts.device)).transpose(0, 1)  # (S, N, 2)
+        inside = (uv >= 0).all(-1) & (uv < 1).all(-1) & in_front.transpose(0, 1)  # (S, N)
+        centred = 2.0 - (uv - 0.5).abs().sum(-1)  # (S, N): higher nearer the image centre
+        score = torch.where(inside, centred, torch.full_like(centred, -1.0))
+        best, view = torch.topk(score, self.views, dim=1)  # (S, V)
+        s, n = uv.shape[:2]
+        flat = torch.arange(s, device=pts.device)[:, None] * n + view  # (S, V) rows of (S*N)
+        return view, gather_rows(uv.reshape(s * n, 2), flat), best > 0
+
+    def view_weights(self, q: torch.Tensor, cam: torch.Tensor, view: torch.Tensor, visible: torch.Tensor):
+        """Softmax weights [Q, G, P*V*L] over (point, view, level) per group; invisible views weigh 0.
+
+        q [Q, C] = query + query_pos, cam [N, C] camera embedding, view/visible [Q, P, V]."""
+        nq, npt, nv = view.shape
+        lv, g = len(self.sizes), self.groups
+        wq = self.weight(q).reshape(nq, g, lv, npt).permute(0, 3, 2, 1)  # (Q, P, L, G)
+        wc = nn.functional.linear(cam, self.weight.weight)  # (N, G*L*P): the camera term, no bias
+        wc = wc.reshape(-1, g, lv, npt).permute(0, 3, 2, 1).reshape(-1, lv * g)  # (N*P, L*G)
+        rows = view * npt + torch.arange(npt, device=view.device)[None, :, None]  # (Q, P, V)
+        logits = wq[:, :, None] + gather_rows(wc, rows).reshape(nq, npt, nv, lv, g)  # (Q, P, V, L, G)
+        mask = visible[..., None, None]  # (Q, P, V, 1, 1)
+        logits = torch.where(mask, logits.float(), torch.full_like(logits.float(), MASKED_LOGIT))
+        logits = logits.permute(0, 4, 1, 2, 3).reshape(nq, g, -1)  # (Q, G, P*V*L)
+        mask = mask.expand(nq, npt, nv, lv, 1).permute(0, 4, 1, 2, 3).reshape(nq, 1, -1)  # (Q, 1, P*V*L)
+        return torch.softmax(logits, dim=-1) * mask.float()
+
+    def corners(self, view: torch.Tensor, uv: torch.Tensor):
+        """Bilinear rows/weights of every (point, view, level): idx, w [Q, P, V, L, 4]."""
+        per_level = [bilinear_corners(uv, view, size, off) for size, off in zip(self.sizes, self.offsets_row)]
+        idx = torch.stack([i for i, _ in per_level], dim=3)  # (Q, P, V, L, 4)
+        w = torch.stack([w for _, w in per_level], dim=3)  # (Q, P, V, L, 4)
+        return idx, w
+
+    def forward(self, query, query_pos, ref_xyz, table, ego2img):
+        """query, query_pos [Q, C]; ref_xyz [Q, 3] metres; table = feature_table(feats); ego2img
+        [N, 4, 4]. Returns [Q, C] (before the residual)."""
+        nq, c = query.shape
+        q = query + query_pos
+        pts = ref_xyz.float()[:, None, :] + self.offset(q).float().reshape(nq, self.points, 3)  # (Q, P, 3)
+        view, uv, visible = self.select_views(pts.reshape(-1, 3), ego2img)  # (Q*P, V), (Q*P, V, 2), ...
+        view = view.reshape(nq, self.points, self.views)  # (Q, P, V)
+        uv = uv.reshape(nq, self.points, self.views, 2)  # (Q, P, V, 2)
+        visible = visible.reshape(nq, self.points, self.views)  # (Q, P, V)
+        cam = self.cam_embed(ego2img[:, :3, :].reshape(-1, 12).to(q.dtype))  # (N, C)
+        attn = self.view_weights(q, cam, view, visible)  # (Q, G, P*V*L)
+        idx, bil = self.corners(view, uv)  # (Q, P, V, L, 4) each
+        w = attn[..., None] * bil.reshape(nq, 1, -1, 4)  # (Q, G, P*V*L, 4)
+        feats = gather_rows(table, idx.reshape(nq, -1))  # (Q, S, C), S = P*V*L*4
+        out = torch.matmul(w.reshape(nq, self.groups, -1).to(feats.dtype), feats)  # (Q, G, C)
+        g = self.groups
+        eye = torch.eye(g, dtype=out.dtype, device=out.device)[None, :, :, None]  # (1, G, G, 1)
+        out = (out.reshape(nq, g, g, c // g) * eye).sum(2)  # (Q, G, C/G): group g's own channels
+        return self.out_proj(out.reshape(nq, c))

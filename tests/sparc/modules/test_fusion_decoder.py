@@ -1,0 +1,100 @@
+"""The fusion decoder graph against its interface (sparc.spec) and its temporal-state contract."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from sparc.config import PRESETS, reduced_config
+from sparc.modules.fusion_decoder import FusionDecoder
+from sparc.spec import fusion_decoder_spec, initial_state
+
+torch.set_num_threads(2)
+
+
+def ring_cameras(n: int, image_size) -> torch.Tensor:
+    """ego2img [n, 4, 4]: pinhole cameras 1.5 m above the origin, yawed evenly."""
+    h, w = image_size
+    intr = torch.tensor([[w / 2.0, 0.0, w / 2.0], [0.0, w / 2.0, h / 2.0], [0.0, 0.0, 1.0]])
+    mats = []
+    for i in range(n):
+        c, s = math.cos(2 * math.pi * i / n), math.sin(2 * math.pi * i / n)
+        m = torch.eye(4)
+        m[:3, :3] = intr @ torch.tensor([[s, -c, 0.0], [0.0, 0.0, -1.0], [c, s, 0.0]])
+        m[:3, 3] = intr @ torch.tensor([0.0, 1.5, 0.0])  # camera 1.5 m up: y_cam (down) += 1.5
+        mats.append(m)
+    return torch.stack(mats)
+
+
+def frame_inputs(cfg, seed: int = 0) -> dict[str, torch.Tensor]:
+    """Random spec-named inputs of one frame, with an initial (zero) memory state."""
+    g = torch.Generator().manual_seed(seed)
+    spec = fusion_decoder_spec(cfg)
+    x = {t.name: torch.randn(t.shape, generator=g) for t in spec.inputs if t.dtype == "float32"}
+    x.update({k: torch.from_numpy(v) for k, v in initial_state(spec).items()})
+    p = cfg.max_radar_points
+    x["radar_points"] = torch.randn(p, 7, generator=g) * torch.tensor([20.0, 20.0, 1.0, 1, 3, 3, 0.1])
+    x["radar_valid"] = torch.rand(p, generator=g) < 0.7
+    x["radar_points"][~x["radar_valid"]] = 0.0
+    x["ego2img"] = ring_cameras(cfg.num_cams, cfg.image_size)
+    x["ego_delta"], x["dt"], x["prev_exists"] = torch.eye(4), torch.tensor([0.5]), torch.tensor([1.0])
+    return x
+
+
+def run(model, spec, x):
+    with torch.no_grad():
+        return dict(zip(spec.output_names, model(*(x[n] for n in spec.input_names))))
+
+
+@pytest.mark.parametrize("preset", sorted(PRESETS))
+def test_outputs_match_the_spec_for_reduced_configs_of_every_preset(preset):
+    cfg = reduced_config(preset, num_decoder_layers=2)
+    spec = fusion_decoder_spec(cfg)
+    torch.manual_seed(0)
+    out = run(FusionDecoder(cfg).eval(), spec, frame_inputs(cfg))
+    for t in spec.outputs:
+        assert tuple(out[t.name].shape) == t.shape, t.name
+        assert str(out[t.name].dtype).removeprefix("torch.") == t.dtype, t.name
+        if t.dtype == "float32":
+            assert torch.isfinite(out[t.name]).all(), t.name
+
+
+def _state_after_a_frame(model, spec, cfg, seed):
+    """A non-trivial memory state: the outputs of one frame, perturbed by seed."""
+    x = frame_inputs(cfg, seed)
+    out = run(model, spec, x)
+    g = torch.Generator().manual_seed(seed)
+    return {n: out[f"new_{n}"] + 0.1 * torch.randn(out[f"new_{n}"].shape, generator=g)
+            for n in ("mem_embed", "mem_ref", "mem_vel", "mem_age")} | {"mem_pose": out["new_mem_pose"]}
+
+
+def test_outputs_do_not_depend_on_the_previous_state_when_prev_exists_is_zero():
+    cfg = reduced_config("tiny", num_decoder_layers=2)
+    spec = fusion_decoder_spec(cfg)
+    torch.manual_seed(0)
+    model = FusionDecoder(cfg).eval()
+    states = [_state_after_a_frame(model, spec, cfg, seed) for seed in (1, 2)]
+    x = frame_inputs(cfg, seed=3)
+    for prev_exists, same in ((0.0, True), (1.0, False)):
+        x["prev_exists"] = torch.tensor([prev_exists])
+        a, b = (run(model, spec, {**x, **s}) for s in states)
+        equal = all(torch.equal(a[n], b[n]) for n in spec.output_names)
+        assert equal == same, f"prev_exists={prev_exists}"
+
+
+def test_memory_keeps_pushed_queries_and_ages_them_over_frames():
+    cfg = reduced_config("tiny", num_decoder_layers=1, memory_len=64)
+    spec = fusion_decoder_spec(cfg)
+    torch.manual_seed(0)
+    model = FusionDecoder(cfg).eval()
+    x = frame_inputs(cfg)
+    k = cfg.num_propagated
+    for _ in range(3):
+        out = run(model, spec, x)
+        for n in ("mem_embed", "mem_ref", "mem_vel", "mem_age", "mem_pose"):
+            x[n] = out[f"new_{n}"]
+    # entries of the last three frames: ages 0, dt, 2 dt; the never-filled tail stays zero
+    ages = x["mem_age"][:, 0].numpy()
+    np.testing.assert_allclose(ages[: 3 * k], np.repeat([0.0, 0.5, 1.0], k), atol=1e-6)
+    assert (x["mem_pose"][3 * k:] == 0).all()

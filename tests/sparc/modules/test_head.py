@@ -1,0 +1,41 @@
+"""Box coding and NMS-free decoding."""
+
+import math
+
+import torch
+
+from sparc.config import reduced_config
+from sparc.modules.head import BoxCoder, decode_detections, inverse_sigmoid
+
+torch.set_num_threads(2)
+
+
+def test_decoding_inverts_the_box_code():
+    coder = BoxCoder(reduced_config("tiny"))
+    ref = torch.tensor([[0.3, 0.6, 0.5]])
+    box = torch.tensor([[-10.0, 5.0, 0.5, 1.9, 4.5, 1.6, 2.5, 3.0, -1.0]])
+    centre = coder.normalise(box[:, :3])
+    code = torch.cat([inverse_sigmoid(centre) - inverse_sigmoid(ref), box[:, 3:6].log(),
+                      torch.sin(box[:, 6:7]), torch.cos(box[:, 6:7]), box[:, 7:9]], dim=1)
+    out = coder.decode(code, coder.refine(code, ref))
+    torch.testing.assert_close(out, box, atol=1e-4, rtol=1e-5)
+
+
+def test_decoding_returns_num_detections_boxes_flagged_by_post_center_range():
+    cfg = reduced_config("tiny", post_center_range=(-20.0, -20.0, -10.0, 20.0, 20.0, 10.0))
+    coder = BoxCoder(cfg)
+    g = torch.Generator().manual_seed(0)
+    q = 30
+    scores = torch.rand(q, cfg.num_classes, generator=g)
+    code = torch.randn(q, 10, generator=g) * 2
+    ref = torch.rand(q, 3, generator=g)
+    boxes = coder.decode(code, coder.refine(code, ref))
+    top, labels, out, valid = decode_detections(coder, scores, boxes, cfg.num_detections)
+    assert top.shape == (cfg.num_detections,) and out.shape == (cfg.num_detections, 9)
+    assert labels.dtype == torch.int64 and ((labels >= 0) & (labels < cfg.num_classes)).all()
+    assert (top[:-1] >= top[1:]).all()
+    inside = (out[:, :3].abs() <= torch.tensor([20.0, 20.0, 10.0])).all(1)
+    assert torch.equal(valid, inside) and valid.any() and not valid.all()
+    flat = scores.reshape(-1).topk(cfg.num_detections).indices
+    assert torch.equal(labels, flat % cfg.num_classes) and torch.equal(out, boxes[flat // cfg.num_classes])
+    assert math.isclose(float(top[0]), float(scores.max()))

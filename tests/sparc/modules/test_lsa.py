@@ -1,0 +1,60 @@
+"""Local self-attention over each query's k nearest keys."""
+
+import torch
+from torch import nn
+
+from sparc.modules.lsa import LocalSelfAttention, find_neighbours
+
+torch.set_num_threads(2)
+
+C, HEADS = 32, 4
+
+
+def _setup(num_q: int = 6, num_k: int = 15, seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    lsa = LocalSelfAttention(C, HEADS).eval()
+    x = dict(query=torch.randn(num_q, C, generator=g), query_pos=torch.randn(num_q, C, generator=g),
+             key=torch.randn(num_k, C, generator=g), key_pos=torch.randn(num_k, C, generator=g))
+    xyz = torch.randn(num_k, 3, generator=g) * 10
+    mha = nn.MultiheadAttention(C, HEADS)
+    with torch.no_grad():
+        mha.in_proj_weight.copy_(torch.cat([lsa.q_proj.weight, lsa.k_proj.weight, lsa.v_proj.weight]))
+        mha.in_proj_bias.copy_(torch.cat([lsa.q_proj.bias, lsa.k_proj.bias, lsa.v_proj.bias]))
+        mha.out_proj.load_state_dict(lsa.out_proj.state_dict())
+    return lsa, mha, x, xyz
+
+
+def test_lsa_with_k_equal_to_all_keys_equals_global_attention():
+    lsa, mha, x, xyz = _setup()
+    num_q, num_k = x["query"].shape[0], x["key"].shape[0]
+    idx, ok = find_neighbours(xyz[:num_q], xyz, torch.ones(num_k, dtype=torch.bool), num_k)
+    with torch.no_grad():
+        out = lsa(**x, nbr_idx=idx, nbr_valid=ok)
+        ref, _ = mha(x["query"] + x["query_pos"], x["key"] + x["key_pos"], x["key"])
+    torch.testing.assert_close(out, ref, atol=1e-5, rtol=1e-5)
+
+
+def test_lsa_ignores_invalid_keys_like_a_key_padding_mask():
+    lsa, mha, x, xyz = _setup()
+    num_q, num_k = x["query"].shape[0], x["key"].shape[0]
+    valid = torch.ones(num_k, dtype=torch.bool)
+    valid[num_q::2] = False  # some non-query keys (e.g. empty memory slots) are invalid
+    idx, ok = find_neighbours(xyz[:num_q], xyz, valid, num_k)
+    with torch.no_grad():
+        out = lsa(**x, nbr_idx=idx, nbr_valid=ok)
+        ref, _ = mha(x["query"] + x["query_pos"], x["key"] + x["key_pos"], x["key"],
+                     key_padding_mask=~valid)
+    torch.testing.assert_close(out, ref, atol=1e-5, rtol=1e-5)
+
+
+def test_lsa_attends_only_to_the_k_nearest_keys():
+    lsa, _, x, xyz = _setup()
+    num_q, num_k = x["query"].shape[0], x["key"].shape[0]
+    idx, ok = find_neighbours(xyz[:num_q], xyz, torch.ones(num_k, dtype=torch.bool), 4)
+    far = torch.ones(num_q, num_k, dtype=torch.bool)
+    far[torch.arange(num_q)[:, None], idx] = False
+    assert far.all(0).any()
+    changed = dict(x, key=x["key"].clone())
+    changed["key"][far.all(0)] += 100.0  # keys that are no query's neighbour
+    with torch.no_grad():
+        torch.testing.assert_close(lsa(**x, nbr_idx=idx, nbr_valid=ok), lsa(**changed, nbr_idx=idx, nbr_valid=ok))

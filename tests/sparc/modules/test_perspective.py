@@ -1,0 +1,110 @@
+"""Perspective aggregation: the Gather-based bilinear sampler and view masking."""
+
+import math
+
+import torch
+import torch.nn.functional as F
+
+from sparc.config import reduced_config
+from sparc.modules.perspective import (
+    PerspectiveAggregation,
+    bilinear_corners,
+    bilinear_sample,
+    feature_table,
+    level_offsets,
+)
+
+torch.set_num_threads(2)
+
+
+def yawed_cameras(yaws_deg, image_size):
+    """ego2img [N, 4, 4] of pinhole cameras at the ego origin, yawed by `yaws_deg` (0 = forward)."""
+    h, w = image_size
+    f = w / 2.0 / math.tan(math.radians(35.0))
+    intr = torch.tensor([[f, 0.0, w / 2.0], [0.0, f, h / 2.0], [0.0, 0.0, 1.0]])
+    mats = []
+    for yaw in yaws_deg:
+        c, s = math.cos(math.radians(yaw)), math.sin(math.radians(yaw))
+        rot = torch.tensor([[s, -c, 0.0], [0.0, 0.0, -1.0], [c, s, 0.0]])  # ego -> cam (x right, y down, z fwd)
+        m = torch.eye(4)
+        m[:3, :3] = intr @ rot
+        mats.append(m)
+    return torch.stack(mats)
+
+
+def test_bilinear_gather_sampler_equals_grid_sample():
+    g = torch.Generator().manual_seed(0)
+    sizes = [(7, 9), (4, 5)]
+    feats = [torch.randn(3, 6, h, w, generator=g) for h, w in sizes]
+    table = feature_table(feats)
+    offs = level_offsets(3, sizes)
+    uv = torch.rand(200, 2, generator=g) * 1.2 - 0.1  # includes the zero-padded border
+    view = torch.randint(0, 3, (200,), generator=g)
+    for level, (h, w) in enumerate(sizes):
+        idx, wts = bilinear_corners(uv, view, (h, w), offs[level])
+        out = bilinear_sample(table, idx, wts)  # (200, 6)
+        grid = (2.0 * uv - 1.0)[None, :, None, :].expand(3, -1, -1, -1)  # (3, 200, 1, 2)
+        ref = F.grid_sample(feats[level], grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+        ref = ref[view, :, torch.arange(200), 0]  # (200, 6): each point from its own view
+        torch.testing.assert_close(out, ref, atol=1e-5, rtol=1e-5)
+
+
+def _aggregation_setup():
+    # Camera 0 looks forward and sees every query; camera 1 looks backward (queries behind it);
+    # camera 2 looks left (queries in front of some, but far outside its image).
+    names = ("FRONT", "BACK", "LEFT")
+    cfg = reduced_config("tiny", num_cams=3, camera_names=names)
+    g = torch.Generator().manual_seed(0)
+    pa = PerspectiveAggregation(cfg).eval()
+    with torch.no_grad():
+        pa.offset.bias.uniform_(-1.0, 1.0, generator=g)
+        pa.weight.weight.normal_(0.0, 0.1, generator=g)
+    q, c = 10, cfg.embed_dims
+    ref = torch.stack([torch.rand(q, generator=g) * 10 + 10, torch.rand(q, generator=g) * 6 - 3,
+                       torch.rand(q, generator=g) - 0.5], dim=1)
+    feats = [torch.randn(3, c, h, w, generator=g) for h, w in cfg.feature_sizes()]
+    args = (torch.randn(q, c, generator=g), torch.randn(q, c, generator=g), ref)
+    return pa, args, feats, yawed_cameras((0.0, 180.0, 90.0), cfg.image_size)
+
+
+def test_perspective_aggregation_ignores_views_where_samples_are_not_visible():
+    pa, args, feats, ego2img = _aggregation_setup()
+    other = [f.clone() for f in feats]
+    for f in other:
+        f[1:] = torch.randn_like(f[1:]) * 100.0  # only views 1 and 2 change
+    with torch.no_grad():
+        out = pa(*args, feature_table(feats), ego2img)
+        out_other = pa(*args, feature_table(other), ego2img)
+    assert torch.equal(out, out_other)
+
+
+def test_perspective_aggregation_reads_the_view_that_sees_the_samples():
+    pa, args, feats, ego2img = _aggregation_setup()
+    other = [f.clone() for f in feats]
+    for f in other:
+        f[0] = torch.randn_like(f[0])
+    with torch.no_grad():
+        out = pa(*args, feature_table(feats), ego2img)
+        out_other = pa(*args, feature_table(other), ego2img)
+    assert not torch.allclose(out, out_other, atol=1e-3)
+
+
+def test_view_selection_keeps_visible_views_first():
+    pa, args, feats, ego2img = _aggregation_setup()
+    pts = torch.tensor([[15.0, 0.0, 0.0], [-15.0, 0.0, 0.0], [0.0, 0.0, 30.0]])  # front, back, overhead
+    view, uv, visible = pa.select_views(pts, ego2img)
+    assert view[0, 0] == 0 and view[1, 0] == 1
+    assert visible[:2, 0].all() and not visible[:2, 1:].any() and not visible[2].any()
+    torch.testing.assert_close(uv[0, 0], torch.tensor([0.5, 0.5]))
+
+
+def test_perspective_aggregation_equals_the_rig_without_the_blind_cameras():
+    # Masked views take no softmax weight: removing cameras that see none of the samples changes nothing.
+    pa, args, feats, ego2img = _aggregation_setup()
+    cfg1 = reduced_config("tiny", num_cams=1, camera_names=("FRONT",))
+    pa1 = PerspectiveAggregation(cfg1).eval()
+    pa1.load_state_dict(pa.state_dict())
+    with torch.no_grad():
+        out = pa(*args, feature_table(feats), ego2img)
+        out1 = pa1(*args, feature_table([f[:1] for f in feats]), ego2img[:1])
+    torch.testing.assert_close(out, out1, atol=1e-5, rtol=1e-5)
