@@ -82,16 +82,20 @@ class ThreadBudget:
 def default_budget(schedule: str, cores: int | None = None) -> ThreadBudget:
     """Thread budget for a schedule on `cores` cores.
 
-    sequential: one graph runs at a time, each takes every core (spinning on: no other pool).
-    concurrent / pipelined: the camera backbone (the heavy branch) keeps every core but one, the radar
-    encoder takes one; the decoder runs alone and takes all; pools do not spin, so the two branches
-    never fight over a core that an idle pool is spinning on."""
+    sequential: one graph runs at a time and takes every core; pools spin (nothing else competes).
+    concurrent / pipelined: the radar encoder (the light branch) gets a quarter of the cores (at least
+    one), the camera backbone the rest; below 4 cores the backbone keeps every core, because halving
+    the heavy branch costs more than the light branch can overlap (measured on 2 cores). The decoder
+    runs alone and takes all. Pools do not spin, so an idle pool never holds a core the other branch
+    needs."""
     if schedule not in SCHEDULES:
         raise SessionError(f"schedule={schedule!r}: use one of {SCHEDULES}")
     n = cores or cpu_cores()
     if schedule == "sequential":
         return ThreadBudget({g: n for g in GRAPH_NAMES}, spinning=True)
-    return ThreadBudget({"camera_backbone": max(1, n - 1), "radar_encoder": 1, "fusion_decoder": n},
+    radar = max(1, n // 4)
+    camera = n if n < 4 else n - radar
+    return ThreadBudget({"camera_backbone": camera, "radar_encoder": radar, "fusion_decoder": n},
                         spinning=False)
 
 

@@ -11,7 +11,6 @@ import time
 
 import pytest
 from sparc.runtime.cli import EXIT_INTERRUPTED, EXIT_OK, EXIT_SETUP, EXIT_STOPPED, build_parser, main
-from sparc.runtime.manifest import Manifest
 from sparc.runtime.results import check_submission
 from sparc.runtime.timing import STAGES
 

@@ -12,7 +12,7 @@ from sparc.runtime.backends import OrtBackend
 from sparc.runtime.manifest import Manifest
 from sparc.runtime.results import ResultsWriter, submission_meta
 from sparc.runtime.scheduler import DEGRADED, FAILED, OK, Runner, SchedulerError
-from sparc.runtime.sessions import SCHEDULES, parse_threads
+from sparc.runtime.sessions import SCHEDULES, SessionError, default_budget, parse_threads, resolve_providers
 from sparc.runtime.state import MemoryState
 from sparc.runtime.timing import Timings
 
@@ -172,3 +172,50 @@ def test_unknown_schedule_is_refused(dummy_export, dummy):
     with pytest.raises(SchedulerError, match="schedule"):
         Runner(backend, None, None, MemoryState(backend.specs["fusion_decoder"]), ListSink(), (),
                schedule="parallel")
+
+
+# --- sessions and thread budgets ------------------------------------------------------------------
+
+def test_thread_budget_text_sets_graphs():
+    assert parse_threads("3", "concurrent", cores=2).intra == {g: 3 for g in
+                                                              ("camera_backbone", "radar_encoder", "fusion_decoder")}
+    b = parse_threads("radar=2,decoder=1", "sequential", cores=4)
+    assert b.intra == {"camera_backbone": 4, "radar_encoder": 2, "fusion_decoder": 1} and b.spinning
+
+
+@pytest.mark.parametrize("text", ["two", "camera=0", "lidar=2", "camera=1,radar"])
+def test_bad_thread_budget_is_refused(text):
+    with pytest.raises(SessionError, match="--threads"):
+        parse_threads(text, "sequential", cores=2)
+
+
+@pytest.mark.parametrize("cores", [1, 2, 4, 16])
+def test_concurrent_budget_never_spins_and_keeps_branches_within_reason(cores):
+    b = default_budget("concurrent", cores)
+    assert not b.spinning and b.intra["fusion_decoder"] == cores
+    assert b.intra["radar_encoder"] >= 1 and b.intra["camera_backbone"] >= 1
+    if cores >= 4:  # enough cores: the two branches do not oversubscribe
+        assert b.intra["camera_backbone"] + b.intra["radar_encoder"] == cores
+
+
+def test_auto_providers_end_with_cpu_and_unknown_is_refused():
+    assert resolve_providers(None)[-1] == "CPUExecutionProvider"
+    with pytest.raises(SessionError, match="not available"):
+        resolve_providers(["NoSuchExecutionProvider"])
+
+
+def test_wrong_feed_is_refused_with_graph_and_tensor_named(dummy_export):
+    backend = OrtBackend(Manifest.load(dummy_export), "fp32", ["cpu"])
+    spec = backend.specs["radar_encoder"]
+    pts = np.zeros(spec.inputs[0].shape, np.float64)  # float64 instead of float32
+    with pytest.raises(SessionError, match="radar_encoder: input 'radar_points' must be float32"):
+        backend.run("radar_encoder", {"radar_points": pts, "radar_valid": np.zeros(spec.inputs[1].shape, bool)})
+    with pytest.raises(SessionError, match="'radar_valid' was not fed"):
+        backend.run("radar_encoder", {"radar_points": pts.astype(np.float32)})
+
+
+def test_ort_backend_describes_providers_and_threads(dummy_export):
+    backend = OrtBackend(Manifest.load(dummy_export), "fp32", ["cpu"], parse_threads("1", "sequential"))
+    d = backend.describe()
+    assert d["providers"]["camera_backbone"] == ["CPUExecutionProvider"]
+    assert d["threads"]["intra_op"]["fusion_decoder"] == 1
