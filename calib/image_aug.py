@@ -32,7 +32,8 @@ class ImageAug:
         if not (np.isfinite(self.scale) and self.scale > 0):
             raise CalibrationError(f"ImageAug scale must be finite and > 0, got {self.scale}")
         if min(self.out_size) <= 0 or min(self.src_size) <= 0:
-            raise CalibrationError(f"ImageAug sizes must be positive: out {self.out_size}, src {self.src_size}")
+            raise CalibrationError(f"ImageAug sizes must be positive: out {self.out_size}, "
+                                   f"src {self.src_size}")
 
     @classmethod
     def for_network(cls, src_size: tuple[int, int], image_size: tuple[int, int]) -> ImageAug:

@@ -11,7 +11,7 @@ from sparc.calib.rotation import _as_float_array, check_rotation, quat_to_matrix
 
 
 def make_transform(rotation, translation, *, sensor: str | None = None) -> np.ndarray:
-    """(4, 4) transform from a [w, x, y, z] quaternion (4,) or rotation matrix (3, 3) and a (3,) translation."""
+    """(4, 4) transform from a [w, x, y, z] quaternion (4,) or a (3, 3) rotation, and a (3,) translation."""
     if _shape(rotation) == (3, 3):
         r = check_rotation(rotation, sensor=sensor)
     else:  # a quaternion; quat_to_matrix rejects anything else with a CalibrationError

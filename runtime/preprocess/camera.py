@@ -111,14 +111,16 @@ class CameraPreprocessor:
         except FileNotFoundError:
             raise MissingFileError("image file does not exist", file=rec.path, sensor=rec.channel) from None
         except OSError as err:
-            raise CorruptFileError(f"image file cannot be read ({err})", file=rec.path, sensor=rec.channel) from err
+            raise CorruptFileError(f"image file cannot be read ({err})", file=rec.path,
+                                   sensor=rec.channel) from err
         return decode_image(data, rec.path, rec.channel)
 
     def _check_size(self, rec: CameraRecord, src_size: tuple[int, int]) -> None:
         expected = rec.image_size or self.expected_size
         if expected is not None and tuple(expected) != src_size:
-            raise ImageSizeError(f"decoded image is {src_size[0]}x{src_size[1]} but {expected[0]}x{expected[1]} "
-                                 f"is recorded", file=rec.path, sensor=rec.channel)
+            raise ImageSizeError(f"decoded image is {src_size[0]}x{src_size[1]} but "
+                                 f"{expected[0]}x{expected[1]} is recorded", file=rec.path,
+                                 sensor=rec.channel)
 
     def _ego2img(self, frame: Frame, rec: CameraRecord, aug: ImageAug) -> np.ndarray:
         try:

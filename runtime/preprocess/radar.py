@@ -6,7 +6,8 @@ fields by name), drop rows with NaN, move positions and velocities into the fram
 sweep is older than the keyframe, clipped at 0). Then the point_cloud_range filter, and, when more
 than `max_points` remain, a deterministic reduction: newest sweep first, then nearest (xy distance
 from the reference origin), then input order. Every dropped point is counted per radar in the report;
-a limit reduction is also logged and recorded as a FrameIssue (never silent).
+a limit reduction is also logged and recorded as a FrameIssue (never silent). Empty clouds and NaN rows
+are FrameIssues too; under on_error="fail" NaN rows raise, an empty cloud (legitimate) never does.
 """
 
 from __future__ import annotations
@@ -139,7 +140,8 @@ class RadarPreprocessor:
         if max_points < 1:
             raise ValueError(f"max_points={max_points}: need at least 1 slot")
         if len(point_cloud_range) != 6:
-            raise ValueError(f"point_cloud_range={point_cloud_range}: need (xmin, ymin, zmin, xmax, ymax, zmax)")
+            raise ValueError(f"point_cloud_range={point_cloud_range}: need "
+                             "(xmin, ymin, zmin, xmax, ymax, zmax)")
         if radar_format not in RADAR_READERS:
             raise ValueError(f"radar_format={radar_format!r}: use one of {sorted(RADAR_READERS)}")
         self.max_points = int(max_points)
@@ -209,6 +211,9 @@ class RadarPreprocessor:
             stats.sweeps_skipped += 1
             return None
         stats.sweeps_used += 1
+        if pts.num_read == 0:
+            report.issues.append(FrameIssue("radar_empty", sweep.channel, sweep.path, "radar cloud is empty",
+                                            "no points from this sweep"))
         stats.points_read += pts.num_read
         stats.dropped_filter += pts.num_filtered
         stats.dropped_nan += int((~finite).sum())
@@ -246,7 +251,8 @@ class RadarPreprocessor:
         lo, hi = self.pcr[:3], self.pcr[3:]
         return ((xyz >= lo) & (xyz < hi)).all(axis=1)
 
-    def _reduce(self, frame: Frame, acc: AccumulatedPoints, idx: np.ndarray, report: RadarReport) -> np.ndarray:
+    def _reduce(self, frame: Frame, acc: AccumulatedPoints, idx: np.ndarray,
+                report: RadarReport) -> np.ndarray:
         """At most max_points of `idx`: newest sweep first, then nearest, then input order; kept sorted."""
         if len(idx) <= self.max_points:
             return idx
@@ -257,8 +263,8 @@ class RadarPreprocessor:
         dropped[idx] = True
         dropped[kept] = False
         self._count(report, acc, dropped, "dropped_limit")
-        msg = (f"{len(idx)} radar points in range exceed max_points={self.max_points}: kept the newest sweeps, "
-               f"nearest first; dropped {len(idx) - self.max_points}")
+        msg = (f"{len(idx)} radar points in range exceed max_points={self.max_points}: kept the newest "
+               f"sweeps, nearest first; dropped {len(idx) - self.max_points}")
         log.warning("%s [%s]", msg, frame.label)
         report.issues.append(FrameIssue("radar_limit", None, None, msg,
                                         f"{len(idx) - self.max_points} points dropped"))

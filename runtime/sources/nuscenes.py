@@ -43,7 +43,9 @@ NUSCENES_TABLES = (
 )
 # Tables this reader needs; the others only have to exist (the devkit reads them).
 _USED_TABLES = ("calibrated_sensor", "ego_pose", "sample", "sample_data", "scene", "sensor")
-NUSCENES_RADARS = ("RADAR_FRONT", "RADAR_FRONT_LEFT", "RADAR_FRONT_RIGHT", "RADAR_BACK_LEFT", "RADAR_BACK_RIGHT")
+NUSCENES_RADARS = (
+    "RADAR_FRONT", "RADAR_FRONT_LEFT", "RADAR_FRONT_RIGHT", "RADAR_BACK_LEFT", "RADAR_BACK_RIGHT",
+)
 
 
 class NuScenesSource:
@@ -189,8 +191,8 @@ class NuScenesSource:
         tokens, token = [], scene.get("first_sample_token", "")
         while token:
             if token not in self._sample:
-                raise CorruptFileError(f"scene {scene['name']}: sample {token} (sample #{len(tokens)}) is not in "
-                                       f"the sample table", file=self.table_path("sample"))
+                raise CorruptFileError(f"scene {scene['name']}: sample {token} (sample #{len(tokens)}) is "
+                                       f"not in the sample table", file=self.table_path("sample"))
             if len(tokens) > len(self._sample):
                 raise CorruptFileError(f"scene {scene['name']}: the sample next chain loops",
                                        file=self.table_path("sample"))
@@ -241,9 +243,9 @@ class NuScenesSource:
                 handle(err, self.on_error, frame.issues, "next sensor's ego pose used as the keyframe pose")
         if last is not None:
             raise last
-        raise MissingRecordError(f"no keyframe sample_data of {list(self.POSE_CHANNELS)} or any camera for this "
-                                 f"sample, so it has no reference pose", file=self.table_path("sample_data"),
-                                 frame=frame.label)
+        raise MissingRecordError(f"no keyframe sample_data of {list(self.POSE_CHANNELS)} or any camera for "
+                                 f"this sample, so it has no reference pose",
+                                 file=self.table_path("sample_data"), frame=frame.label)
 
     def _ref2ego(self, frame: Frame, keys: dict[str, dict]) -> np.ndarray:
         if self.reference_frame == "ego":
@@ -288,7 +290,8 @@ class NuScenesSource:
             try:
                 out.append(RadarSweepRecord(
                     channel=channel, path=self._data_path(sd), timestamp_us=int(sd["timestamp"]),
-                    sensor2ego=self._sensor2ego(sd, channel, frame), ego2global=self._ego2global(sd, channel, frame),
+                    sensor2ego=self._sensor2ego(sd, channel, frame),
+                    ego2global=self._ego2global(sd, channel, frame),
                     is_key_frame=bool(sd.get("is_key_frame"))))
             except CalibrationError as err:
                 handle(err, self.on_error, frame.issues, "sweep skipped")
@@ -301,12 +304,12 @@ class NuScenesSource:
             return None
         prev = self._sd.get(token)
         if prev is None:
-            err: InputError = MissingRecordError(f"sample_data {sd['token']} has prev {token}, which is not in the "
-                                                 f"table", sensor=channel, file=self.table_path("sample_data"),
-                                                 frame=frame.label)
+            err: InputError = MissingRecordError(
+                f"sample_data {sd['token']} has prev {token}, which is not in the table", sensor=channel,
+                file=self.table_path("sample_data"), frame=frame.label)
         elif int(prev["timestamp"]) >= int(sd["timestamp"]):
-            err = TimestampOrderError(f"sweep {prev['filename']} ({prev['timestamp']}) is not older than its next "
-                                      f"sweep {sd['filename']} ({sd['timestamp']})", sensor=channel,
+            err = TimestampOrderError(f"sweep {prev['filename']} ({prev['timestamp']}) is not older than its "
+                                      f"next sweep {sd['filename']} ({sd['timestamp']})", sensor=channel,
                                       file=self.table_path("sample_data"), frame=frame.label)
         else:
             return prev
@@ -340,7 +343,8 @@ class NuScenesSource:
     def _ego2global(self, sd: dict, channel: str, frame: Frame) -> np.ndarray:
         pose = self._pose.get(sd.get("ego_pose_token", ""))
         if pose is None:
-            raise CalibrationError(f"ego_pose {sd.get('ego_pose_token')!r} of sample_data {sd['token']} is missing",
+            raise CalibrationError(f"ego_pose {sd.get('ego_pose_token')!r} of sample_data {sd['token']} is "
+                                   "missing",
                                    sensor=channel, file=self.table_path("ego_pose"), frame=frame.label)
         return self._cached_transform("ego_pose", pose, channel, frame)
 
@@ -351,7 +355,7 @@ class NuScenesSource:
                 self._transform_cache[key] = make_transform(rec.get("rotation"), rec.get("translation"),
                                                             sensor=channel)
             except CalibError as err:
-                raise CalibrationError.from_calib(err, file=f"{self.table_path(table)} (token {rec['token']})",
-                                                  frame=frame.label) from err
+                where = f"{self.table_path(table)} (token {rec['token']})"
+                raise CalibrationError.from_calib(err, file=where, frame=frame.label) from err
         return self._transform_cache[key]
 

@@ -33,7 +33,8 @@ def test_quaternion_matches_hand_case_180deg_about_x():
 
 def test_matrix_to_quat_round_trips_including_large_angles():
     rng = np.random.default_rng(0)
-    qs = [rng.normal(size=4) for _ in range(50)] + [[0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0], [1e-9, 0, 1, 0]]
+    qs = [rng.normal(size=4) for _ in range(50)]
+    qs += [[0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0], [1e-9, 0, 1, 0]]  # 180-degree turns (w = 0)
     for q in qs:
         q = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
         q = -q if q[0] < 0 else q
@@ -60,8 +61,8 @@ def test_compose_applies_right_to_left():
     rng = np.random.default_rng(3)
     a2b, b2c = _random_pose(rng), _random_pose(rng)
     pts = rng.normal(size=(10, 3))
-    np.testing.assert_allclose(apply_points(compose(b2c, a2b), pts), apply_points(b2c, apply_points(a2b, pts)),
-                               atol=1e-10)
+    expected = apply_points(b2c, apply_points(a2b, pts))
+    np.testing.assert_allclose(apply_points(compose(b2c, a2b), pts), expected, atol=1e-10)
 
 
 def test_vectors_are_rotated_not_translated():

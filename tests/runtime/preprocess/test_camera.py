@@ -88,7 +88,8 @@ def test_wrong_image_size_raises_image_size_error_under_fail(tmp_path):
 
 
 def test_wrong_image_size_is_zero_filled_under_degrade(tmp_path):
-    out = CameraPreprocessor((256, 704), CAMS)(_frame(tmp_path, [np.zeros((450, 800, 3), np.uint8), _image()]))
+    small = np.zeros((450, 800, 3), np.uint8)
+    out = CameraPreprocessor((256, 704), CAMS)(_frame(tmp_path, [small, _image()]))
     assert out.valid.tolist() == [False, True] and out.issues[0].kind == "image_size"
 
 

@@ -53,7 +53,7 @@ def test_dt_is_seconds_before_the_keyframe(tmp_path):
 
 def test_sweep_ego_motion_moves_points_into_the_keyframe_ego(tmp_path):
     frame = _frame(tmp_path, [("RADAR_FRONT", _points([[5.0, 0, 0]]), 75_000, np.eye(4))])
-    frame.radars[0].ego2global = make_transform([1, 0, 0, 0], [-1.0, 0.0, 0.0])  # 1 m behind the keyframe pose
+    frame.radars[0].ego2global = make_transform([1, 0, 0, 0], [-1.0, 0.0, 0.0])  # 1 m behind the keyframe
     out = RadarPreprocessor(4, PCR)(frame)
     np.testing.assert_allclose(out.points[0, :3], [4.0, 0.0, 0.0], atol=1e-6)
 

@@ -32,9 +32,11 @@ def _yaw_quat(yaw):
 
 def _write_pcd(path, cols: dict, encoding: str) -> None:
     n = len(cols["x"])
-    header = ("# .PCD v0.7\nVERSION 0.7\nFIELDS " + " ".join(FIELD_ORDER) + "\nSIZE " + "4 " * 7 +
-              "\nTYPE " + "F " * 7 + "\nCOUNT " + "1 " * 7 + f"\nWIDTH {n}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\n"
-              f"POINTS {n}\nDATA {encoding}\n")
+    header = "\n".join([
+        "# .PCD v0.7", "VERSION 0.7", "FIELDS " + " ".join(FIELD_ORDER), "SIZE" + " 4" * 7, "TYPE" + " F" * 7,
+        "COUNT" + " 1" * 7, f"WIDTH {n}", "HEIGHT 1", "VIEWPOINT 0 0 0 1 0 0 0", f"POINTS {n}",
+        f"DATA {encoding}",
+    ]) + "\n"
     table = np.stack([np.asarray(cols[f], np.float32) for f in FIELD_ORDER], axis=1)  # (n, 7)
     if encoding == "ascii":
         body = "".join(" ".join(f"{v:.6f}" for v in row) + "\n" for row in table).encode()
