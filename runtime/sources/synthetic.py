@@ -315,15 +315,18 @@ def box_corners(states: ActorStates) -> np.ndarray:
     return np.stack([x, y, local[..., 2]], axis=-1) + states.centres[:, None, :]  # (N, 8, 3)
 
 
-def _clip_polygon(poly: list[np.ndarray]) -> list[np.ndarray]:
-    """Sutherland-Hodgman clipping of a convex 3D polygon against the clip half-spaces."""
-    for normal, d in zip(_CLIP_N, _CLIP_D):
+def _clip_polygon(poly: list[tuple[float, float, float]], planes: list[int]) -> list[tuple[float, float, float]]:
+    """Sutherland-Hodgman clipping of a convex 3D polygon against the clip half-spaces `planes`."""
+    for j in planes:
+        (nx, ny, nz), d = _CLIP_N[j].tolist(), float(_CLIP_D[j])
         out = []
         for i, p in enumerate(poly):
             q = poly[i - 1]
-            dp, dq = float(normal @ p) - d, float(normal @ q) - d
+            dp = nx * p[0] + ny * p[1] + nz * p[2] - d
+            dq = nx * q[0] + ny * q[1] + nz * q[2] - d
             if (dp >= 0) != (dq >= 0):
-                out.append(q + (p - q) * (dq / (dq - dp)))
+                f = dq / (dq - dp)
+                out.append((q[0] + (p[0] - q[0]) * f, q[1] + (p[1] - q[1]) * f, q[2] + (p[2] - q[2]) * f))
             if dp >= 0:
                 out.append(p)
         poly = out
@@ -345,7 +348,9 @@ def _silhouette(corners: np.ndarray, inside: np.ndarray, k: np.ndarray) -> np.nd
     if inside.all():
         verts = corners
     else:
-        clipped = [_clip_polygon([corners[i] for i in face]) for face in _FACES]
+        planes = np.flatnonzero(~inside.all(axis=0)).tolist()  # only the planes some corner violates
+        pts = [tuple(c) for c in corners.tolist()]
+        clipped = [_clip_polygon([pts[i] for i in face], planes) for face in _FACES]
         verts = np.array([p for poly in clipped for p in poly]).reshape(-1, 3)
         if len(verts) < 3:
             return None
@@ -452,9 +457,22 @@ def make_radar_sweep(plan: ScenePlan, mount: Mount, t: float, rng: np.random.Gen
     v_static = rot @ -v_sensor  # the static world seen from the moving radar
     clutter = _clutter(rng, int(rng.integers(10, 16)) + extra_clutter, v_static)
     dropped = _filtered(rng, int(rng.integers(6, 11)), v_static)
+    clutter = clutter[_outside_boxes(clutter, st, rot, trans)]  # the static world is not inside objects
+    dropped = dropped[_outside_boxes(dropped, st, rot, trans)]
     points = np.concatenate([on_objects, clutter, dropped])  # (n, 18)
     points[:, _F["id"]] = np.arange(len(points))
     return points, np.concatenate([owner, np.full(len(clutter) + len(dropped), -1)])
+
+
+def _outside_boxes(points: np.ndarray, st: ActorStates, rot: np.ndarray, trans: np.ndarray) -> np.ndarray:
+    """Bool (n,) of radar points (n, 18) whose xy lies outside every actor's footprint grown by 0.5 m."""
+    xyz = np.concatenate([points[:, :2], np.zeros((len(points), 1))], axis=1).astype(np.float64)
+    xy = ((xyz - trans) @ rot)[:, None, :2] - st.centres[None, :, :2]  # (n, N, 2) global offsets
+    c, s = np.cos(st.yaws), np.sin(st.yaws)
+    along = xy[..., 0] * c + xy[..., 1] * s  # (n, N) box frame
+    across = -xy[..., 0] * s + xy[..., 1] * c
+    inside = (np.abs(along) < st.sizes[:, 1] / 2 + 0.5) & (np.abs(across) < st.sizes[:, 0] / 2 + 0.5)
+    return ~inside.any(axis=1)
 
 
 def _clutter(rng, n: int, v_static: np.ndarray) -> np.ndarray:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from nuscenes.utils.data_classes import RadarPointCloud
@@ -14,6 +16,7 @@ from sparc.runtime.sources.pcd import (
     read_pcd_fields,
     write_nuscenes_radar_pcd,
 )
+from sparc.runtime.sources.synthetic import make_recording
 
 _INT_RANGES = {"dyn_prop": 8, "id": 300, "is_quality_valid": 2, "ambig_state": 5, "x_rms": 20, "y_rms": 20,
                "invalid_state": 18, "pdh0": 8, "vx_rms": 20, "vy_rms": 20}
@@ -147,3 +150,29 @@ def test_generic_reader_truncated_binary_raises_pcd_error(tmp_path):
     path.write_bytes(_truckscenes_header(5, "binary") + b"\x00" * 50)
     with pytest.raises(PcdError, match="truncated"):
         read_pcd_fields(path)
+
+
+@pytest.fixture(scope="module")
+def recorded_radar_files(tmp_path_factory) -> list[Path]:
+    """Every readable radar file of a generated recording (its fault scene included, bar the truncated one)."""
+    root = tmp_path_factory.mktemp("rec")
+    info = make_recording(root, scenes=1, frames=2, seed=1, faults=True)
+    truncated = {f["file"] for f in info["faults"] if f["kind"] == "truncated_pcd"}
+    files = [p for p in sorted(root.glob("s*/RADAR_*/*.pcd")) if str(p.relative_to(root)) not in truncated]
+    assert len(files) > 50
+    return files
+
+
+def test_reader_matches_devkit_on_every_recorded_radar_file_without_filters(recorded_radar_files):
+    RadarPointCloud.disable_filters()
+    for path in recorded_radar_files:
+        devkit = RadarPointCloud.from_file(str(path)).points.T  # (n, 18)
+        assert np.array_equal(devkit, read_nuscenes_radar_pcd(path).astype(np.float64), equal_nan=True), path
+
+
+def test_default_filter_matches_devkit_on_every_recorded_radar_file(recorded_radar_files):
+    RadarPointCloud.default_filters()
+    for path in recorded_radar_files:
+        ours = read_nuscenes_radar_pcd(path)
+        devkit = RadarPointCloud.from_file(str(path)).points.T  # (n_kept, 18)
+        assert np.array_equal(devkit, ours[default_radar_filter(ours)].astype(np.float64), equal_nan=True), path
