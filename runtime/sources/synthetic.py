@@ -135,13 +135,20 @@ def _rot_z(yaw: float) -> np.ndarray:
 
 
 def _quat_from_matrix(r: np.ndarray) -> list[float]:
-    """[w, x, y, z] of a rotation matrix (w >= 0)."""
-    w = math.sqrt(max(0.0, 1.0 + r[0, 0] + r[1, 1] + r[2, 2])) / 2.0
-    x = math.copysign(math.sqrt(max(0.0, 1.0 + r[0, 0] - r[1, 1] - r[2, 2])) / 2.0, r[2, 1] - r[1, 2])
-    y = math.copysign(math.sqrt(max(0.0, 1.0 - r[0, 0] + r[1, 1] - r[2, 2])) / 2.0, r[0, 2] - r[2, 0])
-    z = math.copysign(math.sqrt(max(0.0, 1.0 - r[0, 0] - r[1, 1] + r[2, 2])) / 2.0, r[1, 0] - r[0, 1])
-    q = np.array([w, x, y, z])
-    return [float(v) for v in q / np.linalg.norm(q)]
+    """[w, x, y, z] (w >= 0) of a rotation matrix, by Shepperd's method (stable for any angle)."""
+    tr = float(np.trace(r))
+    cands = [tr, r[0, 0], r[1, 1], r[2, 2]]
+    i = int(np.argmax(cands))
+    if i == 0:
+        q = [1.0 + tr, r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]
+    elif i == 1:
+        q = [r[2, 1] - r[1, 2], 1.0 + 2 * r[0, 0] - tr, r[0, 1] + r[1, 0], r[0, 2] + r[2, 0]]
+    elif i == 2:
+        q = [r[0, 2] - r[2, 0], r[0, 1] + r[1, 0], 1.0 + 2 * r[1, 1] - tr, r[1, 2] + r[2, 1]]
+    else:
+        q = [r[1, 0] - r[0, 1], r[0, 2] + r[2, 0], r[1, 2] + r[2, 1], 1.0 + 2 * r[2, 2] - tr]
+    q = np.array(q) / np.linalg.norm(q)
+    return [float(v) for v in (q if q[0] >= 0 else -q)]
 
 
 def _yaw_quat(yaw: float) -> list[float]:
@@ -246,7 +253,12 @@ def _plan_scene(seed: int, index: int, name: str, frames: int) -> ScenePlan:
     for cls_name, ahead, left, motion, slot_speed in _SLOTS:
         v = speed if slot_speed is None else slot_speed
         s_mid = speed * t_mid + ahead + float(rng.uniform(-1.0, 1.0))
-        yaw_offset = math.pi / 2.0 if motion == "across" else (math.pi if v < 0 or rng.random() < 0.2 else 0.0)
+        if motion == "across":
+            yaw_offset = math.pi / 2.0
+        elif v != 0.0:
+            yaw_offset = math.pi if v < 0 else 0.0  # facing the way it moves
+        else:
+            yaw_offset = math.pi if rng.random() < 0.3 else 0.0  # parked either way round
         actors.append(Actor(OBJECT_CLASSES[cls_name], s_mid - v * t_mid, left + float(rng.uniform(-0.2, 0.2)),
                             v, yaw_offset, motion))
     t0 = _T0_US + index * 3_600_000_000 + seed * 86_400_000_000
