@@ -130,6 +130,8 @@ class AccumulatedPoints:
     radar: np.ndarray  # (n,) int: index into `channels`
     sensor_xyz: np.ndarray  # (n, 3) float64: positions in the sweep's sensor frame
     channels: list[str]
+    sweep: np.ndarray  # (n,) int: index into `sweep_files`
+    sweep_files: list[tuple[str, str]]  # (channel, path) of each sweep read
 
 
 class RadarPreprocessor:
@@ -179,7 +181,7 @@ class RadarPreprocessor:
         """Every readable sweep of the frame, NaN rows dropped, in the reference frame (float64)."""
         report = RadarReport() if report is None else report
         channels = list(dict.fromkeys(s.channel for s in frame.radars))
-        parts, ranks, radars, raws = [], [], [], []
+        parts, ranks, radars, raws, sweep_ids, files = [], [], [], [], [], []
         rank_of: dict[str, int] = {}
         for sweep in frame.radars:
             stats = report.per_radar.setdefault(sweep.channel, RadarChannelStats())
@@ -193,11 +195,13 @@ class RadarPreprocessor:
             raws.append(raw)
             ranks.append(np.full(len(feats), rank))
             radars.append(np.full(len(feats), channels.index(sweep.channel)))
+            sweep_ids.append(np.full(len(feats), len(files)))
+            files.append((sweep.channel, sweep.path))
         if not parts:
             empty = np.zeros(0, dtype=int)
-            return AccumulatedPoints(np.zeros((0, 7)), empty, empty, np.zeros((0, 3)), channels)
+            return AccumulatedPoints(np.zeros((0, 7)), empty, empty, np.zeros((0, 3)), channels, empty, files)
         return AccumulatedPoints(np.concatenate(parts), np.concatenate(ranks), np.concatenate(radars),
-                                 np.concatenate(raws), channels)
+                                 np.concatenate(raws), channels, np.concatenate(sweep_ids), files)
 
     def _sweep(self, frame: Frame, sweep: RadarSweepRecord, stats: RadarChannelStats,
                report: RadarReport) -> tuple[np.ndarray, np.ndarray] | None:
@@ -263,10 +267,15 @@ class RadarPreprocessor:
         dropped[idx] = True
         dropped[kept] = False
         self._count(report, acc, dropped, "dropped_limit")
+        per_radar = ", ".join(f"{ch} {st.dropped_limit}" for ch, st in report.per_radar.items()
+                              if st.dropped_limit)
+        sizes = np.bincount(acc.sweep[idx], minlength=len(acc.sweep_files))
+        big_ch, big_path = acc.sweep_files[int(np.argmax(sizes))]
         msg = (f"{len(idx)} radar points in range exceed max_points={self.max_points}: kept the newest "
-               f"sweeps, nearest first; dropped {len(idx) - self.max_points}")
+               f"sweeps, nearest first; dropped {len(idx) - self.max_points} ({per_radar}); largest sweep "
+               f"{big_path} ({int(sizes.max())} points in range)")
         log.warning("%s [%s]", msg, frame.label)
-        report.issues.append(FrameIssue("radar_limit", None, None, msg,
+        report.issues.append(FrameIssue("radar_limit", big_ch, big_path, msg,
                                         f"{len(idx) - self.max_points} points dropped"))
         return kept
 

@@ -41,6 +41,10 @@ class InputError(Exception):
     def __str__(self) -> str:
         return self._message()
 
+    def __reduce__(self):
+        """Pickles by state, so errors cross process boundaries whatever a subclass's __init__ takes."""
+        return _restore, (type(self), dict(self.__dict__))
+
     def to_issue(self, action: str) -> FrameIssue:
         """The FrameIssue recorded when this error is degraded instead of raised."""
         return FrameIssue(kind=self.kind, sensor=self.sensor, file=self.file, message=self.reason,
@@ -89,6 +93,13 @@ class CalibrationError(InputError, _CalibCalibrationError):
                    file: str | None = None, frame: str | None = None) -> CalibrationError:
         """calib/'s error with the reader's location fields added."""
         return cls(err.reason, sensor=err.sensor or sensor, file=err.file or file, frame=err.frame or frame)
+
+
+def _restore(cls: type, state: dict) -> InputError:
+    err = cls.__new__(cls)
+    err.__dict__.update(state)
+    err.args = (err._message(),)
+    return err
 
 
 class SelectionError(ValueError):

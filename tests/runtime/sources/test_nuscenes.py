@@ -215,7 +215,8 @@ def test_oversized_cloud_is_reduced_to_max_points_and_reported(recording, on_err
     frame = _fault_frame(recording, fault, on_error, camera=False)
     out = RadarPreprocessor(2048, PCR, on_error=on_error)(frame)
     assert out.valid.all() and out.report.dropped_limit > 0
-    assert [i.kind for i in out.report.issues] == ["radar_limit"]
+    (issue,) = out.report.issues
+    assert issue.kind == "radar_limit" and issue.sensor == fault["channel"] and issue.file.endswith(fault["file"])
     assert out.report.per_radar[fault["channel"]].kept == 2048
 
 
