@@ -69,16 +69,9 @@ def faults_run(dummy_export, small_recording, tmp_path_factory):
     return report, json.loads((out / "results.json").read_text())
 
 
-# Fault kinds whose reports do not yet name the sensor or file (sparc.runtime.preprocess.radar): an
-# empty sweep of one radar is not reported at all, a reduced cloud is reported without its sensor.
-_UNNAMED = {"empty_pcd", "oversized_pcd"}
-
-
 @pytest.mark.parametrize("kind", ["missing_jpeg", "wrong_size_jpeg", "truncated_pcd", "nan_pcd",
                                   "empty_pcd", "oversized_pcd"])
-def test_faults_scene_input_is_reported_with_its_sensor(kind, faults_run, small_recording, request):
-    if kind in _UNNAMED:
-        request.applymarker(pytest.mark.xfail(strict=True, reason="radar report does not name the sensor"))
+def test_faults_scene_input_is_reported_with_its_sensor(kind, faults_run, small_recording):
     report, _ = faults_run
     fault = next(f for f in json.loads((small_recording / "faults.json").read_text()) if f["kind"] == kind)
     frame = {f["sample_token"]: f for f in report["frames"]}[fault["sample_token"]]
