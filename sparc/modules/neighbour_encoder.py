@@ -7,10 +7,11 @@ hierarchical downsampling aggregation of direct neighboring points". Here:
    residual);
 3. coarse level: centres = every `CENTRE_STRIDE`-th valid point along the z-order curve (a spatially
    spread, permutation-invariant subset with a static count of ceil(P / stride) slots); each centre
-   max-aggregates its `neighbour_k` nearest points' fine features, and every point gathers the
-   features of its nearest centre back;
+   max-aggregates the fine features of its `neighbour_k` nearest points (its row of the fine kNN, so
+   a two-hop receptive field without a second P x P search), and every point gathers the features of
+   its nearest centre back;
 4. output: Linear(fine ++ gathered coarse) + LN.
-Cost: three kNN searches (P x P, P/4 x P, P x P/4) and O(P k C) aggregation; shapes are static.
+Cost: two kNN searches (P x P and P x P/4) and O(P k C) aggregation; shapes are static.
 """
 
 from __future__ import annotations
@@ -52,10 +53,12 @@ class NeighbourEncoder(nn.Module):
                 valid: torch.Tensor) -> torch.Tensor:
         k = min(self.k, xyz.shape[0])
         x = self.embed(feats)  # (P, C)
-        x = x + self.fine(x, xyz, xyz, *knn(xyz, xyz, valid, k))
+        idx, nbr_valid = knn(xyz, xyz, valid, k)  # (P, k)
+        x = x + self.fine(x, xyz, xyz, idx, nbr_valid)
         slots, centre_valid = coarse_centres(grid, valid, self.depth)  # (M,)
         centre_xyz = gather_rows(xyz, slots)  # (M, 3)
-        centre = self.coarse(x, xyz, centre_xyz, *knn(centre_xyz, xyz, valid, k))  # (M, C)
+        centre_nbrs = gather_rows(idx, slots), gather_rows(nbr_valid, slots)  # (M, k) each
+        centre = self.coarse(x, xyz, centre_xyz, *centre_nbrs)  # (M, C)
         nearest, _ = knn(xyz, centre_xyz, centre_valid, 1)  # (P, 1)
         up = gather_rows(centre, nearest[:, 0])  # (P, C)
         return self.norm(self.fuse(torch.cat([x, up], dim=1)))  # (P, 2C) -> (P, C)

@@ -82,8 +82,11 @@ class PointLevel:
 class NeighbourConv(nn.Module):
     """Point conv over given neighbours: max_j (W_f x_j + W_p (p_j - p_i) / scale), then Linear + LN.
 
-    Queries may differ from keys (Tiny's coarse level); invalid neighbours are ignored and queries
-    without a valid neighbour get the (finite) output of a zero vector.
+    W_p (p_j - p_i) = W_p p_j - W_p p_i and the second term does not depend on j, so it is taken out
+    of the max: only per-key rows g = W_f x + W_p p / scale are gathered (no [Q, k, 3] -> [Q, k, C] map).
+    Invalid neighbour slots are pointed at the nearest neighbour (a duplicate leaves the max unchanged),
+    so no [Q, k, C] mask is built. Queries may differ from keys (Tiny's coarse level); queries without
+    a valid neighbour get the (finite) output of a zero vector.
     """
 
     def __init__(self, in_channels: int, channels: int):
@@ -95,11 +98,10 @@ class NeighbourConv(nn.Module):
 
     def forward(self, x: torch.Tensor, key_xyz: torch.Tensor, query_xyz: torch.Tensor,
                 idx: torch.Tensor, nbr_valid: torch.Tensor) -> torch.Tensor:
-        f = gather_rows(self.feat(x), idx)  # (Q, k, C)
-        rel = (gather_rows(key_xyz, idx) - query_xyz[:, None, :]) / REL_POS_SCALE_M  # (Q, k, 3)
-        h = (f + self.pos(rel)).masked_fill(~nbr_valid[..., None], torch.finfo(f.dtype).min)  # (Q, k, C)
-        h = h.amax(dim=1)  # (Q, C)
-        h = torch.where(nbr_valid.any(dim=1, keepdim=True), h, torch.zeros_like(h))
+        g = self.feat(x) + self.pos(key_xyz / REL_POS_SCALE_M)  # (K, C)
+        idx = torch.where(nbr_valid, idx, idx[:, :1])  # (Q, k) invalid slots -> nearest neighbour
+        h = gather_rows(g, idx).amax(dim=1) - self.pos(query_xyz / REL_POS_SCALE_M)  # (Q, k, C) -> (Q, C)
+        h = torch.where(nbr_valid[:, :1], h, torch.zeros_like(h))  # nearest invalid: no valid neighbour
         return self.norm(self.out(h))
 
 

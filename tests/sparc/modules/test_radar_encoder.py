@@ -118,3 +118,13 @@ def test_wrong_point_count_raises_radar_input_error():
     model = encoder("tiny")
     with pytest.raises(RadarInputError, match="max_radar_points"):
         model(torch.zeros(P + 1, 7), torch.zeros(P + 1, dtype=torch.bool))
+
+
+@pytest.mark.parametrize("name", ["tiny", "small"])
+def test_every_parameter_gets_a_finite_gradient_in_training(name):
+    model = encoder(name).train()  # drop path and order shuffling active
+    pts, valid = radar_points(90, seed=9)
+    model(pts, valid).square().sum().backward()
+    for pname, param in model.named_parameters():
+        assert param.grad is not None and torch.isfinite(param.grad).all(), pname
+        assert param.grad.abs().sum() > 0, pname
