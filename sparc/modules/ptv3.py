@@ -164,10 +164,11 @@ def pool_cells(grid: torch.Tensor, valid: torch.Tensor, depth: int):
     is its own) and coarse_valid [P] bool (slots that are representatives of valid points).
     """
     p = grid.shape[0]
-    parent = torch.div(grid, 2, rounding_mode="floor")  # (P, 3)
-    key = sort_key(z_order_code(parent, max(depth - 1, 1)), valid, depth)  # (P,)
-    perm = torch.argsort(key)
-    cell = torch.div(gather_rows(key, perm), p, rounding_mode="floor")  # (P,) sorted cell codes
+    # Integer floor division as `//`: torch.div(..., rounding_mode=...) exports through float32 (inexact).
+    parent = grid // 2  # (P, 3)
+    code = z_order_code(parent, max(depth - 1, 1))  # (P,)
+    perm = torch.argsort(sort_key(code, valid, depth))
+    cell = gather_rows(code, perm)  # (P,) sorted cell codes (valid ones first)
     sorted_valid = gather_rows(valid, perm)  # (P,)
     first = torch.cat([sorted_valid[:1], (cell[1:] != cell[:-1]) & sorted_valid[1:]])  # (P,)
     group = torch.clamp_min(torch.cumsum(first.to(torch.int64), dim=0) - 1, 0)  # (P,) cell rank
