@@ -42,6 +42,16 @@ def default_schedule(providers: Sequence[str], cores: int | None = None) -> str:
     return "pipelined" if accel or cores >= 2 else "sequential"
 
 
+class _DefaultsFormatter(argparse.HelpFormatter):
+    """Appends "(default: X)" to options that have a real default and do not describe it already."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if "default" in text or action.default in (None, False, argparse.SUPPRESS) or not action.option_strings:
+            return text
+        return f"{text} (default: %(default)s)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="sparc-run",
@@ -49,7 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "recorded drive: detections in the nuScenes submission format, a per-stage latency "
                     "breakdown and a per-frame status report. Needs only onnxruntime, numpy and OpenCV "
                     "(torch only for --backend torch).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=_DefaultsFormatter)
     p.add_argument("export_dir", metavar="EXPORT_DIR", help="directory written by sparc-export (manifest.json "
                    "and the graphs)")
     data = p.add_argument_group("recording")
@@ -57,8 +67,8 @@ def build_parser() -> argparse.ArgumentParser:
                       "samples/, sweeps/)")
     data.add_argument("--version", default="v1.0-mini", help="table folder under DATAROOT, e.g. v1.0-trainval")
     sel = data.add_mutually_exclusive_group()
-    sel.add_argument("--split", help="scene split: a name from VERSION/splits.json or a devkit split name "
-                     "(default: every scene of VERSION)")
+    sel.add_argument("--split", help="scene split: a name from VERSION/splits.json, {\"name\": [scene "
+                     "names]} (default: every scene of VERSION)")
     sel.add_argument("--scenes", nargs="+", metavar="NAME", help="scene names to run, in this order")
     data.add_argument("--format", choices=FORMATS, default="nuscenes", help="recording format (tables, "
                       "channels, radar files)")
@@ -87,8 +97,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--score-threshold", type=float, default=0.0, help="drop boxes scoring below this")
     run.add_argument("--max-boxes", type=int, default=500, help="boxes per sample (the submission allows 500)")
     out = p.add_argument_group("outputs")
-    out.add_argument("--out", default="results.json", help="nuScenes submission JSON (rewritten frame by "
-                     "frame; complete after Ctrl-C or a kill)")
+    out.add_argument("--out", default="results.json", help="nuScenes submission JSON (extended frame by "
+                     "frame: a loadable file with every finished frame after Ctrl-C or a kill)")
     out.add_argument("--latency", default=None, help="latency + per-frame status JSON (default: next to "
                      "--out as <name>.latency.json)")
     out.add_argument("--trace", default=None, help="Chrome trace JSON of every stage (open in Perfetto or "

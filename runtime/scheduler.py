@@ -269,51 +269,45 @@ class Runner:
             index += 1
 
     def _run_pipelined(self, it: Iterator, cam: ThreadPoolExecutor, rad: ThreadPoolExecutor) -> None:
-        ready: queue.Queue = queue.Queue(maxsize=1)
+        """Main thread infers frame i while the prefetch thread reads and preprocesses frame i+1 (one
+        frame ahead, never more: a frame waiting in a queue only adds latency)."""
+        ready: queue.Queue = queue.Queue()
+        slot = threading.Semaphore(1)  # the producer may prepare one frame the consumer has not taken
         stop = threading.Event()
-        producer = threading.Thread(target=self._prefetch, args=(it, ready, stop), name="prefetch", daemon=True)
+        producer = threading.Thread(target=self._prefetch, args=(it, ready, slot, stop), name="prefetch",
+                                    daemon=True)
         producer.start()
         try:
             while not self._stop.is_set() and (work := ready.get()) is not None:
+                slot.release()
                 if isinstance(work, BaseException):
                     raise work
                 self._branches(work, cam, rad, preprocess=False)
                 self._complete(work)
         finally:
             stop.set()
-            _drain(ready)
             producer.join(timeout=10)
 
-    def _prefetch(self, it: Iterator, ready: queue.Queue, stop: threading.Event) -> None:
-        """Producer thread: read and preprocess frames ahead of inference (None marks the end)."""
+    def _prefetch(self, it: Iterator, ready: queue.Queue, slot: threading.Semaphore, stop: threading.Event) -> None:
+        """Producer thread: read and preprocess the next frame when a slot is free (None marks the end)."""
         index = 0
         try:
-            while not stop.is_set():
+            while _acquire(slot, stop):
                 work = self._read(it, index)
                 if work is not None:
                     self._pre(work, "camera")
                     self._pre(work, "radar")
-                if not _put(ready, work, stop) or work is None:
+                ready.put(work)
+                if work is None:
                     return
                 index += 1
         except BaseException as e:  # hand unexpected errors to the main thread
-            _put(ready, e, stop)
+            ready.put(e)
 
 
-def _put(q: queue.Queue, item, stop: threading.Event) -> bool:
-    """Puts item unless `stop` is set first; True when it was put."""
+def _acquire(slot: threading.Semaphore, stop: threading.Event) -> bool:
+    """Waits for the slot unless `stop` is set first; True when it was acquired."""
     while not stop.is_set():
-        try:
-            q.put(item, timeout=0.1)
+        if slot.acquire(timeout=0.1):
             return True
-        except queue.Full:
-            continue
     return False
-
-
-def _drain(q: queue.Queue) -> None:
-    try:
-        while True:
-            q.get_nowait()
-    except queue.Empty:
-        pass

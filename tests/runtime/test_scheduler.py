@@ -219,3 +219,12 @@ def test_ort_backend_describes_providers_and_threads(dummy_export):
     d = backend.describe()
     assert d["providers"]["camera_backbone"] == ["CPUExecutionProvider"]
     assert d["threads"]["intra_op"]["fusion_decoder"] == 1
+
+
+def test_pipelined_prefetches_at_most_one_frame_ahead(dummy_export, dummy):
+    _, _, runner = _run(dummy_export, dummy, dummy.make_frames("A", 6), "pipelined")
+    spans = runner.timings.spans
+    read_start = {s.frame: s.start for s in spans if s.stage == "read"}
+    done = {f: max(s.end for s in spans if s.frame == f) for f in read_start}
+    for f in range(2, 6):  # frame f is read only after frame f-2 has left the loop
+        assert read_start[f] >= done[f - 2]
