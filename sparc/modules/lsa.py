@@ -32,21 +32,26 @@ class LocalSelfAttention(nn.Module):
         self.k_proj = nn.Linear(dims, dims)
         self.v_proj = nn.Linear(dims, dims)
         self.out_proj = nn.Linear(dims, dims)
+        head_mask = torch.eye(heads).repeat_interleave(dims // heads, dim=0)  # (C, H): channel c in head h
+        self.register_buffer("head_mask", head_mask, persistent=False)
 
     def forward(self, query, query_pos, key, key_pos, nbr_idx, nbr_valid):
         """query, query_pos [Q, C]; key, key_pos [K, C]; nbr_idx [Q, k] into K; nbr_valid [Q, k].
-        Returns [Q, C] (before the residual)."""
+        Returns [Q, C] (before the residual).
+
+        Heads without transposing the gathered [Q, k, C] tensors: q is spread into a block matrix
+        [Q, C, H] (head h's channels in column h), so one batched matmul gives all head logits, and the
+        weighted values' per-head blocks are picked from [Q, H, C] by a one-hot head mask."""
         q_len, c = query.shape
-        k = nbr_idx.shape[1]
         dh = c // self.heads
-        q = self.q_proj(query + query_pos).reshape(q_len, self.heads, 1, dh)  # (Q, H, 1, dh)
+        mask = self.head_mask.to(query.dtype)  # (C, H)
+        q = self.q_proj(query + query_pos) * (dh ** -0.5)  # (Q, C)
         keys = gather_rows(self.k_proj(key + key_pos), nbr_idx)  # (Q, k, C)
         vals = gather_rows(self.v_proj(key), nbr_idx)  # (Q, k, C)
-        keys = keys.reshape(q_len, k, self.heads, dh).permute(0, 2, 3, 1)  # (Q, H, dh, k)
-        vals = vals.reshape(q_len, k, self.heads, dh).transpose(1, 2)  # (Q, H, k, dh)
-        logits = torch.matmul(q, keys).float() * (dh ** -0.5)  # (Q, H, 1, k)
-        valid = nbr_valid[:, None, None, :]  # (Q, 1, 1, k)
+        logits = torch.matmul(keys, q[:, :, None] * mask).float()  # (Q, k, H)
+        valid = nbr_valid[:, :, None]  # (Q, k, 1)
         logits = torch.where(valid, logits, torch.full_like(logits, MASKED_LOGIT))
-        w = torch.softmax(logits, dim=-1) * valid.float()  # (Q, H, 1, k)
-        out = torch.matmul(w.to(vals.dtype), vals)  # (Q, H, 1, dh)
-        return self.out_proj(out.reshape(q_len, c))  # (Q, C)
+        w = torch.softmax(logits, dim=1) * valid.float()  # (Q, k, H)
+        out = torch.matmul(w.transpose(1, 2).to(vals.dtype), vals)  # (Q, H, C)
+        out = (out * mask.T[None]).sum(1)  # (Q, C): head h's own channels
+        return self.out_proj(out)

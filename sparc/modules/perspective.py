@@ -88,6 +88,7 @@ class PerspectiveAggregation(nn.Module):
         self.weight = nn.Linear(c, self.groups * len(self.sizes) * self.points)
         self.cam_embed = nn.Sequential(mlp2(12, c // 2, c), nn.LayerNorm(c))
         self.out_proj = nn.Linear(c, c)
+        self.register_buffer("group_eye", torch.eye(self.groups)[None, :, :, None], persistent=False)
         nn.init.zeros_(self.offset.weight)
         nn.init.uniform_(self.offset.bias, -OFFSET_INIT_RANGE, OFFSET_INIT_RANGE)
         nn.init.zeros_(self.weight.weight)
@@ -147,6 +148,5 @@ class PerspectiveAggregation(nn.Module):
         feats = gather_rows(table, idx.reshape(nq, -1))  # (Q, S, C), S = P*V*L*4
         out = torch.matmul(w.reshape(nq, self.groups, -1).to(feats.dtype), feats)  # (Q, G, C)
         g = self.groups
-        eye = torch.eye(g, dtype=out.dtype, device=out.device)[None, :, :, None]  # (1, G, G, 1)
-        out = (out.reshape(nq, g, g, c // g) * eye).sum(2)  # (Q, G, C/G): group g's own channels
+        out = (out.reshape(nq, g, g, c // g) * self.group_eye.to(out.dtype)).sum(2)  # (Q, G, C/G): own group
         return self.out_proj(out.reshape(nq, c))

@@ -3,9 +3,10 @@
     Attn(q, k, v) = softmax(q k^T / sqrt(d) - alpha * ||p_q - p_k|| / r_max) v
 
 Queries (object queries at their reference points) attend to every radar point; a learnable `alpha`
-(init `cfg.rar_alpha_init`) penalises distance, `r_max = cfg.r_max`. Padded radar slots get zero weight
-(and a frame without radar yields a zero update). Radar keys carry their Doppler velocity through a
-motion-aware layer norm (`RadarTokens`), computed once per frame and shared by all layers.
+(init `cfg.rar_alpha_init`, one scalar as in the paper) penalises distance, `r_max = cfg.r_max`. Padded
+radar slots get zero weight (and a frame without radar yields a zero update). Radar keys carry their
+Doppler velocity through a motion-aware layer norm (`RadarTokens`), computed once per frame and shared
+by all layers.
 Distances and the bias are float32.
 """
 
@@ -38,10 +39,14 @@ class RadarTokens(nn.Module):
 
 
 def range_bias(query_xyz: torch.Tensor, key_xyz: torch.Tensor, alpha: torch.Tensor, r_max: float):
-    """-alpha * ||p_q - p_k|| / r_max, [Q, P] float32 (query_xyz [Q, 3], key_xyz [P, 3] metres)."""
-    diff = query_xyz.float()[:, None, :] - key_xyz.float()[None, :, :]  # (Q, P, 3)
-    dist = torch.sqrt((diff * diff).sum(-1))  # (Q, P)
-    return -alpha.float() * dist / r_max
+    """-alpha * ||p_q - p_k|| / r_max, [Q, P] float32 (query_xyz [Q, 3], key_xyz [P, 3] metres).
+
+    Squared distances by |q|^2 + |k|^2 - 2 q.k (one [Q, P] matmul, no [Q, P, 3] tensor); in float32
+    over a +-160 m range the distance error stays below ~0.1 m near zero and ~1e-3 m beyond a metre.
+    """
+    q, k = query_xyz.float(), key_xyz.float()
+    d2 = (q * q).sum(-1, keepdim=True) + (k * k).sum(-1)[None, :] - 2.0 * (q @ k.T)  # (Q, P)
+    return -alpha.float() * torch.sqrt(d2.clamp_min(1e-12)) / r_max
 
 
 class RangeAdaptiveRadarAttention(nn.Module):
@@ -59,25 +64,26 @@ class RangeAdaptiveRadarAttention(nn.Module):
         self.out_proj = nn.Linear(c, c)
 
     def attention_weights(self, query, query_pos, query_xyz, radar, radar_pos, radar_xyz, radar_valid):
-        """Softmax weights [heads, Q, P]; padded points weigh 0 (all zero if no point is valid).
+        """Softmax weights [heads, Q, P]; padded points weigh 0 whenever one point is valid.
 
         query, query_pos [Q, C]; query_xyz [Q, 3] metres; radar, radar_pos [P, C]; radar_xyz [P, 3];
         radar_valid [P] bool."""
         q_len, c = query.shape
         dh = c // self.heads
-        q = self.q_proj(query + query_pos).reshape(q_len, self.heads, dh).transpose(0, 1)  # (H, Q, dh)
+        q = self.q_proj(query + query_pos) * (dh ** -0.5)  # (Q, C): scale folded into q
+        q = q.reshape(q_len, self.heads, dh).transpose(0, 1)  # (H, Q, dh)
         k = self.k_proj(radar + radar_pos).reshape(-1, self.heads, dh).permute(1, 2, 0)  # (H, dh, P)
-        logits = torch.matmul(q, k).float() * (dh ** -0.5)  # (H, Q, P)
-        logits = logits + range_bias(query_xyz, radar_xyz, self.alpha, self.r_max)[None]
-        valid = radar_valid[None, None, :]  # (1, 1, P)
-        logits = torch.where(valid, logits, torch.full_like(logits, MASKED_LOGIT))
-        return torch.softmax(logits, dim=-1) * valid.float()  # (H, Q, P)
+        bias = range_bias(query_xyz, radar_xyz, self.alpha, self.r_max)  # (Q, P)
+        bias = torch.where(radar_valid[None, :], bias, torch.full_like(bias, MASKED_LOGIT))  # (Q, P)
+        logits = torch.matmul(q, k).float() + bias[None]  # (H, Q, P)
+        return torch.softmax(logits, dim=-1)
 
     def forward(self, query, query_pos, query_xyz, radar, radar_pos, radar_xyz, radar_valid):
-        """Returns the attention output [Q, C] (before the residual)."""
+        """Returns the attention output [Q, C] (before the residual); zero update without radar."""
         q_len, c = query.shape
         dh = c // self.heads
         w = self.attention_weights(query, query_pos, query_xyz, radar, radar_pos, radar_xyz, radar_valid)
         v = self.v_proj(radar).reshape(-1, self.heads, dh).transpose(0, 1)  # (H, P, dh)
         out = torch.matmul(w.to(v.dtype), v)  # (H, Q, dh)
-        return self.out_proj(out.transpose(0, 1).reshape(q_len, c))  # (Q, C)
+        has_radar = radar_valid.to(v.dtype).amax()  # () 0 when every slot is padding
+        return self.out_proj(out.transpose(0, 1).reshape(q_len, c) * has_radar)  # (Q, C)
