@@ -178,13 +178,15 @@ class Runner:
             try:
                 feeds, info = self.state.feeds(frame)
                 outs = self.backend.run("fusion_decoder", {**work.arrays, **feeds})
-                self.state.commit(frame, outs)
+                poisoned = self.state.commit(frame, outs)
             except Exception as e:
                 work.errors["decode"] = f"fusion_decoder: {_describe(e)}"
                 return []
         status.memory = info.to_dict()["memory"]
         if info.reset_reason and info.reset_reason.startswith("timestamp"):
             work.issues["decode"].append(f"memory {status.memory}")
+        if poisoned:
+            work.issues["decode"].append(poisoned)
         work.arrays.update(outs)
         with self.timings.stage("postprocess", work.index):
             try:

@@ -58,11 +58,12 @@ class MemoryState:
         self._initial = initial_state(decoder_spec)
         self.arrays = {k: v.copy() for k, v in self._initial.items()}
         self._prev: _Prev | None = None
+        self._discarded: str | None = None  # why the last frame's memory was not kept
 
     def reset(self) -> None:
         """Forget everything (as at the start of a run)."""
         self.arrays = {k: v.copy() for k, v in self._initial.items()}
-        self._prev = None
+        self._prev, self._discarded = None, None
 
     def _reset_reason(self, frame) -> tuple[str | None, float]:
         prev = self._prev
@@ -70,6 +71,8 @@ class MemoryState:
             return "scene start", 0.0
         if prev is None:
             return "first frame", 0.0
+        if self._discarded:
+            return self._discarded, 0.0
         if prev.scene_token != frame.scene_token:
             return "new scene", 0.0
         dt = (int(frame.timestamp_us) - prev.timestamp_us) * 1e-6
@@ -93,11 +96,17 @@ class MemoryState:
         feeds["prev_exists"] = np.array([0.0 if reason else 1.0], dtype=np.float32)
         return feeds, StepInfo(reason is None, dt, reason)
 
-    def commit(self, frame, outputs: dict[str, np.ndarray]) -> None:
-        """Takes the new memory from the decoder outputs and remembers the frame's pose and time."""
+    def commit(self, frame, outputs: dict[str, np.ndarray]) -> str | None:
+        """Takes the new memory from the decoder outputs and remembers the frame's pose and time.
+
+        A new memory with NaN/inf is not carried into the next frame (it would poison every later
+        frame of the scene): the next frame starts from zeros instead. Returns that problem, or None."""
         missing = [o for _, o in self.pairs if o not in outputs]
         if missing:
             raise StateError(f"decoder outputs lack the state tensors {missing}")
+        bad = [o for _, o in self.pairs if not np.isfinite(outputs[o]).all()]
+        self._discarded = f"previous memory had NaN/inf in {bad}" if bad else None
         self.arrays = {i: np.array(outputs[o], copy=True) for i, o in self.pairs}
         self._prev = _Prev(frame.scene_token, int(frame.timestamp_us),
                            np.array(frame.ref2global, dtype=np.float64))
+        return f"decoder memory has NaN/inf in {bad}: not carried to the next frame" if bad else None

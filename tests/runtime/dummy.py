@@ -153,10 +153,11 @@ class DummyCamera:
 
 
 class DummyRadar:
-    """Frame -> radar points seeded by the sample token; `degraded` tokens report an issue."""
+    """Frame -> radar points seeded by the sample token; `degraded` tokens report an issue, `nan`
+    tokens get a NaN point (as if a preprocessing bug let one through)."""
 
-    def __init__(self, cfg, degraded: set[str] | None = None):
-        self.cfg, self.degraded = cfg, degraded or set()
+    def __init__(self, cfg, degraded: set[str] | None = None, nan: set[str] | None = None):
+        self.cfg, self.degraded, self.nan = cfg, degraded or set(), nan or set()
 
     def __call__(self, frame):
         p = self.cfg.max_radar_points
@@ -164,5 +165,7 @@ class DummyRadar:
         pts = rng.normal(size=(p, 7)).astype(np.float32)
         valid = np.arange(p) < p // 2
         pts[~valid] = 0
+        if frame.sample_token in self.nan:
+            pts[0, 0] = np.nan
         issues = [f"radar_nan: NaN rows dropped in {frame.sample_token}"] if frame.sample_token in self.degraded else []
         return {"radar_points": pts, "radar_valid": valid}, issues

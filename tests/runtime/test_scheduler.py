@@ -228,3 +228,11 @@ def test_pipelined_prefetches_at_most_one_frame_ahead(dummy_export, dummy):
     done = {f: max(s.end for s in spans if s.frame == f) for f in read_start}
     for f in range(2, 6):  # frame f is read only after frame f-2 has left the loop
         assert read_start[f] >= done[f - 2]
+
+
+def test_nan_outputs_degrade_the_frame_and_do_not_poison_the_next(dummy_export, dummy):
+    cfg = Manifest.load(dummy_export).config
+    statuses, _, _ = _run(dummy_export, dummy, dummy.make_frames("A", 3), radar=dummy.DummyRadar(cfg, nan={"A-001"}))
+    assert [s.status for s in statuses] == [OK, DEGRADED, OK]
+    assert statuses[1].boxes == 0 and any("NaN" in r for r in statuses[1].reasons)
+    assert "NaN" in statuses[2].memory and statuses[2].boxes > 0

@@ -101,3 +101,14 @@ def test_feeds_do_not_change_the_state(dummy, spec):
 def test_commit_without_state_outputs_is_an_error(dummy, spec):
     with pytest.raises(StateError, match="lack the state tensors"):
         MemoryState(spec).commit(_frames(dummy, 1)[0], {"scores": np.zeros(3)})
+
+
+def test_memory_with_nan_is_not_carried(dummy, spec):
+    state = MemoryState(spec)
+    f0, f1 = _frames(dummy, 2)
+    outs = _new_outputs(spec, 1.0)
+    outs["new_mem_embed"][3, 5] = np.nan
+    assert "NaN" in state.commit(f0, outs)
+    feeds, info = state.feeds(f1)
+    assert feeds["prev_exists"].tolist() == [0.0] and not np.any(feeds["mem_embed"])
+    assert "NaN" in info.reset_reason
