@@ -34,9 +34,10 @@ class RunError(RuntimeError):
 
 
 def default_schedule(providers: Sequence[str], cores: int | None = None) -> str:
-    """The fastest schedule for this machine (measured on a tiny export, see the report):
-    pipelined whenever there are 2+ cores or an accelerator (branches and prefetch overlap),
-    sequential on a single core, where overlapping threads only add switching."""
+    """The fastest schedule for this machine: pipelined whenever there are 2+ cores or an accelerator
+    (the branches and the next frame's preprocessing overlap inference), sequential on one core, where
+    overlapping threads only add switching. (2-core Xeon, tiny at 256x704: frame wall 4.30 s
+    pipelined, 4.33 s concurrent, 5.04 s sequential.)"""
     cores = cores or cpu_cores()
     accel = any(p != "CPUExecutionProvider" for p in providers)
     return "pipelined" if accel or cores >= 2 else "sequential"
