@@ -13,5 +13,5 @@ def topk_gather(scores: torch.Tensor, table: torch.Tensor, k: int, row_divisor: 
     S, and rows [k, F] = table[top_idx // row_divisor].
     """
     top_scores, top_idx = torch.topk(scores, k, dim=0, largest=True, sorted=True)  # (k,)
-    rows = gather_rows(table, torch.div(top_idx, row_divisor, rounding_mode="floor"))  # (k, F)
+    rows = gather_rows(table, top_idx // row_divisor)  # (k, F); int64 floor division exports exactly
     return top_scores, top_idx, rows
