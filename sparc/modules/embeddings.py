@@ -1,4 +1,4 @@
-"""Positional encodings and the motion-aware layer norm shared by the fusion decoder.
+"""Positional encodings, the motion-aware layer norm and the masked softmax shared by the decoder.
 
 Formulas follow StreamPETR (notes/model_facts.md, "Temporal memory"):
 - `sine_embed_3d`: per axis p * 2*pi / 10000^(2*floor(i/2)/F), sin on even and cos on odd indices,
@@ -6,6 +6,7 @@ Formulas follow StreamPETR (notes/model_facts.md, "Temporal memory"):
 - `sine_embed_1d`: the same for one value (the memory age).
 - `nerf_encoding`: sin and cos of x * 2^f for f = 0..5 (the MLN condition).
 - `MotionLayerNorm` (MLN): gamma(c) * LN(x) + beta(c), LN without affine, gamma/beta start at 1/0.
+- `floored_softmax` / `masked_softmax`: softmax without subnormal weights (see SOFTMAX_RANGE).
 All encodings are computed in float32 (geometry), whatever the feature precision.
 """
 
@@ -18,6 +19,26 @@ from torch import nn
 
 SINE_TEMPERATURE = 10000.0
 NERF_FREQUENCIES = 6
+# Logit given to masked entries (finite: an all-masked row stays NaN-free; representable in float16).
+MASKED_LOGIT = -1.0e4
+# Logits are floored at (row max - SOFTMAX_RANGE) before a softmax. Masked or far-below-max entries
+# otherwise produce subnormal weights, on which ONNX Runtime's CPU softmax (and every op reading its
+# output) runs ~10x slower (measured: 80 ms instead of 8 ms for [8, 556, 2048]). A weight below
+# e^-60 is 0 to float32 precision, so the floor changes nothing else.
+SOFTMAX_RANGE = 60.0
+
+
+def floored_softmax(logits: torch.Tensor, dim: int) -> torch.Tensor:
+    """softmax(max(logits, rowmax - SOFTMAX_RANGE)) over `dim`, float32."""
+    x = logits.float()
+    floor = x.amax(dim=dim, keepdim=True) - SOFTMAX_RANGE
+    return torch.softmax(torch.maximum(x, floor), dim=dim)
+
+
+def masked_softmax(logits: torch.Tensor, valid: torch.Tensor, dim: int) -> torch.Tensor:
+    """Softmax over `dim` where entries with valid == False weigh exactly 0 (an all-masked row is 0)."""
+    x = torch.where(valid, logits.float(), torch.full_like(logits.float(), MASKED_LOGIT))
+    return floored_softmax(x, dim) * valid.float()
 
 
 def _sine(x: torch.Tensor, num_feats: int, temperature: float) -> torch.Tensor:

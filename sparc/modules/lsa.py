@@ -11,9 +11,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from sparc.modules.embeddings import masked_softmax
 from sparc.ops import gather_rows, knn
-
-MASKED_LOGIT = -1.0e4
 
 
 def find_neighbours(query_xyz: torch.Tensor, key_xyz: torch.Tensor, key_valid: torch.Tensor, k: int):
@@ -49,9 +48,7 @@ class LocalSelfAttention(nn.Module):
         keys = gather_rows(self.k_proj(key + key_pos), nbr_idx)  # (Q, k, C)
         vals = gather_rows(self.v_proj(key), nbr_idx)  # (Q, k, C)
         logits = torch.matmul(keys, q[:, :, None] * mask).float()  # (Q, k, H)
-        valid = nbr_valid[:, :, None]  # (Q, k, 1)
-        logits = torch.where(valid, logits, torch.full_like(logits, MASKED_LOGIT))
-        w = torch.softmax(logits, dim=1) * valid.float()  # (Q, k, H)
+        w = masked_softmax(logits, nbr_valid[:, :, None], dim=1)  # (Q, k, H)
         out = torch.matmul(w.transpose(1, 2).to(vals.dtype), vals)  # (Q, H, C)
         out = (out * mask.T[None]).sum(1)  # (Q, C): head h's own channels
         return self.out_proj(out)

@@ -19,14 +19,13 @@ import torch
 from torch import nn
 
 from sparc.config import SpaRCConfig
-from sparc.modules.embeddings import mlp2
+from sparc.modules.embeddings import masked_softmax, mlp2
 from sparc.modules.projection import project_points
 from sparc.ops import gather_rows
 
 # Views sampled per point. nuScenes cameras overlap pairwise only, so 2 keeps every view a point is
 # visible in; 1 would be SparseBEV's single-view choice (half the gathered bytes).
 MAX_VIEWS_PER_POINT = 2
-MASKED_LOGIT = -1.0e4
 OFFSET_INIT_RANGE = 2.0  # metres; offset bias ~ U(-2, 2) (Far3D)
 
 
@@ -118,11 +117,9 @@ class PerspectiveAggregation(nn.Module):
         wc = wc.reshape(-1, g, lv, npt).permute(0, 3, 2, 1).reshape(-1, lv * g)  # (N*P, L*G)
         rows = view * npt + torch.arange(npt, device=view.device)[None, :, None]  # (Q, P, V)
         logits = wq[:, :, None] + gather_rows(wc, rows).reshape(nq, npt, nv, lv, g)  # (Q, P, V, L, G)
-        mask = visible[..., None, None]  # (Q, P, V, 1, 1)
-        logits = torch.where(mask, logits.float(), torch.full_like(logits.float(), MASKED_LOGIT))
         logits = logits.permute(0, 4, 1, 2, 3).reshape(nq, g, -1)  # (Q, G, P*V*L)
-        mask = mask.expand(nq, npt, nv, lv, 1).permute(0, 4, 1, 2, 3).reshape(nq, 1, -1)  # (Q, 1, P*V*L)
-        return torch.softmax(logits, dim=-1) * mask.float()
+        mask = visible[:, None, :, :, None].expand(nq, 1, npt, nv, lv).reshape(nq, 1, -1)  # (Q, 1, P*V*L)
+        return masked_softmax(logits, mask, dim=-1)
 
     def corners(self, view: torch.Tensor, uv: torch.Tensor):
         """Bilinear rows/weights of every (point, view, level): idx, w [Q, P, V, L, 4]."""

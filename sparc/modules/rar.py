@@ -16,11 +16,7 @@ import torch
 from torch import nn
 
 from sparc.config import SpaRCConfig
-from sparc.modules.embeddings import MotionLayerNorm, nerf_encoding
-
-# Logit given to padded keys before the softmax (finite, so a frame without radar stays NaN-free;
-# safe in float16).
-MASKED_LOGIT = -1.0e4
+from sparc.modules.embeddings import MASKED_LOGIT, MotionLayerNorm, floored_softmax, nerf_encoding
 
 
 class RadarTokens(nn.Module):
@@ -64,7 +60,7 @@ class RangeAdaptiveRadarAttention(nn.Module):
         self.out_proj = nn.Linear(c, c)
 
     def attention_weights(self, query, query_pos, query_xyz, radar, radar_pos, radar_xyz, radar_valid):
-        """Softmax weights [heads, Q, P]; padded points weigh 0 whenever one point is valid.
+        """Softmax weights [heads, Q, P]; padded points weigh < e^-60 (see embeddings.SOFTMAX_RANGE).
 
         query, query_pos [Q, C]; query_xyz [Q, 3] metres; radar, radar_pos [P, C]; radar_xyz [P, 3];
         radar_valid [P] bool."""
@@ -72,18 +68,21 @@ class RangeAdaptiveRadarAttention(nn.Module):
         dh = c // self.heads
         q = self.q_proj(query + query_pos) * (dh ** -0.5)  # (Q, C): scale folded into q
         q = q.reshape(q_len, self.heads, dh).transpose(0, 1)  # (H, Q, dh)
-        k = self.k_proj(radar + radar_pos).reshape(-1, self.heads, dh).permute(1, 2, 0)  # (H, dh, P)
+        k = self.k_proj(radar + radar_pos).reshape(-1, self.heads, dh).transpose(0, 1)  # (H, P, dh)
         bias = range_bias(query_xyz, radar_xyz, self.alpha, self.r_max)  # (Q, P)
         bias = torch.where(radar_valid[None, :], bias, torch.full_like(bias, MASKED_LOGIT))  # (Q, P)
-        logits = torch.matmul(q, k).float() + bias[None]  # (H, Q, P)
-        return torch.softmax(logits, dim=-1)
+        logits = torch.matmul(q, k.transpose(1, 2)).float() + bias[None]  # (H, Q, P)
+        # Masking is folded into the [Q, P] bias; padded values are zeroed in forward, so padded keys
+        # contribute exactly 0 without a post-softmax pass over [H, Q, P].
+        return floored_softmax(logits, dim=-1)
 
     def forward(self, query, query_pos, query_xyz, radar, radar_pos, radar_xyz, radar_valid):
-        """Returns the attention output [Q, C] (before the residual); zero update without radar."""
+        """Returns the attention output [Q, C] (before the residual); padded points contribute exactly
+        zero (so a frame without radar gives a zero update)."""
         q_len, c = query.shape
         dh = c // self.heads
         w = self.attention_weights(query, query_pos, query_xyz, radar, radar_pos, radar_xyz, radar_valid)
-        v = self.v_proj(radar).reshape(-1, self.heads, dh).transpose(0, 1)  # (H, P, dh)
+        v = self.v_proj(radar) * radar_valid[:, None].to(radar.dtype)  # (P, C): padded values zeroed
+        v = v.reshape(-1, self.heads, dh).transpose(0, 1)  # (H, P, dh)
         out = torch.matmul(w.to(v.dtype), v)  # (H, Q, dh)
-        has_radar = radar_valid.to(v.dtype).amax()  # () 0 when every slot is padding
-        return self.out_proj(out.transpose(0, 1).reshape(q_len, c) * has_radar)  # (Q, C)
+        return self.out_proj(out.transpose(0, 1).reshape(q_len, c))  # (Q, C)

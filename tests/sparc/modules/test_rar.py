@@ -47,12 +47,21 @@ def test_larger_alpha_moves_attention_weight_to_nearer_points():
         assert (nearer < farther).all()
 
 
-def test_padded_radar_points_get_zero_weight_and_no_radar_gives_zero_update():
+def test_padded_radar_slots_do_not_change_the_output():
     cfg, rar, a = _setup(alpha=1.0)
+    pad = ~a["radar_valid"]
+    other = dict(a, radar=a["radar"].clone(), radar_pos=a["radar_pos"].clone(), radar_xyz=a["radar_xyz"].clone())
+    other["radar"][pad] = 1e3
+    other["radar_pos"][pad] = -1e3
+    other["radar_xyz"][pad] = 0.0  # next to every query
     with torch.no_grad():
-        w = rar.attention_weights(*a.values())
-        assert (w[:, :, ~a["radar_valid"]] == 0).all()
-        torch.testing.assert_close(w.sum(-1), torch.ones_like(w.sum(-1)))
-        a["radar_valid"] = torch.zeros_like(a["radar_valid"])
+        assert torch.equal(rar(**a), rar(**other))
+        assert (rar.attention_weights(*a.values())[:, :, pad] < 1e-20).all()
+
+
+def test_frame_without_radar_gives_a_zero_update():
+    cfg, rar, a = _setup(alpha=1.0)
+    a["radar_valid"] = torch.zeros_like(a["radar_valid"])
+    with torch.no_grad():
         out = rar(**a)
     torch.testing.assert_close(out, rar.out_proj.bias.expand_as(out))
