@@ -1,0 +1,145 @@
+"""Choosing, by measurement, which nodes of an FP16 graph stay FP32.
+
+Start from DESIGN's list (sparc.export.precision.candidate_groups: geometry, box decoding, softmax,
+LayerNorm) all kept in FP32, then try each group in FP16, one after the other: a group goes to FP16
+when the graph still meets the FP16 tolerance on the validation frames, and stays FP32 otherwise.
+Every kept node gets the measured reason (which output, how far off, against which tolerance);
+constants outside the FP16 range are kept without measuring (they would become inf).
+
+Errors are measured on ONNX Runtime's CPU provider, graph by graph, with each graph fed the torch
+FP32 model's inputs of that graph (cast to the FP16 interface) and compared with torch FP32 outputs;
+the decoder carries its own memory over the frames and is judged at detection level.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import onnx
+from sparc.export.precision import candidate_groups, convert_to_fp16, range_guard
+from sparc.export.validate import DETECTION_TOLERANCE, detection_match, metrics, tolerance_for
+
+from sparc.spec import GraphSpec
+
+NOISE_MARGIN = 1.05  # a group may go to FP16 if the error grows by at most 5% over all-FP32
+
+
+@dataclass
+class Case:
+    """One frame of one graph: its torch FP32 inputs and outputs."""
+
+    inputs: dict[str, np.ndarray]
+    outputs: dict[str, np.ndarray]
+
+
+@dataclass
+class Measurement:
+    score: float  # worst (error / tolerance) over outputs and frames; <= 1 meets the FP16 tolerance
+    worst: str  # "output: max abs X > limit Y" description of the worst output
+
+    def describe(self) -> str:
+        return f"{self.worst} (error/tolerance {self.score:.2f})"
+
+
+def _session(model: onnx.ModelProto):
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = 2
+    so.log_severity_level = 3
+    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    return ort.InferenceSession(model.SerializeToString(), so, providers=["CPUExecutionProvider"])
+
+
+def measure(model16: onnx.ModelProto, graph: str, spec16: GraphSpec, cases: list[Case]) -> Measurement:
+    """Worst normalised error of an FP16 graph over the cases (frames in order).
+
+    A graph with state (the decoder) carries its own state from frame to frame, as deployed, and is
+    judged at detection level; its memory outputs are not judged directly (entries near the k-th score
+    may trade places; what that does shows in the next frames' detections)."""
+    sess = _session(model16)
+    names = [o.name for o in sess.get_outputs()]
+    pairs = spec16.state_pairs()
+    state, results = {}, []
+    for case in cases:
+        available = {**case.inputs, **state}
+        feeds = {t.name: np.ascontiguousarray(available[t.name], dtype=t.dtype) for t in spec16.inputs}
+        outs = dict(zip(names, sess.run(names, feeds)))
+        state = {s_in: outs[s_out] for s_in, s_out in pairs}
+        results.append(outs)
+    if pairs:
+        return _detection_score([c.outputs for c in cases], results)
+    worst, score = "", 0.0
+    for case, outs in zip(cases, results):
+        for t in spec16.outputs:
+            s, what = _normalised_error(t.name, case.outputs[t.name], outs[t.name])
+            if s > score:
+                score, worst = s, what
+    return Measurement(score, worst or "all outputs exact")
+
+
+def _detection_score(ref: list[dict], test: list[dict]) -> Measurement:
+    d = detection_match(None, ref, test, "")
+    tol = DETECTION_TOLERANCE
+    parts = {"unmatched": (1.0 - d["matched"]) / (1.0 - tol["matched"]),
+             "centre": d["centre_m_p95"] / tol["centre_m_p95"], "score": d["score_delta_max"] / tol["score"]}
+    what = (f"detections matched {d['matched']:.1%}, centre p95 {d['centre_m_p95']:.3g} m, "
+            f"score delta max {d['score_delta_max']:.3g}")
+    return Measurement(max(parts.values()), what)
+
+
+def _normalised_error(name: str, ref: np.ndarray, got: np.ndarray) -> tuple[float, str]:
+    if ref.dtype.kind in "biu":
+        bad = int((ref != got).sum())
+        return (float(bad) * 1e3, f"{name}: {bad} of {ref.size} differ") if bad else (0.0, "")
+    if not np.isfinite(got).all():
+        return 1e9, f"{name}: non-finite values"
+    tol = tolerance_for("fp16", name)
+    max_abs, _, cos = metrics(ref, got)
+    limit = tol.limit(float(np.abs(ref).max()) if ref.size else 0.0)
+    s = max_abs / max(limit, 1e-30)
+    what = f"{name}: max abs {max_abs:.3g} vs limit {limit:.3g}"
+    if tol.min_cosine is not None and cos < tol.min_cosine:
+        s = max(s, (1 - cos) / max(1 - tol.min_cosine, 1e-12))
+        what += f", cosine {cos:.6f} < {tol.min_cosine}"
+    return s, what
+
+
+def choose_fp32_nodes(model32: onnx.ModelProto, graph: str, spec32: GraphSpec, spec16: GraphSpec,
+                      cases: list[Case], log: Callable[[str], None] = print
+                      ) -> tuple[dict[str, str], list[dict]]:
+    """({node: reason} to keep in FP32, per-group decisions for the manifest)."""
+    groups = candidate_groups(model32, spec32)
+    keep_groups = dict(groups)
+    guard = range_guard(model32)
+
+    def trial(gs: dict[str, set[str]]) -> Measurement:
+        return measure(convert_to_fp16(model32, spec16, set().union(*gs.values()) if gs else set()),
+                       graph, spec16, cases)
+
+    m_all = trial(keep_groups)
+    decisions = [{"group": "all candidates FP32", "nodes": sum(len(g) for g in groups.values()),
+                  "measured": m_all.describe()}]
+    log(f"    fp16 {graph}: all {len(groups)} candidate groups FP32 -> {m_all.describe()}")
+    for name in sorted(groups, key=lambda g: len(groups[g])):
+        trial_groups = {k: v for k, v in keep_groups.items() if k != name}
+        m = trial(trial_groups)
+        # FP16 when the graph still meets the tolerance, or is no worse than with every candidate in
+        # FP32 (when even that misses it, the rest of the error is not this group's).
+        to_fp16 = m.score <= max(1.0, m_all.score * NOISE_MARGIN)
+        log(f"    fp16 {graph}: {name} ({len(groups[name])} nodes) in FP16 -> {m.describe()}: "
+            f"{'FP16' if to_fp16 else 'stays FP32'}")
+        decisions.append({"group": name, "nodes": len(groups[name]), "measured_in_fp16": m.describe(),
+                          "decision": "fp16" if to_fp16 else "fp32"})
+        if to_fp16:
+            keep_groups = trial_groups
+    keep = {}
+    for name, nodes in keep_groups.items():
+        reason = next((d["measured_in_fp16"] for d in decisions if d["group"] == name), "")
+        for n in nodes:
+            keep.setdefault(n, f"{name}: in FP16 {reason}")
+    for n, why in guard.items():
+        keep.setdefault(n, f"range: {why}")
+    return keep, decisions

@@ -1,0 +1,260 @@
+"""The whole export: checkpoint -> graphs (FP32, FP16) -> validation -> manifest, all-or-nothing.
+
+Everything is written into a temporary sibling of the export directory and renamed into place only
+when every graph passed the checks and the validation; a failed export leaves nothing that looks
+complete (the manifest is the last file written, and only into the temporary folder).
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import resource
+import shutil
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import onnx
+from sparc.export import ops as sparc_onnx
+from sparc.export.fp16 import Case, choose_fp32_nodes
+from sparc.export.frames import recording_frames
+from sparc.export.graphs import DEFAULT_OPSET, ExportError, check_model, export_graph, stage_module
+from sparc.export.precision import convert_to_fp16, kept_nodes_report
+from sparc.export.validate import (
+    Report,
+    compare_chains,
+    detection_match,
+    format_checks,
+    format_detection,
+    ort_runner,
+    run_chain,
+    torch_runner,
+)
+from sparc.runtime.manifest import write_manifest
+
+from sparc.spec import GRAPH_NAMES, PRECISIONS, graph_specs
+
+
+@dataclass
+class ExportOptions:
+    checkpoint: str
+    out_dir: str
+    precisions: tuple[str, ...] = PRECISIONS
+    ops_mode: str = "custom"
+    opset: int = DEFAULT_OPSET
+    max_radar_points: int | None = None
+    validate_data: str | None = None
+    validate_version: str | None = None
+    frames: int = 3
+    variant: str | None = None
+    force: bool = False
+    keep_failed: bool = False
+    timings: dict = field(default_factory=dict)
+
+
+def _log(msg: str) -> None:
+    print(msg, flush=True)
+
+
+def load(opts: ExportOptions, log: Callable[[str], None] = _log):
+    """The checkpoint's model (eval, FP32), with --max-radar-points applied."""
+    import torch
+
+    from sparc.checkpoint import load_model
+    from sparc.model import build_model
+
+    model = load_model(opts.checkpoint, expect_variant=opts.variant)
+    if opts.max_radar_points and opts.max_radar_points != model.cfg.max_radar_points:
+        state = model.state_dict()
+        model = build_model(model.cfg.replace(max_radar_points=opts.max_radar_points))
+        model.load_state_dict(state)
+    log(f"checkpoint {opts.checkpoint}: variant {model.cfg.name}, "
+        f"{sum(p.numel() for p in model.parameters()) / 1e6:.1f} M parameters, P={model.cfg.max_radar_points}")
+    torch.set_grad_enabled(False)
+    return model.eval()
+
+
+def export_fp32(model, opts: ExportOptions, tmp: Path, log=_log) -> dict[str, onnx.ModelProto]:
+    specs = graph_specs(model.cfg, "fp32")
+    models = {}
+    for i, graph in enumerate(GRAPH_NAMES):
+        start = time.perf_counter()
+        log(f"[{i + 1}/{len(GRAPH_NAMES)}] fp32 {graph}: exporting ({opts.ops_mode} ops, opset {opts.opset}) ...")
+        models[graph] = export_graph(stage_module(model, graph), specs[graph], ops_mode=opts.ops_mode,
+                                     opset=opts.opset)
+        _save(models[graph], tmp / "fp32" / f"{graph}.onnx")
+        took = time.perf_counter() - start
+        opts.timings[f"fp32/{graph}"] = round(took, 2)
+        log(f"      {len(models[graph].graph.node)} nodes, sparc ops {sparc_onnx.used_ops(models[graph]) or '-'}, "
+            f"{(tmp / 'fp32' / f'{graph}.onnx').stat().st_size / 1e6:.1f} MB, {took:.1f} s; checker and "
+            f"shape inference passed")
+    return models
+
+
+def _save(model: onnx.ModelProto, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    onnx.save(model, str(path))
+
+
+def cases_from_chain(cfg, chain: list[dict], frames: list[dict]) -> dict[str, list[Case]]:
+    """Per graph, per frame: the torch FP32 inputs and outputs of that graph."""
+    specs = graph_specs(cfg, "fp32")
+    dec = specs["fusion_decoder"]
+    out, state = {g: [] for g in GRAPH_NAMES}, None
+    for frame, outs in zip(frames, chain):
+        state = state or {t.name: np.zeros(t.shape, t.dtype) for t in dec.state_inputs}
+        available = {**frame, **state, **outs}
+        for g in GRAPH_NAMES:
+            out[g].append(Case({t.name: available[t.name] for t in specs[g].inputs},
+                               {t.name: outs[t.name] for t in specs[g].outputs}))
+        state = {s_in: outs[s_out] for s_in, s_out in dec.state_pairs()}
+    return out
+
+
+def export_fp16(models32, cfg, cases, tmp: Path, log=_log) -> dict[str, list[dict]]:
+    """FP16 graphs with the measured FP32 nodes; returns {"kept": [...], "decisions": {...}}."""
+    s32, s16 = graph_specs(cfg, "fp32"), graph_specs(cfg, "fp16")
+    kept, decisions = [], {}
+    for i, graph in enumerate(GRAPH_NAMES):
+        start = time.perf_counter()
+        log(f"[{i + 1}/{len(GRAPH_NAMES)}] fp16 {graph}: measuring which nodes need FP32 ...")
+        keep, decisions[graph] = choose_fp32_nodes(models32[graph], graph, s32[graph], s16[graph],
+                                                   cases[graph], log)
+        m16 = convert_to_fp16(models32[graph], s16[graph], set(keep))
+        check_model(m16, s16[graph])
+        _save(m16, tmp / "fp16" / f"{graph}.onnx")
+        kept += [{**k, "graph": graph} for k in kept_nodes_report(models32[graph], keep)]
+        log(f"      {len(keep)} of {len(models32[graph].graph.node)} nodes kept FP32, "
+            f"{time.perf_counter() - start:.1f} s; checker and shape inference passed")
+    return {"kept": kept, "decisions": decisions}
+
+
+def validate(model, opts: ExportOptions, tmp: Path, frames, desc: str, chain32, log=_log) -> Report:
+    cfg = model.cfg
+    report = Report(frames=desc)
+    log(f"validation: {len(frames)} consecutive frames of {desc}; memory carried over by each backend")
+    for prec in opts.precisions:
+        paths = {g: tmp / prec / f"{g}.onnx" for g in GRAPH_NAMES}
+        chain = run_chain(ort_runner(paths), cfg, prec, frames)
+        report.checks += compare_chains(cfg, chain32, chain, prec, f"onnxruntime {prec} vs torch fp32")
+        if prec == "fp16":
+            report.detection.append(detection_match(cfg, chain32, chain, "onnxruntime fp16 vs torch fp32"))
+            half = run_chain(torch_runner(model, autocast_fp16=True), cfg, "fp32", frames)
+            src = "torch fp16 autocast vs torch fp32"
+            report.checks += compare_chains(cfg, chain32, half, prec, src, gating=False)
+            report.detection.append(detection_match(cfg, chain32, half, src, gating=False))
+    log(format_checks(report.checks))
+    for d in report.detection:
+        log(format_detection(d))
+    if "fp16" in opts.precisions:
+        log("note: onnxruntime CPU runs FP16 nodes in FP32 (inserted casts): its fp16 rows show FP16 storage "
+            "rounding between nodes; the torch fp16 autocast rows show FP16 arithmetic (conv/matmul/linear "
+            "in half precision, no FP32 geometry).")
+    return report
+
+
+def tool_versions() -> dict[str, str]:
+    import onnxruntime
+    import onnxscript
+    import torch
+
+    return {"python": platform.python_version(), "torch": torch.__version__, "onnx": onnx.__version__,
+            "onnxruntime": onnxruntime.__version__, "onnxscript": onnxscript.__version__,
+            "numpy": np.__version__, "sparc": __import__("sparc").__version__}
+
+
+def custom_ops_record(models: dict[str, dict[str, onnx.ModelProto]]) -> list[dict]:
+    uses: dict[str, set] = {}
+    for _prec, graphs in models.items():
+        for graph, m in graphs.items():
+            for op in sparc_onnx.used_ops(m):
+                uses.setdefault(op, set()).add(graph)
+    return [{"domain": sparc_onnx.DOMAIN, "name": op, "version": sparc_onnx.DOMAIN_VERSION,
+             "graphs": sorted(g), "fallback": "model-local function (standard ONNX), inlined by the runtime "
+             "when no kernel is registered"} for op, g in uses.items()]
+
+
+def peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def run(opts: ExportOptions, log=_log) -> int:
+    """The export; returns the process exit code (0 ok, 1 validation failed)."""
+    out = Path(opts.out_dir)
+    if out.exists() and not opts.force:
+        raise ExportError(f"{out} exists; pass --force to replace it")
+    start = time.perf_counter()
+    model = load(opts, log)
+    tmp = out.parent / f".{out.name}.partial-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    try:
+        ok = _export_into(model, opts, tmp, start, log)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    if not ok:
+        _discard(tmp, out, opts.keep_failed, log)
+        return 1
+    _publish(tmp, out)
+    log(f"export written to {out} in {time.perf_counter() - start:.1f} s, peak RSS {peak_rss_mb():.0f} MB")
+    return 0
+
+
+def _export_into(model, opts: ExportOptions, tmp: Path, start: float, log) -> bool:
+    cfg = model.cfg
+    models32 = export_fp32(model, opts, tmp, log)
+    frames, desc = recording_frames(cfg, opts.validate_data, opts.frames, opts.validate_version)
+    chain32 = run_chain(torch_runner(model), cfg, "fp32", frames)
+    fp16 = {"kept": [], "decisions": {}}
+    if "fp16" in opts.precisions:
+        fp16 = export_fp16(models32, cfg, cases_from_chain(cfg, chain32, frames), tmp, log)
+    report = validate(model, opts, tmp, frames, desc, chain32, log)
+    if not report.passed:
+        log("VALIDATION FAILED: the exported graphs do not reproduce the torch model within tolerance")
+        return False
+    _write_manifest(model, opts, tmp, models32, fp16, report, start)
+    return True
+
+
+def _write_manifest(model, opts, tmp: Path, models32, fp16, report: Report, start: float) -> None:
+    from sparc.checkpoint import checkpoint_sha256
+
+    files = {p: {g: f"{p}/{g}.onnx" for g in GRAPH_NAMES} for p in opts.precisions}
+    if "fp32" not in opts.precisions:
+        shutil.rmtree(tmp / "fp32", ignore_errors=True)
+    kept = {"fp16": [{k: v for k, v in d.items()} for d in fp16["kept"]]} if "fp16" in opts.precisions else {}
+    validation = report.to_dict()
+    validation["fp16_decisions"] = fp16["decisions"]
+    validation["export"] = {"seconds": round(time.perf_counter() - start, 1), "graph_seconds": opts.timings,
+                            "peak_rss_mb": round(peak_rss_mb()), "command": " ".join(sys.argv)}
+    write_manifest(tmp, cfg=model.cfg, graph_files=files, checkpoint_path=str(Path(opts.checkpoint).resolve()),
+                   checkpoint_sha256=checkpoint_sha256(opts.checkpoint), opset=opts.opset,
+                   ops_mode=opts.ops_mode, custom_ops=custom_ops_record({"fp32": models32})
+                   if opts.ops_mode == "custom" else [], kept_fp32=kept, validation=validation,
+                   tools=tool_versions())
+
+
+def _publish(tmp: Path, out: Path) -> None:
+    """Rename the finished temporary folder into place (replacing an old export only now)."""
+    old = None
+    if out.exists():
+        old = out.parent / f".{out.name}.old-{os.getpid()}"
+        os.replace(out, old)
+    os.replace(tmp, out)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def _discard(tmp: Path, out: Path, keep: bool, log) -> None:
+    if keep:
+        failed = out.parent / f"{out.name}.failed"
+        shutil.rmtree(failed, ignore_errors=True)
+        os.replace(tmp, failed)
+        log(f"the failed export's graphs are in {failed} (no manifest: not a usable export)")
+    else:
+        shutil.rmtree(tmp, ignore_errors=True)

@@ -1,0 +1,370 @@
+"""Export validation: ONNX Runtime against torch over consecutive frames, memory carried over.
+
+Both backends run the three graphs as a chain on the same preprocessed frames: features go from the
+camera and radar graphs into the decoder, and each backend carries its own memory state from frame
+to frame (ORT's new_mem_* feed ORT's next frame), so the memory path is exercised the way the runtime
+uses it. Per graph and output the worst frame's shape, max abs diff, max rel diff and cosine are
+compared with a tolerance, optimum-style.
+
+Sources of numbers (printed with every table):
+- "onnxruntime fp32" / "onnxruntime fp16": the exported graphs on ORT's CPU provider, against torch
+  FP32. ORT's CPU provider computes most FP16 nodes in FP32 (it inserts casts), so these FP16
+  numbers show FP16 storage rounding between nodes, not FP16 arithmetic.
+- "torch fp16 autocast": the torch stage modules under CPU autocast to float16, against torch FP32:
+  convolutions, matmuls and linear layers really compute in FP16 there (the rest stays FP32, and
+  autocast does not keep the geometry layers FP32 as the FP16 graphs do). It is judged and printed;
+  it measures the model's FP16 arithmetic fidelity, while the ORT rows judge the exported graphs
+  (only ORT failures fail the export).
+- detection level (fp16): each torch FP32 detection matched to a same-label detection of the FP16
+  run by nearest centre; matched fraction, centre distance and score delta.
+
+Top-k outputs (detections, the pushed memory) are sets in score order: near-equal scores may come out
+in another order, and in FP16 an entry near the k-th score may trade places with the first one left
+out. Their rows are matched one-to-one (nearest centre and same label; nearest memory position) and
+a group passes when the fraction of rows agreeing within tolerance reaches ROW_AGREEMENT (FP32: all
+rows, FP16: 90%); max abs / rel / cosine are printed over all matched rows.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sparc.spec import GRAPH_NAMES, graph_specs, initial_state
+
+Runner = Callable[[str, dict[str, np.ndarray]], dict[str, np.ndarray]]
+
+
+@dataclass(frozen=True)
+class Tolerance:
+    atol: float
+    rtol: float = 0.0  # times max |reference| of the tensor
+    min_cosine: float | None = None
+
+    def limit(self, ref_scale: float) -> float:
+        return self.atol + self.rtol * ref_scale
+
+    def describe(self) -> str:
+        s = f"{self.atol:g}" + (f"+{self.rtol:g}*max|ref|" if self.rtol else "")
+        return s + (f", cos>={self.min_cosine:g}" if self.min_cosine else "")
+
+
+# Geometry-valued outputs (metres, m/s, s): absolute tolerances; features: relative to their scale.
+_METRIC = {"boxes", "new_mem_ref", "new_mem_vel", "new_mem_age", "new_mem_pose"}
+_SCORES = {"scores"}
+TOLERANCES = {
+    "fp32": {"metric": Tolerance(1e-4), "scores": Tolerance(1e-4), "feature": Tolerance(1e-4, 1e-5)},
+    "fp16": {"metric": Tolerance(0.05, 2e-3), "scores": Tolerance(1e-2),
+             "feature": Tolerance(0.0, 2e-2, min_cosine=0.999)},
+}
+# Detection-level FP16 gate: matched fraction, 95th percentile centre distance, max score delta.
+DETECTION_TOLERANCE = {"matched": 0.9, "centre_m_p95": 0.2, "score": 0.02}
+
+
+def tolerance_for(precision: str, output: str) -> Tolerance:
+    kind = "metric" if output in _METRIC else "scores" if output in _SCORES else "feature"
+    return TOLERANCES[precision][kind]
+
+
+@dataclass
+class OutputCheck:
+    """One graph output compared over all frames (worst frame)."""
+
+    graph: str
+    output: str
+    source: str
+    shape: tuple
+    max_abs: float | None = None
+    max_rel: float | None = None
+    cosine: float | None = None
+    mismatches: int | None = None  # integer / bool outputs
+    tol: str = ""
+    passed: bool = True
+    gating: bool = True  # False: reported and judged, but does not fail the export
+    note: str = ""
+
+    def to_dict(self) -> dict:
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
+
+
+@dataclass
+class Report:
+    checks: list[OutputCheck] = field(default_factory=list)
+    detection: list[dict] = field(default_factory=list)
+    frames: str = ""
+
+    @property
+    def passed(self) -> bool:
+        return all(c.passed for c in self.checks if c.gating) and all(
+            d["passed"] for d in self.detection if d.get("gating", True))
+
+    def to_dict(self) -> dict:
+        return {"frames": self.frames, "passed": self.passed, "checks": [c.to_dict() for c in self.checks],
+                "detection": self.detection}
+
+
+# --- metrics --------------------------------------------------------------------------------------
+def metrics(ref: np.ndarray, test: np.ndarray) -> tuple[float, float, float]:
+    """(max abs diff, max rel diff, cosine similarity) in float64."""
+    r, t = ref.astype(np.float64).ravel(), test.astype(np.float64).ravel()
+    if r.size == 0:
+        return 0.0, 0.0, 1.0
+    d = np.abs(r - t)
+    rel = d / np.maximum(np.abs(r), 1e-6)
+    nr, nt = np.linalg.norm(r), np.linalg.norm(t)
+    cos = 1.0 if nr == 0 and nt == 0 else float(r @ t / max(nr * nt, 1e-30))
+    return float(d.max()), float(rel.max()), cos
+
+
+def _within(ref: np.ndarray, test: np.ndarray, tol: Tolerance) -> bool:
+    if ref.dtype.kind in "biu":
+        return bool(np.array_equal(ref, test))
+    if not np.isfinite(test).all():
+        return False
+    max_abs, _, cos = metrics(ref, test)
+    ok = max_abs <= tol.limit(float(np.abs(ref).max()) if ref.size else 0.0)
+    return ok and (tol.min_cosine is None or cos >= tol.min_cosine)
+
+
+# --- row alignment of top-k outputs ---------------------------------------------------------------
+# Row groups: outputs that share one row order (a top-k selection), and the outputs whose rows are
+# matched (geometry: centre and label of a detection, position/velocity/age of a memory entry).
+ROW_GROUPS = {"fusion_decoder": (
+    (("scores", "labels", "boxes", "box_valid"), ("boxes", "labels")),
+    (("new_mem_ref", "new_mem_vel", "new_mem_age", "new_mem_embed", "new_mem_pose"),
+     ("new_mem_ref", "new_mem_vel", "new_mem_age")),
+)}
+# Fraction of a top-k group's rows that must agree within tolerance after matching: in FP16 a few
+# entries near the k-th score may change places with the first ones left out.
+ROW_AGREEMENT = {"fp32": 1.0, "fp16": 0.9}
+# In FP16 the memory is judged through the detections it leads to (DETECTION_TOLERANCE), not directly.
+NOT_GATING_FP16 = {"new_mem_embed", "new_mem_ref", "new_mem_vel", "new_mem_age", "new_mem_pose"}
+
+
+def _row_key(outs: dict[str, np.ndarray], names: tuple[str, ...]) -> np.ndarray:
+    cols = []
+    for name in names:
+        x = outs[name].astype(np.float64)
+        x = x.reshape(x.shape[0], -1)[:, :3]  # (rows, <=3): centre / position, or the label
+        cols.append(x * (1000.0 if outs[name].dtype.kind in "biu" else 1.0))
+    return np.concatenate(cols, axis=1)
+
+
+def match_rows(ref_key: np.ndarray, test_key: np.ndarray) -> np.ndarray:
+    """perm with test_key[perm] ~ ref_key: greedy one-to-one nearest neighbours, closest pairs first."""
+    d2 = ((ref_key ** 2).sum(1)[:, None] + (test_key ** 2).sum(1)[None, :]
+          - 2.0 * ref_key @ test_key.T)  # (R, T)
+    order = np.argsort(d2, axis=None, kind="stable")
+    perm = -np.ones(len(ref_key), dtype=np.int64)
+    used = np.zeros(len(test_key), dtype=bool)
+    left = len(ref_key)
+    for flat in order:
+        i, j = divmod(int(flat), d2.shape[1])
+        if perm[i] < 0 and not used[j]:
+            perm[i], used[j] = j, True
+            left -= 1
+            if not left:
+                break
+    return perm
+
+
+def _rows_ok(ref: dict, test: dict, names: tuple[str, ...], precision: str) -> np.ndarray:
+    """Per row: every output of the group within its tensor-level tolerance."""
+    ok = np.ones(len(ref[names[0]]), dtype=bool)
+    for n in names:
+        r, t = ref[n].reshape(len(ok), -1), test[n].reshape(len(ok), -1)
+        if r.dtype.kind in "biu":
+            ok &= (r == t).all(1)
+            continue
+        limit = tolerance_for(precision, n).limit(float(np.abs(r).max()) if r.size else 0.0)
+        ok &= (np.abs(r.astype(np.float64) - t) <= limit).all(1) & np.isfinite(t).all(1)
+    return ok
+
+
+@dataclass
+class GroupAgreement:
+    moved: int  # rows reordered by the matching
+    agree: float  # fraction of rows within tolerance after matching
+    rows: int
+
+
+def aligned(graph: str, ref: dict[str, np.ndarray], test: dict[str, np.ndarray], precision: str
+            ) -> tuple[dict[str, np.ndarray], dict[str, GroupAgreement]]:
+    """`test` with each top-k group's rows matched to `ref` (when not already in agreement)."""
+    out, info = dict(test), {}
+    for names, key in ROW_GROUPS.get(graph, ()):
+        ok = _rows_ok(ref, test, names, precision)
+        perm = np.arange(len(ok))
+        if not ok.all():
+            trial = match_rows(_row_key(ref, key), _row_key(test, key))
+            moved_test = {n: test[n][trial] for n in names}
+            ok_trial = _rows_ok(ref, moved_test, names, precision)
+            if ok_trial.sum() > ok.sum():
+                perm, ok = trial, ok_trial
+                out.update(moved_test)
+        agreement = GroupAgreement(int((perm != np.arange(len(perm))).sum()), float(ok.mean()), len(ok))
+        info.update({n: agreement for n in names})
+    return out, info
+
+
+# --- chains ---------------------------------------------------------------------------------------
+def run_chain(run: Runner, cfg, precision: str, frames: list[dict[str, np.ndarray]]) -> list[dict]:
+    """Outputs of all three graphs per frame; the memory state is carried from frame to frame."""
+    specs = graph_specs(cfg, precision)
+    dec = specs["fusion_decoder"]
+    state = initial_state(dec)
+    results = []
+    for frame in frames:
+        outs = {}
+        for graph in GRAPH_NAMES:
+            available = {**frame, **state, **outs}
+            feeds = {t.name: np.ascontiguousarray(available[t.name], dtype=t.dtype) for t in specs[graph].inputs}
+            outs.update(run(graph, feeds))
+        state = {s_in: outs[s_out] for s_in, s_out in dec.state_pairs()}
+        results.append(outs)
+    return results
+
+
+def torch_runner(model, autocast_fp16: bool = False) -> Runner:
+    """Runs the stage modules of `model` on spec-named arrays; `autocast_fp16` runs them under CPU
+    autocast (convolutions, matmuls and linear layers in FP16 arithmetic, the rest in FP32)."""
+    import torch
+
+    specs = graph_specs(model.cfg, "fp32")
+    modules = {"camera_backbone": model.camera, "radar_encoder": model.radar, "fusion_decoder": model.decoder}
+
+    @torch.no_grad()
+    def run(graph: str, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        spec = specs[graph]
+        args = [torch.from_numpy(np.ascontiguousarray(feeds[t.name], dtype=t.dtype)) for t in spec.inputs]
+        with torch.autocast("cpu", dtype=torch.float16, enabled=autocast_fp16):
+            outs = modules[graph](*args)
+        outs = outs if isinstance(outs, (tuple, list)) else (outs,)
+        return {t.name: o.detach().float().numpy().astype(t.dtype) if o.is_floating_point()
+                else o.numpy().astype(t.dtype) for t, o in zip(spec.outputs, outs)}
+
+    return run
+
+
+def ort_runner(paths: dict[str, str], threads: int = 2) -> Runner:
+    """ONNX Runtime CPU sessions (spinning off: torch runs in the same process)."""
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = threads
+    so.log_severity_level = 3
+    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    sessions = {g: ort.InferenceSession(str(p), so, providers=["CPUExecutionProvider"]) for g, p in paths.items()}
+
+    def run(graph: str, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        s = sessions[graph]
+        names = [o.name for o in s.get_outputs()]
+        return dict(zip(names, s.run(names, {i.name: feeds[i.name] for i in s.get_inputs()})))
+
+    return run
+
+
+# --- comparison -----------------------------------------------------------------------------------
+def compare_chains(cfg, ref: list[dict], test: list[dict], precision: str, source: str,
+                   gating: bool = True) -> list[OutputCheck]:
+    """Per graph and output: worst frame of `test` against `ref` with the precision's tolerance."""
+    specs = graph_specs(cfg, precision)
+    checks = []
+    for graph in GRAPH_NAMES:
+        per_frame = [aligned(graph, r, t, precision) for r, t in zip(ref, test)]
+        for spec in specs[graph].outputs:
+            gate = gating and not (precision == "fp16" and spec.name in NOT_GATING_FP16)
+            checks.append(_check(graph, spec.name, source, precision, ref, per_frame, gate))
+    return checks
+
+
+def _check(graph, name, source, precision, ref, per_frame, gating) -> OutputCheck:
+    tol = tolerance_for(precision, name)
+    r0 = ref[0][name]
+    c = OutputCheck(graph, name, source, tuple(r0.shape), tol=tol.describe(), gating=gating)
+    groups = [g[name] for _, g in per_frame if name in g]
+    if r0.dtype.kind in "biu":
+        c.mismatches = int(max((r[name] != t[name]).sum() for r, (t, _) in zip(ref, per_frame)))
+        c.tol, c.passed = "exact", c.mismatches == 0
+    else:
+        ms = [metrics(r[name], t[name]) for r, (t, _) in zip(ref, per_frame)]
+        c.max_abs, c.max_rel, c.cosine = max(m[0] for m in ms), max(m[1] for m in ms), min(m[2] for m in ms)
+        c.passed = all(_within(r[name], t[name], tol) for r, (t, _) in zip(ref, per_frame))
+    if groups:  # a top-k group: judged by the rows that agree after matching
+        need = ROW_AGREEMENT[precision]
+        agree, moved = min(g.agree for g in groups), max(g.moved for g in groups)
+        c.passed = agree >= need
+        c.tol += f"; rows agreeing >= {need:.0%}"
+        c.note = f"rows agreeing {agree:.1%}" + (f", {moved} reordered" if moved else "")
+    return c
+
+
+def detection_match(cfg, ref: list[dict], test: list[dict], source: str, gating: bool = True) -> dict:
+    """Detection-level agreement of `test` with `ref` over frames (valid detections of `ref`)."""
+    dists, sdelta, total, matched = [], [], 0, 0
+    for r, t in zip(ref, test):
+        keep_r, keep_t = r["box_valid"].astype(bool), t["box_valid"].astype(bool)
+        rb, rl, rs = r["boxes"][keep_r], r["labels"][keep_r], r["scores"][keep_r]
+        tb, tl, ts = t["boxes"][keep_t], t["labels"][keep_t], t["scores"][keep_t]
+        total += len(rb)
+        used = np.zeros(len(tb), dtype=bool)
+        for i in np.argsort(-rs):
+            cand = np.where((tl == rl[i]) & ~used)[0]
+            if not len(cand):
+                continue
+            d = np.linalg.norm(tb[cand, :3] - rb[i, :3], axis=1)
+            j = cand[int(np.argmin(d))]
+            if d.min() <= 2.0:
+                used[j] = True
+                matched += 1
+                dists.append(float(d.min()))
+                sdelta.append(abs(float(ts[j] - rs[i])))
+    frac = matched / total if total else 1.0
+    out = {"source": source, "detections": total, "matched": frac,
+           "centre_m_mean": float(np.mean(dists)) if dists else 0.0,
+           "centre_m_p95": float(np.percentile(dists, 95)) if dists else 0.0,
+           "centre_m_max": float(np.max(dists)) if dists else 0.0,
+           "score_delta_mean": float(np.mean(sdelta)) if sdelta else 0.0,
+           "score_delta_max": float(np.max(sdelta)) if sdelta else 0.0, "gating": gating}
+    tol = DETECTION_TOLERANCE
+    out["passed"] = bool(frac >= tol["matched"] and out["centre_m_p95"] <= tol["centre_m_p95"]
+                         and out["score_delta_max"] <= tol["score"])
+    out["tol"] = (f"matched>={tol['matched']:.0%}, centre p95<={tol['centre_m_p95']} m, "
+                  f"score delta<={tol['score']}")
+    return out
+
+
+# --- printing -------------------------------------------------------------------------------------
+def _fmt(x, spec=".2e") -> str:
+    return "-" if x is None else format(x, spec)
+
+
+def format_checks(checks: list[OutputCheck]) -> str:
+    """Optimum-style table: one line per graph output."""
+    lines = []
+    header = f"  {'':3}{'output':16}{'shape':18}{'max abs':>10}{'max rel':>10}{'cosine':>10}  {'tolerance':28}result"
+    current = None
+    for c in checks:
+        key = (c.source, c.graph)
+        if key != current:
+            lines.append(f"Validating {c.graph} [{c.source}]:")
+            lines.append(header)
+            current = key
+        mark = "✓" if c.passed else "✗"
+        vals = (f"{'mismatch ' + str(c.mismatches):>20}{'':>10}" if c.mismatches is not None
+                else f"{_fmt(c.max_abs):>10}{_fmt(c.max_rel):>10}{_fmt(c.cosine, '.6f'):>10}")
+        verdict = ("PASS" if c.passed else "FAIL") + ("" if c.gating else " (not gating)")
+        note = f"  {c.note}" if c.note else ""
+        lines.append(f"  [{mark}]{c.output:16}{str(c.shape):18}{vals}  {c.tol:28}{verdict}{note}")
+    return "\n".join(lines)
+
+
+def format_detection(d: dict) -> str:
+    verdict = ("PASS" if d["passed"] else "FAIL") + ("" if d.get("gating", True) else " (not gating)")
+    return (f"Detections [{d['source']}]: {d['detections']} torch fp32 detections, matched "
+            f"{d['matched']:.1%}, centre dist mean {d['centre_m_mean']:.3g} m p95 {d['centre_m_p95']:.3g} m "
+            f"max {d['centre_m_max']:.3g} m, "
+            f"score delta mean {d['score_delta_mean']:.3g} max {d['score_delta_max']:.3g} "
+            f"(tol {d['tol']}) {verdict}")
