@@ -41,3 +41,57 @@ def small_recording(tmp_path_factory):
     root = tmp_path_factory.mktemp("recording")
     make_recording(root, scenes=2, frames=3, seed=0, faults=True)
     return root
+
+
+# --- one real tiny export, shared by the end-to-end tests ----------------------------------------
+# sparc-init (tiny, test-sized shapes, room for every radar point of the generated recording) ->
+# sparc-export. Built once and kept in pytest's cache, keyed by the model and exporter sources, so a
+# re-run with unchanged code reuses it (a code change rebuilds it).
+INIT_ARGS = ("--variant", "tiny", "--reduced", "--seed", "0", "--set", "max_radar_points=1024")
+EXPORT_ARGS = ("--precision", "fp32")
+_ROOT = _HERE.parent.parent
+
+
+def _source_key() -> str:
+    import hashlib
+
+    h = hashlib.sha256(repr((INIT_ARGS, EXPORT_ARGS)).encode())
+    for folder in ("sparc", "export"):
+        for path in sorted((_ROOT / folder).rglob("*.py")):
+            h.update(str(path.relative_to(_ROOT)).encode())
+            h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _build_tiny_export(out: Path) -> None:
+    import subprocess
+
+    out.mkdir(parents=True)
+    ckpt = out / "tiny.pt"
+    steps = [[sys.executable, "-m", "sparc.cli_init", *INIT_ARGS, "-o", str(ckpt)],
+             [sys.executable, "-m", "sparc.export.cli", str(ckpt), "-o", str(out / "export"), *EXPORT_ARGS]]
+    for cmd in steps:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1500)
+        if proc.returncode != 0:
+            raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n"
+                               f"{proc.stderr[-3000:]}")
+
+
+@pytest.fixture(scope="session")
+def tiny_export(request, tmp_path_factory) -> Path:
+    """EXPORT_DIR of a reduced tiny checkpoint; the checkpoint is EXPORT_DIR/../tiny.pt."""
+    import os
+    import shutil
+
+    cached = Path(request.config.cache.mkdir("sparc_runtime_tiny_export")) / _source_key()
+    if not (cached / "export" / "manifest.json").is_file():
+        build = tmp_path_factory.mktemp("tiny_export_build") / "out"
+        _build_tiny_export(build)
+        cached.parent.mkdir(parents=True, exist_ok=True)
+        for old in cached.parent.iterdir():  # exports of older code
+            shutil.rmtree(old, ignore_errors=True)
+        try:
+            os.replace(build, cached)
+        except OSError:  # another file system: copy
+            shutil.copytree(build, cached)
+    return cached / "export"
