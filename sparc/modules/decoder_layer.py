@@ -45,7 +45,8 @@ class DecoderLayer(nn.Module):
         self.rar = RangeAdaptiveRadarAttention(cfg)
         self.perspective = PerspectiveAggregation(cfg)
         self.lsa = LocalSelfAttention(c, cfg.num_heads)
-        self.ffn = nn.Sequential(nn.Linear(c, cfg.ffn_dims), nn.ReLU(inplace=True), nn.Linear(cfg.ffn_dims, c))
+        f = cfg.ffn_dims
+        self.ffn = nn.Sequential(nn.Linear(c, f), nn.ReLU(inplace=True), nn.Linear(f, c))
         self.norms = nn.ModuleList(nn.LayerNorm(c) for _ in range(4))
 
     def forward(self, query: torch.Tensor, query_pos: torch.Tensor, ref_xyz: torch.Tensor,

@@ -53,32 +53,41 @@ class FusionDecoder(nn.Module):
         scores = torch.sigmoid(self.head.cls_branches[-1](query).float()) * valid[:, None].float()  # (Q, K)
         boxes = coder.decode(code, ref)  # (Q, 9)
         dets = decode_detections(coder, scores, boxes, cfg.num_detections)
-        new_mem = push(mem, query, boxes[:, :3], boxes[:, 7:9], scores.max(dim=1).values, cfg.num_propagated)
+        new_mem = push(mem, query, boxes[:, :3], boxes[:, 7:9], scores.max(dim=1).values, valid,
+                       cfg.num_propagated)
         return (*dets, *new_mem)
 
     def _prepare(self, feats, radar_feats, radar_points, radar_valid, ego2img, mem: MemoryState):
-        """Per-frame queries and context: (query [Q, C], ref [Q, 3] normalised, (gamma, beta, time)
-        [Q + M_keys, C] for positions, query validity [Q], FrameContext)."""
-        nq, q_total, coder = self.cfg.num_queries, self.num_total, self.head.coder
-        code = self.temporal.codes(mem, nq)  # (Nq + M, 180)
-        dtype = self.reference_points.weight.dtype
-        content = self.temporal.content(torch.zeros(nq, self.cfg.embed_dims, dtype=dtype, device=mem.ref.device), mem, code)
-        gamma, beta, time = self.temporal.pos_condition(mem, nq, code)  # (Nq + M, C) each
-        ref_all = torch.cat([self.reference_points.weight.float(), coder.normalise(mem.ref)], dim=0)
-        xyz_all = torch.cat([coder.denormalise(self.reference_points.weight), mem.ref.float()], dim=0)
-        valid_all = torch.cat([torch.ones(nq, dtype=torch.bool, device=mem.ref.device), memory_valid(mem)], dim=0)  # (Nq + M,)
+        """Per-frame queries and context: (query [Q, C], ref [Q, 3] normalised, position condition
+        (gamma, beta, time) [Q, C] each, query validity [Q] bool, FrameContext)."""
+        q_total, coder = self.num_total, self.head.coder
+        content, ref_all, xyz_all, valid_all, cond = self._queries_and_memory(mem)
         nbr_idx, nbr_valid = find_neighbours(xyz_all[:q_total], xyz_all, valid_all, self.cfg.lsa_k)
-        key_pos = self._position(ref_all[q_total:], (gamma[q_total:], beta[q_total:], time[q_total:]))
         radar_xyz = radar_points[:, :3].float()  # (P, 3)
         ctx = FrameContext(
             radar=self.radar_tokens(radar_feats, radar_points),
             radar_pos=self.pos_embed(coder.normalise(radar_xyz)), radar_xyz=radar_xyz,
             radar_valid=radar_valid, table=feature_table(feats), ego2img=ego2img.float(),
-            mem_key=content[q_total:], mem_key_pos=key_pos, nbr_idx=nbr_idx, nbr_valid=nbr_valid)
-        pos_cond = (gamma[:q_total], beta[:q_total], time[:q_total])
+            mem_key=content[q_total:],
+            mem_key_pos=self._position(ref_all[q_total:], [c[q_total:] for c in cond]),
+            nbr_idx=nbr_idx, nbr_valid=nbr_valid)
+        pos_cond = [c[:q_total] for c in cond]
         return content[:q_total], ref_all[:q_total], pos_cond, valid_all[:q_total], ctx
+
+    def _queries_and_memory(self, mem: MemoryState):
+        """Rows [learned queries; memory queue]: content [R, C] (after the MLN), normalised reference
+        [R, 3], metres [R, 3], validity [R] bool, and (gamma, beta, time) [R, C] for positions."""
+        nq, coder, device = self.cfg.num_queries, self.head.coder, mem.ref.device
+        code = self.temporal.codes(mem, nq)  # (Nq + M, 180)
+        zeros = torch.zeros(nq, self.cfg.embed_dims, dtype=self.reference_points.weight.dtype, device=device)
+        content = self.temporal.content(zeros, mem, code)  # (Nq + M, C): learned content starts at zero
+        learned = self.reference_points.weight  # (Nq, 3) normalised
+        ref_all = torch.cat([learned.float(), coder.normalise(mem.ref)], dim=0)
+        xyz_all = torch.cat([coder.denormalise(learned), mem.ref.float()], dim=0)
+        valid_all = torch.cat([torch.ones(nq, dtype=torch.bool, device=device), memory_valid(mem)], dim=0)
+        return content, ref_all, xyz_all, valid_all, self.temporal.pos_condition(mem, nq, code)
 
     def _position(self, ref: torch.Tensor, cond) -> torch.Tensor:
         """Positional embedding [R, C] of normalised points: MLN(pos_embed(ref)) + time embedding."""
-        gamma, beta, time = cond
-        return self.temporal.pos_mln.modulate(self.pos_embed(ref), gamma, beta) + time
+        gamma, beta, time_emb = cond
+        return self.temporal.pos_mln.modulate(self.pos_embed(ref), gamma, beta) + time_emb

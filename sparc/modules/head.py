@@ -48,7 +48,7 @@ class BoxCoder:
         return torch.sigmoid(code[:, :3].float() + inverse_sigmoid(ref))
 
     def decode(self, code: torch.Tensor, ref_new: torch.Tensor) -> torch.Tensor:
-        """code [Q, 10], refined centre [Q, 3] (normalised) -> boxes [Q, 9] (x, y, z, w, l, h, yaw, vx, vy)."""
+        """code [Q, 10], refined centre [Q, 3] (normalised) -> boxes [Q, 9]: x, y, z, w, l, h, yaw, vx, vy."""
         c = code.float()
         centre = self.denormalise(ref_new)  # (Q, 3)
         size = torch.exp(c[:, 3:6])  # (Q, 3): w, l, h

@@ -63,18 +63,21 @@ def motion_code(vel: torch.Tensor, age: torch.Tensor, pose: torch.Tensor) -> tor
 
 
 def push(state: MemoryState, embed: torch.Tensor, centre: torch.Tensor, vel: torch.Tensor,
-         score: torch.Tensor, k: int) -> MemoryState:
+         score: torch.Tensor, valid: torch.Tensor, k: int) -> MemoryState:
     """Prepends the k best queries of this frame and truncates to the queue length.
 
-    embed [Q, C] last-layer features, centre [Q, 3] metres, vel [Q, 2], score [Q] (max class score,
-    0 for invalid queries). New entries get age 0 and identity pose.
+    embed [Q, C] last-layer features, centre [Q, 3] metres, vel [Q, 2], score [Q] max class score,
+    valid [Q] bool (False for queries from empty memory slots). New entries get age 0 and identity
+    pose; an invalid query that still gets picked (fewer than k valid queries) is stored invalid
+    (zero pose).
     """
     m = state.embed.shape[0]
-    geo = torch.cat([centre.float(), vel.float()], dim=1)  # (Q, 5)
-    _, idx, top_geo = topk_gather(score.float(), geo, k)  # (k,), (k, 5)
+    geo = torch.cat([centre.float(), vel.float(), valid[:, None].float()], dim=1)  # (Q, 6)
+    _, idx, top_geo = topk_gather(score.float(), geo, k)  # (k,), (k, 6)
     top_embed = gather_rows(embed, idx).float()  # (k, C)
     age = torch.zeros_like(top_geo[:, :1])  # (k, 1)
-    pose = torch.eye(4, dtype=torch.float32, device=embed.device).expand(k, 4, 4)  # (k, 4, 4)
+    eye = torch.eye(4, dtype=torch.float32, device=embed.device)[None]  # (1, 4, 4)
+    pose = eye * top_geo[:, 5:6, None]  # (k, 4, 4): identity, zero if the query was invalid
     new = MemoryState(top_embed, top_geo[:, :3], top_geo[:, 3:5], age, pose)
     return MemoryState(*(torch.cat([n, old.float()[: m - k]], dim=0) for n, old in zip(new, state)))
 

@@ -97,7 +97,8 @@ class PerspectiveAggregation(nn.Module):
         """pts [S, 3] metres -> view [S, V] int64, uv [S, V, 2] in [0, 1], visible [S, V] bool."""
         hi, wi = self.image_size
         uv, _, in_front = project_points(pts, ego2img, self.image_size)  # (N, S, 2), (N, S)
-        uv = (uv / torch.tensor([wi, hi], dtype=torch.float32, device=pts.device)).transpose(0, 1)  # (S, N, 2)
+        scale = torch.tensor([wi, hi], dtype=torch.float32, device=pts.device)
+        uv = (uv / scale).transpose(0, 1)  # (S, N, 2) in [0, 1] inside the image
         inside = (uv >= 0).all(-1) & (uv < 1).all(-1) & in_front.transpose(0, 1)  # (S, N)
         centred = 2.0 - (uv - 0.5).abs().sum(-1)  # (S, N): higher nearer the image centre
         score = torch.where(inside, centred, torch.full_like(centred, -1.0))

@@ -57,4 +57,5 @@ def test_lsa_attends_only_to_the_k_nearest_keys():
     changed = dict(x, key=x["key"].clone())
     changed["key"][far.all(0)] += 100.0  # keys that are no query's neighbour
     with torch.no_grad():
-        torch.testing.assert_close(lsa(**x, nbr_idx=idx, nbr_valid=ok), lsa(**changed, nbr_idx=idx, nbr_valid=ok))
+        out, out_changed = (lsa(**d, nbr_idx=idx, nbr_valid=ok) for d in (x, changed))
+    torch.testing.assert_close(out, out_changed)

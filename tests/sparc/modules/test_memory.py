@@ -50,9 +50,17 @@ def test_push_prepends_the_top_scoring_queries_with_age_zero_and_identity_pose()
     q = 4
     embed, centre, vel = torch.randn(q, 4), torch.randn(q, 3), torch.randn(q, 2)
     score = torch.tensor([0.1, 0.9, 0.5, 0.7])
-    out = push(state, embed, centre, vel, score, k=2)
+    out = push(state, embed, centre, vel, score, torch.ones(q, dtype=torch.bool), k=2)
     assert torch.equal(out.embed[:2], embed[[1, 3]]) and torch.equal(out.ref[:2], centre[[1, 3]])
     assert torch.equal(out.vel[:2], vel[[1, 3]]) and (out.age[:2] == 0).all()
     assert torch.equal(out.pose[:2], torch.eye(4).expand(2, 4, 4))
     assert torch.equal(out.embed[2:], state.embed[:3])  # the queue, truncated to its length
     assert memory_valid(out).all()
+
+
+def test_push_stores_a_picked_invalid_query_as_an_invalid_entry():
+    state = _state(m=5)
+    valid = torch.tensor([True, False, False])
+    out = push(state, torch.randn(3, 4), torch.randn(3, 3), torch.randn(3, 2), torch.tensor([0.5, 0.0, 0.0]),
+               valid, k=2)
+    assert memory_valid(out)[:2].tolist() == [True, False]

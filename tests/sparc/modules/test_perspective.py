@@ -25,7 +25,7 @@ def yawed_cameras(yaws_deg, image_size):
     mats = []
     for yaw in yaws_deg:
         c, s = math.cos(math.radians(yaw)), math.sin(math.radians(yaw))
-        rot = torch.tensor([[s, -c, 0.0], [0.0, 0.0, -1.0], [c, s, 0.0]])  # ego -> cam (x right, y down, z fwd)
+        rot = torch.tensor([[s, -c, 0.0], [0.0, 0.0, -1.0], [c, s, 0.0]])  # ego -> cam (right, down, fwd)
         m = torch.eye(4)
         m[:3, :3] = intr @ rot
         mats.append(m)

@@ -50,7 +50,7 @@ def test_larger_alpha_moves_attention_weight_to_nearer_points():
 def test_padded_radar_slots_do_not_change_the_output():
     cfg, rar, a = _setup(alpha=1.0)
     pad = ~a["radar_valid"]
-    other = dict(a, radar=a["radar"].clone(), radar_pos=a["radar_pos"].clone(), radar_xyz=a["radar_xyz"].clone())
+    other = {k: v.clone() for k, v in a.items()}
     other["radar"][pad] = 1e3
     other["radar_pos"][pad] = -1e3
     other["radar_xyz"][pad] = 0.0  # next to every query
