@@ -1,0 +1,168 @@
+"""sparc-export end to end on a reduced tiny checkpoint: graphs, parity over frames, manifest."""
+
+import json
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+import pytest
+import torch
+from sparc.export import ops as xo
+from sparc.export.cli import main
+from sparc.export.frames import synthetic_frames
+from sparc.export.graphs import interface_mismatches
+from sparc.export.pipeline import ExportOptions, run
+from sparc.export.validate import run_chain, torch_runner
+from sparc.runtime.manifest import Manifest
+
+from sparc.checkpoint import save_model
+from sparc.config import reduced_config
+from sparc.model import build_model
+from sparc.spec import GRAPH_NAMES, PRECISIONS, graph_specs
+
+torch.set_num_threads(2)
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    torch.manual_seed(0)
+    model = build_model(reduced_config("tiny", num_decoder_layers=2))
+    return save_model(tmp_path_factory.mktemp("ckpt") / "tiny.pt", model)
+
+
+@pytest.fixture(scope="module")
+def export(checkpoint, tmp_path_factory):
+    out = tmp_path_factory.mktemp("export") / "tiny"
+    code = run(ExportOptions(checkpoint=str(checkpoint), out_dir=str(out)), log=lambda m: None)
+    return code, out
+
+
+def _session(path):
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = 2
+    return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+
+
+def test_export_succeeds_and_publishes_a_complete_directory(export):
+    code, out = export
+    assert code == 0
+    assert sorted(p.name for p in out.parent.iterdir()) == ["tiny"]  # no partial or failed folders
+    m = Manifest.load(out)
+    m.verify_files()
+    assert m.precisions == list(PRECISIONS) and m.ops_mode == "custom" and m.opset == 18
+
+
+def test_manifest_matches_the_declared_graph_specs(export):
+    m = Manifest.load(export[1])
+    for prec in m.precisions:
+        assert m.graph_specs(prec) == graph_specs(m.config, prec)
+        for g in GRAPH_NAMES:
+            model = onnx.load(str(m.graph_path(g, prec)))
+            assert interface_mismatches(model, m.graph_spec(g, prec)) == []
+            onnx.checker.check_model(model, full_check=True)
+
+
+def test_validation_passed_for_every_graph_output_and_precision(export):
+    v = Manifest.load(export[1]).validation
+    assert v["passed"] and "3" in v["frames"] or "frames 0..2" in v["frames"]
+    gating = [(c["graph"], c["output"], c["source"]) for c in v["checks"] if c["gating"]]
+    for prec in PRECISIONS:
+        for g, spec in graph_specs(Manifest.load(export[1]).config, prec).items():
+            for t in spec.outputs:
+                if not (prec == "fp16" and t.state_of):
+                    assert (g, t.name, f"onnxruntime {prec} vs torch fp32") in gating
+    assert all(c["passed"] for c in v["checks"] if c["gating"])
+
+
+def test_fp16_kept_nodes_are_recorded_with_reasons(export):
+    m = Manifest.load(export[1])
+    kept = m.kept_fp32("fp16")
+    assert kept and all(k["reason"] and k["op_type"] and k["graph"] in GRAPH_NAMES for k in kept)
+    decoder16 = onnx.load(str(m.graph_path("fusion_decoder", "fp16")))
+    names = {n.name for n in decoder16.graph.node}
+    assert {k["node"] for k in kept if k["graph"] == "fusion_decoder"} <= names
+    assert m.data["validation"]["fp16_decisions"]["fusion_decoder"][0]["group"] == "all candidates FP32"
+
+
+def test_custom_ops_are_recorded_and_present(export):
+    m = Manifest.load(export[1])
+    ops = {c["name"]: c["graphs"] for c in m.custom_ops}
+    assert "fusion_decoder" in ops["TopKGather"] and "fusion_decoder" in ops["ColumnTopK"]
+    decoder = onnx.load(str(m.graph_path("fusion_decoder", "fp32")))
+    assert set(xo.used_ops(decoder)) == {"KNN", "ColumnTopK", "TopKGather"}
+
+
+def _frame_feeds(cfg, graph, prec="fp32"):
+    specs = graph_specs(cfg, prec)
+    chain = run_chain(torch_runner(build_model(cfg)), cfg, "fp32", synthetic_frames(cfg, 1))
+    frame = synthetic_frames(cfg, 1)[0]
+    state = {t.name: np.zeros(t.shape, t.dtype) for t in specs["fusion_decoder"].state_inputs}
+    available = {**frame, **state, **chain[0]}
+    return {t.name: available[t.name].astype(t.dtype) for t in specs[graph].inputs}
+
+
+@pytest.mark.parametrize("graph", ["radar_encoder", "fusion_decoder"])
+def test_custom_and_standard_graphs_give_identical_outputs(export, graph):
+    m = Manifest.load(export[1])
+    custom = onnx.load(str(m.graph_path(graph, "fp32")))
+    standard = xo.inline_sparc(custom)
+    assert xo.domains(standard) <= {"", "ai.onnx"} and xo.used_ops(custom)
+    feeds = _frame_feeds(m.config, graph)
+    for a, b in zip(_session(m.graph_path(graph, "fp32")).run(None, feeds),
+                    ort.InferenceSession(standard.SerializeToString(), providers=["CPUExecutionProvider"]).run(None, feeds)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_standard_radar_encoder_runs_in_reference_evaluator(export):
+    from onnx.reference import ReferenceEvaluator
+
+    m = Manifest.load(export[1])
+    standard = xo.inline_sparc(onnx.load(str(m.graph_path("radar_encoder", "fp32"))))
+    feeds = _frame_feeds(m.config, "radar_encoder")
+    want = _session(m.graph_path("radar_encoder", "fp32")).run(None, feeds)
+    got = ReferenceEvaluator(standard).run(None, feeds)
+    np.testing.assert_allclose(got[0], want[0], rtol=1e-4, atol=1e-4)
+
+
+def test_checkpoint_of_another_variant_is_refused(checkpoint, tmp_path, capsys):
+    out = tmp_path / "exp"
+    assert main([str(checkpoint), "-o", str(out), "--variant", "base"]) == 2
+    assert "variant 'tiny', expected 'base'" in capsys.readouterr().err
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_corrupted_checkpoint_fails_cleanly(checkpoint, tmp_path, capsys):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(checkpoint.read_bytes()[:1000])
+    out = tmp_path / "exp"
+    assert main([str(bad), "-o", str(out)]) == 2
+    assert "corrupted or truncated" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.pt"]
+
+
+def test_failed_validation_publishes_nothing(checkpoint, tmp_path, monkeypatch):
+    import sparc.export.pipeline as pipeline
+
+    def fake_fp32(model, opts, tmp, log):
+        (tmp / "fp32").mkdir()
+        (tmp / "fp32" / "camera_backbone.onnx").write_bytes(b"x")
+        return {}
+
+    monkeypatch.setattr(pipeline, "export_fp32", fake_fp32)
+    monkeypatch.setattr(pipeline, "recording_frames", lambda *a, **k: ([], "none"))
+    monkeypatch.setattr(pipeline, "run_chain", lambda *a, **k: [])
+    monkeypatch.setattr(pipeline, "export_fp16", lambda *a, **k: {"kept": [], "decisions": {}})
+    failing = pipeline.Report(detection=[{"passed": False}])
+    monkeypatch.setattr(pipeline, "validate", lambda *a, **k: failing)
+    out = tmp_path / "exp"
+    assert run(ExportOptions(checkpoint=str(checkpoint), out_dir=str(out)), log=lambda m: None) == 1
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_existing_export_is_not_overwritten_without_force(export, checkpoint, capsys):
+    _, out = export
+    before = (out / "manifest.json").read_bytes()
+    assert main([str(checkpoint), "-o", str(out)]) == 3
+    assert "--force" in capsys.readouterr().err
+    assert (out / "manifest.json").read_bytes() == before
+    json.loads(before)
