@@ -1,5 +1,6 @@
 """The fusion decoder graph against its interface (sparc.spec) and its temporal-state contract."""
 
+import inspect
 import math
 
 import numpy as np
@@ -45,6 +46,11 @@ def frame_inputs(cfg, seed: int = 0) -> dict[str, torch.Tensor]:
 def run(model, spec, x):
     with torch.no_grad():
         return dict(zip(spec.output_names, model(*(x[n] for n in spec.input_names))))
+
+
+def test_forward_takes_the_spec_inputs_in_spec_order():
+    params = list(inspect.signature(FusionDecoder.forward).parameters)[1:]
+    assert params == fusion_decoder_spec(reduced_config("tiny")).input_names
 
 
 @pytest.mark.parametrize("preset", sorted(PRESETS))
