@@ -4,7 +4,7 @@ Start from DESIGN's list (sparc.export.precision.candidate_groups: geometry, box
 LayerNorm) all kept in FP32, then try each group in FP16, one after the other: a group goes to FP16
 when the graph still meets the FP16 tolerance on the validation frames, and stays FP32 otherwise.
 Every kept node gets the measured reason (which output, how far off, against which tolerance);
-constants outside the FP16 range are kept without measuring (they would become inf).
+constants outside the FP16 range and ops without an FP16 kernel are kept without measuring.
 
 Errors are measured on ONNX Runtime's CPU provider, graph by graph, with each graph fed the torch
 FP32 model's inputs of that graph (cast to the FP16 interface) and compared with torch FP32 outputs;
@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import onnx
-from sparc.export.precision import candidate_groups, convert_to_fp16, range_guard
+from sparc.export.precision import always_fp32, candidate_groups, convert_to_fp16
 from sparc.export.validate import DETECTION_TOLERANCE, detection_match, metrics, tolerance_for
 
 from sparc.spec import GraphSpec
@@ -113,7 +113,7 @@ def choose_fp32_nodes(model32: onnx.ModelProto, graph: str, spec32: GraphSpec, s
     """({node: reason} to keep in FP32, per-group decisions for the manifest)."""
     groups = candidate_groups(model32, spec32)
     keep_groups = dict(groups)
-    guard = range_guard(model32)
+    guard = always_fp32(model32)
 
     def trial(gs: dict[str, set[str]]) -> Measurement:
         return measure(convert_to_fp16(model32, spec16, set().union(*gs.values()) if gs else set()),
@@ -141,5 +141,5 @@ def choose_fp32_nodes(model32: onnx.ModelProto, graph: str, spec32: GraphSpec, s
         for n in nodes:
             keep.setdefault(n, f"{name}: in FP16 {reason}")
     for n, why in guard.items():
-        keep.setdefault(n, f"range: {why}")
+        keep.setdefault(n, why)
     return keep, decisions

@@ -5,7 +5,8 @@ float arithmetic of every node not in `keep` become FP16, nodes in `keep` comput
 are inserted where a value crosses between the two; graph inputs and outputs get exactly the dtypes of
 the FP16 spec (features FP16, geometry and state FP32). Nodes that consume a constant outside the FP16
 range (e.g. the 1e10 "invalid distance") are always kept, together with the nodes that carry such a
-value on (`range_guard`): in FP16 it would turn into inf and then NaN.
+value on (`range_guard`): in FP16 it would turn into inf and then NaN; so are nodes ONNX Runtime's
+CPU provider has no FP16 kernel for (`fp16_unsupported`, e.g. ScatterElements with a reduction).
 
 `candidate_groups(model, spec)` gives DESIGN's list of numerically sensitive parts as node sets:
 geometry (every node downstream of a geometric graph input until a learned layer or a bounded
@@ -117,6 +118,22 @@ def range_guard(model: onnx.ModelProto) -> dict[str, str]:
     return {n: first for n in group}
 
 
+def fp16_unsupported(model: onnx.ModelProto) -> dict[str, str]:
+    """{node: reason} for nodes ONNX Runtime's CPU provider cannot run in FP16 at all."""
+    out = {}
+    for node in model.graph.node:
+        attrs = {a.name: a.s.decode() if a.type == onnx.AttributeProto.STRING else a.i for a in node.attribute}
+        if node.op_type in ("ScatterElements", "ScatterND") and attrs.get("reduction", "none") != "none":
+            out[node.name] = (f"kernel: ONNX Runtime CPU has no FP16 {node.op_type} with "
+                              f"reduction={attrs['reduction']!r}")
+    return out
+
+
+def always_fp32(model: onnx.ModelProto) -> dict[str, str]:
+    """Nodes kept FP32 without measuring: constants outside the FP16 range, missing FP16 kernels."""
+    return {**{n: f"range: {why}" for n, why in range_guard(model).items()}, **fp16_unsupported(model)}
+
+
 def candidate_groups(model: onnx.ModelProto, spec: GraphSpec) -> dict[str, set[str]]:
     """DESIGN's FP32 starting list as node sets of this graph (a node may sit in several)."""
     geo_inputs = {t.name for t in spec.inputs} & GEOMETRY_INPUTS
@@ -175,7 +192,7 @@ def _convert_initializers(model, nodes, keep: set[str]) -> tuple[list, dict[str,
 
 def convert_to_fp16(model: onnx.ModelProto, spec16: GraphSpec, keep: set[str]) -> onnx.ModelProto:
     """The FP16 version of an FP32 graph; nodes named in `keep` (plus `range_guard`) stay FP32."""
-    keep = set(keep) | set(range_guard(model))
+    keep = set(keep) | set(always_fp32(model))
     orig_types = _float_types(model)
     nodes = list(model.graph.node)
     inits, cur, half_alias = _convert_initializers(model, nodes, keep)

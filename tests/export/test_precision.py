@@ -5,6 +5,7 @@ import onnx
 import onnxruntime as ort
 from onnx import TensorProto, helper, numpy_helper
 from sparc.export.precision import (
+    always_fp32,
     candidate_groups,
     convert_to_fp16,
     forward_taint,
@@ -94,3 +95,22 @@ def test_geometry_group_is_everything_downstream_of_geometric_inputs():
 
 def test_taint_stops_at_learned_layers():
     assert forward_taint(_toy(), {"feat"}, stop_ops=set()) == {"lin"}
+
+
+def test_scatter_with_reduction_stays_fp32_and_runs():
+    """ORT CPU has no FP16 ScatterElements(reduction=add): such nodes are kept FP32 unmeasured."""
+    f = TensorProto.FLOAT
+    idx = numpy_helper.from_array(np.array([[0, 0, 1]], np.int64), "idx")
+    nodes = [helper.make_node("ScatterElements", ["x", "idx", "upd"], ["y"], name="scatter", axis=1,
+                              reduction="add")]
+    graph = helper.make_graph(nodes, "s", [helper.make_tensor_value_info("x", f, [1, 3]),
+                                           helper.make_tensor_value_info("upd", f, [1, 3])],
+                              [helper.make_tensor_value_info("y", f, [1, 3])], initializer=[idx])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)])
+    spec = GraphSpec("s", inputs=(TensorSpec("x", (1, 3), "float16"), TensorSpec("upd", (1, 3), "float16")),
+                     outputs=(TensorSpec("y", (1, 3), "float16"),))
+    assert "reduction='add'" in always_fp32(model)["scatter"]
+    m = convert_to_fp16(model, spec, keep=set())
+    feeds = {"x": np.zeros((1, 3), np.float16), "upd": np.ones((1, 3), np.float16)}
+    out = ort.InferenceSession(m.SerializeToString(), providers=["CPUExecutionProvider"]).run(None, feeds)[0]
+    np.testing.assert_array_equal(out, np.array([[2, 1, 0]], np.float16))
