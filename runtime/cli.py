@@ -36,8 +36,9 @@ class RunError(RuntimeError):
 def default_schedule(providers: Sequence[str], cores: int | None = None) -> str:
     """The fastest schedule for this machine: pipelined whenever there are 2+ cores or an accelerator
     (the branches and the next frame's preprocessing overlap inference), sequential on one core, where
-    overlapping threads only add switching. (2-core Xeon, tiny at 256x704: frame wall 4.30 s
-    pipelined, 4.33 s concurrent, 5.04 s sequential.)"""
+    overlapping threads only add switching. (2-core Xeon shared with other jobs, tiny at 256x704:
+    overlap saved 0.24 s per frame concurrent and 0.32 s pipelined against the sum of the stages,
+    measured within each run; whole-run frame times varied more than that from run to run.)"""
     cores = cores or cpu_cores()
     accel = any(p != "CPUExecutionProvider" for p in providers)
     return "pipelined" if accel or cores >= 2 else "sequential"

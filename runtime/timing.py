@@ -7,7 +7,8 @@ monotonic clock, from whichever thread runs it. From the spans come:
 - `frame_wall`: the time one frame costs the run, i.e. from the end of the previous frame's last
   stage to the end of this frame's last stage (the steady-state period; for the first frame, from the
   start of the run); this is what a pipelined schedule shortens;
-- `frame_latency`: from this frame's first stage start to its last stage end;
+- `frame_latency`: from this frame's first stage start to its last stage end (pipelined: includes
+  the time a prefetched frame waits for the previous frame's inference);
 - `sum_of_stages`: the time the stages of the frame would take one after the other;
 - `concurrency_saved`: sum_of_stages - frame_wall (positive when stages overlapped).
 
