@@ -32,6 +32,7 @@ from sparc.export.validate import (
     format_detection,
     ort_runner,
     run_chain,
+    run_isolated,
     torch_runner,
 )
 from sparc.runtime.manifest import write_manifest
@@ -139,12 +140,18 @@ def validate(model, opts: ExportOptions, tmp: Path, frames, desc: str, chain32, 
     log(f"validation: {len(frames)} consecutive frames of {desc}; memory carried over by each backend")
     for prec in opts.precisions:
         paths = {g: tmp / prec / f"{g}.onnx" for g in GRAPH_NAMES}
-        chain = run_chain(ort_runner(paths), cfg, prec, frames)
-        report.checks += compare_chains(cfg, chain32, chain, prec, f"onnxruntime {prec} vs torch fp32")
+        runner = ort_runner(paths)
+        if prec == "fp32":
+            same = run_isolated(runner, cfg, prec, frames, chain32)
+            report.checks += compare_chains(cfg, chain32, same, prec, "onnxruntime fp32 vs torch fp32, same inputs")
+        chain = run_chain(runner, cfg, prec, frames)
+        judge = "fp32-chain" if prec == "fp32" else prec
+        report.checks += compare_chains(cfg, chain32, chain, prec, f"onnxruntime {prec} chain vs torch fp32 chain",
+                                        judge=judge)
         if prec == "fp16":
-            report.detection.append(detection_match(cfg, chain32, chain, "onnxruntime fp16 vs torch fp32"))
+            report.detection.append(detection_match(cfg, chain32, chain, "onnxruntime fp16 chain vs torch fp32 chain"))
             half = run_chain(torch_runner(model, autocast_fp16=True), cfg, "fp32", frames)
-            src = "torch fp16 autocast vs torch fp32"
+            src = "torch fp16 autocast chain vs torch fp32 chain"
             report.checks += compare_chains(cfg, chain32, half, prec, src, gating=False)
             report.detection.append(detection_match(cfg, chain32, half, src, gating=False))
     log(format_checks(report.checks))

@@ -1,10 +1,14 @@
 """Export validation: ONNX Runtime against torch over consecutive frames, memory carried over.
 
-Both backends run the three graphs as a chain on the same preprocessed frames: features go from the
-camera and radar graphs into the decoder, and each backend carries its own memory state from frame
-to frame (ORT's new_mem_* feed ORT's next frame), so the memory path is exercised the way the runtime
-uses it. Per graph and output the worst frame's shape, max abs diff, max rel diff and cosine are
-compared with a tolerance, optimum-style.
+Two runs per precision on the same preprocessed frames:
+- same inputs (FP32): each graph on exactly the torch model's inputs of that graph, the torch chain's
+  memory included (frames 1.. carry real memory through ego_delta, dt and the push), judged tightly
+  (about 1e-4 absolute on boxes and scores);
+- chain: the three graphs as the runtime runs them: features go from the camera and radar graphs into
+  the decoder and each backend carries its own memory from frame to frame (ORT's new_mem_* feed ORT's
+  next frame), judged end to end.
+Per graph and output the worst frame's shape, max abs diff, max rel diff and cosine are compared with
+a tolerance, optimum-style.
 
 Sources of numbers (printed with every table):
 - "onnxruntime fp32" / "onnxruntime fp16": the exported graphs on ORT's CPU provider, against torch
@@ -21,8 +25,8 @@ Sources of numbers (printed with every table):
 Top-k outputs (detections, the pushed memory) are sets in score order: near-equal scores may come out
 in another order, and in FP16 an entry near the k-th score may trade places with the first one left
 out. Their rows are matched one-to-one (nearest centre and same label; nearest memory position) and
-a group passes when the fraction of rows agreeing within tolerance reaches ROW_AGREEMENT (FP32: all
-rows, FP16: 90%); max abs / rel / cosine are printed over all matched rows.
+a group passes when the fraction of rows agreeing within tolerance reaches ROW_AGREEMENT (FP32 same
+inputs: all rows, FP32 chain: 98%, FP16: 90%); max abs / rel / cosine are printed over all matched rows.
 """
 
 from __future__ import annotations
@@ -54,8 +58,13 @@ class Tolerance:
 # Geometry-valued outputs (metres, m/s, s): absolute tolerances; features: relative to their scale.
 _METRIC = {"boxes", "new_mem_ref", "new_mem_vel", "new_mem_age", "new_mem_pose"}
 _SCORES = {"scores"}
+# "fp32": one graph on the torch model's inputs of that graph (tight: about 1e-4 on boxes and scores).
+# "fp32-chain": the three graphs chained over frames, each backend on its own features and memory;
+#   upstream feature differences (~1e-5) are amplified by the decoder (measured ~4e-4 m on full-size
+#   tiny boxes), so the end-to-end check is 10x looser and allows 2% of top-k rows to differ.
 TOLERANCES = {
     "fp32": {"metric": Tolerance(1e-4), "scores": Tolerance(1e-4), "feature": Tolerance(1e-4, 1e-5)},
+    "fp32-chain": {"metric": Tolerance(1e-3), "scores": Tolerance(1e-4), "feature": Tolerance(1e-3, 1e-4)},
     "fp16": {"metric": Tolerance(0.05, 2e-3), "scores": Tolerance(1e-2),
              "feature": Tolerance(0.0, 2e-2, min_cosine=0.999)},
 }
@@ -138,7 +147,7 @@ ROW_GROUPS = {"fusion_decoder": (
 )}
 # Fraction of a top-k group's rows that must agree within tolerance after matching: in FP16 a few
 # entries near the k-th score may change places with the first ones left out.
-ROW_AGREEMENT = {"fp32": 1.0, "fp16": 0.9}
+ROW_AGREEMENT = {"fp32": 1.0, "fp32-chain": 0.98, "fp16": 0.9}
 # In FP16 the memory is judged through the detections it leads to (DETECTION_TOLERANCE), not directly.
 NOT_GATING_FP16 = {"new_mem_embed", "new_mem_ref", "new_mem_vel", "new_mem_age", "new_mem_pose"}
 
@@ -268,16 +277,34 @@ def ort_runner(paths: dict[str, str], threads: int = 2) -> Runner:
 
 # --- comparison -----------------------------------------------------------------------------------
 def compare_chains(cfg, ref: list[dict], test: list[dict], precision: str, source: str,
-                   gating: bool = True) -> list[OutputCheck]:
-    """Per graph and output: worst frame of `test` against `ref` with the precision's tolerance."""
+                   gating: bool = True, judge: str | None = None) -> list[OutputCheck]:
+    """Per graph and output: worst frame of `test` against `ref` with the tolerance set `judge`
+    (a TOLERANCES key; default: the precision's)."""
+    judge = judge or precision
     specs = graph_specs(cfg, precision)
     checks = []
     for graph in GRAPH_NAMES:
-        per_frame = [aligned(graph, r, t, precision) for r, t in zip(ref, test)]
+        per_frame = [aligned(graph, r, t, judge) for r, t in zip(ref, test)]
         for spec in specs[graph].outputs:
-            gate = gating and not (precision == "fp16" and spec.name in NOT_GATING_FP16)
-            checks.append(_check(graph, spec.name, source, precision, ref, per_frame, gate))
+            gate = gating and not (judge == "fp16" and spec.name in NOT_GATING_FP16)
+            checks.append(_check(graph, spec.name, source, judge, ref, per_frame, gate))
     return checks
+
+
+def run_isolated(run: Runner, cfg, precision: str, frames: list[dict], ref_chain: list[dict]) -> list[dict]:
+    """Each graph on the reference chain's inputs of that graph (its features and its memory)."""
+    specs = graph_specs(cfg, precision)
+    dec = specs["fusion_decoder"]
+    state = initial_state(dec)
+    results = []
+    for frame, ref in zip(frames, ref_chain):
+        available, outs = {**frame, **state, **ref}, {}
+        for graph in GRAPH_NAMES:
+            feeds = {t.name: np.ascontiguousarray(available[t.name], dtype=t.dtype) for t in specs[graph].inputs}
+            outs.update(run(graph, feeds))
+        state = {s_in: ref[s_out] for s_in, s_out in dec.state_pairs()}
+        results.append(outs)
+    return results
 
 
 def _check(graph, name, source, precision, ref, per_frame, gating) -> OutputCheck:

@@ -64,13 +64,16 @@ def test_manifest_matches_the_declared_graph_specs(export):
 
 def test_validation_passed_for_every_graph_output_and_precision(export):
     v = Manifest.load(export[1]).validation
-    assert v["passed"] and "3" in v["frames"] or "frames 0..2" in v["frames"]
+    assert v["passed"] and "frames 0..2" in v["frames"]
     gating = [(c["graph"], c["output"], c["source"]) for c in v["checks"] if c["gating"]]
+    sources = {"fp32": ["onnxruntime fp32 vs torch fp32, same inputs", "onnxruntime fp32 chain vs torch fp32 chain"],
+               "fp16": ["onnxruntime fp16 chain vs torch fp32 chain"]}
     for prec in PRECISIONS:
         for g, spec in graph_specs(Manifest.load(export[1]).config, prec).items():
             for t in spec.outputs:
-                if not (prec == "fp16" and t.state_of):
-                    assert (g, t.name, f"onnxruntime {prec} vs torch fp32") in gating
+                for src in sources[prec]:
+                    if not (prec == "fp16" and t.state_of):
+                        assert (g, t.name, src) in gating
     assert all(c["passed"] for c in v["checks"] if c["gating"])
 
 
