@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import onnx
-from onnx import TensorProto, numpy_helper
+from onnx import TensorProto, inliner, numpy_helper
 
 ELEMENTWISE_FLOPS = {
     "Add": 1, "Sub": 1, "Mul": 1, "Div": 1, "Relu": 1, "Sigmoid": 4, "Tanh": 4, "Exp": 1, "Log": 1,
@@ -91,7 +91,7 @@ def count(model: onnx.ModelProto | str) -> GraphCost:
     if not isinstance(model, onnx.ModelProto):
         model = onnx.load(str(model))
     if model.functions:
-        model = onnx.inliner.inline_local_functions(model)
+        model = inliner.inline_local_functions(model)
     model = onnx.shape_inference.infer_shapes(model, data_prop=True)
     shp = _shapes(model)
     cost = GraphCost()

@@ -46,15 +46,29 @@ def ort_matmul_peak(n: int = 1024, precision: str = "fp32", threads: int = 2, re
     return 2 * n**3 / sec / 1e9
 
 
-def torch_matmul_peak(n: int = 1024, dtype: str = "float32", threads: int = 2, repeats: int = 10) -> float:
-    """GFLOP/s of an n x n x n torch.matmul on the CPU (dtype float32 or bfloat16)."""
+def torch_matmul_peak(n: int = 1024, dtype: str = "float32", threads: int = 2, repeats: int = 10,
+                      device: str = "cpu") -> float:
+    """GFLOP/s of an n x n x n torch.matmul (dtype float32, bfloat16 or float16) on the CPU or CUDA."""
     import torch
 
     torch.set_num_threads(threads)
     dt = getattr(torch, dtype)
-    a, b = torch.randn(n, n, dtype=dt), torch.randn(n, n, dtype=dt)
-    sec = _best_seconds(lambda: torch.matmul(a, b), repeats)
+    a, b = torch.randn(n, n, dtype=dt, device=device), torch.randn(n, n, dtype=dt, device=device)
+
+    def step():
+        torch.matmul(a, b)
+        if device != "cpu":
+            torch.cuda.synchronize()
+
+    sec = _best_seconds(step, repeats)
     return 2 * n**3 / sec / 1e9
+
+
+def best_peak(fn, sizes: tuple[int, ...] = (1024, 2048), **kwargs) -> dict:
+    """The best GFLOP/s of `fn(n=..., **kwargs)` over matrix sizes: {"gflops", "n", "by_size"}."""
+    by_size = {n: fn(n=n, **kwargs) for n in sizes}
+    n = max(by_size, key=by_size.get)
+    return {"gflops": by_size[n], "n": n, "by_size": {str(k): v for k, v in by_size.items()}}
 
 
 def onnx_dtype_name(model: onnx.ModelProto) -> str:

@@ -1,0 +1,225 @@
+"""Inputs of a benchmark run, built once and cached under the output directory.
+
+- a generated recording (`sparc.runtime.sources.synthetic.make_recording`), keyed by its size and seed;
+- seeded random-init checkpoints (`sparc-init`), one per variant;
+- exports: either the validated `sparc-export` (the default: the graphs users get) or, with
+  `quick=True`, graph-only FP32 exports through the export API (`export_graph` + `write_manifest`, no
+  validation, no FP16 pass), which the scaling sweep and the tests use;
+- sweep exports: the radar encoder and fusion decoder of a variant at another radar slot count or query
+  count (the camera graph does not depend on either and is hard-linked from the variant's export).
+
+Every cache entry lives under a key made of the model and exporter sources, so a code change rebuilds it,
+and every build step runs in a subprocess (torch never enters the process that coordinates timing).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from sparc.spec import GRAPH_NAMES
+
+_ROOT = Path(__file__).resolve().parent.parent
+VALIDATED, QUICK = "validated", "quick"
+
+
+class PrepareError(RuntimeError):
+    """A recording, checkpoint or export could not be built; the message says what to do."""
+
+
+@dataclass(frozen=True)
+class ExportInfo:
+    """A usable export directory, how it was made and the precisions it holds."""
+
+    variant: str
+    export_dir: Path
+    checkpoint: Path
+    mode: str  # VALIDATED or QUICK
+    precisions: tuple[str, ...]
+    notes: tuple[str, ...] = ()  # e.g. why FP16 is missing
+
+
+def source_key(extra: object = "") -> str:
+    """Hash of the model and exporter sources (plus `extra`): the cache key of checkpoints and exports."""
+    h = hashlib.sha256(repr(extra).encode())
+    for folder in ("sparc", "export"):
+        for path in sorted((_ROOT / folder).rglob("*.py")):
+            h.update(str(path.relative_to(_ROOT)).encode())
+            h.update(path.read_bytes())
+    return h.hexdigest()[:12]
+
+
+def _run(cmd: list[str], what: str, log, timeout: float = 3600) -> subprocess.CompletedProcess:
+    log(f"  {what}: {' '.join(str(c) for c in cmd)}")
+    proc = subprocess.run([str(c) for c in cmd], capture_output=True, text=True, timeout=timeout)
+    return proc
+
+
+def ensure_recording(cache: Path, scenes: int, frames: int, seed: int = 0, log=print) -> Path:
+    """DATAROOT of a generated recording (split `synthetic_val`), generated once per size and seed."""
+    root = cache / f"recording_s{scenes}_f{frames}_seed{seed}"
+    done = root / ".complete"
+    if done.is_file():
+        return root
+    shutil.rmtree(root, ignore_errors=True)
+    from sparc.runtime.sources.synthetic import make_recording
+
+    log(f"generating a recording ({scenes} scene(s) x {frames} frames) in {root}")
+    make_recording(root, scenes=scenes, frames=frames, seed=seed)
+    done.write_text("ok\n")
+    return root
+
+
+def ensure_checkpoint(cache: Path, variant: str, overrides: tuple[str, ...] = (), reduced: bool = False,
+                      seed: int = 0, log=print) -> Path:
+    """A seeded random-init checkpoint of `variant` (sparc-init), cached by the model sources."""
+    key = source_key((variant, overrides, reduced, seed))
+    path = cache / "checkpoints" / f"{variant}{'-reduced' if reduced else ''}-{key}.pt"
+    if path.is_file():
+        return path
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cmd = [sys.executable, "-m", "sparc.cli_init", "--variant", variant, "--seed", str(seed), "-o", path]
+    cmd += ["--reduced"] if reduced else []
+    for o in overrides:
+        cmd += ["--set", o]
+    proc = _run(cmd, f"checkpoint {variant}", log)
+    if proc.returncode != 0:
+        raise PrepareError(f"sparc-init for {variant} failed ({proc.returncode}): {proc.stderr[-2000:]}")
+    return path
+
+
+def ensure_export(cache: Path, variant: str, checkpoint: Path, recording: Path, precisions: tuple[str, ...],
+                  quick: bool = False, log=print) -> ExportInfo:
+    """The export of `checkpoint` (all `precisions` when they validate), cached by the sources.
+
+    Validated mode runs `sparc-export` once with every precision; when that fails validation it retries
+    FP32 alone and notes why FP16 is missing. Quick mode exports FP32 graphs only, unvalidated."""
+    mode = QUICK if quick else VALIDATED
+    base = cache / "exports" / f"{checkpoint.stem}-{mode}"
+    record = base / "bench_export.json"
+    if record.is_file():
+        info = json.loads(record.read_text())
+        return ExportInfo(variant, base / "export", checkpoint, mode, tuple(info["precisions"]),
+                          tuple(info["notes"]))
+    shutil.rmtree(base, ignore_errors=True)
+    base.mkdir(parents=True)
+    if quick:
+        graph_export(checkpoint, base / "export", {}, log=log)
+        precs, notes = ("fp32",), ["quick export: FP32 graphs through the export API, not validated"]
+    else:
+        precs, notes = _validated_export(checkpoint, base / "export", recording, precisions, log)
+    record.write_text(json.dumps({"precisions": list(precs), "notes": notes}, indent=1))
+    return ExportInfo(variant, base / "export", checkpoint, mode, tuple(precs), tuple(notes))
+
+
+def _validated_export(checkpoint: Path, out: Path, recording: Path, precisions: tuple[str, ...], log):
+    """sparc-export with every precision, else FP32 alone; returns (precisions, notes)."""
+    notes: list[str] = []
+    attempts = [tuple(precisions)] + ([("fp32",)] if tuple(precisions) != ("fp32",) else [])
+    for precs in attempts:
+        cmd = [sys.executable, "-m", "sparc.export.cli", checkpoint, "-o", out, "--precision", *precs,
+               "--validate-data", recording, "--force"]
+        proc = _run(cmd, f"sparc-export {checkpoint.name} {'+'.join(precs)}", log)
+        (out.parent / f"sparc-export-{'+'.join(precs)}.log").write_text(proc.stdout + proc.stderr)
+        if proc.returncode == 0:
+            return precs, notes
+        failed = [ln.strip() for ln in proc.stdout.splitlines() if "FAIL" in ln and "not gating" not in ln]
+        notes.append(f"sparc-export --precision {' '.join(precs)} exited {proc.returncode}: "
+                     f"{'; '.join(failed[:3]) or proc.stderr.strip()[-300:]}")
+        log(f"  {notes[-1]}")
+    raise PrepareError(f"sparc-export of {checkpoint} failed for {attempts[-1]} ({notes[-1]}); see the logs in "
+                       f"{out.parent}, or run sparc-bench --quick-export for unvalidated FP32 graphs")
+
+
+def graph_export(checkpoint: Path, out: Path, overrides: dict, graphs: tuple[str, ...] = GRAPH_NAMES,
+                 link_from: Path | None = None, log=print) -> Path:
+    """FP32 graphs of `checkpoint` with config `overrides` (e.g. max_radar_points, num_queries) through
+    the export API, in a subprocess; graphs not in `graphs` are hard-linked (or copied) from the export
+    `link_from`. Writes out/manifest.json and returns `out`."""
+    spec = {"checkpoint": str(checkpoint), "out": str(out), "overrides": overrides, "graphs": list(graphs),
+            "link_from": str(link_from) if link_from else None}
+    proc = _run([sys.executable, "-m", "sparc.benchmarks.prepare", json.dumps(spec)],
+                f"graph export {checkpoint.name} {overrides or ''} {'+'.join(graphs)}", log)
+    if proc.returncode != 0:
+        raise PrepareError(f"graph export of {checkpoint} {overrides} failed: {proc.stderr[-3000:]}")
+    return out
+
+
+def ensure_sweep_export(cache: Path, checkpoint: Path, base_export: Path, overrides: dict,
+                        graphs: tuple[str, ...], log=print) -> Path:
+    """Cached `graph_export` of a scaling-sweep point (camera graph linked from `base_export`)."""
+    tag = "-".join(f"{k}{v}" for k, v in sorted(overrides.items()))
+    out = cache / "sweeps" / checkpoint.stem / tag
+    if (out / "manifest.json").is_file():
+        return out
+    shutil.rmtree(out, ignore_errors=True)
+    return graph_export(checkpoint, out, overrides, graphs, link_from=base_export, log=log)
+
+
+# --- the subprocess side of graph_export ---------------------------------------------------------------
+
+def _link_or_copy(src: Path, dst: Path) -> None:
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copyfile(src, dst)
+
+
+def _fit_state(state: dict, target: dict) -> dict:
+    """The checkpoint's tensors, each one whose shape the overrides changed (e.g. the learned query
+    embeddings when num_queries changes) tiled/cut to the new shape, so values stay plausible."""
+    out = {}
+    for k, t in target.items():
+        src = state[k]
+        if src.shape != t.shape and src.dim() == t.dim():
+            reps = [-(-n // m) for n, m in zip(t.shape, src.shape)]  # ceil(n / m) copies per dim
+            src = src.repeat(*reps)[tuple(slice(0, n) for n in t.shape)]
+        out[k] = src
+    return out
+
+
+def _graph_export_main(spec: dict) -> None:
+    import onnx
+    import torch
+    from sparc.export.graphs import export_graph, stage_module
+    from sparc.runtime.manifest import Manifest, write_manifest
+
+    from sparc.checkpoint import checkpoint_sha256, load_model
+    from sparc.model import build_model
+    from sparc.spec import graph_specs
+
+    torch.set_grad_enabled(False)
+    model = load_model(spec["checkpoint"])
+    if spec["overrides"]:
+        state = model.state_dict()
+        model = build_model(model.cfg.replace(**spec["overrides"]))
+        model.load_state_dict(_fit_state(state, model.state_dict()))
+    out = Path(spec["out"])
+    tmp = out.parent / f".{out.name}.partial-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    specs = graph_specs(model.cfg, "fp32")
+    for g in GRAPH_NAMES:
+        dst = tmp / "fp32" / f"{g}.onnx"
+        if g in spec["graphs"]:
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            onnx.save(export_graph(stage_module(model, g), specs[g]), str(dst))
+        else:
+            _link_or_copy(Manifest.load(spec["link_from"]).graph_path(g, "fp32"), dst)
+    write_manifest(tmp, cfg=model.cfg, graph_files={"fp32": {g: f"fp32/{g}.onnx" for g in GRAPH_NAMES}},
+                   checkpoint_path=str(Path(spec["checkpoint"]).resolve()),
+                   checkpoint_sha256=checkpoint_sha256(spec["checkpoint"]),
+                   validation={"note": "graph-only export for sparc-bench: not validated"},
+                   tools={"torch": torch.__version__, "onnx": onnx.__version__})
+    shutil.rmtree(out, ignore_errors=True)
+    os.replace(tmp, out)
+
+
+if __name__ == "__main__":
+    _graph_export_main(json.loads(sys.argv[1]))

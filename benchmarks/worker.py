@@ -1,0 +1,199 @@
+"""One benchmark configuration in its own process: `python -m sparc.benchmarks.worker`.
+
+A worker holds one backend (ONNX Runtime sessions, or one torch model) for the life of the process, so
+torch's and ONNX Runtime's thread pools never share a process, and the coordinator (`sparc-bench`) can
+interleave repeats of several configurations that are all loaded at once.
+
+Protocol: one JSON command per line on stdin, one reply per command on stdout as a line
+`@@sparc-bench <json>` (other output is ignored by the coordinator). Commands:
+
+- `{"op": "setup", "config": {...}}`: build the backend, the recording source and the preprocessors
+  (the runtime's own `make_backend` / `open_source` / `make_preprocessors`);
+- `{"op": "repeat"}`: run the configured frames through the runtime's `Runner` with a fresh memory and
+  `Timings`; reply with the per-frame stage times (ms) after the warm-up frames and the peak RSS;
+- `{"op": "graph", "graph": NAME, "reps": N, "points": P, "warmup": W}`: time one graph N times after W
+  untimed calls on a seeded random frame with P valid radar points (the scaling sweep); reply with
+  the durations (ms);
+- `{"op": "peak"}`: the matrix-multiply peak of this backend's engine and precision (GFLOP/s);
+- `{"op": "quit"}`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import sys
+import time
+import traceback
+from types import SimpleNamespace
+
+import numpy as np
+
+PREFIX = "@@sparc-bench "
+
+
+class NullSink:
+    """A results sink that keeps nothing (the benchmark times the write stage, not a file)."""
+
+    def add(self, sample_token, boxes) -> None:
+        self.last = (sample_token, len(boxes))
+
+
+def peak_rss_mb() -> float:
+    """Peak resident set size of this process (MB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+class Worker:
+    """The state of one configuration: backend, source, preprocessors."""
+
+    def __init__(self):
+        self.config: dict = {}
+        self.backend = None
+
+    def setup(self, config: dict) -> dict:
+        from sparc.runtime.cli import make_preprocessors, open_source
+        from sparc.runtime.manifest import Manifest
+
+        start = time.perf_counter()
+        self.config = config
+        self.manifest = Manifest.load(config["export_dir"])
+        self.cfg = self.manifest.config
+        self.backend = self._backend(config)
+        if config.get("data"):
+            args = SimpleNamespace(data=config["data"], version=config.get("version", "v1.0-mini"),
+                                   scenes=None, split=config.get("split"), format="nuscenes",
+                                   on_error="degrade")
+            self.source = open_source(args, self.cfg)
+            self.camera_pre, self.radar_pre = make_preprocessors(self.cfg, self.source.RADAR_FORMAT, "degrade")
+        return {"describe": self.backend.describe(), "setup_s": time.perf_counter() - start,
+                "rss_mb": peak_rss_mb(), "pid": os.getpid()}
+
+    def _backend(self, config: dict):
+        from sparc.benchmarks.torch_backend import make_torch_backend
+        from sparc.runtime.backends import OrtBackend
+        from sparc.runtime.sessions import default_budget, parse_threads, resolve_providers
+
+        if config["backend"] == "ort":
+            providers = resolve_providers(config.get("providers") or (["cpu"] if config["device"] == "cpu"
+                                                                      else ["cuda"]))
+            budget = parse_threads(config.get("threads"), config["schedule"]) if config.get("threads") \
+                else default_budget(config["schedule"])
+            return OrtBackend(self.manifest, config["precision"], providers, budget)
+        return make_torch_backend(self.manifest, config["mode"], config.get("torch_threads"))
+
+    def repeat(self) -> dict:
+        from sparc.runtime.scheduler import OK, Runner
+        from sparc.runtime.state import MemoryState
+        from sparc.runtime.timing import Timings
+
+        n, warmup = int(self.config["frames"]), int(self.config["warmup"])
+        started = time.time()
+        timings = Timings(warmup)
+        frames = (f for _, f in zip(range(n), self.source))
+        runner = Runner(self.backend, self.camera_pre, self.radar_pre,
+                        MemoryState(self.backend.specs["fusion_decoder"]), NullSink(), self.cfg.class_names,
+                        schedule=self.config["schedule"], timings=timings)
+        statuses = runner.run(frames)
+        rows = timings.per_frame()
+        order = [f for f in timings.done if f in rows]
+        measured = order[warmup:]
+        ms = [{k: v * 1e3 for k, v in rows[f].items()} for f in measured]
+        return {"frames": ms, "frames_run": len(order), "frames_ok": sum(s.status == OK for s in statuses),
+                "reasons": sorted({r for s in statuses for r in s.reasons})[:5], "rss_mb": peak_rss_mb(),
+                "started": started, "ended": time.time(), "torch_loaded": "torch" in sys.modules,
+                **self._device_memory()}
+
+    def _device_memory(self) -> dict:
+        if getattr(self.backend, "device", "cpu") != "cuda":
+            return {}
+        import torch
+
+        return {"cuda_peak_mb": torch.cuda.max_memory_allocated() / 2**20}
+
+    def graph(self, graph: str, reps: int, points: int, warmup: int = 1) -> dict:
+        """Times `graph` `reps` times after `warmup` untimed calls, on one seeded random frame with
+        `points` valid radar points (the decoder's memory is carried from call to call)."""
+        from sparc.runtime.timing import Timings
+
+        if getattr(self, "_feeds_points", None) != points:
+            self._feeds, self._feeds_points = self._graph_feeds(points), points
+            self._feeds.update(self.backend.run("radar_encoder", self._feeds))
+        feeds = self._feeds
+        timings = Timings(warmup=warmup)
+        for i in range(warmup + reps):
+            with timings.stage(graph, i):
+                out = self.backend.run(graph, feeds)
+            timings.frame_done(i)
+            if graph == "fusion_decoder":  # carry the memory, as a real run does
+                feeds.update({s_in: out[s_out] for s_in, s_out in self.backend.specs[graph].state_pairs()})
+                feeds["prev_exists"] = np.ones(1, np.float32)
+        rows = timings.per_frame()
+        return {"ms": [rows[i][graph] * 1e3 for i in range(warmup, warmup + reps)], "rss_mb": peak_rss_mb()}
+
+    def _graph_feeds(self, points: int) -> dict[str, np.ndarray]:
+        """A plausible frame with `points` valid radar points, random image features (the camera graph
+        is not part of the sweep) and zeroed memory."""
+        from sparc.benchmarks.frames import random_frame
+
+        from sparc.spec import initial_state
+
+        frame = random_frame(self.cfg, points)
+        specs = self.backend.specs
+        rng = np.random.default_rng(1)
+        for t in specs["camera_backbone"].outputs:
+            frame[t.name] = rng.standard_normal(t.shape).astype(t.dtype)
+        frame.update(initial_state(specs["fusion_decoder"]))
+        frame["prev_exists"] = np.zeros(1, np.float32)
+        return frame
+
+    def peak(self) -> dict:
+        from sparc.benchmarks import peak as pk
+        from sparc.runtime.sessions import cpu_cores
+
+        c, threads = self.config, cpu_cores()
+        if c["backend"] == "ort":
+            return {"engine": "onnxruntime", "precision": c["precision"], "device": c["device"],
+                    **pk.best_peak(pk.ort_matmul_peak, precision=c["precision"], threads=threads)}
+        dtype = {"eager": "float32", "bf16": "bfloat16", "cuda-fp16": "float16"}[c["mode"]]
+        device = "cuda" if c["mode"] == "cuda-fp16" else "cpu"
+        return {"engine": "torch", "precision": dtype, "device": device,
+                **pk.best_peak(pk.torch_matmul_peak, dtype=dtype, threads=threads, device=device)}
+
+    def handle(self, cmd: dict) -> dict:
+        op = cmd.get("op")
+        if op == "setup":
+            return self.setup(cmd["config"])
+        if op == "repeat":
+            return self.repeat()
+        if op == "graph":
+            return self.graph(cmd["graph"], int(cmd["reps"]), int(cmd["points"]), int(cmd.get("warmup", 1)))
+        if op == "peak":
+            return self.peak()
+        raise ValueError(f"unknown op {op!r}")
+
+
+def reply(doc: dict) -> None:
+    sys.stdout.write(PREFIX + json.dumps(doc) + "\n")
+    sys.stdout.flush()
+
+
+def main() -> int:
+    worker = Worker()
+    for line in sys.stdin:
+        if not line.strip():
+            continue
+        cmd = json.loads(line)
+        if cmd.get("op") == "quit":
+            reply({"ok": True})
+            return 0
+        try:
+            reply({"ok": True, **worker.handle(cmd)})
+        except Exception as e:  # reported to the coordinator, which records the configuration as failed
+            reply({"ok": False, "error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()[-4000:]})
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,44 @@
+"""One end-to-end `sparc-bench` run on a reduced tiny config, shared by the benchmark tests.
+
+Checkpoint, quick (graph-only) exports, sweep exports and the recording are cached in pytest's cache under
+a key of the model/exporter sources (prepare.source_key), so a re-run with unchanged code only measures.
+The run itself is small: 3 configurations x 2 repeats of 2 frames, and a sweep of 2 points per axis
+(one of each is the base export, so one extra export per axis).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCH_ARGS = ("--variants", "tiny", "--reduced", "--quick-export", "--set", "max_radar_points=1024",
+              "--backends", "ort", "torch-eager", "--precisions", "fp32", "--schedules", "sequential",
+              "pipelined", "--frames", "2", "--warmup", "1", "--repeats", "2", "--pause", "0.1",
+              "--scaling-variant", "tiny", "--points", "256", "1024", "--queries", "20", "40",
+              "--scaling-rounds", "1")
+
+
+def bench(args, timeout: float = 1500) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "sparc.benchmarks.cli", *args], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+@pytest.fixture(scope="session")
+def bench_run(request, tmp_path_factory) -> dict:
+    """{"proc", "out", "doc"} of one reduced sparc-bench run."""
+    from sparc.benchmarks.prepare import source_key
+
+    root = Path(request.config.cache.mkdir("sparc_bench"))
+    key = source_key()
+    for old in root.iterdir():  # caches of older code
+        if old.name != key:
+            shutil.rmtree(old, ignore_errors=True)
+    out = tmp_path_factory.mktemp("bench")
+    proc = bench(["-o", str(out), "--cache", str(root / key), *BENCH_ARGS])
+    doc = json.loads((out / "results.json").read_text()) if (out / "results.json").is_file() else None
+    return {"proc": proc, "out": out, "doc": doc}
