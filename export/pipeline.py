@@ -146,10 +146,10 @@ def validate(model, opts: ExportOptions, tmp: Path, frames, desc: str, chain32, 
             report.checks += compare_chains(cfg, chain32, same, prec, "onnxruntime fp32 vs torch fp32, same inputs")
         chain = run_chain(runner, cfg, prec, frames)
         judge = "fp32-chain" if prec == "fp32" else prec
-        report.checks += compare_chains(cfg, chain32, chain, prec, f"onnxruntime {prec} chain vs torch fp32 chain",
-                                        judge=judge)
+        src = f"onnxruntime {prec} chain vs torch fp32 chain"
+        report.checks += compare_chains(cfg, chain32, chain, prec, src, judge=judge)
+        report.detection.append(detection_match(cfg, chain32, chain, src))
         if prec == "fp16":
-            report.detection.append(detection_match(cfg, chain32, chain, "onnxruntime fp16 chain vs torch fp32 chain"))
             half = run_chain(torch_runner(model, autocast_fp16=True), cfg, "fp32", frames)
             src = "torch fp16 autocast chain vs torch fp32 chain"
             report.checks += compare_chains(cfg, chain32, half, prec, src, gating=False)

@@ -66,7 +66,7 @@ def test_validation_passed_for_every_graph_output_and_precision(export):
     v = Manifest.load(export[1]).validation
     assert v["passed"] and "frames 0..2" in v["frames"]
     gating = [(c["graph"], c["output"], c["source"]) for c in v["checks"] if c["gating"]]
-    sources = {"fp32": ["onnxruntime fp32 vs torch fp32, same inputs", "onnxruntime fp32 chain vs torch fp32 chain"],
+    sources = {"fp32": ["onnxruntime fp32 vs torch fp32, same inputs"],
                "fp16": ["onnxruntime fp16 chain vs torch fp32 chain"]}
     for prec in PRECISIONS:
         for g, spec in graph_specs(Manifest.load(export[1]).config, prec).items():
@@ -75,6 +75,8 @@ def test_validation_passed_for_every_graph_output_and_precision(export):
                     if not (prec == "fp16" and t.state_of):
                         assert (g, t.name, src) in gating
     assert all(c["passed"] for c in v["checks"] if c["gating"])
+    assert {d["source"] for d in v["detection"] if d["gating"]} == {
+        "onnxruntime fp32 chain vs torch fp32 chain", "onnxruntime fp16 chain vs torch fp32 chain"}
 
 
 def test_fp16_kept_nodes_are_recorded_with_reasons(export):
