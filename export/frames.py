@@ -57,8 +57,9 @@ def recording_frames(cfg: SpaRCConfig, dataroot: str | Path | None, num_frames: 
             from sparc.runtime.sources.synthetic import make_recording
 
             make_recording(tmp, scenes=1, frames=num_frames, seed=seed)
-            frames, _ = recording_frames(cfg, tmp, num_frames, None, seed)
-            return frames, f"generated recording (make_recording scenes=1 frames={num_frames} seed={seed})"
+            frames, desc = recording_frames(cfg, tmp, num_frames, None, seed)
+            where = desc.split(", ", 1)[1]  # "scene ..., frames 0..n-1"
+            return frames, f"a generated recording (make_recording seed={seed}), {where}"
     return _read_frames(cfg, Path(dataroot), num_frames, version or find_version(dataroot))
 
 

@@ -118,15 +118,34 @@ def test_custom_and_standard_graphs_give_identical_outputs(export, graph):
         np.testing.assert_array_equal(a, b)
 
 
-def test_standard_radar_encoder_runs_in_reference_evaluator(export):
+@pytest.mark.parametrize("graph", GRAPH_NAMES)
+def test_standard_graphs_run_in_reference_evaluator(export, checkpoint, graph):
+    """onnx.reference on the standard-mode graph reproduces torch on frame 1 (memory from frame 0)."""
     from onnx.reference import ReferenceEvaluator
+    from sparc.export.validate import aligned, tolerance_for
+
+    from sparc.checkpoint import load_model
 
     m = Manifest.load(export[1])
-    standard = xo.inline_sparc(onnx.load(str(m.graph_path("radar_encoder", "fp32"))))
-    feeds = _frame_feeds(m.config, "radar_encoder")
-    want = _session(m.graph_path("radar_encoder", "fp32")).run(None, feeds)
-    got = ReferenceEvaluator(standard).run(None, feeds)
-    np.testing.assert_allclose(got[0], want[0], rtol=1e-4, atol=1e-4)
+    model = load_model(checkpoint)
+    frames = synthetic_frames(m.config, 2)
+    chain = run_chain(torch_runner(model), m.config, "fp32", frames)
+    spec = graph_specs(m.config)[graph]
+    state = {i: chain[0][o] for i, o in graph_specs(m.config)["fusion_decoder"].state_pairs()}
+    available = {**frames[1], **state, **chain[1]}
+    standard = xo.inline_sparc(onnx.load(str(m.graph_path(graph, "fp32"))))
+    got = dict(zip(spec.output_names, ReferenceEvaluator(standard).run(
+        None, {t.name: available[t.name] for t in spec.inputs})))
+    want = {t.name: chain[1][t.name] for t in spec.outputs}
+    got, groups = aligned(graph, want, got, "fp32")
+    for t in spec.outputs:
+        if t.name in groups:
+            assert groups[t.name].agree >= 0.98
+        elif t.dtype in ("float32", "float16"):
+            assert np.abs(got[t.name] - want[t.name]).max() <= tolerance_for("fp32", t.name).limit(
+                float(np.abs(want[t.name]).max()))
+        else:
+            np.testing.assert_array_equal(got[t.name], want[t.name])
 
 
 def test_checkpoint_of_another_variant_is_refused(checkpoint, tmp_path, capsys):

@@ -74,3 +74,13 @@ def test_table_has_one_line_per_output_with_verdict():
               OutputCheck("g", "b", "src", (2,), mismatches=1, tol="exact", passed=False)]
     text = format_checks(checks)
     assert "Validating g [src]" in text and text.count("PASS") == 1 and text.count("FAIL") == 1
+
+
+def test_only_gating_failures_fail_the_report():
+    from sparc.export.validate import Report
+
+    ok = OutputCheck("g", "a", "src", (1,), 0.0, 0.0, 1.0)
+    informative = OutputCheck("g", "b", "src", (1,), 1.0, 1.0, 0.5, passed=False, gating=False)
+    assert Report(checks=[ok, informative]).passed
+    assert not Report(checks=[ok, OutputCheck("g", "c", "src", (1,), passed=False)]).passed
+    assert not Report(checks=[ok], detection=[{"passed": False}]).passed
