@@ -51,12 +51,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--full-matrix", action="store_true", help="cross every backend, precision and schedule")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu",
                    help="cuda: torch FP16 with a CUDA stream per branch, ORT with the CUDA/TensorRT provider")
-    p.add_argument("--frames", type=int, default=3, help="frames per repeat (one scene of the recording)")
+    p.add_argument("--frames", type=int, default=4, help="frames per repeat (one scene of the recording)")
     p.add_argument("--warmup", type=int, default=1, help="frames of each repeat left out of the statistics")
     p.add_argument("--repeats", type=int, default=3, help="interleaved repeats per configuration")
     p.add_argument("--pause", type=float, default=0.5, help="seconds between repeats (idle pools stop spinning)")
     p.add_argument("--quick-export", action="store_true",
                    help="FP32 graphs through the export API without validation (tests, quick looks)")
+    p.add_argument("--export", dest="exports", action="append", default=[], metavar="VARIANT=EXPORT_DIR",
+                   help="benchmark this existing export for VARIANT instead of building one (repeatable); the "
+                        "torch backends use the checkpoint its manifest records")
     p.add_argument("--reduced", action="store_true", help="reduced (test-sized) configs of the variants")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
                    help="config override for sparc-init (repeatable), e.g. max_radar_points=1024")
@@ -105,9 +108,29 @@ def check_device(device: str, backends: list[str]) -> dict:
 
 # --- preparation ----------------------------------------------------------------------------------------
 
-def prepare_exports(args, cache: Path, recording: Path, variants: list[str], log) -> dict[str, prepare.ExportInfo]:
+def given_exports(items: list[str]) -> dict[str, prepare.ExportInfo]:
+    """--export VARIANT=DIR entries as ExportInfo (mode "given")."""
+    from sparc.runtime.manifest import Manifest, ManifestError
+
     out = {}
+    for item in items:
+        variant, sep, path = item.partition("=")
+        if not sep:
+            raise BenchError(f"--export {item!r}: use VARIANT=EXPORT_DIR")
+        try:
+            m = Manifest.load(path)
+        except ManifestError as e:
+            raise BenchError(f"--export {item}: {e}") from e
+        out[variant] = prepare.ExportInfo(variant, Path(path), Path(m.checkpoint.get("path", "")), "given",
+                                          tuple(m.precisions), (f"given with --export {item}",))
+    return out
+
+
+def prepare_exports(args, cache: Path, recording: Path, variants: list[str], log) -> dict[str, prepare.ExportInfo]:
+    out = given_exports(args.exports)
     for v in variants:
+        if v in out:
+            continue
         ckpt = prepare.ensure_checkpoint(cache, v, tuple(args.overrides), args.reduced, log=log)
         out[v] = prepare.ensure_export(cache, v, ckpt, recording, tuple(args.precisions), args.quick_export, log)
     return out
@@ -195,8 +218,9 @@ def peak_for(c: matrix.BenchConfig, peaks: list[dict]) -> float | None:
     engine = "onnxruntime" if c.worker_backend == "ort" else "torch"
     want = {"fp32": "float32", "bf16": "bfloat16", "fp16": "float16"}[c.precision] if engine == "torch" \
         else c.precision
-    device = "cuda" if c.mode == "cuda-fp16" or (engine == "onnxruntime" and c.device == "cuda") else "cpu"
-    return next((p["gflops"] for p in peaks if (p["engine"], p["precision"], p["device"]) == (engine, want, device)),
+    if engine == "onnxruntime" and c.device == "cuda":  # the GPU's peak, measured by torch on the same device
+        engine, want = "torch", {"fp32": "float32", "fp16": "float16"}[c.precision]
+    return next((p["gflops"] for p in peaks if (p["engine"], p["precision"], p["device"]) == (engine, want, c.device)),
                 None)
 
 

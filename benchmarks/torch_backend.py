@@ -79,8 +79,12 @@ class BenchTorchBackend(Backend):
                 "torch": self.torch.__version__}
 
 
-def make_torch_backend(manifest, mode: str, threads: int | None = None) -> Backend:
-    """eager -> the runtime's TorchBackend (FP32, CPU); bf16 / cuda-fp16 -> BenchTorchBackend."""
+def make_torch_backend(manifest, mode: str, threads: int | None = None, device: str = "cpu") -> Backend:
+    """eager -> the runtime's TorchBackend (FP32 on `device`); bf16 / cuda-fp16 -> BenchTorchBackend."""
     if mode == "eager":
-        return TorchBackend(manifest, "fp32", threads=threads or cpu_cores(), device="cpu")
+        if device == "cuda":
+            import torch
+
+            require_cuda(torch)
+        return TorchBackend(manifest, "fp32", threads=threads or cpu_cores(), device=device)
     return BenchTorchBackend(manifest, mode, threads)

@@ -76,12 +76,13 @@ class Worker:
         from sparc.runtime.sessions import default_budget, parse_threads, resolve_providers
 
         if config["backend"] == "ort":
+            # cpu: the CPU provider alone; cuda: TensorRT and/or CUDA (whichever this build has), then CPU
             providers = resolve_providers(config.get("providers") or (["cpu"] if config["device"] == "cpu"
-                                                                      else ["cuda"]))
+                                                                      else None))
             budget = parse_threads(config.get("threads"), config["schedule"]) if config.get("threads") \
                 else default_budget(config["schedule"])
             return OrtBackend(self.manifest, config["precision"], providers, budget)
-        return make_torch_backend(self.manifest, config["mode"], config.get("torch_threads"))
+        return make_torch_backend(self.manifest, config["mode"], config.get("torch_threads"), config["device"])
 
     def repeat(self) -> dict:
         from sparc.runtime.scheduler import OK, Runner
@@ -154,10 +155,11 @@ class Worker:
 
         c, threads = self.config, cpu_cores()
         if c["backend"] == "ort":
-            return {"engine": "onnxruntime", "precision": c["precision"], "device": c["device"],
+            # the CPU provider's peak (in GPU mode the GPU's peak comes from the torch worker)
+            return {"engine": "onnxruntime", "precision": c["precision"], "device": "cpu",
                     **pk.best_peak(pk.ort_matmul_peak, precision=c["precision"], threads=threads)}
         dtype = {"eager": "float32", "bf16": "bfloat16", "cuda-fp16": "float16"}[c["mode"]]
-        device = "cuda" if c["mode"] == "cuda-fp16" else "cpu"
+        device = c["device"]
         return {"engine": "torch", "precision": dtype, "device": device,
                 **pk.best_peak(pk.torch_matmul_peak, dtype=dtype, threads=threads, device=device)}
 
