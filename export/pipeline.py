@@ -63,7 +63,6 @@ def _log(msg: str) -> None:
 
 def load(opts: ExportOptions, log: Callable[[str], None] = _log):
     """The checkpoint's model (eval, FP32), with --max-radar-points applied."""
-    import torch
 
     from sparc.checkpoint import load_model
     from sparc.model import build_model
@@ -75,7 +74,6 @@ def load(opts: ExportOptions, log: Callable[[str], None] = _log):
         model.load_state_dict(state)
     log(f"checkpoint {opts.checkpoint}: variant {model.cfg.name}, "
         f"{sum(p.numel() for p in model.parameters()) / 1e6:.1f} M parameters, P={model.cfg.max_radar_points}")
-    torch.set_grad_enabled(False)
     return model.eval()
 
 
@@ -191,6 +189,13 @@ def peak_rss_mb() -> float:
 
 def run(opts: ExportOptions, log=_log) -> int:
     """The export; returns the process exit code (0 ok, 1 validation failed)."""
+    import torch
+
+    with torch.no_grad():  # scoped: an in-process export must not switch autograd off for its caller
+        return _run(opts, log)
+
+
+def _run(opts: ExportOptions, log=_log) -> int:
     out = Path(opts.out_dir)
     if out.exists() and not opts.force:
         raise ExportError(f"{out} exists; pass --force to replace it")

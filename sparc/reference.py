@@ -17,8 +17,9 @@ from sparc.spec import graph_specs, initial_state
 class TorchReference:
     """Runs the stage modules of `model` on numpy inputs named as in `sparc.spec`.
 
-    `dtype` = torch.float16 / torch.bfloat16 runs the stages in reduced precision (autocast on CPU for
-    bfloat16, `.half()` weights for float16), which is where FP16 rounding really happens on this machine.
+    `dtype` = torch.float16 / torch.bfloat16 runs the stages under autocast in that precision (weights stay
+    FP32, matmuls and convolutions run reduced), which is where FP16 rounding really happens on a CPU.
+    Outputs are returned as float32.
     """
 
     def __init__(self, model: SpaRC, dtype: torch.dtype = torch.float32, device: str = "cpu"):
@@ -27,8 +28,6 @@ class TorchReference:
         self.device = device
         self.dtype = dtype
         self.specs = graph_specs(self.cfg)
-        if dtype == torch.float16:
-            self.model = self.model.half()
 
     def _tensors(self, graph: str, arrays: dict[str, np.ndarray]) -> list[torch.Tensor]:
         out = []
@@ -36,11 +35,7 @@ class TorchReference:
             if t.name not in arrays:
                 raise KeyError(f"{graph}: missing input {t.name!r}; expected {self.specs[graph].input_names}")
             x = torch.from_numpy(np.ascontiguousarray(arrays[t.name])).to(self.device)
-            if x.is_floating_point() and self.dtype == torch.float16 and t.name.startswith(("img_", "radar_f")):
-                x = x.half()
-            elif x.is_floating_point():
-                x = x.float()
-            out.append(x)
+            out.append(x.float() if x.is_floating_point() else x)
         return out
 
     @torch.no_grad()
@@ -49,7 +44,8 @@ class TorchReference:
         module = {"camera_backbone": self.model.camera, "radar_encoder": self.model.radar,
                   "fusion_decoder": self.model.decoder}[graph]
         args = self._tensors(graph, arrays)
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.dtype == torch.bfloat16):
+        device_type = "cuda" if str(self.device).startswith("cuda") else "cpu"
+        with torch.autocast(device_type, dtype=self.dtype, enabled=self.dtype != torch.float32):
             outs = module(*args)
         outs = outs if isinstance(outs, (tuple, list)) else (outs,)
         names = self.specs[graph].output_names
