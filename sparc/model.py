@@ -13,7 +13,7 @@ from sparc.config import SpaRCConfig, get_config
 from sparc.modules.camera_backbone import CameraBackbone
 from sparc.modules.fusion_decoder import FusionDecoder
 from sparc.modules.radar_encoder import RadarEncoder
-from sparc.spec import fusion_decoder_spec, initial_state
+from sparc.spec import graph_specs, initial_state
 
 
 class SpaRC(nn.Module):
@@ -23,23 +23,25 @@ class SpaRC(nn.Module):
         self.camera = CameraBackbone(cfg)
         self.radar = RadarEncoder(cfg)
         self.decoder = FusionDecoder(cfg)
-        spec = fusion_decoder_spec(cfg)
-        self.decoder_inputs = spec.input_names
-        self.decoder_outputs = spec.output_names
+        self.specs = graph_specs(cfg)
 
     def forward(self, frame: dict[str, torch.Tensor], state: dict[str, torch.Tensor]):
         """frame: images, radar_points, radar_valid, ego2img, ego_delta, dt, prev_exists (spec names);
         state: the memory tensors. Returns (detections: scores/labels/boxes/box_valid, new state)."""
-        feats = dict(zip(("img_feats_s16", "img_feats_s32"), self.camera(frame["images"])))
-        feats["radar_feats"] = self.radar(frame["radar_points"], frame["radar_valid"])
-        named = {**frame, **state, **feats}
-        outs = dict(zip(self.decoder_outputs, self.decoder(*(named[n] for n in self.decoder_inputs))))
-        new_state = {n[len("new_"):]: outs.pop(n) for n in list(outs) if n.startswith("new_")}
-        return outs, new_state
+        named = {**frame, **state}
+        for graph, module in (("camera_backbone", self.camera), ("radar_encoder", self.radar),
+                              ("fusion_decoder", self.decoder)):
+            spec = self.specs[graph]
+            outs = module(*(named[n] for n in spec.input_names))
+            named.update(zip(spec.output_names, outs if isinstance(outs, (tuple, list)) else (outs,)))
+        dec = self.specs["fusion_decoder"]
+        new_state = {s_in: named[s_out] for s_in, s_out in dec.state_pairs()}
+        states = set(new_state) | {o for _, o in dec.state_pairs()}
+        return {n: named[n] for n in dec.output_names if n not in states}, new_state
 
     def initial_state(self) -> dict[str, torch.Tensor]:
         """Zeroed memory (as at a scene start), as torch tensors."""
-        return {k: torch.from_numpy(v) for k, v in initial_state(fusion_decoder_spec(self.cfg)).items()}
+        return {k: torch.from_numpy(v) for k, v in initial_state(self.specs["fusion_decoder"]).items()}
 
 
 def build_model(variant: str | SpaRCConfig = "tiny", **overrides) -> SpaRC:
