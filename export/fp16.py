@@ -24,6 +24,10 @@ from sparc.export.validate import DETECTION_TOLERANCE, detection_match, metrics,
 from sparc.spec import GraphSpec
 
 NOISE_MARGIN = 1.05  # a group may go to FP16 if the error grows by at most 5% over all-FP32
+# ...and in any case by at most 25% (or 0.02 of the tolerance) over all-FP32: on ORT's CPU provider FP16
+# nodes compute in FP32, so the measured growth understates what FP16 arithmetic on an accelerator does;
+# a group whose FP16 storage alone visibly grows the error (geometry, box decoding) stays FP32.
+GROWTH_LIMIT, GROWTH_SLACK = 1.25, 0.02
 
 
 @dataclass
@@ -126,9 +130,10 @@ def choose_fp32_nodes(model32: onnx.ModelProto, graph: str, spec32: GraphSpec, s
     for name in sorted(groups, key=lambda g: len(groups[g])):
         trial_groups = {k: v for k, v in keep_groups.items() if k != name}
         m = trial(trial_groups)
-        # FP16 when the graph still meets the tolerance, or is no worse than with every candidate in
-        # FP32 (when even that misses it, the rest of the error is not this group's).
-        to_fp16 = m.score <= max(1.0, m_all.score * NOISE_MARGIN)
+        # FP16 when the graph still meets the tolerance (or is no worse than with every candidate in FP32,
+        # when even that misses it) and the group adds little error of its own.
+        growth_ok = m.score <= max(m_all.score * GROWTH_LIMIT, m_all.score + GROWTH_SLACK)
+        to_fp16 = growth_ok and m.score <= max(1.0, m_all.score * NOISE_MARGIN)
         log(f"    fp16 {graph}: {name} ({len(groups[name])} nodes) in FP16 -> {m.describe()}: "
             f"{'FP16' if to_fp16 else 'stays FP32'}")
         decisions.append({"group": name, "nodes": len(groups[name]), "measured_in_fp16": m.describe(),
