@@ -7,6 +7,7 @@ The reference frame is the frame boxes and radar points live in: the keyframe eg
 from __future__ import annotations
 
 import numpy as np
+
 from sparc.calib.errors import CalibrationError
 from sparc.calib.transforms import check_transform, compose, invert
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+
 from sparc.calib.errors import CalibrationError
 from sparc.calib.rotation import _as_float_array
 

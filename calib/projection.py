@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+
 from sparc.calib.image_aug import ImageAug
 from sparc.calib.intrinsics import check_intrinsic, intrinsic_4x4
 from sparc.calib.transforms import check_transform, compose, invert

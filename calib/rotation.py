@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+
 from sparc.calib.errors import CalibrationError
 
 # |norm - 1| above this is a malformed quaternion (recorded quaternions are normalised to ~1e-9).

@@ -6,6 +6,7 @@ Naming: `a2b` maps coordinates in frame a to frame b (p_b = a2b @ p_a); `compose
 from __future__ import annotations
 
 import numpy as np
+
 from sparc.calib.errors import CalibrationError
 from sparc.calib.rotation import _as_float_array, check_rotation, quat_to_matrix
 

@@ -12,7 +12,6 @@ import sys
 from sparc.export.frames import FramesError
 from sparc.export.graphs import DEFAULT_OPSET, OPS_MODES, ExportError
 from sparc.export.pipeline import ExportOptions, run
-
 from sparc.spec import PRECISIONS
 
 

@@ -18,9 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import onnx
+
 from sparc.export.precision import always_fp32, candidate_groups, convert_to_fp16
 from sparc.export.validate import DETECTION_TOLERANCE, detection_match, metrics, tolerance_for
-
 from sparc.spec import GraphSpec
 
 NOISE_MARGIN = 1.05  # a group may go to FP16 if the error grows by at most 5% over all-FP32

@@ -16,8 +16,8 @@ import warnings
 import numpy as np
 import onnx
 import torch
-from sparc.export import ops as sparc_onnx
 
+from sparc.export import ops as sparc_onnx
 from sparc.ops.custom import custom_ops_enabled
 from sparc.spec import GraphSpec
 

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import onnx
+
 from sparc.export import ops as sparc_onnx
 from sparc.export.fp16 import Case, choose_fp32_nodes
 from sparc.export.frames import recording_frames
@@ -36,7 +37,6 @@ from sparc.export.validate import (
     torch_runner,
 )
 from sparc.runtime.manifest import write_manifest
-
 from sparc.spec import GRAPH_NAMES, PRECISIONS, graph_specs
 
 

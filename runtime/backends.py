@@ -15,9 +15,9 @@ from abc import ABC, abstractmethod
 from pathlib import Path
 
 import numpy as np
+
 from sparc.runtime.manifest import file_sha256
 from sparc.runtime.sessions import GraphSession, ThreadBudget, cpu_cores, open_sessions, resolve_providers
-
 from sparc.spec import GRAPH_NAMES, GraphSpec, graph_specs
 
 BACKENDS = ("ort", "torch")

@@ -23,6 +23,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+
 from sparc.runtime.sessions import SCHEDULES, cpu_cores
 
 FORMATS = ("nuscenes", "truckscenes")
@@ -213,12 +214,13 @@ def setup(args):
 
 
 def run(args) -> int:
+    from tqdm import tqdm
+
     from sparc.runtime.results import ResultsWriter, submission_meta
     from sparc.runtime.scheduler import FAILED, OK, Runner
     from sparc.runtime.state import MemoryState
     from sparc.runtime.timing import Timings, format_table
     from sparc.runtime.trace import write_trace
-    from tqdm import tqdm
 
     manifest, backend, schedule, source, camera_pre, radar_pre = setup(args)
     cfg = manifest.config

@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from sparc.calib.rotation import matrix_to_quat
 from sparc.runtime.results import MAX_BOXES_PER_SAMPLE
 

@@ -25,6 +25,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from sparc.runtime.backends import Backend
 from sparc.runtime.postprocess import to_submission_boxes
 from sparc.runtime.sessions import SCHEDULES

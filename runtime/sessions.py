@@ -19,8 +19,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from sparc.runtime import kernels
 
+from sparc.runtime import kernels
 from sparc.spec import GRAPH_NAMES, GraphSpec
 
 CPU = "CPUExecutionProvider"

@@ -16,8 +16,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from sparc.calib.frames import relative_motion
 
+from sparc.calib.frames import relative_motion
 from sparc.spec import GraphSpec, initial_state
 
 DEFAULT_MAX_GAP_S = 2.0  # keyframes come every 0.5 s; a longer gap means dropped frames or a new drive

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+
 from sparc.calib import CalibrationError as CalibError
 from sparc.calib import ImageAug, ego2img
 from sparc.runtime.sources.errors import (

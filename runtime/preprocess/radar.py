@@ -18,6 +18,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from sparc.calib import apply_points, apply_vectors, sweep_to_reference
 from sparc.runtime.sources.errors import (
     CorruptFileError,

@@ -18,8 +18,10 @@ import os
 from collections.abc import Iterator, Sequence
 
 import numpy as np
+
 from sparc.calib import CalibrationError as CalibError
 from sparc.calib import check_intrinsic, make_transform, reference_to_ego
+from sparc.config import NUSCENES_CAMERAS
 from sparc.runtime.sources.errors import (
     CalibrationError,
     CorruptFileError,
@@ -32,8 +34,6 @@ from sparc.runtime.sources.errors import (
     handle,
 )
 from sparc.runtime.sources.frame import CameraRecord, Frame, RadarSweepRecord
-
-from sparc.config import NUSCENES_CAMERAS
 
 log = logging.getLogger(__name__)
 

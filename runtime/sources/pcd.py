@@ -12,6 +12,7 @@ import os
 from pathlib import Path
 
 import numpy as np
+
 from sparc.runtime.sources.errors import CorruptFileError
 
 NUSCENES_RADAR_FIELDS = (

@@ -25,6 +25,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+
 from sparc.runtime.sources.pcd import NUSCENES_RADAR_FIELDS, read_nuscenes_radar_pcd, write_nuscenes_radar_pcd
 
 IMAGE_W, IMAGE_H = 1600, 900

@@ -8,9 +8,8 @@ The keyframe reference pose is LIDAR_LEFT's ego pose when present.
 
 from __future__ import annotations
 
-from sparc.runtime.sources.nuscenes import NuScenesSource
-
 from sparc.config import TRUCKSCENES_CAMERAS
+from sparc.runtime.sources.nuscenes import NuScenesSource
 
 TRUCKSCENES_TABLES = (
     "attribute", "calibrated_sensor", "category", "ego_motion_cabin", "ego_motion_chassis", "ego_pose",

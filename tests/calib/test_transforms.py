@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+
 from sparc.calib import (
     CalibrationError,
     apply_points,

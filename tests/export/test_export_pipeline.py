@@ -7,17 +7,17 @@ import onnx
 import onnxruntime as ort
 import pytest
 import torch
+
+from sparc.checkpoint import save_model
+from sparc.config import reduced_config
 from sparc.export import ops as xo
 from sparc.export.cli import main
 from sparc.export.frames import synthetic_frames
 from sparc.export.graphs import interface_mismatches
 from sparc.export.pipeline import ExportOptions, run
 from sparc.export.validate import run_chain, torch_runner
-from sparc.runtime.manifest import Manifest
-
-from sparc.checkpoint import save_model
-from sparc.config import reduced_config
 from sparc.model import build_model
+from sparc.runtime.manifest import Manifest
 from sparc.spec import GRAPH_NAMES, PRECISIONS, graph_specs
 
 torch.set_num_threads(2)
@@ -122,9 +122,9 @@ def test_custom_and_standard_graphs_give_identical_outputs(export, graph):
 def test_standard_graphs_run_in_reference_evaluator(export, checkpoint, graph):
     """onnx.reference on the standard-mode graph reproduces torch on frame 1 (memory from frame 0)."""
     from onnx.reference import ReferenceEvaluator
-    from sparc.export.validate import aligned, tolerance_for
 
     from sparc.checkpoint import load_model
+    from sparc.export.validate import aligned, tolerance_for
 
     m = Manifest.load(export[1])
     model = load_model(checkpoint)

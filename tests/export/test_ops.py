@@ -6,10 +6,10 @@ import onnxruntime as ort
 import pytest
 import torch
 from onnx.reference import ReferenceEvaluator
-from sparc.export import ops as xo
-from sparc.export.graphs import export_graph
 
 import sparc.ops as sops
+from sparc.export import ops as xo
+from sparc.export.graphs import export_graph
 from sparc.ops.custom import current_mode, custom_ops_enabled
 from sparc.spec import GraphSpec, TensorSpec
 

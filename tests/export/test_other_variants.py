@@ -5,13 +5,13 @@ import numpy as np
 import onnx
 import pytest
 import torch
+
+from sparc.config import reduced_config
 from sparc.export.fp16 import Case, choose_fp32_nodes
 from sparc.export.frames import synthetic_frames
 from sparc.export.graphs import export_graph
 from sparc.export.precision import convert_to_fp16
 from sparc.export.validate import ort_runner, tolerance_for
-
-from sparc.config import reduced_config
 from sparc.model import build_model
 from sparc.spec import graph_specs
 

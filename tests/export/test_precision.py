@@ -4,6 +4,7 @@ import numpy as np
 import onnx
 import onnxruntime as ort
 from onnx import TensorProto, helper, numpy_helper
+
 from sparc.export.precision import (
     always_fp32,
     candidate_groups,
@@ -11,7 +12,6 @@ from sparc.export.precision import (
     forward_taint,
     range_guard,
 )
-
 from sparc.spec import GraphSpec, TensorSpec
 
 

@@ -1,6 +1,7 @@
 """Validation metrics: numbers, row matching of top-k outputs, detection-level agreement."""
 
 import numpy as np
+
 from sparc.export.validate import (
     OutputCheck,
     aligned,

@@ -17,10 +17,10 @@ from pathlib import Path
 import numpy as np
 import onnx
 from onnx import TensorProto, helper, numpy_helper
-from sparc.runtime.manifest import write_manifest
-from sparc.runtime.sources.frame import Frame
 
 from sparc.config import reduced_config
+from sparc.runtime.manifest import write_manifest
+from sparc.runtime.sources.frame import Frame
 from sparc.spec import graph_specs
 
 _DT = {"uint8": TensorProto.UINT8, "bool": TensorProto.BOOL, "int64": TensorProto.INT64,

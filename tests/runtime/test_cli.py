@@ -10,11 +10,11 @@ import sys
 import time
 
 import pytest
+
+from sparc.config import NUSCENES_CLASSES
 from sparc.runtime.cli import EXIT_INTERRUPTED, EXIT_OK, EXIT_SETUP, EXIT_STOPPED, build_parser, main
 from sparc.runtime.results import check_submission
 from sparc.runtime.timing import STAGES
-
-from sparc.config import NUSCENES_CLASSES
 
 ATTRS = ["pedestrian.moving", "pedestrian.sitting_lying_down", "pedestrian.standing", "cycle.with_rider",
          "cycle.without_rider", "vehicle.moving", "vehicle.parked", "vehicle.stopped"]

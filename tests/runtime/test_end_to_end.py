@@ -16,6 +16,7 @@ import time
 
 import numpy as np
 import pytest
+
 from sparc.runtime.cli import EXIT_OK, build_parser, main, setup
 from sparc.runtime.results import check_submission
 from sparc.runtime.scheduler import Runner

@@ -4,11 +4,11 @@ import numpy as np
 import onnx
 import pytest
 from onnx import TensorProto, helper
+
+from sparc.config import reduced_config
 from sparc.runtime import kernels
 from sparc.runtime.kernels import Kernel, KernelError
 from sparc.runtime.manifest import Manifest, write_manifest
-
-from sparc.config import reduced_config
 from sparc.spec import GRAPH_NAMES
 
 K, DIV = 4, 3

@@ -5,9 +5,9 @@ import subprocess
 import sys
 
 import pytest
-from sparc.runtime.manifest import MANIFEST_NAME, Manifest, ManifestError, write_manifest
 
 from sparc.config import reduced_config
+from sparc.runtime.manifest import MANIFEST_NAME, Manifest, ManifestError, write_manifest
 from sparc.spec import GRAPH_NAMES, graph_specs
 
 

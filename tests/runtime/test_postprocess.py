@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from nuscenes.utils.data_classes import Box
 from pyquaternion import Quaternion
-from sparc.runtime.postprocess import PostprocessError, attribute_name, to_submission_boxes
-from sparc.runtime.results import check_submission
 
 from sparc.config import NUSCENES_CLASSES
+from sparc.runtime.postprocess import PostprocessError, attribute_name, to_submission_boxes
+from sparc.runtime.results import check_submission
 
 ATTRS = ["pedestrian.moving", "pedestrian.sitting_lying_down", "pedestrian.standing", "cycle.with_rider",
          "cycle.without_rider", "vehicle.moving", "vehicle.parked", "vehicle.stopped"]

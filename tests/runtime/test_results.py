@@ -10,6 +10,7 @@ import sys
 import textwrap
 
 import pytest
+
 from sparc.runtime.results import ResultsError, ResultsWriter, check_submission, submission_meta
 
 

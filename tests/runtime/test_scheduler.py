@@ -8,6 +8,7 @@ import threading
 
 import numpy as np
 import pytest
+
 from sparc.runtime.backends import OrtBackend
 from sparc.runtime.manifest import Manifest
 from sparc.runtime.results import ResultsWriter, submission_meta

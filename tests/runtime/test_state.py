@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from sparc.runtime.state import MemoryState, StateError
 
 from sparc.config import reduced_config
+from sparc.runtime.state import MemoryState, StateError
 from sparc.spec import fusion_decoder_spec
 
 

@@ -7,6 +7,7 @@ import threading
 
 import numpy as np
 import pytest
+
 from sparc.runtime.timing import DERIVED, Timings, format_table, stats_ms
 from sparc.runtime.trace import trace_events, write_trace
 

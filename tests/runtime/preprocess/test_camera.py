@@ -3,6 +3,7 @@
 import cv2
 import numpy as np
 import pytest
+
 from sparc.calib import ImageAug, ego2img, make_transform, project
 from sparc.runtime.preprocess.camera import CameraPreprocessor
 from sparc.runtime.sources.errors import CorruptFileError, ImageSizeError, MissingFileError, SelectionError

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+
 from sparc.calib import make_transform
 from sparc.runtime.preprocess.radar import RadarPreprocessor
 from sparc.runtime.sources.errors import CorruptFileError, MissingFileError

@@ -9,7 +9,9 @@ import os
 
 import numpy as np
 import pytest
+
 from sparc.calib import apply_points, invert, make_transform, project
+from sparc.config import NUSCENES_CAMERAS
 from sparc.runtime.preprocess.camera import CameraPreprocessor
 from sparc.runtime.preprocess.radar import RadarPreprocessor
 from sparc.runtime.sources.errors import (
@@ -22,8 +24,6 @@ from sparc.runtime.sources.errors import (
 )
 from sparc.runtime.sources.nuscenes import NUSCENES_RADARS, NuScenesSource
 from sparc.runtime.sources.synthetic import FAULT_SCENE, GROUND_BGR, OBJECT_CLASSES, SKY_BGR, SPLIT_MAIN
-
-from sparc.config import NUSCENES_CAMERAS
 
 VERSION = "v1.0-mini"
 PCR = (-51.2, -51.2, -5.0, 51.2, 51.2, 3.0)

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from nuscenes.utils.data_classes import RadarPointCloud
+
 from sparc.runtime.sources.errors import InputError
 from sparc.runtime.sources.pcd import (
     NUSCENES_RADAR_FIELDS,

@@ -17,6 +17,7 @@ from nuscenes.eval.detection.utils import category_to_detection_name
 from nuscenes.nuscenes import NuScenes
 from nuscenes.utils.geometry_utils import view_points
 from pyquaternion import Quaternion
+
 from sparc.runtime.sources.pcd import PcdError, default_radar_filter, read_nuscenes_radar_pcd
 from sparc.runtime.sources.synthetic import (
     FAULT_KINDS,

@@ -10,13 +10,13 @@ import json
 import cv2
 import numpy as np
 import pytest
+
 from sparc.calib import make_transform, matrix_to_quat
+from sparc.config import TRUCKSCENES_CAMERAS
 from sparc.runtime.preprocess.camera import CameraPreprocessor
 from sparc.runtime.preprocess.radar import RadarPreprocessor
 from sparc.runtime.sources.errors import SelectionError
 from sparc.runtime.sources.truckscenes import TRUCKSCENES_RADARS, TRUCKSCENES_TABLES, TruckScenesSource
-
-from sparc.config import TRUCKSCENES_CAMERAS
 
 VERSION = "v1.0-tiny"
 SAMPLES, SWEEPS_PER_SAMPLE = 3, 2
