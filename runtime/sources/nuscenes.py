@@ -173,18 +173,31 @@ class NuScenesSource:
         return list(scenes)
 
     def _split_scenes(self, split: str) -> list[str]:
+        """Scene names of `split`: from VERSION/splits.json, else nuScenes' official split lists."""
         path = os.path.join(self.dataroot, self.version, "splits.json")
-        if not os.path.exists(path):
-            raise SelectionError(f"split {split!r} requested but {path} does not exist; pass scenes=[...] or "
-                                 f"write splits.json as {{\"name\": [scene names]}}")
-        try:
-            with open(path, encoding="utf-8") as f:
-                splits = json.load(f)
-        except (OSError, ValueError) as err:
-            raise CorruptFileError(f"splits.json cannot be parsed ({err})", file=path) from err
-        if split not in splits:
-            raise SelectionError(f"unknown split {split!r}; {path} has {sorted(splits)}")
-        return list(splits[split])
+        splits = {}
+        if os.path.exists(path):
+            try:
+                with open(path, encoding="utf-8") as f:
+                    splits = json.load(f)
+            except (OSError, ValueError) as err:
+                raise CorruptFileError(f"splits.json cannot be parsed ({err})", file=path) from err
+        if split in splits:
+            return list(splits[split])
+        official = _official_split(split)
+        if official is None:
+            have = f"{path} has {sorted(splits)}" if splits else f"{path} does not exist"
+            raise SelectionError(f"unknown split {split!r}: {have}, and it is not an official nuScenes split "
+                                 f"(those need nuscenes-devkit installed); pass scenes=[...] or add the split to "
+                                 f"splits.json as {{\"name\": [scene names]}}")
+        present = [name for name in official if name in self._scene_by_name]
+        if not present:
+            raise SelectionError(f"official split {split!r} has none of this recording's scenes "
+                                 f"({len(self._scene_by_name)} scenes in {self.version})")
+        if len(present) < len(official):
+            log.warning("split %s: %d of its %d scenes are in %s; reading those", split, len(present),
+                        len(official), self.version)
+        return present
 
     def _sample_chain(self, scene: dict) -> list[str]:
         """Sample tokens of a scene along next from first_sample_token."""
@@ -359,3 +372,17 @@ class NuScenesSource:
                 raise CalibrationError.from_calib(err, file=where, frame=frame.label) from err
         return self._transform_cache[key]
 
+
+OFFICIAL_SPLITS = ("train", "val", "test", "mini_train", "mini_val", "train_detect", "train_track")
+
+
+def _official_split(split: str) -> list[str] | None:
+    """nuScenes' predefined scene list for `split`, read from nuscenes-devkit when it is installed (the
+    runtime does not need the devkit otherwise); None when unknown or unavailable."""
+    if split not in OFFICIAL_SPLITS:
+        return None
+    try:
+        from nuscenes.utils import splits as devkit_splits
+    except Exception:  # not installed, or its own imports fail on this machine
+        return None
+    return list(getattr(devkit_splits, split))

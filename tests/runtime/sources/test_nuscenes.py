@@ -119,6 +119,27 @@ def test_unknown_split_lists_the_available_splits(recording):
         NuScenesSource(recording, VERSION, split="nope")
 
 
+def test_official_split_without_splits_json_selects_its_scenes_present(recording, tmp_path):
+    """Real nuScenes has no splits.json: official split names come from the devkit's lists."""
+    import shutil
+
+    root = tmp_path / "copy"
+    (root / VERSION).mkdir(parents=True)
+    for table in (recording / VERSION).glob("*.json"):
+        if table.name != "splits.json":
+            shutil.copy(table, root / VERSION / table.name)
+    scenes = json.loads((root / VERSION / "scene.json").read_text())
+    scenes[0]["name"] = "scene-0103"  # an official mini_val scene
+    (root / VERSION / "scene.json").write_text(json.dumps(scenes))
+    assert NuScenesSource(root, VERSION, split="mini_val").scene_names == ["scene-0103"]
+    from nuscenes.utils import splits
+
+    names = {r["name"] for r in scenes}
+    absent = next(n for n in ("test", "mini_train", "val", "train") if not names & set(getattr(splits, n)))
+    with pytest.raises(SelectionError, match="none of this recording"):
+        NuScenesSource(root, VERSION, split=absent)
+
+
 def test_unknown_scene_lists_the_available_scenes(recording):
     with pytest.raises(SelectionError, match=FAULT_SCENE):
         NuScenesSource(recording, VERSION, scenes=["scene-9999"])
