@@ -23,9 +23,8 @@ from pathlib import Path
 from sparc.benchmarks import flops, matrix, meta, prepare, report, scaling
 from sparc.benchmarks.coordinator import WorkerError, WorkerProcess, interleave
 from sparc.benchmarks.stats import aggregate, limit
-from sparc.runtime.sessions import SCHEDULES
-
 from sparc.config import PRESETS
+from sparc.runtime.sessions import SCHEDULES
 from sparc.spec import GRAPH_NAMES, PRECISIONS
 
 EXIT_OK, EXIT_FAILED, EXIT_SETUP = 0, 1, 2
@@ -70,7 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="radar slot counts P (every slot valid)")
     sc.add_argument("--queries", nargs="+", type=int, default=list(scaling.DEFAULT_QUERIES), help="query counts")
     sc.add_argument("--query-sweep-points", type=int, default=1200, help="valid radar points in the query sweep")
-    sc.add_argument("--scaling-rounds", type=int, default=3, help="interleaved rounds per sweep point")
+    sc.add_argument("--scaling-rounds", type=int, default=5, help="interleaved rounds per sweep point")
     p.add_argument("--no-plot", dest="plot", action="store_false", help="no PNG")
     return p
 
@@ -233,6 +232,7 @@ def make_row(res: dict, export: prepare.ExportInfo, costs: dict, peaks: list[dic
     return {**c.to_dict(), "export_mode": export.mode, "describe": res["setup"]["describe"],
             "pid": res["setup"]["pid"], "torch_loaded": any(r["torch_loaded"] for r in res["repeats"]),
             "repeat_windows": [[r["started"], r["ended"]] for r in res["repeats"]],
+            "load_average_1min": [r["load_average"] for r in res["repeats"]],
             "setup_s": res["setup"]["setup_s"], "peak_rss_mb": max(r["rss_mb"] for r in res["repeats"]),
             "frames_measured": agg.pop("frames_measured"), "repeats": len(res["repeats"]),
             "frames_failed": frames_run - sum(r["frames_ok"] for r in res["repeats"]),

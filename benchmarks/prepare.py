@@ -188,11 +188,11 @@ def _fit_state(state: dict, target: dict) -> dict:
 def _graph_export_main(spec: dict) -> None:
     import onnx
     import torch
-    from sparc.export.graphs import export_graph, stage_module
-    from sparc.runtime.manifest import Manifest, write_manifest
 
     from sparc.checkpoint import checkpoint_sha256, load_model
+    from sparc.export.graphs import export_graph, stage_module
     from sparc.model import build_model
+    from sparc.runtime.manifest import Manifest, write_manifest
     from sparc.spec import graph_specs
 
     torch.set_grad_enabled(False)

@@ -22,7 +22,7 @@ ROW = {
     "variant": STR, "backend": STR, "precision": STR, "schedule": STR, "device": STR, "label": STR,
     "export_mode": STR, "describe": DICT, "setup_s": NUM, "peak_rss_mb": NUM, "frames_measured": INT,
     "frames_failed": INT, "repeats": INT, "peak_gflops": NUM, "pid": INT, "torch_loaded": BOOL,
-    "repeat_windows": [[NUM]], "frame_issues": [STR],
+    "repeat_windows": [[NUM]], "frame_issues": [STR], "load_average_1min": [NUM],
     "stages": {"*": STATS}, "frame_latency": STATS, "frame_wall": STATS, "sum_of_stages": STATS,
     "concurrency_saved": STATS, "throughput_fps": {"mean": NUM, "noise_min": NUM, "noise_max": NUM},
     "limit": {"*": LIMIT},
@@ -50,7 +50,8 @@ SCHEMA = {
 SCALING = {"variant": STR, "rounds": INT, "note": STR,
            "axes": {"*": {"rows": [{"size": INT, "valid_points": INT, "graphs": {"*": {**STATS, "flops": INT,
                                                                                         "bytes_moved": INT}}}],
-                          "exponents": {"*": {"latency": NUM, "flops": NUM, "bytes_moved": NUM}}}}}
+                          "exponents": {"*": {"latency": NUM, "flops": NUM, "bytes_moved": NUM,
+                                              "latency_local": [NUM]}}}}}
 
 
 def _type_ok(value, kind: str) -> bool:
@@ -246,7 +247,8 @@ def scaling_lines(sc: dict) -> list[str]:
                 st = row["graphs"].get(g, {})
                 cells += [_cell(st) if "p50" in st else "-", _f(st.get("flops", math.nan) / 1e9, 2)]
             lines.append(f"| {row['size']} | " + " | ".join(cells) + " |")
-        exps = "; ".join(f"{g}: latency ~ {axis}^{_f(e['latency'], 2)}, FLOPs ~ {axis}^{_f(e['flops'], 2)}, "
+        exps = "; ".join(f"{g}: latency ~ {axis}^{_f(e['latency'], 2)} (between neighbouring sizes: "
+                         f"{', '.join(_f(x, 2) for x in e['latency_local'])}), FLOPs ~ {axis}^{_f(e['flops'], 2)}, "
                          f"bytes ~ {axis}^{_f(e['bytes_moved'], 2)}" for g, e in data["exponents"].items())
         lines += ["", f"Fitted growth exponents ({axis}): {exps}.", ""]
     return lines
@@ -255,6 +257,7 @@ def scaling_lines(sc: dict) -> list[str]:
 def markdown(doc: dict) -> str:
     m = doc["meta"]
     mach, s = m["machine"], doc["settings"]
+    loads = [x for r in doc["rows"] for x in r.get("load_average_1min", [])]
     peaks = ", ".join(f"{p['engine']} {p['precision']} {p['device']} {_f(p['gflops'])} GFLOP/s (n={p['n']})"
                       for p in doc["peaks"])
     out = ["# SpaRC latency breakdown (sparc-bench)", "",
@@ -262,7 +265,8 @@ def markdown(doc: dict) -> str:
            + (f" (uncommitted changes in {len(m['git']['dirty_files'])} files)" if m["git"]["dirty_files"] else ""),
            f"- machine: {mach['cpu']['model']}, {mach['cores']} cores, {mach.get('memory_gb')} GB; "
            f"flags: {' '.join(mach['cpu']['key_flags'])}",
-           f"- load average before / after: {m['load_average_before']} / {m['load_average_after']}",
+           f"- load average before / after: {m['load_average_before']} / {m['load_average_after']}"
+           + (f"; 1-minute load after each repeat: {_f(min(loads), 2)}-{_f(max(loads), 2)}" if loads else ""),
            "- versions: " + ", ".join(f"{k} {v}" for k, v in m["versions"].items()),
            f"- frames: {s['frames']} per repeat of scene-0001 of a generated recording, first {s['warmup']} "
            f"of each repeat not measured, {s['repeats']} interleaved repeats; each configuration in its own process",

@@ -128,12 +128,16 @@ def run(points: list[SweepPoint], rounds: int, logs: Path, variant: str, log=pri
 
 
 def _exponents(rows: list[dict], graphs: tuple[str, ...]) -> dict:
-    """Fitted growth exponents of latency (p50) and FLOPs per graph."""
+    """Fitted growth exponents of latency (p50), FLOPs and bytes per graph, over the whole range and
+    between neighbouring sizes."""
     out = {}
     for g in graphs:
         ok = [r for r in rows if "p50" in r["graphs"].get(g, {})]
         sizes = [r["size"] for r in ok]
-        out[g] = {"latency": growth_exponent(sizes, [r["graphs"][g]["p50"] for r in ok]),
+        lat = [r["graphs"][g]["p50"] for r in ok]
+        out[g] = {"latency": growth_exponent(sizes, lat),
                   "flops": growth_exponent(sizes, [r["graphs"][g]["flops"] for r in ok]),
-                  "bytes_moved": growth_exponent(sizes, [r["graphs"][g]["bytes_moved"] for r in ok])}
+                  "bytes_moved": growth_exponent(sizes, [r["graphs"][g]["bytes_moved"] for r in ok]),
+                  # between neighbouring sizes: where in the range the growth steepens
+                  "latency_local": [growth_exponent(sizes[i:i + 2], lat[i:i + 2]) for i in range(len(ok) - 1)]}
     return out

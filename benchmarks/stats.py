@@ -12,6 +12,7 @@ import math
 import statistics
 
 import numpy as np
+
 from sparc.runtime.timing import DERIVED, STAGES, stats_ms
 
 GRAPH_STAGES = ("camera_backbone", "radar_encoder", "fusion_decoder")

@@ -15,6 +15,7 @@ graphs. `--device cuda` without a CUDA device is an error, never a silent CPU ru
 from __future__ import annotations
 
 import numpy as np
+
 from sparc.runtime.backends import Backend, BackendError, TorchBackend, find_checkpoint
 from sparc.runtime.sessions import cpu_cores
 

@@ -104,6 +104,7 @@ class Worker:
         return {"frames": ms, "frames_run": len(order), "frames_ok": sum(s.status == OK for s in statuses),
                 "reasons": sorted({r for s in statuses for r in s.reasons})[:5], "rss_mb": peak_rss_mb(),
                 "started": started, "ended": time.time(), "torch_loaded": "torch" in sys.modules,
+                "load_average": os.getloadavg()[0],
                 **self._device_memory()}
 
     def _device_memory(self) -> dict:
@@ -137,7 +138,6 @@ class Worker:
         """A plausible frame with `points` valid radar points, random image features (the camera graph
         is not part of the sweep) and zeroed memory."""
         from sparc.benchmarks.frames import random_frame
-
         from sparc.spec import initial_state
 
         frame = random_frame(self.cfg, points)

@@ -7,6 +7,7 @@ import math
 import os
 
 import pytest
+
 from sparc.benchmarks.report import check_schema
 
 from .conftest import bench

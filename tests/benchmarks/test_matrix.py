@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+
 from sparc.benchmarks.coordinator import rotated
 from sparc.benchmarks.matrix import MatrixError, build_matrix
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
+
 from sparc.benchmarks.stats import aggregate, growth_exponent, limit, ratio, stage_stats
 
 
