@@ -7,6 +7,10 @@ each configuration in its own process, repeats interleaved across configurations
 OUT/results.json (rows with every statistic as a number, metadata), OUT/results.md (tables and ratios) and
 OUT/breakdown.png (stacked per-stage bars; needs matplotlib). Checkpoints (sparc-init), exports
 (sparc-export) and the recording are built once and cached under OUT/cache (or --cache).
+
+Exit codes: 0 every configuration measured (configurations the export lacks, e.g. FP16 graphs that failed
+validation, are listed as skipped); 1 a configuration failed or the JSON does not match its schema;
+2 the run cannot start (e.g. --device cuda without CUDA: never a silent CPU run).
 """
 
 from __future__ import annotations
@@ -167,7 +171,8 @@ def worker_config(c: matrix.BenchConfig, export: prepare.ExportInfo, recording: 
 def run_variant(configs: list[matrix.BenchConfig], export: prepare.ExportInfo, recording: Path, args,
                 logs: Path, log) -> tuple[dict[str, dict], list[dict], list[dict]]:
     """Sets up one worker per configuration, interleaves the repeats, measures each worker's peak.
-    Returns ({label: {"config", "setup", "repeats"}}, peaks, failures)."""
+    Returns ({label: {"config", "setup", "repeats"}}, peaks, failures); a configuration whose precision
+    the export lacks (e.g. FP16 that failed validation) is a failure marked "skipped": true."""
     workers: dict[str, WorkerProcess] = {}
     results: dict[str, dict] = {}
     failed: list[dict] = []
@@ -175,8 +180,8 @@ def run_variant(configs: list[matrix.BenchConfig], export: prepare.ExportInfo, r
     try:
         for c in configs:
             if c.worker_backend == "ort" and c.precision not in export.precisions:
-                failed.append({"label": c.label, "error": f"no {c.precision} graphs in the export "
-                               f"({'; '.join(export.notes) or 'not exported'})"})
+                failed.append({"label": c.label, "skipped": True, "error": f"no {c.precision} graphs in the "
+                               f"export ({'; '.join(export.notes) or 'not exported'})"})
                 continue
             w = WorkerProcess(c.label, logs / f"{c.label.replace(' ', '_')}.log")
             try:
@@ -322,7 +327,8 @@ def write_outputs(doc: dict, out: Path, plot: bool, log) -> int:
     if problems:
         log("results JSON does not match its schema: " + "; ".join(problems[:10]))
         return EXIT_FAILED
-    return EXIT_FAILED if doc["failed"] or not doc["rows"] else EXIT_OK
+    crashed = [f for f in doc["failed"] if not f.get("skipped")]
+    return EXIT_FAILED if crashed or not doc["rows"] else EXIT_OK
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -281,7 +281,8 @@ def markdown(doc: dict) -> str:
             "the run (1 / throughput), shorter than the latency when stages overlap.", ""]
     out += latency_table(doc["rows"])
     if doc["failed"]:
-        out += ["", "Not measured:", ""] + [f"- {f['label']}: {f['error']}" for f in doc["failed"]]
+        out += ["", "Not measured:", ""] + [f"- {f['label']}{' (skipped)' if f.get('skipped') else ''}: "
+                                            f"{f['error']}" for f in doc["failed"]]
     out += ["", "## Ratios", "", "Each ratio divides the slower side's p50 by the faster side's; the range "
             "divides the extreme repeat medians.", ""] + ratio_lines(doc["ratios"])
     out += ["", "## The limit: FLOPs, bytes and fraction of peak", "",
