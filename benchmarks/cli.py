@@ -112,7 +112,7 @@ def check_device(device: str, backends: list[str]) -> dict:
 # --- preparation ----------------------------------------------------------------------------------------
 
 def given_exports(items: list[str]) -> dict[str, prepare.ExportInfo]:
-    """--export VARIANT=DIR entries as ExportInfo (mode "given")."""
+    """--export VARIANT=DIR entries as ExportInfo ("validated" when its manifest records a passed validation)."""
     from sparc.runtime.manifest import Manifest, ManifestError
 
     out = {}
@@ -124,8 +124,13 @@ def given_exports(items: list[str]) -> dict[str, prepare.ExportInfo]:
             m = Manifest.load(path)
         except ManifestError as e:
             raise BenchError(f"--export {item}: {e}") from e
-        out[variant] = prepare.ExportInfo(variant, Path(path), Path(m.checkpoint.get("path", "")), "given",
-                                          tuple(m.precisions), (f"given with --export {item}",))
+        mode = prepare.VALIDATED if m.validation.get("passed") is True else "unvalidated"
+        notes = [f"given with --export {item}"]
+        record = Path(path).parent / "bench_export.json"  # an export sparc-bench built: why precisions are missing
+        if record.is_file():
+            notes += json.loads(record.read_text()).get("notes", [])
+        out[variant] = prepare.ExportInfo(variant, Path(path), Path(m.checkpoint.get("path", "")), mode,
+                                          tuple(m.precisions), tuple(notes))
     return out
 
 
