@@ -71,7 +71,8 @@ def build_parser() -> argparse.ArgumentParser:
     data.add_argument("--version", default="v1.0-mini", help="table folder under DATAROOT, e.g. v1.0-trainval")
     sel = data.add_mutually_exclusive_group()
     sel.add_argument("--split", help="scene split: a name from VERSION/splits.json, {\"name\": [scene "
-                     "names]} (default: every scene of VERSION)")
+                     "names]}, or an official nuScenes split (val, mini_val, ...; needs nuscenes-devkit "
+                     "installed for the scene lists) (default: every scene of VERSION)")
     sel.add_argument("--scenes", nargs="+", metavar="NAME", help="scene names to run, in this order")
     data.add_argument("--format", choices=FORMATS, default="nuscenes", help="recording format (tables, "
                       "channels, radar files)")
