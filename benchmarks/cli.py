@@ -54,9 +54,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--full-matrix", action="store_true", help="cross every backend, precision and schedule")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu",
                    help="cuda: torch FP16 with a CUDA stream per branch, ORT with the CUDA/TensorRT provider")
-    p.add_argument("--frames", type=int, default=4, help="frames per repeat (one scene of the recording)")
+    p.add_argument("--frames", type=int, default=6, help="frames per repeat (one scene of the recording)")
     p.add_argument("--warmup", type=int, default=1, help="frames of each repeat left out of the statistics")
-    p.add_argument("--repeats", type=int, default=3, help="interleaved repeats per configuration")
+    p.add_argument("--repeats", type=int, default=5, help="interleaved repeats per configuration")
     p.add_argument("--pause", type=float, default=0.5, help="seconds between repeats (idle pools stop spinning)")
     p.add_argument("--quick-export", action="store_true",
                    help="FP32 graphs through the export API without validation (tests, quick looks)")

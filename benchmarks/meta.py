@@ -52,12 +52,13 @@ def git_commit() -> dict:
     def git(*args: str) -> str:
         try:
             return subprocess.run(["git", *args], cwd=_ROOT, capture_output=True, text=True,
-                                  timeout=20).stdout.strip()
+                                  timeout=20).stdout
         except (OSError, subprocess.SubprocessError):
             return ""
 
-    dirty = git("status", "--porcelain", "--", "sparc", "export", "runtime", "calib", "benchmarks")
-    return {"commit": git("rev-parse", "HEAD"), "dirty_files": [ln[3:] for ln in dirty.splitlines()]}
+    dirty = git("status", "--porcelain", "--", "sparc", "export", "runtime", "calib", "benchmarks",
+                ":(exclude)benchmarks/results")
+    return {"commit": git("rev-parse", "HEAD").strip(), "dirty_files": [ln[3:] for ln in dirty.splitlines() if ln]}
 
 
 def load_average() -> list[float]:
