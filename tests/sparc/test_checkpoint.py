@@ -23,16 +23,6 @@ torch.set_num_threads(2)
 SUFFIXES = [".pt", ".safetensors"]
 
 
-def _model_importable() -> bool:
-    try:
-        import sparc.model  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
-needs_model = pytest.mark.skipif(not _model_importable(),
-                                 reason="sparc.model does not import yet (RadarEncoder/FusionDecoder pending)")
 
 
 def _camera(variant: str = "tiny", seed: int = 0) -> CameraBackbone:
@@ -194,7 +184,6 @@ def _frame(cfg) -> dict[str, torch.Tensor]:
             "ego_delta": torch.eye(4), "dt": torch.tensor([0.5]), "prev_exists": torch.tensor([1.0])}
 
 
-@needs_model
 @pytest.mark.parametrize("suffix", SUFFIXES)
 def test_full_model_round_trip_reproduces_outputs_bit_exactly(tmp_path, suffix):
     from sparc.checkpoint import save_model
@@ -212,7 +201,6 @@ def test_full_model_round_trip_reproduces_outputs_bit_exactly(tmp_path, suffix):
             torch.testing.assert_close(part_a[name], part_b[name], rtol=0, atol=0, equal_nan=True)
 
 
-@needs_model
 def test_wrong_variant_checkpoint_names_the_mismatched_keys(tmp_path):
     from sparc.model import build_model
 

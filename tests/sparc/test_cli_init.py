@@ -12,16 +12,6 @@ from sparc.modules.camera_backbone import CameraBackbone
 torch.set_num_threads(2)
 
 
-def _model_importable() -> bool:
-    try:
-        import sparc.model  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
-needs_model = pytest.mark.skipif(not _model_importable(),
-                                 reason="sparc.model does not import yet (RadarEncoder/FusionDecoder pending)")
 
 
 def _tensor_bytes(state_dict: dict[str, torch.Tensor]) -> dict[str, bytes]:
@@ -82,7 +72,6 @@ def test_bn_calibration_keeps_random_resnet101_features_in_fp16_range():
     assert before > 65504 > 100 * after  # identity BN statistics overflow FP16; calibrated ones do not
 
 
-@needs_model
 def test_sparc_init_same_seed_writes_identical_state_tensors(tmp_path):
     from sparc.checkpoint import read_checkpoint
 
