@@ -26,6 +26,7 @@ from pathlib import Path
 
 from sparc.benchmarks import flops, matrix, meta, prepare, report, scaling
 from sparc.benchmarks.coordinator import WorkerError, WorkerProcess, interleave
+from sparc.benchmarks.errors import BenchmarkError
 from sparc.benchmarks.stats import aggregate, limit
 from sparc.config import PRESETS
 from sparc.runtime.sessions import SCHEDULES
@@ -35,7 +36,7 @@ EXIT_OK, EXIT_FAILED, EXIT_SETUP = 0, 1, 2
 SPLIT = "synthetic_val"
 
 
-class BenchError(RuntimeError):
+class BenchError(BenchmarkError, RuntimeError):
     """The benchmark cannot run as asked (no CUDA, bad options); the message says what to do."""
 
 

@@ -18,10 +18,11 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from sparc.benchmarks.errors import BenchmarkError
 from sparc.benchmarks.worker import PREFIX
 
 
-class WorkerError(RuntimeError):
+class WorkerError(BenchmarkError, RuntimeError):
     """A worker failed a command or died; the message carries its error and log file."""
 
 

@@ -16,6 +16,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from sparc.benchmarks.errors import BenchmarkError
+
 BACKENDS = ("ort", "torch-eager", "torch-bf16", "torch-fp16")
 CPU_BACKENDS = ("ort", "torch-eager", "torch-bf16")
 CUDA_BACKENDS = ("ort", "torch-eager", "torch-fp16")
@@ -24,7 +26,7 @@ _BACKEND_KIND = {"ort": ("ort", "ort", None), "torch-eager": ("torch", "eager", 
                  "torch-bf16": ("torch", "bf16", "bf16"), "torch-fp16": ("torch", "cuda-fp16", "fp16")}
 
 
-class MatrixError(ValueError):
+class MatrixError(BenchmarkError, ValueError):
     """A backend that does not fit the device, or an empty matrix."""
 
 

@@ -1,9 +1,15 @@
-"""The one error calib/ raises: a calibration that cannot be turned into a valid transform."""
+"""calib/'s errors: its base, and the one it raises, a calibration that cannot be made a valid transform."""
 
 from __future__ import annotations
 
+from sparc.errors import SparcError
 
-class CalibrationError(ValueError):
+
+class CalibError(SparcError):
+    """Base of sparc.calib's errors."""
+
+
+class CalibrationError(CalibError, ValueError):
     """A malformed calibration (non-unit quaternion, NaN, wrong shape, missing intrinsics).
 
     Keyword fields say where it came from; `sensor` is always set by calib/, `file` and `frame` are

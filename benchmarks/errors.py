@@ -1,0 +1,10 @@
+"""The benchmark package's error base; its typed errors (BenchError, WorkerError, MatrixError,
+PrepareError) derive from it."""
+
+from __future__ import annotations
+
+from sparc.errors import SparcError
+
+
+class BenchmarkError(SparcError):
+    """Base of sparc.benchmarks' errors; the message says which configuration and what to do."""
