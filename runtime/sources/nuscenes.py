@@ -100,6 +100,23 @@ class NuScenesSource:
     def table_path(self, name: str) -> str:
         return os.path.join(self.dataroot, self.version, f"{name}.json")
 
+    def read_table(self, name: str) -> list[dict]:
+        """Any of the recording's tables, read on first use and kept (e.g. sample_annotation, instance
+        and category for training targets; frames never need them)."""
+        if name not in self._tables:
+            if name not in self.TABLES:
+                raise SelectionError(f"unknown table {name!r}; this source reads {list(self.TABLES)}")
+            path = self.table_path(name)
+            try:
+                with open(path, encoding="utf-8") as f:
+                    records = json.load(f)
+            except (OSError, ValueError) as err:
+                raise CorruptFileError(f"table {name}.json cannot be parsed ({err})", file=path) from err
+            if not isinstance(records, list):
+                raise CorruptFileError(f"table {name}.json is not a list of records", file=path)
+            self._tables[name] = records
+        return self._tables[name]
+
     # ------------------------------------------------------------------ loading and indexing
 
     def _load_tables(self) -> dict[str, list[dict]]:
