@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from sparc.calib.errors import CalibrationError
@@ -49,6 +51,17 @@ def matrix_to_quat(rot, *, sensor: str | None = None) -> np.ndarray:
     q = np.asarray(q, dtype=np.float64)
     q /= np.linalg.norm(q)
     return -q if q[0] < 0 else q
+
+
+def yaw_matrix(yaw: float) -> np.ndarray:
+    """(3, 3) rotation by `yaw` radians about z (counter-clockwise seen from above, x towards y)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def yaw_quat(yaw: float) -> list[float]:
+    """[w, x, y, z] of the rotation by `yaw` radians about z, in closed form (same rotation as yaw_matrix)."""
+    return [math.cos(yaw / 2.0), 0.0, 0.0, math.sin(yaw / 2.0)]
 
 
 def check_rotation(rot, *, sensor: str | None = None, tol: float = 1e-5) -> np.ndarray:
