@@ -1,14 +1,14 @@
 """Maps the top-level folders onto one import root (DESIGN.md, "Layout and boundaries").
 
-`sparc/` is the package `sparc`; `export/`, `runtime/`, `calib/` and `benchmarks/` install as
-`sparc.export`, `sparc.runtime`, `sparc.calib` and `sparc.benchmarks`, so nothing generic lands in
-site-packages. Subpackages are discovered, so a new folder with an `__init__.py` needs no edit here.
+`sparc/` is the package `sparc`; `export/`, `runtime/`, `calib/`, `synth/` and `benchmarks/` install as
+`sparc.export`, `sparc.runtime`, `sparc.calib`, `sparc.synth` and `sparc.benchmarks`, so nothing generic
+lands in site-packages. Subpackages are discovered, so a new folder with an `__init__.py` needs no edit here.
 """
 
 from setuptools import find_packages, setup
 
 ROOTS = {"sparc": "sparc", "sparc.export": "export", "sparc.runtime": "runtime",
-         "sparc.calib": "calib", "sparc.benchmarks": "benchmarks"}
+         "sparc.calib": "calib", "sparc.synth": "synth", "sparc.benchmarks": "benchmarks"}
 
 packages, package_dir = [], {}
 for name, folder in ROOTS.items():

@@ -1,0 +1,32 @@
+"""Synthetic nuScenes-format recordings and graph-input frames, for demos, tests, export validation,
+benchmarks and training (`sparc-make-recording`). Not part of the edge runtime; torch-free.
+
+The folder `synth/` installs as `sparc.synth` (setup.py maps the top-level folders onto one import root).
+
+- world.py: the sensor rig (CAMERAS, RADARS, LIDAR mounts), OBJECT_CLASSES, a curved road with the ego
+  and actors on it (ScenePlan, plan_scene), box corners, and each sensor's capture times
+- render.py: camera images (sky, ground, flat-coloured silhouettes of the boxes) and JPEG encoding
+- radar.py: radar sweeps (points on objects with compensated Doppler, clutter, points the filters drop)
+- tables.py: the 13 nuScenes tables and the data files they point at (RecordingWriter), splits.json
+- faults.py: the faults scene (FAULT_SCENE, one broken input per FAULT_KINDS entry, faults.json)
+- recording.py: make_recording, the whole recording in one call
+- cli.py: `sparc-make-recording`
+- frames.py: graph inputs without a recording (random_frame for benchmarks, synthetic_frames for tests)
+- errors.py: SynthError (under sparc.errors.SparcError) and its subclasses
+
+Rotations come from `sparc.calib.rotation`; radar files are written with `sparc.runtime.sources.pcd`, so a
+recording is read back by exactly the code that writes it. Everything is deterministic for a seed.
+"""
+
+from sparc.synth.errors import SynthError
+from sparc.synth.faults import FAULT_KINDS, FAULT_SCENE
+from sparc.synth.recording import SPLIT_ALL, SPLIT_FAULTS, SPLIT_MAIN, make_recording
+from sparc.synth.render import GROUND_BGR, JPEG_QUALITY, SKY_BGR
+from sparc.synth.tables import TABLES
+from sparc.synth.world import CAMERAS, IMAGE_H, IMAGE_W, LIDAR, OBJECT_CLASSES, RADARS
+
+__all__ = [
+    "CAMERAS", "FAULT_KINDS", "FAULT_SCENE", "GROUND_BGR", "IMAGE_H", "IMAGE_W", "JPEG_QUALITY", "LIDAR",
+    "OBJECT_CLASSES", "RADARS", "SKY_BGR", "SPLIT_ALL", "SPLIT_FAULTS", "SPLIT_MAIN", "TABLES", "SynthError",
+    "make_recording",
+]

@@ -1,0 +1,216 @@
+"""The 13 nuScenes tables of a generated recording and the data files their records point at.
+
+`RecordingWriter` builds the tables scene by scene (tokens are md5 hashes of the seed and a record's
+identity, so the same seed gives the same tokens), writes each sample_data file as it goes (camera JPEGs
+encoded on a thread pool, radar .pcd sweeps, LIDAR_TOP keyframe files), then `write_tables` writes
+DATAROOT/<version>/*.json and `write_splits` the splits.json the runtime's `--split` reads.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from sparc.calib.rotation import matrix_to_quat, yaw_quat
+from sparc.runtime.sources.pcd import write_nuscenes_radar_pcd
+from sparc.synth.radar import make_radar_sweep
+from sparc.synth.render import background, encode_jpeg, render_camera
+from sparc.synth.world import (
+    CAMERAS,
+    IMAGE_H,
+    IMAGE_W,
+    KEYFRAME_HZ,
+    LIDAR,
+    OBJECT_CLASSES,
+    RADARS,
+    Actor,
+    Capture,
+    Mount,
+    ScenePlan,
+    camera_captures,
+    lidar_captures,
+    radar_captures,
+    world_to_sensor,
+)
+
+TABLES = ("attribute", "calibrated_sensor", "category", "ego_pose", "instance", "log", "map", "sample",
+          "sample_annotation", "sample_data", "scene", "sensor", "visibility")
+ATTRIBUTES = ("vehicle.moving", "vehicle.parked", "vehicle.stopped", "pedestrian.moving", "pedestrian.standing",
+              "pedestrian.sitting_lying_down", "cycle.with_rider", "cycle.without_rider")
+VISIBILITIES = (("1", "v0-40"), ("2", "v40-60"), ("3", "v60-80"), ("4", "v80-100"))
+
+
+def _quat(rot: np.ndarray) -> list[float]:
+    return [float(v) for v in matrix_to_quat(rot)]
+
+
+def attribute(actor: Actor) -> str | None:
+    """The nuScenes attribute rule: moving above 0.2 m/s, else parked / stopped / standing / no rider."""
+    name, moving = actor.cls.detection_name, abs(actor.speed) > 0.2
+    if name in ("barrier", "traffic_cone"):
+        return None
+    if name == "pedestrian":
+        return "pedestrian.moving" if moving else "pedestrian.standing"
+    if name in ("bicycle", "motorcycle"):
+        return "cycle.with_rider" if moving else "cycle.without_rider"
+    if moving:
+        return "vehicle.moving"
+    return "vehicle.stopped" if name == "bus" else "vehicle.parked"
+
+
+def visibility(distance: float) -> str:
+    """The visibility token of an object `distance` metres from the ego (nearer = more visible)."""
+    return "4" if distance < 20 else "3" if distance < 35 else "2" if distance < 50 else "1"
+
+
+class RecordingWriter:
+    """Builds the 13 tables scene by scene and writes the data files (JPEG encoding on a thread pool)."""
+
+    def __init__(self, root: Path, seed: int, pool: ThreadPoolExecutor) -> None:
+        self.root, self.seed, self.pool = root, seed, pool
+        self.tables: dict[str, list[dict]] = {name: [] for name in TABLES}
+        self.pending: list = []
+        # (scene, channel, sample index) -> (keyframe sample_data record, its index in the channel's chain)
+        self.key_records: dict[tuple[str, str, int], tuple[dict, int]] = {}
+        self._static_tables()
+
+    def tok(self, *parts: object) -> str:
+        """A deterministic 32-hex token (like nuScenes') for the seed and a record's identity."""
+        return hashlib.md5("/".join(str(p) for p in (self.seed, *parts)).encode()).hexdigest()
+
+    def _static_tables(self) -> None:
+        t = self.tables
+        for c in OBJECT_CLASSES.values():
+            t["category"].append({"token": self.tok("category", c.category), "name": c.category,
+                                  "description": f"synthetic {c.detection_name}"})
+        for name in ATTRIBUTES:
+            t["attribute"].append({"token": self.tok("attribute", name), "name": name, "description": name})
+        for token, level in VISIBILITIES:
+            t["visibility"].append({"token": token, "level": level, "description": f"visibility {level}"})
+        for m in (*CAMERAS, *RADARS, LIDAR):
+            t["sensor"].append({"token": self.tok("sensor", m.channel), "channel": m.channel,
+                                "modality": m.modality})
+
+    def add_scene(self, plan: ScenePlan) -> None:
+        log_token = self.tok("log", plan.name)
+        self.tables["log"].append({"token": log_token, "logfile": plan.log_name, "vehicle": "synthetic",
+                                   "date_captured": "2018-08-01", "location": "synthetic"})
+        sample_tokens = [self.tok("sample", plan.name, k) for k in range(plan.frames)]
+        for k, token in enumerate(sample_tokens):
+            self.tables["sample"].append({
+                "token": token, "timestamp": plan.t0_us + round(k * 1e6 / KEYFRAME_HZ),
+                "prev": sample_tokens[k - 1] if k > 0 else "", "next": sample_tokens[k + 1] if k + 1 < plan.frames
+                else "", "scene_token": self.tok("scene", plan.name)})
+        radar_counts = np.zeros((plan.frames, len(plan.actors)), np.int64)
+        for i, mount in enumerate(CAMERAS):
+            self._add_chain(plan, mount, camera_captures(plan, i), sample_tokens, radar_counts)
+        for i, mount in enumerate(RADARS):
+            self._add_chain(plan, mount, radar_captures(plan, i), sample_tokens, radar_counts)
+        self._add_chain(plan, LIDAR, lidar_captures(plan), sample_tokens, radar_counts)
+        self._add_annotations(plan, sample_tokens, radar_counts)
+        self.tables["scene"].append({
+            "token": self.tok("scene", plan.name), "log_token": log_token, "nbr_samples": plan.frames,
+            "first_sample_token": sample_tokens[0], "last_sample_token": sample_tokens[-1], "name": plan.name,
+            "description": f"synthetic drive, {len(plan.actors)} objects, seed {self.seed}"})
+
+    def _add_chain(self, plan: ScenePlan, mount: Mount, caps: list[Capture], sample_tokens: list[str],
+                   radar_counts: np.ndarray) -> None:
+        cs_token = self.tok("calibrated_sensor", plan.name, mount.channel)
+        self.tables["calibrated_sensor"].append({
+            "token": cs_token, "sensor_token": self.tok("sensor", mount.channel),
+            "translation": list(mount.translation), "rotation": _quat(mount.rotation),
+            "camera_intrinsic": mount.camera_matrix.tolist() if mount.intrinsic else []})
+        tokens = [self.tok("sample_data", plan.name, mount.channel, i) for i in range(len(caps))]
+        sky_ground = background(mount) if mount.modality == "camera" else None
+        for i, cap in enumerate(caps):
+            t = plan.seconds(cap.timestamp)
+            rot, trans = plan.ego_pose(t)
+            self.tables["ego_pose"].append({"token": tokens[i], "timestamp": cap.timestamp,
+                                            "rotation": _quat(rot), "translation": trans.tolist()})
+            ext = {"camera": "jpg", "radar": "pcd", "lidar": "pcd.bin"}[mount.modality]
+            folder = "samples" if cap.is_key_frame else "sweeps"
+            filename = f"{folder}/{mount.channel}/{plan.log_name}__{mount.channel}__{cap.timestamp}.{ext}"
+            record = {
+                "token": tokens[i], "sample_token": sample_tokens[cap.sample_index], "ego_pose_token": tokens[i],
+                "calibrated_sensor_token": cs_token, "timestamp": cap.timestamp, "fileformat": ext.split(".")[0],
+                "is_key_frame": cap.is_key_frame, "height": IMAGE_H if sky_ground is not None else 0,
+                "width": IMAGE_W if sky_ground is not None else 0, "filename": filename,
+                "prev": tokens[i - 1] if i > 0 else "", "next": tokens[i + 1] if i + 1 < len(caps) else ""}
+            self.tables["sample_data"].append(record)
+            if cap.is_key_frame:
+                self.key_records[(plan.name, mount.channel, cap.sample_index)] = (record, i)
+            self._write_data(plan, mount, i, t, self.root / filename, sky_ground, cap, radar_counts)
+
+    def _write_data(self, plan, mount, index, t, path: Path, sky_ground, cap, radar_counts) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if mount.modality == "camera":
+            img = render_camera(plan, mount, t, sky_ground)
+            while len(self.pending) >= 6:  # bound the images waiting for the encoder
+                self.pending.pop(0).result()
+            self.pending.append(self.pool.submit(encode_jpeg, path, img))
+        elif mount.modality == "radar":
+            rng = self.radar_rng(plan, mount, index)
+            points, owners = make_radar_sweep(plan, mount, t, rng)
+            write_nuscenes_radar_pcd(path, points)
+            if cap.is_key_frame:
+                np.add.at(radar_counts[cap.sample_index], owners[owners >= 0], 1)
+        else:
+            rot, trans = world_to_sensor(plan, mount, t)
+            centres = plan.states(t).centres @ rot.T + trans  # (n, 3) lidar frame
+            pts = np.concatenate([centres, np.full((len(centres), 1), 50.0), np.zeros((len(centres), 1))], 1)
+            path.write_bytes(pts.astype(np.float32).tobytes())  # (n, 5): x y z intensity ring
+
+    def radar_rng(self, plan: ScenePlan, mount: Mount, index: int) -> np.random.Generator:
+        """The generator of sweep `index` of radar `mount` (the faults scene re-draws a sweep with it)."""
+        return np.random.default_rng([self.seed, plan.index, 2, RADARS.index(mount), index])
+
+    def _add_annotations(self, plan: ScenePlan, sample_tokens: list[str], radar_counts: np.ndarray) -> None:
+        states = [plan.states(k / KEYFRAME_HZ) for k in range(plan.frames)]
+        for a_idx, actor in enumerate(plan.actors):
+            inst = self.tok("instance", plan.name, a_idx)
+            anns = [self.tok("sample_annotation", plan.name, a_idx, k) for k in range(plan.frames)]
+            attr = attribute(actor)
+            for k in range(plan.frames):
+                centre, yaw = states[k].centres[a_idx], float(states[k].yaws[a_idx])
+                dist = float(np.linalg.norm(centre[:2] - plan.ego_pose(k / KEYFRAME_HZ)[1][:2]))
+                w, _, h = actor.cls.size
+                self.tables["sample_annotation"].append({
+                    "token": anns[k], "sample_token": sample_tokens[k], "instance_token": inst,
+                    "visibility_token": visibility(dist),
+                    "attribute_tokens": [self.tok("attribute", attr)] if attr else [],
+                    "translation": centre.tolist(), "size": list(actor.cls.size), "rotation": yaw_quat(yaw),
+                    "prev": anns[k - 1] if k > 0 else "", "next": anns[k + 1] if k + 1 < plan.frames else "",
+                    "num_lidar_pts": max(1, int(4000.0 * w * h / max(dist, 1.0) ** 2)),
+                    "num_radar_pts": int(radar_counts[k, a_idx])})
+            self.tables["instance"].append({
+                "token": inst, "category_token": self.tok("category", actor.cls.category),
+                "nbr_annotations": plan.frames, "first_annotation_token": anns[0], "last_annotation_token": anns[-1]})
+
+    def flush(self) -> None:
+        """Waits for every JPEG still being encoded."""
+        for fut in self.pending:
+            fut.result()
+        self.pending.clear()
+
+    def write_tables(self, version: str) -> None:
+        """Writes the map table's placeholder image and DATAROOT/<version>/<table>.json for all 13 tables."""
+        map_token = self.tok("map")
+        map_file = self.root / "maps" / f"{map_token}.png"
+        map_file.parent.mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(map_file), np.full((16, 16), 128, np.uint8))
+        self.tables["map"] = [{"token": map_token, "log_tokens": [r["token"] for r in self.tables["log"]],
+                               "category": "semantic_prior", "filename": f"maps/{map_token}.png"}]
+        out = self.root / version
+        out.mkdir(parents=True, exist_ok=True)
+        for name in TABLES:
+            (out / f"{name}.json").write_text(json.dumps(self.tables[name], indent=0))
+
+
+def write_splits(root: Path, version: str, splits: dict[str, list[str]]) -> None:
+    """DATAROOT/<version>/splits.json: split name -> scene names."""
+    (root / version / "splits.json").write_text(json.dumps(splits, indent=1))

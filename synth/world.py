@@ -1,0 +1,279 @@
+"""The generated world: the sensor rig, the object classes, a curved road with an ego and actors on it,
+and each sensor's capture times. Pure numpy; rendering and radar simulation read it (render.py, radar.py).
+
+Frames: global (x, y, z up), ego (x forward, y left, z up), camera (x right, y down, z forward),
+radar/lidar as mounted. Everything is deterministic for a seed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from sparc.calib.rotation import yaw_matrix
+
+IMAGE_W, IMAGE_H = 1600, 900
+KEYFRAME_HZ, CAMERA_HZ, RADAR_HZ = 2.0, 12.0, 13.0
+PRE_ROLL_S = 0.5  # radar sweeps recorded before the first keyframe (for multi-sweep accumulation)
+_T0_US = 1533151603512404  # first keyframe of the first scene (2018-08-01, like nuScenes)
+# Camera frame axes in the sensor's "x forward, y left, z up" frame: columns are cam x, y, z.
+_CAM_AXES = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+
+@dataclass(frozen=True)
+class Mount:
+    """A sensor's mounting on the ego vehicle (nuScenes-like values) and, for cameras, intrinsics."""
+
+    channel: str
+    modality: str
+    translation: tuple[float, float, float]
+    yaw_deg: float
+    intrinsic: tuple[float, float, float, float] | None = None  # fx, fy, cx, cy
+
+    @property
+    def rotation(self) -> np.ndarray:
+        """sensor -> ego rotation (3, 3)."""
+        r = yaw_matrix(math.radians(self.yaw_deg))
+        return r @ _CAM_AXES if self.modality == "camera" else r
+
+    @property
+    def camera_matrix(self) -> np.ndarray:
+        fx, fy, cx, cy = self.intrinsic
+        return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+
+
+CAMERAS = (
+    Mount("CAM_FRONT", "camera", (1.70, 0.016, 1.51), 0.0, (1266.417, 1266.417, 816.267, 491.507)),
+    Mount("CAM_FRONT_RIGHT", "camera", (1.55, -0.49, 1.50), -55.0, (1260.847, 1260.847, 807.968, 495.335)),
+    Mount("CAM_BACK_RIGHT", "camera", (1.03, -0.48, 1.57), -110.0, (1259.514, 1259.514, 807.252, 501.196)),
+    Mount("CAM_BACK", "camera", (0.03, 0.0, 1.58), 180.0, (809.221, 809.221, 829.219, 481.772)),
+    Mount("CAM_BACK_LEFT", "camera", (1.04, 0.48, 1.56), 110.0, (1256.748, 1256.748, 792.113, 492.776)),
+    Mount("CAM_FRONT_LEFT", "camera", (1.52, 0.49, 1.51), 55.0, (1272.598, 1272.598, 826.616, 479.752)),
+)
+RADARS = (
+    Mount("RADAR_FRONT", "radar", (3.41, 0.0, 0.50), 0.0),
+    Mount("RADAR_FRONT_LEFT", "radar", (2.42, 0.80, 0.50), 90.0),
+    Mount("RADAR_FRONT_RIGHT", "radar", (2.42, -0.80, 0.50), -90.0),
+    Mount("RADAR_BACK_LEFT", "radar", (-0.56, 0.61, 0.50), 176.0),
+    Mount("RADAR_BACK_RIGHT", "radar", (-0.56, -0.61, 0.50), -174.0),
+)
+LIDAR = Mount("LIDAR_TOP", "lidar", (0.94, 0.0, 1.84), -90.0)
+# Camera keyframe offsets from the sample time (ms): the cameras fire as the lidar sweeps past them.
+_CAMERA_OFFSET_MS = (12.0, 20.0, 37.0, 45.0, -22.0, -6.0)
+
+
+@dataclass(frozen=True)
+class ObjectClass:
+    """One of the 10 nuScenes detection classes as the generator draws it."""
+
+    detection_name: str
+    category: str
+    size: tuple[float, float, float]  # w, l, h (m)
+    colour: tuple[int, int, int]  # BGR fill of its silhouette in the JPEGs
+    rcs: float  # mean radar cross-section (dBsm)
+    radar_points: int  # returns per visible sweep
+
+
+OBJECT_CLASSES = {c.detection_name: c for c in (
+    ObjectClass("car", "vehicle.car", (1.9, 4.6, 1.7), (40, 40, 220), 8.0, 3),
+    ObjectClass("truck", "vehicle.truck", (2.5, 7.0, 3.0), (0, 160, 255), 15.0, 5),
+    ObjectClass("construction_vehicle", "vehicle.construction", (2.8, 6.5, 3.2), (0, 230, 230), 14.0, 4),
+    ObjectClass("bus", "vehicle.bus.rigid", (2.9, 11.0, 3.4), (220, 60, 0), 18.0, 6),
+    ObjectClass("trailer", "vehicle.trailer", (2.6, 10.0, 3.6), (200, 0, 200), 16.0, 4),
+    ObjectClass("barrier", "movable_object.barrier", (2.3, 0.5, 1.0), (255, 255, 255), 2.0, 1),
+    ObjectClass("motorcycle", "vehicle.motorcycle", (0.8, 2.1, 1.5), (120, 0, 90), 3.0, 2),
+    ObjectClass("bicycle", "vehicle.bicycle", (0.6, 1.7, 1.3), (230, 230, 0), 0.0, 1),
+    ObjectClass("pedestrian", "human.pedestrian.adult", (0.7, 0.7, 1.75), (0, 220, 0), -3.0, 1),
+    ObjectClass("traffic_cone", "movable_object.trafficcone", (0.4, 0.4, 0.9), (150, 120, 255), -6.0, 1),
+)}
+
+# Where objects are placed, relative to the ego at mid-scene along its (curved) road:
+# (class, metres ahead, metres left, motion, speed along the road in m/s; None = the ego's speed).
+_SLOTS = (
+    ("car", 14.0, 0.0, "moving", None), ("car", -13.0, 0.0, "moving", None),
+    ("car", 32.0, 3.0, "moving", -6.0), ("car", 7.0, 6.0, "parked", 0.0), ("car", -9.0, -6.0, "parked", 0.0),
+    ("truck", 28.0, -6.5, "parked", 0.0), ("bus", -34.0, 3.2, "moving", -5.0),
+    ("trailer", -28.0, 6.8, "parked", 0.0), ("construction_vehicle", 44.0, 7.5, "parked", 0.0),
+    ("pedestrian", 10.0, 8.5, "moving", 1.3), ("pedestrian", -6.0, -8.5, "standing", 0.0),
+    ("pedestrian", 20.0, -8.7, "moving", -1.2), ("bicycle", 4.0, -2.6, "moving", 3.5),
+    ("motorcycle", 22.0, -2.4, "moving", 5.0), ("barrier", 12.0, -4.2, "across", 0.0),
+    ("barrier", 15.0, -4.2, "across", 0.0), ("traffic_cone", 8.0, 4.6, "static", 0.0),
+    ("traffic_cone", 10.0, 4.6, "static", 0.0),
+)
+
+
+# ---------------------------------------------------------------- a curved road, ego, actors
+
+@dataclass(frozen=True)
+class Road:
+    """A circular arc (constant curvature) the ego drives along; s = arc length (m) from the start."""
+
+    origin: tuple[float, float]
+    heading: float
+    curvature: float
+
+    def heading_at(self, s):
+        return self.heading + self.curvature * np.asarray(s, dtype=np.float64)
+
+    def point(self, s, lateral=0.0) -> np.ndarray:
+        """Global (..., 2) of the points `lateral` metres left of the road at arc lengths s."""
+        s = np.asarray(s, dtype=np.float64)
+        k, h0, h = self.curvature, self.heading, self.heading_at(s)
+        if abs(k) < 1e-9:
+            base = np.stack([math.cos(h0) * s, math.sin(h0) * s], axis=-1)
+        else:
+            base = np.stack([np.sin(h) - math.sin(h0), math.cos(h0) - np.cos(h)], axis=-1) / k
+        normal = np.stack([-np.sin(h), np.cos(h)], axis=-1)
+        return np.asarray(self.origin) + base + np.asarray(lateral, dtype=np.float64)[..., None] * normal
+
+
+@dataclass(frozen=True)
+class Actor:
+    """An annotated object moving along the road at a constant speed (0 = static)."""
+
+    cls: ObjectClass
+    s0: float  # arc length at t = 0
+    lateral: float
+    speed: float  # along the road, m/s (negative = towards the road's start)
+    yaw_offset: float  # box yaw relative to the road heading
+    motion: str
+
+
+@dataclass(frozen=True)
+class ActorStates:
+    """All actors at one time: global centres (N, 3), yaws (N,), velocities (N, 3), sizes w l h (N, 3)."""
+
+    centres: np.ndarray
+    yaws: np.ndarray
+    velocities: np.ndarray
+    sizes: np.ndarray
+
+
+@dataclass(frozen=True)
+class ScenePlan:
+    """Everything that defines one scene: the road, the ego's speed, the actors and the keyframe times."""
+
+    index: int
+    name: str
+    log_name: str
+    t0_us: int
+    frames: int
+    road: Road
+    ego_speed: float
+    actors: tuple[Actor, ...]
+
+    def ego_pose(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """ego -> global rotation (3, 3) and translation (3,) at t seconds after the first keyframe."""
+        s = self.ego_speed * t
+        xy = self.road.point(s)
+        return yaw_matrix(float(self.road.heading_at(s))), np.array([xy[0], xy[1], 0.0])
+
+    def ego_velocity(self, t: float) -> np.ndarray:
+        h = float(self.road.heading_at(self.ego_speed * t))
+        return self.ego_speed * np.array([math.cos(h), math.sin(h), 0.0])
+
+    def seconds(self, timestamp_us: int) -> float:
+        return (timestamp_us - self.t0_us) * 1e-6
+
+    def states(self, t: float) -> ActorStates:
+        """Every actor's box and velocity at time t (the velocity is the exact time derivative)."""
+        a = self.actors
+        speed = np.array([x.speed for x in a])
+        lateral = np.array([x.lateral for x in a])
+        s = np.array([x.s0 for x in a]) + speed * t
+        heading = self.road.heading_at(s)
+        sizes = np.array([x.cls.size for x in a])
+        xy = self.road.point(s, lateral)  # (N, 2)
+        centres = np.concatenate([xy, sizes[:, 2:3] / 2.0], axis=1)  # (N, 3): boxes stand on z = 0
+        v = speed * (1.0 - self.road.curvature * lateral)
+        vel = np.stack([v * np.cos(heading), v * np.sin(heading), np.zeros_like(v)], axis=1)  # (N, 3)
+        return ActorStates(centres, heading + np.array([x.yaw_offset for x in a]), vel, sizes)
+
+
+def plan_scene(seed: int, index: int, name: str, frames: int) -> ScenePlan:
+    """The road, ego speed and actors of scene `index` (`frames` keyframes at 2 Hz) for `seed`."""
+    rng = np.random.default_rng([seed, index, 1])
+    origin = (600.0 + (index * 547.31 + seed * 13.7) % 1200.0, 800.0 + (index * 311.93 + seed * 7.1) % 1000.0)
+    speed = float(rng.uniform(4.0, 8.0))
+    road = Road(origin, float(rng.uniform(-math.pi, math.pi)), float(rng.uniform(-0.006, 0.006)))
+    t_mid = (frames - 1) / KEYFRAME_HZ / 2.0
+    actors = []
+    for cls_name, ahead, left, motion, slot_speed in _SLOTS:
+        v = speed if slot_speed is None else slot_speed
+        s_mid = speed * t_mid + ahead + float(rng.uniform(-1.0, 1.0))
+        if motion == "across":
+            yaw_offset = math.pi / 2.0
+        elif v != 0.0:
+            yaw_offset = math.pi if v < 0 else 0.0  # facing the way it moves
+        else:
+            yaw_offset = math.pi if rng.random() < 0.3 else 0.0  # parked either way round
+        actors.append(Actor(OBJECT_CLASSES[cls_name], s_mid - v * t_mid, left + float(rng.uniform(-0.2, 0.2)),
+                            v, yaw_offset, motion))
+    t0 = _T0_US + index * 3_600_000_000 + seed * 86_400_000_000
+    return ScenePlan(index, name, f"synthetic-{seed}-{name}", t0, frames, road, speed, tuple(actors))
+
+
+# Unit box corners (8, 3), index = 4 * ix + 2 * iy + iz; box x along the length, y along the width.
+_UNIT_CORNERS = np.array([[sx, sy, sz] for sx in (0.5, -0.5) for sy in (0.5, -0.5) for sz in (0.5, -0.5)])
+
+
+def box_corners(states: ActorStates) -> np.ndarray:
+    """(N, 8, 3) global corners of every actor's box."""
+    local = _UNIT_CORNERS[None] * states.sizes[:, None, [1, 0, 2]]  # (N, 8, 3): l, w, h
+    c, s = np.cos(states.yaws)[:, None], np.sin(states.yaws)[:, None]  # (N, 1)
+    x = local[..., 0] * c - local[..., 1] * s
+    y = local[..., 0] * s + local[..., 1] * c
+    return np.stack([x, y, local[..., 2]], axis=-1) + states.centres[:, None, :]  # (N, 8, 3)
+
+
+def world_to_sensor(plan: ScenePlan, mount: Mount, t: float) -> tuple[np.ndarray, np.ndarray]:
+    """(R, t) mapping global points p to the sensor's coordinates R @ p + t at time t."""
+    r_e, t_e = plan.ego_pose(t)
+    r_s = r_e @ mount.rotation
+    t_s = r_e @ np.array(mount.translation) + t_e
+    return r_s.T, -r_s.T @ t_s
+
+
+# ---------------------------------------------------------------- sensor timelines
+
+@dataclass(frozen=True)
+class Capture:
+    """One sample_data record to be: channel, timestamp, keyframe flag, the sample it belongs to."""
+
+    channel: str
+    timestamp: int
+    is_key_frame: bool
+    sample_index: int  # the keyframe's sample, or for a sweep the next keyframe's sample
+
+
+def camera_captures(plan: ScenePlan, cam_index: int) -> list[Capture]:
+    """12 Hz: every keyframe followed by 5 sweeps; 6 periods = one keyframe interval (0.5 s)."""
+    per_key = int(round(CAMERA_HZ / KEYFRAME_HZ))
+    offset = _CAMERA_OFFSET_MS[cam_index] * 1000.0
+    caps = []
+    for k in range(plan.frames):
+        for j in range(per_key if k < plan.frames - 1 else 1):
+            t_us = plan.t0_us + round(k * 1e6 / KEYFRAME_HZ + j * 1e6 / CAMERA_HZ + offset)
+            caps.append(Capture(CAMERAS[cam_index].channel, t_us, j == 0, k if j == 0 else k + 1))
+    return caps
+
+
+def radar_captures(plan: ScenePlan, radar_index: int) -> list[Capture]:
+    """13 Hz free-running with a per-radar phase; the keyframe is the sweep nearest each sample time."""
+    period = 1e6 / RADAR_HZ
+    start = -PRE_ROLL_S * 1e6 + (radar_index * 0.173 + 0.05) * period
+    n = int(((plan.frames - 1) / KEYFRAME_HZ * 1e6 - start) / period) + 2
+    times = start + np.arange(n) * period
+    keys = {int(np.argmin(np.abs(times - k * 1e6 / KEYFRAME_HZ))): k for k in range(plan.frames)}
+    caps = []
+    for i in range(max(keys) + 1):
+        sample = keys.get(i, next((k for j, k in sorted(keys.items()) if j > i), 0))
+        caps.append(Capture(RADARS[radar_index].channel, plan.t0_us + round(times[i]), i in keys, sample))
+    return caps
+
+
+def lidar_captures(plan: ScenePlan) -> list[Capture]:
+    """One LIDAR_TOP keyframe per sample, at the sample time."""
+    return [Capture(LIDAR.channel, plan.t0_us + round(k * 1e6 / KEYFRAME_HZ), True, k) for k in range(plan.frames)]
