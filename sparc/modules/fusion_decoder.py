@@ -9,6 +9,8 @@ memory keys. Reference points are normalised to the point-cloud range and refine
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import torch
 from torch import nn
 
@@ -21,6 +23,19 @@ from sparc.modules.memory import MemoryState, TemporalEncoding, memory_valid, pr
 from sparc.modules.perspective import feature_table
 from sparc.modules.rar import RadarTokens
 from sparc.modules.sff import SparseFrustumFusion
+
+
+class TrainOutputs(NamedTuple):
+    """What `FusionDecoder.forward_train` returns (L decoder layers, Q queries per frame, K classes).
+
+    logits [L, Q, K] raw class logits; codes [L, Q, 10] box codes in the loss's form (centre in metres,
+    log w, log l, log h, sin, cos, vx, vy; see `BoxCoder.loss_code`); valid [Q] bool (False for queries of
+    empty memory slots); new_mem: the memory after this frame, as `forward` pushes it (not detached)."""
+
+    logits: torch.Tensor
+    codes: torch.Tensor
+    valid: torch.Tensor
+    new_mem: MemoryState
 
 
 class FusionDecoder(nn.Module):
@@ -56,6 +71,33 @@ class FusionDecoder(nn.Module):
         new_mem = push(mem, query, boxes[:, :3], boxes[:, 7:9], scores.max(dim=1).values, valid,
                        cfg.num_propagated)
         return (*dets, *new_mem)
+
+    def forward_train(self, img_feats_s16, img_feats_s32, radar_feats, radar_points, radar_valid, ego2img,
+                      mem_embed, mem_ref, mem_vel, mem_age, mem_pose, ego_delta, dt, prev_exists) -> TrainOutputs:
+        """The same layers as `forward`, keeping every layer's raw predictions for the losses.
+
+        Same inputs as `forward`. Reference points are detached between layers (DETR3D's iterative
+        refinement: each layer's regression is trained against the targets, not through later layers),
+        which changes gradients only; the values equal `forward`'s."""
+        coder = self.head.coder
+        feats = self.sff([img_feats_s16, img_feats_s32], radar_feats, radar_points, radar_valid, ego2img)
+        mem = propagate(MemoryState(mem_embed, mem_ref, mem_vel, mem_age, mem_pose), ego_delta, dt,
+                        prev_exists)
+        query, ref, pos_cond, valid, ctx = self._prepare(feats, radar_feats, radar_points, radar_valid,
+                                                         ego2img, mem)
+        logits, codes = [], []
+        for layer, reg, cls in zip(self.layers, self.head.reg_branches, self.head.cls_branches):
+            query = layer(query, self._position(ref, pos_cond), coder.denormalise(ref), ctx)
+            code = reg(query)  # (Q, 10)
+            new_ref = coder.refine(code, ref)  # (Q, 3) normalised
+            logits.append(cls(query).float())  # (Q, K)
+            codes.append(coder.loss_code(code, new_ref))  # (Q, 10)
+            ref = new_ref.detach()
+        scores = torch.sigmoid(logits[-1]) * valid[:, None].float()  # (Q, K)
+        boxes = coder.decode(code, new_ref)  # (Q, 9)
+        new_mem = push(mem, query, boxes[:, :3], boxes[:, 7:9], scores.max(dim=1).values, valid,
+                       self.cfg.num_propagated)
+        return TrainOutputs(torch.stack(logits), torch.stack(codes), valid, new_mem)
 
     def _prepare(self, feats, radar_feats, radar_points, radar_valid, ego2img, mem: MemoryState):
         """Per-frame queries and context: (query [Q, C], ref [Q, 3] normalised, position condition

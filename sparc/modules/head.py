@@ -55,6 +55,11 @@ class BoxCoder:
         yaw = torch.atan2(c[:, 6:7], c[:, 7:8])  # (Q, 1)
         return torch.cat([centre, size, yaw, c[:, 8:10]], dim=1)
 
+    def loss_code(self, code: torch.Tensor, ref_new: torch.Tensor) -> torch.Tensor:
+        """The training form of a prediction [Q, 10]: refined centre in metres, then code[:, 3:] as is
+        (log w, log l, log h, sin yaw, cos yaw, vx, vy); targets use the same form (sparc.train.targets)."""
+        return torch.cat([self.denormalise(ref_new), code[:, 3:].float()], dim=1)
+
     def inside_post_range(self, centre: torch.Tensor) -> torch.Tensor:
         """[D] bool: centre [D, 3] within post_center_range (inclusive)."""
         lo = torch.tensor(self.post[:3], dtype=torch.float32, device=centre.device)

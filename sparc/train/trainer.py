@@ -1,0 +1,351 @@
+"""Streaming temporal training (StreamPETR): one keyframe per step, scenes in a seeded order, frames
+of a scene in time order, the decoder memory carried between steps (detached) and reset at scene starts
+through the runtime's MemoryState (prev_exists = 0).
+
+Per step: camera backbone, radar encoder and `FusionDecoder.forward_train` (bf16 autocast when asked),
+Hungarian matching and losses on every decoder layer (sparc.train.losses), AdamW with linear warm-up and
+cosine decay, gradient clipping. Every `checkpoint_every` steps and at the end: the train state (weights,
+optimizer, scheduler, RNG, memory; OUT.trainstate.pt) and the checkpoint (OUT, sparc.checkpoint), each
+written atomically, the state first. `resume=True` continues from the state file and gives the same
+weights as an uninterrupted run. A NaN/inf loss term or gradient stops the run before the optimizer
+step with a TrainError naming the step and the term; the files on disk stay those of the last good
+checkpoint.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from sparc.atomic import atomic_path, atomic_write
+from sparc.checkpoint import CheckpointError, load_state_dict_checked, read_checkpoint, save_checkpoint
+from sparc.model import SpaRC
+from sparc.runtime.state import MemoryState
+from sparc.train.config import TrainConfig
+from sparc.train.data import TrainFrames
+from sparc.train.errors import TrainError
+from sparc.train.losses import detection_losses
+
+log = logging.getLogger(__name__)
+
+STATE_FORMAT = "sparc-train-state"
+STATE_VERSION = 1
+
+
+def lr_factor(step: int, tc: TrainConfig) -> float:
+    """Learning-rate multiplier at 0-based `step`: linear warm-up, then cosine decay to min_lr_ratio."""
+    if step < tc.warmup_steps:
+        return tc.warmup_ratio + (1.0 - tc.warmup_ratio) * step / tc.warmup_steps
+    span = max(1, tc.steps - tc.warmup_steps)
+    progress = min(1.0, (step - tc.warmup_steps) / span)
+    return tc.min_lr_ratio + (1.0 - tc.min_lr_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress))
+
+
+def autocast(tc: TrainConfig):
+    """bf16 autocast of the forward for precision="bf16" (CPU with AMX, or CUDA); a no-op for fp32."""
+    if tc.precision == "bf16":
+        return torch.autocast(tc.device, dtype=torch.bfloat16)
+    return torch.autocast(tc.device, enabled=False)
+
+
+def seed_everything(seed: int) -> None:
+    torch.manual_seed(seed)
+    try:  # kernels without a deterministic variant warn (CPU kernels are deterministic for a thread count)
+        torch.use_deterministic_algorithms(True, warn_only=True)
+    except RuntimeError:  # pragma: no cover - older torch
+        pass
+
+
+@dataclass
+class StepRecord:
+    step: int  # 1-based: the number of optimizer steps taken after this one
+    loss: float
+    terms: dict[str, float]
+    lr: float
+    grad_norm: float
+    step_s: float
+    frame: str
+    num_gt: int
+    memory: str
+
+    def to_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+@dataclass
+class TrainResult:
+    checkpoint: str
+    steps: int
+    wall_s: float
+    final_loss: float
+    log: str
+    plot: str | None = None
+    evaluation: dict | None = None
+    records: list[StepRecord] = field(default_factory=list)
+
+
+class Trainer:
+    """Everything of one run; checks its inputs in the constructor, before any step."""
+
+    def __init__(self, tc: TrainConfig):
+        self.tc = tc
+        if tc.device == "cuda" and not torch.cuda.is_available():
+            raise TrainError("device='cuda' but torch sees no CUDA device; use --device cpu")
+        if tc.threads:
+            torch.set_num_threads(int(tc.threads))
+        seed_everything(tc.seed)
+        self.cfg = tc.model_config()
+        init_state = self._read_init() if tc.init else None
+        if not tc.data:
+            raise TrainError("no recording given: pass the DATAROOT of a labelled nuScenes-format recording")
+        self.data = TrainFrames(tc.data, tc.version, tc.split, self.cfg, seed=tc.seed,
+                                cache_frames=tc.cache_frames, min_box_points=tc.min_box_points)
+        self.device = torch.device(tc.device)
+        self.model = SpaRC(self.cfg)
+        if init_state is not None:
+            try:
+                load_state_dict_checked(self.model, init_state, strict=True, source=str(tc.init))
+            except CheckpointError as err:
+                raise TrainError(f"--init {tc.init}: {err}") from err
+        self.model.to(self.device)
+        self.optimizer = torch.optim.AdamW(self._param_groups(), lr=tc.lr, weight_decay=tc.weight_decay)
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, lambda s: lr_factor(s, tc))
+        self.memory = MemoryState(self.model.specs["fusion_decoder"])
+        self.state_names = [s for s, _ in self.memory.pairs]
+        self.step = 0
+        self.records: list[StepRecord] = []
+
+    # ------------------------------------------------------------------ set-up
+
+    def _read_init(self) -> dict[str, torch.Tensor]:
+        try:
+            cfg, state_dict, _ = read_checkpoint(self.tc.init)
+        except CheckpointError as err:
+            raise TrainError(f"--init: {err}") from err
+        if cfg.name != self.cfg.name:
+            raise TrainError(f"--init {self.tc.init} is a {cfg.name!r} checkpoint but this run trains "
+                             f"{self.cfg.name!r}; pass a {self.cfg.name!r} checkpoint or --variant {cfg.name}")
+        if cfg.to_dict() != self.cfg.to_dict():
+            diff = sorted(k for k, v in self.cfg.to_dict().items() if cfg.to_dict().get(k) != v)
+            raise TrainError(f"--init {self.tc.init}: its {cfg.name!r} config differs in {diff} from this run's "
+                             "(--reduced or model overrides?); train with the checkpoint's config")
+        return state_dict
+
+    def _param_groups(self) -> list[dict]:
+        backbone = [p for p in self.model.camera.backbone.parameters() if p.requires_grad]
+        ids = {id(p) for p in backbone}
+        rest = [p for p in self.model.parameters() if p.requires_grad and id(p) not in ids]
+        return [{"params": rest, "lr": self.tc.lr},
+                {"params": backbone, "lr": self.tc.lr * self.tc.backbone_lr_mult}]
+
+    def _train_mode(self) -> None:
+        self.model.train()
+        if self.tc.freeze_bn:
+            for m in self.model.modules():
+                if isinstance(m, nn.modules.batchnorm._BatchNorm):
+                    m.eval()
+
+    # ------------------------------------------------------------------ one step
+
+    def _tensor(self, a: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(np.ascontiguousarray(a)).to(self.device)
+
+    def forward(self, prepared, feeds: dict[str, np.ndarray]):
+        """Raw per-layer predictions (TrainOutputs) of one prepared frame under the memory feeds."""
+        a = {**prepared.arrays, **feeds}
+        t = {k: self._tensor(v) for k, v in a.items()}
+        m = self.model
+        with autocast(self.tc):
+            f16, f32 = m.camera(t["images"])
+            radar_feats = m.radar(t["radar_points"], t["radar_valid"])
+            return m.decoder.forward_train(f16, f32, radar_feats, t["radar_points"], t["radar_valid"],
+                                           t["ego2img"], *(t[n] for n in self.state_names), t["ego_delta"],
+                                           t["dt"], t["prev_exists"])
+
+    def train_step(self) -> StepRecord:
+        tc, start = self.tc, time.perf_counter()
+        index = self.data.frame_at(self.step)
+        prepared = self.data.prepared(index)
+        feeds, info = self.memory.feeds(prepared.frame)
+        self._train_mode()
+        out = self.forward(prepared, feeds)
+        labels = self._tensor(prepared.targets.labels)
+        targets = self._tensor(prepared.targets.codes)
+        loss, terms, _ = detection_losses(out.logits.float(), out.codes.float(), out.valid, labels, targets, tc)
+        step1 = self.step + 1
+        for name, value in terms.items():
+            if not torch.isfinite(value):
+                raise TrainError(f"step {step1}: loss term {name} is {value.item()} on {prepared.frame.label}; "
+                                 f"stopped before the update, the last good checkpoint ({tc.out}) is kept")
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), tc.grad_clip)
+        if not torch.isfinite(grad_norm):
+            raise TrainError(f"step {step1}: the gradient norm is {grad_norm.item()} (loss {loss.item():.4f}) on "
+                             f"{prepared.frame.label}; stopped before the update, the last good checkpoint "
+                             f"({tc.out}) is kept")
+        lr = self.optimizer.param_groups[0]["lr"]
+        self.optimizer.step()
+        self.scheduler.step()
+        outs = dict(zip((o for _, o in self.memory.pairs), out.new_mem))
+        self.memory.commit(prepared.frame, {k: v.detach().float().cpu().numpy() for k, v in outs.items()})
+        self.step = step1
+        return StepRecord(step=step1, loss=float(loss.detach()), terms={k: float(v.detach()) for k, v in terms.items()},
+                          lr=lr, grad_norm=float(grad_norm), step_s=time.perf_counter() - start,
+                          frame=prepared.frame.label, num_gt=len(prepared.targets),
+                          memory=info.to_dict()["memory"])
+
+    # ------------------------------------------------------------------ checkpoints and resume
+
+    def save(self) -> None:
+        """Train state, then checkpoint, each atomic (a crash between them leaves a state that resumes)."""
+        tc = self.tc
+        state = {
+            "format": STATE_FORMAT, "format_version": STATE_VERSION, "step": self.step,
+            "model_config": json.dumps(self.cfg.to_dict(), sort_keys=True), "seed": tc.seed,
+            "model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(), "torch_rng": torch.get_rng_state(),
+            "memory": {k: torch.from_numpy(np.array(v)) for k, v in self.memory.arrays.items()},
+        }
+        if torch.cuda.is_available() and self.device.type == "cuda":
+            state["cuda_rng"] = torch.cuda.get_rng_state()
+        with atomic_path(tc.state_path) as tmp:
+            torch.save(state, tmp)
+        meta = {"origin": "sparc-train", "trained_steps": self.step, "seed": tc.seed,
+                "train_config": tc.to_dict(),
+                "last_loss": self.records[-1].loss if self.records else None}
+        save_checkpoint(tc.out, self.cfg, self.model.state_dict(), meta)
+
+    def resume(self) -> None:
+        """Continue from OUT.trainstate.pt: weights, optimizer, scheduler, RNG and memory as saved."""
+        path = self.tc.state_path
+        if not os.path.exists(path):
+            raise TrainError(f"--resume: no train state {path} (written with every checkpoint of --out "
+                             f"{self.tc.out}); start without --resume")
+        try:
+            state = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as err:
+            raise TrainError(f"--resume: {path} cannot be read ({type(err).__name__}: {err})") from err
+        if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
+            raise TrainError(f"--resume: {path} is not a sparc train state")
+        if state["model_config"] != json.dumps(self.cfg.to_dict(), sort_keys=True):
+            raise TrainError(f"--resume: {path} was written for another model config (variant, --reduced or "
+                             "overrides differ); resume with the original options")
+        if state["seed"] != self.tc.seed:
+            raise TrainError(f"--resume: {path} was trained with --seed {state['seed']}, not {self.tc.seed}")
+        if state["step"] >= self.tc.steps:
+            raise TrainError(f"--resume: {path} is at step {state['step']}, not below --steps {self.tc.steps}; "
+                             "raise --steps to train on")
+        self.model.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.scheduler.load_state_dict(state["scheduler"])
+        torch.set_rng_state(state["torch_rng"])
+        if "cuda_rng" in state and self.device.type == "cuda":
+            torch.cuda.set_rng_state(state["cuda_rng"])
+        self.step = int(state["step"])
+        if self.step > 0:  # the memory after the last trained frame, with that frame's pose and time
+            prev = self.data.frames[self.data.frame_at(self.step - 1)]
+            outs = {o: state["memory"][i].numpy() for i, o in self.memory.pairs}
+            self.memory.commit(prev, outs)
+        self.records = [r for r in read_log(self.tc.log_path) if r.step <= self.step]
+        _write_log(self.tc.log_path, self.records)
+
+    # ------------------------------------------------------------------ the loop
+
+    def run(self, until: int | None = None) -> TrainResult:
+        """Steps up to tc.steps (or `until`, to stop early as an interruption would)."""
+        from tqdm import tqdm
+
+        tc, start = self.tc, time.perf_counter()
+        stop = tc.steps if until is None else min(until, tc.steps)
+        if self.step == 0:
+            _write_log(tc.log_path, [])
+        bar = tqdm(total=tc.steps, initial=self.step, disable=not tc.progress, unit="step", dynamic_ncols=True)
+        plot = None
+        try:
+            while self.step < stop:
+                rec = self.train_step()
+                self.records.append(rec)
+                with open(tc.log_path, "a", encoding="utf-8") as f:
+                    f.write(json.dumps(rec.to_dict()) + "\n")
+                bar.set_postfix(loss=f"{rec.loss:.3f}", lr=f"{rec.lr:.1e}")
+                bar.update(1)
+                if self.step % tc.checkpoint_every == 0 or self.step == tc.steps:
+                    self.save()
+                    if tc.plot:
+                        plot = plot_losses(self.records, f"{tc.log_path}.png")
+        finally:
+            bar.close()
+        last = self.records[-1].loss if self.records else float("nan")
+        return TrainResult(tc.out, self.step, time.perf_counter() - start, last, tc.log_path, plot,
+                           records=self.records)
+
+
+def train(tc: TrainConfig, resume: bool = False) -> TrainResult:
+    """Train, checkpoint and (with tc.val_split) evaluate; the library entry point of sparc-train."""
+    trainer = Trainer(tc)
+    if tc.val_split:  # a bad val split is an error before any step too
+        from sparc.train.data import open_source
+
+        open_source(tc.data, tc.version, tc.val_split, trainer.cfg)
+    if resume:
+        trainer.resume()
+    result = trainer.run()
+    if tc.val_split:
+        from sparc.train.evaluate import evaluate
+
+        result.evaluation = evaluate(trainer.model, tc.data, tc.version, tc.val_split,
+                                     out_dir=f"{tc.out}.eval", device=tc.device)
+    return result
+
+
+# ---------------------------------------------------------------------- log and plot
+
+def read_log(path: str) -> list[StepRecord]:
+    if not os.path.exists(path):
+        return []
+    with open(path, encoding="utf-8") as f:
+        return [StepRecord(**json.loads(line)) for line in f if line.strip()]
+
+
+def _write_log(path: str, records: list[StepRecord]) -> None:
+    atomic_write(path, "".join(json.dumps(r.to_dict()) + "\n" for r in records))
+
+
+def plot_losses(records: list[StepRecord], path: str) -> str | None:
+    """Loss curve (total and per term of the last layer) as a PNG; None when matplotlib is missing."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        log.info("matplotlib not installed: no loss plot")
+        return None
+    steps = [r.step for r in records]
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.plot(steps, [r.loss for r in records], label="total", lw=1)
+    if records:
+        last = max(int(k[1:].split(".")[0]) for k in records[0].terms)
+        for term in (f"l{last}.cls", f"l{last}.box"):
+            ax.plot(steps, [r.terms[term] for r in records], label=term, lw=0.8)
+    ax.set_xlabel("step")
+    ax.set_ylabel("loss")
+    ax.set_yscale("log")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=100)
+    plt.close(fig)
+    return path
