@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sparc.runtime.errors import SparcRuntimeError
 from sparc.runtime.manifest import file_sha256
 from sparc.runtime.sessions import GraphSession, ThreadBudget, cpu_cores, open_sessions, resolve_providers
 from sparc.spec import GRAPH_NAMES, GraphSpec, graph_specs
@@ -23,7 +24,7 @@ from sparc.spec import GRAPH_NAMES, GraphSpec, graph_specs
 BACKENDS = ("ort", "torch")
 
 
-class BackendError(RuntimeError):
+class BackendError(SparcRuntimeError, RuntimeError):
     """A backend cannot be built (missing torch, checkpoint, precision); the message says what to do."""
 
 

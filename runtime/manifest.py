@@ -34,11 +34,12 @@ import datetime as _dt
 import hashlib
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
+from sparc.atomic import atomic_write
 from sparc.config import ConfigError, SpaRCConfig
+from sparc.runtime.errors import SparcRuntimeError
 from sparc.spec import GRAPH_NAMES, PRECISIONS, GraphSpec, TensorSpec, graph_specs
 
 FORMAT = "sparc-export"
@@ -50,7 +51,7 @@ CUSTOM_DOMAIN = "sparc"
 _INTERFACE_FIELDS = ("name", "shape", "dtype", "state", "state_of")
 
 
-class ManifestError(ValueError):
+class ManifestError(SparcRuntimeError, ValueError):
     """The export directory or its manifest is missing, malformed or stale; the message says what to do."""
 
 
@@ -259,17 +260,5 @@ def write_manifest(export_dir: str | os.PathLike, *, cfg: SpaRCConfig,
         "created": created or _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
     }
     path = Path(export_dir) / MANIFEST_NAME
-    _atomic_write_text(path, json.dumps(data, indent=2, sort_keys=False) + "\n")
+    atomic_write(path, json.dumps(data, indent=2, sort_keys=False) + "\n")
     return path
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise

@@ -9,11 +9,12 @@ boxes dropped and at most `max_boxes` kept (highest scores first).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from sparc.calib.rotation import matrix_to_quat
+from sparc.runtime.errors import SparcRuntimeError
 from sparc.runtime.results import MAX_BOXES_PER_SAMPLE
 
 MOVING_SPEED = 0.2  # m/s: above it a vehicle is moving, a cycle has a rider (the usual rule)
@@ -31,7 +32,7 @@ ATTRIBUTE_RULES: dict[str, tuple[str, str]] = {
 }
 
 
-class PostprocessError(ValueError):
+class PostprocessError(SparcRuntimeError, ValueError):
     """Decoder outputs that cannot be turned into boxes (wrong shapes, unknown label)."""
 
 
@@ -44,9 +45,11 @@ class PostprocessReport:
     nonfinite: int = 0  # NaN/inf score, box or non-positive size
     below_threshold: int = 0
     capped: int = 0  # beyond max_boxes
+    # (K,) rows of the decoder outputs that became the submission boxes, in their order (not reported)
+    indices: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64), repr=False)
 
     def to_dict(self) -> dict:
-        return dict(self.__dict__)
+        return {k: v for k, v in self.__dict__.items() if k != "indices"}
 
 
 def attribute_name(detection_name: str, speed: float) -> str:
@@ -100,6 +103,7 @@ def to_submission_boxes(out: dict[str, np.ndarray], ref2global: np.ndarray, samp
     report.capped = max(0, keep.size - max_boxes)
     keep = keep[:max_boxes]
     report.kept = int(keep.size)
+    report.indices = keep
     pose = np.asarray(ref2global, dtype=np.float64)
     rot, trans = pose[:3, :3], pose[:3, 3]
     b = out["boxes"][keep].astype(np.float64)  # (K, 9)

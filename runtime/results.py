@@ -20,13 +20,16 @@ import os
 from collections.abc import Iterable
 from pathlib import Path
 
+from sparc.atomic import atomic_write
+from sparc.runtime.errors import SparcRuntimeError
+
 MAX_BOXES_PER_SAMPLE = 500
 _TRAILER = b"}}\n"
 BOX_FIELDS = ("sample_token", "translation", "size", "rotation", "velocity", "detection_name",
               "detection_score", "attribute_name")
 
 
-class ResultsError(ValueError):
+class ResultsError(SparcRuntimeError, ValueError):
     """A result that would make the submission invalid (duplicate sample, NaN, ...)."""
 
 
@@ -51,9 +54,7 @@ class ResultsWriter:
         """Creates the file with no results (atomically replacing an older one)."""
         self.path.parent.mkdir(parents=True, exist_ok=True)
         head = b'{"meta": ' + json.dumps(self.meta).encode() + b', "results": {'
-        tmp = self.path.with_name(f".{self.path.name}.tmp")
-        tmp.write_bytes(head + _TRAILER)
-        os.replace(tmp, self.path)
+        atomic_write(self.path, head + _TRAILER)
         self._fd = os.open(self.path, os.O_WRONLY)
         self._end = len(head)
         return self

@@ -21,6 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from sparc.runtime import kernels
+from sparc.runtime.errors import SparcRuntimeError
+from sparc.runtime.types import SCHEDULES, Schedule
 from sparc.spec import GRAPH_NAMES, GraphSpec
 
 CPU = "CPUExecutionProvider"
@@ -28,10 +30,9 @@ CUDA = "CUDAExecutionProvider"
 TENSORRT = "TensorrtExecutionProvider"
 PROVIDER_ALIASES = {"cpu": CPU, "cuda": CUDA, "tensorrt": TENSORRT, "trt": TENSORRT}
 GRAPH_ALIASES = {"camera": "camera_backbone", "radar": "radar_encoder", "decoder": "fusion_decoder"}
-SCHEDULES = ("sequential", "concurrent", "pipelined")
 
 
-class SessionError(RuntimeError):
+class SessionError(SparcRuntimeError, RuntimeError):
     """A session cannot be created or fed; the message names the graph and says what to do."""
 
 
@@ -58,6 +59,17 @@ def resolve_providers(requested: Sequence[str] | None = None) -> list[str]:
         if prov not in out:
             out.append(prov)
     return out if CPU in out else out + [CPU]
+
+
+def default_schedule(providers: Sequence[str], cores: int | None = None) -> Schedule:
+    """The fastest schedule for this machine: pipelined whenever there are 2+ cores or an accelerator
+    (the branches and the next frame's preprocessing overlap inference), sequential on one core, where
+    overlapping threads only add switching. (2-core Xeon shared with other jobs, tiny at 256x704:
+    overlap saved 0.24 s per frame concurrent and 0.32 s pipelined against the sum of the stages,
+    measured within each run; whole-run frame times varied more than that from run to run.)"""
+    cores = cores or cpu_cores()
+    accel = any(p != CPU for p in providers)
+    return Schedule.PIPELINED if accel or cores >= 2 else Schedule.SEQUENTIAL
 
 
 def cpu_cores() -> int:
@@ -91,7 +103,7 @@ def default_budget(schedule: str, cores: int | None = None) -> ThreadBudget:
     at 256x704, other jobs on the machine: camera || radar 1095 ms median vs 1305 ms one after the
     other.)"""
     if schedule not in SCHEDULES:
-        raise SessionError(f"schedule={schedule!r}: use one of {SCHEDULES}")
+        raise SessionError(f"schedule={schedule!r}: use one of {list(SCHEDULES)}")
     n = cores or cpu_cores()
     if schedule == "sequential":
         return ThreadBudget({g: n for g in GRAPH_NAMES}, spinning=True)

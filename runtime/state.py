@@ -18,12 +18,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from sparc.calib.frames import relative_motion
+from sparc.runtime.errors import SparcRuntimeError
 from sparc.spec import GraphSpec, initial_state
 
 DEFAULT_MAX_GAP_S = 2.0  # keyframes come every 0.5 s; a longer gap means dropped frames or a new drive
 
 
-class StateError(ValueError):
+class StateError(SparcRuntimeError, ValueError):
     """Decoder outputs that lack a state tensor, or a bad memory setting."""
 
 

@@ -10,6 +10,7 @@ import json
 import os
 from pathlib import Path
 
+from sparc.atomic import atomic_write
 from sparc.runtime.timing import Timings
 
 PID = 1
@@ -47,10 +48,5 @@ def trace_events(timings: Timings, labels: dict[int, str] | None = None) -> list
 
 def write_trace(path: str | os.PathLike, timings: Timings, labels: dict[int, str] | None = None) -> Path:
     """Writes the trace JSON (object form with "traceEvents") and returns its path."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     doc = {"traceEvents": trace_events(timings, labels), "displayTimeUnit": "ms"}
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(doc))
-    os.replace(tmp, path)
-    return path
+    return atomic_write(path, json.dumps(doc))
