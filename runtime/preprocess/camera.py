@@ -1,6 +1,6 @@
 """Camera records of a Frame -> the camera backbone's `images` and the decoder's `ego2img`.
 
-Per camera: read the JPEG bytes, decode with OpenCV (BGR), check the decoded size against the size
+Per camera: read the JPEG bytes (or take the record's in-memory JPEG bytes / BGR array), decode with OpenCV (BGR), check the decoded size against the size
 recorded in the table (or `expected_size`), resize + crop to the network input (calib.ImageAug) and
 build ego2img from the calibration (reference frame -> network-input pixels, ego motion between the
 keyframe and the camera's timestamp included). A missing, corrupt or wrongly sized image is zero-filled
@@ -37,10 +37,21 @@ ZERO_FILLED = "camera zero-filled"
 
 @dataclass
 class CameraInput:
+    """The camera branch's inputs for one frame (a `sparc.runtime.types.StageInput`)."""
+
     images: np.ndarray  # (N, H, W, 3) uint8 BGR, network input
     ego2img: np.ndarray  # (N, 4, 4) float32
     valid: np.ndarray  # (N,) bool: False for a zero-filled camera
     issues: list[FrameIssue] = field(default_factory=list)
+
+    @property
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The camera backbone's and decoder's spec-named inputs."""
+        return {"images": self.images, "ego2img": self.ego2img}
+
+    @property
+    def info(self) -> dict:
+        return {"cameras_valid": int(self.valid.sum())}
 
 
 class CameraPreprocessor:
@@ -105,7 +116,11 @@ class CameraPreprocessor:
             out.valid[i] = True
 
     def _decode(self, rec: CameraRecord) -> np.ndarray:
-        """(h, w, 3) uint8 BGR of the record's file; MissingFileError / CorruptFileError."""
+        """(h, w, 3) uint8 BGR of the record's in-memory image or file; MissingFileError / CorruptFileError."""
+        if isinstance(rec.data, np.ndarray):
+            return check_image_array(rec.data, rec.location, rec.channel)
+        if rec.data is not None:  # encoded bytes (JPEG/PNG) handed over live
+            return decode_image(bytes(rec.data), rec.location, rec.channel)
         try:
             with open(rec.path, "rb") as f:
                 data = f.read()
@@ -120,7 +135,7 @@ class CameraPreprocessor:
         expected = rec.image_size or self.expected_size
         if expected is not None and tuple(expected) != src_size:
             raise ImageSizeError(f"decoded image is {src_size[0]}x{src_size[1]} but "
-                                 f"{expected[0]}x{expected[1]} is recorded", file=rec.path,
+                                 f"{expected[0]}x{expected[1]} is recorded", file=rec.location,
                                  sensor=rec.channel)
 
     def _ego2img(self, frame: Frame, rec: CameraRecord, aug: ImageAug) -> np.ndarray:
@@ -128,7 +143,7 @@ class CameraPreprocessor:
             mat = ego2img(rec.intrinsic, rec.sensor2ego, frame.ref2ego, aug, sensor_ego2global=rec.ego2global,
                           key_ego2global=frame.ego2global, sensor=rec.channel)
         except CalibError as err:
-            raise CalibrationError.from_calib(err, file=rec.path, frame=frame.label) from err
+            raise CalibrationError.from_calib(err, file=rec.location, frame=frame.label) from err
         return mat.astype(np.float32)
 
 
@@ -140,4 +155,12 @@ def decode_image(data: bytes, path: str, channel: str) -> np.ndarray:
     image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR) if data else None
     if image is None:
         raise CorruptFileError(f"image cannot be decoded ({len(data)} bytes)", file=path, sensor=channel)
+    return image
+
+
+def check_image_array(image: np.ndarray, where: str, channel: str) -> np.ndarray:
+    """A live (h, w, 3) uint8 BGR image as it is; any other dtype or shape is a CorruptFileError."""
+    if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3 or 0 in image.shape:
+        raise CorruptFileError(f"image array must be (h, w, 3) uint8 BGR, got {image.dtype} {image.shape}",
+                               file=where, sensor=channel)
     return image

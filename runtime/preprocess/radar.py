@@ -1,6 +1,6 @@
 """Radar sweeps of a Frame -> the radar encoder's inputs (`radar_points` [P, 7], `radar_valid` [P]).
 
-Per sweep: read the file (nuScenes 18-field PCD with the devkit's default filters, or TruckScenes
+Per sweep: read the file or take the live array (nuScenes 18-field PCD with the devkit's default filters, or TruckScenes
 fields by name), drop rows with NaN, move positions and velocities into the frame's reference frame
 (sweep sensor -> sweep ego -> global -> keyframe ego -> reference, float64), and add dt (seconds the
 sweep is older than the keyframe, clipped at 0). Then the point_cloud_range filter, and, when more
@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import logging
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -54,9 +54,10 @@ class SweepPoints:
     num_filtered: int  # removed by the format's state filters
 
 
-def read_nuscenes_sweep(path: str) -> SweepPoints:
-    """nuScenes radar PCD; devkit default filters; velocity = (vx_comp, vy_comp, 0) in the radar frame."""
-    pts = read_nuscenes_radar_pcd(path)  # (n, 18)
+def nuscenes_sweep(pts: np.ndarray) -> SweepPoints:
+    """nuScenes radar points [n, 18] (`NUSCENES_RADAR_FIELDS` order, as read from a PCD or handed over
+    live); devkit default filters; velocity = (vx_comp, vy_comp, 0) in the radar frame."""
+    pts = _nuscenes_array(pts)
     keep = default_radar_filter(pts)
     p = pts[keep].astype(np.float64)
     vel = np.stack([p[:, _NUS["vx_comp"]], p[:, _NUS["vy_comp"]], np.zeros(len(p))], axis=1)  # (n, 3)
@@ -64,21 +65,58 @@ def read_nuscenes_sweep(path: str) -> SweepPoints:
                        num_filtered=int((~keep).sum()))
 
 
-def read_truckscenes_sweep(path: str) -> SweepPoints:
-    """TruckScenes 4D radar PCD, fields by name; velocity = (vrel_x, vrel_y, vrel_z). No state filters."""
-    fields = read_pcd_fields(path)
+def truckscenes_sweep(fields: Mapping[str, np.ndarray], where: str = "", what: str = "radar points") -> SweepPoints:
+    """TruckScenes 4D radar fields by name; velocity = (vrel_x, vrel_y, vrel_z). No state filters."""
     missing = [f for f in TRUCKSCENES_RADAR_FIELDS if f not in fields]
     if missing:
-        raise CorruptFileError(f"radar PCD lacks fields {missing} (has {sorted(fields)})", file=str(path))
+        raise CorruptFileError(f"{what} lacks fields {missing} (have {sorted(fields)})", file=where or None)
     col = {f: np.asarray(fields[f], dtype=np.float64).reshape(-1) for f in TRUCKSCENES_RADAR_FIELDS}
     xyz = np.stack([col["x"], col["y"], col["z"]], axis=1)  # (n, 3)
     vel = np.stack([col["vrel_x"], col["vrel_y"], col["vrel_z"]], axis=1)  # (n, 3)
     return SweepPoints(xyz=xyz, vel=vel, rcs=col["rcs"], num_read=len(xyz), num_filtered=0)
 
 
+def read_nuscenes_sweep(path: str) -> SweepPoints:
+    """nuScenes radar PCD -> `nuscenes_sweep` of its points."""
+    return nuscenes_sweep(read_nuscenes_radar_pcd(path))  # (n, 18)
+
+
+def read_truckscenes_sweep(path: str) -> SweepPoints:
+    """TruckScenes radar PCD (any encoding) -> `truckscenes_sweep` of its fields."""
+    return truckscenes_sweep(read_pcd_fields(path), str(path), "radar PCD")
+
+
+def _nuscenes_array(pts) -> np.ndarray:
+    """[n, 18] float32 from an [n, 18] array or a structured array / dict with the 18 nuScenes fields."""
+    if isinstance(pts, Mapping) or (isinstance(pts, np.ndarray) and pts.dtype.names):
+        names = pts.keys() if isinstance(pts, Mapping) else pts.dtype.names
+        missing = [f for f in NUSCENES_RADAR_FIELDS if f not in names]
+        if missing:
+            raise CorruptFileError(f"radar points lack the nuScenes fields {missing}")
+        pts = np.stack([np.asarray(pts[f], dtype=np.float32).reshape(-1) for f in NUSCENES_RADAR_FIELDS], axis=1)
+    pts = np.asarray(pts)
+    if pts.ndim != 2 or pts.shape[1] != len(NUSCENES_RADAR_FIELDS):
+        raise CorruptFileError(f"radar points have shape {pts.shape}; expected [n, 18] in the nuScenes "
+                               f"field order {list(NUSCENES_RADAR_FIELDS)}")
+    return pts
+
+
+def _fields_of(pts) -> Mapping[str, np.ndarray]:
+    if isinstance(pts, np.ndarray) and pts.dtype.names:
+        return {f: pts[f] for f in pts.dtype.names}
+    if not isinstance(pts, Mapping):
+        raise CorruptFileError("TruckScenes radar points must be a structured array or a dict of named fields")
+    return pts
+
+
 RADAR_READERS: dict[str, Callable[[str], SweepPoints]] = {
     "nuscenes": read_nuscenes_sweep,
     "truckscenes": read_truckscenes_sweep,
+}
+# The same formats for points handed over in memory (RadarSweepRecord.data).
+RADAR_ARRAY_READERS: dict[str, Callable[[object], SweepPoints]] = {
+    "nuscenes": nuscenes_sweep,
+    "truckscenes": lambda pts: truckscenes_sweep(_fields_of(pts)),
 }
 
 
@@ -117,9 +155,24 @@ class RadarReport:
 
 @dataclass
 class RadarInput:
+    """The radar branch's inputs for one frame (a `sparc.runtime.types.StageInput`)."""
+
     points: np.ndarray  # (P, 7) float32, zero padded
     valid: np.ndarray  # (P,) bool
     report: RadarReport
+
+    @property
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The radar encoder's spec-named inputs."""
+        return {"radar_points": self.points, "radar_valid": self.valid}
+
+    @property
+    def issues(self) -> list[FrameIssue]:
+        return self.report.issues
+
+    @property
+    def info(self) -> dict:
+        return {"radar_points": self.report.num_valid, "radar_dropped_limit": self.report.dropped_limit}
 
 
 @dataclass
@@ -150,6 +203,7 @@ class RadarPreprocessor:
         self.max_points = int(max_points)
         self.pcr = np.asarray(point_cloud_range, dtype=np.float64)
         self.reader = RADAR_READERS[radar_format]
+        self.array_reader = RADAR_ARRAY_READERS[radar_format]
         self.on_error = check_policy(on_error)
 
     @classmethod
@@ -197,7 +251,7 @@ class RadarPreprocessor:
             ranks.append(np.full(len(feats), rank))
             radars.append(np.full(len(feats), channels.index(sweep.channel)))
             sweep_ids.append(np.full(len(feats), len(files)))
-            files.append((sweep.channel, sweep.path))
+            files.append((sweep.channel, sweep.location))
         if not parts:
             empty = np.zeros(0, dtype=int)
             return AccumulatedPoints(np.zeros((0, 7)), empty, empty, np.zeros((0, 3)), channels, empty, files)
@@ -211,13 +265,13 @@ class RadarPreprocessor:
             pts = self._read(sweep)
             finite = self._finite_rows(frame, sweep, pts, report)
         except InputError as err:
-            handle(err.located(sensor=sweep.channel, frame=frame.label, file=sweep.path),
+            handle(err.located(sensor=sweep.channel, frame=frame.label, file=sweep.location),
                    self.on_error, report.issues, "sweep skipped")
             stats.sweeps_skipped += 1
             return None
         stats.sweeps_used += 1
         if pts.num_read == 0:
-            report.issues.append(FrameIssue("radar_empty", sweep.channel, sweep.path, "radar cloud is empty",
+            report.issues.append(FrameIssue("radar_empty", sweep.channel, sweep.location, "radar cloud is empty",
                                             "no points from this sweep"))
         stats.points_read += pts.num_read
         stats.dropped_filter += pts.num_filtered
@@ -234,6 +288,8 @@ class RadarPreprocessor:
         return feats, xyz
 
     def _read(self, sweep: RadarSweepRecord) -> SweepPoints:
+        if sweep.data is not None:  # a live sweep: the same format, filters and checks as a file's points
+            return self.array_reader(sweep.data)
         if not os.path.exists(sweep.path):
             raise MissingFileError("radar sweep file does not exist", file=sweep.path, sensor=sweep.channel)
         return self.reader(sweep.path)
@@ -244,11 +300,11 @@ class RadarPreprocessor:
         finite = np.isfinite(pts.xyz).all(1) & np.isfinite(pts.vel).all(1) & np.isfinite(pts.rcs)
         bad = int((~finite).sum())
         if bad:
-            err = CorruptFileError(f"{bad} of {len(finite)} radar points hold NaN or inf", file=sweep.path,
+            err = CorruptFileError(f"{bad} of {len(finite)} radar points hold NaN or inf", file=sweep.location,
                                    sensor=sweep.channel, frame=frame.label)
             if self.on_error == "fail":
                 raise err
-            report.issues.append(FrameIssue("radar_nan", sweep.channel, sweep.path, err.reason,
+            report.issues.append(FrameIssue("radar_nan", sweep.channel, sweep.location, err.reason,
                                             f"{bad} rows dropped"))
         return finite
 

@@ -1,1 +1,1 @@
-"""Recorded-drive sources: nuScenes / TruckScenes readers and the generated recording."""
+"""Frame sources: the nuScenes / TruckScenes table readers, `Frame` (recorded or live), PCD files, input errors."""
