@@ -12,9 +12,9 @@ an optional Chrome trace, and the latency table on stdout. Torch is imported onl
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
-import os
 import platform
 import signal
 import sys
@@ -24,25 +24,13 @@ from pathlib import Path
 
 import numpy as np
 
-from sparc.runtime.sessions import SCHEDULES, cpu_cores
+from sparc.atomic import atomic_write
+from sparc.runtime.errors import SparcRuntimeError
+from sparc.runtime.recording import FORMATS
+from sparc.runtime.sessions import cpu_cores
+from sparc.runtime.types import SCHEDULES, Schedule, Status
 
-FORMATS = ("nuscenes", "truckscenes")
 EXIT_OK, EXIT_SETUP, EXIT_ALL_FAILED, EXIT_STOPPED, EXIT_INTERRUPTED = 0, 2, 3, 4, 130
-
-
-class RunError(RuntimeError):
-    """A run cannot start (bad export, recording or options); the message says what to do."""
-
-
-def default_schedule(providers: Sequence[str], cores: int | None = None) -> str:
-    """The fastest schedule for this machine: pipelined whenever there are 2+ cores or an accelerator
-    (the branches and the next frame's preprocessing overlap inference), sequential on one core, where
-    overlapping threads only add switching. (2-core Xeon shared with other jobs, tiny at 256x704:
-    overlap saved 0.24 s per frame concurrent and 0.32 s pipelined against the sum of the stages,
-    measured within each run; whole-run frame times varied more than that from run to run.)"""
-    cores = cores or cpu_cores()
-    accel = any(p != "CPUExecutionProvider" for p in providers)
-    return "pipelined" if accel or cores >= 2 else "sequential"
 
 
 class _DefaultsFormatter(argparse.HelpFormatter):
@@ -82,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
                            "stop the run at the first input problem")
     run = p.add_argument_group("execution")
     run.add_argument("--precision", choices=("fp32", "fp16"), default="fp32", help="which exported graphs")
-    run.add_argument("--schedule", choices=("auto", *SCHEDULES), default="auto",
+    run.add_argument("--schedule", choices=[Schedule.AUTO.value, *(x.value for x in SCHEDULES)], default="auto",
                      help="sequential: one stage at a time; concurrent: camera and radar branches at once; "
                           "pipelined: also reads/preprocesses the next frame during inference; auto: the "
                           "fastest for this machine (pipelined on 2+ cores or a GPU)")
@@ -113,43 +101,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-# --- wiring -------------------------------------------------------------------------------------
-
-def open_source(args, cfg):
-    """The frame source for --format, reading cfg's cameras and radar sweeps in the reference frame."""
-    from sparc.runtime.sources.errors import InputError, SelectionError
-
-    if args.format == "truckscenes":
-        from sparc.runtime.sources.truckscenes import TruckScenesSource as Source
-    else:
-        from sparc.runtime.sources.nuscenes import NuScenesSource as Source
-    try:
-        return Source(args.data, args.version, scenes=args.scenes, split=args.split, cameras=cfg.camera_names,
-                      sweeps=cfg.radar_sweeps, reference_frame=cfg.reference_frame, on_error=args.on_error)
-    except (SelectionError, InputError, OSError) as e:
-        raise RunError(f"cannot read the recording at {args.data} ({args.version}): {e}") from e
-
-
-def make_preprocessors(cfg, radar_format: str, on_error: str):
-    """(camera_pre, radar_pre) for the Runner: frame -> (spec-named arrays, issues, info)."""
-    from sparc.runtime.preprocess.camera import CameraPreprocessor
-    from sparc.runtime.preprocess.radar import RadarPreprocessor
-
-    cam = CameraPreprocessor.from_config(cfg, on_error=on_error)
-    rad = RadarPreprocessor.from_config(cfg, radar_format=radar_format, on_error=on_error)
-
-    def camera_pre(frame):
-        c = cam(frame)
-        return {"images": c.images, "ego2img": c.ego2img}, [str(i) for i in c.issues], \
-            {"cameras_valid": int(c.valid.sum())}
-
-    def radar_pre(frame):
-        r = rad(frame)
-        return {"radar_points": r.points, "radar_valid": r.valid}, [str(i) for i in r.report.issues], \
-            {"radar_points": r.report.num_valid, "radar_dropped_limit": r.report.dropped_limit}
-
-    return camera_pre, radar_pre
-
+# --- outputs ------------------------------------------------------------------------------------
 
 def _machine() -> dict:
     import onnxruntime as ort
@@ -166,27 +118,20 @@ def _latency_path(args) -> Path:
     return out.with_name(f"{out.stem}.latency.json")
 
 
-def _write_json(path: Path, doc: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(doc, indent=1, default=str))
-    os.replace(tmp, path)
-
-
 class _Stop(Exception):
     """--on-error fail: a frame had an input problem."""
 
 
-def _install_stop_handlers(runner) -> dict:
+def _install_stop_handlers(det) -> dict:
     """Ctrl-C / SIGTERM: the first ends the run after the frame in progress (every finished frame is
     written and the report is saved), a second aborts at once. Returns the previous handlers."""
     if threading.current_thread() is not threading.main_thread():
         return {}
 
     def handler(signum, _frame):
-        if runner.stopped:
+        if det.stopped:
             raise KeyboardInterrupt(f"signal {signum}")
-        runner.stop()
+        det.stop()
         print(f"sparc-run: signal {signum}: stopping after the current frame (again to abort)", file=sys.stderr)
 
     return {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -194,59 +139,39 @@ def _install_stop_handlers(runner) -> dict:
 
 # --- main ---------------------------------------------------------------------------------------
 
-def setup(args):
-    """Manifest, backend, source, preprocessors: everything before the first frame."""
-    from sparc.runtime.backends import BackendError, make_backend
-    from sparc.runtime.manifest import Manifest, ManifestError
-    from sparc.runtime.sessions import SessionError, parse_threads, resolve_providers
-
-    try:
-        manifest = Manifest.load(args.export_dir)
-        providers = resolve_providers(args.providers.split(","))
-        schedule = default_schedule(providers) if args.schedule == "auto" else args.schedule
-        budget = parse_threads(args.threads, schedule)
-        backend = make_backend(args.backend, manifest, args.precision, providers=providers, budget=budget,
-                               checkpoint=args.checkpoint)
-    except (ManifestError, SessionError, BackendError) as e:
-        raise RunError(str(e)) from e
-    source = open_source(args, manifest.config)
-    camera_pre, radar_pre = make_preprocessors(manifest.config, source.RADAR_FORMAT, args.on_error)
-    return manifest, backend, schedule, source, camera_pre, radar_pre
-
-
 def run(args) -> int:
+    """sparc-run with parsed arguments: Detector + recording -> results, report, trace; the exit code."""
     from tqdm import tqdm
 
+    from sparc.runtime.detector import Detector
+    from sparc.runtime.recording import open_recording
     from sparc.runtime.results import ResultsWriter, submission_meta
-    from sparc.runtime.scheduler import FAILED, OK, Runner
-    from sparc.runtime.state import MemoryState
-    from sparc.runtime.timing import Timings, format_table
+    from sparc.runtime.timing import format_table
     from sparc.runtime.trace import write_trace
 
-    manifest, backend, schedule, source, camera_pre, radar_pre = setup(args)
-    cfg = manifest.config
+    det = Detector.from_export(args.export_dir, backend=args.backend, precision=args.precision,
+                               schedule=args.schedule, threads=args.threads, providers=args.providers,
+                               on_error=args.on_error, max_gap=args.max_gap, score_threshold=args.score_threshold,
+                               max_boxes=args.max_boxes, checkpoint=args.checkpoint, warmup=args.warmup,
+                               radar_format=args.format)
+    source = open_recording(args.data, args.version, config=det, split=args.split, scenes=args.scenes,
+                            format=args.format, on_error=args.on_error)
     total = len(source) if args.max_frames is None else min(len(source), args.max_frames)
     frames = (f for i, f in zip(range(total), source))
-    timings = Timings(args.warmup)
     bar = tqdm(total=total, unit="frame", disable=True if args.no_progress else None, file=sys.stderr)
-
-    def on_frame(status):
-        bar.update(1)
-        if status.status != OK:
-            bar.write(f"frame {status.index} ({status.scene} {status.sample_token}) {status.status}: "
-                      f"{'; '.join(status.reasons)}", file=sys.stderr)
-        if args.on_error == "fail" and status.status != OK:
-            raise _Stop(f"--on-error fail: frame {status.index} {status.status}")
-
     writer = ResultsWriter(args.out, submission_meta()).open()
-    runner = Runner(backend, camera_pre, radar_pre, MemoryState(backend.specs["fusion_decoder"], args.max_gap),
-                    writer, cfg.class_names, schedule=schedule, timings=timings,
-                    score_threshold=args.score_threshold, max_boxes=args.max_boxes, on_frame=on_frame)
     ended = "complete"
-    previous = _install_stop_handlers(runner)
+    previous = _install_stop_handlers(det)
     try:
-        runner.run(frames)
-        ended = "interrupted" if runner.stopped else ended
+        with contextlib.closing(det.run(frames, sink=writer)) as results:
+            for dets in results:
+                bar.update(1)
+                if dets.status != Status.OK:
+                    bar.write(f"frame {dets.index} ({dets.scene} {dets.sample_token}) {dets.status}: "
+                              f"{'; '.join(dets.reasons)}", file=sys.stderr)
+                if args.on_error == "fail" and dets.status != Status.OK:
+                    raise _Stop(f"--on-error fail: frame {dets.index} {dets.status}")
+        ended = "interrupted" if det.stopped else ended
     except KeyboardInterrupt:
         ended = "interrupted"
     except _Stop as e:
@@ -256,29 +181,30 @@ def run(args) -> int:
             signal.signal(sig, old)
         writer.close()
         bar.close()
-    statuses = runner.statuses
-    counts = {s: sum(st.status == s for st in statuses) for s in ("ok", "degraded", "failed")}
-    summary = timings.summary()
-    title = (f"sparc-run {manifest.variant} {args.precision} backend={backend.name} schedule={schedule} "
+        det.close()
+    statuses = det.statuses
+    counts = {s.value: sum(st.status == s for st in statuses) for s in Status}
+    summary = det.timings.summary()
+    title = (f"sparc-run {det.manifest.variant} {args.precision} backend={det.backend.name} schedule={det.schedule} "
              f"frames={len(statuses)}/{total} ok={counts['ok']} degraded={counts['degraded']} "
              f"failed={counts['failed']} ({ended})")
     print(format_table(summary, title))
     report = {"command": sys.argv, "ended": ended, "export_dir": str(args.export_dir),
-              "variant": manifest.variant, "precision": args.precision, "schedule": schedule,
-              "backend": backend.describe(), "machine": _machine(),
+              "variant": det.manifest.variant, "precision": args.precision, "schedule": det.schedule.value,
+              "backend": det.describe(), "machine": _machine(),
               "data": {"dataroot": args.data, "version": args.version, "format": args.format,
                        "split": args.split, "scenes": list(source.scene_names)},
               "frames_total": total, "counts": counts, "results": str(args.out), "latency": summary,
               "frames": [s.to_dict() for s in statuses]}
-    _write_json(_latency_path(args), report)
+    atomic_write(_latency_path(args), json.dumps(report, indent=1, default=str))
     if args.trace:
-        write_trace(args.trace, timings, {s.index: s.sample_token for s in statuses})
+        write_trace(args.trace, det.timings, {s.index: s.sample_token for s in statuses})
     print(f"results: {args.out}  report: {_latency_path(args)}" + (f"  trace: {args.trace}" if args.trace else ""))
     if ended == "interrupted":
         return EXIT_INTERRUPTED
     if ended != "complete":
         return EXIT_STOPPED
-    return EXIT_ALL_FAILED if statuses and counts[FAILED] == len(statuses) else EXIT_OK
+    return EXIT_ALL_FAILED if statuses and counts[Status.FAILED.value] == len(statuses) else EXIT_OK
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -288,7 +214,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     _quiet_loggers(args.verbose)
     try:
         return run(args)
-    except RunError as e:
+    except SparcRuntimeError as e:  # the run could not start (export, recording, options)
         print(f"sparc-run: error: {e}", file=sys.stderr)
         return EXIT_SETUP
 

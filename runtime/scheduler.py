@@ -1,9 +1,10 @@
 """The frame loop: the one place that wires and times the stages (DESIGN.md, "Scheduling").
 
 Per frame: read -> camera preprocess -> radar preprocess -> camera backbone -> radar encoder ->
-fusion decoder (with the memory state) -> postprocess (global boxes) -> write. Schedules:
+fusion decoder (with the memory state) -> postprocess (global boxes) -> write. Schedules
+(`sparc.runtime.types.Schedule`):
 
-- `sequential`: every stage on the main thread, one after the other.
+- `sequential`: every stage on the calling thread, one after the other.
 - `concurrent`: the camera branch (preprocess + backbone) and the radar branch (preprocess + encoder)
   run at the same time on two worker threads; the decoder waits for both.
 - `pipelined`: a prefetch thread reads and preprocesses frame i+1 while frame i is inferred; the
@@ -14,6 +15,7 @@ schedule computes the same function of the same arrays, so detections are identi
 timing differs. A frame that fails (bad input, a stage error) is recorded with its reason and an
 empty box list, and the loop goes on. `stop()` (e.g. from a signal handler) ends the run after the
 frame in progress; a KeyboardInterrupt ends it at once; either way every finished frame is written.
+`Detector` (detector.py) is the public face of this loop; sparc-run and the benchmark go through it.
 """
 
 from __future__ import annotations
@@ -27,37 +29,45 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sparc.runtime.backends import Backend
+from sparc.runtime.detections import Detections
+from sparc.runtime.errors import SparcRuntimeError
 from sparc.runtime.postprocess import to_submission_boxes
-from sparc.runtime.sessions import SCHEDULES
+from sparc.runtime.sources.errors import FrameIssue
 from sparc.runtime.state import MemoryState
 from sparc.runtime.timing import Timings
+from sparc.runtime.types import SCHEDULES, Preprocess, Schedule, StageIssue, Status
 
-# A preprocessing step: frame -> (spec-named arrays, issue messages of inputs that were degraded) or
-# (arrays, issues, info) where info is a small dict for the frame's report (e.g. radar point counts).
-Preprocess = Callable[[object], tuple]
-OK, DEGRADED, FAILED = "ok", "degraded", "failed"
+OK, DEGRADED, FAILED = Status.OK, Status.DEGRADED, Status.FAILED
 
 
-class SchedulerError(ValueError):
+class SchedulerError(SparcRuntimeError, ValueError):
     """An unknown schedule or a wiring mistake."""
 
 
 @dataclass
 class FrameStatus:
-    """What happened to one frame; goes into the report JSON."""
+    """What happened to one frame; `to_dict()` is its entry in the report JSON."""
 
     index: int
     scene: str = ""
     sample_token: str = ""
-    status: str = OK
-    reasons: list[str] = field(default_factory=list)
+    status: Status = OK
+    errors: list[str] = field(default_factory=list)  # why the frame failed (first: the cause)
+    issues: list[FrameIssue] = field(default_factory=list)  # degraded inputs, in data-flow order
     memory: str = ""
     boxes: int = 0
     dropped: dict = field(default_factory=dict)
     inputs: dict = field(default_factory=dict)
 
+    @property
+    def reasons(self) -> list[str]:
+        """Errors, then issues, as text (the report's "reasons")."""
+        return [*self.errors, *(str(i) for i in self.issues)]
+
     def to_dict(self) -> dict:
-        return dict(self.__dict__)
+        return {"index": self.index, "scene": self.scene, "sample_token": self.sample_token,
+                "status": self.status.value, "reasons": self.reasons, "memory": self.memory,
+                "boxes": self.boxes, "dropped": self.dropped, "inputs": self.inputs}
 
 
 _PARTS = ("read", "camera", "radar", "decode")
@@ -71,16 +81,17 @@ class _Work:
     index: int
     frame: object = None
     arrays: dict[str, np.ndarray] = field(default_factory=dict)
-    issues: dict[str, list[str]] = field(default_factory=lambda: {p: [] for p in _PARTS})
+    issues: dict[str, list[FrameIssue]] = field(default_factory=lambda: {p: [] for p in _PARTS})
     errors: dict[str, str] = field(default_factory=dict)
     info: dict = field(default_factory=dict)
+    kept: np.ndarray | None = None  # decoder rows that became submission boxes
 
     @property
     def error(self) -> str | None:
         """The first error in data-flow order, None when the frame is fine so far."""
         return next((self.errors[p] for p in _PARTS if p in self.errors), None)
 
-    def all_issues(self) -> list[str]:
+    def all_issues(self) -> list[FrameIssue]:
         return [i for p in _PARTS for i in self.issues[p]]
 
 
@@ -91,21 +102,24 @@ def _describe(e: BaseException) -> str:
 class Runner:
     """Runs frames through preprocessing, a backend, the memory, postprocessing and a results sink.
 
-    camera_pre / radar_pre: Preprocess callables (images + ego2img / radar_points + radar_valid).
-    sink: has `add(sample_token, boxes)` (e.g. a ResultsWriter). on_frame(status) after each frame;
-    on_outputs(status, frame, outputs) gets every graph output of a processed frame (tests, checks).
+    camera_pre / radar_pre: Preprocess callables (Frame -> StageInput: images + ego2img /
+    radar_points + radar_valid, with their FrameIssues and info). sink: None, or has
+    `add(sample_token, boxes)` (e.g. a ResultsWriter), timed as the "write" stage. first_index: the
+    index of the first frame (a Detector numbers frames across runs). on_frame(status) after each
+    frame; on_outputs(status, frame, outputs) gets every graph output of a processed frame (tests).
     """
 
     def __init__(self, backend: Backend, camera_pre: Preprocess, radar_pre: Preprocess, state: MemoryState,
-                 sink, class_names: tuple[str, ...], *, schedule: str = "sequential",
+                 sink, class_names: tuple[str, ...], *, schedule: str | Schedule = Schedule.SEQUENTIAL,
                  timings: Timings | None = None, score_threshold: float = 0.0, max_boxes: int = 500,
-                 on_frame: Callable[[FrameStatus], None] | None = None,
+                 first_index: int = 0, on_frame: Callable[[FrameStatus], None] | None = None,
                  on_outputs: Callable[[FrameStatus, object, dict], None] | None = None):
         if schedule not in SCHEDULES:
-            raise SchedulerError(f"schedule={schedule!r}: use one of {SCHEDULES}")
+            raise SchedulerError(f"schedule={schedule!r}: use one of {list(SCHEDULES)}")
         self.backend, self.camera_pre, self.radar_pre = backend, camera_pre, radar_pre
         self.state, self.sink, self.class_names = state, sink, tuple(class_names)
-        self.schedule = schedule
+        self.schedule = Schedule(schedule)
+        self.first_index = int(first_index)
         self.timings = timings or Timings()
         self.score_threshold, self.max_boxes = score_threshold, max_boxes
         self.on_frame, self.on_outputs = on_frame, on_outputs
@@ -133,7 +147,7 @@ class Runner:
             except Exception as e:  # a source that cannot produce this frame
                 work.errors["read"] = f"read: {_describe(e)}"
                 return work
-        work.issues["read"] += [str(i) for i in getattr(work.frame, "issues", [])]
+        work.issues["read"] += list(getattr(work.frame, "issues", []))
         if getattr(work.frame, "error", None) is not None:  # the source could not build this frame
             work.errors["read"] = f"read: {work.frame.error}"
         return work
@@ -144,14 +158,15 @@ class Runner:
         fn = self.camera_pre if which == "camera" else self.radar_pre
         with self.timings.stage(f"{which}_preprocess", work.index):
             try:
-                arrays, issues, *info = fn(work.frame)
+                result = fn(work.frame)
+                arrays, issues, info = result.arrays, list(result.issues), dict(result.info)
             except Exception as e:
                 work.errors[which] = f"{which} preprocess: {_describe(e)}"
                 return
         work.arrays.update(arrays)
         if info:
-            work.info[which] = dict(info[0])
-        work.issues[which] += [str(i) for i in issues]
+            work.info[which] = info
+        work.issues[which] += issues
 
     def _infer(self, work: _Work, graph: str, part: str) -> None:
         if work.errors.get(part) is not None or work.errors.get("read") is not None:
@@ -185,9 +200,9 @@ class Runner:
                 return []
         status.memory = info.to_dict()["memory"]
         if info.reset_reason and info.reset_reason.startswith("timestamp"):
-            work.issues["decode"].append(f"memory {status.memory}")
+            work.issues["decode"].append(StageIssue("memory_reset", f"memory {status.memory}", "memory reset"))
         if poisoned:
-            work.issues["decode"].append(poisoned)
+            work.issues["decode"].append(StageIssue("memory_nan", poisoned, "memory reset"))
         work.arrays.update(outs)
         with self.timings.stage("postprocess", work.index):
             try:
@@ -197,64 +212,98 @@ class Runner:
                 work.errors["decode"] = f"postprocess: {_describe(e)}"
                 return []
         status.dropped = report.to_dict()
+        work.kept = report.indices
         if report.nonfinite:
-            work.issues["decode"].append(f"{report.nonfinite} boxes with NaN/inf values or non-positive sizes dropped")
+            work.issues["decode"].append(StageIssue(
+                "boxes_nonfinite", f"{report.nonfinite} boxes with NaN/inf values or non-positive sizes dropped",
+                "boxes dropped"))
         return boxes
 
-    def _finish(self, work: _Work, boxes: list[dict], status: FrameStatus) -> None:
+    def _finish(self, work: _Work, boxes: list[dict], status: FrameStatus) -> Detections:
         issues = work.all_issues()
         if work.error is not None:
             status.status, boxes = FAILED, []
         elif issues:
             status.status = DEGRADED
-        status.reasons = ([work.error] if work.error else []) + issues
+        status.errors = [work.error] if work.error else []
+        status.issues = issues
         status.memory = status.memory or "not run"
         status.inputs = {k: work.info[k] for k in _PARTS if k in work.info}
         if work.frame is not None:
-            with self.timings.stage("write", work.index):
-                try:
-                    self.sink.add(work.frame.sample_token, boxes)
-                    status.boxes = len(boxes)
-                except Exception as e:
-                    status.status = FAILED
-                    status.reasons.insert(0, f"write: {_describe(e)}")
+            if self.sink is None:
+                status.boxes = len(boxes)
+            else:
+                with self.timings.stage("write", work.index):
+                    try:
+                        self.sink.add(work.frame.sample_token, boxes)
+                        status.boxes = len(boxes)
+                    except Exception as e:
+                        status.status, boxes = FAILED, []
+                        status.errors.insert(0, f"write: {_describe(e)}")
         self.timings.frame_done(work.index)
         self.statuses.append(status)
         if self.on_outputs is not None and status.status != FAILED:
             self.on_outputs(status, work.frame, work.arrays)
         if self.on_frame is not None:
             self.on_frame(status)
+        return self._detections(work, boxes, status)
 
-    def _complete(self, work: _Work) -> None:
+    def _detections(self, work: _Work, boxes: list[dict], status: FrameStatus) -> Detections:
+        arrays = Detections.empty_arrays()
+        if status.status != FAILED and work.kept is not None:
+            k = work.kept
+            arrays = (np.asarray(work.arrays["boxes"][k], np.float32), np.asarray(work.arrays["scores"][k], np.float32),
+                      np.asarray(work.arrays["labels"][k], np.int64))
+        return Detections(sample_token=status.sample_token, scene=status.scene, index=status.index,
+                          status=status.status, reasons=status.reasons, issues=list(status.issues),
+                          memory=status.memory, boxes=arrays[0], scores=arrays[1], labels=arrays[2],
+                          class_names=self.class_names, dropped=dict(status.dropped), _submission=boxes)
+
+    def _complete(self, work: _Work) -> Detections:
         """Decoder, postprocess and write of a frame whose branches ran."""
         frame = work.frame
         status = FrameStatus(work.index, getattr(frame, "scene_name", ""), getattr(frame, "sample_token", ""))
         boxes = self._decode(work, status) if work.error is None else []
-        self._finish(work, boxes, status)
+        return self._finish(work, boxes, status)
 
     # --- schedules ----------------------------------------------------------------------------
     def run(self, frames: Iterable) -> list[FrameStatus]:
         """Runs every frame; returns the statuses (also kept in self.statuses)."""
-        it = iter(frames)
-        if self.schedule == "sequential":
-            self._run_sequential(it)
-        else:
-            with ThreadPoolExecutor(1, thread_name_prefix="camera") as cam, \
-                    ThreadPoolExecutor(1, thread_name_prefix="radar") as rad:
-                if self.schedule == "concurrent":
-                    self._run_concurrent(it, cam, rad)
-                else:
-                    self._run_pipelined(it, cam, rad)
+        for _ in self.iter(frames):
+            pass
         return self.statuses
 
-    def _run_sequential(self, it: Iterator) -> None:
-        index = 0
+    def iter(self, frames: Iterable) -> Iterator[Detections]:
+        """Runs the frames under the schedule, yielding each frame's Detections as it finishes (in
+        order). Closing the iterator early stops the worker threads."""
+        it = iter(frames)
+        if self.schedule == Schedule.SEQUENTIAL:
+            yield from self._run_sequential(it)
+            return
+        with ThreadPoolExecutor(1, thread_name_prefix="camera") as cam, \
+                ThreadPoolExecutor(1, thread_name_prefix="radar") as rad:
+            if self.schedule == Schedule.CONCURRENT:
+                yield from self._run_concurrent(it, cam, rad)
+            else:
+                yield from self._run_pipelined(it, cam, rad)
+
+    def step(self, frame, index: int | None = None) -> Detections:
+        """One frame through every stage on the calling thread (its read stage times the hand-over)."""
+        index = self.first_index + len(self.statuses) if index is None else index
+        work = self._read(iter((frame,)), index)
+        return self._sequential(work)
+
+    def _sequential(self, work: _Work) -> Detections:
+        self._pre(work, "camera")
+        self._pre(work, "radar")
+        self._infer(work, "camera_backbone", "camera")
+        self._infer(work, "radar_encoder", "radar")
+        return self._complete(work)
+
+    def _run_sequential(self, it: Iterator) -> Iterator[Detections]:
+        index = self.first_index
         while not self._stop.is_set() and (work := self._read(it, index)) is not None:
-            self._pre(work, "camera")
-            self._pre(work, "radar")
-            self._infer(work, "camera_backbone", "camera")
-            self._infer(work, "radar_encoder", "radar")
-            self._complete(work)
+            yield self._sequential(work)
             index += 1
 
     def _branches(self, work: _Work, cam: ThreadPoolExecutor, rad: ThreadPoolExecutor, preprocess: bool) -> None:
@@ -264,14 +313,14 @@ class Runner:
             fc.result()
             fr.result()
 
-    def _run_concurrent(self, it: Iterator, cam: ThreadPoolExecutor, rad: ThreadPoolExecutor) -> None:
-        index = 0
+    def _run_concurrent(self, it: Iterator, cam: ThreadPoolExecutor, rad: ThreadPoolExecutor) -> Iterator[Detections]:
+        index = self.first_index
         while not self._stop.is_set() and (work := self._read(it, index)) is not None:
             self._branches(work, cam, rad, preprocess=True)
-            self._complete(work)
+            yield self._complete(work)
             index += 1
 
-    def _run_pipelined(self, it: Iterator, cam: ThreadPoolExecutor, rad: ThreadPoolExecutor) -> None:
+    def _run_pipelined(self, it: Iterator, cam: ThreadPoolExecutor, rad: ThreadPoolExecutor) -> Iterator[Detections]:
         """Main thread infers frame i while the prefetch thread reads and preprocesses frame i+1 (one
         frame ahead, never more: a frame waiting in a queue only adds latency)."""
         ready: queue.Queue = queue.Queue()
@@ -286,14 +335,14 @@ class Runner:
                 if isinstance(work, BaseException):
                     raise work
                 self._branches(work, cam, rad, preprocess=False)
-                self._complete(work)
+                yield self._complete(work)
         finally:
             stop.set()
             producer.join(timeout=10)
 
     def _prefetch(self, it: Iterator, ready: queue.Queue, slot: threading.Semaphore, stop: threading.Event) -> None:
         """Producer thread: read and preprocess the next frame when a slot is free (None marks the end)."""
-        index = 0
+        index = self.first_index
         try:
             while _acquire(slot, stop):
                 work = self._read(it, index)

@@ -20,7 +20,9 @@ from onnx import TensorProto, helper, numpy_helper
 
 from sparc.config import reduced_config
 from sparc.runtime.manifest import write_manifest
+from sparc.runtime.sources.errors import FrameIssue
 from sparc.runtime.sources.frame import Frame
+from sparc.runtime.types import Preprocessed
 from sparc.spec import graph_specs
 
 _DT = {"uint8": TensorProto.UINT8, "bool": TensorProto.BOOL, "int64": TensorProto.INT64,
@@ -149,7 +151,8 @@ class DummyCamera:
         h, w = self.cfg.image_size
         seed = sum(frame.sample_token.encode())
         images = np.random.default_rng(seed).integers(0, 256, (self.cfg.num_cams, h, w, 3), dtype=np.uint8)
-        return {"images": images, "ego2img": np.tile(np.eye(4, dtype=np.float32), (self.cfg.num_cams, 1, 1))}, []
+        return Preprocessed({"images": images,
+                             "ego2img": np.tile(np.eye(4, dtype=np.float32), (self.cfg.num_cams, 1, 1))})
 
 
 class DummyRadar:
@@ -167,5 +170,6 @@ class DummyRadar:
         pts[~valid] = 0
         if frame.sample_token in self.nan:
             pts[0, 0] = np.nan
-        issues = [f"radar_nan: NaN rows dropped in {frame.sample_token}"] if frame.sample_token in self.degraded else []
-        return {"radar_points": pts, "radar_valid": valid}, issues
+        issues = [FrameIssue("radar_nan", "RADAR_FRONT", None, f"NaN rows in {frame.sample_token}", "rows dropped")] \
+            if frame.sample_token in self.degraded else []
+        return Preprocessed({"radar_points": pts, "radar_valid": valid}, issues)

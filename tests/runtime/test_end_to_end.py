@@ -17,12 +17,14 @@ import time
 import numpy as np
 import pytest
 
-from sparc.runtime.cli import EXIT_OK, build_parser, main, setup
+from sparc.runtime.cli import EXIT_OK, main
+from sparc.runtime.detector import Detector
+from sparc.runtime.recording import open_recording
 from sparc.runtime.results import check_submission
 from sparc.runtime.scheduler import Runner
-from sparc.runtime.sessions import SCHEDULES
 from sparc.runtime.state import MemoryState
 from sparc.runtime.timing import Timings
+from sparc.runtime.types import SCHEDULES
 
 DECODER_OUTS = ("scores", "labels", "boxes", "box_valid")
 COMPARED = ("img_feats_s16", "img_feats_s32", "radar_feats", "new_mem_embed", "new_mem_ref", "new_mem_vel",
@@ -98,22 +100,18 @@ def test_scene_alone_equals_scene_after_another(schedule_runs, tiny_export, smal
     assert alone["results"]["results"] and all(both[t] == boxes for t, boxes in alone["results"]["results"].items())
 
 
-def _runner_outputs(export, rec, frames_filter, *extra, max_gap=2.0, keep=DECODER_OUTS):
-    """Decoder outputs per sample of a Runner over the (filtered) frames of synthetic_val."""
-    args = build_parser().parse_args([str(export), "--data", str(rec), "--split", "synthetic_val", *extra])
-    manifest, backend, schedule, source, cam, rad = setup(args)
+def _runner_outputs(export, rec, frames_filter, max_gap=2.0, keep=DECODER_OUTS, **options):
+    """Decoder outputs per sample of a Runner (a Detector's backend and preprocessors) over the
+    (filtered) frames of synthetic_val."""
+    det = Detector.from_export(export, **options)
+    source = open_recording(rec, "v1.0-mini", config=det, split="synthetic_val")
     outs = {}
-
-    class Sink:
-        def add(self, token, boxes):
-            pass
-
-    runner = Runner(backend, cam, rad, MemoryState(backend.specs["fusion_decoder"], max_gap), Sink(),
-                    manifest.config.class_names, schedule="sequential", timings=Timings(),
+    runner = Runner(det.backend, det.camera_pre, det.radar_pre, MemoryState(det.backend.specs["fusion_decoder"], max_gap),
+                    None, det.config.class_names, schedule="sequential", timings=Timings(),
                     on_outputs=lambda st, fr, a: outs.__setitem__(fr.sample_token,
                                                                   {k: a[k].copy() for k in keep}))
     runner.run(frames_filter(list(source)))
-    return outs, runner.statuses, manifest
+    return outs, runner.statuses, det.manifest
 
 
 def test_long_time_gap_resets_the_memory(tiny_export, small_recording):
@@ -141,8 +139,8 @@ def test_ort_and_torch_backends_agree_frame_by_frame(tiny_export, small_recordin
     ckpt = str(tiny_export.parent / "tiny.pt")
     names = (*DECODER_OUTS, *COMPARED)
     ort_out, _, _ = _runner_outputs(tiny_export, small_recording, first_scene, keep=names)
-    torch_out, _, _ = _runner_outputs(tiny_export, small_recording, first_scene, "--backend", "torch",
-                                      "--checkpoint", ckpt, keep=names)
+    torch_out, _, _ = _runner_outputs(tiny_export, small_recording, first_scene, backend="torch",
+                                      checkpoint=ckpt, keep=names)
     assert ort_out.keys() == torch_out.keys() and len(ort_out) == 3
     for token in torch_out:
         ref, test = torch_out[token], ort_out[token]

@@ -120,7 +120,7 @@ def test_degraded_input_is_reported(dummy_export, dummy):
     statuses, _, _ = _run(dummy_export, dummy, dummy.make_frames("A", 2),
                           radar=dummy.DummyRadar(cfg, degraded={"A-000"}))
     assert [s.status for s in statuses] == [DEGRADED, OK]
-    assert "radar_nan" in statuses[0].reasons[0]
+    assert "radar_nan" in statuses[0].reasons[0] and "RADAR_FRONT" in statuses[0].reasons[0]
 
 
 @pytest.mark.parametrize("schedule", SCHEDULES)
@@ -160,11 +160,37 @@ def test_interrupt_keeps_finished_frames_and_stops_threads(dummy_export, dummy, 
 
 
 def test_concurrent_branches_run_on_their_own_threads(dummy_export, dummy):
+    _, _, runner = _run(dummy_export, dummy, dummy.make_frames("A", 2), "concurrent")
+    threads = {s.stage: s.thread for s in runner.timings.spans}
+    assert threads["camera_preprocess"].startswith("camera") and threads["camera_backbone"].startswith("camera")
+    assert threads["radar_preprocess"].startswith("radar") and threads["radar_encoder"].startswith("radar")
+    assert threads["read"] == threads["fusion_decoder"] == threading.main_thread().name
+
+
+def test_pipelined_prefetch_thread_reads_and_preprocesses(dummy_export, dummy):
     _, _, runner = _run(dummy_export, dummy, dummy.make_frames("A", 2), "pipelined")
     threads = {s.stage: s.thread for s in runner.timings.spans}
     assert threads["camera_backbone"].startswith("camera")
     assert threads["radar_encoder"].startswith("radar")
-    assert threads["camera_preprocess"] == threads["read"] == "prefetch"
+    assert threads["camera_preprocess"] == threads["radar_preprocess"] == threads["read"] == "prefetch"
+
+
+def test_statuses_and_schedules_are_the_enums_of_types():
+    from sparc.runtime.types import Schedule, Status
+
+    assert (OK, DEGRADED, FAILED) == (Status.OK, Status.DEGRADED, Status.FAILED) == ("ok", "degraded", "failed")
+    assert list(SCHEDULES) == [Schedule.SEQUENTIAL, Schedule.CONCURRENT, Schedule.PIPELINED]
+    assert json.dumps([Status.OK, Schedule.PIPELINED]) == '["ok", "pipelined"]'
+
+
+def test_issues_stay_typed_until_the_report(dummy_export, dummy):
+    from sparc.runtime.sources.errors import FrameIssue
+
+    cfg = Manifest.load(dummy_export).config
+    statuses, _, _ = _run(dummy_export, dummy, dummy.make_frames("A", 1), radar=dummy.DummyRadar(cfg, degraded={"A-000"}))
+    (issue,) = statuses[0].issues
+    assert isinstance(issue, FrameIssue) and issue.kind == "radar_nan" and issue.sensor == "RADAR_FRONT"
+    assert statuses[0].to_dict()["reasons"] == [str(issue)]
 
 
 def test_unknown_schedule_is_refused(dummy_export, dummy):
