@@ -190,7 +190,7 @@ def _graph_export_main(spec: dict) -> None:
     import torch
 
     from sparc.checkpoint import checkpoint_sha256, load_model
-    from sparc.export.graphs import export_graph, stage_module
+    from sparc.export.graphs import export_graph
     from sparc.model import build_model
     from sparc.runtime.manifest import Manifest, write_manifest
     from sparc.spec import graph_specs
@@ -209,7 +209,7 @@ def _graph_export_main(spec: dict) -> None:
         dst = tmp / "fp32" / f"{g}.onnx"
         if g in spec["graphs"]:
             dst.parent.mkdir(parents=True, exist_ok=True)
-            onnx.save(export_graph(stage_module(model, g), specs[g]), str(dst))
+            onnx.save(export_graph(model.stage(g), specs[g]), str(dst))
         else:
             _link_or_copy(Manifest.load(spec["link_from"]).graph_path(g, "fp32"), dst)
     write_manifest(tmp, cfg=model.cfg, graph_files={"fp32": {g: f"fp32/{g}.onnx" for g in GRAPH_NAMES}},

@@ -56,7 +56,7 @@ class BenchTorchBackend(Backend):
         if mode == "bf16":
             self.precision, self.device = "bf16", "cpu"
             self.reference = TorchReference(model, dtype=torch.bfloat16)
-            self.reference.model.camera.to(memory_format=torch.channels_last)
+            self.reference.model.stage("camera_backbone").to(memory_format=torch.channels_last)
             self.streams = {}
         else:
             self.precision, self.device = "fp16", "cuda"

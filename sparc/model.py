@@ -1,7 +1,9 @@
 """The SpaRC model: the three exported stage modules composed into one pure function.
 
 `SpaRC.forward(frame, state) -> (detections, new_state)`; every tensor is named as in `sparc.spec`.
-Export wraps `model.camera`, `model.radar` and `model.decoder` one by one; it never re-implements them.
+Export wraps the stage modules one by one (`model.stage(graph)`: `model.camera`, `model.radar`,
+`model.decoder` for the graphs of `sparc.spec.GRAPH_NAMES`); it never re-implements them. The stage map
+lives here only: export, validation, the torch reference and the benchmarks all ask the model.
 """
 
 from __future__ import annotations
@@ -10,10 +12,19 @@ import torch
 from torch import nn
 
 from sparc.config import SpaRCConfig, get_config
+from sparc.errors import ModelError
 from sparc.modules.camera_backbone import CameraBackbone
 from sparc.modules.fusion_decoder import FusionDecoder
 from sparc.modules.radar_encoder import RadarEncoder
-from sparc.spec import graph_specs, initial_state
+from sparc.spec import GRAPH_NAMES, graph_specs, initial_state
+
+# graph name (sparc.spec.GRAPH_NAMES) -> the SpaRC attribute holding the stage module exported as it
+STAGE_ATTRS = {"camera_backbone": "camera", "radar_encoder": "radar", "fusion_decoder": "decoder"}
+assert tuple(STAGE_ATTRS) == GRAPH_NAMES, "one stage module per graph, in graph order"
+
+
+class UnknownStageError(ModelError, KeyError):
+    """A stage name that is not one of sparc.spec.GRAPH_NAMES."""
 
 
 class SpaRC(nn.Module):
@@ -29,8 +40,7 @@ class SpaRC(nn.Module):
         """frame: images, radar_points, radar_valid, ego2img, ego_delta, dt, prev_exists (spec names);
         state: the memory tensors. Returns (detections: scores/labels/boxes/box_valid, new state)."""
         named = {**frame, **state}
-        for graph, module in (("camera_backbone", self.camera), ("radar_encoder", self.radar),
-                              ("fusion_decoder", self.decoder)):
+        for graph, module in self.stages.items():
             spec = self.specs[graph]
             outs = module(*(named[n] for n in spec.input_names))
             named.update(zip(spec.output_names, outs if isinstance(outs, (tuple, list)) else (outs,)))
@@ -38,6 +48,17 @@ class SpaRC(nn.Module):
         new_state = {s_in: named[s_out] for s_in, s_out in dec.state_pairs()}
         states = set(new_state) | {o for _, o in dec.state_pairs()}
         return {n: named[n] for n in dec.output_names if n not in states}, new_state
+
+    @property
+    def stages(self) -> dict[str, nn.Module]:
+        """{graph name: stage module} in sparc.spec.GRAPH_NAMES order (the data-flow order)."""
+        return {graph: getattr(self, attr) for graph, attr in STAGE_ATTRS.items()}
+
+    def stage(self, graph: str) -> nn.Module:
+        """The stage module exported as `graph` ('camera_backbone', 'radar_encoder', 'fusion_decoder')."""
+        if graph not in STAGE_ATTRS:
+            raise UnknownStageError(f"no stage {graph!r}; the graphs are {', '.join(GRAPH_NAMES)}")
+        return getattr(self, STAGE_ATTRS[graph])
 
     def initial_state(self) -> dict[str, torch.Tensor]:
         """Zeroed memory (as at a scene start), as torch tensors."""

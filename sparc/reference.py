@@ -41,8 +41,7 @@ class TorchReference:
     @torch.no_grad()
     def run_graph(self, graph: str, arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """One stage: 'camera_backbone', 'radar_encoder' or 'fusion_decoder'."""
-        module = {"camera_backbone": self.model.camera, "radar_encoder": self.model.radar,
-                  "fusion_decoder": self.model.decoder}[graph]
+        module = self.model.stage(graph)
         args = self._tensors(graph, arrays)
         device_type = "cuda" if str(self.device).startswith("cuda") else "cpu"
         with torch.autocast(device_type, dtype=self.dtype, enabled=self.dtype != torch.float32):

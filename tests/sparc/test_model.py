@@ -1,0 +1,45 @@
+"""The model owns the stage map: graph name -> the stage module exported as that graph."""
+
+import numpy as np
+import pytest
+import torch
+
+from sparc.config import reduced_config
+from sparc.errors import ModelError
+from sparc.model import build_model
+from sparc.reference import TorchReference
+from sparc.spec import GRAPH_NAMES
+
+
+@pytest.fixture(scope="module")
+def model():
+    torch.manual_seed(0)
+    return build_model(reduced_config("tiny"))
+
+
+def test_stage_map_is_keyed_by_the_graph_names_in_order(model):
+    assert tuple(model.stages) == GRAPH_NAMES
+
+
+def test_stage_map_holds_the_models_own_modules(model):
+    assert [model.stage(g) for g in GRAPH_NAMES] == [model.camera, model.radar, model.decoder]
+
+
+def test_unknown_stage_is_a_model_error_and_a_key_error(model):
+    with pytest.raises(ModelError, match="camera_backbone") as info:
+        model.stage("lidar_encoder")
+    assert isinstance(info.value, KeyError)
+
+
+def test_reference_runs_the_stage_the_model_names(model, monkeypatch):
+    spec = model.specs["radar_encoder"]
+    asked = []
+
+    def stage(graph):
+        asked.append(graph)
+        return lambda points, valid: torch.ones(spec.outputs[0].shape)
+
+    monkeypatch.setattr(model, "stage", stage)
+    arrays = {t.name: np.zeros(t.shape, t.dtype) for t in spec.inputs}
+    out = TorchReference(model).run_graph("radar_encoder", arrays)
+    assert asked == ["radar_encoder"] and (out["radar_feats"] == 1).all()
