@@ -27,8 +27,8 @@ def _best_seconds(fn, repeats: int) -> float:
 
 
 def ort_matmul_peak(n: int = 1024, precision: str = "fp32", threads: int = 2, repeats: int = 10) -> float:
-    """GFLOP/s of an n x n x n MatMul on ONNX Runtime's CPU provider."""
-    import onnxruntime as ort
+    """GFLOP/s of an n x n x n MatMul on ONNX Runtime's CPU provider (a session from the runtime's factory)."""
+    from sparc.runtime.kernels import create_session
 
     elem, np_dtype = _ONNX_DTYPES[precision]
     graph = helper.make_graph(
@@ -36,10 +36,7 @@ def ort_matmul_peak(n: int = 1024, precision: str = "fp32", threads: int = 2, re
         [helper.make_tensor_value_info("a", elem, [n, n]), helper.make_tensor_value_info("b", elem, [n, n])],
         [helper.make_tensor_value_info("c", elem, [n, n])])
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)])
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = threads
-    so.inter_op_num_threads = 1
-    sess = ort.InferenceSession(model.SerializeToString(), so, providers=["CPUExecutionProvider"])
+    sess = create_session(model, intra_op_threads=threads, inter_op_threads=1)
     rng = np.random.default_rng(0)
     feeds = {"a": rng.standard_normal((n, n)).astype(np_dtype), "b": rng.standard_normal((n, n)).astype(np_dtype)}
     sec = _best_seconds(lambda: sess.run(None, feeds), repeats)

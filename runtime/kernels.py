@@ -37,9 +37,15 @@ library) the file exists; otherwise the op falls back to its function body.
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import onnx
+
+    ModelSource = str | os.PathLike | bytes | onnx.ModelProto  # what create_session takes
 
 CUSTOM_DOMAIN = "sparc"
 CUSTOM_OPS = ("KNN", "ColumnTopK", "TopKGather")
@@ -106,15 +112,19 @@ def _usable(kernel: Kernel, providers: Sequence[str]) -> bool:
     return kernel.library is None or os.path.isfile(kernel.library)
 
 
-def kernels_for(manifest, providers: Sequence[str] = ("CPUExecutionProvider",)) -> dict[str, Kernel]:
-    """{op: kernel} for the manifest's custom ops that have a usable kernel (latest registration wins)."""
+def _choose(ops: Iterable[str], providers: Sequence[str]) -> dict[str, Kernel]:
     chosen = {}
-    for op in _manifest_ops(manifest):
+    for op in ops:
         for k in reversed(_REGISTRY):
             if k.op == op and _usable(k, providers):
                 chosen[op] = k
                 break
     return chosen
+
+
+def kernels_for(manifest, providers: Sequence[str] = ("CPUExecutionProvider",)) -> dict[str, Kernel]:
+    """{op: kernel} for the manifest's custom ops that have a usable kernel (latest registration wins)."""
+    return _choose(_manifest_ops(manifest), providers)
 
 
 def kernel_plan(manifest, providers: Sequence[str] = ("CPUExecutionProvider",)) -> dict[str, str]:
@@ -129,14 +139,9 @@ def _run_setup(kernel: Kernel) -> None:
         _SETUP_DONE.add(id(kernel.setup))
 
 
-def session_options_for(manifest, providers: Sequence[str] = ("CPUExecutionProvider",), *,
-                        intra_op_threads: int | None = None, inter_op_threads: int | None = None,
-                        allow_spinning: bool | None = None):
-    """onnxruntime.SessionOptions with the available kernels of the manifest's custom ops registered.
-
-    Ops without a usable kernel need nothing: ORT inlines their model-local functions. Thread counts
-    and spinning are passed through (spinning off when ORT shares cores with other thread pools).
-    """
+def _options(chosen: dict[str, Kernel], *, intra_op_threads: int | None = None,
+             inter_op_threads: int | None = None, allow_spinning: bool | None = None,
+             sequential: bool = False, log_severity: int | None = None):
     import onnxruntime as ort
 
     so = ort.SessionOptions()
@@ -146,8 +151,12 @@ def session_options_for(manifest, providers: Sequence[str] = ("CPUExecutionProvi
         so.inter_op_num_threads = int(inter_op_threads)
     if allow_spinning is not None:
         so.add_session_config_entry("session.intra_op.allow_spinning", "1" if allow_spinning else "0")
+    if sequential:
+        so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    if log_severity is not None:
+        so.log_severity_level = int(log_severity)
     libraries = []
-    for kernel in kernels_for(manifest, providers).values():
+    for kernel in chosen.values():
         _run_setup(kernel)
         if kernel.library and kernel.target == "onnxruntime" and kernel.library not in libraries:
             libraries.append(kernel.library)
@@ -160,18 +169,74 @@ def session_options_for(manifest, providers: Sequence[str] = ("CPUExecutionProvi
     return so
 
 
-def provider_options_for(manifest, providers: Sequence[str]) -> list[dict]:
-    """Per-provider options (same order as `providers`) that plug registered plugin libraries in."""
-    chosen = kernels_for(manifest, providers).values()
+def session_options_for(manifest, providers: Sequence[str] = ("CPUExecutionProvider",), **options):
+    """onnxruntime.SessionOptions with the available kernels of the manifest's custom ops registered.
+
+    Ops without a usable kernel need nothing: ORT inlines their model-local functions. `options`:
+    intra_op_threads, inter_op_threads, allow_spinning (off when ORT shares cores with other thread
+    pools), sequential (ORT_SEQUENTIAL execution), log_severity (ORT's level, 3 = errors only).
+    """
+    return _options(kernels_for(manifest, providers), **options)
+
+
+def _provider_options(chosen: dict[str, Kernel], providers: Sequence[str]) -> list[dict]:
     out = []
     for p in providers:
         opts = {}
         if p == "TensorrtExecutionProvider":
-            libs = sorted({k.library for k in chosen if k.target == "tensorrt" and k.library})
+            libs = sorted({k.library for k in chosen.values() if k.target == "tensorrt" and k.library})
             if libs:
                 opts["trt_extra_plugin_lib_paths"] = ";".join(libs)
         out.append(opts)
     return out
+
+
+def provider_options_for(manifest, providers: Sequence[str]) -> list[dict]:
+    """Per-provider options (same order as `providers`) that plug registered plugin libraries in."""
+    return _provider_options(kernels_for(manifest, providers), providers)
+
+
+def _renamed(model: ModelSource, chosen: dict[str, Kernel]) -> str | bytes:
+    """The model as ORT takes it (path or bytes), `sparc` nodes renamed into their kernel's domain."""
+    renames = {op: k.domain for op, k in chosen.items() if k.domain != CUSTOM_DOMAIN}
+    if not renames:
+        return _plain(model)
+    proto = _proto(model)
+    used = set()
+    for node in _all_nodes(proto):
+        if node.domain == CUSTOM_DOMAIN and node.op_type in renames:
+            node.domain = renames[node.op_type]
+            used.add(node.domain)
+    have = {o.domain for o in proto.opset_import}
+    for dom in sorted(used - have):
+        proto.opset_import.add(domain=dom, version=1)
+    return proto.SerializeToString()
+
+
+def _plain(model: ModelSource) -> str | bytes:
+    if isinstance(model, (str, os.PathLike)):
+        return str(model)
+    if isinstance(model, (bytes, bytearray)):
+        return bytes(model)
+    return model.SerializeToString()  # an onnx.ModelProto
+
+
+def _proto(model: ModelSource):
+    import onnx
+
+    if isinstance(model, (str, os.PathLike)):
+        return onnx.load(str(model))
+    if isinstance(model, (bytes, bytearray)):
+        return onnx.load_from_string(bytes(model))
+    proto = onnx.ModelProto()
+    proto.CopyFrom(model)  # never rename the caller's nodes
+    return proto
+
+
+def model_ops(model: ModelSource) -> list[str]:
+    """The `sparc`-domain ops a model's graph and functions call (what a manifest's custom_ops lists)."""
+    proto = _proto(model) if isinstance(model, (str, os.PathLike, bytes, bytearray)) else model
+    return sorted({n.op_type for n in _all_nodes(proto) if n.domain == CUSTOM_DOMAIN})
 
 
 def model_for_session(manifest, graph: str, precision: str,
@@ -179,22 +244,7 @@ def model_for_session(manifest, graph: str, precision: str,
     """What to hand to onnxruntime.InferenceSession: the graph path, or (when a chosen kernel answers
     to another domain, e.g. an onnxruntime-extensions PyOp) the serialized model with those nodes
     renamed into the kernel's domain."""
-    path = manifest.graph_path(graph, precision)
-    renames = {op: k.domain for op, k in kernels_for(manifest, providers).items() if k.domain != CUSTOM_DOMAIN}
-    if not renames:
-        return str(path)
-    import onnx
-
-    model = onnx.load(str(path))
-    used = set()
-    for node in _all_nodes(model):
-        if node.domain == CUSTOM_DOMAIN and node.op_type in renames:
-            node.domain = renames[node.op_type]
-            used.add(node.domain)
-    have = {o.domain for o in model.opset_import}
-    for dom in sorted(used - have):
-        model.opset_import.add(domain=dom, version=1)
-    return model.SerializeToString()
+    return _renamed(manifest.graph_path(graph, precision), kernels_for(manifest, providers))
 
 
 def _all_nodes(model):
@@ -203,13 +253,36 @@ def _all_nodes(model):
         yield from fn.node
 
 
+def create_session(model: ModelSource, providers: Sequence[str] = ("CPUExecutionProvider",), *,
+                   ops: Iterable[str] | None = None, provider_options: Sequence[dict] | None = None,
+                   **options):
+    """The one place an onnxruntime.InferenceSession is made (runtime, export validation, FP16 pass,
+    benchmarks), so every caller gets the same kernel and thread set-up.
+
+    `model`: a graph file, serialized bytes or an onnx.ModelProto (candidate graphs held in memory).
+    `ops`: the `sparc` ops it uses (a manifest's custom_ops); None reads them from the model, which
+    costs a parse only while a kernel is registered. Registered kernels for those ops are plugged in
+    (custom-op libraries, setup hooks, domain renames, TensorRT plugin paths); ops without one run
+    their model-local function. `provider_options`: extra per-provider options (same order as
+    `providers`), merged over the kernels'. `options` go to the SessionOptions: intra_op_threads,
+    inter_op_threads, allow_spinning, sequential, log_severity.
+    """
+    import onnxruntime as ort
+
+    if ops is None:
+        ops = model_ops(model) if _REGISTRY else ()
+    chosen = _choose(ops, providers)
+    so = _options(chosen, **options)
+    popts = _provider_options(chosen, providers)
+    for mine, extra in zip(popts, provider_options or ()):
+        mine.update(extra)
+    return ort.InferenceSession(_renamed(model, chosen), so, providers=list(providers), provider_options=popts)
+
+
 def make_session(manifest, graph: str, precision: str,
                  providers: Sequence[str] = ("CPUExecutionProvider",), **session_kw):
     """An onnxruntime.InferenceSession for one graph of an export, kernels plugged in where available.
-    `session_kw` go to `session_options_for` (intra_op_threads, inter_op_threads, allow_spinning)."""
-    import onnxruntime as ort
-
-    so = session_options_for(manifest, providers, **session_kw)
-    model = model_for_session(manifest, graph, precision, providers)
-    return ort.InferenceSession(model, so, providers=list(providers),
-                                provider_options=provider_options_for(manifest, providers))
+    `session_kw` go to `create_session` (provider_options, intra_op_threads, inter_op_threads,
+    allow_spinning, sequential, log_severity)."""
+    return create_session(manifest.graph_path(graph, precision), providers, ops=_manifest_ops(manifest),
+                          **session_kw)

@@ -119,3 +119,33 @@ def test_tensorrt_plugin_library_goes_into_provider_options(export_dir):
                                    providers=("TensorrtExecutionProvider",), library=__file__))
     opts = kernels.provider_options_for(export_dir, ["TensorrtExecutionProvider", "CPUExecutionProvider"])
     assert opts == [{"trt_extra_plugin_lib_paths": __file__}, {}]
+
+
+def test_create_session_plugs_a_kernel_into_an_in_memory_model():
+    """No manifest: the factory reads the sparc ops from the model and plugs the kernel in."""
+    pytest.importorskip("onnxruntime_extensions")
+    kernels.clear_kernels()
+    try:
+        kernels.register_kernel(_pyop_kernel())
+        before = CALLS["n"]
+        out = kernels.create_session(_topk_gather_model()).run(None, _feeds())
+        assert CALLS["n"] == before + 1
+        np.testing.assert_array_equal(out[1], _expected(_feeds())[1])
+    finally:
+        kernels.clear_kernels()
+
+
+def test_create_session_leaves_the_callers_model_unrenamed():
+    pytest.importorskip("onnxruntime_extensions")
+    kernels.clear_kernels()
+    try:
+        kernels.register_kernel(_pyop_kernel())
+        model = _topk_gather_model()
+        kernels.create_session(model)
+        assert [n.domain for n in model.graph.node] == ["sparc"]
+    finally:
+        kernels.clear_kernels()
+
+
+def test_model_ops_lists_the_sparc_ops_a_model_calls():
+    assert kernels.model_ops(_topk_gather_model()) == ["TopKGather"]
