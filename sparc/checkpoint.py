@@ -26,7 +26,9 @@ from typing import Any
 import torch
 from torch import nn
 
+from sparc.atomic import atomic_path
 from sparc.config import ConfigError, SpaRCConfig
+from sparc.errors import ModelError
 
 FORMAT = "sparc-checkpoint"
 FORMAT_VERSION = 1
@@ -35,7 +37,7 @@ _LIST_LIMIT = 10
 _ST_KEY = "sparc"  # the safetensors metadata entry holding format, version, config and meta as JSON
 
 
-class CheckpointError(RuntimeError):
+class CheckpointError(ModelError, RuntimeError):
     """A checkpoint cannot be read or does not fit the model; the message says what to do."""
 
 
@@ -50,19 +52,14 @@ def save_checkpoint(path: str | os.PathLike, cfg: SpaRCConfig, state_dict: dict[
     path = Path(path)
     tensors = _plain_state_dict(state_dict)
     meta = _json_meta(meta)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    try:
+    with atomic_path(path) as tmp:
         if _is_safetensors_name(path):
             _save_safetensors(tmp, cfg, tensors, meta)
         else:
             payload = {"format": FORMAT, "format_version": FORMAT_VERSION, "config": cfg.to_dict(),
                        "state_dict": tensors, "meta": meta}
             with tmp.open("wb") as f:  # a file object: the zip's record prefix is then "archive", not
-                torch.save(payload, f)  # the (pid-dependent) temporary file name, so bytes are reproducible
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+                torch.save(payload, f)  # the (random) temporary file name, so bytes are reproducible
     return path
 
 

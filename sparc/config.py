@@ -13,6 +13,8 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
+from sparc.errors import ModelError
+
 NUSCENES_CLASSES = (
     "car", "truck", "construction_vehicle", "bus", "trailer",
     "barrier", "motorcycle", "bicycle", "pedestrian", "traffic_cone",
@@ -31,7 +33,7 @@ RADAR_MODES = ("ptv3", "neighbour")
 SERIAL_ORDERS = ("z", "z-trans", "hilbert", "hilbert-trans")
 
 
-class ConfigError(ValueError):
+class ConfigError(ModelError, ValueError):
     """A configuration value is out of range or inconsistent; the message names the field."""
 
 

@@ -13,12 +13,13 @@ import torch
 from torch import nn
 
 from sparc.config import SpaRCConfig
+from sparc.errors import ModelError
 from sparc.modules.neighbour_encoder import NeighbourEncoder
 from sparc.modules.ptv3 import PTv3UNet
 from sparc.modules.serialization import bit_depth, grid_cells, grid_coords
 
 
-class RadarInputError(ValueError):
+class RadarInputError(ModelError, ValueError):
     """Radar encoder inputs do not have the shape or dtype the config implies; the message says which."""
 
 

@@ -18,11 +18,12 @@ import torch
 from torch import nn
 
 from sparc.config import SpaRCConfig
+from sparc.errors import ModelError
 from sparc.modules.projection import project_points
 from sparc.ops import column_topk, gather_rows
 
 
-class SFFShapeError(ValueError):
+class SFFShapeError(ModelError, ValueError):
     """An SFF input does not have the shape the config implies; the message names the tensor."""
 
 
