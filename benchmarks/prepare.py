@@ -1,6 +1,6 @@
 """Inputs of a benchmark run, built once and cached under the output directory.
 
-- a generated recording (`sparc.runtime.sources.synthetic.make_recording`), keyed by its size and seed;
+- a generated recording (`sparc.synth.make_recording`), keyed by its size and seed;
 - seeded random-init checkpoints (`sparc-init`), one per variant;
 - exports: either the validated `sparc-export` (the default: the graphs users get) or, with
   `quick=True`, graph-only FP32 exports through the export API (`export_graph` + `write_manifest`, no
@@ -8,13 +8,13 @@
 - sweep exports: the radar encoder and fusion decoder of a variant at another radar slot count or query
   count (the camera graph does not depend on either and is hard-linked from the variant's export).
 
-Every cache entry lives under a key made of the model and exporter sources, so a code change rebuilds it,
+Every cache entry lives under a key of the sources of every package an export depends on
+(`sparc.source_key`: model, exporter, runtime, calib, generator), so a code change rebuilds it,
 and every build step runs in a subprocess (torch never enters the process that coordinates timing).
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import shutil
@@ -23,9 +23,9 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from sparc.source_key import source_key
 from sparc.spec import GRAPH_NAMES
 
-_ROOT = Path(__file__).resolve().parent.parent
 VALIDATED, QUICK = "validated", "quick"
 
 
@@ -45,16 +45,6 @@ class ExportInfo:
     notes: tuple[str, ...] = ()  # e.g. why FP16 is missing
 
 
-def source_key(extra: object = "") -> str:
-    """Hash of the model and exporter sources (plus `extra`): the cache key of checkpoints and exports."""
-    h = hashlib.sha256(repr(extra).encode())
-    for folder in ("sparc", "export"):
-        for path in sorted((_ROOT / folder).rglob("*.py")):
-            h.update(str(path.relative_to(_ROOT)).encode())
-            h.update(path.read_bytes())
-    return h.hexdigest()[:12]
-
-
 def _run(cmd: list[str], what: str, log, timeout: float = 3600) -> subprocess.CompletedProcess:
     log(f"  {what}: {' '.join(str(c) for c in cmd)}")
     proc = subprocess.run([str(c) for c in cmd], capture_output=True, text=True, timeout=timeout)
@@ -68,7 +58,7 @@ def ensure_recording(cache: Path, scenes: int, frames: int, seed: int = 0, log=p
     if done.is_file():
         return root
     shutil.rmtree(root, ignore_errors=True)
-    from sparc.runtime.sources.synthetic import make_recording
+    from sparc.synth import make_recording
 
     log(f"generating a recording ({scenes} scene(s) x {frames} frames) in {root}")
     make_recording(root, scenes=scenes, frames=frames, seed=seed)

@@ -36,7 +36,7 @@ def dummy_export(dummy, tmp_path_factory):
 @pytest.fixture(scope="session")
 def small_recording(tmp_path_factory):
     """A generated nuScenes-format recording: 2 scenes x 3 frames plus the faults scene (3 frames)."""
-    from sparc.runtime.sources.synthetic import make_recording
+    from sparc.synth import make_recording
 
     root = tmp_path_factory.mktemp("recording")
     make_recording(root, scenes=2, frames=3, seed=0, faults=True)
@@ -45,22 +45,16 @@ def small_recording(tmp_path_factory):
 
 # --- one real tiny export, shared by the end-to-end tests ----------------------------------------
 # sparc-init (tiny, test-sized shapes, room for every radar point of the generated recording) ->
-# sparc-export. Built once and kept in pytest's cache, keyed by the model and exporter sources, so a
-# re-run with unchanged code reuses it (a code change rebuilds it).
+# sparc-export. Built once and kept in pytest's cache, keyed by the sources of every package the export
+# depends on (sparc.source_key), so a re-run with unchanged code reuses it (a code change rebuilds it).
 INIT_ARGS = ("--variant", "tiny", "--reduced", "--seed", "0", "--set", "max_radar_points=1024")
 EXPORT_ARGS = ("--precision", "fp32")
-_ROOT = _HERE.parent.parent
 
 
 def _source_key() -> str:
-    import hashlib
+    from sparc.source_key import source_key
 
-    h = hashlib.sha256(repr((INIT_ARGS, EXPORT_ARGS)).encode())
-    for folder in ("sparc", "export"):
-        for path in sorted((_ROOT / folder).rglob("*.py")):
-            h.update(str(path.relative_to(_ROOT)).encode())
-            h.update(path.read_bytes())
-    return h.hexdigest()[:16]
+    return source_key((INIT_ARGS, EXPORT_ARGS))
 
 
 def _build_tiny_export(out: Path) -> None:
