@@ -19,10 +19,10 @@ import time
 import numpy as np
 import torch
 
-from sparc.benchmarks.frames import random_frame  # noqa: F401 (kept importable from here)
 from sparc.config import get_config
 from sparc.model import build_model
 from sparc.reference import TorchReference
+from sparc.synth.frames import random_frame
 
 
 def time_variant(name: str, repeats: int, radar_points: int) -> dict:

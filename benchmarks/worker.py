@@ -137,8 +137,8 @@ class Worker:
     def _graph_feeds(self, points: int) -> dict[str, np.ndarray]:
         """A plausible frame with `points` valid radar points, random image features (the camera graph
         is not part of the sweep) and zeroed memory."""
-        from sparc.benchmarks.frames import random_frame
         from sparc.spec import initial_state
+        from sparc.synth.frames import random_frame
 
         frame = random_frame(self.cfg, points)
         specs = self.backend.specs

@@ -4,7 +4,8 @@
 one with `make_recording` when none is given), runs the runtime's camera and radar preprocessing and
 its memory bookkeeping (ego_delta, dt, prev_exists), and returns one dict of graph inputs per frame
 (names as in sparc.spec). The memory tensors themselves are not included: each backend carries its
-own from frame to frame, which is what the validation checks.
+own from frame to frame, which is what the validation checks. Frames without any recording (seeded
+arrays) are `sparc.synth.frames.synthetic_frames` / `random_frame`.
 """
 
 from __future__ import annotations
@@ -54,7 +55,7 @@ def recording_frames(cfg: SpaRCConfig, dataroot: str | Path | None, num_frames: 
     """(frames, description): `num_frames` consecutive preprocessed frames of the first scene."""
     if dataroot is None:
         with tempfile.TemporaryDirectory(prefix="sparc-validate-") as tmp:
-            from sparc.runtime.sources.synthetic import make_recording
+            from sparc.synth import make_recording
 
             make_recording(tmp, scenes=1, frames=num_frames, seed=seed)
             frames, desc = recording_frames(cfg, tmp, num_frames, None, seed)
@@ -92,41 +93,3 @@ def _read_frames(cfg: SpaRCConfig, root: Path, num_frames: int, version: str):
         raise FramesError(f"{root}: scene {scene} has {len(frames)} frames, validation needs {num_frames} "
                           f"consecutive ones")
     return frames, f"{root} ({version}), scene {scene}, frames 0..{num_frames - 1}"
-
-
-def synthetic_frames(cfg: SpaRCConfig, num_frames: int = 3, seed: int = 0) -> list[dict[str, np.ndarray]]:
-    """Plausible frames without files (for tests): a ring of cameras looking outwards, radar points on
-    the ground around the car, the car driving forward 2.5 m per 0.5 s frame."""
-    rng = np.random.default_rng(seed)
-    (h, w), n, p = cfg.image_size, cfg.num_cams, cfg.max_radar_points
-    frames = []
-    for i in range(num_frames):
-        pts = np.zeros((p, 7), np.float32)
-        m = int(p * 0.6)
-        r, az = rng.uniform(3, 50, m), rng.uniform(-np.pi, np.pi, m)
-        pts[:m, 0], pts[:m, 1], pts[:m, 2] = r * np.cos(az), r * np.sin(az), rng.uniform(-1, 2, m)
-        pts[:m, 3:6] = rng.normal(0, [1, 3, 3], (m, 3))
-        pts[:m, 6] = rng.choice([0.0, 0.08, 0.15, 0.23, 0.3, 0.38], m)
-        delta = np.eye(4, dtype=np.float32)
-        delta[0, 3] = -2.5 if i else 0.0
-        frames.append({"images": rng.integers(0, 256, (n, h, w, 3), dtype=np.uint8),
-                       "ego2img": camera_ring(n, h, w), "radar_points": pts, "radar_valid": np.arange(p) < m,
-                       "ego_delta": delta, "dt": np.array([0.5 if i else 0.0], np.float32),
-                       "prev_exists": np.array([1.0 if i else 0.0], np.float32)})
-    return frames
-
-
-def camera_ring(n: int, h: int, w: int) -> np.ndarray:
-    """ego2img [n, 4, 4] of n pinhole cameras at 1.5 m height, yawed evenly around the car."""
-    f = w / (2 * np.tan(np.radians(35)))
-    k = np.array([[f, 0, w / 2, 0], [0, f, h / 2, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
-    axes = np.array([[0, -1, 0, 0], [0, 0, -1, 0], [1, 0, 0, 0], [0, 0, 0, 1]], float)  # ego -> camera axes
-    out = []
-    for i in range(n):
-        yaw = 2 * np.pi * i / n
-        c, s = np.cos(yaw), np.sin(yaw)
-        ego2cam = np.eye(4)
-        ego2cam[:3, :3] = np.array([[c, s, 0], [-s, c, 0], [0, 0, 1]])  # rotate ego by -yaw
-        ego2cam[2, 3] = -1.5
-        out.append(k @ axes @ ego2cam)
-    return np.stack(out).astype(np.float32)

@@ -12,13 +12,13 @@ from sparc.checkpoint import save_model
 from sparc.config import reduced_config
 from sparc.export import ops as xo
 from sparc.export.cli import main
-from sparc.export.frames import synthetic_frames
 from sparc.export.graphs import interface_mismatches
 from sparc.export.pipeline import ExportOptions, run
 from sparc.export.validate import run_chain, torch_runner
 from sparc.model import build_model
 from sparc.runtime.manifest import Manifest
 from sparc.spec import GRAPH_NAMES, PRECISIONS, graph_specs
+from sparc.synth.frames import synthetic_frames
 
 torch.set_num_threads(2)
 

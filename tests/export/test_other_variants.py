@@ -8,12 +8,12 @@ import torch
 
 from sparc.config import reduced_config
 from sparc.export.fp16 import Case, choose_fp32_nodes
-from sparc.export.frames import synthetic_frames
 from sparc.export.graphs import export_graph
 from sparc.export.precision import convert_to_fp16
 from sparc.export.validate import ort_runner, tolerance_for
 from sparc.model import build_model
 from sparc.spec import graph_specs
+from sparc.synth.frames import synthetic_frames
 
 torch.set_num_threads(2)
 

@@ -2,10 +2,10 @@ import numpy as np
 import pytest
 import torch
 
-from sparc.benchmarks.model_forward import random_frame
 from sparc.config import reduced_config
 from sparc.model import build_model
 from sparc.reference import TorchReference
+from sparc.synth.frames import random_frame
 
 
 @pytest.fixture(scope="module")
