@@ -301,7 +301,7 @@ def run(args, argv: Sequence[str]) -> int:
                         "schedules": args.schedules, "device": args.device, "frames": args.frames,
                         "warmup": args.warmup, "repeats": args.repeats, "full_matrix": args.full_matrix,
                         "export_mode": prepare.QUICK if args.quick_export else prepare.VALIDATED,
-                        "recording": f"generated (sparc.runtime.sources.synthetic, seed 0), split {SPLIT}",
+                        "recording": f"generated (sparc.synth, seed 0), split {SPLIT}",
                         "reduced": args.reduced, "overrides": args.overrides},
            "peaks": peaks, "gpu": gpu,
            "exports": {v: {"export_dir": str(e.export_dir), "mode": e.mode, "precisions": list(e.precisions),

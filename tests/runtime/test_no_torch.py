@@ -1,4 +1,5 @@
-"""sparc.runtime and sparc.calib import and run where torch cannot be imported (an edge install)."""
+"""sparc.runtime, sparc.calib and sparc.synth import and run where torch cannot be imported (an edge install),
+and the edge runtime never loads the recording generator."""
 
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ def _run(code: str) -> subprocess.CompletedProcess:
                           text=True, timeout=300)
 
 
-def test_every_runtime_and_calib_module_imports_without_torch():
+def test_every_runtime_calib_and_synth_module_imports_without_torch():
     proc = _run("""
         import sparc.calib, sparc.runtime
         names = []
@@ -31,12 +32,17 @@ def test_every_runtime_and_calib_module_imports_without_torch():
             for info in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + "."):
                 importlib.import_module(info.name)
                 names.append(info.name)
+        assert "sparc.synth" not in sys.modules, "the edge runtime imports the recording generator"
+        import sparc.synth
+        for info in pkgutil.walk_packages(sparc.synth.__path__, "sparc.synth."):
+            importlib.import_module(info.name)
+            names.append(info.name)
         assert "torch" not in sys.modules
         print(len(names), "modules", " ".join(names))
     """)
     assert proc.returncode == 0, proc.stderr
     for name in ("sparc.runtime.cli", "sparc.runtime.scheduler", "sparc.runtime.backends",
-                 "sparc.runtime.sessions", "sparc.calib.projection"):
+                 "sparc.runtime.sessions", "sparc.calib.projection", "sparc.synth.cli", "sparc.synth.frames"):
         assert name in proc.stdout
 
 

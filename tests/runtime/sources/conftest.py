@@ -11,7 +11,7 @@ def recording(request, tmp_path_factory):
     try:
         return request.getfixturevalue("small_recording")
     except pytest.FixtureLookupError:
-        from sparc.runtime.sources.synthetic import make_recording
+        from sparc.synth import make_recording
 
         root = tmp_path_factory.mktemp("recording")
         make_recording(root, scenes=2, frames=3, seed=0, faults=True)

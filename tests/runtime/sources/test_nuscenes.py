@@ -23,7 +23,7 @@ from sparc.runtime.sources.errors import (
     TimestampOrderError,
 )
 from sparc.runtime.sources.nuscenes import NUSCENES_RADARS, NuScenesSource
-from sparc.runtime.sources.synthetic import FAULT_SCENE, GROUND_BGR, OBJECT_CLASSES, SKY_BGR, SPLIT_MAIN
+from sparc.synth import FAULT_SCENE, GROUND_BGR, OBJECT_CLASSES, SKY_BGR, SPLIT_MAIN
 
 VERSION = "v1.0-mini"
 PCR = (-51.2, -51.2, -5.0, 51.2, 51.2, 3.0)

@@ -17,7 +17,7 @@ from sparc.runtime.sources.pcd import (
     read_pcd_fields,
     write_nuscenes_radar_pcd,
 )
-from sparc.runtime.sources.synthetic import make_recording
+from sparc.synth import make_recording
 
 _INT_RANGES = {"dyn_prop": 8, "id": 300, "is_quality_valid": 2, "ambig_state": 5, "x_rms": 20, "y_rms": 20,
                "invalid_state": 18, "pdh0": 8, "vx_rms": 20, "vy_rms": 20}
