@@ -7,9 +7,9 @@ interleave repeats of several configurations that are all loaded at once.
 Protocol: one JSON command per line on stdin, one reply per command on stdout as a line
 `@@sparc-bench <json>` (other output is ignored by the coordinator). Commands:
 
-- `{"op": "setup", "config": {...}}`: build the backend, the recording source and the preprocessors
-  (the runtime's own `make_backend` / `open_source` / `make_preprocessors`);
-- `{"op": "repeat"}`: run the configured frames through the runtime's `Runner` with a fresh memory and
+- `{"op": "setup", "config": {...}}`: build a `sparc.runtime.Detector` (ONNX Runtime, or one of the
+  benchmark's torch modes as its backend) and open the recording with `open_recording`;
+- `{"op": "repeat"}`: run the configured frames through `Detector.run` with a fresh memory and
   `Timings`; reply with the per-frame stage times (ms) after the warm-up frames and the peak RSS;
 - `{"op": "graph", "graph": NAME, "reps": N, "points": P, "warmup": W}`: time one graph N times after W
   untimed calls on a seeded random frame with P valid radar points (the scaling sweep); reply with
@@ -26,7 +26,6 @@ import resource
 import sys
 import time
 import traceback
-from types import SimpleNamespace
 
 import numpy as np
 
@@ -46,63 +45,66 @@ def peak_rss_mb() -> float:
 
 
 class Worker:
-    """The state of one configuration: backend, source, preprocessors."""
+    """The state of one configuration: a Detector and the recording it runs."""
 
     def __init__(self):
         self.config: dict = {}
-        self.backend = None
+        self.detector = None
+        self.source = None
+
+    @property
+    def backend(self):
+        return self.detector.backend
 
     def setup(self, config: dict) -> dict:
-        from sparc.runtime.cli import make_preprocessors, open_source
-        from sparc.runtime.manifest import Manifest
+        from sparc.runtime.recording import open_recording
 
         start = time.perf_counter()
         self.config = config
-        self.manifest = Manifest.load(config["export_dir"])
-        self.cfg = self.manifest.config
-        self.backend = self._backend(config)
+        self.detector = self._detector(config)
+        self.cfg = self.detector.config
         if config.get("data"):
-            args = SimpleNamespace(data=config["data"], version=config.get("version", "v1.0-mini"),
-                                   scenes=None, split=config.get("split"), format="nuscenes",
-                                   on_error="degrade")
-            self.source = open_source(args, self.cfg)
-            self.camera_pre, self.radar_pre = make_preprocessors(self.cfg, self.source.RADAR_FORMAT, "degrade")
-        return {"describe": self.backend.describe(), "setup_s": time.perf_counter() - start,
+            self.source = open_recording(config["data"], config.get("version", "v1.0-mini"), config=self.detector,
+                                         split=config.get("split"), format="nuscenes", on_error="degrade")
+        return {"describe": self.detector.describe(), "setup_s": time.perf_counter() - start,
                 "rss_mb": peak_rss_mb(), "pid": os.getpid()}
 
-    def _backend(self, config: dict):
-        from sparc.benchmarks.torch_backend import make_torch_backend
-        from sparc.runtime.backends import OrtBackend
-        from sparc.runtime.sessions import default_budget, parse_threads, resolve_providers
+    def _detector(self, config: dict):
+        from sparc.runtime.detector import Detector, DetectorConfig
 
+        warmup = int(config.get("warmup", 1))
         if config["backend"] == "ort":
             # cpu: the CPU provider alone; cuda: TensorRT and/or CUDA (whichever this build has), then CPU
-            providers = resolve_providers(config.get("providers") or (["cpu"] if config["device"] == "cpu"
-                                                                      else None))
-            budget = parse_threads(config.get("threads"), config["schedule"]) if config.get("threads") \
-                else default_budget(config["schedule"])
-            return OrtBackend(self.manifest, config["precision"], providers, budget)
-        return make_torch_backend(self.manifest, config["mode"], config.get("torch_threads"), config["device"])
+            providers = config.get("providers") or (["cpu"] if config["device"] == "cpu" else "auto")
+            return Detector.from_export(config["export_dir"], backend="ort", precision=config["precision"],
+                                        schedule=config["schedule"], threads=config.get("threads") or None,
+                                        providers=providers, warmup=warmup)
+        from sparc.benchmarks.torch_backend import make_torch_backend
+        from sparc.runtime.manifest import Manifest
+
+        manifest = Manifest.load(config["export_dir"])
+        backend = make_torch_backend(manifest, config["mode"], config.get("torch_threads"), config["device"])
+        # the backend is built here; DetectorConfig only describes it (precision: the graphs' interface)
+        precision = backend.precision if backend.precision in ("fp32", "fp16") else "fp32"
+        return Detector(manifest, backend, DetectorConfig(backend="torch", precision=precision,
+                                                          schedule=config["schedule"], warmup=warmup))
 
     def repeat(self) -> dict:
-        from sparc.runtime.scheduler import OK, Runner
-        from sparc.runtime.state import MemoryState
-        from sparc.runtime.timing import Timings
+        from sparc.runtime.types import Status
 
         n, warmup = int(self.config["frames"]), int(self.config["warmup"])
         started = time.time()
-        timings = Timings(warmup)
+        det = self.detector
+        det.reset(timings=True)  # a fresh memory and Timings per repeat
         frames = (f for _, f in zip(range(n), self.source))
-        runner = Runner(self.backend, self.camera_pre, self.radar_pre,
-                        MemoryState(self.backend.specs["fusion_decoder"]), NullSink(), self.cfg.class_names,
-                        schedule=self.config["schedule"], timings=timings)
-        statuses = runner.run(frames)
+        results = list(det.run(frames, sink=NullSink()))
+        timings = det.timings
         rows = timings.per_frame()
         order = [f for f in timings.done if f in rows]
         measured = order[warmup:]
         ms = [{k: v * 1e3 for k, v in rows[f].items()} for f in measured]
-        return {"frames": ms, "frames_run": len(order), "frames_ok": sum(s.status == OK for s in statuses),
-                "reasons": sorted({r for s in statuses for r in s.reasons})[:5], "rss_mb": peak_rss_mb(),
+        return {"frames": ms, "frames_run": len(order), "frames_ok": sum(d.status == Status.OK for d in results),
+                "reasons": sorted({r for d in results for r in d.reasons})[:5], "rss_mb": peak_rss_mb(),
                 "started": started, "ended": time.time(), "torch_loaded": "torch" in sys.modules,
                 "load_average": os.getloadavg()[0],
                 **self._device_memory()}

@@ -34,7 +34,8 @@ def _outputs(d=6, seed=0):
 def test_boxes_match_devkit_box_rotate_translate():
     out, pose = _outputs(), _pose()
     boxes, _ = to_submission_boxes(out, pose, "tok", NUSCENES_CLASSES)
-    for b, raw in zip(boxes, out["boxes"].astype(np.float64)):
+    assert len(boxes) == len(out["boxes"]) == 6  # every box kept, in score order (the scores are sorted)
+    for b, raw in zip(boxes, out["boxes"].astype(np.float64), strict=True):
         ref = Box(raw[:3], raw[3:6], Quaternion(axis=[0, 0, 1], angle=raw[6]), velocity=(raw[7], raw[8], 0))
         ref.rotate(Quaternion(matrix=pose[:3, :3]))
         ref.translate(pose[:3, 3])
@@ -43,6 +44,15 @@ def test_boxes_match_devkit_box_rotate_translate():
         assert abs(abs(np.dot(q, ref.orientation.elements)) - 1) < 1e-12  # same rotation (q ~ -q)
         np.testing.assert_allclose(b["velocity"], ref.velocity[:2], atol=1e-9)
         np.testing.assert_allclose(b["size"], raw[3:6], atol=0)  # [w, l, h] unchanged
+
+
+def test_kept_indices_are_the_decoder_rows_of_the_boxes():
+    out = _outputs(d=8)
+    out["box_valid"][3] = False
+    boxes, report = to_submission_boxes(out, _pose(), "tok", NUSCENES_CLASSES)
+    assert len(boxes) == 7 and list(report.indices) == [0, 1, 2, 4, 5, 6, 7]
+    assert [b["detection_score"] for b in boxes] == [float(s) for s in out["scores"][report.indices]]
+    assert "indices" not in report.to_dict()
 
 
 def test_invalid_and_nonfinite_boxes_are_dropped_and_counted():
@@ -58,6 +68,7 @@ def test_invalid_and_nonfinite_boxes_are_dropped_and_counted():
 def test_score_threshold_drops_low_scores():
     out = _outputs(d=10)
     boxes, report = to_submission_boxes(out, _pose(), "tok", NUSCENES_CLASSES, score_threshold=0.5)
+    assert 0 < len(boxes) < 10 and len(boxes) == int((out["scores"] >= 0.5).sum())
     assert all(b["detection_score"] >= 0.5 for b in boxes)
     assert report.below_threshold == int((out["scores"] < 0.5).sum())
 
@@ -93,6 +104,7 @@ def test_attribute_uses_global_speed():
 def test_every_class_gives_a_valid_submission_box():
     out = _outputs(d=20)
     boxes, _ = to_submission_boxes(out, _pose(), "tok", NUSCENES_CLASSES)
+    assert len(boxes) == 20
     doc = {"meta": {}, "results": {"tok": boxes}}
     assert {b["detection_name"] for b in boxes} == set(NUSCENES_CLASSES)
     assert check_submission(doc, NUSCENES_CLASSES, ATTRS) == []

@@ -104,3 +104,34 @@ def test_camera_absent_from_the_tables_gets_zero_image_and_zero_ego2img(tmp_path
 def test_camera_order_mismatch_is_rejected(tmp_path):
     with pytest.raises(SelectionError, match="camera order"):
         CameraPreprocessor((256, 704), CAMS[::-1])(_frame(tmp_path, [_image(), _image()]))
+
+
+def _live_frame(tmp_path, images):
+    """The frame of `_frame` with each camera's image handed over in memory (path "")."""
+    frame = _frame(tmp_path, [_image(), _image()])
+    for rec, img in zip(frame.cameras, images):
+        rec.path, rec.data = "", img
+    return frame
+
+
+def test_live_bgr_array_and_jpeg_bytes_give_the_file_result(tmp_path):
+    img = np.random.default_rng(0).integers(0, 256, (900, 1600, 3), dtype=np.uint8)
+    on_disk = CameraPreprocessor((256, 704), CAMS)(_frame(tmp_path, [img, img]))
+    jpeg = (tmp_path / "CAM_FRONT.jpg").read_bytes()
+    decoded = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+    live = CameraPreprocessor((256, 704), CAMS)(_live_frame(tmp_path, [decoded, jpeg]))
+    np.testing.assert_array_equal(live.images, on_disk.images)
+    np.testing.assert_array_equal(live.ego2img, on_disk.ego2img)
+    assert live.valid.all() and not live.issues
+
+
+def test_live_image_of_the_wrong_size_is_zero_filled_and_named(tmp_path):
+    out = CameraPreprocessor((256, 704), CAMS)(_live_frame(tmp_path, [_image()[:450], _image()]))
+    assert list(out.valid) == [False, True]
+    (issue,) = out.issues
+    assert issue.kind == "image_size" and issue.sensor == "CAM_FRONT" and "live image" in issue.file
+
+
+def test_live_image_that_is_not_bgr_uint8_is_corrupt(tmp_path):
+    with pytest.raises(CorruptFileError, match="uint8 BGR"):
+        CameraPreprocessor((256, 704), CAMS, on_error="fail")(_live_frame(tmp_path, [_image()[..., 0], _image()]))

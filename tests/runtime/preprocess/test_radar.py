@@ -140,3 +140,34 @@ def test_limit_reduction_is_logged(tmp_path, caplog):
     with caplog.at_level("WARNING"):
         RadarPreprocessor(10, PCR)(_crowded_frame(tmp_path))
     assert "max_points=10" in caplog.text
+
+
+def test_live_sweep_arrays_give_the_file_result(tmp_path):
+    rng = np.random.default_rng(2)
+    pts = _points(rng.uniform(-40, 40, (50, 3)), rng.normal(size=(50, 2)))
+    pts[::7, F["ambig_state"]] = 1  # filtered out by the devkit defaults, from the array too
+    s2e = make_transform(np.eye(3), [3.0, 0.5, 0.6])
+    on_disk = _frame(tmp_path, [("RADAR_FRONT", pts, 0, s2e), ("RADAR_FRONT", pts[:20], 50_000, s2e)])
+    live = _frame(tmp_path, [("RADAR_FRONT", pts, 0, s2e), ("RADAR_FRONT", pts[:20], 50_000, s2e)])
+    for rec in live.radars:
+        rec.data, rec.path = _read_back(rec.path), ""
+    pre = RadarPreprocessor(256, PCR)
+    a, b = pre(on_disk), pre(live)
+    np.testing.assert_array_equal(a.points, b.points)
+    np.testing.assert_array_equal(a.valid, b.valid)
+    assert a.report.per_radar["RADAR_FRONT"] == b.report.per_radar["RADAR_FRONT"]
+    assert b.report.per_radar["RADAR_FRONT"].dropped_filter > 0
+
+
+def _read_back(path):
+    from sparc.runtime.sources.pcd import read_nuscenes_radar_pcd
+
+    return read_nuscenes_radar_pcd(path)
+
+
+def test_live_sweep_of_the_wrong_shape_is_skipped_and_named(tmp_path):
+    frame = _frame(tmp_path, [("RADAR_FRONT", _points([[1, 2, 0]]), 0, np.eye(4))])
+    frame.radars[0].data, frame.radars[0].path = np.zeros((4, 7)), ""
+    out = RadarPreprocessor(16, PCR)(frame)
+    assert out.report.per_radar["RADAR_FRONT"].sweeps_skipped == 1
+    assert any(i.kind == "corrupt_file" and i.sensor == "RADAR_FRONT" and "[n, 18]" in i.message for i in out.issues)
