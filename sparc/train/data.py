@@ -18,7 +18,7 @@ import numpy as np
 
 from sparc.runtime.preprocess.camera import CameraPreprocessor
 from sparc.runtime.preprocess.radar import RadarPreprocessor
-from sparc.runtime.sources.errors import InputError
+from sparc.runtime.sources.errors import InputError, SelectionError
 from sparc.runtime.sources.nuscenes import NuScenesSource
 from sparc.train.errors import TrainError
 from sparc.train.targets import AnnotationIndex, FrameTargets
@@ -38,7 +38,7 @@ def open_source(data: str, version: str, split: str | None, cfg) -> NuScenesSour
     try:
         return NuScenesSource(data, version, split=split, cameras=cfg.camera_names, sweeps=cfg.radar_sweeps,
                               reference_frame=cfg.reference_frame, on_error="degrade")
-    except InputError as err:
+    except (InputError, SelectionError) as err:
         what = f"split {split!r}" if split else "the recording"
         raise TrainError(f"cannot open {what} of {data}/{version}: {err}") from err
 

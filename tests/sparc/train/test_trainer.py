@@ -1,0 +1,92 @@
+import json
+
+import pytest
+import torch
+
+from sparc.checkpoint import read_checkpoint, save_checkpoint
+from sparc.config import reduced_config
+from sparc.train import TrainError
+from sparc.train.cli import main
+from sparc.train.trainer import Trainer, lr_factor
+
+from .conftest import fast_config
+
+
+def _weights(trainer):
+    return {k: v.detach().clone() for k, v in trainer.model.state_dict().items()}
+
+
+def _assert_same(a, b):
+    assert a.keys() == b.keys()
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
+
+
+def test_same_seed_gives_the_same_weights(recording, tmp_path):
+    runs = []
+    for name in ("a", "b"):
+        t = Trainer(fast_config(recording, tmp_path / f"{name}.pt", steps=2))
+        t.run()
+        runs.append(_weights(t))
+    _assert_same(*runs)
+
+
+def test_resume_equals_an_uninterrupted_run(recording, tmp_path):
+    full = Trainer(fast_config(recording, tmp_path / "full.pt", steps=3))
+    full.run()
+    tc = fast_config(recording, tmp_path / "part.pt", steps=3, checkpoint_every=2)
+    Trainer(tc).run(until=2)  # interrupted after the checkpoint at step 2
+    resumed = Trainer(tc)
+    resumed.resume()
+    assert resumed.step == 2
+    resumed.run()
+    _assert_same(_weights(full), _weights(resumed))
+    steps = [json.loads(line)["step"] for line in open(tc.log_path)]
+    assert steps == [1, 2, 3]
+    cfg, state, meta = read_checkpoint(tc.out)
+    assert meta["trained_steps"] == 3 and cfg.num_cams == 2
+
+
+def test_lr_warms_up_linearly_then_decays_by_cosine(recording, tmp_path):
+    tc = fast_config(recording, tmp_path / "x.pt", steps=110, warmup_steps=10, warmup_ratio=0.5, min_lr_ratio=0.0)
+    assert lr_factor(0, tc) == 0.5 and lr_factor(5, tc) == 0.75 and lr_factor(10, tc) == 1.0
+    assert abs(lr_factor(60, tc) - 0.5) < 1e-12 and lr_factor(110, tc) == 0.0
+
+
+def test_nan_loss_stops_naming_step_and_term_and_keeps_the_checkpoint(recording, tmp_path):
+    tc = fast_config(recording, tmp_path / "n.pt", steps=4, checkpoint_every=1)
+    t = Trainer(tc)
+    t.run(until=1)
+    before = (tmp_path / "n.pt").read_bytes()
+    with torch.no_grad():
+        t.model.decoder.head.cls_branches[0][-1].bias.fill_(float("nan"))
+    with pytest.raises(TrainError, match=r"step 2: loss term l0\.cls is nan"):
+        t.run()
+    assert (tmp_path / "n.pt").read_bytes() == before
+
+
+def test_recording_without_annotations_is_refused(recording, tmp_path):
+    import shutil
+
+    bare = tmp_path / "bare"
+    shutil.copytree(recording, bare)
+    (bare / "v1.0-mini" / "sample_annotation.json").write_text("[]")
+    with pytest.raises(TrainError, match="no annotated boxes"):
+        Trainer(fast_config(bare, tmp_path / "x.pt"))
+
+
+def test_unknown_split_is_refused(recording, tmp_path):
+    with pytest.raises(TrainError, match="unknown split 'nope'"):
+        Trainer(fast_config(recording, tmp_path / "x.pt", split="nope"))
+
+
+def test_init_checkpoint_of_another_variant_is_refused(recording, tmp_path):
+    path = save_checkpoint(tmp_path / "small.pt", reduced_config("small"), {})
+    with pytest.raises(TrainError, match="is a 'small' checkpoint but this run trains 'tiny'"):
+        Trainer(fast_config(recording, tmp_path / "x.pt", init=str(path)))
+
+
+def test_cli_reports_bad_input_as_an_error(recording, tmp_path, capsys):
+    rc = main(["--data", str(recording), "--split", "nope", "--out", str(tmp_path / "x.pt"), "--reduced",
+               "--no-progress"])
+    assert rc == 2 and "unknown split 'nope'" in capsys.readouterr().err
