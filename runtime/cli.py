@@ -6,7 +6,8 @@ Everything about the model comes from EXPORT_DIR (its manifest); the recording i
 nuScenes/TruckScenes-format tables. Outputs: the nuScenes submission JSON (written frame by frame,
 loadable after any interruption), a latency/report JSON (per-stage statistics, per-frame status),
 an optional Chrome trace, and the latency table on stdout. Torch is imported only with
-`--backend torch`.
+`--backend torch`. A shell over the library: arguments -> `Detector.from_export` + `open_recording`
+-> `Detector.run` -> results writer, report and trace; no frame loop of its own.
 """
 
 from __future__ import annotations
