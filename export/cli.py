@@ -9,8 +9,9 @@ from __future__ import annotations
 import argparse
 import sys
 
+from sparc.export.errors import ExportError
 from sparc.export.frames import FramesError
-from sparc.export.graphs import DEFAULT_OPSET, OPS_MODES, ExportError
+from sparc.export.graphs import DEFAULT_OPSET, OPS_MODES
 from sparc.export.pipeline import ExportOptions, run
 from sparc.spec import PRECISIONS
 
@@ -34,6 +35,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="replace an existing export directory")
     p.add_argument("--keep-failed", action="store_true",
                    help="on a validation failure keep the graphs in EXPORT_DIR.failed for inspection")
+    p.add_argument("-v", "--verbose", action="store_true",
+                   help="print every validation row and FP16 measurement (always in EXPORT_DIR/validation.txt)")
     return p
 
 
@@ -48,7 +51,8 @@ def main(argv: list[str] | None = None) -> int:
                                                                           if p in args.precision),
         ops_mode=args.ops, opset=args.opset, max_radar_points=args.max_radar_points,
         validate_data=args.validate_data, validate_version=args.validate_version, frames=args.validate_frames,
-        variant=args.variant, force=args.force, keep_failed=args.keep_failed)
+        variant=args.variant, force=args.force, keep_failed=args.keep_failed,
+        verbose=args.verbose)
     from sparc.checkpoint import CheckpointError
     from sparc.config import ConfigError
 

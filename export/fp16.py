@@ -6,7 +6,8 @@ when the graph still meets the FP16 tolerance on the validation frames, and stay
 Every kept node gets the measured reason (which output, how far off, against which tolerance);
 constants outside the FP16 range and ops without an FP16 kernel are kept without measuring.
 
-Errors are measured on ONNX Runtime's CPU provider, graph by graph, with each graph fed the torch
+Errors are measured on ONNX Runtime's CPU provider (sessions from the runtime's factory,
+sparc.runtime.kernels.create_session, as validation's), graph by graph, with each graph fed the torch
 FP32 model's inputs of that graph (cast to the FP16 interface) and compared with torch FP32 outputs;
 the decoder carries its own memory over the frames and is judged at detection level.
 """
@@ -20,7 +21,13 @@ import numpy as np
 import onnx
 
 from sparc.export.precision import always_fp32, candidate_groups, convert_to_fp16
-from sparc.export.validate import DETECTION_TOLERANCE, detection_match, metrics, tolerance_for
+from sparc.export.validate import (
+    DETECTION_TOLERANCE,
+    VALIDATION_THREADS,
+    detection_match,
+    judged_error,
+    tolerance_for,
+)
 from sparc.spec import GraphSpec
 
 NOISE_MARGIN = 1.05  # a group may go to FP16 if the error grows by at most 5% over all-FP32
@@ -48,13 +55,11 @@ class Measurement:
 
 
 def _session(model: onnx.ModelProto):
-    import onnxruntime as ort
+    """A candidate graph's session from the runtime's factory, set up as validation's (ort_runner)."""
+    from sparc.runtime import kernels
 
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = 2
-    so.log_severity_level = 3
-    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    return ort.InferenceSession(model.SerializeToString(), so, providers=["CPUExecutionProvider"])
+    return kernels.create_session(model, intra_op_threads=VALIDATION_THREADS, allow_spinning=False,
+                                  log_severity=3)
 
 
 def measure(model16: onnx.ModelProto, graph: str, spec16: GraphSpec, cases: list[Case]) -> Measurement:
@@ -98,17 +103,8 @@ def _normalised_error(name: str, ref: np.ndarray, got: np.ndarray) -> tuple[floa
     if ref.dtype.kind in "biu":
         bad = int((ref != got).sum())
         return (float(bad) * 1e3, f"{name}: {bad} of {ref.size} differ") if bad else (0.0, "")
-    if not np.isfinite(got).all():
-        return 1e9, f"{name}: non-finite values"
-    tol = tolerance_for("fp16", name)
-    max_abs, _, cos = metrics(ref, got)
-    limit = tol.limit(float(np.abs(ref).max()) if ref.size else 0.0)
-    s = max_abs / max(limit, 1e-30)
-    what = f"{name}: max abs {max_abs:.3g} vs limit {limit:.3g}"
-    if tol.min_cosine is not None and cos < tol.min_cosine:
-        s = max(s, (1 - cos) / max(1 - tol.min_cosine, 1e-12))
-        what += f", cosine {cos:.6f} < {tol.min_cosine}"
-    return s, what
+    s, what = judged_error(ref, got, tolerance_for("fp16", name))
+    return s, f"{name}: {what}"
 
 
 def choose_fp32_nodes(model32: onnx.ModelProto, graph: str, spec32: GraphSpec, spec16: GraphSpec,

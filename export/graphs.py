@@ -1,6 +1,6 @@
 """Exporting one stage module of the model as one ONNX graph, named and typed as in sparc.spec.
 
-The stage modules (`model.camera`, `model.radar`, `model.decoder`) take their inputs in spec order and
+The stage modules (`model.stage(graph)`, sparc.model) take their inputs in spec order and
 return their outputs in spec order, so export wraps nothing: it traces the module with example
 inputs built from the spec, routes the sparc ops to the `sparc` domain (sparc.export.ops), and checks
 the result (interface equals the spec, onnx.checker full check, strict shape inference).
@@ -18,6 +18,7 @@ import onnx
 import torch
 
 from sparc.export import ops as sparc_onnx
+from sparc.export.errors import ExportError
 from sparc.ops.custom import custom_ops_enabled
 from sparc.spec import GraphSpec
 
@@ -27,15 +28,6 @@ _ONNX_DTYPES = {"float32": onnx.TensorProto.FLOAT, "float16": onnx.TensorProto.F
                 "uint8": onnx.TensorProto.UINT8, "bool": onnx.TensorProto.BOOL,
                 "int64": onnx.TensorProto.INT64, "int32": onnx.TensorProto.INT32}
 NP_OF_ONNX = {v: k for k, v in _ONNX_DTYPES.items()}
-
-
-class ExportError(RuntimeError):
-    """An export step failed; the message names the graph and what to do."""
-
-
-def stage_module(model: torch.nn.Module, graph: str) -> torch.nn.Module:
-    """The SpaRC submodule that is exported as `graph`."""
-    return {"camera_backbone": model.camera, "radar_encoder": model.radar, "fusion_decoder": model.decoder}[graph]
 
 
 def example_arrays(spec: GraphSpec, seed: int = 0) -> dict[str, np.ndarray]:

@@ -19,11 +19,13 @@ from pathlib import Path
 
 import numpy as np
 import onnx
+import torch
 
 from sparc.export import ops as sparc_onnx
+from sparc.export.errors import ExportError
 from sparc.export.fp16 import Case, choose_fp32_nodes
 from sparc.export.frames import recording_frames
-from sparc.export.graphs import DEFAULT_OPSET, ExportError, check_model, export_graph, stage_module
+from sparc.export.graphs import DEFAULT_OPSET, check_model, export_graph
 from sparc.export.precision import convert_to_fp16, kept_nodes_report
 from sparc.export.validate import (
     Report,
@@ -31,11 +33,13 @@ from sparc.export.validate import (
     detection_match,
     format_checks,
     format_detection,
+    format_summary,
+    format_verdict,
     ort_runner,
     run_chain,
     run_isolated,
-    torch_runner,
 )
+from sparc.reference import TorchReference
 from sparc.runtime.manifest import write_manifest
 from sparc.spec import GRAPH_NAMES, PRECISIONS, graph_specs
 
@@ -54,11 +58,27 @@ class ExportOptions:
     variant: str | None = None
     force: bool = False
     keep_failed: bool = False
+    verbose: bool = False  # every validation row and FP16 measurement on the console too
     timings: dict = field(default_factory=dict)
+    details: list[str] = field(default_factory=list)  # the report file's lines (REPORT_NAME)
+
+
+REPORT_NAME = "validation.txt"  # in the export directory: every validation row and FP16 measurement
 
 
 def _log(msg: str) -> None:
     print(msg, flush=True)
+
+
+def _detail(opts: ExportOptions, log: Callable[[str], None]) -> Callable[[str], None]:
+    """A logger for the report file; the console sees its lines only with --verbose."""
+
+    def detail(msg: str) -> None:
+        opts.details.append(msg)
+        if opts.verbose:
+            log(msg)
+
+    return detail
 
 
 def load(opts: ExportOptions, log: Callable[[str], None] = _log):
@@ -83,7 +103,7 @@ def export_fp32(model, opts: ExportOptions, tmp: Path, log=_log) -> dict[str, on
     for i, graph in enumerate(GRAPH_NAMES):
         start = time.perf_counter()
         log(f"[{i + 1}/{len(GRAPH_NAMES)}] fp32 {graph}: exporting ({opts.ops_mode} ops, opset {opts.opset}) ...")
-        models[graph] = export_graph(stage_module(model, graph), specs[graph], ops_mode=opts.ops_mode,
+        models[graph] = export_graph(model.stage(graph), specs[graph], ops_mode=opts.ops_mode,
                                      opset=opts.opset)
         _save(models[graph], tmp / "fp32" / f"{graph}.onnx")
         took = time.perf_counter() - start
@@ -114,15 +134,16 @@ def cases_from_chain(cfg, chain: list[dict], frames: list[dict]) -> dict[str, li
     return out
 
 
-def export_fp16(models32, cfg, cases, tmp: Path, log=_log) -> dict[str, list[dict]]:
-    """FP16 graphs with the measured FP32 nodes; returns {"kept": [...], "decisions": {...}}."""
+def export_fp16(models32, cfg, cases, tmp: Path, log=_log, detail=None) -> dict[str, list[dict]]:
+    """FP16 graphs with the measured FP32 nodes; returns {"kept": [...], "decisions": {...}}.
+    `detail` gets each candidate group's measurement (default: `log`)."""
     s32, s16 = graph_specs(cfg, "fp32"), graph_specs(cfg, "fp16")
     kept, decisions = [], {}
     for i, graph in enumerate(GRAPH_NAMES):
         start = time.perf_counter()
         log(f"[{i + 1}/{len(GRAPH_NAMES)}] fp16 {graph}: measuring which nodes need FP32 ...")
         keep, decisions[graph] = choose_fp32_nodes(models32[graph], graph, s32[graph], s16[graph],
-                                                   cases[graph], log)
+                                                   cases[graph], detail or log)
         m16 = convert_to_fp16(models32[graph], s16[graph], set(keep))
         check_model(m16, s16[graph])
         _save(m16, tmp / "fp16" / f"{graph}.onnx")
@@ -133,8 +154,11 @@ def export_fp16(models32, cfg, cases, tmp: Path, log=_log) -> dict[str, list[dic
 
 
 def validate(model, opts: ExportOptions, tmp: Path, frames, desc: str, chain32, log=_log) -> Report:
+    """torch vs ONNX Runtime per precision; prints one summary table per precision, and every output row
+    to the report file (and with --verbose to the console)."""
     cfg = model.cfg
     report = Report(frames=desc)
+    detail = _detail(opts, log)
     log(f"validation: {len(frames)} consecutive frames of {desc}; memory carried over by each backend")
     for prec in opts.precisions:
         paths = {g: tmp / prec / f"{g}.onnx" for g in GRAPH_NAMES}
@@ -146,19 +170,25 @@ def validate(model, opts: ExportOptions, tmp: Path, frames, desc: str, chain32, 
         judge = "fp32-chain" if prec == "fp32" else prec
         src = f"onnxruntime {prec} chain vs torch fp32 chain"
         report.checks += compare_chains(cfg, chain32, chain, prec, src, judge=judge)
-        report.detection.append(detection_match(cfg, chain32, chain, src))
+        report.detection.append(detection_match(cfg, chain32, chain, src, precision=prec))
         if prec == "fp16":
-            half = run_chain(torch_runner(model, autocast_fp16=True), cfg, "fp32", frames)
+            half = run_chain(TorchReference(model, dtype=torch.float16).run_graph, cfg, "fp32", frames)
             src = "torch fp16 autocast chain vs torch fp32 chain"
             report.checks += compare_chains(cfg, chain32, half, prec, src, gating=False)
-            report.detection.append(detection_match(cfg, chain32, half, src, gating=False))
-    log(format_checks(report.checks))
+            report.detection.append(detection_match(cfg, chain32, half, src, gating=False, precision=prec))
+    detail(format_checks(report.checks))
     for d in report.detection:
-        log(format_detection(d))
+        detail(format_detection(d))
+    fp16_note = ("note: onnxruntime CPU runs FP16 nodes in FP32 (inserted casts): its fp16 numbers show FP16 "
+                 "storage rounding between nodes; torch fp16 autocast shows FP16 arithmetic (conv/matmul/linear "
+                 "in half precision, no FP32 geometry).")
     if "fp16" in opts.precisions:
-        log("note: onnxruntime CPU runs FP16 nodes in FP32 (inserted casts): its fp16 rows show FP16 storage "
-            "rounding between nodes; the torch fp16 autocast rows show FP16 arithmetic (conv/matmul/linear "
-            "in half precision, no FP32 geometry).")
+        detail(fp16_note)
+    for prec in opts.precisions:
+        log(format_summary(report, prec, REPORT_NAME))
+    if "fp16" in opts.precisions and not opts.verbose:
+        log(fp16_note)
+    log(format_verdict(report, opts.precisions))
     return report
 
 
@@ -189,8 +219,6 @@ def peak_rss_mb() -> float:
 
 def run(opts: ExportOptions, log=_log) -> int:
     """The export; returns the process exit code (0 ok, 1 validation failed)."""
-    import torch
-
     with torch.no_grad():  # scoped: an in-process export must not switch autograd off for its caller
         return _run(opts, log)
 
@@ -221,13 +249,16 @@ def _export_into(model, opts: ExportOptions, tmp: Path, start: float, log) -> bo
     cfg = model.cfg
     models32 = export_fp32(model, opts, tmp, log)
     frames, desc = recording_frames(cfg, opts.validate_data, opts.frames, opts.validate_version)
-    chain32 = run_chain(torch_runner(model), cfg, "fp32", frames)
+    chain32 = run_chain(TorchReference(model).run_graph, cfg, "fp32", frames)
     fp16 = {"kept": [], "decisions": {}}
     if "fp16" in opts.precisions:
-        fp16 = export_fp16(models32, cfg, cases_from_chain(cfg, chain32, frames), tmp, log)
+        fp16 = export_fp16(models32, cfg, cases_from_chain(cfg, chain32, frames), tmp, log, _detail(opts, log))
     report = validate(model, opts, tmp, frames, desc, chain32, log)
+    (tmp / REPORT_NAME).write_text("\n".join(opts.details) + "\n", encoding="utf-8")
     if not report.passed:
-        log("VALIDATION FAILED: the exported graphs do not reproduce the torch model within tolerance")
+        for c in report.checks:  # what failed, even without --verbose (the report file is discarded)
+            if c.gating and not c.passed and not opts.verbose:
+                log(f"  failed: {c.precision} {c.graph} {c.output} [{c.source}]: {c.worst}")
         return False
     _write_manifest(model, opts, tmp, models32, fp16, report, start)
     return True

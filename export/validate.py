@@ -8,7 +8,17 @@ Two runs per precision on the same preprocessed frames:
   the decoder and each backend carries its own memory from frame to frame (ORT's new_mem_* feed ORT's
   next frame), judged end to end.
 Per graph and output the worst frame's shape, max abs diff, max rel diff and cosine are compared with
-a tolerance, optimum-style.
+a tolerance, optimum-style. The relative difference is taken only where the reference is not near zero
+(|ref| > NEAR_ZERO * max|ref| of the tensor); elsewhere a ratio to a near-zero value says nothing.
+
+Both backends run as deployed: torch through `sparc.reference.TorchReference` (the runtime's torch
+backend), ONNX Runtime through the runtime's session factory `sparc.runtime.kernels.create_session`
+(the same kernel and session set-up `sparc-run` uses).
+
+Printing: `format_summary` gives one table per precision (graph, worst metric against its tolerance,
+PASS/FAIL, detection agreement) and `format_verdict` the one verdict line: what `sparc-export`
+prints. `format_checks` / `format_detection` give every output row: the validation report file
+(validation.txt in the export) and `sparc-export --verbose`.
 
 Sources of numbers (printed with every table):
 - "onnxruntime fp32" / "onnxruntime fp16": the exported graphs on ORT's CPU provider, against torch
@@ -42,6 +52,10 @@ import numpy as np
 from sparc.spec import GRAPH_NAMES, graph_specs, initial_state
 
 Runner = Callable[[str, dict[str, np.ndarray]], dict[str, np.ndarray]]
+# ORT intra-op threads for validation sessions (spinning off: torch shares the process and the cores).
+VALIDATION_THREADS = 2
+# An element is "near zero" when |ref| <= NEAR_ZERO * max|ref| of its tensor: no relative error there.
+NEAR_ZERO = 1e-3
 
 
 @dataclass(frozen=True)
@@ -99,6 +113,9 @@ class OutputCheck:
     passed: bool = True
     gating: bool = True  # False: reported and judged, but does not fail the export
     note: str = ""
+    precision: str = ""  # the precision under validation (the summary table it belongs to)
+    score: float = 0.0  # worst error / allowed error over frames; <= 1 within tolerance
+    worst: str = ""  # the judged metric at its worst, against its limit, e.g. "max abs 3e-05 (limit 1e-04)"
 
     def to_dict(self) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
@@ -122,25 +139,39 @@ class Report:
 
 # --- metrics --------------------------------------------------------------------------------------
 def metrics(ref: np.ndarray, test: np.ndarray) -> tuple[float, float, float]:
-    """(max abs diff, max rel diff, cosine similarity) in float64."""
+    """(max abs diff, max rel diff, cosine similarity) in float64.
+
+    The relative diff |test - ref| / |ref| is taken over the elements whose reference is not near zero,
+    |ref| > NEAR_ZERO * max|ref| (1e-3 of the tensor's scale), and is 0 when there are none: next to a
+    reference of 1e-7 in a tensor reaching 10, a rounding difference of 1e-5 is a ratio of 100 that
+    says nothing about the graph (the absolute diff and the cosine judge those elements).
+    """
     r, t = ref.astype(np.float64).ravel(), test.astype(np.float64).ravel()
     if r.size == 0:
         return 0.0, 0.0, 1.0
     d = np.abs(r - t)
-    rel = d / np.maximum(np.abs(r), 1e-6)
+    mag = np.abs(r)
+    big = mag > NEAR_ZERO * mag.max()
+    rel = float((d[big] / mag[big]).max()) if big.any() else 0.0
     nr, nt = np.linalg.norm(r), np.linalg.norm(t)
     cos = 1.0 if nr == 0 and nt == 0 else float(r @ t / max(nr * nt, 1e-30))
-    return float(d.max()), float(rel.max()), cos
+    return float(d.max()), rel, cos
 
 
-def _within(ref: np.ndarray, test: np.ndarray, tol: Tolerance) -> bool:
-    if ref.dtype.kind in "biu":
-        return bool(np.array_equal(ref, test))
+def judged_error(ref: np.ndarray, test: np.ndarray, tol: Tolerance) -> tuple[float, str]:
+    """(error / allowed error, description) of a float tensor: max abs diff against the tolerance's
+    limit, and (when the cosine is below the tolerance's min_cosine) 1 - cosine against 1 - min_cosine.
+    <= 1: within tolerance. The FP16 pass ranks its candidate graphs by the same number."""
     if not np.isfinite(test).all():
-        return False
+        return 1e9, "non-finite values"
     max_abs, _, cos = metrics(ref, test)
-    ok = max_abs <= tol.limit(float(np.abs(ref).max()) if ref.size else 0.0)
-    return ok and (tol.min_cosine is None or cos >= tol.min_cosine)
+    limit = tol.limit(float(np.abs(ref).max()) if ref.size else 0.0)
+    score, what = max_abs / max(limit, 1e-30), f"max abs {max_abs:.3g} (limit {limit:.3g})"
+    if tol.min_cosine is not None and cos < tol.min_cosine:
+        cos_score = (1.0 - cos) / max(1.0 - tol.min_cosine, 1e-12)
+        if cos_score > score:
+            score, what = cos_score, f"cosine {cos:.6f} (min {tol.min_cosine:g})"
+    return score, what
 
 
 # --- row alignment of top-k outputs ---------------------------------------------------------------
@@ -244,36 +275,13 @@ def run_chain(run: Runner, cfg, precision: str, frames: list[dict[str, np.ndarra
     return results
 
 
-def torch_runner(model, autocast_fp16: bool = False) -> Runner:
-    """Runs the stage modules of `model` on spec-named arrays; `autocast_fp16` runs them under CPU
-    autocast (convolutions, matmuls and linear layers in FP16 arithmetic, the rest in FP32)."""
-    import torch
+def ort_runner(paths: dict[str, str], threads: int = VALIDATION_THREADS) -> Runner:
+    """ONNX Runtime CPU sessions from the runtime's session factory (registered kernels plugged in as
+    `sparc-run` plugs them in; spinning off: torch runs in the same process)."""
+    from sparc.runtime import kernels
 
-    specs = graph_specs(model.cfg, "fp32")
-    modules = {"camera_backbone": model.camera, "radar_encoder": model.radar, "fusion_decoder": model.decoder}
-
-    @torch.no_grad()
-    def run(graph: str, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        spec = specs[graph]
-        args = [torch.from_numpy(np.ascontiguousarray(feeds[t.name], dtype=t.dtype)) for t in spec.inputs]
-        with torch.autocast("cpu", dtype=torch.float16, enabled=autocast_fp16):
-            outs = modules[graph](*args)
-        outs = outs if isinstance(outs, (tuple, list)) else (outs,)
-        return {t.name: o.detach().float().numpy().astype(t.dtype) if o.is_floating_point()
-                else o.numpy().astype(t.dtype) for t, o in zip(spec.outputs, outs)}
-
-    return run
-
-
-def ort_runner(paths: dict[str, str], threads: int = 2) -> Runner:
-    """ONNX Runtime CPU sessions (spinning off: torch runs in the same process)."""
-    import onnxruntime as ort
-
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = threads
-    so.log_severity_level = 3
-    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    sessions = {g: ort.InferenceSession(str(p), so, providers=["CPUExecutionProvider"]) for g, p in paths.items()}
+    sessions = {g: kernels.create_session(p, intra_op_threads=threads, allow_spinning=False, log_severity=3)
+                for g, p in paths.items()}
 
     def run(graph: str, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         s = sessions[graph]
@@ -295,7 +303,9 @@ def compare_chains(cfg, ref: list[dict], test: list[dict], precision: str, sourc
         per_frame = [aligned(graph, r, t, judge) for r, t in zip(ref, test)]
         for spec in specs[graph].outputs:
             gate = gating and judge != "fp32-chain" and not (judge == "fp16" and spec.name in NOT_GATING_FP16)
-            checks.append(_check(graph, spec.name, source, judge, ref, per_frame, gate))
+            c = _check(graph, spec.name, source, judge, ref, per_frame, gate)
+            c.precision = precision
+            checks.append(c)
     return checks
 
 
@@ -323,20 +333,24 @@ def _check(graph, name, source, precision, ref, per_frame, gating) -> OutputChec
     if r0.dtype.kind in "biu":
         c.mismatches = int(max((r[name] != t[name]).sum() for r, (t, _) in zip(ref, per_frame)))
         c.tol, c.passed = "exact", c.mismatches == 0
+        c.score, c.worst = (0.0, "exact") if c.passed else (1.0 + c.mismatches, f"{c.mismatches} differ (exact)")
     else:
         ms = [metrics(r[name], t[name]) for r, (t, _) in zip(ref, per_frame)]
         c.max_abs, c.max_rel, c.cosine = max(m[0] for m in ms), max(m[1] for m in ms), min(m[2] for m in ms)
-        c.passed = all(_within(r[name], t[name], tol) for r, (t, _) in zip(ref, per_frame))
+        c.score, c.worst = max(judged_error(r[name], t[name], tol) for r, (t, _) in zip(ref, per_frame))
+        c.passed = c.score <= 1.0
     if groups:  # a top-k group: judged by the rows that agree after matching
         need = ROW_AGREEMENT[precision]
         agree, moved = min(g.agree for g in groups), max(g.moved for g in groups)
         c.passed = agree >= need
         c.tol += f"; rows agreeing >= {need:.0%}"
         c.note = f"rows agreeing {agree:.1%}" + (f", {moved} reordered" if moved else "")
+        c.score, c.worst = (1.0 - agree) / (1.0 - need), f"rows agreeing {agree:.1%} (min {need:.0%})"
     return c
 
 
-def detection_match(cfg, ref: list[dict], test: list[dict], source: str, gating: bool = True) -> dict:
+def detection_match(cfg, ref: list[dict], test: list[dict], source: str, gating: bool = True,
+                    precision: str = "") -> dict:
     """Detection-level agreement of `test` with `ref` over frames (valid detections of `ref`)."""
     dists, sdelta, total, matched = [], [], 0, 0
     for r, t in zip(ref, test):
@@ -362,7 +376,8 @@ def detection_match(cfg, ref: list[dict], test: list[dict], source: str, gating:
            "centre_m_p95": float(np.percentile(dists, 95)) if dists else 0.0,
            "centre_m_max": float(np.max(dists)) if dists else 0.0,
            "score_delta_mean": float(np.mean(sdelta)) if sdelta else 0.0,
-           "score_delta_max": float(np.max(sdelta)) if sdelta else 0.0, "gating": gating}
+           "score_delta_max": float(np.max(sdelta)) if sdelta else 0.0, "gating": gating,
+           "precision": precision}
     tol = DETECTION_TOLERANCE
     out["passed"] = bool(frac >= tol["matched"] and out["centre_m_p95"] <= tol["centre_m_p95"]
                          and out["score_delta_max"] <= tol["score"])
@@ -403,3 +418,63 @@ def format_detection(d: dict) -> str:
             f"max {d['centre_m_max']:.3g} m, "
             f"score delta mean {d['score_delta_mean']:.3g} max {d['score_delta_max']:.3g} "
             f"(tol {d['tol']}) {verdict}")
+
+
+# --- the summary a person reads -------------------------------------------------------------------
+def _gating_detection(report: Report, precision: str) -> dict | None:
+    return next((d for d in report.detection if d.get("precision") == precision and d.get("gating", True)), None)
+
+
+def summary_rows(report: Report, precision: str) -> list[dict]:
+    """One row per graph of `precision`: the worst gating check (error against its tolerance), the
+    verdict over the graph's gating checks (the decoder's with its detection-level gate) and, for the
+    decoder, the detection agreement of the ONNX Runtime chain."""
+    rows = []
+    for graph in GRAPH_NAMES:
+        checks = [c for c in report.checks if c.precision == precision and c.graph == graph]
+        if not checks:
+            continue
+        judged = [c for c in checks if c.gating] or checks
+        worst = max(judged, key=lambda c: c.score)
+        passed = all(c.passed for c in checks if c.gating)
+        det = _gating_detection(report, precision) if graph == GRAPH_NAMES[-1] else None
+        if det is not None:
+            passed = passed and det["passed"]
+        rows.append({"graph": graph, "worst": f"{worst.output}: {worst.worst}", "score": worst.score,
+                     "passed": passed, "detection": det,
+                     "informational_outside": sum(not c.passed for c in checks if not c.gating)})
+    return rows
+
+
+def format_summary(report: Report, precision: str, report_file: str = "the report file") -> str:
+    """The table `sparc-export` prints for one precision: one row per graph, then (for FP16) the
+    informational torch-autocast line; every output row is in the report file (format_checks)."""
+    head = (f"  {'graph':17}{'worst metric (against its tolerance)':52}{'result':8}"
+            f"{'dets matched':>14}{'centre p95':>12}{'score delta':>13}")
+    lines = [f"{precision}: onnxruntime {precision} vs torch fp32", head]
+    informational = 0
+    for r in summary_rows(report, precision):
+        d = r["detection"]
+        det = (f"{d['matched']:>8.1%} ({d['detections']})".rjust(14) + f"{d['centre_m_p95']:>10.3g} m"
+               f"{d['score_delta_max']:>13.3g}") if d else f"{'-':>14}{'-':>12}{'-':>13}"
+        lines.append(f"  {r['graph']:17}{r['worst'][:51]:52}{'PASS' if r['passed'] else 'FAIL':8}{det}")
+        informational += r["informational_outside"]
+    for d in report.detection:
+        if d.get("precision") == precision and not d.get("gating", True):
+            lines.append(f"  info, not gating: {d['source']}: detections matched {d['matched']:.1%}, centre p95 "
+                         f"{d['centre_m_p95']:.3g} m, score delta {d['score_delta_max']:.3g}")
+    if informational:
+        lines.append(f"  info, not gating: {informational} output rows outside their tolerance (memory state, "
+                     f"chained tensors, torch autocast), judged through the detections; see {report_file}")
+    return "\n".join(lines)
+
+
+def format_verdict(report: Report, precisions) -> str:
+    """The one verdict line."""
+    failed = sorted({f"{c.precision} {c.graph}" for c in report.checks if c.gating and not c.passed}
+                    | {f"{d.get('precision', '?')} detections" for d in report.detection
+                       if d.get("gating", True) and not d["passed"]})
+    if not failed:
+        return f"validation PASSED: the {' and '.join(precisions)} graphs reproduce the torch model within tolerance"
+    return ("VALIDATION FAILED: the exported graphs do not reproduce the torch model within tolerance: "
+            + ", ".join(failed))

@@ -14,13 +14,15 @@ from sparc.export import ops as xo
 from sparc.export.cli import main
 from sparc.export.graphs import interface_mismatches
 from sparc.export.pipeline import ExportOptions, run
-from sparc.export.validate import run_chain, torch_runner
+from sparc.export.validate import run_chain
 from sparc.model import build_model
+from sparc.reference import TorchReference
 from sparc.runtime.manifest import Manifest
 from sparc.spec import GRAPH_NAMES, PRECISIONS, graph_specs
 from sparc.synth.frames import synthetic_frames
 
 torch.set_num_threads(2)
+CONSOLE: list[str] = []  # what the module's export printed
 
 
 @pytest.fixture(scope="module")
@@ -33,7 +35,7 @@ def checkpoint(tmp_path_factory):
 @pytest.fixture(scope="module")
 def export(checkpoint, tmp_path_factory):
     out = tmp_path_factory.mktemp("export") / "tiny"
-    code = run(ExportOptions(checkpoint=str(checkpoint), out_dir=str(out)), log=lambda m: None)
+    code = run(ExportOptions(checkpoint=str(checkpoint), out_dir=str(out)), log=CONSOLE.append)
     return code, out
 
 
@@ -99,7 +101,7 @@ def test_custom_ops_are_recorded_and_present(export):
 
 def _frame_feeds(cfg, graph, prec="fp32"):
     specs = graph_specs(cfg, prec)
-    chain = run_chain(torch_runner(build_model(cfg)), cfg, "fp32", synthetic_frames(cfg, 1))
+    chain = run_chain(TorchReference(build_model(cfg)).run_graph, cfg, "fp32", synthetic_frames(cfg, 1))
     frame = synthetic_frames(cfg, 1)[0]
     state = {t.name: np.zeros(t.shape, t.dtype) for t in specs["fusion_decoder"].state_inputs}
     available = {**frame, **state, **chain[0]}
@@ -129,7 +131,7 @@ def test_standard_graphs_run_in_reference_evaluator(export, checkpoint, graph):
     m = Manifest.load(export[1])
     model = load_model(checkpoint)
     frames = synthetic_frames(m.config, 2)
-    chain = run_chain(torch_runner(model), m.config, "fp32", frames)
+    chain = run_chain(TorchReference(model).run_graph, m.config, "fp32", frames)
     spec = graph_specs(m.config)[graph]
     state = {i: chain[0][o] for i, o in graph_specs(m.config)["fusion_decoder"].state_pairs()}
     available = {**frames[1], **state, **chain[1]}
@@ -190,3 +192,28 @@ def test_existing_export_is_not_overwritten_without_force(export, checkpoint, ca
     assert "--force" in capsys.readouterr().err
     assert (out / "manifest.json").read_bytes() == before
     json.loads(before)
+
+
+def test_console_shows_one_summary_row_per_graph_and_precision(export):
+    text = "\n".join(CONSOLE)
+    for graph in GRAPH_NAMES:
+        assert sum(line.lstrip().startswith(graph) for line in text.splitlines()) == len(PRECISIONS)
+
+
+def test_console_ends_validation_with_the_verdict_line(export):
+    assert any(line.startswith("validation PASSED") for line in CONSOLE)
+
+
+def test_console_has_no_per_output_rows_without_verbose(export):
+    text = "\n".join(CONSOLE)
+    assert "Validating" not in text and "(not gating)" not in text and "max rel" not in text
+
+
+def test_report_file_holds_every_output_row(export):
+    from sparc.export.pipeline import REPORT_NAME
+
+    text = (export[1] / REPORT_NAME).read_text()
+    for prec in PRECISIONS:
+        for name in graph_specs(reduced_config("tiny"), prec)["fusion_decoder"].output_names:
+            assert f"]{name} " in text
+    assert "Detections [onnxruntime fp16 chain vs torch fp32 chain]" in text

@@ -10,6 +10,7 @@ from sparc.export.validate import (
     match_rows,
     metrics,
 )
+from sparc.spec import GRAPH_NAMES
 
 
 def _detections(seed=0, n=20):
@@ -85,3 +86,122 @@ def test_only_gating_failures_fail_the_report():
     assert Report(checks=[ok, informative]).passed
     assert not Report(checks=[ok, OutputCheck("g", "c", "src", (1,), passed=False)]).passed
     assert not Report(checks=[ok], detection=[{"passed": False}]).passed
+
+
+def test_relative_error_skips_references_near_zero_of_the_tensor_scale():
+    ref = np.array([10.0, 1e-6, 2.0])  # 1e-6 <= 1e-3 * 10: near zero, no ratio taken there
+    _, max_rel, _ = metrics(ref, np.array([10.0, 1e-4, 2.2]))
+    assert abs(max_rel - 0.1) < 1e-12
+
+
+def test_relative_error_counts_small_references_above_the_threshold():
+    ref = np.array([1.0, 0.002])  # 0.002 > 1e-3 * 1: judged relatively
+    _, max_rel, _ = metrics(ref, np.array([1.0, 0.003]))
+    assert abs(max_rel - 0.5) < 1e-9
+
+
+def test_relative_error_of_an_all_zero_reference_is_zero():
+    assert metrics(np.zeros(3), np.full(3, 1e-7))[1] == 0.0
+
+
+def _report(decoder_ok=True):
+    from sparc.export.validate import Report
+
+    checks = []
+    for graph, outs in (("camera_backbone", ("img_feats_s16", "img_feats_s32")), ("radar_encoder", ("radar_feats",)),
+                        ("fusion_decoder", ("scores", "boxes", "new_mem_embed"))):
+        for i, out in enumerate(outs):
+            checks.append(OutputCheck(graph, out, "same inputs", (2,), 1e-6 * (i + 1), 1e-5, 1.0, tol="1e-4",
+                                      precision="fp32", score=0.01 * (i + 1), worst=f"max abs {i + 1}e-06"))
+        checks.append(OutputCheck(graph, outs[0], "chain", (2,), 1.0, 1.0, 0.5, passed=False, gating=False,
+                                  precision="fp32", score=3.0, worst="max abs 1"))
+    det = {"source": "chain", "detections": 40, "matched": 0.975, "centre_m_p95": 0.012, "score_delta_max": 0.003,
+           "passed": decoder_ok, "gating": True, "precision": "fp32"}
+    return Report(checks=checks, detection=[det])
+
+
+def test_summary_has_one_row_per_graph():
+    from sparc.export.validate import format_summary
+
+    lines = format_summary(_report(), "fp32").splitlines()
+    for graph in GRAPH_NAMES:
+        assert sum(line.lstrip().startswith(graph) for line in lines) == 1
+
+
+def test_summary_shows_the_worst_gating_metric_and_the_detection_agreement():
+    from sparc.export.validate import format_summary
+
+    row = next(line for line in format_summary(_report(), "fp32").splitlines() if "fusion_decoder" in line)
+    assert "new_mem_embed: max abs 3e-06" in row and "PASS" in row
+    assert "97.5% (40)" in row and "0.012 m" in row and "0.003" in row
+
+
+def test_summary_has_no_per_output_rows():
+    from sparc.export.validate import format_summary
+
+    text = format_summary(_report(), "fp32")
+    assert "Validating" not in text and "img_feats_s16" not in text and "(not gating)" not in text
+
+
+def test_a_failed_detection_gate_fails_the_decoder_row_and_the_verdict():
+    from sparc.export.validate import format_summary, format_verdict
+
+    report = _report(decoder_ok=False)
+    row = next(line for line in format_summary(report, "fp32").splitlines() if "fusion_decoder" in line)
+    assert "FAIL" in row
+    assert format_verdict(report, ["fp32"]).startswith("VALIDATION FAILED") and "fp32 detections" in \
+        format_verdict(report, ["fp32"])
+
+
+def test_verdict_line_of_a_passing_report():
+    from sparc.export.validate import format_verdict
+
+    assert format_verdict(_report(), ["fp32"]).startswith("validation PASSED")
+
+
+def test_row_details_reach_the_console_only_when_verbose(tmp_path):
+    from sparc.export.pipeline import ExportOptions, _detail
+
+    for verbose in (False, True):
+        opts, printed = ExportOptions(checkpoint="c", out_dir=str(tmp_path), verbose=verbose), []
+        _detail(opts, printed.append)("Validating g [src]")
+        assert opts.details == ["Validating g [src]"] and printed == (["Validating g [src]"] if verbose else [])
+
+
+def _identity_file(tmp_path):
+    import onnx
+    from onnx import TensorProto, helper
+
+    graph = helper.make_graph([helper.make_node("Identity", ["x"], ["y"])], "g",
+                              [helper.make_tensor_value_info("x", TensorProto.FLOAT, [2])],
+                              [helper.make_tensor_value_info("y", TensorProto.FLOAT, [2])])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)])
+    onnx.save(model, tmp_path / "g.onnx")
+    return model, tmp_path / "g.onnx"
+
+
+def _spy_factory(monkeypatch):
+    from sparc.runtime import kernels
+
+    calls, real = [], kernels.create_session
+    monkeypatch.setattr(kernels, "create_session", lambda *a, **k: calls.append((a, k)) or real(*a, **k))
+    return calls
+
+
+def test_validation_sessions_come_from_the_runtime_session_factory(tmp_path, monkeypatch):
+    from sparc.export.validate import ort_runner
+
+    calls = _spy_factory(monkeypatch)
+    _, path = _identity_file(tmp_path)
+    out = ort_runner({"g": str(path)})("g", {"x": np.ones(2, np.float32)})
+    assert len(calls) == 1 and calls[0][0][0] == str(path)
+    np.testing.assert_array_equal(out["y"], np.ones(2, np.float32))
+
+
+def test_fp16_pass_sessions_come_from_the_runtime_session_factory(tmp_path, monkeypatch):
+    from sparc.export import fp16
+
+    calls = _spy_factory(monkeypatch)
+    model, _ = _identity_file(tmp_path)
+    fp16._session(model)
+    assert len(calls) == 1 and calls[0][0][0] is model
