@@ -30,3 +30,7 @@ def fast_config(recording, out, **changes) -> TrainConfig:
               plot=False, warmup_steps=1, checkpoint_every=1000, model_overrides=dict(FAST_MODEL))
     kw.update(changes)
     return TrainConfig(**kw)
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "slow: a training run of minutes (deselect with -m 'not slow')")

@@ -90,3 +90,15 @@ def test_cli_reports_bad_input_as_an_error(recording, tmp_path, capsys):
     rc = main(["--data", str(recording), "--split", "nope", "--out", str(tmp_path / "x.pt"), "--reduced",
                "--no-progress"])
     assert rc == 2 and "unknown split 'nope'" in capsys.readouterr().err
+
+
+def test_cli_trains_checkpoints_and_scores_the_val_split(recording, tmp_path, capsys):
+    out = tmp_path / "cli.pt"
+    rc = main(["--data", str(recording), "--split", "synthetic_val", "--val-split", "synthetic_val", "--out",
+               str(out), "--reduced", "--steps", "1", "--threads", "1", "--no-progress"])
+    text = capsys.readouterr().out
+    assert rc == 0 and "trained 1 steps" in text and "nuscenes-devkit DetectionEval" in text
+    metrics = json.loads((tmp_path / "cli.pt.eval" / "metrics.json").read_text())
+    assert 0.0 <= metrics["NDS"] <= 1.0 and metrics["frames"] == 3
+    assert (tmp_path / "cli.pt.log.jsonl.png").stat().st_size > 0
+    assert read_checkpoint(out)[2]["trained_steps"] == 1

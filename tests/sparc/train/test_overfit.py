@@ -1,0 +1,53 @@
+"""Overfit: a reduced tiny trained on the 2 keyframes of a generated scene detects its objects.
+
+Measured on the shared 2-core CI machine: see the report in the module's commit (about 0.25 s a step
+on one free core). Marked `slow` (deselect with `-m "not slow"`)."""
+
+import numpy as np
+import pytest
+import torch
+
+from sparc.runtime.state import MemoryState
+from sparc.train.trainer import Trainer
+
+try:
+    from sparc.synth import make_recording
+except ImportError:  # the generator before its move out of the runtime
+    from sparc.runtime.sources.synthetic import make_recording
+
+from .conftest import fast_config
+
+STEPS, LR = 500, 2e-3
+
+
+def _detections(trainer):
+    """Per frame (in time order, memory carried as at inference): (targets, scores, labels, boxes)."""
+    model, data = trainer.model.eval(), trainer.data
+    memory, out = MemoryState(model.specs["fusion_decoder"]), []
+    with torch.no_grad():
+        for i, frame in enumerate(data.frames):
+            prepared = data.prepared(i)
+            feeds, _ = memory.feeds(frame)
+            named = {k: torch.from_numpy(v) for k, v in {**prepared.arrays, **feeds}.items()}
+            state = {s: named.pop(s) for s, _ in memory.pairs}
+            dets, new_state = model(named, state)
+            memory.commit(frame, {o: new_state[s].numpy() for s, o in memory.pairs})
+            out.append((prepared.targets, dets["scores"].numpy(), dets["labels"].numpy(), dets["boxes"].numpy()))
+    return out
+
+
+@pytest.mark.slow
+def test_overfit_two_frames_detects_every_object(tmp_path):
+    rec = tmp_path / "rec"
+    make_recording(rec, scenes=1, frames=2, seed=1)
+    tc = fast_config(rec, tmp_path / "o.pt", steps=STEPS, lr=LR, weight_decay=0.0, warmup_steps=20,
+                     backbone_lr_mult=1.0)
+    trainer = Trainer(tc)
+    result = trainer.run()
+    losses = [r.loss for r in result.records]
+    assert np.mean(losses[-20:]) < 0.2 * np.mean(losses[:20])
+    for targets, scores, labels, boxes in _detections(trainer):
+        for label, code in zip(targets.labels, targets.codes):
+            dist = np.linalg.norm(boxes[:, :3] - code[:3], axis=1)
+            hit = (labels == label) & (dist < 0.5) & (scores > 0.5)
+            assert hit.any(), f"class {label} at {code[:3]}: nearest {dist[labels == label].min():.2f} m"
