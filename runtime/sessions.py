@@ -152,18 +152,13 @@ class GraphSession:
 
     def __init__(self, manifest, graph: str, precision: str, providers: list[str], intra_threads: int,
                  spinning: bool = True):
-        import onnxruntime as ort
-
         self.graph, self.precision = graph, precision
         self.spec: GraphSpec = manifest.graph_spec(graph, precision)
-        so = kernels.session_options_for(manifest, providers, intra_op_threads=intra_threads,
-                                         inter_op_threads=1, allow_spinning=spinning)
-        so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-        model = kernels.model_for_session(manifest, graph, precision, providers)
         cache = manifest.export_dir / ".trt_cache"
         try:
-            self.session = ort.InferenceSession(
-                model, so, providers=providers,
+            self.session = kernels.make_session(
+                manifest, graph, precision, providers, intra_op_threads=intra_threads, inter_op_threads=1,
+                allow_spinning=spinning, sequential=True,
                 provider_options=_provider_options(manifest, providers, precision, cache))
         except Exception as e:  # ORT raises its own Fail/InvalidGraph/RuntimeError types
             raise SessionError(f"{graph} ({precision}): onnxruntime could not load "
