@@ -29,7 +29,7 @@ from sparc.benchmarks.coordinator import WorkerError, WorkerProcess, interleave
 from sparc.benchmarks.errors import BenchmarkError
 from sparc.benchmarks.stats import aggregate, limit
 from sparc.config import PRESETS
-from sparc.runtime.sessions import SCHEDULES
+from sparc.runtime.types import SCHEDULES
 from sparc.spec import GRAPH_NAMES, PRECISIONS
 
 EXIT_OK, EXIT_FAILED, EXIT_SETUP = 0, 1, 2

@@ -23,13 +23,14 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from sparc.benchmarks.errors import BenchmarkError
 from sparc.source_key import source_key
 from sparc.spec import GRAPH_NAMES
 
 VALIDATED, QUICK = "validated", "quick"
 
 
-class PrepareError(RuntimeError):
+class PrepareError(BenchmarkError, RuntimeError):
     """A recording, checkpoint or export could not be built; the message says what to do."""
 
 

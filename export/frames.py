@@ -19,12 +19,13 @@ from pathlib import Path
 import numpy as np
 
 from sparc.config import SpaRCConfig
+from sparc.export.errors import ExportError
 from sparc.spec import fusion_decoder_spec
 
 FRAME_INPUTS = ("images", "ego2img", "radar_points", "radar_valid", "ego_delta", "dt", "prev_exists")
 
 
-class FramesError(RuntimeError):
+class FramesError(ExportError):
     """Validation frames cannot be read; the message names the recording."""
 
 

@@ -42,6 +42,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from sparc.runtime.errors import SparcRuntimeError
+
 if TYPE_CHECKING:
     import onnx
 
@@ -52,7 +54,7 @@ CUSTOM_OPS = ("KNN", "ColumnTopK", "TopKGather")
 FALLBACK = "fallback (model-local function, standard ONNX)"
 
 
-class KernelError(ValueError):
+class KernelError(SparcRuntimeError, ValueError):
     """A kernel registration is malformed or its library cannot be loaded; the message says which."""
 
 

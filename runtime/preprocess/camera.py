@@ -17,10 +17,9 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from sparc.calib import CalibrationError as CalibError
-from sparc.calib import ImageAug, ego2img
+from sparc.calib import CalibrationError, ImageAug, ego2img
 from sparc.runtime.sources.errors import (
-    CalibrationError,
+    CalibrationInputError,
     CorruptFileError,
     FrameIssue,
     ImageSizeError,
@@ -108,7 +107,7 @@ class CameraPreprocessor:
         if src_size is not None:
             try:
                 out.ego2img[i] = self._ego2img(frame, rec, self.aug(src_size))
-            except CalibrationError as err:
+            except CalibrationInputError as err:
                 handle(err, self.on_error, out.issues, ZERO_FILLED)
                 return
         if image is not None:
@@ -142,8 +141,8 @@ class CameraPreprocessor:
         try:
             mat = ego2img(rec.intrinsic, rec.sensor2ego, frame.ref2ego, aug, sensor_ego2global=rec.ego2global,
                           key_ego2global=frame.ego2global, sensor=rec.channel)
-        except CalibError as err:
-            raise CalibrationError.from_calib(err, file=rec.location, frame=frame.label) from err
+        except CalibrationError as err:
+            raise CalibrationInputError.from_calib(err, file=rec.location, frame=frame.label) from err
         return mat.astype(np.float32)
 
 

@@ -10,11 +10,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from sparc.calib.errors import CalibrationError as _CalibCalibrationError
+from sparc.runtime.errors import SparcRuntimeError
 
 POLICIES = ("degrade", "fail")
 
 
-class InputError(Exception):
+class InputError(SparcRuntimeError):
     """A recorded input that cannot be used as it is."""
 
     kind = "input"
@@ -78,7 +79,7 @@ class TimestampOrderError(InputError):
     action = "fix the timestamps or the prev/next chain of this scene and rerun"
 
 
-class CalibrationError(InputError, _CalibCalibrationError):
+class CalibrationInputError(InputError, _CalibCalibrationError):
     """Broken calibration of a sensor; also a `sparc.calib.CalibrationError`."""
 
     kind = "calibration"
@@ -90,7 +91,7 @@ class CalibrationError(InputError, _CalibCalibrationError):
 
     @classmethod
     def from_calib(cls, err: _CalibCalibrationError, *, sensor: str | None = None,
-                   file: str | None = None, frame: str | None = None) -> CalibrationError:
+                   file: str | None = None, frame: str | None = None) -> CalibrationInputError:
         """calib/'s error with the reader's location fields added."""
         return cls(err.reason, sensor=err.sensor or sensor, file=err.file or file, frame=err.frame or frame)
 
@@ -102,7 +103,7 @@ def _restore(cls: type, state: dict) -> InputError:
     return err
 
 
-class SelectionError(ValueError):
+class SelectionError(SparcRuntimeError, ValueError):
     """An unknown scene, split, channel or policy was requested; the message lists the valid names."""
 
 

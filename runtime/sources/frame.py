@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sparc.runtime.sources.errors import (
-    CalibrationError,
+    CalibrationInputError,
     FrameIssue,
     InputError,
     MissingRecordError,
@@ -172,10 +172,10 @@ class Frame:
 
 
 def _matrix(value, shape: tuple[int, int], what: str) -> np.ndarray:
-    """`value` as a float64 array of `shape` (a CalibrationError naming `what` otherwise); the other
+    """`value` as a float64 array of `shape` (a CalibrationInputError naming `what` otherwise); the other
     calibration checks (unit rotation, finite values) run in calib/ when the frame is preprocessed."""
     arr = np.asarray(value, dtype=np.float64)
     if arr.shape != shape:
-        raise CalibrationError(f"{what} must be {shape[0]}x{shape[1]}, got shape {arr.shape}",
+        raise CalibrationInputError(f"{what} must be {shape[0]}x{shape[1]}, got shape {arr.shape}",
                                sensor=what.split()[0] if " " in what else None)
     return arr

@@ -19,11 +19,10 @@ from collections.abc import Iterator, Sequence
 
 import numpy as np
 
-from sparc.calib import CalibrationError as CalibError
-from sparc.calib import check_intrinsic, make_transform, reference_to_ego
+from sparc.calib import CalibrationError, check_intrinsic, make_transform, reference_to_ego
 from sparc.config import NUSCENES_CAMERAS
 from sparc.runtime.sources.errors import (
-    CalibrationError,
+    CalibrationInputError,
     CorruptFileError,
     InputError,
     MissingFileError,
@@ -268,7 +267,7 @@ class NuScenesSource:
         for ch in candidates:
             try:
                 return self._ego2global(keys[ch], ch, frame)
-            except CalibrationError as err:
+            except CalibrationInputError as err:
                 last = err
                 handle(err, self.on_error, frame.issues, "next sensor's ego pose used as the keyframe pose")
         if last is not None:
@@ -286,8 +285,8 @@ class NuScenesSource:
                                      sensor=ch, file=self.table_path("sample_data"), frame=frame.label)
         try:
             return reference_to_ego(ch, {ch: self._sensor2ego(keys[ch], ch, frame)})
-        except CalibError as err:
-            raise CalibrationError.from_calib(err, file=self.table_path("calibrated_sensor"),
+        except CalibrationError as err:
+            raise CalibrationInputError.from_calib(err, file=self.table_path("calibrated_sensor"),
                                               frame=frame.label) from err
 
     def _camera(self, frame: Frame, sd: dict | None, channel: str) -> CameraRecord | None:
@@ -300,7 +299,7 @@ class NuScenesSource:
             cs = self._calib_record(sd, channel, frame)
             intrinsic = self._intrinsic(cs, channel, frame)
             sensor2ego, pose = self._sensor2ego(sd, channel, frame), self._ego2global(sd, channel, frame)
-        except CalibrationError as err:
+        except CalibrationInputError as err:
             handle(err, self.on_error, frame.issues, "camera zero-filled")
             return None
         w, h = int(sd.get("width") or 0), int(sd.get("height") or 0)
@@ -323,7 +322,7 @@ class NuScenesSource:
                     sensor2ego=self._sensor2ego(sd, channel, frame),
                     ego2global=self._ego2global(sd, channel, frame),
                     is_key_frame=bool(sd.get("is_key_frame"))))
-            except CalibrationError as err:
+            except CalibrationInputError as err:
                 handle(err, self.on_error, frame.issues, "sweep skipped")
             sd = self._prev_sweep(frame, sd, channel)
         return out
@@ -354,7 +353,7 @@ class NuScenesSource:
     def _calib_record(self, sd: dict, channel: str, frame: Frame) -> dict:
         cs = self._calib.get(sd.get("calibrated_sensor_token", ""))
         if cs is None:
-            raise CalibrationError(f"calibrated_sensor {sd.get('calibrated_sensor_token')!r} of sample_data "
+            raise CalibrationInputError(f"calibrated_sensor {sd.get('calibrated_sensor_token')!r} of sample_data "
                                    f"{sd['token']} is missing", sensor=channel,
                                    file=self.table_path("calibrated_sensor"), frame=frame.label)
         return cs
@@ -362,8 +361,8 @@ class NuScenesSource:
     def _intrinsic(self, cs: dict, channel: str, frame: Frame) -> np.ndarray:
         try:
             return check_intrinsic(cs.get("camera_intrinsic"), sensor=channel)
-        except CalibError as err:
-            raise CalibrationError.from_calib(err, file=self.table_path("calibrated_sensor"),
+        except CalibrationError as err:
+            raise CalibrationInputError.from_calib(err, file=self.table_path("calibrated_sensor"),
                                               frame=frame.label) from err
 
     def _sensor2ego(self, sd: dict, channel: str, frame: Frame) -> np.ndarray:
@@ -373,7 +372,7 @@ class NuScenesSource:
     def _ego2global(self, sd: dict, channel: str, frame: Frame) -> np.ndarray:
         pose = self._pose.get(sd.get("ego_pose_token", ""))
         if pose is None:
-            raise CalibrationError(f"ego_pose {sd.get('ego_pose_token')!r} of sample_data {sd['token']} is "
+            raise CalibrationInputError(f"ego_pose {sd.get('ego_pose_token')!r} of sample_data {sd['token']} is "
                                    "missing",
                                    sensor=channel, file=self.table_path("ego_pose"), frame=frame.label)
         return self._cached_transform("ego_pose", pose, channel, frame)
@@ -384,9 +383,9 @@ class NuScenesSource:
             try:
                 self._transform_cache[key] = make_transform(rec.get("rotation"), rec.get("translation"),
                                                             sensor=channel)
-            except CalibError as err:
+            except CalibrationError as err:
                 where = f"{self.table_path(table)} (token {rec['token']})"
-                raise CalibrationError.from_calib(err, file=where, frame=frame.label) from err
+                raise CalibrationInputError.from_calib(err, file=where, frame=frame.label) from err
         return self._transform_cache[key]
 
 

@@ -15,7 +15,7 @@ from sparc.config import NUSCENES_CAMERAS
 from sparc.runtime.preprocess.camera import CameraPreprocessor
 from sparc.runtime.preprocess.radar import RadarPreprocessor
 from sparc.runtime.sources.errors import (
-    CalibrationError,
+    CalibrationInputError,
     CorruptFileError,
     ImageSizeError,
     MissingFileError,
@@ -285,7 +285,7 @@ def _set_cs(token, **changes):
 ])
 def test_broken_camera_calibration_raises_naming_the_sensor_under_fail(recording, edited, changes, needle):
     root = edited("calibrated_sensor", _set_cs(_cs_of(recording, "CAM_BACK"), **changes))
-    with pytest.raises(CalibrationError, match=needle) as info:
+    with pytest.raises(CalibrationInputError, match=needle) as info:
         _frames(root, scenes=["scene-0001"], on_error="fail")
     assert info.value.sensor == "CAM_BACK" and "calibrated_sensor" in info.value.file and info.value.frame
 
@@ -313,8 +313,8 @@ def test_broken_reference_pose_marks_the_frame_failed_or_raises(recording, edite
         next(r for r in records if r["token"] == cs)["rotation"] = [float("nan")] * 4
     root = edited("calibrated_sensor", nan_lidar_reference)
     frames = _frames(root, scenes=["scene-0001"], reference_frame="LIDAR_TOP")
-    assert all(isinstance(f.error, CalibrationError) and f.error.sensor == "LIDAR_TOP" for f in frames)
-    with pytest.raises(CalibrationError, match="LIDAR_TOP"):
+    assert all(isinstance(f.error, CalibrationInputError) and f.error.sensor == "LIDAR_TOP" for f in frames)
+    with pytest.raises(CalibrationInputError, match="LIDAR_TOP"):
         _frames(root, scenes=["scene-0001"], reference_frame="LIDAR_TOP", on_error="fail")
 
 
