@@ -7,8 +7,14 @@ lands in site-packages. Subpackages are discovered, so a new folder with an `__i
 
 from setuptools import find_packages, setup
 
-ROOTS = {"sparc": "sparc", "sparc.export": "export", "sparc.runtime": "runtime",
-         "sparc.calib": "calib", "sparc.synth": "synth", "sparc.benchmarks": "benchmarks"}
+ROOTS = {
+    "sparc": "sparc",
+    "sparc.export": "export",
+    "sparc.runtime": "runtime",
+    "sparc.calib": "calib",
+    "sparc.synth": "synth",
+    "sparc.benchmarks": "benchmarks",
+}
 
 packages, package_dir = [], {}
 for name, folder in ROOTS.items():

@@ -41,45 +41,96 @@ class BenchError(BenchmarkError, RuntimeError):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="sparc-bench", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="sparc-bench",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     p.add_argument("-o", "--out", default="bench_out", help="output directory")
-    p.add_argument("--cache", default=None, help="cache of recordings, checkpoints and exports (default OUT/cache)")
+    p.add_argument(
+        "--cache", default=None, help="cache of recordings, checkpoints and exports (default OUT/cache)"
+    )
     p.add_argument("--variants", nargs="+", default=["tiny", "small"], choices=sorted(PRESETS))
-    p.add_argument("--backends", nargs="+", default=list(matrix.CPU_BACKENDS), choices=matrix.BACKENDS,
-                   help="ort; torch-eager (FP32); torch-bf16 (CPU autocast + channels_last); torch-fp16 (CUDA)")
-    p.add_argument("--precisions", nargs="+", default=list(PRECISIONS), choices=PRECISIONS,
-                   help="ONNX Runtime graph precisions (the first runs under every schedule)")
-    p.add_argument("--schedules", nargs="+", default=list(SCHEDULES), choices=SCHEDULES,
-                   help="runtime schedules (torch backends run the first, other precisions the last)")
+    p.add_argument(
+        "--backends",
+        nargs="+",
+        default=list(matrix.CPU_BACKENDS),
+        choices=matrix.BACKENDS,
+        help="ort; torch-eager (FP32); torch-bf16 (CPU autocast + channels_last); torch-fp16 (CUDA)",
+    )
+    p.add_argument(
+        "--precisions",
+        nargs="+",
+        default=list(PRECISIONS),
+        choices=PRECISIONS,
+        help="ONNX Runtime graph precisions (the first runs under every schedule)",
+    )
+    p.add_argument(
+        "--schedules",
+        nargs="+",
+        default=list(SCHEDULES),
+        choices=SCHEDULES,
+        help="runtime schedules (torch backends run the first, other precisions the last)",
+    )
     p.add_argument("--full-matrix", action="store_true", help="cross every backend, precision and schedule")
-    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu",
-                   help="cuda: torch FP16 with a CUDA stream per branch, ORT with the CUDA/TensorRT provider")
+    p.add_argument(
+        "--device",
+        choices=("cpu", "cuda"),
+        default="cpu",
+        help="cuda: torch FP16 with a CUDA stream per branch, ORT with the CUDA/TensorRT provider",
+    )
     p.add_argument("--frames", type=int, default=6, help="frames per repeat (one scene of the recording)")
     p.add_argument("--warmup", type=int, default=1, help="frames of each repeat left out of the statistics")
     p.add_argument("--repeats", type=int, default=5, help="interleaved repeats per configuration")
-    p.add_argument("--pause", type=float, default=0.5, help="seconds between repeats (idle pools stop spinning)")
-    p.add_argument("--quick-export", action="store_true",
-                   help="FP32 graphs through the export API without validation (tests, quick looks)")
-    p.add_argument("--export", dest="exports", action="append", default=[], metavar="VARIANT=EXPORT_DIR",
-                   help="benchmark this existing export for VARIANT instead of building one (repeatable); the "
-                        "torch backends use the checkpoint its manifest records")
+    p.add_argument(
+        "--pause", type=float, default=0.5, help="seconds between repeats (idle pools stop spinning)"
+    )
+    p.add_argument(
+        "--quick-export",
+        action="store_true",
+        help="FP32 graphs through the export API without validation (tests, quick looks)",
+    )
+    p.add_argument(
+        "--export",
+        dest="exports",
+        action="append",
+        default=[],
+        metavar="VARIANT=EXPORT_DIR",
+        help="benchmark this existing export for VARIANT instead of building one (repeatable); the "
+        "torch backends use the checkpoint its manifest records",
+    )
     p.add_argument("--reduced", action="store_true", help="reduced (test-sized) configs of the variants")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
-                   help="config override for sparc-init (repeatable), e.g. max_radar_points=1024")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="config override for sparc-init (repeatable), e.g. max_radar_points=1024",
+    )
     sc = p.add_argument_group("scaling sweep")
     sc.add_argument("--no-scaling", dest="scaling", action="store_false", help="skip the sweep")
     sc.add_argument("--scaling-variant", default="small", choices=sorted(PRESETS))
-    sc.add_argument("--points", nargs="+", type=int, default=list(scaling.DEFAULT_POINTS),
-                    help="radar slot counts P (every slot valid)")
-    sc.add_argument("--queries", nargs="+", type=int, default=list(scaling.DEFAULT_QUERIES), help="query counts")
-    sc.add_argument("--query-sweep-points", type=int, default=1200, help="valid radar points in the query sweep")
+    sc.add_argument(
+        "--points",
+        nargs="+",
+        type=int,
+        default=list(scaling.DEFAULT_POINTS),
+        help="radar slot counts P (every slot valid)",
+    )
+    sc.add_argument(
+        "--queries", nargs="+", type=int, default=list(scaling.DEFAULT_QUERIES), help="query counts"
+    )
+    sc.add_argument(
+        "--query-sweep-points", type=int, default=1200, help="valid radar points in the query sweep"
+    )
     sc.add_argument("--scaling-rounds", type=int, default=5, help="interleaved rounds per sweep point")
     p.add_argument("--no-plot", dest="plot", action="store_false", help="no PNG")
     return p
 
 
 # --- preflight ------------------------------------------------------------------------------------------
+
 
 def check_device(device: str, backends: list[str]) -> dict:
     """The "gpu" object of the results; raises BenchError for --device cuda without CUDA (never a silent
@@ -88,29 +139,49 @@ def check_device(device: str, backends: list[str]) -> dict:
 
     have = available_providers()
     ort_gpu = [p for p in (TENSORRT, CUDA) if p in have]
-    probe = subprocess.run([sys.executable, "-c", "import torch; print(int(torch.cuda.is_available()), "
-                            "torch.__version__, torch.version.cuda)"], capture_output=True, text=True, timeout=300)
+    probe = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "import torch; print(int(torch.cuda.is_available()), torch.__version__, torch.version.cuda)",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     fields = probe.stdout.split() if probe.returncode == 0 else ["0", "(torch not importable)", "None"]
     torch_cuda = fields[0] == "1"
-    note = (f"torch {fields[1]} CUDA build {fields[2]}, torch.cuda.is_available()={torch_cuda}; "
-            f"onnxruntime providers {have}")
+    note = (
+        f"torch {fields[1]} CUDA build {fields[2]}, torch.cuda.is_available()={torch_cuda}; "
+        f"onnxruntime providers {have}"
+    )
     if device == "cuda":
         problems = []
         if "ort" in backends and not ort_gpu:
-            problems.append(f"onnxruntime has no CUDA/TensorRT provider (have {have}): pip install onnxruntime-gpu")
+            problems.append(
+                f"onnxruntime has no CUDA/TensorRT provider (have {have}): pip install onnxruntime-gpu"
+            )
         if any(b.startswith("torch") for b in backends) and not torch_cuda:
-            problems.append(f"torch sees no CUDA device (torch {fields[1]}, CUDA build {fields[2]}): install a "
-                            f"CUDA build of torch on a machine with an NVIDIA GPU")
+            problems.append(
+                f"torch sees no CUDA device (torch {fields[1]}, CUDA build {fields[2]}): install a "
+                f"CUDA build of torch on a machine with an NVIDIA GPU"
+            )
         if problems:
-            raise BenchError("--device cuda: " + "; ".join(problems) + ". Nothing was measured (no silent CPU "
-                             "fallback); use --device cpu for the CPU benchmark")
+            raise BenchError(
+                "--device cuda: " + "; ".join(problems) + ". Nothing was measured (no silent CPU "
+                "fallback); use --device cpu for the CPU benchmark"
+            )
         return {"device": "cuda", "cuda_available": True, "note": f"GPU mode: ORT {ort_gpu}; {note}"}
-    return {"device": "cpu", "cuda_available": torch_cuda or bool(ort_gpu),
-            "note": f"CPU run; {note}" + ("" if torch_cuda or ort_gpu else
-                                          "; no GPU here, so --device cuda stops with an error")}
+    return {
+        "device": "cpu",
+        "cuda_available": torch_cuda or bool(ort_gpu),
+        "note": f"CPU run; {note}"
+        + ("" if torch_cuda or ort_gpu else "; no GPU here, so --device cuda stops with an error"),
+    }
 
 
 # --- preparation ----------------------------------------------------------------------------------------
+
 
 def given_exports(items: list[str]) -> dict[str, prepare.ExportInfo]:
     """--export VARIANT=DIR entries as ExportInfo ("validated" when its manifest records a passed validation)."""
@@ -127,21 +198,28 @@ def given_exports(items: list[str]) -> dict[str, prepare.ExportInfo]:
             raise BenchError(f"--export {item}: {e}") from e
         mode = prepare.VALIDATED if m.validation.get("passed") is True else "unvalidated"
         notes = [f"given with --export {item}"]
-        record = Path(path).parent / "bench_export.json"  # an export sparc-bench built: why precisions are missing
+        record = (
+            Path(path).parent / "bench_export.json"
+        )  # an export sparc-bench built: why precisions are missing
         if record.is_file():
             notes += json.loads(record.read_text()).get("notes", [])
-        out[variant] = prepare.ExportInfo(variant, Path(path), Path(m.checkpoint.get("path", "")), mode,
-                                          tuple(m.precisions), tuple(notes))
+        out[variant] = prepare.ExportInfo(
+            variant, Path(path), Path(m.checkpoint.get("path", "")), mode, tuple(m.precisions), tuple(notes)
+        )
     return out
 
 
-def prepare_exports(args, cache: Path, recording: Path, variants: list[str], log) -> dict[str, prepare.ExportInfo]:
+def prepare_exports(
+    args, cache: Path, recording: Path, variants: list[str], log
+) -> dict[str, prepare.ExportInfo]:
     out = given_exports(args.exports)
     for v in variants:
         if v in out:
             continue
         ckpt = prepare.ensure_checkpoint(cache, v, tuple(args.overrides), args.reduced, log=log)
-        out[v] = prepare.ensure_export(cache, v, ckpt, recording, tuple(args.precisions), args.quick_export, log)
+        out[v] = prepare.ensure_export(
+            cache, v, ckpt, recording, tuple(args.precisions), args.quick_export, log
+        )
     return out
 
 
@@ -166,16 +244,28 @@ def graph_costs(cache: Path, export: prepare.ExportInfo) -> dict[str, dict[str, 
 
 
 def worker_config(c: matrix.BenchConfig, export: prepare.ExportInfo, recording: Path, args) -> dict:
-    return {"label": c.label, "backend": c.worker_backend, "mode": c.mode, "precision": c.precision,
-            "schedule": c.schedule, "device": c.device, "export_dir": str(export.export_dir),
-            "data": str(recording), "version": "v1.0-mini", "split": SPLIT, "frames": args.frames,
-            "warmup": args.warmup}
+    return {
+        "label": c.label,
+        "backend": c.worker_backend,
+        "mode": c.mode,
+        "precision": c.precision,
+        "schedule": c.schedule,
+        "device": c.device,
+        "export_dir": str(export.export_dir),
+        "data": str(recording),
+        "version": "v1.0-mini",
+        "split": SPLIT,
+        "frames": args.frames,
+        "warmup": args.warmup,
+    }
 
 
 # --- measurement ----------------------------------------------------------------------------------------
 
-def run_variant(configs: list[matrix.BenchConfig], export: prepare.ExportInfo, recording: Path, args,
-                logs: Path, log) -> tuple[dict[str, dict], list[dict], list[dict]]:
+
+def run_variant(
+    configs: list[matrix.BenchConfig], export: prepare.ExportInfo, recording: Path, args, logs: Path, log
+) -> tuple[dict[str, dict], list[dict], list[dict]]:
     """Sets up one worker per configuration, interleaves the repeats, measures each worker's peak.
     Returns ({label: {"config", "setup", "repeats"}}, peaks, failures); a configuration whose precision
     the export lacks (e.g. FP16 that failed validation) is a failure marked "skipped": true."""
@@ -186,8 +276,14 @@ def run_variant(configs: list[matrix.BenchConfig], export: prepare.ExportInfo, r
     try:
         for c in configs:
             if c.worker_backend == "ort" and c.precision not in export.precisions:
-                failed.append({"label": c.label, "skipped": True, "error": f"no {c.precision} graphs in the "
-                               f"export ({'; '.join(export.notes) or 'not exported'})"})
+                failed.append(
+                    {
+                        "label": c.label,
+                        "skipped": True,
+                        "error": f"no {c.precision} graphs in the "
+                        f"export ({'; '.join(export.notes) or 'not exported'})",
+                    }
+                )
                 continue
             w = WorkerProcess(c.label, logs / f"{c.label.replace(' ', '_')}.log")
             try:
@@ -199,9 +295,15 @@ def run_variant(configs: list[matrix.BenchConfig], export: prepare.ExportInfo, r
             log(f"  set up {c.label} in {setup['setup_s']:.1f} s")
             workers[c.label] = w
             results[c.label] = {"config": c, "setup": setup, "repeats": []}
-        interleave(workers, args.repeats, lambda label: {"op": "repeat"},
-                   lambda label, r, doc: results[label]["repeats"].append(doc),
-                   lambda label, e: failed.append({"label": label, "error": str(e)}), args.pause, log)
+        interleave(
+            workers,
+            args.repeats,
+            lambda label: {"op": "repeat"},
+            lambda label, r, doc: results[label]["repeats"].append(doc),
+            lambda label, e: failed.append({"label": label, "error": str(e)}),
+            args.pause,
+            log,
+        )
         for label, w in workers.items():
             try:
                 peaks.append(w.call({"op": "peak"}))
@@ -226,12 +328,21 @@ def merge_peaks(peaks: list[dict]) -> list[dict]:
 
 def peak_for(c: matrix.BenchConfig, peaks: list[dict]) -> float | None:
     engine = "onnxruntime" if c.worker_backend == "ort" else "torch"
-    want = {"fp32": "float32", "bf16": "bfloat16", "fp16": "float16"}[c.precision] if engine == "torch" \
+    want = (
+        {"fp32": "float32", "bf16": "bfloat16", "fp16": "float16"}[c.precision]
+        if engine == "torch"
         else c.precision
+    )
     if engine == "onnxruntime" and c.device == "cuda":  # the GPU's peak, measured by torch on the same device
         engine, want = "torch", {"fp32": "float32", "fp16": "float16"}[c.precision]
-    return next((p["gflops"] for p in peaks if (p["engine"], p["precision"], p["device"]) == (engine, want, c.device)),
-                None)
+    return next(
+        (
+            p["gflops"]
+            for p in peaks
+            if (p["engine"], p["precision"], p["device"]) == (engine, want, c.device)
+        ),
+        None,
+    )
 
 
 def make_row(res: dict, export: prepare.ExportInfo, costs: dict, peaks: list[dict]) -> dict:
@@ -240,20 +351,33 @@ def make_row(res: dict, export: prepare.ExportInfo, costs: dict, peaks: list[dic
     peak = peak_for(c, peaks)
     graph_prec = c.precision if c.worker_backend == "ort" else "fp32"
     frames_run = sum(r["frames_run"] for r in res["repeats"])
-    return {**c.to_dict(), "export_mode": export.mode, "describe": res["setup"]["describe"],
-            "pid": res["setup"]["pid"], "torch_loaded": any(r["torch_loaded"] for r in res["repeats"]),
-            "repeat_windows": [[r["started"], r["ended"]] for r in res["repeats"]],
-            "load_average_1min": [r["load_average"] for r in res["repeats"]],
-            "setup_s": res["setup"]["setup_s"], "peak_rss_mb": max(r["rss_mb"] for r in res["repeats"]),
-            "frames_measured": agg.pop("frames_measured"), "repeats": len(res["repeats"]),
-            "frames_failed": frames_run - sum(r["frames_ok"] for r in res["repeats"]),
-            "frame_issues": sorted({x for r in res["repeats"] for x in r["reasons"]})[:5],
-            "peak_gflops": peak if peak else float("nan"), **agg,
-            "limit": limit(agg["stages"], costs.get(graph_prec, {}), peak),
-            **({"cuda_peak_mb": max(r.get("cuda_peak_mb", 0) for r in res["repeats"])} if c.device == "cuda" else {})}
+    return {
+        **c.to_dict(),
+        "export_mode": export.mode,
+        "describe": res["setup"]["describe"],
+        "pid": res["setup"]["pid"],
+        "torch_loaded": any(r["torch_loaded"] for r in res["repeats"]),
+        "repeat_windows": [[r["started"], r["ended"]] for r in res["repeats"]],
+        "load_average_1min": [r["load_average"] for r in res["repeats"]],
+        "setup_s": res["setup"]["setup_s"],
+        "peak_rss_mb": max(r["rss_mb"] for r in res["repeats"]),
+        "frames_measured": agg.pop("frames_measured"),
+        "repeats": len(res["repeats"]),
+        "frames_failed": frames_run - sum(r["frames_ok"] for r in res["repeats"]),
+        "frame_issues": sorted({x for r in res["repeats"] for x in r["reasons"]})[:5],
+        "peak_gflops": peak if peak else float("nan"),
+        **agg,
+        "limit": limit(agg["stages"], costs.get(graph_prec, {}), peak),
+        **(
+            {"cuda_peak_mb": max(r.get("cuda_peak_mb", 0) for r in res["repeats"])}
+            if c.device == "cuda"
+            else {}
+        ),
+    }
 
 
 # --- main -----------------------------------------------------------------------------------------------
+
 
 def _scaling(args, cache: Path, recording: Path, exports: dict, logs: Path, log) -> dict:
     v = args.scaling_variant
@@ -261,8 +385,9 @@ def _scaling(args, cache: Path, recording: Path, exports: dict, logs: Path, log)
 
     base = exports.get(v) or prepare_exports(args, cache, recording, [v], log)[v]
     cfg = Manifest.load(base.export_dir).config
-    points = scaling.plan(cache, base.checkpoint, base, cfg, args.points, args.queries, args.query_sweep_points,
-                          log)
+    points = scaling.plan(
+        cache, base.checkpoint, base, cfg, args.points, args.queries, args.query_sweep_points, log
+    )
     return scaling.run(points, args.scaling_rounds, logs, v, log)
 
 
@@ -281,32 +406,58 @@ def run(args, argv: Sequence[str]) -> int:
     if load_before and load_before[0] > 1.5:
         log(f"warning: load average {load_before} (other work on the machine makes timings noisy)")
     gpu = check_device(args.device, args.backends)
-    configs = matrix.build_matrix(args.variants, args.backends, args.precisions, args.schedules, args.device,
-                                  args.full_matrix)
+    configs = matrix.build_matrix(
+        args.variants, args.backends, args.precisions, args.schedules, args.device, args.full_matrix
+    )
     recording = prepare.ensure_recording(cache, scenes=1, frames=max(args.frames, 3), log=log)
     exports = prepare_exports(args, cache, recording, args.variants, log)
     rows, failed, peaks_all = [], [], []
     for v in args.variants:
         log(f"{v}: {len([c for c in configs if c.variant == v])} configurations x {args.repeats} repeats")
-        results, peaks, fails = run_variant([c for c in configs if c.variant == v], exports[v], recording, args,
-                                            logs, log)
+        results, peaks, fails = run_variant(
+            [c for c in configs if c.variant == v], exports[v], recording, args, logs, log
+        )
         peaks_all += peaks
         failed += fails
         costs = graph_costs(cache, exports[v])
         rows += [(results[c.label], exports[v], costs) for c in configs if c.label in results]
     peaks = merge_peaks(peaks_all)
     rows = [make_row(res, e, costs, peaks) for res, e, costs in rows]
-    doc = {"schema": report.SCHEMA_ID, "meta": meta.metadata_doc(list(argv), load_before),
-           "settings": {"variants": args.variants, "backends": args.backends, "precisions": args.precisions,
-                        "schedules": args.schedules, "device": args.device, "frames": args.frames,
-                        "warmup": args.warmup, "repeats": args.repeats, "full_matrix": args.full_matrix,
-                        "export_mode": prepare.QUICK if args.quick_export else prepare.VALIDATED,
-                        "recording": f"generated (sparc.synth, seed 0), split {SPLIT}",
-                        "reduced": args.reduced, "overrides": args.overrides},
-           "peaks": peaks, "gpu": gpu,
-           "exports": {v: {"export_dir": str(e.export_dir), "mode": e.mode, "precisions": list(e.precisions),
-                           "notes": list(e.notes), "checkpoint": str(e.checkpoint)} for v, e in exports.items()},
-           "rows": rows, "failed": failed, "ratios": report.ratios(rows), "scaling": None}
+    doc = {
+        "schema": report.SCHEMA_ID,
+        "meta": meta.metadata_doc(list(argv), load_before),
+        "settings": {
+            "variants": args.variants,
+            "backends": args.backends,
+            "precisions": args.precisions,
+            "schedules": args.schedules,
+            "device": args.device,
+            "frames": args.frames,
+            "warmup": args.warmup,
+            "repeats": args.repeats,
+            "full_matrix": args.full_matrix,
+            "export_mode": prepare.QUICK if args.quick_export else prepare.VALIDATED,
+            "recording": f"generated (sparc.synth, seed 0), split {SPLIT}",
+            "reduced": args.reduced,
+            "overrides": args.overrides,
+        },
+        "peaks": peaks,
+        "gpu": gpu,
+        "exports": {
+            v: {
+                "export_dir": str(e.export_dir),
+                "mode": e.mode,
+                "precisions": list(e.precisions),
+                "notes": list(e.notes),
+                "checkpoint": str(e.checkpoint),
+            }
+            for v, e in exports.items()
+        },
+        "rows": rows,
+        "failed": failed,
+        "ratios": report.ratios(rows),
+        "scaling": None,
+    }
     doc["settings"]["main_seconds"] = round(time.perf_counter() - start, 1)
     if args.scaling:
         t0 = time.perf_counter()
@@ -328,8 +479,10 @@ def write_outputs(doc: dict, out: Path, plot: bool, log) -> int:
 
         png = write_plot(doc, out / "breakdown.png")
     print(md)
-    log(f"wrote {out / 'results.json'}, {out / 'results.md'}" + (f", {png}" if png else
-                                                                 " (no PNG: matplotlib missing or no rows)"))
+    log(
+        f"wrote {out / 'results.json'}, {out / 'results.md'}"
+        + (f", {png}" if png else " (no PNG: matplotlib missing or no rows)")
+    )
     if problems:
         log("results JSON does not match its schema: " + "; ".join(problems[:10]))
         return EXIT_FAILED

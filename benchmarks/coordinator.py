@@ -34,8 +34,14 @@ class WorkerProcess:
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
         self._log = open(self.log_path, "w")  # noqa: SIM115 - closed in close()
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        self.proc = subprocess.Popen([sys.executable, "-m", "sparc.benchmarks.worker"], stdin=subprocess.PIPE,
-                                     stdout=subprocess.PIPE, stderr=self._log, text=True, env=env)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "sparc.benchmarks.worker"],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=self._log,
+            text=True,
+            env=env,
+        )
         self._lines: queue.Queue = queue.Queue()
         self._reader = threading.Thread(target=self._read, daemon=True, name=f"read-{label}")
         self._reader.start()
@@ -43,7 +49,7 @@ class WorkerProcess:
     def _read(self) -> None:
         for line in self.proc.stdout:
             if line.startswith(PREFIX):
-                self._lines.put(json.loads(line[len(PREFIX):]))
+                self._lines.put(json.loads(line[len(PREFIX) :]))
             else:
                 self._log.write(line)
         self._lines.put(None)  # EOF: the process ended
@@ -57,11 +63,14 @@ class WorkerProcess:
         try:
             doc = self._lines.get(timeout=self.timeout_s)
         except queue.Empty:
-            raise WorkerError(f"{self.label}: no reply to {cmd.get('op')} within {self.timeout_s:.0f} s; "
-                              f"log {self.log_path}") from None
+            raise WorkerError(
+                f"{self.label}: no reply to {cmd.get('op')} within {self.timeout_s:.0f} s; "
+                f"log {self.log_path}"
+            ) from None
         if doc is None:
-            raise WorkerError(f"{self.label}: worker died during {cmd.get('op')} ({self.proc.wait()}); "
-                              f"log {self.log_path}")
+            raise WorkerError(
+                f"{self.label}: worker died during {cmd.get('op')} ({self.proc.wait()}); log {self.log_path}"
+            )
         if not doc.get("ok"):
             self._log.write(doc.get("traceback", ""))
             self._log.flush()
@@ -89,9 +98,15 @@ def rotated(items: list, r: int) -> list:
     return items[k:] + items[:k]
 
 
-def interleave(workers: dict[str, WorkerProcess], repeats: int, command: Callable[[str], dict],
-               on_result: Callable[[str, int, dict], None], on_error: Callable[[str, Exception], None],
-               pause_s: float = 0.5, log=print) -> None:
+def interleave(
+    workers: dict[str, WorkerProcess],
+    repeats: int,
+    command: Callable[[str], dict],
+    on_result: Callable[[str, int, dict], None],
+    on_error: Callable[[str, Exception], None],
+    pause_s: float = 0.5,
+    log=print,
+) -> None:
     """Runs `command(label)` on every worker, `repeats` times, interleaved and rotated.
 
     A worker that fails is reported through `on_error` and left out of later repeats."""

@@ -22,8 +22,12 @@ BACKENDS = ("ort", "torch-eager", "torch-bf16", "torch-fp16")
 CPU_BACKENDS = ("ort", "torch-eager", "torch-bf16")
 CUDA_BACKENDS = ("ort", "torch-eager", "torch-fp16")
 # backend -> (worker backend, torch mode, precision it runs at; None = the --precisions)
-_BACKEND_KIND = {"ort": ("ort", "ort", None), "torch-eager": ("torch", "eager", "fp32"),
-                 "torch-bf16": ("torch", "bf16", "bf16"), "torch-fp16": ("torch", "cuda-fp16", "fp16")}
+_BACKEND_KIND = {
+    "ort": ("ort", "ort", None),
+    "torch-eager": ("torch", "eager", "fp32"),
+    "torch-bf16": ("torch", "bf16", "bf16"),
+    "torch-fp16": ("torch", "cuda-fp16", "fp16"),
+}
 
 
 class MatrixError(BenchmarkError, ValueError):
@@ -58,20 +62,33 @@ class BenchConfig:
         return _BACKEND_KIND[self.backend][1]
 
     def to_dict(self) -> dict:
-        return {"variant": self.variant, "backend": self.backend, "precision": self.precision,
-                "schedule": self.schedule, "device": self.device, "label": self.label}
+        return {
+            "variant": self.variant,
+            "backend": self.backend,
+            "precision": self.precision,
+            "schedule": self.schedule,
+            "device": self.device,
+            "label": self.label,
+        }
 
 
 def check_backends(backends: list[str], device: str) -> None:
     allowed = CUDA_BACKENDS if device == "cuda" else CPU_BACKENDS
     bad = [b for b in backends if b not in allowed]
     if bad:
-        raise MatrixError(f"--backends {' '.join(bad)}: not available with --device {device} "
-                          f"(use {', '.join(allowed)})")
+        raise MatrixError(
+            f"--backends {' '.join(bad)}: not available with --device {device} (use {', '.join(allowed)})"
+        )
 
 
-def build_matrix(variants: list[str], backends: list[str], precisions: list[str], schedules: list[str],
-                 device: str = "cpu", full: bool = False) -> list[BenchConfig]:
+def build_matrix(
+    variants: list[str],
+    backends: list[str],
+    precisions: list[str],
+    schedules: list[str],
+    device: str = "cpu",
+    full: bool = False,
+) -> list[BenchConfig]:
     """The configurations to measure, grouped by variant, in a stable order."""
     check_backends(backends, device)
     if not (variants and backends and precisions and schedules):
@@ -81,7 +98,7 @@ def build_matrix(variants: list[str], backends: list[str], precisions: list[str]
         for b in backends:
             fixed = _BACKEND_KIND[b][2]
             if fixed is not None:  # torch: one precision of its own
-                for s in (schedules if full else schedules[:1]):
+                for s in schedules if full else schedules[:1]:
                     out.append(BenchConfig(v, b, fixed, s, device))
                 continue
             for p in precisions:

@@ -15,10 +15,31 @@ from pathlib import Path
 
 _ROOT = Path(__file__).resolve().parent.parent
 # CPU flags that decide which matrix kernels exist (the rest of /proc/cpuinfo's list is noise here).
-KEY_FLAGS = ("avx2", "fma", "f16c", "avx512f", "avx512bw", "avx512vl", "avx512_vnni", "avx512_bf16",
-             "avx512_fp16", "amx_bf16", "amx_int8", "amx_tile", "avx_vnni")
-PACKAGES = ("torch", "onnxruntime", "onnxruntime-gpu", "onnx", "onnxscript", "numpy", "opencv-python-headless",
-            "matplotlib")
+KEY_FLAGS = (
+    "avx2",
+    "fma",
+    "f16c",
+    "avx512f",
+    "avx512bw",
+    "avx512vl",
+    "avx512_vnni",
+    "avx512_bf16",
+    "avx512_fp16",
+    "amx_bf16",
+    "amx_int8",
+    "amx_tile",
+    "avx_vnni",
+)
+PACKAGES = (
+    "torch",
+    "onnxruntime",
+    "onnxruntime-gpu",
+    "onnx",
+    "onnxscript",
+    "numpy",
+    "opencv-python-headless",
+    "matplotlib",
+)
 
 
 def cpu_info() -> dict:
@@ -49,16 +70,30 @@ def versions() -> dict:
 
 def git_commit() -> dict:
     """HEAD of the repository and whether the benchmark's or the model's sources differ from it."""
+
     def git(*args: str) -> str:
         try:
-            return subprocess.run(["git", *args], cwd=_ROOT, capture_output=True, text=True,
-                                  timeout=20).stdout
+            return subprocess.run(
+                ["git", *args], cwd=_ROOT, capture_output=True, text=True, timeout=20
+            ).stdout
         except (OSError, subprocess.SubprocessError):
             return ""
 
-    dirty = git("status", "--porcelain", "--", "sparc", "export", "runtime", "calib", "benchmarks",
-                ":(exclude)benchmarks/results")
-    return {"commit": git("rev-parse", "HEAD").strip(), "dirty_files": [ln[3:] for ln in dirty.splitlines() if ln]}
+    dirty = git(
+        "status",
+        "--porcelain",
+        "--",
+        "sparc",
+        "export",
+        "runtime",
+        "calib",
+        "benchmarks",
+        ":(exclude)benchmarks/results",
+    )
+    return {
+        "commit": git("rev-parse", "HEAD").strip(),
+        "dirty_files": [ln[3:] for ln in dirty.splitlines() if ln],
+    }
 
 
 def load_average() -> list[float]:
@@ -76,13 +111,24 @@ def machine() -> dict:
         mem = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
     except (ValueError, OSError, AttributeError):
         pass
-    return {"platform": platform.platform(), "cpu": cpu_info(), "cores": cpu_cores(),
-            "memory_gb": round(mem, 1) if mem else None, "ort_providers": available_providers()}
+    return {
+        "platform": platform.platform(),
+        "cpu": cpu_info(),
+        "cores": cpu_cores(),
+        "memory_gb": round(mem, 1) if mem else None,
+        "ort_providers": available_providers(),
+    }
 
 
 def metadata_doc(argv: list[str], load_before: list[float]) -> dict:
     """The "meta" object of the results JSON."""
-    return {"command": " ".join(["sparc-bench", *argv]), "python_executable": sys.executable,
-            "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-            "machine": machine(), "versions": versions(), "git": git_commit(),
-            "load_average_before": load_before, "load_average_after": load_average()}
+    return {
+        "command": " ".join(["sparc-bench", *argv]),
+        "python_executable": sys.executable,
+        "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "machine": machine(),
+        "versions": versions(),
+        "git": git_commit(),
+        "load_average_before": load_before,
+        "load_average_after": load_average(),
+    }

@@ -44,10 +44,16 @@ def time_variant(name: str, repeats: int, radar_points: int) -> dict:
             for k, v in zip(times, (t1 - t0, t2 - t1, t3 - t2, t3 - t0)):
                 times[k].append(v * 1e3)
         state = {a: dec[b] for a, b in ref.specs["fusion_decoder"].state_pairs()}
-    params = {k: sum(p.numel() for p in m.parameters()) for k, m in
-              (("camera", ref.model.camera), ("radar", ref.model.radar), ("decoder", ref.model.decoder))}
-    return {"variant": name, "params": params, "params_total": sum(params.values()),
-            "ms": {k: {"median": statistics.median(v), "min": min(v), "max": max(v)} for k, v in times.items()}}
+    params = {
+        k: sum(p.numel() for p in m.parameters())
+        for k, m in (("camera", ref.model.camera), ("radar", ref.model.radar), ("decoder", ref.model.decoder))
+    }
+    return {
+        "variant": name,
+        "params": params,
+        "params_total": sum(params.values()),
+        "ms": {k: {"median": statistics.median(v), "min": min(v), "max": max(v)} for k, v in times.items()},
+    }
 
 
 def main(argv=None) -> None:
@@ -60,14 +66,22 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     rows = [time_variant(v, args.repeats, args.radar_points) for v in args.variants]
-    print(f"{'variant':8} {'params (M)':>10} {'camera':>16} {'radar':>16} {'decoder':>16} {'frame':>16}   (ms, median [min-max])")
+    print(
+        f"{'variant':8} {'params (M)':>10} {'camera':>16} {'radar':>16} {'decoder':>16} {'frame':>16}   (ms, median [min-max])"
+    )
     for r in rows:
-        cells = [f"{r['ms'][k]['median']:6.1f} [{r['ms'][k]['min']:.0f}-{r['ms'][k]['max']:.0f}]"
-                 for k in ("camera_backbone", "radar_encoder", "fusion_decoder", "frame")]
+        cells = [
+            f"{r['ms'][k]['median']:6.1f} [{r['ms'][k]['min']:.0f}-{r['ms'][k]['max']:.0f}]"
+            for k in ("camera_backbone", "radar_encoder", "fusion_decoder", "frame")
+        ]
         print(f"{r['variant']:8} {r['params_total'] / 1e6:10.2f} " + " ".join(f"{c:>16}" for c in cells))
     if args.json:
-        meta = {"machine": platform.processor() or platform.machine(), "torch": torch.__version__,
-                "threads": args.threads, "command": "python -m sparc.benchmarks.model_forward " + " ".join(argv or [])}
+        meta = {
+            "machine": platform.processor() or platform.machine(),
+            "torch": torch.__version__,
+            "threads": args.threads,
+            "command": "python -m sparc.benchmarks.model_forward " + " ".join(argv or []),
+        }
         with open(args.json, "w") as f:
             json.dump({"meta": meta, "rows": rows}, f, indent=2)
 

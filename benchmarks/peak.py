@@ -32,19 +32,25 @@ def ort_matmul_peak(n: int = 1024, precision: str = "fp32", threads: int = 2, re
 
     elem, np_dtype = _ONNX_DTYPES[precision]
     graph = helper.make_graph(
-        [helper.make_node("MatMul", ["a", "b"], ["c"])], "matmul",
+        [helper.make_node("MatMul", ["a", "b"], ["c"])],
+        "matmul",
         [helper.make_tensor_value_info("a", elem, [n, n]), helper.make_tensor_value_info("b", elem, [n, n])],
-        [helper.make_tensor_value_info("c", elem, [n, n])])
+        [helper.make_tensor_value_info("c", elem, [n, n])],
+    )
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)])
     sess = create_session(model, intra_op_threads=threads, inter_op_threads=1)
     rng = np.random.default_rng(0)
-    feeds = {"a": rng.standard_normal((n, n)).astype(np_dtype), "b": rng.standard_normal((n, n)).astype(np_dtype)}
+    feeds = {
+        "a": rng.standard_normal((n, n)).astype(np_dtype),
+        "b": rng.standard_normal((n, n)).astype(np_dtype),
+    }
     sec = _best_seconds(lambda: sess.run(None, feeds), repeats)
     return 2 * n**3 / sec / 1e9
 
 
-def torch_matmul_peak(n: int = 1024, dtype: str = "float32", threads: int = 2, repeats: int = 10,
-                      device: str = "cpu") -> float:
+def torch_matmul_peak(
+    n: int = 1024, dtype: str = "float32", threads: int = 2, repeats: int = 10, device: str = "cpu"
+) -> float:
     """GFLOP/s of an n x n x n torch.matmul (dtype float32, bfloat16 or float16) on the CPU or CUDA."""
     import torch
 
@@ -69,7 +75,11 @@ def best_peak(fn, sizes: tuple[int, ...] = (1024, 2048), **kwargs) -> dict:
 
 
 def onnx_dtype_name(model: onnx.ModelProto) -> str:
-    return "fp16" if any(i.type.tensor_type.elem_type == TensorProto.FLOAT16 for i in model.graph.input) else "fp32"
+    return (
+        "fp16"
+        if any(i.type.tensor_type.elem_type == TensorProto.FLOAT16 for i in model.graph.input)
+        else "fp32"
+    )
 
 
 if __name__ == "__main__":

@@ -31,16 +31,22 @@ def write_plot(doc: dict, path: str | Path) -> Path | None:
     variants = list(dict.fromkeys(r["variant"] for r in rows))
     if not variants:
         return None
-    fig, axes = plt.subplots(len(variants), 1, figsize=(10, 1.6 + 0.5 * len(rows) + 0.5 * len(variants)),
-                             squeeze=False, gridspec_kw={"height_ratios": [sum(r["variant"] == v for r in rows)
-                                                                           for v in variants]})
+    fig, axes = plt.subplots(
+        len(variants),
+        1,
+        figsize=(10, 1.6 + 0.5 * len(rows) + 0.5 * len(variants)),
+        squeeze=False,
+        gridspec_kw={"height_ratios": [sum(r["variant"] == v for r in rows) for v in variants]},
+    )
     for ax, v in zip(axes[:, 0], variants):
         _panel(ax, [r for r in rows if r["variant"] == v], v)
     handles, names = axes[0, 0].get_legend_handles_labels()
     fig.legend(handles, names, loc="lower center", fontsize=8, ncol=len(names), frameon=False)
     m = doc["meta"]
-    fig.suptitle(f"SpaRC per-stage latency (p50), {m['machine']['cpu']['model']}, {m['machine']['cores']} cores",
-                 fontsize=10)
+    fig.suptitle(
+        f"SpaRC per-stage latency (p50), {m['machine']['cpu']['model']}, {m['machine']['cores']} cores",
+        fontsize=10,
+    )
     fig.tight_layout(rect=(0, 0.06, 1, 1))
     path = Path(path)
     fig.savefig(path, dpi=120)

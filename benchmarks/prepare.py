@@ -67,8 +67,14 @@ def ensure_recording(cache: Path, scenes: int, frames: int, seed: int = 0, log=p
     return root
 
 
-def ensure_checkpoint(cache: Path, variant: str, overrides: tuple[str, ...] = (), reduced: bool = False,
-                      seed: int = 0, log=print) -> Path:
+def ensure_checkpoint(
+    cache: Path,
+    variant: str,
+    overrides: tuple[str, ...] = (),
+    reduced: bool = False,
+    seed: int = 0,
+    log=print,
+) -> Path:
     """A seeded random-init checkpoint of `variant` (sparc-init), cached by the model sources."""
     key = source_key((variant, overrides, reduced, seed))
     path = cache / "checkpoints" / f"{variant}{'-reduced' if reduced else ''}-{key}.pt"
@@ -85,8 +91,15 @@ def ensure_checkpoint(cache: Path, variant: str, overrides: tuple[str, ...] = ()
     return path
 
 
-def ensure_export(cache: Path, variant: str, checkpoint: Path, recording: Path, precisions: tuple[str, ...],
-                  quick: bool = False, log=print) -> ExportInfo:
+def ensure_export(
+    cache: Path,
+    variant: str,
+    checkpoint: Path,
+    recording: Path,
+    precisions: tuple[str, ...],
+    quick: bool = False,
+    log=print,
+) -> ExportInfo:
     """The export of `checkpoint` (all `precisions` when they validate), cached by the sources.
 
     Validated mode runs `sparc-export` once with every precision; when that fails validation it retries
@@ -96,8 +109,9 @@ def ensure_export(cache: Path, variant: str, checkpoint: Path, recording: Path, 
     record = base / "bench_export.json"
     if record.is_file():
         info = json.loads(record.read_text())
-        return ExportInfo(variant, base / "export", checkpoint, mode, tuple(info["precisions"]),
-                          tuple(info["notes"]))
+        return ExportInfo(
+            variant, base / "export", checkpoint, mode, tuple(info["precisions"]), tuple(info["notes"])
+        )
     shutil.rmtree(base, ignore_errors=True)
     base.mkdir(parents=True)
     if quick:
@@ -114,36 +128,66 @@ def _validated_export(checkpoint: Path, out: Path, recording: Path, precisions: 
     notes: list[str] = []
     attempts = [tuple(precisions)] + ([("fp32",)] if tuple(precisions) != ("fp32",) else [])
     for precs in attempts:
-        cmd = [sys.executable, "-m", "sparc.export.cli", checkpoint, "-o", out, "--precision", *precs,
-               "--validate-data", recording, "--force"]
+        cmd = [
+            sys.executable,
+            "-m",
+            "sparc.export.cli",
+            checkpoint,
+            "-o",
+            out,
+            "--precision",
+            *precs,
+            "--validate-data",
+            recording,
+            "--force",
+        ]
         proc = _run(cmd, f"sparc-export {checkpoint.name} {'+'.join(precs)}", log)
         (out.parent / f"sparc-export-{'+'.join(precs)}.log").write_text(proc.stdout + proc.stderr)
         if proc.returncode == 0:
             return precs, notes
         failed = [ln.strip() for ln in proc.stdout.splitlines() if "FAIL" in ln and "not gating" not in ln]
-        notes.append(f"sparc-export --precision {' '.join(precs)} exited {proc.returncode}: "
-                     f"{'; '.join(failed[:3]) or proc.stderr.strip()[-300:]}")
+        notes.append(
+            f"sparc-export --precision {' '.join(precs)} exited {proc.returncode}: "
+            f"{'; '.join(failed[:3]) or proc.stderr.strip()[-300:]}"
+        )
         log(f"  {notes[-1]}")
-    raise PrepareError(f"sparc-export of {checkpoint} failed for {attempts[-1]} ({notes[-1]}); see the logs in "
-                       f"{out.parent}, or run sparc-bench --quick-export for unvalidated FP32 graphs")
+    raise PrepareError(
+        f"sparc-export of {checkpoint} failed for {attempts[-1]} ({notes[-1]}); see the logs in "
+        f"{out.parent}, or run sparc-bench --quick-export for unvalidated FP32 graphs"
+    )
 
 
-def graph_export(checkpoint: Path, out: Path, overrides: dict, graphs: tuple[str, ...] = GRAPH_NAMES,
-                 link_from: Path | None = None, log=print) -> Path:
+def graph_export(
+    checkpoint: Path,
+    out: Path,
+    overrides: dict,
+    graphs: tuple[str, ...] = GRAPH_NAMES,
+    link_from: Path | None = None,
+    log=print,
+) -> Path:
     """FP32 graphs of `checkpoint` with config `overrides` (e.g. max_radar_points, num_queries) through
     the export API, in a subprocess; graphs not in `graphs` are hard-linked (or copied) from the export
     `link_from`. Writes out/manifest.json and returns `out`."""
-    spec = {"checkpoint": str(checkpoint), "out": str(out), "overrides": overrides, "graphs": list(graphs),
-            "link_from": str(link_from) if link_from else None}
-    proc = _run([sys.executable, "-m", "sparc.benchmarks.prepare", json.dumps(spec)],
-                f"graph export {checkpoint.name} {overrides or ''} {'+'.join(graphs)}", log)
+    spec = {
+        "checkpoint": str(checkpoint),
+        "out": str(out),
+        "overrides": overrides,
+        "graphs": list(graphs),
+        "link_from": str(link_from) if link_from else None,
+    }
+    proc = _run(
+        [sys.executable, "-m", "sparc.benchmarks.prepare", json.dumps(spec)],
+        f"graph export {checkpoint.name} {overrides or ''} {'+'.join(graphs)}",
+        log,
+    )
     if proc.returncode != 0:
         raise PrepareError(f"graph export of {checkpoint} {overrides} failed: {proc.stderr[-3000:]}")
     return out
 
 
-def ensure_sweep_export(cache: Path, checkpoint: Path, base_export: Path, overrides: dict,
-                        graphs: tuple[str, ...], log=print) -> Path:
+def ensure_sweep_export(
+    cache: Path, checkpoint: Path, base_export: Path, overrides: dict, graphs: tuple[str, ...], log=print
+) -> Path:
     """Cached `graph_export` of a scaling-sweep point (camera graph linked from `base_export`)."""
     tag = "-".join(f"{k}{v}" for k, v in sorted(overrides.items()))
     out = cache / "sweeps" / checkpoint.stem / tag
@@ -154,6 +198,7 @@ def ensure_sweep_export(cache: Path, checkpoint: Path, base_export: Path, overri
 
 
 # --- the subprocess side of graph_export ---------------------------------------------------------------
+
 
 def _link_or_copy(src: Path, dst: Path) -> None:
     dst.parent.mkdir(parents=True, exist_ok=True)
@@ -203,11 +248,15 @@ def _graph_export_main(spec: dict) -> None:
             onnx.save(export_graph(model.stage(g), specs[g]), str(dst))
         else:
             _link_or_copy(Manifest.load(spec["link_from"]).graph_path(g, "fp32"), dst)
-    write_manifest(tmp, cfg=model.cfg, graph_files={"fp32": {g: f"fp32/{g}.onnx" for g in GRAPH_NAMES}},
-                   checkpoint_path=str(Path(spec["checkpoint"]).resolve()),
-                   checkpoint_sha256=checkpoint_sha256(spec["checkpoint"]),
-                   validation={"note": "graph-only export for sparc-bench: not validated"},
-                   tools={"torch": torch.__version__, "onnx": onnx.__version__})
+    write_manifest(
+        tmp,
+        cfg=model.cfg,
+        graph_files={"fp32": {g: f"fp32/{g}.onnx" for g in GRAPH_NAMES}},
+        checkpoint_path=str(Path(spec["checkpoint"]).resolve()),
+        checkpoint_sha256=checkpoint_sha256(spec["checkpoint"]),
+        validation={"note": "graph-only export for sparc-bench: not validated"},
+        tools={"torch": torch.__version__, "onnx": onnx.__version__},
+    )
     shutil.rmtree(out, ignore_errors=True)
     os.replace(tmp, out)
 

@@ -36,20 +36,47 @@ class SweepPoint:
         return f"{self.axis}={self.size}"
 
 
-def plan(cache: Path, checkpoint: Path, base: prepare.ExportInfo, cfg, points, queries, query_sweep_points: int,
-         log=print) -> list[SweepPoint]:
+def plan(
+    cache: Path,
+    checkpoint: Path,
+    base: prepare.ExportInfo,
+    cfg,
+    points,
+    queries,
+    query_sweep_points: int,
+    log=print,
+) -> list[SweepPoint]:
     """Exports every sweep point (cached) and returns them in sweep order."""
     out = []
     for p in points:
         same = p == cfg.max_radar_points
-        export = base.export_dir if same else prepare.ensure_sweep_export(
-            cache, checkpoint, base.export_dir, {"max_radar_points": p}, ("radar_encoder", "fusion_decoder"), log)
+        export = (
+            base.export_dir
+            if same
+            else prepare.ensure_sweep_export(
+                cache,
+                checkpoint,
+                base.export_dir,
+                {"max_radar_points": p},
+                ("radar_encoder", "fusion_decoder"),
+                log,
+            )
+        )
         out.append(SweepPoint("points", p, export, ("radar_encoder", "fusion_decoder"), p))
     for q in queries:
         same = q == cfg.num_queries
-        export = base.export_dir if same else prepare.ensure_sweep_export(
-            cache, checkpoint, base.export_dir, {"num_queries": q}, ("fusion_decoder",), log)
-        out.append(SweepPoint("queries", q, export, ("fusion_decoder",), min(query_sweep_points, cfg.max_radar_points)))
+        export = (
+            base.export_dir
+            if same
+            else prepare.ensure_sweep_export(
+                cache, checkpoint, base.export_dir, {"num_queries": q}, ("fusion_decoder",), log
+            )
+        )
+        out.append(
+            SweepPoint(
+                "queries", q, export, ("fusion_decoder",), min(query_sweep_points, cfg.max_radar_points)
+            )
+        )
     return out
 
 
@@ -73,9 +100,19 @@ def _run_axis(points: list[SweepPoint], rounds: int, logs: Path, log) -> dict[st
     try:
         for p in points:
             w = WorkerProcess(p.label, logs / f"sweep-{p.label}.log")
-            w.call({"op": "setup", "config": {"backend": "ort", "mode": "ort", "precision": "fp32",
-                                              "schedule": "sequential", "device": "cpu",
-                                              "export_dir": str(p.export_dir)}})
+            w.call(
+                {
+                    "op": "setup",
+                    "config": {
+                        "backend": "ort",
+                        "mode": "ort",
+                        "precision": "fp32",
+                        "schedule": "sequential",
+                        "device": "cpu",
+                        "export_dir": str(p.export_dir),
+                    },
+                }
+            )
             workers[p.label] = w
             results[p.label] = {g: [] for g in p.graphs}
 
@@ -83,17 +120,31 @@ def _run_axis(points: list[SweepPoint], rounds: int, logs: Path, log) -> dict[st
             results[label][doc["graph"]].append(doc["ms"])
 
         for graph in ("radar_encoder", "fusion_decoder"):
-            todo = {lab: w for lab, w in workers.items() if graph in by_label[lab].graphs and lab not in errors}
+            todo = {
+                lab: w for lab, w in workers.items() if graph in by_label[lab].graphs and lab not in errors
+            }
             first: set[str] = set()
 
             def command(label: str, graph=graph, first=first) -> dict:
                 warm = 0 if label in first else 1
                 first.add(label)
-                return {"op": "graph", "graph": graph, "reps": 1, "warmup": warm,
-                        "points": by_label[label].valid_points}
+                return {
+                    "op": "graph",
+                    "graph": graph,
+                    "reps": 1,
+                    "warmup": warm,
+                    "points": by_label[label].valid_points,
+                }
 
-            interleave(todo, rounds, command, lambda lab, r, doc, g=graph: on_result(lab, r, {**doc, "graph": g}),
-                       lambda lab, e: errors.__setitem__(lab, str(e)), pause_s=0.2, log=log)
+            interleave(
+                todo,
+                rounds,
+                command,
+                lambda lab, r, doc, g=graph: on_result(lab, r, {**doc, "graph": g}),
+                lambda lab, e: errors.__setitem__(lab, str(e)),
+                pause_s=0.2,
+                log=log,
+            )
     finally:
         for w in workers.values():
             w.close()
@@ -107,10 +158,16 @@ def _run_axis(points: list[SweepPoint], rounds: int, logs: Path, log) -> dict[st
 
 def run(points: list[SweepPoint], rounds: int, logs: Path, variant: str, log=print) -> dict:
     """Measures every sweep point; returns the "scaling" object of the results JSON."""
-    doc = {"variant": variant, "backend": "ort", "precision": "fp32", "schedule": "sequential", "rounds": rounds,
-           "note": "ONNX Runtime FP32 on seeded random frames; camera features random (the camera is not "
-                   "swept); points sweep: every radar slot valid; queries sweep: the variant's radar slots",
-           "axes": {}}
+    doc = {
+        "variant": variant,
+        "backend": "ort",
+        "precision": "fp32",
+        "schedule": "sequential",
+        "rounds": rounds,
+        "note": "ONNX Runtime FP32 on seeded random frames; camera features random (the camera is not "
+        "swept); points sweep: every radar slot valid; queries sweep: the variant's radar slots",
+        "axes": {},
+    }
     for axis in ("points", "queries"):
         pts = [p for p in points if p.axis == axis]
         if not pts:
@@ -120,9 +177,14 @@ def run(points: list[SweepPoint], rounds: int, logs: Path, variant: str, log=pri
         rows = []
         for p in pts:
             costs = _graph_costs(p)
-            rows.append({"size": p.size, "valid_points": p.valid_points,
-                         "graphs": {g: {**measured[p.label].get(g, {}), **costs[g]} for g in p.graphs},
-                         **({"error": measured[p.label]["error"]} if "error" in measured[p.label] else {})})
+            rows.append(
+                {
+                    "size": p.size,
+                    "valid_points": p.valid_points,
+                    "graphs": {g: {**measured[p.label].get(g, {}), **costs[g]} for g in p.graphs},
+                    **({"error": measured[p.label]["error"]} if "error" in measured[p.label] else {}),
+                }
+            )
         doc["axes"][axis] = {"rows": rows, "exponents": _exponents(rows, pts[0].graphs)}
     return doc
 
@@ -135,9 +197,11 @@ def _exponents(rows: list[dict], graphs: tuple[str, ...]) -> dict:
         ok = [r for r in rows if "p50" in r["graphs"].get(g, {})]
         sizes = [r["size"] for r in ok]
         lat = [r["graphs"][g]["p50"] for r in ok]
-        out[g] = {"latency": growth_exponent(sizes, lat),
-                  "flops": growth_exponent(sizes, [r["graphs"][g]["flops"] for r in ok]),
-                  "bytes_moved": growth_exponent(sizes, [r["graphs"][g]["bytes_moved"] for r in ok]),
-                  # between neighbouring sizes: where in the range the growth steepens
-                  "latency_local": [growth_exponent(sizes[i:i + 2], lat[i:i + 2]) for i in range(len(ok) - 1)]}
+        out[g] = {
+            "latency": growth_exponent(sizes, lat),
+            "flops": growth_exponent(sizes, [r["graphs"][g]["flops"] for r in ok]),
+            "bytes_moved": growth_exponent(sizes, [r["graphs"][g]["bytes_moved"] for r in ok]),
+            # between neighbouring sizes: where in the range the growth steepens
+            "latency_local": [growth_exponent(sizes[i : i + 2], lat[i : i + 2]) for i in range(len(ok) - 1)],
+        }
     return out

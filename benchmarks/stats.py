@@ -42,10 +42,14 @@ def aggregate(repeats: list[dict]) -> dict:
 
     out = {"stages": {s: stats_of(s) for s in stages}, **{d: stats_of(d) for d in DERIVED}}
     walls = out["frame_wall"]
-    rep_fps = [1e3 / statistics.mean(r) for r in ([f["frame_wall"] for f in frames] for frames in per_repeat) if r]
-    out["throughput_fps"] = {"mean": 1e3 / walls["mean"] if walls["n"] else math.nan,
-                             "noise_min": min(rep_fps) if rep_fps else math.nan,
-                             "noise_max": max(rep_fps) if rep_fps else math.nan}
+    rep_fps = [
+        1e3 / statistics.mean(r) for r in ([f["frame_wall"] for f in frames] for frames in per_repeat) if r
+    ]
+    out["throughput_fps"] = {
+        "mean": 1e3 / walls["mean"] if walls["n"] else math.nan,
+        "noise_min": min(rep_fps) if rep_fps else math.nan,
+        "noise_max": max(rep_fps) if rep_fps else math.nan,
+    }
     out["frames_measured"] = walls["n"]
     return out
 
@@ -58,10 +62,14 @@ def limit(stages: dict, costs: dict[str, dict], peak_gflops: float | None) -> di
             continue
         sec = stages[g]["p50"] / 1e3
         gflops = costs[g]["flops"] / sec / 1e9 if sec > 0 else math.nan
-        out[g] = {"flops": int(costs[g]["flops"]), "bytes_moved": int(costs[g]["bytes_moved"]),
-                  "achieved_gflops": gflops, "achieved_gbytes_s": costs[g]["bytes_moved"] / sec / 1e9,
-                  "peak_gflops": peak_gflops if peak_gflops else math.nan,
-                  "fraction_of_peak": gflops / peak_gflops if peak_gflops else math.nan}
+        out[g] = {
+            "flops": int(costs[g]["flops"]),
+            "bytes_moved": int(costs[g]["bytes_moved"]),
+            "achieved_gflops": gflops,
+            "achieved_gbytes_s": costs[g]["bytes_moved"] / sec / 1e9,
+            "peak_gflops": peak_gflops if peak_gflops else math.nan,
+            "fraction_of_peak": gflops / peak_gflops if peak_gflops else math.nan,
+        }
     return out
 
 

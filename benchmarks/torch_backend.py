@@ -25,9 +25,11 @@ TORCH_MODES = ("eager", "bf16", "cuda-fp16")
 def require_cuda(torch) -> None:
     """Raises BackendError unless torch sees a CUDA device (the message says what is missing)."""
     if not torch.cuda.is_available():
-        raise BackendError(f"--device cuda: torch {torch.__version__} sees no CUDA device (built with CUDA "
-                           f"{torch.version.cuda or 'none'}); run on a machine with an NVIDIA GPU and a CUDA "
-                           f"build of torch, or use --device cpu")
+        raise BackendError(
+            f"--device cuda: torch {torch.__version__} sees no CUDA device (built with CUDA "
+            f"{torch.version.cuda or 'none'}); run on a machine with an NVIDIA GPU and a CUDA "
+            f"build of torch, or use --device cpu"
+        )
 
 
 class BenchTorchBackend(Backend):
@@ -74,10 +76,17 @@ class BenchTorchBackend(Backend):
         return out
 
     def describe(self) -> dict:
-        return {"backend": "torch", "mode": self.mode, "precision": self.precision, "device": self.device,
-                "threads": {"torch": self.threads}, "channels_last": self.mode == "bf16",
-                "cuda_streams": sorted(self.streams), "checkpoint": str(self.checkpoint),
-                "torch": self.torch.__version__}
+        return {
+            "backend": "torch",
+            "mode": self.mode,
+            "precision": self.precision,
+            "device": self.device,
+            "threads": {"torch": self.threads},
+            "channels_last": self.mode == "bf16",
+            "cuda_streams": sorted(self.streams),
+            "checkpoint": str(self.checkpoint),
+            "torch": self.torch.__version__,
+        }
 
 
 def make_torch_backend(manifest, mode: str, threads: int | None = None, device: str = "cpu") -> Backend:

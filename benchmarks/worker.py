@@ -64,10 +64,20 @@ class Worker:
         self.detector = self._detector(config)
         self.cfg = self.detector.config
         if config.get("data"):
-            self.source = open_recording(config["data"], config.get("version", "v1.0-mini"), config=self.detector,
-                                         split=config.get("split"), format="nuscenes", on_error="degrade")
-        return {"describe": self.detector.describe(), "setup_s": time.perf_counter() - start,
-                "rss_mb": peak_rss_mb(), "pid": os.getpid()}
+            self.source = open_recording(
+                config["data"],
+                config.get("version", "v1.0-mini"),
+                config=self.detector,
+                split=config.get("split"),
+                format="nuscenes",
+                on_error="degrade",
+            )
+        return {
+            "describe": self.detector.describe(),
+            "setup_s": time.perf_counter() - start,
+            "rss_mb": peak_rss_mb(),
+            "pid": os.getpid(),
+        }
 
     def _detector(self, config: dict):
         from sparc.runtime.detector import Detector, DetectorConfig
@@ -76,9 +86,15 @@ class Worker:
         if config["backend"] == "ort":
             # cpu: the CPU provider alone; cuda: TensorRT and/or CUDA (whichever this build has), then CPU
             providers = config.get("providers") or (["cpu"] if config["device"] == "cpu" else "auto")
-            return Detector.from_export(config["export_dir"], backend="ort", precision=config["precision"],
-                                        schedule=config["schedule"], threads=config.get("threads") or None,
-                                        providers=providers, warmup=warmup)
+            return Detector.from_export(
+                config["export_dir"],
+                backend="ort",
+                precision=config["precision"],
+                schedule=config["schedule"],
+                threads=config.get("threads") or None,
+                providers=providers,
+                warmup=warmup,
+            )
         from sparc.benchmarks.torch_backend import make_torch_backend
         from sparc.runtime.manifest import Manifest
 
@@ -86,8 +102,11 @@ class Worker:
         backend = make_torch_backend(manifest, config["mode"], config.get("torch_threads"), config["device"])
         # the backend is built here; DetectorConfig only describes it (precision: the graphs' interface)
         precision = backend.precision if backend.precision in ("fp32", "fp16") else "fp32"
-        return Detector(manifest, backend, DetectorConfig(backend="torch", precision=precision,
-                                                          schedule=config["schedule"], warmup=warmup))
+        return Detector(
+            manifest,
+            backend,
+            DetectorConfig(backend="torch", precision=precision, schedule=config["schedule"], warmup=warmup),
+        )
 
     def repeat(self) -> dict:
         from sparc.runtime.types import Status
@@ -103,11 +122,18 @@ class Worker:
         order = [f for f in timings.done if f in rows]
         measured = order[warmup:]
         ms = [{k: v * 1e3 for k, v in rows[f].items()} for f in measured]
-        return {"frames": ms, "frames_run": len(order), "frames_ok": sum(d.status == Status.OK for d in results),
-                "reasons": sorted({r for d in results for r in d.reasons})[:5], "rss_mb": peak_rss_mb(),
-                "started": started, "ended": time.time(), "torch_loaded": "torch" in sys.modules,
-                "load_average": os.getloadavg()[0],
-                **self._device_memory()}
+        return {
+            "frames": ms,
+            "frames_run": len(order),
+            "frames_ok": sum(d.status == Status.OK for d in results),
+            "reasons": sorted({r for d in results for r in d.reasons})[:5],
+            "rss_mb": peak_rss_mb(),
+            "started": started,
+            "ended": time.time(),
+            "torch_loaded": "torch" in sys.modules,
+            "load_average": os.getloadavg()[0],
+            **self._device_memory(),
+        }
 
     def _device_memory(self) -> dict:
         if getattr(self.backend, "device", "cpu") != "cuda":
@@ -158,12 +184,20 @@ class Worker:
         c, threads = self.config, cpu_cores()
         if c["backend"] == "ort":
             # the CPU provider's peak (in GPU mode the GPU's peak comes from the torch worker)
-            return {"engine": "onnxruntime", "precision": c["precision"], "device": "cpu",
-                    **pk.best_peak(pk.ort_matmul_peak, precision=c["precision"], threads=threads)}
+            return {
+                "engine": "onnxruntime",
+                "precision": c["precision"],
+                "device": "cpu",
+                **pk.best_peak(pk.ort_matmul_peak, precision=c["precision"], threads=threads),
+            }
         dtype = {"eager": "float32", "bf16": "bfloat16", "cuda-fp16": "float16"}[c["mode"]]
         device = c["device"]
-        return {"engine": "torch", "precision": dtype, "device": device,
-                **pk.best_peak(pk.torch_matmul_peak, dtype=dtype, threads=threads, device=device)}
+        return {
+            "engine": "torch",
+            "precision": dtype,
+            "device": device,
+            **pk.best_peak(pk.torch_matmul_peak, dtype=dtype, threads=threads, device=device),
+        }
 
     def handle(self, cmd: dict) -> dict:
         op = cmd.get("op")
@@ -195,7 +229,13 @@ def main() -> int:
         try:
             reply({"ok": True, **worker.handle(cmd)})
         except Exception as e:  # reported to the coordinator, which records the configuration as failed
-            reply({"ok": False, "error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()[-4000:]})
+            reply(
+                {
+                    "ok": False,
+                    "error": f"{type(e).__name__}: {e}",
+                    "traceback": traceback.format_exc()[-4000:],
+                }
+            )
     return 0
 
 

@@ -18,8 +18,9 @@ class CalibrationError(CalibError, ValueError):
 
     action = "fix the calibrated_sensor / ego_pose record of this sensor (or drop the sensor) and rerun"
 
-    def __init__(self, reason: str, *, sensor: str | None = None, file: str | None = None,
-                 frame: str | None = None) -> None:
+    def __init__(
+        self, reason: str, *, sensor: str | None = None, file: str | None = None, frame: str | None = None
+    ) -> None:
         self.reason, self.sensor, self.file, self.frame = reason, sensor, file, frame
         ValueError.__init__(self, self._message())
 
@@ -27,8 +28,10 @@ class CalibrationError(CalibError, ValueError):
         where = f"sensor {self.sensor or '?'}, file {self.file or '-'}, frame {self.frame or '-'}"
         return f"calibration error: {self.reason} [{where}]; {self.action}"
 
-    def with_context(self, *, sensor: str | None = None, file: str | None = None,
-                     frame: str | None = None) -> CalibrationError:
+    def with_context(
+        self, *, sensor: str | None = None, file: str | None = None, frame: str | None = None
+    ) -> CalibrationError:
         """A copy of this error with the missing location fields filled in."""
-        return type(self)(self.reason, sensor=self.sensor or sensor, file=self.file or file,
-                          frame=self.frame or frame)
+        return type(self)(
+            self.reason, sensor=self.sensor or sensor, file=self.file or file, frame=self.frame or frame
+        )

@@ -17,8 +17,11 @@ def reference_to_ego(reference_frame: str, sensor2ego_by_channel: dict[str, np.n
     if reference_frame == "ego":
         return np.eye(4, dtype=np.float64)
     if reference_frame not in sensor2ego_by_channel:
-        raise CalibrationError(f"reference frame {reference_frame!r} has no calibration in this frame; "
-                               f"use 'ego' or one of {sorted(sensor2ego_by_channel)}", sensor=reference_frame)
+        raise CalibrationError(
+            f"reference frame {reference_frame!r} has no calibration in this frame; "
+            f"use 'ego' or one of {sorted(sensor2ego_by_channel)}",
+            sensor=reference_frame,
+        )
     return check_transform(sensor2ego_by_channel[reference_frame], sensor=reference_frame)
 
 

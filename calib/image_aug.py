@@ -33,8 +33,9 @@ class ImageAug:
         if not (np.isfinite(self.scale) and self.scale > 0):
             raise CalibrationError(f"ImageAug scale must be finite and > 0, got {self.scale}")
         if min(self.out_size) <= 0 or min(self.src_size) <= 0:
-            raise CalibrationError(f"ImageAug sizes must be positive: out {self.out_size}, "
-                                   f"src {self.src_size}")
+            raise CalibrationError(
+                f"ImageAug sizes must be positive: out {self.out_size}, src {self.src_size}"
+            )
 
     @classmethod
     def for_network(cls, src_size: tuple[int, int], image_size: tuple[int, int]) -> ImageAug:
@@ -42,8 +43,9 @@ class ImageAug:
         out_h, out_w = image_size
         scale = out_w / src_size[0]
         resized_h = int(round(src_size[1] * scale))
-        return cls(scale=scale, crop_xy=(0, resized_h - out_h), out_size=(out_w, out_h),
-                   src_size=tuple(src_size))
+        return cls(
+            scale=scale, crop_xy=(0, resized_h - out_h), out_size=(out_w, out_h), src_size=tuple(src_size)
+        )
 
     @property
     def resized_size(self) -> tuple[int, int]:
@@ -79,5 +81,5 @@ def crop_with_padding(image: np.ndarray, crop_xy: tuple[int, int], out_size: tup
     sx0, sy0 = max(x0, 0), max(y0, 0)
     sx1, sy1 = min(x0 + w, image.shape[1]), min(y0 + h, image.shape[0])
     if sx1 > sx0 and sy1 > sy0:
-        out[sy0 - y0:sy1 - y0, sx0 - x0:sx1 - x0] = image[sy0:sy1, sx0:sx1]
+        out[sy0 - y0 : sy1 - y0, sx0 - x0 : sx1 - x0] = image[sy0:sy1, sx0:sx1]
     return out

@@ -15,15 +15,18 @@ def check_intrinsic(k, *, sensor: str | None = None) -> np.ndarray:
     non-positive focal lengths or a last row other than [0, 0, 1].
     """
     if k is None or (hasattr(k, "__len__") and len(k) == 0):
-        raise CalibrationError("camera_intrinsic is missing or empty; a camera needs its 3x3 matrix",
-                               sensor=sensor)
+        raise CalibrationError(
+            "camera_intrinsic is missing or empty; a camera needs its 3x3 matrix", sensor=sensor
+        )
     m = _as_float_array(k, (3, 3), "camera_intrinsic", sensor)
     if m[0, 0] <= 0 or m[1, 1] <= 0:
-        raise CalibrationError(f"camera_intrinsic focal lengths must be > 0, got fx={m[0, 0]}, fy={m[1, 1]}",
-                               sensor=sensor)
+        raise CalibrationError(
+            f"camera_intrinsic focal lengths must be > 0, got fx={m[0, 0]}, fy={m[1, 1]}", sensor=sensor
+        )
     if not np.allclose(m[2], (0.0, 0.0, 1.0)) or m[1, 0] != 0.0:
-        raise CalibrationError(f"camera_intrinsic is not upper triangular with last row [0, 0, 1]: "
-                               f"{m.tolist()}", sensor=sensor)
+        raise CalibrationError(
+            f"camera_intrinsic is not upper triangular with last row [0, 0, 1]: {m.tolist()}", sensor=sensor
+        )
     return m
 
 

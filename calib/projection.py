@@ -11,8 +11,16 @@ from sparc.calib.transforms import check_transform, compose, invert
 DEPTH_EPS = 1e-5  # same as sparc.modules.projection: points at or behind it are not in front
 
 
-def ego2img(intrinsic, sensor2ego, ref2ego, aug: ImageAug | None = None, *,
-            sensor_ego2global=None, key_ego2global=None, sensor: str | None = None) -> np.ndarray:
+def ego2img(
+    intrinsic,
+    sensor2ego,
+    ref2ego,
+    aug: ImageAug | None = None,
+    *,
+    sensor_ego2global=None,
+    key_ego2global=None,
+    sensor: str | None = None,
+) -> np.ndarray:
     """(4, 4) float64 mapping reference-frame points (x, y, z, 1) to (u*z, v*z, z, 1) network pixels.
 
     Chain: reference -> keyframe ego (ref2ego) [-> global -> ego at the camera's timestamp, when

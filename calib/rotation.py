@@ -17,19 +17,24 @@ def check_quaternion(q, *, sensor: str | None = None) -> np.ndarray:
     arr = _as_float_array(q, (4,), "rotation quaternion", sensor)
     norm = float(np.linalg.norm(arr))
     if abs(norm - 1.0) > QUAT_NORM_TOL:
-        raise CalibrationError(f"rotation quaternion {arr.tolist()} has norm {norm:.6f}, not 1 "
-                               f"(tolerance {QUAT_NORM_TOL})", sensor=sensor)
+        raise CalibrationError(
+            f"rotation quaternion {arr.tolist()} has norm {norm:.6f}, not 1 (tolerance {QUAT_NORM_TOL})",
+            sensor=sensor,
+        )
     return arr / norm
 
 
 def quat_to_matrix(q, *, sensor: str | None = None) -> np.ndarray:
     """(4,) quaternion [w, x, y, z] -> (3, 3) rotation matrix (active rotation, R @ v rotates v)."""
     w, x, y, z = check_quaternion(q, sensor=sensor)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ], dtype=np.float64)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ],
+        dtype=np.float64,
+    )
 
 
 def matrix_to_quat(rot, *, sensor: str | None = None) -> np.ndarray:
@@ -69,8 +74,11 @@ def check_rotation(rot, *, sensor: str | None = None, tol: float = 1e-5) -> np.n
     r = _as_float_array(rot, (3, 3), "rotation matrix", sensor)
     err = float(np.abs(r @ r.T - np.eye(3)).max())
     if err > tol or np.linalg.det(r) < 0:
-        raise CalibrationError(f"rotation matrix is not a proper rotation (|R R^T - I| = {err:.2e}, "
-                               f"det = {np.linalg.det(r):.4f})", sensor=sensor)
+        raise CalibrationError(
+            f"rotation matrix is not a proper rotation (|R R^T - I| = {err:.2e}, "
+            f"det = {np.linalg.det(r):.4f})",
+            sensor=sensor,
+        )
     return r
 
 

@@ -17,42 +17,73 @@ from sparc.spec import PRECISIONS
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="sparc-export", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="sparc-export",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     p.add_argument("checkpoint", help="sparc checkpoint (.pt or .safetensors), e.g. from sparc-init")
     p.add_argument("-o", "--output", required=True, help="export directory to create")
     p.add_argument("--precision", nargs="+", choices=PRECISIONS, default=list(PRECISIONS))
-    p.add_argument("--ops", choices=OPS_MODES, default="custom",
-                   help="custom: sparc-domain nodes with standard fallbacks; standard: standard ONNX only")
+    p.add_argument(
+        "--ops",
+        choices=OPS_MODES,
+        default="custom",
+        help="custom: sparc-domain nodes with standard fallbacks; standard: standard ONNX only",
+    )
     p.add_argument("--opset", type=int, default=DEFAULT_OPSET, help="standard ONNX opset")
-    p.add_argument("--max-radar-points", type=int, default=None,
-                   help="radar slot count P of the graphs (default: the checkpoint config's)")
+    p.add_argument(
+        "--max-radar-points",
+        type=int,
+        default=None,
+        help="radar slot count P of the graphs (default: the checkpoint config's)",
+    )
     p.add_argument("--variant", default=None, help="refuse a checkpoint of another variant (e.g. tiny)")
-    p.add_argument("--validate-data", default=None,
-                   help="nuScenes-format DATAROOT for validation (default: a generated recording)")
+    p.add_argument(
+        "--validate-data",
+        default=None,
+        help="nuScenes-format DATAROOT for validation (default: a generated recording)",
+    )
     p.add_argument("--validate-version", default=None, help="table folder under DATAROOT (auto-detected)")
     p.add_argument("--validate-frames", type=int, default=3, help="consecutive frames (>= 3)")
     p.add_argument("--force", action="store_true", help="replace an existing export directory")
-    p.add_argument("--keep-failed", action="store_true",
-                   help="on a validation failure keep the graphs in EXPORT_DIR.failed for inspection")
-    p.add_argument("-v", "--verbose", action="store_true",
-                   help="print every validation row and FP16 measurement (always in EXPORT_DIR/validation.txt)")
+    p.add_argument(
+        "--keep-failed",
+        action="store_true",
+        help="on a validation failure keep the graphs in EXPORT_DIR.failed for inspection",
+    )
+    p.add_argument(
+        "-v",
+        "--verbose",
+        action="store_true",
+        help="print every validation row and FP16 measurement (always in EXPORT_DIR/validation.txt)",
+    )
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     if args.validate_frames < 3:
-        print("sparc-export: --validate-frames must be >= 3 (the memory path needs consecutive frames)",
-              file=sys.stderr)
+        print(
+            "sparc-export: --validate-frames must be >= 3 (the memory path needs consecutive frames)",
+            file=sys.stderr,
+        )
         return 2
     opts = ExportOptions(
-        checkpoint=args.checkpoint, out_dir=args.output, precisions=tuple(p for p in PRECISIONS
-                                                                          if p in args.precision),
-        ops_mode=args.ops, opset=args.opset, max_radar_points=args.max_radar_points,
-        validate_data=args.validate_data, validate_version=args.validate_version, frames=args.validate_frames,
-        variant=args.variant, force=args.force, keep_failed=args.keep_failed,
-        verbose=args.verbose)
+        checkpoint=args.checkpoint,
+        out_dir=args.output,
+        precisions=tuple(p for p in PRECISIONS if p in args.precision),
+        ops_mode=args.ops,
+        opset=args.opset,
+        max_radar_points=args.max_radar_points,
+        validate_data=args.validate_data,
+        validate_version=args.validate_version,
+        frames=args.validate_frames,
+        variant=args.variant,
+        force=args.force,
+        keep_failed=args.keep_failed,
+        verbose=args.verbose,
+    )
     from sparc.checkpoint import CheckpointError
     from sparc.config import ConfigError
 

@@ -58,8 +58,9 @@ def _session(model: onnx.ModelProto):
     """A candidate graph's session from the runtime's factory, set up as validation's (ort_runner)."""
     from sparc.runtime import kernels
 
-    return kernels.create_session(model, intra_op_threads=VALIDATION_THREADS, allow_spinning=False,
-                                  log_severity=3)
+    return kernels.create_session(
+        model, intra_op_threads=VALIDATION_THREADS, allow_spinning=False, log_severity=3
+    )
 
 
 def measure(model16: onnx.ModelProto, graph: str, spec16: GraphSpec, cases: list[Case]) -> Measurement:
@@ -92,10 +93,15 @@ def measure(model16: onnx.ModelProto, graph: str, spec16: GraphSpec, cases: list
 def _detection_score(ref: list[dict], test: list[dict]) -> Measurement:
     d = detection_match(None, ref, test, "")
     tol = DETECTION_TOLERANCE
-    parts = {"unmatched": (1.0 - d["matched"]) / (1.0 - tol["matched"]),
-             "centre": d["centre_m_p95"] / tol["centre_m_p95"], "score": d["score_delta_max"] / tol["score"]}
-    what = (f"detections matched {d['matched']:.1%}, centre p95 {d['centre_m_p95']:.3g} m, "
-            f"score delta max {d['score_delta_max']:.3g}")
+    parts = {
+        "unmatched": (1.0 - d["matched"]) / (1.0 - tol["matched"]),
+        "centre": d["centre_m_p95"] / tol["centre_m_p95"],
+        "score": d["score_delta_max"] / tol["score"],
+    }
+    what = (
+        f"detections matched {d['matched']:.1%}, centre p95 {d['centre_m_p95']:.3g} m, "
+        f"score delta max {d['score_delta_max']:.3g}"
+    )
     return Measurement(max(parts.values()), what)
 
 
@@ -107,21 +113,32 @@ def _normalised_error(name: str, ref: np.ndarray, got: np.ndarray) -> tuple[floa
     return s, f"{name}: {what}"
 
 
-def choose_fp32_nodes(model32: onnx.ModelProto, graph: str, spec32: GraphSpec, spec16: GraphSpec,
-                      cases: list[Case], log: Callable[[str], None] = print
-                      ) -> tuple[dict[str, str], list[dict]]:
+def choose_fp32_nodes(
+    model32: onnx.ModelProto,
+    graph: str,
+    spec32: GraphSpec,
+    spec16: GraphSpec,
+    cases: list[Case],
+    log: Callable[[str], None] = print,
+) -> tuple[dict[str, str], list[dict]]:
     """({node: reason} to keep in FP32, per-group decisions for the manifest)."""
     groups = candidate_groups(model32, spec32)
     keep_groups = dict(groups)
     guard = always_fp32(model32)
 
     def trial(gs: dict[str, set[str]]) -> Measurement:
-        return measure(convert_to_fp16(model32, spec16, set().union(*gs.values()) if gs else set()),
-                       graph, spec16, cases)
+        return measure(
+            convert_to_fp16(model32, spec16, set().union(*gs.values()) if gs else set()), graph, spec16, cases
+        )
 
     m_all = trial(keep_groups)
-    decisions = [{"group": "all candidates FP32", "nodes": sum(len(g) for g in groups.values()),
-                  "measured": m_all.describe()}]
+    decisions = [
+        {
+            "group": "all candidates FP32",
+            "nodes": sum(len(g) for g in groups.values()),
+            "measured": m_all.describe(),
+        }
+    ]
     log(f"    fp16 {graph}: all {len(groups)} candidate groups FP32 -> {m_all.describe()}")
     for name in sorted(groups, key=lambda g: len(groups[g])):
         trial_groups = {k: v for k, v in keep_groups.items() if k != name}
@@ -130,10 +147,18 @@ def choose_fp32_nodes(model32: onnx.ModelProto, graph: str, spec32: GraphSpec, s
         # when even that misses it) and the group adds little error of its own.
         growth_ok = m.score <= max(m_all.score * GROWTH_LIMIT, m_all.score + GROWTH_SLACK)
         to_fp16 = growth_ok and m.score <= max(1.0, m_all.score * NOISE_MARGIN)
-        log(f"    fp16 {graph}: {name} ({len(groups[name])} nodes) in FP16 -> {m.describe()}: "
-            f"{'FP16' if to_fp16 else 'stays FP32'}")
-        decisions.append({"group": name, "nodes": len(groups[name]), "measured_in_fp16": m.describe(),
-                          "decision": "fp16" if to_fp16 else "fp32"})
+        log(
+            f"    fp16 {graph}: {name} ({len(groups[name])} nodes) in FP16 -> {m.describe()}: "
+            f"{'FP16' if to_fp16 else 'stays FP32'}"
+        )
+        decisions.append(
+            {
+                "group": name,
+                "nodes": len(groups[name]),
+                "measured_in_fp16": m.describe(),
+                "decision": "fp16" if to_fp16 else "fp32",
+            }
+        )
         if to_fp16:
             keep_groups = trial_groups
     keep = {}

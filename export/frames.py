@@ -34,8 +34,10 @@ def find_version(dataroot: str | Path) -> str:
     root = Path(dataroot)
     found = sorted(p.parent.name for p in root.glob("*/scene.json"))
     if not found:
-        raise FramesError(f"{root}: no <version>/scene.json found; pass a nuScenes-format DATAROOT "
-                          f"(or leave --validate-data out to use a generated recording)")
+        raise FramesError(
+            f"{root}: no <version>/scene.json found; pass a nuScenes-format DATAROOT "
+            f"(or leave --validate-data out to use a generated recording)"
+        )
     return found[0]
 
 
@@ -51,8 +53,13 @@ def _quiet_runtime_logs() -> Iterator[None]:
         logger.setLevel(level)
 
 
-def recording_frames(cfg: SpaRCConfig, dataroot: str | Path | None, num_frames: int = 3,
-                     version: str | None = None, seed: int = 0) -> tuple[list[dict[str, np.ndarray]], str]:
+def recording_frames(
+    cfg: SpaRCConfig,
+    dataroot: str | Path | None,
+    num_frames: int = 3,
+    version: str | None = None,
+    seed: int = 0,
+) -> tuple[list[dict[str, np.ndarray]], str]:
     """(frames, description): `num_frames` consecutive preprocessed frames of the first scene."""
     if dataroot is None:
         with tempfile.TemporaryDirectory(prefix="sparc-validate-") as tmp:
@@ -76,8 +83,9 @@ def _read_frames(cfg: SpaRCConfig, root: Path, num_frames: int, version: str):
         if not src.scene_names:
             raise FramesError(f"{root}/{version}: the recording has no scenes")
         scene = src.scene_names[0]
-        src = NuScenesSource(root, version, scenes=[scene], cameras=cfg.camera_names,
-                             reference_frame=cfg.reference_frame)
+        src = NuScenesSource(
+            root, version, scenes=[scene], cameras=cfg.camera_names, reference_frame=cfg.reference_frame
+        )
         camera, radar = CameraPreprocessor.from_config(cfg), RadarPreprocessor.from_config(cfg)
         memory = MemoryState(fusion_decoder_spec(cfg))
         frames = []
@@ -87,10 +95,19 @@ def _read_frames(cfg: SpaRCConfig, root: Path, num_frames: int, version: str):
             cam, rad = camera(frame), radar(frame)
             feeds, _ = memory.feeds(frame)
             memory.commit(frame, {out: feeds[inp] for inp, out in memory.pairs})
-            frames.append({"images": cam.images, "ego2img": cam.ego2img, "radar_points": rad.points,
-                           "radar_valid": rad.valid, "ego_delta": feeds["ego_delta"], "dt": feeds["dt"],
-                           "prev_exists": feeds["prev_exists"]})
+            frames.append(
+                {
+                    "images": cam.images,
+                    "ego2img": cam.ego2img,
+                    "radar_points": rad.points,
+                    "radar_valid": rad.valid,
+                    "ego_delta": feeds["ego_delta"],
+                    "dt": feeds["dt"],
+                    "prev_exists": feeds["prev_exists"],
+                }
+            )
     if len(frames) < num_frames:
-        raise FramesError(f"{root}: scene {scene} has {len(frames)} frames, validation needs {num_frames} "
-                          f"consecutive ones")
+        raise FramesError(
+            f"{root}: scene {scene} has {len(frames)} frames, validation needs {num_frames} consecutive ones"
+        )
     return frames, f"{root} ({version}), scene {scene}, frames 0..{num_frames - 1}"

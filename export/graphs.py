@@ -24,9 +24,14 @@ from sparc.spec import GraphSpec
 
 DEFAULT_OPSET = 18
 OPS_MODES = ("custom", "standard")
-_ONNX_DTYPES = {"float32": onnx.TensorProto.FLOAT, "float16": onnx.TensorProto.FLOAT16,
-                "uint8": onnx.TensorProto.UINT8, "bool": onnx.TensorProto.BOOL,
-                "int64": onnx.TensorProto.INT64, "int32": onnx.TensorProto.INT32}
+_ONNX_DTYPES = {
+    "float32": onnx.TensorProto.FLOAT,
+    "float16": onnx.TensorProto.FLOAT16,
+    "uint8": onnx.TensorProto.UINT8,
+    "bool": onnx.TensorProto.BOOL,
+    "int64": onnx.TensorProto.INT64,
+    "int32": onnx.TensorProto.INT32,
+}
 NP_OF_ONNX = {v: k for k, v in _ONNX_DTYPES.items()}
 
 
@@ -50,9 +55,15 @@ def _tensors(spec: GraphSpec, arrays: dict[str, np.ndarray]) -> tuple[torch.Tens
     return tuple(torch.from_numpy(np.ascontiguousarray(arrays[t.name])) for t in spec.inputs)
 
 
-def export_graph(module: torch.nn.Module, spec: GraphSpec, *, ops_mode: str = "custom",
-                 opset: int = DEFAULT_OPSET, arrays: dict[str, np.ndarray] | None = None,
-                 verbose: bool = False) -> onnx.ModelProto:
+def export_graph(
+    module: torch.nn.Module,
+    spec: GraphSpec,
+    *,
+    ops_mode: str = "custom",
+    opset: int = DEFAULT_OPSET,
+    arrays: dict[str, np.ndarray] | None = None,
+    verbose: bool = False,
+) -> onnx.ModelProto:
     """torch module -> checked ONNX model whose inputs/outputs are exactly `spec`'s (FP32 spec)."""
     if ops_mode not in OPS_MODES:
         raise ExportError(f"ops_mode={ops_mode!r}: use one of {OPS_MODES}")
@@ -64,12 +75,21 @@ def export_graph(module: torch.nn.Module, spec: GraphSpec, *, ops_mode: str = "c
         with torch.no_grad(), custom_ops_enabled(), redirect, warnings.catch_warnings():
             warnings.simplefilter("ignore")
             program = torch.onnx.export(
-                module.eval(), args, dynamo=True, opset_version=opset, input_names=spec.input_names,
-                output_names=spec.output_names, custom_translation_table=sparc_onnx.translation_table(),
-                verbose=False, optimize=False)
+                module.eval(),
+                args,
+                dynamo=True,
+                opset_version=opset,
+                input_names=spec.input_names,
+                output_names=spec.output_names,
+                custom_translation_table=sparc_onnx.translation_table(),
+                verbose=False,
+                optimize=False,
+            )
     except Exception as e:
-        raise ExportError(f"{spec.name}: torch.onnx.export failed: {type(e).__name__}: {str(e)[:2000]}\n"
-                          f"(exporter log tail: {sink.getvalue()[-1000:]})") from e
+        raise ExportError(
+            f"{spec.name}: torch.onnx.export failed: {type(e).__name__}: {str(e)[:2000]}\n"
+            f"(exporter log tail: {sink.getvalue()[-1000:]})"
+        ) from e
     optimize(program.model)
     model = program.model_proto
     _name_nodes(model)
@@ -91,14 +111,20 @@ def optimize(model) -> None:
     import onnx_ir.passes.common as cp
     from onnxscript.optimizer import _constant_folding as cf
 
-    fold = cf.FoldConstantsPass(shape_inference=False, input_size_limit=8192, output_size_limit=262144,
-                                should_fold=lambda node: None)
+    fold = cf.FoldConstantsPass(
+        shape_inference=False, input_size_limit=8192, output_size_limit=262144, should_fold=lambda node: None
+    )
     ir.passes.Sequential(
-        ir.passes.PassManager([fold, cp.IdentityEliminationPass(), cp.RemoveUnusedNodesPass()],
-                              steps=2, early_stop=True),
-        cp.RemoveUnusedNodesPass(), cp.LiftConstantsToInitializersPass(lift_all_constants=True, size_limit=0),
-        cp.DeduplicateInitializersPass(), cp.CommonSubexpressionEliminationPass(), cp.OutputFixPass(),
-        cp.NameFixPass())(model)
+        ir.passes.PassManager(
+            [fold, cp.IdentityEliminationPass(), cp.RemoveUnusedNodesPass()], steps=2, early_stop=True
+        ),
+        cp.RemoveUnusedNodesPass(),
+        cp.LiftConstantsToInitializersPass(lift_all_constants=True, size_limit=0),
+        cp.DeduplicateInitializersPass(),
+        cp.CommonSubexpressionEliminationPass(),
+        cp.OutputFixPass(),
+        cp.NameFixPass(),
+    )(model)
 
 
 def _name_nodes(model: onnx.ModelProto) -> None:
@@ -121,15 +147,20 @@ def _value_signature(v: onnx.ValueInfoProto) -> tuple[str, tuple, str]:
 def interface_mismatches(model: onnx.ModelProto, spec: GraphSpec) -> list[str]:
     """Differences between the model's inputs/outputs and the spec's (names, order, shapes, dtypes)."""
     problems = []
-    for side, values, tensors in (("input", model.graph.input, spec.inputs),
-                                  ("output", model.graph.output, spec.outputs)):
+    for side, values, tensors in (
+        ("input", model.graph.input, spec.inputs),
+        ("output", model.graph.output, spec.outputs),
+    ):
         have = [_value_signature(v) for v in values]
         want = [(t.name, tuple(t.shape), t.dtype) for t in tensors]
         if have != want:
             missing = [w for w in want if w not in have]
             extra = [h for h in have if h not in want]
-            problems.append(f"{side}s differ from sparc.spec: expected-but-missing {missing}, "
-                            f"unexpected {extra}" if missing or extra else f"{side} order differs: {have}")
+            problems.append(
+                f"{side}s differ from sparc.spec: expected-but-missing {missing}, unexpected {extra}"
+                if missing or extra
+                else f"{side} order differs: {have}"
+            )
     return problems
 
 
@@ -137,8 +168,10 @@ def check_model(model: onnx.ModelProto, spec: GraphSpec) -> None:
     """Interface == spec, onnx.checker (full check) and strict shape inference; ExportError if not."""
     problems = interface_mismatches(model, spec)
     if problems:
-        raise ExportError(f"{spec.name}: " + "; ".join(problems) + " (the stage module's forward must take "
-                          "and return tensors in sparc.spec order with the declared shapes and dtypes)")
+        raise ExportError(
+            f"{spec.name}: " + "; ".join(problems) + " (the stage module's forward must take "
+            "and return tensors in sparc.spec order with the declared shapes and dtypes)"
+        )
     try:
         onnx.checker.check_model(model, full_check=True)
         onnx.shape_inference.infer_shapes(model, check_type=True, strict_mode=True, data_prop=True)

@@ -81,24 +81,41 @@ OP_NAMES = tuple(FUNCTIONS)
 def _schema(name: str, inputs, outputs, constraints, attrs) -> OpSchema:
     P = OpSchema.FormalParameter
     return OpSchema(
-        name, DOMAIN, DOMAIN_VERSION, doc=FUNCTIONS[name].__doc__ or name,
-        inputs=[P(n, t) for n, t in inputs], outputs=[P(n, t) for n, t in outputs],
+        name,
+        DOMAIN,
+        DOMAIN_VERSION,
+        doc=FUNCTIONS[name].__doc__ or name,
+        inputs=[P(n, t) for n, t in inputs],
+        outputs=[P(n, t) for n, t in outputs],
         type_constraints=[(t, types, "") for t, types in constraints],
-        attributes=[OpSchema.Attribute(a, OpSchema.AttrType.INT, a) for a in attrs])
+        attributes=[OpSchema.Attribute(a, OpSchema.AttrType.INT, a) for a in attrs],
+    )
 
 
 _FLOATS = ["tensor(float)", "tensor(float16)", "tensor(bfloat16)", "tensor(double)"]
 _ANY = _FLOATS + ["tensor(int64)", "tensor(int32)", "tensor(bool)", "tensor(uint8)"]
 SCHEMAS = {
-    "KNN": _schema("KNN", [("query", "T"), ("keys", "T"), ("key_valid", "B")],
-                   [("idx", "I"), ("nbr_valid", "B")],
-                   [("T", _FLOATS), ("B", ["tensor(bool)"]), ("I", ["tensor(int64)"])], ["k"]),
-    "ColumnTopK": _schema("ColumnTopK", [("u", "T"), ("valid", "B"), ("centers", "T")],
-                          [("idx", "I"), ("sel_valid", "B")],
-                          [("T", _FLOATS), ("B", ["tensor(bool)"]), ("I", ["tensor(int64)"])], ["k"]),
-    "TopKGather": _schema("TopKGather", [("scores", "T"), ("table", "V")],
-                          [("top_scores", "T"), ("top_idx", "I"), ("rows", "V")],
-                          [("T", _FLOATS), ("V", _ANY), ("I", ["tensor(int64)"])], ["k", "row_divisor"]),
+    "KNN": _schema(
+        "KNN",
+        [("query", "T"), ("keys", "T"), ("key_valid", "B")],
+        [("idx", "I"), ("nbr_valid", "B")],
+        [("T", _FLOATS), ("B", ["tensor(bool)"]), ("I", ["tensor(int64)"])],
+        ["k"],
+    ),
+    "ColumnTopK": _schema(
+        "ColumnTopK",
+        [("u", "T"), ("valid", "B"), ("centers", "T")],
+        [("idx", "I"), ("sel_valid", "B")],
+        [("T", _FLOATS), ("B", ["tensor(bool)"]), ("I", ["tensor(int64)"])],
+        ["k"],
+    ),
+    "TopKGather": _schema(
+        "TopKGather",
+        [("scores", "T"), ("table", "V")],
+        [("top_scores", "T"), ("top_idx", "I"), ("rows", "V")],
+        [("T", _FLOATS), ("V", _ANY), ("I", ["tensor(int64)"])],
+        ["k", "row_divisor"],
+    ),
 }
 _OPS = {name: values.Op(SPARC, name, op_schema=schema) for name, schema in SCHEMAS.items()}
 
@@ -122,9 +139,11 @@ def translation_table() -> dict:
 
     import sparc.ops.custom  # noqa: F401  (registers torch.ops.sparc.*)
 
-    return {torch.ops.sparc.knn.default: _knn_translation,
-            torch.ops.sparc.column_topk.default: _column_topk_translation,
-            torch.ops.sparc.topk_gather.default: _topk_gather_translation}
+    return {
+        torch.ops.sparc.knn.default: _knn_translation,
+        torch.ops.sparc.column_topk.default: _column_topk_translation,
+        torch.ops.sparc.topk_gather.default: _topk_gather_translation,
+    }
 
 
 # --- graph post-processing ----------------------------------------------------------------------

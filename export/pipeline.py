@@ -92,8 +92,10 @@ def load(opts: ExportOptions, log: Callable[[str], None] = _log):
         state = model.state_dict()
         model = build_model(model.cfg.replace(max_radar_points=opts.max_radar_points))
         model.load_state_dict(state)
-    log(f"checkpoint {opts.checkpoint}: variant {model.cfg.name}, "
-        f"{sum(p.numel() for p in model.parameters()) / 1e6:.1f} M parameters, P={model.cfg.max_radar_points}")
+    log(
+        f"checkpoint {opts.checkpoint}: variant {model.cfg.name}, "
+        f"{sum(p.numel() for p in model.parameters()) / 1e6:.1f} M parameters, P={model.cfg.max_radar_points}"
+    )
     return model.eval()
 
 
@@ -102,15 +104,20 @@ def export_fp32(model, opts: ExportOptions, tmp: Path, log=_log) -> dict[str, on
     models = {}
     for i, graph in enumerate(GRAPH_NAMES):
         start = time.perf_counter()
-        log(f"[{i + 1}/{len(GRAPH_NAMES)}] fp32 {graph}: exporting ({opts.ops_mode} ops, opset {opts.opset}) ...")
-        models[graph] = export_graph(model.stage(graph), specs[graph], ops_mode=opts.ops_mode,
-                                     opset=opts.opset)
+        log(
+            f"[{i + 1}/{len(GRAPH_NAMES)}] fp32 {graph}: exporting ({opts.ops_mode} ops, opset {opts.opset}) ..."
+        )
+        models[graph] = export_graph(
+            model.stage(graph), specs[graph], ops_mode=opts.ops_mode, opset=opts.opset
+        )
         _save(models[graph], tmp / "fp32" / f"{graph}.onnx")
         took = time.perf_counter() - start
         opts.timings[f"fp32/{graph}"] = round(took, 2)
-        log(f"      {len(models[graph].graph.node)} nodes, sparc ops {sparc_onnx.used_ops(models[graph]) or '-'}, "
+        log(
+            f"      {len(models[graph].graph.node)} nodes, sparc ops {sparc_onnx.used_ops(models[graph]) or '-'}, "
             f"{(tmp / 'fp32' / f'{graph}.onnx').stat().st_size / 1e6:.1f} MB, {took:.1f} s; checker and "
-            f"shape inference passed")
+            f"shape inference passed"
+        )
     return models
 
 
@@ -128,8 +135,12 @@ def cases_from_chain(cfg, chain: list[dict], frames: list[dict]) -> dict[str, li
         state = state or {t.name: np.zeros(t.shape, t.dtype) for t in dec.state_inputs}
         available = {**frame, **state, **outs}
         for g in GRAPH_NAMES:
-            out[g].append(Case({t.name: available[t.name] for t in specs[g].inputs},
-                               {t.name: outs[t.name] for t in specs[g].outputs}))
+            out[g].append(
+                Case(
+                    {t.name: available[t.name] for t in specs[g].inputs},
+                    {t.name: outs[t.name] for t in specs[g].outputs},
+                )
+            )
         state = {s_in: outs[s_out] for s_in, s_out in dec.state_pairs()}
     return out
 
@@ -142,14 +153,17 @@ def export_fp16(models32, cfg, cases, tmp: Path, log=_log, detail=None) -> dict[
     for i, graph in enumerate(GRAPH_NAMES):
         start = time.perf_counter()
         log(f"[{i + 1}/{len(GRAPH_NAMES)}] fp16 {graph}: measuring which nodes need FP32 ...")
-        keep, decisions[graph] = choose_fp32_nodes(models32[graph], graph, s32[graph], s16[graph],
-                                                   cases[graph], detail or log)
+        keep, decisions[graph] = choose_fp32_nodes(
+            models32[graph], graph, s32[graph], s16[graph], cases[graph], detail or log
+        )
         m16 = convert_to_fp16(models32[graph], s16[graph], set(keep))
         check_model(m16, s16[graph])
         _save(m16, tmp / "fp16" / f"{graph}.onnx")
         kept += [{**k, "graph": graph} for k in kept_nodes_report(models32[graph], keep)]
-        log(f"      {len(keep)} of {len(models32[graph].graph.node)} nodes kept FP32, "
-            f"{time.perf_counter() - start:.1f} s; checker and shape inference passed")
+        log(
+            f"      {len(keep)} of {len(models32[graph].graph.node)} nodes kept FP32, "
+            f"{time.perf_counter() - start:.1f} s; checker and shape inference passed"
+        )
     return {"kept": kept, "decisions": decisions}
 
 
@@ -165,7 +179,9 @@ def validate(model, opts: ExportOptions, tmp: Path, frames, desc: str, chain32, 
         runner = ort_runner(paths)
         if prec == "fp32":
             same = run_isolated(runner, cfg, prec, frames, chain32)
-            report.checks += compare_chains(cfg, chain32, same, prec, "onnxruntime fp32 vs torch fp32, same inputs")
+            report.checks += compare_chains(
+                cfg, chain32, same, prec, "onnxruntime fp32 vs torch fp32, same inputs"
+            )
         chain = run_chain(runner, cfg, prec, frames)
         judge = "fp32-chain" if prec == "fp32" else prec
         src = f"onnxruntime {prec} chain vs torch fp32 chain"
@@ -179,9 +195,11 @@ def validate(model, opts: ExportOptions, tmp: Path, frames, desc: str, chain32, 
     detail(format_checks(report.checks))
     for d in report.detection:
         detail(format_detection(d))
-    fp16_note = ("note: onnxruntime CPU runs FP16 nodes in FP32 (inserted casts): its fp16 numbers show FP16 "
-                 "storage rounding between nodes; torch fp16 autocast shows FP16 arithmetic (conv/matmul/linear "
-                 "in half precision, no FP32 geometry).")
+    fp16_note = (
+        "note: onnxruntime CPU runs FP16 nodes in FP32 (inserted casts): its fp16 numbers show FP16 "
+        "storage rounding between nodes; torch fp16 autocast shows FP16 arithmetic (conv/matmul/linear "
+        "in half precision, no FP32 geometry)."
+    )
     if "fp16" in opts.precisions:
         detail(fp16_note)
     for prec in opts.precisions:
@@ -197,9 +215,15 @@ def tool_versions() -> dict[str, str]:
     import onnxscript
     import torch
 
-    return {"python": platform.python_version(), "torch": torch.__version__, "onnx": onnx.__version__,
-            "onnxruntime": onnxruntime.__version__, "onnxscript": onnxscript.__version__,
-            "numpy": np.__version__, "sparc": __import__("sparc").__version__}
+    return {
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "onnx": onnx.__version__,
+        "onnxruntime": onnxruntime.__version__,
+        "onnxscript": onnxscript.__version__,
+        "numpy": np.__version__,
+        "sparc": __import__("sparc").__version__,
+    }
 
 
 def custom_ops_record(models: dict[str, dict[str, onnx.ModelProto]]) -> list[dict]:
@@ -208,9 +232,17 @@ def custom_ops_record(models: dict[str, dict[str, onnx.ModelProto]]) -> list[dic
         for graph, m in graphs.items():
             for op in sparc_onnx.used_ops(m):
                 uses.setdefault(op, set()).add(graph)
-    return [{"domain": sparc_onnx.DOMAIN, "name": op, "version": sparc_onnx.DOMAIN_VERSION,
-             "graphs": sorted(g), "fallback": "model-local function (standard ONNX), inlined by the runtime "
-             "when no kernel is registered"} for op, g in uses.items()]
+    return [
+        {
+            "domain": sparc_onnx.DOMAIN,
+            "name": op,
+            "version": sparc_onnx.DOMAIN_VERSION,
+            "graphs": sorted(g),
+            "fallback": "model-local function (standard ONNX), inlined by the runtime "
+            "when no kernel is registered",
+        }
+        for op, g in uses.items()
+    ]
 
 
 def peak_rss_mb() -> float:
@@ -252,7 +284,9 @@ def _export_into(model, opts: ExportOptions, tmp: Path, start: float, log) -> bo
     chain32 = run_chain(TorchReference(model).run_graph, cfg, "fp32", frames)
     fp16 = {"kept": [], "decisions": {}}
     if "fp16" in opts.precisions:
-        fp16 = export_fp16(models32, cfg, cases_from_chain(cfg, chain32, frames), tmp, log, _detail(opts, log))
+        fp16 = export_fp16(
+            models32, cfg, cases_from_chain(cfg, chain32, frames), tmp, log, _detail(opts, log)
+        )
     report = validate(model, opts, tmp, frames, desc, chain32, log)
     (tmp / REPORT_NAME).write_text("\n".join(opts.details) + "\n", encoding="utf-8")
     if not report.passed:
@@ -273,13 +307,25 @@ def _write_manifest(model, opts, tmp: Path, models32, fp16, report: Report, star
     kept = {"fp16": [{k: v for k, v in d.items()} for d in fp16["kept"]]} if "fp16" in opts.precisions else {}
     validation = report.to_dict()
     validation["fp16_decisions"] = fp16["decisions"]
-    validation["export"] = {"seconds": round(time.perf_counter() - start, 1), "graph_seconds": opts.timings,
-                            "peak_rss_mb": round(peak_rss_mb()), "command": " ".join(sys.argv)}
-    write_manifest(tmp, cfg=model.cfg, graph_files=files, checkpoint_path=str(Path(opts.checkpoint).resolve()),
-                   checkpoint_sha256=checkpoint_sha256(opts.checkpoint), opset=opts.opset,
-                   ops_mode=opts.ops_mode, custom_ops=custom_ops_record({"fp32": models32})
-                   if opts.ops_mode == "custom" else [], kept_fp32=kept, validation=validation,
-                   tools=tool_versions())
+    validation["export"] = {
+        "seconds": round(time.perf_counter() - start, 1),
+        "graph_seconds": opts.timings,
+        "peak_rss_mb": round(peak_rss_mb()),
+        "command": " ".join(sys.argv),
+    }
+    write_manifest(
+        tmp,
+        cfg=model.cfg,
+        graph_files=files,
+        checkpoint_path=str(Path(opts.checkpoint).resolve()),
+        checkpoint_sha256=checkpoint_sha256(opts.checkpoint),
+        opset=opts.opset,
+        ops_mode=opts.ops_mode,
+        custom_ops=custom_ops_record({"fp32": models32}) if opts.ops_mode == "custom" else [],
+        kept_fp32=kept,
+        validation=validation,
+        tools=tool_versions(),
+    )
 
 
 def _publish(tmp: Path, out: Path) -> None:

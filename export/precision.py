@@ -28,17 +28,39 @@ FLOAT, HALF = TensorProto.FLOAT, TensorProto.FLOAT16
 FP16_MAX = 65504.0
 _DTYPE = {"float32": FLOAT, "float16": HALF}
 # Input slots whose type is fixed by the op, not by the node's precision.
-_FIXED_SLOTS = {"Resize": {1, 2}, "Cast": {0}, "Shape": {0}, "Size": {0}, "ConstantOfShape": {0},
-                "CastLike": {0}}
+_FIXED_SLOTS = {
+    "Resize": {1, 2},
+    "Cast": {0},
+    "Shape": {0},
+    "Size": {0},
+    "ConstantOfShape": {0},
+    "CastLike": {0},
+}
 # Ops whose float output dtype is set by an attribute or a fixed rule, not by their inputs.
-_TYPED_OUTPUT_OPS = {"Cast", "ConstantOfShape", "EyeLike", "RandomNormal", "RandomUniform",
-                     "RandomNormalLike", "RandomUniformLike"}
+_TYPED_OUTPUT_OPS = {
+    "Cast",
+    "ConstantOfShape",
+    "EyeLike",
+    "RandomNormal",
+    "RandomUniform",
+    "RandomNormalLike",
+    "RandomUniformLike",
+}
 # Ops whose float output is bounded whatever the input: geometry / large values stop here.
 _BOUNDED_OPS = {"Sin", "Cos", "Softmax", "Sigmoid", "Tanh", "LayerNormalization", "Erf"}
 _LEARNED_OPS = {"Conv", "Gemm", "MatMul", "ConvTranspose"}
 # Geometric graph inputs (metric positions, transforms, times): DESIGN "Precision".
-GEOMETRY_INPUTS = {"radar_points", "ego2img", "ego_delta", "dt", "prev_exists", "mem_ref", "mem_vel",
-                   "mem_age", "mem_pose"}
+GEOMETRY_INPUTS = {
+    "radar_points",
+    "ego2img",
+    "ego_delta",
+    "dt",
+    "prev_exists",
+    "mem_ref",
+    "mem_vel",
+    "mem_age",
+    "mem_pose",
+}
 
 
 def _consumers(nodes) -> dict[str, list[tuple[int, int]]]:
@@ -65,8 +87,9 @@ def _is_learned(node, initializers: set[str]) -> bool:
     return node.op_type in _LEARNED_OPS and any(i in initializers for i in node.input[1:2])
 
 
-def forward_taint(model: onnx.ModelProto, seeds: set[str], stop_ops: set[str],
-                  stop_learned: bool = True) -> set[str]:
+def forward_taint(
+    model: onnx.ModelProto, seeds: set[str], stop_ops: set[str], stop_learned: bool = True
+) -> set[str]:
     """Names of nodes with a float input reachable from `seeds` (value names); a node of `stop_ops`
     (or a learned layer) computes in the group but its output does not carry the taint on."""
     inits = {i.name for i in model.graph.initializer}
@@ -112,7 +135,9 @@ def range_guard(model: onnx.ModelProto) -> dict[str, str]:
             arr = numpy_helper.to_array(init)
             if arr.size and np.isfinite(arr).all() and np.abs(arr).max() > FP16_MAX:
                 seeds.add(init.name)
-                reasons[init.name] = f"constant {init.name} holds |x| = {np.abs(arr).max():.3g} > FP16 max 65504"
+                reasons[init.name] = (
+                    f"constant {init.name} holds |x| = {np.abs(arr).max():.3g} > FP16 max 65504"
+                )
     group = forward_taint(model, seeds, _BOUNDED_OPS | {"TopK"}, stop_learned=True)
     first = next(iter(reasons.values()), "")
     return {n: first for n in group}
@@ -122,10 +147,13 @@ def fp16_unsupported(model: onnx.ModelProto) -> dict[str, str]:
     """{node: reason} for nodes ONNX Runtime's CPU provider cannot run in FP16 at all."""
     out = {}
     for node in model.graph.node:
-        attrs = {a.name: a.s.decode() if a.type == onnx.AttributeProto.STRING else a.i for a in node.attribute}
+        attrs = {
+            a.name: a.s.decode() if a.type == onnx.AttributeProto.STRING else a.i for a in node.attribute
+        }
         if node.op_type in ("ScatterElements", "ScatterND") and attrs.get("reduction", "none") != "none":
-            out[node.name] = (f"kernel: ONNX Runtime CPU has no FP16 {node.op_type} with "
-                              f"reduction={attrs['reduction']!r}")
+            out[node.name] = (
+                f"kernel: ONNX Runtime CPU has no FP16 {node.op_type} with reduction={attrs['reduction']!r}"
+            )
     return out
 
 
@@ -173,8 +201,11 @@ def _convert_initializers(model, nodes, keep: set[str]) -> tuple[list, dict[str,
             inits.append(init)
             dtypes[init.name] = init.data_type
             continue
-        half_uses = [(i, s) for i, s in uses
-                     if nodes[i].name not in keep and s not in _FIXED_SLOTS.get(nodes[i].op_type, ())]
+        half_uses = [
+            (i, s)
+            for i, s in uses
+            if nodes[i].name not in keep and s not in _FIXED_SLOTS.get(nodes[i].op_type, ())
+        ]
         arr = numpy_helper.to_array(init)
         if half_uses and len(half_uses) == len(uses):
             inits.append(numpy_helper.from_array(arr.astype(np.float16), init.name))
@@ -238,11 +269,23 @@ def _finish(model, spec16: GraphSpec, b: _Builder, inits, cur: dict[str, int]) -
             if x in renames:
                 node.input[i] = renames[x]
     for name, pre in renames.items():
-        b.nodes.append(helper.make_node("Cast", [pre], [name], name=f"cast_output_{name}", to=out_dtype[name]))
-    graph = helper.make_graph(b.nodes, model.graph.name, [_retyped(v, spec16) for v in model.graph.input],
-                              [_retyped(v, spec16) for v in model.graph.output], initializer=inits)
-    out = helper.make_model(graph, opset_imports=list(model.opset_import), ir_version=model.ir_version,
-                            producer_name=model.producer_name, producer_version=model.producer_version)
+        b.nodes.append(
+            helper.make_node("Cast", [pre], [name], name=f"cast_output_{name}", to=out_dtype[name])
+        )
+    graph = helper.make_graph(
+        b.nodes,
+        model.graph.name,
+        [_retyped(v, spec16) for v in model.graph.input],
+        [_retyped(v, spec16) for v in model.graph.output],
+        initializer=inits,
+    )
+    out = helper.make_model(
+        graph,
+        opset_imports=list(model.opset_import),
+        ir_version=model.ir_version,
+        producer_name=model.producer_name,
+        producer_version=model.producer_version,
+    )
     out.functions.extend(model.functions)
     return onnx.shape_inference.infer_shapes(out, strict_mode=True)
 

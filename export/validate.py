@@ -85,8 +85,11 @@ _SCORES = {"scores"}
 TOLERANCES = {
     "fp32": {"metric": Tolerance(1e-4), "scores": Tolerance(1e-4), "feature": Tolerance(1e-4, 1e-4)},
     "fp32-chain": {"metric": Tolerance(1e-3), "scores": Tolerance(1e-4), "feature": Tolerance(1e-3, 1e-4)},
-    "fp16": {"metric": Tolerance(0.05, 2e-3), "scores": Tolerance(1e-2),
-             "feature": Tolerance(0.0, 2e-2, min_cosine=0.999)},
+    "fp16": {
+        "metric": Tolerance(0.05, 2e-3),
+        "scores": Tolerance(1e-2),
+        "feature": Tolerance(0.0, 2e-2, min_cosine=0.999),
+    },
 }
 # Detection-level FP16 gate: matched fraction, 95th percentile centre distance, max score delta.
 DETECTION_TOLERANCE = {"matched": 0.9, "centre_m_p95": 0.2, "score": 0.02}
@@ -130,11 +133,16 @@ class Report:
     @property
     def passed(self) -> bool:
         return all(c.passed for c in self.checks if c.gating) and all(
-            d["passed"] for d in self.detection if d.get("gating", True))
+            d["passed"] for d in self.detection if d.get("gating", True)
+        )
 
     def to_dict(self) -> dict:
-        return {"frames": self.frames, "passed": self.passed, "checks": [c.to_dict() for c in self.checks],
-                "detection": self.detection}
+        return {
+            "frames": self.frames,
+            "passed": self.passed,
+            "checks": [c.to_dict() for c in self.checks],
+            "detection": self.detection,
+        }
 
 
 # --- metrics --------------------------------------------------------------------------------------
@@ -177,11 +185,15 @@ def judged_error(ref: np.ndarray, test: np.ndarray, tol: Tolerance) -> tuple[flo
 # --- row alignment of top-k outputs ---------------------------------------------------------------
 # Row groups: outputs that share one row order (a top-k selection), and the outputs whose rows are
 # matched (geometry: centre and label of a detection, position/velocity/age of a memory entry).
-ROW_GROUPS = {"fusion_decoder": (
-    (("scores", "labels", "boxes", "box_valid"), ("boxes", "labels")),
-    (("new_mem_ref", "new_mem_vel", "new_mem_age", "new_mem_embed", "new_mem_pose"),
-     ("new_mem_ref", "new_mem_vel", "new_mem_age")),
-)}
+ROW_GROUPS = {
+    "fusion_decoder": (
+        (("scores", "labels", "boxes", "box_valid"), ("boxes", "labels")),
+        (
+            ("new_mem_ref", "new_mem_vel", "new_mem_age", "new_mem_embed", "new_mem_pose"),
+            ("new_mem_ref", "new_mem_vel", "new_mem_age"),
+        ),
+    )
+}
 # Fraction of a top-k group's rows that must agree within tolerance after matching: in FP16 a few
 # entries near the k-th score may change places with the first ones left out.
 # FP32: a few rows may differ where a discrete choice inside the decoder (kNN neighbours, best view,
@@ -202,8 +214,7 @@ def _row_key(outs: dict[str, np.ndarray], names: tuple[str, ...]) -> np.ndarray:
 
 def match_rows(ref_key: np.ndarray, test_key: np.ndarray) -> np.ndarray:
     """perm with test_key[perm] ~ ref_key: greedy one-to-one nearest neighbours, closest pairs first."""
-    d2 = ((ref_key ** 2).sum(1)[:, None] + (test_key ** 2).sum(1)[None, :]
-          - 2.0 * ref_key @ test_key.T)  # (R, T)
+    d2 = (ref_key**2).sum(1)[:, None] + (test_key**2).sum(1)[None, :] - 2.0 * ref_key @ test_key.T  # (R, T)
     order = np.argsort(d2, axis=None, kind="stable")
     perm = -np.ones(len(ref_key), dtype=np.int64)
     used = np.zeros(len(test_key), dtype=bool)
@@ -238,8 +249,9 @@ class GroupAgreement:
     rows: int
 
 
-def aligned(graph: str, ref: dict[str, np.ndarray], test: dict[str, np.ndarray], precision: str
-            ) -> tuple[dict[str, np.ndarray], dict[str, GroupAgreement]]:
+def aligned(
+    graph: str, ref: dict[str, np.ndarray], test: dict[str, np.ndarray], precision: str
+) -> tuple[dict[str, np.ndarray], dict[str, GroupAgreement]]:
     """`test` with each top-k group's rows matched to `ref` (when not already in agreement)."""
     out, info = dict(test), {}
     for names, key in ROW_GROUPS.get(graph, ()):
@@ -268,7 +280,9 @@ def run_chain(run: Runner, cfg, precision: str, frames: list[dict[str, np.ndarra
         outs = {}
         for graph in GRAPH_NAMES:
             available = {**frame, **state, **outs}
-            feeds = {t.name: np.ascontiguousarray(available[t.name], dtype=t.dtype) for t in specs[graph].inputs}
+            feeds = {
+                t.name: np.ascontiguousarray(available[t.name], dtype=t.dtype) for t in specs[graph].inputs
+            }
             outs.update(run(graph, feeds))
         state = {s_in: outs[s_out] for s_in, s_out in dec.state_pairs()}
         results.append(outs)
@@ -280,8 +294,10 @@ def ort_runner(paths: dict[str, str], threads: int = VALIDATION_THREADS) -> Runn
     `sparc-run` plugs them in; spinning off: torch runs in the same process)."""
     from sparc.runtime import kernels
 
-    sessions = {g: kernels.create_session(p, intra_op_threads=threads, allow_spinning=False, log_severity=3)
-                for g, p in paths.items()}
+    sessions = {
+        g: kernels.create_session(p, intra_op_threads=threads, allow_spinning=False, log_severity=3)
+        for g, p in paths.items()
+    }
 
     def run(graph: str, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         s = sessions[graph]
@@ -292,8 +308,15 @@ def ort_runner(paths: dict[str, str], threads: int = VALIDATION_THREADS) -> Runn
 
 
 # --- comparison -----------------------------------------------------------------------------------
-def compare_chains(cfg, ref: list[dict], test: list[dict], precision: str, source: str,
-                   gating: bool = True, judge: str | None = None) -> list[OutputCheck]:
+def compare_chains(
+    cfg,
+    ref: list[dict],
+    test: list[dict],
+    precision: str,
+    source: str,
+    gating: bool = True,
+    judge: str | None = None,
+) -> list[OutputCheck]:
     """Per graph and output: worst frame of `test` against `ref` with the tolerance set `judge`
     (a TOLERANCES key; default: the precision's)."""
     judge = judge or precision
@@ -318,7 +341,9 @@ def run_isolated(run: Runner, cfg, precision: str, frames: list[dict], ref_chain
     for frame, ref in zip(frames, ref_chain):
         available, outs = {**frame, **state, **ref}, {}
         for graph in GRAPH_NAMES:
-            feeds = {t.name: np.ascontiguousarray(available[t.name], dtype=t.dtype) for t in specs[graph].inputs}
+            feeds = {
+                t.name: np.ascontiguousarray(available[t.name], dtype=t.dtype) for t in specs[graph].inputs
+            }
             outs.update(run(graph, feeds))
         state = {s_in: ref[s_out] for s_in, s_out in dec.state_pairs()}
         results.append(outs)
@@ -333,7 +358,9 @@ def _check(graph, name, source, precision, ref, per_frame, gating) -> OutputChec
     if r0.dtype.kind in "biu":
         c.mismatches = int(max((r[name] != t[name]).sum() for r, (t, _) in zip(ref, per_frame)))
         c.tol, c.passed = "exact", c.mismatches == 0
-        c.score, c.worst = (0.0, "exact") if c.passed else (1.0 + c.mismatches, f"{c.mismatches} differ (exact)")
+        c.score, c.worst = (
+            (0.0, "exact") if c.passed else (1.0 + c.mismatches, f"{c.mismatches} differ (exact)")
+        )
     else:
         ms = [metrics(r[name], t[name]) for r, (t, _) in zip(ref, per_frame)]
         c.max_abs, c.max_rel, c.cosine = max(m[0] for m in ms), max(m[1] for m in ms), min(m[2] for m in ms)
@@ -349,8 +376,9 @@ def _check(graph, name, source, precision, ref, per_frame, gating) -> OutputChec
     return c
 
 
-def detection_match(cfg, ref: list[dict], test: list[dict], source: str, gating: bool = True,
-                    precision: str = "") -> dict:
+def detection_match(
+    cfg, ref: list[dict], test: list[dict], source: str, gating: bool = True, precision: str = ""
+) -> dict:
     """Detection-level agreement of `test` with `ref` over frames (valid detections of `ref`)."""
     dists, sdelta, total, matched = [], [], 0, 0
     for r, t in zip(ref, test):
@@ -371,18 +399,27 @@ def detection_match(cfg, ref: list[dict], test: list[dict], source: str, gating:
                 dists.append(float(d.min()))
                 sdelta.append(abs(float(ts[j] - rs[i])))
     frac = matched / total if total else 1.0
-    out = {"source": source, "detections": total, "matched": frac,
-           "centre_m_mean": float(np.mean(dists)) if dists else 0.0,
-           "centre_m_p95": float(np.percentile(dists, 95)) if dists else 0.0,
-           "centre_m_max": float(np.max(dists)) if dists else 0.0,
-           "score_delta_mean": float(np.mean(sdelta)) if sdelta else 0.0,
-           "score_delta_max": float(np.max(sdelta)) if sdelta else 0.0, "gating": gating,
-           "precision": precision}
+    out = {
+        "source": source,
+        "detections": total,
+        "matched": frac,
+        "centre_m_mean": float(np.mean(dists)) if dists else 0.0,
+        "centre_m_p95": float(np.percentile(dists, 95)) if dists else 0.0,
+        "centre_m_max": float(np.max(dists)) if dists else 0.0,
+        "score_delta_mean": float(np.mean(sdelta)) if sdelta else 0.0,
+        "score_delta_max": float(np.max(sdelta)) if sdelta else 0.0,
+        "gating": gating,
+        "precision": precision,
+    }
     tol = DETECTION_TOLERANCE
-    out["passed"] = bool(frac >= tol["matched"] and out["centre_m_p95"] <= tol["centre_m_p95"]
-                         and out["score_delta_max"] <= tol["score"])
-    out["tol"] = (f"matched>={tol['matched']:.0%}, centre p95<={tol['centre_m_p95']} m, "
-                  f"score delta<={tol['score']}")
+    out["passed"] = bool(
+        frac >= tol["matched"]
+        and out["centre_m_p95"] <= tol["centre_m_p95"]
+        and out["score_delta_max"] <= tol["score"]
+    )
+    out["tol"] = (
+        f"matched>={tol['matched']:.0%}, centre p95<={tol['centre_m_p95']} m, score delta<={tol['score']}"
+    )
     return out
 
 
@@ -403,8 +440,11 @@ def format_checks(checks: list[OutputCheck]) -> str:
             lines.append(header)
             current = key
         mark = "✓" if c.passed else "✗"
-        vals = (f"{'mismatch ' + str(c.mismatches):>20}{'':>10}" if c.mismatches is not None
-                else f"{_fmt(c.max_abs):>10}{_fmt(c.max_rel):>10}{_fmt(c.cosine, '.6f'):>10}")
+        vals = (
+            f"{'mismatch ' + str(c.mismatches):>20}{'':>10}"
+            if c.mismatches is not None
+            else f"{_fmt(c.max_abs):>10}{_fmt(c.max_rel):>10}{_fmt(c.cosine, '.6f'):>10}"
+        )
         verdict = ("PASS" if c.passed else "FAIL") + ("" if c.gating else " (not gating)")
         note = f"  {c.note}" if c.note else ""
         lines.append(f"  [{mark}]{c.output:16}{str(c.shape):18}{vals}  {c.tol:28}{verdict}{note}")
@@ -413,16 +453,20 @@ def format_checks(checks: list[OutputCheck]) -> str:
 
 def format_detection(d: dict) -> str:
     verdict = ("PASS" if d["passed"] else "FAIL") + ("" if d.get("gating", True) else " (not gating)")
-    return (f"Detections [{d['source']}]: {d['detections']} torch fp32 detections, matched "
-            f"{d['matched']:.1%}, centre dist mean {d['centre_m_mean']:.3g} m p95 {d['centre_m_p95']:.3g} m "
-            f"max {d['centre_m_max']:.3g} m, "
-            f"score delta mean {d['score_delta_mean']:.3g} max {d['score_delta_max']:.3g} "
-            f"(tol {d['tol']}) {verdict}")
+    return (
+        f"Detections [{d['source']}]: {d['detections']} torch fp32 detections, matched "
+        f"{d['matched']:.1%}, centre dist mean {d['centre_m_mean']:.3g} m p95 {d['centre_m_p95']:.3g} m "
+        f"max {d['centre_m_max']:.3g} m, "
+        f"score delta mean {d['score_delta_mean']:.3g} max {d['score_delta_max']:.3g} "
+        f"(tol {d['tol']}) {verdict}"
+    )
 
 
 # --- the summary a person reads -------------------------------------------------------------------
 def _gating_detection(report: Report, precision: str) -> dict | None:
-    return next((d for d in report.detection if d.get("precision") == precision and d.get("gating", True)), None)
+    return next(
+        (d for d in report.detection if d.get("precision") == precision and d.get("gating", True)), None
+    )
 
 
 def summary_rows(report: Report, precision: str) -> list[dict]:
@@ -440,41 +484,67 @@ def summary_rows(report: Report, precision: str) -> list[dict]:
         det = _gating_detection(report, precision) if graph == GRAPH_NAMES[-1] else None
         if det is not None:
             passed = passed and det["passed"]
-        rows.append({"graph": graph, "worst": f"{worst.output}: {worst.worst}", "score": worst.score,
-                     "passed": passed, "detection": det,
-                     "informational_outside": sum(not c.passed for c in checks if not c.gating)})
+        rows.append(
+            {
+                "graph": graph,
+                "worst": f"{worst.output}: {worst.worst}",
+                "score": worst.score,
+                "passed": passed,
+                "detection": det,
+                "informational_outside": sum(not c.passed for c in checks if not c.gating),
+            }
+        )
     return rows
 
 
 def format_summary(report: Report, precision: str, report_file: str = "the report file") -> str:
     """The table `sparc-export` prints for one precision: one row per graph, then (for FP16) the
     informational torch-autocast line; every output row is in the report file (format_checks)."""
-    head = (f"  {'graph':17}{'worst metric (against its tolerance)':52}{'result':8}"
-            f"{'dets matched':>14}{'centre p95':>12}{'score delta':>13}")
+    head = (
+        f"  {'graph':17}{'worst metric (against its tolerance)':52}{'result':8}"
+        f"{'dets matched':>14}{'centre p95':>12}{'score delta':>13}"
+    )
     lines = [f"{precision}: onnxruntime {precision} vs torch fp32", head]
     informational = 0
     for r in summary_rows(report, precision):
         d = r["detection"]
-        det = (f"{d['matched']:>8.1%} ({d['detections']})".rjust(14) + f"{d['centre_m_p95']:>10.3g} m"
-               f"{d['score_delta_max']:>13.3g}") if d else f"{'-':>14}{'-':>12}{'-':>13}"
+        det = (
+            (
+                f"{d['matched']:>8.1%} ({d['detections']})".rjust(14) + f"{d['centre_m_p95']:>10.3g} m"
+                f"{d['score_delta_max']:>13.3g}"
+            )
+            if d
+            else f"{'-':>14}{'-':>12}{'-':>13}"
+        )
         lines.append(f"  {r['graph']:17}{r['worst'][:51]:52}{'PASS' if r['passed'] else 'FAIL':8}{det}")
         informational += r["informational_outside"]
     for d in report.detection:
         if d.get("precision") == precision and not d.get("gating", True):
-            lines.append(f"  info, not gating: {d['source']}: detections matched {d['matched']:.1%}, centre p95 "
-                         f"{d['centre_m_p95']:.3g} m, score delta {d['score_delta_max']:.3g}")
+            lines.append(
+                f"  info, not gating: {d['source']}: detections matched {d['matched']:.1%}, centre p95 "
+                f"{d['centre_m_p95']:.3g} m, score delta {d['score_delta_max']:.3g}"
+            )
     if informational:
-        lines.append(f"  info, not gating: {informational} output rows outside their tolerance (memory state, "
-                     f"chained tensors, torch autocast), judged through the detections; see {report_file}")
+        lines.append(
+            f"  info, not gating: {informational} output rows outside their tolerance (memory state, "
+            f"chained tensors, torch autocast), judged through the detections; see {report_file}"
+        )
     return "\n".join(lines)
 
 
 def format_verdict(report: Report, precisions) -> str:
     """The one verdict line."""
-    failed = sorted({f"{c.precision} {c.graph}" for c in report.checks if c.gating and not c.passed}
-                    | {f"{d.get('precision', '?')} detections" for d in report.detection
-                       if d.get("gating", True) and not d["passed"]})
+    failed = sorted(
+        {f"{c.precision} {c.graph}" for c in report.checks if c.gating and not c.passed}
+        | {
+            f"{d.get('precision', '?')} detections"
+            for d in report.detection
+            if d.get("gating", True) and not d["passed"]
+        }
+    )
     if not failed:
         return f"validation PASSED: the {' and '.join(precisions)} graphs reproduce the torch model within tolerance"
-    return ("VALIDATION FAILED: the exported graphs do not reproduce the torch model within tolerance: "
-            + ", ".join(failed))
+    return (
+        "VALIDATION FAILED: the exported graphs do not reproduce the torch model within tolerance: "
+        + ", ".join(failed)
+    )

@@ -52,12 +52,19 @@ class OrtBackend(Backend):
 
     name = "ort"
 
-    def __init__(self, manifest, precision: str = "fp32", providers: list[str] | None = None,
-                 budget: ThreadBudget | None = None):
+    def __init__(
+        self,
+        manifest,
+        precision: str = "fp32",
+        providers: list[str] | None = None,
+        budget: ThreadBudget | None = None,
+    ):
         self.precision = precision
         self.providers = resolve_providers(providers)
         self.budget = budget or ThreadBudget({g: cpu_cores() for g in GRAPH_NAMES})
-        self.sessions: dict[str, GraphSession] = open_sessions(manifest, precision, self.providers, self.budget)
+        self.sessions: dict[str, GraphSession] = open_sessions(
+            manifest, precision, self.providers, self.budget
+        )
         self.specs = {g: s.spec for g, s in self.sessions.items()}
         self.kernel_plan = _kernel_plan(manifest, self.providers)
 
@@ -65,9 +72,14 @@ class OrtBackend(Backend):
         return self.sessions[graph].run(feeds)
 
     def describe(self) -> dict:
-        return {"backend": self.name, "precision": self.precision, "requested_providers": self.providers,
-                "providers": {g: s.providers for g, s in self.sessions.items()},
-                "threads": self.budget.to_dict(), "custom_ops": self.kernel_plan}
+        return {
+            "backend": self.name,
+            "precision": self.precision,
+            "requested_providers": self.providers,
+            "providers": {g: s.providers for g, s in self.sessions.items()},
+            "threads": self.budget.to_dict(),
+            "custom_ops": self.kernel_plan,
+        }
 
     def close(self) -> None:
         self.sessions.clear()
@@ -90,12 +102,16 @@ def find_checkpoint(manifest, checkpoint: str | None = None) -> Path:
         candidates = [rec, manifest.export_dir / rec, manifest.export_dir / rec.name] if rec.name else []
     path = next((c for c in candidates if c.is_file()), None)
     if path is None:
-        raise BackendError(f"--backend torch needs the checkpoint the export was made from; not found at "
-                           f"{[str(c) for c in candidates] or 'no recorded path'}: pass --checkpoint PATH")
+        raise BackendError(
+            f"--backend torch needs the checkpoint the export was made from; not found at "
+            f"{[str(c) for c in candidates] or 'no recorded path'}: pass --checkpoint PATH"
+        )
     want = recorded.get("sha256")
     if want and file_sha256(path) != want:
-        raise BackendError(f"{path} is not the checkpoint this export was made from (SHA-256 differs from "
-                           f"{manifest.path}); pass the right --checkpoint or re-export")
+        raise BackendError(
+            f"{path} is not the checkpoint this export was made from (SHA-256 differs from "
+            f"{manifest.path}); pass the right --checkpoint or re-export"
+        )
     return path
 
 
@@ -104,16 +120,24 @@ class TorchBackend(Backend):
 
     name = "torch"
 
-    def __init__(self, manifest, precision: str = "fp32", checkpoint: str | None = None,
-                 threads: int | None = None, device: str | None = None):
+    def __init__(
+        self,
+        manifest,
+        precision: str = "fp32",
+        checkpoint: str | None = None,
+        threads: int | None = None,
+        device: str | None = None,
+    ):
         try:
             import torch
 
             from sparc.checkpoint import load_model
             from sparc.reference import TorchReference
         except ImportError as e:
-            raise BackendError(f"--backend torch needs torch ({e}); install the export extra "
-                               f"(pip install 'sparc-deploy[export]') or use --backend ort") from e
+            raise BackendError(
+                f"--backend torch needs torch ({e}); install the export extra "
+                f"(pip install 'sparc-deploy[export]') or use --backend ort"
+            ) from e
         self.precision = precision
         self.threads = threads or cpu_cores()
         torch.set_num_threads(self.threads)
@@ -121,8 +145,10 @@ class TorchBackend(Backend):
         self.checkpoint = find_checkpoint(manifest, checkpoint)
         model = load_model(self.checkpoint)
         if model.cfg != manifest.config:
-            raise BackendError(f"{self.checkpoint}: its config differs from the export's ({manifest.path}); "
-                               f"pass the checkpoint the export was made from")
+            raise BackendError(
+                f"{self.checkpoint}: its config differs from the export's ({manifest.path}); "
+                f"pass the checkpoint the export was made from"
+            )
         dtype = torch.float16 if precision == "fp16" else torch.float32
         self.reference = TorchReference(model, dtype=dtype, device=self.device)
         self.specs = graph_specs(manifest.config, "fp32")  # torch hands features on as float32
@@ -132,13 +158,25 @@ class TorchBackend(Backend):
         return self.reference.run_graph(graph, feeds)
 
     def describe(self) -> dict:
-        return {"backend": self.name, "precision": self.precision, "device": self.device,
-                "threads": {"torch": self.threads}, "checkpoint": str(self.checkpoint),
-                "torch": self.torch_version}
+        return {
+            "backend": self.name,
+            "precision": self.precision,
+            "device": self.device,
+            "threads": {"torch": self.threads},
+            "checkpoint": str(self.checkpoint),
+            "torch": self.torch_version,
+        }
 
 
-def make_backend(kind: str, manifest, precision: str = "fp32", *, providers: list[str] | None = None,
-                 budget: ThreadBudget | None = None, checkpoint: str | None = None) -> Backend:
+def make_backend(
+    kind: str,
+    manifest,
+    precision: str = "fp32",
+    *,
+    providers: list[str] | None = None,
+    budget: ThreadBudget | None = None,
+    checkpoint: str | None = None,
+) -> Backend:
     """--backend ort | torch."""
     if kind == "ort":
         return OrtBackend(manifest, precision, providers, budget)

@@ -39,7 +39,11 @@ class _DefaultsFormatter(argparse.HelpFormatter):
 
     def _get_help_string(self, action):
         text = action.help or ""
-        if "default" in text or action.default in (None, False, argparse.SUPPRESS) or not action.option_strings:
+        if (
+            "default" in text
+            or action.default in (None, False, argparse.SUPPRESS)
+            or not action.option_strings
+        ):
             return text
         return f"{text} (default: %(default)s)"
 
@@ -48,54 +52,110 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="sparc-run",
         description="Run a SpaRC export (camera backbone, radar encoder, fusion decoder ONNX graphs) on a "
-                    "recorded drive: detections in the nuScenes submission format, a per-stage latency "
-                    "breakdown and a per-frame status report. Needs only onnxruntime, numpy and OpenCV "
-                    "(torch only for --backend torch).",
-        formatter_class=_DefaultsFormatter)
-    p.add_argument("export_dir", metavar="EXPORT_DIR", help="directory written by sparc-export (manifest.json "
-                   "and the graphs)")
+        "recorded drive: detections in the nuScenes submission format, a per-stage latency "
+        "breakdown and a per-frame status report. Needs only onnxruntime, numpy and OpenCV "
+        "(torch only for --backend torch).",
+        formatter_class=_DefaultsFormatter,
+    )
+    p.add_argument(
+        "export_dir",
+        metavar="EXPORT_DIR",
+        help="directory written by sparc-export (manifest.json and the graphs)",
+    )
     data = p.add_argument_group("recording")
-    data.add_argument("--data", required=True, metavar="DATAROOT", help="dataset root (holds VERSION/ and "
-                      "samples/, sweeps/)")
-    data.add_argument("--version", default="v1.0-mini", help="table folder under DATAROOT, e.g. v1.0-trainval")
+    data.add_argument(
+        "--data",
+        required=True,
+        metavar="DATAROOT",
+        help="dataset root (holds VERSION/ and samples/, sweeps/)",
+    )
+    data.add_argument(
+        "--version", default="v1.0-mini", help="table folder under DATAROOT, e.g. v1.0-trainval"
+    )
     sel = data.add_mutually_exclusive_group()
-    sel.add_argument("--split", help="scene split: a name from VERSION/splits.json, {\"name\": [scene "
-                     "names]}, or an official nuScenes split (val, mini_val, ...; needs nuscenes-devkit "
-                     "installed for the scene lists) (default: every scene of VERSION)")
+    sel.add_argument(
+        "--split",
+        help='scene split: a name from VERSION/splits.json, {"name": [scene '
+        "names]}, or an official nuScenes split (val, mini_val, ...; needs nuscenes-devkit "
+        "installed for the scene lists) (default: every scene of VERSION)",
+    )
     sel.add_argument("--scenes", nargs="+", metavar="NAME", help="scene names to run, in this order")
-    data.add_argument("--format", choices=FORMATS, default="nuscenes", help="recording format (tables, "
-                      "channels, radar files)")
+    data.add_argument(
+        "--format",
+        choices=FORMATS,
+        default="nuscenes",
+        help="recording format (tables, channels, radar files)",
+    )
     data.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
-    data.add_argument("--on-error", choices=("degrade", "fail"), default="degrade",
-                      help="bad input: degrade = zero-fill/skip it, mark the frame degraded and go on; fail = "
-                           "stop the run at the first input problem")
+    data.add_argument(
+        "--on-error",
+        choices=("degrade", "fail"),
+        default="degrade",
+        help="bad input: degrade = zero-fill/skip it, mark the frame degraded and go on; fail = "
+        "stop the run at the first input problem",
+    )
     run = p.add_argument_group("execution")
     run.add_argument("--precision", choices=("fp32", "fp16"), default="fp32", help="which exported graphs")
-    run.add_argument("--schedule", choices=[Schedule.AUTO.value, *(x.value for x in SCHEDULES)], default="auto",
-                     help="sequential: one stage at a time; concurrent: camera and radar branches at once; "
-                          "pipelined: also reads/preprocesses the next frame during inference; auto: the "
-                          "fastest for this machine (pipelined on 2+ cores or a GPU)")
-    run.add_argument("--backend", choices=("ort", "torch"), default="ort",
-                     help="ort: the ONNX graphs in ONNX Runtime; torch: the checkpoint's torch modules on "
-                          "the same preprocessed frames (reference detections and timings)")
-    run.add_argument("--providers", default="auto", help="ONNX Runtime execution providers, comma separated "
-                     "(cpu, cuda, tensorrt); auto = TensorRT/CUDA when installed, then CPU")
-    run.add_argument("--threads", default=None, help="intra-op threads: N for every graph, or "
-                     "camera=N,radar=N,decoder=N (default: a budget for the schedule and the cores, so that "
-                     "branches running at once share the cores)")
-    run.add_argument("--checkpoint", default=None, help="--backend torch: the checkpoint (default: the one "
-                     "recorded in the manifest)")
-    run.add_argument("--max-gap", type=float, default=2.0, help="seconds between frames above which the "
-                     "temporal memory is reset")
+    run.add_argument(
+        "--schedule",
+        choices=[Schedule.AUTO.value, *(x.value for x in SCHEDULES)],
+        default="auto",
+        help="sequential: one stage at a time; concurrent: camera and radar branches at once; "
+        "pipelined: also reads/preprocesses the next frame during inference; auto: the "
+        "fastest for this machine (pipelined on 2+ cores or a GPU)",
+    )
+    run.add_argument(
+        "--backend",
+        choices=("ort", "torch"),
+        default="ort",
+        help="ort: the ONNX graphs in ONNX Runtime; torch: the checkpoint's torch modules on "
+        "the same preprocessed frames (reference detections and timings)",
+    )
+    run.add_argument(
+        "--providers",
+        default="auto",
+        help="ONNX Runtime execution providers, comma separated "
+        "(cpu, cuda, tensorrt); auto = TensorRT/CUDA when installed, then CPU",
+    )
+    run.add_argument(
+        "--threads",
+        default=None,
+        help="intra-op threads: N for every graph, or "
+        "camera=N,radar=N,decoder=N (default: a budget for the schedule and the cores, so that "
+        "branches running at once share the cores)",
+    )
+    run.add_argument(
+        "--checkpoint",
+        default=None,
+        help="--backend torch: the checkpoint (default: the one recorded in the manifest)",
+    )
+    run.add_argument(
+        "--max-gap",
+        type=float,
+        default=2.0,
+        help="seconds between frames above which the temporal memory is reset",
+    )
     run.add_argument("--score-threshold", type=float, default=0.0, help="drop boxes scoring below this")
-    run.add_argument("--max-boxes", type=int, default=500, help="boxes per sample (the submission allows 500)")
+    run.add_argument(
+        "--max-boxes", type=int, default=500, help="boxes per sample (the submission allows 500)"
+    )
     out = p.add_argument_group("outputs")
-    out.add_argument("--out", default="results.json", help="nuScenes submission JSON (extended frame by "
-                     "frame: a loadable file with every finished frame after Ctrl-C or a kill)")
-    out.add_argument("--latency", default=None, help="latency + per-frame status JSON (default: next to "
-                     "--out as <name>.latency.json)")
-    out.add_argument("--trace", default=None, help="Chrome trace JSON of every stage (open in Perfetto or "
-                     "chrome://tracing)")
+    out.add_argument(
+        "--out",
+        default="results.json",
+        help="nuScenes submission JSON (extended frame by "
+        "frame: a loadable file with every finished frame after Ctrl-C or a kill)",
+    )
+    out.add_argument(
+        "--latency",
+        default=None,
+        help="latency + per-frame status JSON (default: next to --out as <name>.latency.json)",
+    )
+    out.add_argument(
+        "--trace",
+        default=None,
+        help="Chrome trace JSON of every stage (open in Perfetto or chrome://tracing)",
+    )
     out.add_argument("--warmup", type=int, default=1, help="frames left out of the latency statistics")
     out.add_argument("--no-progress", action="store_true", help="no progress bar")
     out.add_argument("--verbose", action="store_true", help="also log every input problem as it is read")
@@ -104,12 +164,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 # --- outputs ------------------------------------------------------------------------------------
 
+
 def _machine() -> dict:
     import onnxruntime as ort
 
-    return {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
-            "cores": cpu_cores(), "python": platform.python_version(), "numpy": np.__version__,
-            "onnxruntime": ort.__version__}
+    return {
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "cores": cpu_cores(),
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "onnxruntime": ort.__version__,
+    }
 
 
 def _latency_path(args) -> Path:
@@ -133,12 +199,15 @@ def _install_stop_handlers(det) -> dict:
         if det.stopped:
             raise KeyboardInterrupt(f"signal {signum}")
         det.stop()
-        print(f"sparc-run: signal {signum}: stopping after the current frame (again to abort)", file=sys.stderr)
+        print(
+            f"sparc-run: signal {signum}: stopping after the current frame (again to abort)", file=sys.stderr
+        )
 
     return {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
 
 
 # --- main ---------------------------------------------------------------------------------------
+
 
 def run(args) -> int:
     """sparc-run with parsed arguments: Detector + recording -> results, report, trace; the exit code."""
@@ -150,13 +219,30 @@ def run(args) -> int:
     from sparc.runtime.timing import format_table
     from sparc.runtime.trace import write_trace
 
-    det = Detector.from_export(args.export_dir, backend=args.backend, precision=args.precision,
-                               schedule=args.schedule, threads=args.threads, providers=args.providers,
-                               on_error=args.on_error, max_gap=args.max_gap, score_threshold=args.score_threshold,
-                               max_boxes=args.max_boxes, checkpoint=args.checkpoint, warmup=args.warmup,
-                               radar_format=args.format)
-    source = open_recording(args.data, args.version, config=det, split=args.split, scenes=args.scenes,
-                            format=args.format, on_error=args.on_error)
+    det = Detector.from_export(
+        args.export_dir,
+        backend=args.backend,
+        precision=args.precision,
+        schedule=args.schedule,
+        threads=args.threads,
+        providers=args.providers,
+        on_error=args.on_error,
+        max_gap=args.max_gap,
+        score_threshold=args.score_threshold,
+        max_boxes=args.max_boxes,
+        checkpoint=args.checkpoint,
+        warmup=args.warmup,
+        radar_format=args.format,
+    )
+    source = open_recording(
+        args.data,
+        args.version,
+        config=det,
+        split=args.split,
+        scenes=args.scenes,
+        format=args.format,
+        on_error=args.on_error,
+    )
     total = len(source) if args.max_frames is None else min(len(source), args.max_frames)
     frames = (f for i, f in zip(range(total), source))
     bar = tqdm(total=total, unit="frame", disable=True if args.no_progress else None, file=sys.stderr)
@@ -168,8 +254,11 @@ def run(args) -> int:
             for dets in results:
                 bar.update(1)
                 if dets.status != Status.OK:
-                    bar.write(f"frame {dets.index} ({dets.scene} {dets.sample_token}) {dets.status}: "
-                              f"{'; '.join(dets.reasons)}", file=sys.stderr)
+                    bar.write(
+                        f"frame {dets.index} ({dets.scene} {dets.sample_token}) {dets.status}: "
+                        f"{'; '.join(dets.reasons)}",
+                        file=sys.stderr,
+                    )
                 if args.on_error == "fail" and dets.status != Status.OK:
                     raise _Stop(f"--on-error fail: frame {dets.index} {dets.status}")
         ended = "interrupted" if det.stopped else ended
@@ -186,21 +275,41 @@ def run(args) -> int:
     statuses = det.statuses
     counts = {s.value: sum(st.status == s for st in statuses) for s in Status}
     summary = det.timings.summary()
-    title = (f"sparc-run {det.manifest.variant} {args.precision} backend={det.backend.name} schedule={det.schedule} "
-             f"frames={len(statuses)}/{total} ok={counts['ok']} degraded={counts['degraded']} "
-             f"failed={counts['failed']} ({ended})")
+    title = (
+        f"sparc-run {det.manifest.variant} {args.precision} backend={det.backend.name} schedule={det.schedule} "
+        f"frames={len(statuses)}/{total} ok={counts['ok']} degraded={counts['degraded']} "
+        f"failed={counts['failed']} ({ended})"
+    )
     print(format_table(summary, title))
-    report = {"command": sys.argv, "ended": ended, "export_dir": str(args.export_dir),
-              "variant": det.manifest.variant, "precision": args.precision, "schedule": det.schedule.value,
-              "backend": det.describe(), "machine": _machine(),
-              "data": {"dataroot": args.data, "version": args.version, "format": args.format,
-                       "split": args.split, "scenes": list(source.scene_names)},
-              "frames_total": total, "counts": counts, "results": str(args.out), "latency": summary,
-              "frames": [s.to_dict() for s in statuses]}
+    report = {
+        "command": sys.argv,
+        "ended": ended,
+        "export_dir": str(args.export_dir),
+        "variant": det.manifest.variant,
+        "precision": args.precision,
+        "schedule": det.schedule.value,
+        "backend": det.describe(),
+        "machine": _machine(),
+        "data": {
+            "dataroot": args.data,
+            "version": args.version,
+            "format": args.format,
+            "split": args.split,
+            "scenes": list(source.scene_names),
+        },
+        "frames_total": total,
+        "counts": counts,
+        "results": str(args.out),
+        "latency": summary,
+        "frames": [s.to_dict() for s in statuses],
+    }
     atomic_write(_latency_path(args), json.dumps(report, indent=1, default=str))
     if args.trace:
         write_trace(args.trace, det.timings, {s.index: s.sample_token for s in statuses})
-    print(f"results: {args.out}  report: {_latency_path(args)}" + (f"  trace: {args.trace}" if args.trace else ""))
+    print(
+        f"results: {args.out}  report: {_latency_path(args)}"
+        + (f"  trace: {args.trace}" if args.trace else "")
+    )
     if ended == "interrupted":
         return EXIT_INTERRUPTED
     if ended != "complete":

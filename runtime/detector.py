@@ -71,7 +71,9 @@ class DetectorConfig:
         if self.on_error not in POLICIES:
             raise RunError(f"on_error={self.on_error!r}: use one of {list(POLICIES)}")
         if not 1 <= self.max_boxes <= MAX_BOXES_PER_SAMPLE:
-            raise RunError(f"max_boxes={self.max_boxes}: must be in 1..{MAX_BOXES_PER_SAMPLE} (the submission limit)")
+            raise RunError(
+                f"max_boxes={self.max_boxes}: must be in 1..{MAX_BOXES_PER_SAMPLE} (the submission limit)"
+            )
         if not self.max_gap > 0:
             raise RunError(f"max_gap={self.max_gap}: use a positive number of seconds")
         if self.warmup < 0:
@@ -113,20 +115,31 @@ class Detector:
             raise RunError("Detector(...) needs a resolved schedule; Detector.from_export resolves 'auto'")
         self.config: SpaRCConfig = manifest.config
         self.camera_pre = CameraPreprocessor.from_config(self.config, on_error=self.options.on_error)
-        self.radar_pre = RadarPreprocessor.from_config(self.config, radar_format=self.options.radar_format,
-                                                       on_error=self.options.on_error)
+        self.radar_pre = RadarPreprocessor.from_config(
+            self.config, radar_format=self.options.radar_format, on_error=self.options.on_error
+        )
         self._loop = self._new_loop()
         self._lock = threading.Lock()  # guards against reentrant use (see the class docstring)
         self._active: Runner | None = None
         self._closed = False
 
     @classmethod
-    def from_export(cls, export_dir: str | os.PathLike, backend: str = "ort", precision: str = "fp32",
-                    schedule: str | Schedule = "auto", threads: str | int | None = None,
-                    providers: str | Sequence[str] = "auto", on_error: str = "degrade",
-                    max_gap: float = DEFAULT_MAX_GAP_S, score_threshold: float = 0.0,
-                    max_boxes: int = MAX_BOXES_PER_SAMPLE, checkpoint: str | None = None,
-                    warmup: int = 1, radar_format: str = "nuscenes") -> Detector:
+    def from_export(
+        cls,
+        export_dir: str | os.PathLike,
+        backend: str = "ort",
+        precision: str = "fp32",
+        schedule: str | Schedule = "auto",
+        threads: str | int | None = None,
+        providers: str | Sequence[str] = "auto",
+        on_error: str = "degrade",
+        max_gap: float = DEFAULT_MAX_GAP_S,
+        score_threshold: float = 0.0,
+        max_boxes: int = MAX_BOXES_PER_SAMPLE,
+        checkpoint: str | None = None,
+        warmup: int = 1,
+        radar_format: str = "nuscenes",
+    ) -> Detector:
         """Loads EXPORT_DIR (manifest.json and graphs written by sparc-export) and opens its sessions.
 
         Options as in `DetectorConfig`; providers may be a comma-separated string. Raises
@@ -134,19 +147,36 @@ class Detector:
         threads, graphs ONNX Runtime cannot load), `BackendError` (torch or checkpoint missing) or
         `RunError` (a bad option); all derive from `SparcRuntimeError`.
         """
-        names = tuple(p.strip() for p in providers.split(",")) if isinstance(providers, str) else tuple(providers)
-        options = DetectorConfig(backend=backend, precision=precision, schedule=schedule,
-                                 threads=None if threads is None else str(threads), providers=names,
-                                 on_error=on_error, max_gap=max_gap, score_threshold=score_threshold,
-                                 max_boxes=max_boxes, checkpoint=checkpoint, warmup=warmup,
-                                 radar_format=radar_format).check()
+        names = (
+            tuple(p.strip() for p in providers.split(",")) if isinstance(providers, str) else tuple(providers)
+        )
+        options = DetectorConfig(
+            backend=backend,
+            precision=precision,
+            schedule=schedule,
+            threads=None if threads is None else str(threads),
+            providers=names,
+            on_error=on_error,
+            max_gap=max_gap,
+            score_threshold=score_threshold,
+            max_boxes=max_boxes,
+            checkpoint=checkpoint,
+            warmup=warmup,
+            radar_format=radar_format,
+        ).check()
         manifest = Manifest.load(export_dir)
         resolved = resolve_providers(list(options.providers))
         if options.schedule == Schedule.AUTO:
             options = replace(options, schedule=default_schedule(resolved))
         budget = parse_threads(options.threads, options.schedule)
-        model = make_backend(options.backend, manifest, options.precision, providers=resolved, budget=budget,
-                             checkpoint=options.checkpoint)
+        model = make_backend(
+            options.backend,
+            manifest,
+            options.precision,
+            providers=resolved,
+            budget=budget,
+            checkpoint=options.checkpoint,
+        )
         return cls(manifest, model, options)
 
     # --- running --------------------------------------------------------------------------------
@@ -178,7 +208,9 @@ class Detector:
             self._loop.next_index += 1
             return dets
 
-    def run(self, frames: Iterable, *, sink=None, schedule: str | Schedule | None = None) -> Iterator[Detections]:
+    def run(
+        self, frames: Iterable, *, sink=None, schedule: str | Schedule | None = None
+    ) -> Iterator[Detections]:
         """Runs `frames` under the schedule (default: the Detector's), yielding each frame's Detections
         in order. sink: optional `add(sample_token, submission_boxes)` called for every frame (e.g. a
         ResultsWriter), timed as the "write" stage. Stop early with `stop()` (after the frame in
@@ -233,24 +265,38 @@ class Detector:
     _last: Runner | None = None
 
     def _new_loop(self) -> _Loop:
-        return _Loop(MemoryState(self.backend.specs["fusion_decoder"], self.options.max_gap),
-                     Timings(self.options.warmup))
+        return _Loop(
+            MemoryState(self.backend.specs["fusion_decoder"], self.options.max_gap),
+            Timings(self.options.warmup),
+        )
 
     def _runner(self, sink, schedule: Schedule) -> Runner:
         if self._closed:
             raise RunError("this Detector was closed; create a new one with Detector.from_export")
         loop = self._loop
-        runner = Runner(self.backend, self.camera_pre, self.radar_pre, loop.state, sink, self.config.class_names,
-                        schedule=schedule, timings=loop.timings, score_threshold=self.options.score_threshold,
-                        max_boxes=self.options.max_boxes, first_index=loop.next_index)
+        runner = Runner(
+            self.backend,
+            self.camera_pre,
+            self.radar_pre,
+            loop.state,
+            sink,
+            self.config.class_names,
+            schedule=schedule,
+            timings=loop.timings,
+            score_threshold=self.options.score_threshold,
+            max_boxes=self.options.max_boxes,
+            first_index=loop.next_index,
+        )
         runner.statuses = loop.statuses  # one status list across steps and runs
         self._last = runner
         return runner
 
     def _use(self):
         if not self._lock.acquire(blocking=False):
-            raise RunError("Detector.step()/run() called while another step or run is in progress on this "
-                           "Detector: use one Detector per thread or hold a lock")
+            raise RunError(
+                "Detector.step()/run() called while another step or run is in progress on this "
+                "Detector: use one Detector per thread or hold a lock"
+            )
         return _Release(self._lock)
 
 

@@ -86,8 +86,9 @@ def register_kernel(kernel: Kernel) -> None:
         raise KernelError(f"Kernel.op={kernel.op!r}: sparc ops are {CUSTOM_OPS}")
     if not kernel.providers:
         raise KernelError(f"Kernel for {kernel.op}: name the execution providers it serves")
-    _REGISTRY[:] = [k for k in _REGISTRY
-                    if (k.op, k.target, k.providers) != (kernel.op, kernel.target, kernel.providers)]
+    _REGISTRY[:] = [
+        k for k in _REGISTRY if (k.op, k.target, k.providers) != (kernel.op, kernel.target, kernel.providers)
+    ]
     _REGISTRY.append(kernel)
 
 
@@ -141,9 +142,15 @@ def _run_setup(kernel: Kernel) -> None:
         _SETUP_DONE.add(id(kernel.setup))
 
 
-def _options(chosen: dict[str, Kernel], *, intra_op_threads: int | None = None,
-             inter_op_threads: int | None = None, allow_spinning: bool | None = None,
-             sequential: bool = False, log_severity: int | None = None):
+def _options(
+    chosen: dict[str, Kernel],
+    *,
+    intra_op_threads: int | None = None,
+    inter_op_threads: int | None = None,
+    allow_spinning: bool | None = None,
+    sequential: bool = False,
+    log_severity: int | None = None,
+):
     import onnxruntime as ort
 
     so = ort.SessionOptions()
@@ -166,8 +173,10 @@ def _options(chosen: dict[str, Kernel], *, intra_op_threads: int | None = None,
         try:
             so.register_custom_ops_library(lib)
         except Exception as e:  # ORT raises a plain RuntimeError/Fail here
-            raise KernelError(f"could not load custom-op library {lib}: {e}; unregister the kernel "
-                              f"or fix the library (the graphs also run without it)") from e
+            raise KernelError(
+                f"could not load custom-op library {lib}: {e}; unregister the kernel "
+                f"or fix the library (the graphs also run without it)"
+            ) from e
     return so
 
 
@@ -241,8 +250,9 @@ def model_ops(model: ModelSource) -> list[str]:
     return sorted({n.op_type for n in _all_nodes(proto) if n.domain == CUSTOM_DOMAIN})
 
 
-def model_for_session(manifest, graph: str, precision: str,
-                      providers: Sequence[str] = ("CPUExecutionProvider",)) -> str | bytes:
+def model_for_session(
+    manifest, graph: str, precision: str, providers: Sequence[str] = ("CPUExecutionProvider",)
+) -> str | bytes:
     """What to hand to onnxruntime.InferenceSession: the graph path, or (when a chosen kernel answers
     to another domain, e.g. an onnxruntime-extensions PyOp) the serialized model with those nodes
     renamed into the kernel's domain."""
@@ -255,9 +265,14 @@ def _all_nodes(model):
         yield from fn.node
 
 
-def create_session(model: ModelSource, providers: Sequence[str] = ("CPUExecutionProvider",), *,
-                   ops: Iterable[str] | None = None, provider_options: Sequence[dict] | None = None,
-                   **options):
+def create_session(
+    model: ModelSource,
+    providers: Sequence[str] = ("CPUExecutionProvider",),
+    *,
+    ops: Iterable[str] | None = None,
+    provider_options: Sequence[dict] | None = None,
+    **options,
+):
     """The one place an onnxruntime.InferenceSession is made (runtime, export validation, FP16 pass,
     benchmarks), so every caller gets the same kernel and thread set-up.
 
@@ -278,13 +293,17 @@ def create_session(model: ModelSource, providers: Sequence[str] = ("CPUExecution
     popts = _provider_options(chosen, providers)
     for mine, extra in zip(popts, provider_options or ()):
         mine.update(extra)
-    return ort.InferenceSession(_renamed(model, chosen), so, providers=list(providers), provider_options=popts)
+    return ort.InferenceSession(
+        _renamed(model, chosen), so, providers=list(providers), provider_options=popts
+    )
 
 
-def make_session(manifest, graph: str, precision: str,
-                 providers: Sequence[str] = ("CPUExecutionProvider",), **session_kw):
+def make_session(
+    manifest, graph: str, precision: str, providers: Sequence[str] = ("CPUExecutionProvider",), **session_kw
+):
     """An onnxruntime.InferenceSession for one graph of an export, kernels plugged in where available.
     `session_kw` go to `create_session` (provider_options, intra_op_threads, inter_op_threads,
     allow_spinning, sequential, log_severity)."""
-    return create_session(manifest.graph_path(graph, precision), providers, ops=_manifest_ops(manifest),
-                          **session_kw)
+    return create_session(
+        manifest.graph_path(graph, precision), providers, ops=_manifest_ops(manifest), **session_kw
+    )

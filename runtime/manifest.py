@@ -70,8 +70,9 @@ def _interface(tensors: list[dict]) -> list[tuple]:
 
 def _spec_from_dict(name: str, entry: dict) -> GraphSpec:
     def ts(d: dict) -> TensorSpec:
-        return TensorSpec(d["name"], tuple(d["shape"]), d["dtype"], d.get("doc", ""), d.get("state"),
-                          d.get("state_of"))
+        return TensorSpec(
+            d["name"], tuple(d["shape"]), d["dtype"], d.get("doc", ""), d.get("state"), d.get("state_of")
+        )
 
     return GraphSpec(name, tuple(ts(t) for t in entry["inputs"]), tuple(ts(t) for t in entry["outputs"]))
 
@@ -85,8 +86,10 @@ class Manifest:
         try:
             self.config = SpaRCConfig.from_dict(data["config"])
         except (ConfigError, TypeError, KeyError) as e:
-            raise ManifestError(f"{self.path}: the recorded model config is invalid ({e}); re-export "
-                                f"the checkpoint with sparc-export") from e
+            raise ManifestError(
+                f"{self.path}: the recorded model config is invalid ({e}); re-export "
+                f"the checkpoint with sparc-export"
+            ) from e
 
     @property
     def path(self) -> Path:
@@ -97,8 +100,10 @@ class Manifest:
         """Reads and checks EXPORT_DIR/manifest.json; raises ManifestError with what to do."""
         path = Path(export_dir) / MANIFEST_NAME
         if not path.is_file():
-            raise ManifestError(f"{path} not found: {export_dir} is not a complete sparc-export directory "
-                                f"(run `sparc-export CHECKPOINT -o {export_dir}`)")
+            raise ManifestError(
+                f"{path} not found: {export_dir} is not a complete sparc-export directory "
+                f"(run `sparc-export CHECKPOINT -o {export_dir}`)"
+            )
         try:
             data = json.loads(path.read_text())
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
@@ -149,8 +154,10 @@ class Manifest:
     # --- graphs ---------------------------------------------------------------------------------
     def _precision(self, precision: str) -> dict:
         if precision not in self.data["precisions"]:
-            raise ManifestError(f"{self.path}: precision {precision!r} was not exported (have "
-                                f"{self.precisions}); re-export with --precision {precision}")
+            raise ManifestError(
+                f"{self.path}: precision {precision!r} was not exported (have "
+                f"{self.precisions}); re-export with --precision {precision}"
+            )
         return self.data["precisions"][precision]
 
     def _graph_entry(self, graph: str, precision: str) -> dict:
@@ -181,7 +188,8 @@ class Manifest:
                 raise ManifestError(
                     f"{self.path}: the {side} of {graph} ({precision}) recorded at export differ from "
                     f"what this code version declares (sparc.spec): recorded {have}, expected {want}. "
-                    f"Re-export the checkpoint with this version of sparc-export.")
+                    f"Re-export the checkpoint with this version of sparc-export."
+                )
         return spec
 
     def graph_specs(self, precision: str) -> dict[str, GraphSpec]:
@@ -193,8 +201,10 @@ class Manifest:
             for graph, entry in self._precision(precision)["graphs"].items():
                 path = self.graph_path(graph, precision)
                 if file_sha256(path) != entry["sha256"]:
-                    raise ManifestError(f"{path} does not match its SHA-256 in {self.path} (modified or "
-                                        f"truncated); re-export with sparc-export")
+                    raise ManifestError(
+                        f"{path} does not match its SHA-256 in {self.path} (modified or "
+                        f"truncated); re-export with sparc-export"
+                    )
 
 
 def _check_structure(path: Path, data: Any) -> None:
@@ -204,18 +214,27 @@ def _check_structure(path: Path, data: Any) -> None:
 
     need(isinstance(data, dict), "top level is not an object")
     need(data.get("format") == FORMAT, f"format is {data.get('format')!r}, expected {FORMAT!r}")
-    need(data.get("format_version") == FORMAT_VERSION,
-         f"format_version {data.get('format_version')!r} is not supported (this code reads {FORMAT_VERSION})")
+    need(
+        data.get("format_version") == FORMAT_VERSION,
+        f"format_version {data.get('format_version')!r} is not supported (this code reads {FORMAT_VERSION})",
+    )
     for key in ("variant", "config", "opset", "ops_mode", "precisions"):
         need(key in data, f"missing field {key!r}")
     need(data["ops_mode"] in OPS_MODES, f"ops_mode {data['ops_mode']!r} not in {OPS_MODES}")
     precs = data["precisions"]
-    need(isinstance(precs, dict) and precs and set(precs) <= set(PRECISIONS),
-         f"precisions must be a non-empty subset of {PRECISIONS}")
+    need(
+        isinstance(precs, dict) and precs and set(precs) <= set(PRECISIONS),
+        f"precisions must be a non-empty subset of {PRECISIONS}",
+    )
     for prec, block in precs.items():
-        need(isinstance(block, dict) and isinstance(block.get("graphs"), dict), f"precisions.{prec}.graphs missing")
-        need(set(block["graphs"]) == set(GRAPH_NAMES),
-             f"precisions.{prec} has graphs {sorted(block['graphs'])}, expected {list(GRAPH_NAMES)}")
+        need(
+            isinstance(block, dict) and isinstance(block.get("graphs"), dict),
+            f"precisions.{prec}.graphs missing",
+        )
+        need(
+            set(block["graphs"]) == set(GRAPH_NAMES),
+            f"precisions.{prec} has graphs {sorted(block['graphs'])}, expected {list(GRAPH_NAMES)}",
+        )
         for g, entry in block["graphs"].items():
             for key in ("file", "sha256", "inputs", "outputs"):
                 need(key in entry, f"precisions.{prec}.graphs.{g} lacks {key!r}")
@@ -223,16 +242,29 @@ def _check_structure(path: Path, data: Any) -> None:
 
 def graph_entry(export_dir: str | os.PathLike, file: str, spec: GraphSpec) -> dict:
     """The manifest entry of one written graph file (relative path, hash, interface)."""
-    return {"file": str(file), "sha256": file_sha256(Path(export_dir) / file),
-            "inputs": [t.to_dict() for t in spec.inputs], "outputs": [t.to_dict() for t in spec.outputs]}
+    return {
+        "file": str(file),
+        "sha256": file_sha256(Path(export_dir) / file),
+        "inputs": [t.to_dict() for t in spec.inputs],
+        "outputs": [t.to_dict() for t in spec.outputs],
+    }
 
 
-def write_manifest(export_dir: str | os.PathLike, *, cfg: SpaRCConfig,
-                   graph_files: dict[str, dict[str, str]], checkpoint_path: str = "",
-                   checkpoint_sha256: str = "", opset: int = 18, ops_mode: str = "custom",
-                   custom_ops: list[dict] | None = None, kept_fp32: dict[str, list[dict]] | None = None,
-                   validation: dict | None = None, tools: dict | None = None,
-                   created: str | None = None) -> Path:
+def write_manifest(
+    export_dir: str | os.PathLike,
+    *,
+    cfg: SpaRCConfig,
+    graph_files: dict[str, dict[str, str]],
+    checkpoint_path: str = "",
+    checkpoint_sha256: str = "",
+    opset: int = 18,
+    ops_mode: str = "custom",
+    custom_ops: list[dict] | None = None,
+    kept_fp32: dict[str, list[dict]] | None = None,
+    validation: dict | None = None,
+    tools: dict | None = None,
+    created: str | None = None,
+) -> Path:
     """Writes EXPORT_DIR/manifest.json atomically and returns its path.
 
     graph_files: {precision: {graph_name: file path relative to export_dir}}; the files must exist
@@ -253,10 +285,17 @@ def write_manifest(export_dir: str | os.PathLike, *, cfg: SpaRCConfig,
     if not precisions:
         raise ManifestError(f"graph_files names no known precision (use {PRECISIONS})")
     data = {
-        "format": FORMAT, "format_version": FORMAT_VERSION, "variant": cfg.name, "config": cfg.to_dict(),
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "variant": cfg.name,
+        "config": cfg.to_dict(),
         "checkpoint": {"path": str(checkpoint_path), "sha256": checkpoint_sha256},
-        "opset": int(opset), "ops_mode": ops_mode, "custom_ops": list(custom_ops or []),
-        "precisions": precisions, "validation": validation or {}, "tools": tools or {},
+        "opset": int(opset),
+        "ops_mode": ops_mode,
+        "custom_ops": list(custom_ops or []),
+        "precisions": precisions,
+        "validation": validation or {},
+        "tools": tools or {},
         "created": created or _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
     }
     path = Path(export_dir) / MANIFEST_NAME

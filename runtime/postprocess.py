@@ -21,13 +21,18 @@ MOVING_SPEED = 0.2  # m/s: above it a vehicle is moving, a cycle has a rider (th
 # class -> (attribute when moving, attribute when not); "" = the class has no attribute.
 _VEHICLE = ("vehicle.moving", "vehicle.parked")
 ATTRIBUTE_RULES: dict[str, tuple[str, str]] = {
-    "car": _VEHICLE, "truck": _VEHICLE, "construction_vehicle": _VEHICLE, "trailer": _VEHICLE,
+    "car": _VEHICLE,
+    "truck": _VEHICLE,
+    "construction_vehicle": _VEHICLE,
+    "trailer": _VEHICLE,
     "other_vehicle": _VEHICLE,  # TruckScenes
     "bus": ("vehicle.moving", "vehicle.stopped"),
     "pedestrian": ("pedestrian.moving", "pedestrian.standing"),
     "bicycle": ("cycle.with_rider", "cycle.without_rider"),
     "motorcycle": ("cycle.with_rider", "cycle.without_rider"),
-    "barrier": ("", ""), "traffic_cone": ("", ""), "animal": ("", ""),
+    "barrier": ("", ""),
+    "traffic_cone": ("", ""),
+    "animal": ("", ""),
     "traffic_sign": ("traffic_sign.pole_mounted", "traffic_sign.pole_mounted"),  # TruckScenes
 }
 
@@ -83,8 +88,10 @@ def _check_outputs(out: dict[str, np.ndarray], num_classes: int) -> None:
     need = {"scores": 1, "labels": 1, "boxes": 2, "box_valid": 1}
     for name, ndim in need.items():
         if name not in out or np.ndim(out[name]) != ndim:
-            raise PostprocessError(f"decoder output {name!r} missing or not {ndim}-D (got "
-                                   f"{None if name not in out else np.shape(out[name])})")
+            raise PostprocessError(
+                f"decoder output {name!r} missing or not {ndim}-D (got "
+                f"{None if name not in out else np.shape(out[name])})"
+            )
     if out["boxes"].shape[1] != 9:
         raise PostprocessError(f"boxes has shape {out['boxes'].shape}, expected (D, 9)")
     labels = out["labels"]
@@ -92,9 +99,14 @@ def _check_outputs(out: dict[str, np.ndarray], num_classes: int) -> None:
         raise PostprocessError(f"labels outside 0..{num_classes - 1}: {labels.min()}..{labels.max()}")
 
 
-def to_submission_boxes(out: dict[str, np.ndarray], ref2global: np.ndarray, sample_token: str,
-                        class_names: tuple[str, ...], score_threshold: float = 0.0,
-                        max_boxes: int = MAX_BOXES_PER_SAMPLE) -> tuple[list[dict], PostprocessReport]:
+def to_submission_boxes(
+    out: dict[str, np.ndarray],
+    ref2global: np.ndarray,
+    sample_token: str,
+    class_names: tuple[str, ...],
+    score_threshold: float = 0.0,
+    max_boxes: int = MAX_BOXES_PER_SAMPLE,
+) -> tuple[list[dict], PostprocessReport]:
     """Submission boxes (global frame) from one frame's decoder outputs, and what was dropped."""
     _check_outputs(out, len(class_names))
     report = PostprocessReport()
@@ -116,9 +128,16 @@ def to_submission_boxes(out: dict[str, np.ndarray], ref2global: np.ndarray, samp
     boxes = []
     for k in range(len(keep)):
         name = class_names[int(labels[k])]
-        boxes.append({
-            "sample_token": sample_token, "translation": centres[k].tolist(), "size": b[k, 3:6].tolist(),
-            "rotation": quats[k].tolist(), "velocity": vel[k].tolist(), "detection_name": name,
-            "detection_score": float(scores[k]), "attribute_name": attribute_name(name, float(speeds[k])),
-        })
+        boxes.append(
+            {
+                "sample_token": sample_token,
+                "translation": centres[k].tolist(),
+                "size": b[k, 3:6].tolist(),
+                "rotation": quats[k].tolist(),
+                "velocity": vel[k].tolist(),
+                "detection_name": name,
+                "detection_score": float(scores[k]),
+                "attribute_name": attribute_name(name, float(speeds[k])),
+            }
+        )
     return boxes, report

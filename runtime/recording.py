@@ -22,8 +22,16 @@ from sparc.runtime.sources.errors import InputError, SelectionError
 FORMATS = ("nuscenes", "truckscenes")
 
 
-def open_recording(dataroot: str | os.PathLike, version: str = "v1.0-mini", *, config, split: str | None = None,
-                   scenes: Sequence[str] | None = None, format: str = "nuscenes", on_error: str = "degrade"):
+def open_recording(
+    dataroot: str | os.PathLike,
+    version: str = "v1.0-mini",
+    *,
+    config,
+    split: str | None = None,
+    scenes: Sequence[str] | None = None,
+    format: str = "nuscenes",
+    on_error: str = "degrade",
+):
     """The frames of DATAROOT/VERSION for a model.
 
     config: the model's `SpaRCConfig`, or a `Detector` (its camera names, radar sweeps per radar and
@@ -42,7 +50,15 @@ def open_recording(dataroot: str | os.PathLike, version: str = "v1.0-mini", *, c
     else:
         from sparc.runtime.sources.nuscenes import NuScenesSource as Source
     try:
-        return Source(dataroot, version, scenes=scenes, split=split, cameras=cfg.camera_names,
-                      sweeps=cfg.radar_sweeps, reference_frame=cfg.reference_frame, on_error=on_error)
+        return Source(
+            dataroot,
+            version,
+            scenes=scenes,
+            split=split,
+            cameras=cfg.camera_names,
+            sweeps=cfg.radar_sweeps,
+            reference_frame=cfg.reference_frame,
+            on_error=on_error,
+        )
     except (SelectionError, InputError, OSError) as e:
         raise RecordingError(f"cannot read the recording at {dataroot} ({version}): {e}") from e

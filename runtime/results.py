@@ -25,19 +25,37 @@ from sparc.runtime.errors import SparcRuntimeError
 
 MAX_BOXES_PER_SAMPLE = 500
 _TRAILER = b"}}\n"
-BOX_FIELDS = ("sample_token", "translation", "size", "rotation", "velocity", "detection_name",
-              "detection_score", "attribute_name")
+BOX_FIELDS = (
+    "sample_token",
+    "translation",
+    "size",
+    "rotation",
+    "velocity",
+    "detection_name",
+    "detection_score",
+    "attribute_name",
+)
 
 
 class ResultsError(SparcRuntimeError, ValueError):
     """A result that would make the submission invalid (duplicate sample, NaN, ...)."""
 
 
-def submission_meta(use_camera: bool = True, use_radar: bool = True, use_lidar: bool = False,
-                    use_map: bool = False, use_external: bool = False) -> dict:
+def submission_meta(
+    use_camera: bool = True,
+    use_radar: bool = True,
+    use_lidar: bool = False,
+    use_map: bool = False,
+    use_external: bool = False,
+) -> dict:
     """The submission's "meta" block (SpaRC: camera + radar)."""
-    return {"use_camera": use_camera, "use_lidar": use_lidar, "use_radar": use_radar,
-            "use_map": use_map, "use_external": use_external}
+    return {
+        "use_camera": use_camera,
+        "use_lidar": use_lidar,
+        "use_radar": use_radar,
+        "use_map": use_map,
+        "use_external": use_external,
+    }
 
 
 class ResultsWriter:
@@ -64,11 +82,15 @@ class ResultsWriter:
         if self._fd is None:
             raise ResultsError(f"{self.path}: ResultsWriter.add before open()")
         if sample_token in self.tokens:
-            raise ResultsError(f"sample {sample_token} already written to {self.path}: each sample may "
-                               f"appear once (a scene was selected twice?)")
+            raise ResultsError(
+                f"sample {sample_token} already written to {self.path}: each sample may "
+                f"appear once (a scene was selected twice?)"
+            )
         if len(boxes) > MAX_BOXES_PER_SAMPLE:
-            raise ResultsError(f"sample {sample_token}: {len(boxes)} boxes, the submission allows at most "
-                               f"{MAX_BOXES_PER_SAMPLE} (postprocess caps them)")
+            raise ResultsError(
+                f"sample {sample_token}: {len(boxes)} boxes, the submission allows at most "
+                f"{MAX_BOXES_PER_SAMPLE} (postprocess caps them)"
+            )
         try:
             body = json.dumps(boxes, allow_nan=False)
         except ValueError as e:
@@ -92,8 +114,12 @@ class ResultsWriter:
         self.close()
 
 
-def check_submission(doc: dict, detection_names: Iterable[str], attribute_names: Iterable[str],
-                     sample_tokens: Iterable[str] | None = None) -> list[str]:
+def check_submission(
+    doc: dict,
+    detection_names: Iterable[str],
+    attribute_names: Iterable[str],
+    sample_tokens: Iterable[str] | None = None,
+) -> list[str]:
     """Problems that would make the devkit reject `doc` (empty list = valid).
 
     sample_tokens: when given, every one of them must be present (the devkit's split check)."""

@@ -65,9 +65,17 @@ class FrameStatus:
         return [*self.errors, *(str(i) for i in self.issues)]
 
     def to_dict(self) -> dict:
-        return {"index": self.index, "scene": self.scene, "sample_token": self.sample_token,
-                "status": self.status.value, "reasons": self.reasons, "memory": self.memory,
-                "boxes": self.boxes, "dropped": self.dropped, "inputs": self.inputs}
+        return {
+            "index": self.index,
+            "scene": self.scene,
+            "sample_token": self.sample_token,
+            "status": self.status.value,
+            "reasons": self.reasons,
+            "memory": self.memory,
+            "boxes": self.boxes,
+            "dropped": self.dropped,
+            "inputs": self.inputs,
+        }
 
 
 _PARTS = ("read", "camera", "radar", "decode")
@@ -109,11 +117,23 @@ class Runner:
     frame; on_outputs(status, frame, outputs) gets every graph output of a processed frame (tests).
     """
 
-    def __init__(self, backend: Backend, camera_pre: Preprocess, radar_pre: Preprocess, state: MemoryState,
-                 sink, class_names: tuple[str, ...], *, schedule: str | Schedule = Schedule.SEQUENTIAL,
-                 timings: Timings | None = None, score_threshold: float = 0.0, max_boxes: int = 500,
-                 first_index: int = 0, on_frame: Callable[[FrameStatus], None] | None = None,
-                 on_outputs: Callable[[FrameStatus, object, dict], None] | None = None):
+    def __init__(
+        self,
+        backend: Backend,
+        camera_pre: Preprocess,
+        radar_pre: Preprocess,
+        state: MemoryState,
+        sink,
+        class_names: tuple[str, ...],
+        *,
+        schedule: str | Schedule = Schedule.SEQUENTIAL,
+        timings: Timings | None = None,
+        score_threshold: float = 0.0,
+        max_boxes: int = 500,
+        first_index: int = 0,
+        on_frame: Callable[[FrameStatus], None] | None = None,
+        on_outputs: Callable[[FrameStatus, object, dict], None] | None = None,
+    ):
         if schedule not in SCHEDULES:
             raise SchedulerError(f"schedule={schedule!r}: use one of {list(SCHEDULES)}")
         self.backend, self.camera_pre, self.radar_pre = backend, camera_pre, radar_pre
@@ -200,23 +220,35 @@ class Runner:
                 return []
         status.memory = info.to_dict()["memory"]
         if info.reset_reason and info.reset_reason.startswith("timestamp"):
-            work.issues["decode"].append(StageIssue("memory_reset", f"memory {status.memory}", "memory reset"))
+            work.issues["decode"].append(
+                StageIssue("memory_reset", f"memory {status.memory}", "memory reset")
+            )
         if poisoned:
             work.issues["decode"].append(StageIssue("memory_nan", poisoned, "memory reset"))
         work.arrays.update(outs)
         with self.timings.stage("postprocess", work.index):
             try:
-                boxes, report = to_submission_boxes(outs, frame.ref2global, frame.sample_token,
-                                                    self.class_names, self.score_threshold, self.max_boxes)
+                boxes, report = to_submission_boxes(
+                    outs,
+                    frame.ref2global,
+                    frame.sample_token,
+                    self.class_names,
+                    self.score_threshold,
+                    self.max_boxes,
+                )
             except Exception as e:
                 work.errors["decode"] = f"postprocess: {_describe(e)}"
                 return []
         status.dropped = report.to_dict()
         work.kept = report.indices
         if report.nonfinite:
-            work.issues["decode"].append(StageIssue(
-                "boxes_nonfinite", f"{report.nonfinite} boxes with NaN/inf values or non-positive sizes dropped",
-                "boxes dropped"))
+            work.issues["decode"].append(
+                StageIssue(
+                    "boxes_nonfinite",
+                    f"{report.nonfinite} boxes with NaN/inf values or non-positive sizes dropped",
+                    "boxes dropped",
+                )
+            )
         return boxes
 
     def _finish(self, work: _Work, boxes: list[dict], status: FrameStatus) -> Detections:
@@ -252,12 +284,26 @@ class Runner:
         arrays = Detections.empty_arrays()
         if status.status != FAILED and work.kept is not None:
             k = work.kept
-            arrays = (np.asarray(work.arrays["boxes"][k], np.float32), np.asarray(work.arrays["scores"][k], np.float32),
-                      np.asarray(work.arrays["labels"][k], np.int64))
-        return Detections(sample_token=status.sample_token, scene=status.scene, index=status.index,
-                          status=status.status, reasons=status.reasons, issues=list(status.issues),
-                          memory=status.memory, boxes=arrays[0], scores=arrays[1], labels=arrays[2],
-                          class_names=self.class_names, dropped=dict(status.dropped), _submission=boxes)
+            arrays = (
+                np.asarray(work.arrays["boxes"][k], np.float32),
+                np.asarray(work.arrays["scores"][k], np.float32),
+                np.asarray(work.arrays["labels"][k], np.int64),
+            )
+        return Detections(
+            sample_token=status.sample_token,
+            scene=status.scene,
+            index=status.index,
+            status=status.status,
+            reasons=status.reasons,
+            issues=list(status.issues),
+            memory=status.memory,
+            boxes=arrays[0],
+            scores=arrays[1],
+            labels=arrays[2],
+            class_names=self.class_names,
+            dropped=dict(status.dropped),
+            _submission=boxes,
+        )
 
     def _complete(self, work: _Work) -> Detections:
         """Decoder, postprocess and write of a frame whose branches ran."""
@@ -280,8 +326,10 @@ class Runner:
         if self.schedule == Schedule.SEQUENTIAL:
             yield from self._run_sequential(it)
             return
-        with ThreadPoolExecutor(1, thread_name_prefix="camera") as cam, \
-                ThreadPoolExecutor(1, thread_name_prefix="radar") as rad:
+        with (
+            ThreadPoolExecutor(1, thread_name_prefix="camera") as cam,
+            ThreadPoolExecutor(1, thread_name_prefix="radar") as rad,
+        ):
             if self.schedule == Schedule.CONCURRENT:
                 yield from self._run_concurrent(it, cam, rad)
             else:
@@ -306,28 +354,35 @@ class Runner:
             yield self._sequential(work)
             index += 1
 
-    def _branches(self, work: _Work, cam: ThreadPoolExecutor, rad: ThreadPoolExecutor, preprocess: bool) -> None:
+    def _branches(
+        self, work: _Work, cam: ThreadPoolExecutor, rad: ThreadPoolExecutor, preprocess: bool
+    ) -> None:
         if work.error is None:
             fc = cam.submit(self._camera_branch, work, preprocess)
             fr = rad.submit(self._radar_branch, work, preprocess)
             fc.result()
             fr.result()
 
-    def _run_concurrent(self, it: Iterator, cam: ThreadPoolExecutor, rad: ThreadPoolExecutor) -> Iterator[Detections]:
+    def _run_concurrent(
+        self, it: Iterator, cam: ThreadPoolExecutor, rad: ThreadPoolExecutor
+    ) -> Iterator[Detections]:
         index = self.first_index
         while not self._stop.is_set() and (work := self._read(it, index)) is not None:
             self._branches(work, cam, rad, preprocess=True)
             yield self._complete(work)
             index += 1
 
-    def _run_pipelined(self, it: Iterator, cam: ThreadPoolExecutor, rad: ThreadPoolExecutor) -> Iterator[Detections]:
+    def _run_pipelined(
+        self, it: Iterator, cam: ThreadPoolExecutor, rad: ThreadPoolExecutor
+    ) -> Iterator[Detections]:
         """Main thread infers frame i while the prefetch thread reads and preprocesses frame i+1 (one
         frame ahead, never more: a frame waiting in a queue only adds latency)."""
         ready: queue.Queue = queue.Queue()
         slot = threading.Semaphore(1)  # the producer may prepare one frame the consumer has not taken
         stop = threading.Event()
-        producer = threading.Thread(target=self._prefetch, args=(it, ready, slot, stop), name="prefetch",
-                                    daemon=True)
+        producer = threading.Thread(
+            target=self._prefetch, args=(it, ready, slot, stop), name="prefetch", daemon=True
+        )
         producer.start()
         try:
             while not self._stop.is_set() and (work := ready.get()) is not None:
@@ -340,7 +395,9 @@ class Runner:
             stop.set()
             producer.join(timeout=10)
 
-    def _prefetch(self, it: Iterator, ready: queue.Queue, slot: threading.Semaphore, stop: threading.Event) -> None:
+    def _prefetch(
+        self, it: Iterator, ready: queue.Queue, slot: threading.Semaphore, stop: threading.Event
+    ) -> None:
         """Producer thread: read and preprocess the next frame when a slot is free (None marks the end)."""
         index = self.first_index
         try:

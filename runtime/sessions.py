@@ -54,8 +54,10 @@ def resolve_providers(requested: Sequence[str] | None = None) -> list[str]:
     for name in requested:
         prov = PROVIDER_ALIASES.get(name.lower(), name)
         if prov not in have:
-            raise SessionError(f"execution provider {name!r} is not available in this onnxruntime build "
-                               f"(available: {have}); install onnxruntime-gpu for cuda/tensorrt or use cpu")
+            raise SessionError(
+                f"execution provider {name!r} is not available in this onnxruntime build "
+                f"(available: {have}); install onnxruntime-gpu for cuda/tensorrt or use cpu"
+            )
         if prov not in out:
             out.append(prov)
     return out if CPU in out else out + [CPU]
@@ -109,8 +111,9 @@ def default_budget(schedule: str, cores: int | None = None) -> ThreadBudget:
         return ThreadBudget({g: n for g in GRAPH_NAMES}, spinning=True)
     radar = max(1, n // 4)
     camera = n if n < 4 else n - radar
-    return ThreadBudget({"camera_backbone": camera, "radar_encoder": radar, "fusion_decoder": n},
-                        spinning=False)
+    return ThreadBudget(
+        {"camera_backbone": camera, "radar_encoder": radar, "fusion_decoder": n}, spinning=False
+    )
 
 
 def parse_threads(text: str | None, schedule: str, cores: int | None = None) -> ThreadBudget:
@@ -150,20 +153,36 @@ def _provider_options(manifest, providers: list[str], precision: str, cache_dir:
 class GraphSession:
     """One graph of an export as an ORT session with spec-named, checked feeds and outputs."""
 
-    def __init__(self, manifest, graph: str, precision: str, providers: list[str], intra_threads: int,
-                 spinning: bool = True):
+    def __init__(
+        self,
+        manifest,
+        graph: str,
+        precision: str,
+        providers: list[str],
+        intra_threads: int,
+        spinning: bool = True,
+    ):
         self.graph, self.precision = graph, precision
         self.spec: GraphSpec = manifest.graph_spec(graph, precision)
         cache = manifest.export_dir / ".trt_cache"
         try:
             self.session = kernels.make_session(
-                manifest, graph, precision, providers, intra_op_threads=intra_threads, inter_op_threads=1,
-                allow_spinning=spinning, sequential=True,
-                provider_options=_provider_options(manifest, providers, precision, cache))
+                manifest,
+                graph,
+                precision,
+                providers,
+                intra_op_threads=intra_threads,
+                inter_op_threads=1,
+                allow_spinning=spinning,
+                sequential=True,
+                provider_options=_provider_options(manifest, providers, precision, cache),
+            )
         except Exception as e:  # ORT raises its own Fail/InvalidGraph/RuntimeError types
-            raise SessionError(f"{graph} ({precision}): onnxruntime could not load "
-                               f"{manifest.graph_path(graph, precision)} with {providers}: {e}; re-export "
-                               f"with sparc-export or choose other --providers") from e
+            raise SessionError(
+                f"{graph} ({precision}): onnxruntime could not load "
+                f"{manifest.graph_path(graph, precision)} with {providers}: {e}; re-export "
+                f"with sparc-export or choose other --providers"
+            ) from e
         self.providers = self.session.get_providers()
         self.intra_threads = intra_threads
         self._check_interface()
@@ -172,8 +191,10 @@ class GraphSession:
         ins = [i.name for i in self.session.get_inputs()]
         outs = [o.name for o in self.session.get_outputs()]
         if sorted(ins) != sorted(self.spec.input_names) or sorted(outs) != sorted(self.spec.output_names):
-            raise SessionError(f"{self.graph}: the graph's inputs {ins} / outputs {outs} differ from its "
-                               f"spec {self.spec.input_names} / {self.spec.output_names}; re-export")
+            raise SessionError(
+                f"{self.graph}: the graph's inputs {ins} / outputs {outs} differ from its "
+                f"spec {self.spec.input_names} / {self.spec.output_names}; re-export"
+            )
 
     def check_feeds(self, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """The feeds in spec order, contiguous; raises SessionError naming a wrong tensor."""
@@ -184,8 +205,9 @@ class GraphSession:
             arr = feeds[t.name]
             if not isinstance(arr, np.ndarray) or arr.dtype != np.dtype(t.dtype) or arr.shape != t.shape:
                 got = (getattr(arr, "dtype", type(arr).__name__), getattr(arr, "shape", None))
-                raise SessionError(f"{self.graph}: input {t.name!r} must be {t.dtype} {t.shape}, got "
-                                   f"{got[0]} {got[1]}")
+                raise SessionError(
+                    f"{self.graph}: input {t.name!r} must be {t.dtype} {t.shape}, got {got[0]} {got[1]}"
+                )
             out[t.name] = np.ascontiguousarray(arr)
         return out
 
@@ -196,10 +218,16 @@ class GraphSession:
         return dict(zip(names, values))
 
 
-def open_sessions(manifest, precision: str, providers: list[str], budget: ThreadBudget) -> dict[str, GraphSession]:
+def open_sessions(
+    manifest, precision: str, providers: list[str], budget: ThreadBudget
+) -> dict[str, GraphSession]:
     """The three graph sessions of `precision`, each with its thread budget."""
     if precision not in manifest.precisions:
-        raise SessionError(f"precision {precision!r} is not in this export (have {manifest.precisions}); "
-                           f"choose --precision {' or '.join(manifest.precisions)} or re-export")
-    return {g: GraphSession(manifest, g, precision, providers, budget.intra.get(g, cpu_cores()),
-                            budget.spinning) for g in GRAPH_NAMES}
+        raise SessionError(
+            f"precision {precision!r} is not in this export (have {manifest.precisions}); "
+            f"choose --precision {' or '.join(manifest.precisions)} or re-export"
+        )
+    return {
+        g: GraphSession(manifest, g, precision, providers, budget.intra.get(g, cpu_cores()), budget.spinning)
+        for g in GRAPH_NAMES
+    }

@@ -37,8 +37,10 @@ class StepInfo:
     reset_reason: str | None  # None when the memory was carried over
 
     def to_dict(self) -> dict:
-        return {"memory": "carried" if self.prev_exists else f"reset ({self.reset_reason})",
-                "dt_s": self.dt_s}
+        return {
+            "memory": "carried" if self.prev_exists else f"reset ({self.reset_reason})",
+            "dt_s": self.dt_s,
+        }
 
 
 @dataclass(frozen=True)
@@ -108,6 +110,7 @@ class MemoryState:
         bad = [o for _, o in self.pairs if not np.isfinite(outputs[o]).all()]
         self._discarded = f"previous memory had NaN/inf in {bad}" if bad else None
         self.arrays = {i: np.array(outputs[o], copy=True) for i, o in self.pairs}
-        self._prev = _Prev(frame.scene_token, int(frame.timestamp_us),
-                           np.array(frame.ref2global, dtype=np.float64))
+        self._prev = _Prev(
+            frame.scene_token, int(frame.timestamp_us), np.array(frame.ref2global, dtype=np.float64)
+        )
         return f"decoder memory has NaN/inf in {bad}: not carried to the next frame" if bad else None

@@ -26,8 +26,16 @@ from dataclasses import dataclass
 import numpy as np
 
 # Stages in the order data flows (DESIGN.md); unknown stage names are listed after these.
-STAGES = ("read", "camera_preprocess", "radar_preprocess", "camera_backbone", "radar_encoder",
-          "fusion_decoder", "postprocess", "write")
+STAGES = (
+    "read",
+    "camera_preprocess",
+    "radar_preprocess",
+    "camera_backbone",
+    "radar_encoder",
+    "fusion_decoder",
+    "postprocess",
+    "write",
+)
 DERIVED = ("sum_of_stages", "frame_latency", "frame_wall", "concurrency_saved")
 STAT_KEYS = ("mean", "p50", "p90", "p99", "max")
 
@@ -53,8 +61,14 @@ def stats_ms(values_s: list[float]) -> dict[str, float]:
         return {"n": 0, **{k: float("nan") for k in STAT_KEYS}}
     v = np.asarray(values_s, dtype=np.float64) * 1e3
     p50, p90, p99 = np.percentile(v, [50, 90, 99])
-    return {"n": int(v.size), "mean": float(v.mean()), "p50": float(p50), "p90": float(p90),
-            "p99": float(p99), "max": float(v.max())}
+    return {
+        "n": int(v.size),
+        "mean": float(v.mean()),
+        "p50": float(p50),
+        "p90": float(p90),
+        "p99": float(p99),
+        "max": float(v.max()),
+    }
 
 
 class Timings:
@@ -130,7 +144,7 @@ class Timings:
         no frame after warm-up, all complete frames are used and "warmup_applied" is False."""
         rows = self.per_frame()
         order = [f for f in self.done if f in rows]
-        measured = order[self.warmup:] or order
+        measured = order[self.warmup :] or order
         names = self.stage_names()
         return {
             "warmup": self.warmup,
@@ -147,8 +161,10 @@ def format_table(summary: dict, title: str = "") -> str:
     head = f"{'stage':<20}" + "".join(f"{k:>10}" for k in STAT_KEYS) + f"{'n':>6}"
     lines = [title] if title else []
     note = "" if summary["warmup_applied"] else " (too few frames: warm-up not excluded)"
-    lines.append(f"latency in ms over {summary['frames_measured']} of {summary['frames']} frames after "
-                 f"{summary['warmup']} warm-up{note}")
+    lines.append(
+        f"latency in ms over {summary['frames_measured']} of {summary['frames']} frames after "
+        f"{summary['warmup']} warm-up{note}"
+    )
     lines += [head, "-" * len(head)]
 
     def row(name: str, st: dict) -> str:

@@ -35,14 +35,25 @@ def trace_events(timings: Timings, labels: dict[int, str] | None = None) -> list
     events: list[dict] = [{"name": "process_name", "ph": "M", "pid": PID, "args": {"name": "sparc-run"}}]
     for name, tid in tids.items():
         events.append({"name": "thread_name", "ph": "M", "pid": PID, "tid": tid, "args": {"name": name}})
-        events.append({"name": "thread_sort_index", "ph": "M", "pid": PID, "tid": tid,
-                       "args": {"sort_index": tid}})
+        events.append(
+            {"name": "thread_sort_index", "ph": "M", "pid": PID, "tid": tid, "args": {"sort_index": tid}}
+        )
     for s in sorted(spans, key=lambda s: s.start):
         args = {"frame": s.frame}
         if labels and s.frame in labels:
             args["sample"] = labels[s.frame]
-        events.append({"name": s.stage, "cat": "stage", "ph": "X", "pid": PID, "tid": tids[s.thread],
-                       "ts": (s.start - timings.t0) * 1e6, "dur": s.duration * 1e6, "args": args})
+        events.append(
+            {
+                "name": s.stage,
+                "cat": "stage",
+                "ph": "X",
+                "pid": PID,
+                "tid": tids[s.thread],
+                "ts": (s.start - timings.t0) * 1e6,
+                "dur": s.duration * 1e6,
+                "args": args,
+            }
+        )
     return events
 
 

@@ -42,8 +42,12 @@ class CheckpointError(ModelError, RuntimeError):
 
 
 # ----------------------------------------------------------------------------------------------- writing
-def save_checkpoint(path: str | os.PathLike, cfg: SpaRCConfig, state_dict: dict[str, torch.Tensor],
-                    meta: dict[str, Any] | None = None) -> Path:
+def save_checkpoint(
+    path: str | os.PathLike,
+    cfg: SpaRCConfig,
+    state_dict: dict[str, torch.Tensor],
+    meta: dict[str, Any] | None = None,
+) -> Path:
     """Write config + weights to `path` (safetensors if it ends in `.safetensors`, else torch.save).
 
     The file is written next to its destination and renamed into place, so an interrupted save
@@ -56,8 +60,13 @@ def save_checkpoint(path: str | os.PathLike, cfg: SpaRCConfig, state_dict: dict[
         if _is_safetensors_name(path):
             _save_safetensors(tmp, cfg, tensors, meta)
         else:
-            payload = {"format": FORMAT, "format_version": FORMAT_VERSION, "config": cfg.to_dict(),
-                       "state_dict": tensors, "meta": meta}
+            payload = {
+                "format": FORMAT,
+                "format_version": FORMAT_VERSION,
+                "config": cfg.to_dict(),
+                "state_dict": tensors,
+                "meta": meta,
+            }
             with tmp.open("wb") as f:  # a file object: the zip's record prefix is then "archive", not
                 torch.save(payload, f)  # the (random) temporary file name, so bytes are reproducible
     return path
@@ -73,8 +82,10 @@ def _plain_state_dict(state_dict: dict[str, torch.Tensor]) -> dict[str, torch.Te
     out = {}
     for k, v in state_dict.items():
         if not isinstance(k, str) or not isinstance(v, torch.Tensor):
-            raise CheckpointError(f"state_dict entry {k!r} is a {type(v).__name__}; only str -> Tensor "
-                                  "entries can be saved (pass model.state_dict())")
+            raise CheckpointError(
+                f"state_dict entry {k!r} is a {type(v).__name__}; only str -> Tensor "
+                "entries can be saved (pass model.state_dict())"
+            )
         out[k] = v.detach().to("cpu").contiguous().clone()
     return out
 
@@ -85,11 +96,14 @@ def _json_meta(meta: dict[str, Any] | None) -> dict[str, Any]:
     try:
         return json.loads(json.dumps(meta))
     except (TypeError, ValueError) as e:
-        raise CheckpointError(f"meta must be JSON-serialisable (str, numbers, bool, None, lists, dicts): {e}") from None
+        raise CheckpointError(
+            f"meta must be JSON-serialisable (str, numbers, bool, None, lists, dicts): {e}"
+        ) from None
 
 
-def _save_safetensors(path: Path, cfg: SpaRCConfig, tensors: dict[str, torch.Tensor],
-                      meta: dict[str, Any]) -> None:
+def _save_safetensors(
+    path: Path, cfg: SpaRCConfig, tensors: dict[str, torch.Tensor], meta: dict[str, Any]
+) -> None:
     from safetensors.torch import save_file
 
     # One metadata entry: safetensors writes the metadata map in hash order, so several entries would
@@ -107,8 +121,10 @@ def read_checkpoint(path: str | os.PathLike) -> tuple[SpaRCConfig, dict[str, tor
     """(config, state_dict, meta) of a checkpoint; raises CheckpointError saying what is wrong."""
     path = Path(path)
     if not path.is_file():
-        raise CheckpointError(f"{path}: checkpoint file not found; check the path "
-                              "(create a random-init one with `sparc-init --variant tiny -o tiny.pt`)")
+        raise CheckpointError(
+            f"{path}: checkpoint file not found; check the path "
+            "(create a random-init one with `sparc-init --variant tiny -o tiny.pt`)"
+        )
     with path.open("rb") as f:
         head = f.read(16)
     if not head:
@@ -137,8 +153,11 @@ def _read_torch(path: Path, head: bytes) -> dict[str, Any]:
             ) from None
         raise CheckpointError(f"{path}: not a readable torch file ({e}); it may be corrupted") from None
     except Exception as e:  # miniz/zip errors, EOF, unknown record keys
-        what = ("corrupted or truncated (an interrupted download or copy?); copy it again and compare "
-                "its sha256" if head.startswith(_ZIP_MAGIC) else "not a torch or safetensors checkpoint")
+        what = (
+            "corrupted or truncated (an interrupted download or copy?); copy it again and compare its sha256"
+            if head.startswith(_ZIP_MAGIC)
+            else "not a torch or safetensors checkpoint"
+        )
         raise CheckpointError(f"{path}: {what} ({type(e).__name__}: {str(e)[:200]})") from None
     if not isinstance(obj, dict):
         raise CheckpointError(f"{path}: not a sparc checkpoint (holds a {type(obj).__name__}, not a dict)")
@@ -154,8 +173,9 @@ def _read_safetensors(path: Path) -> dict[str, Any]:
             header = dict(f.metadata() or {})
         tensors = load_file(str(path), device="cpu")
     except (SafetensorError, OSError) as e:
-        raise CheckpointError(f"{path}: corrupted or truncated safetensors file ({e}); copy it again "
-                              "and compare its sha256") from None
+        raise CheckpointError(
+            f"{path}: corrupted or truncated safetensors file ({e}); copy it again and compare its sha256"
+        ) from None
     if _ST_KEY not in header:
         return {"state_dict": tensors}  # a plain safetensors file; _unpack says it is not ours
     try:
@@ -169,14 +189,22 @@ def _read_safetensors(path: Path) -> dict[str, Any]:
 
 def _unpack(path: Path, obj: dict[str, Any]) -> tuple[SpaRCConfig, dict[str, torch.Tensor], dict[str, Any]]:
     if obj.get("format") != FORMAT:
-        hint = (" (it looks like a bare state_dict: ImageNet ResNet weights load with "
-                "sparc.pretrained.load_torchvision_resnet)" if _is_tensor_dict(obj) else "")
-        raise CheckpointError(f"{path}: not a sparc checkpoint: no format={FORMAT!r} marker{hint}; "
-                              "write checkpoints with sparc.checkpoint.save_checkpoint or sparc-init")
+        hint = (
+            " (it looks like a bare state_dict: ImageNet ResNet weights load with "
+            "sparc.pretrained.load_torchvision_resnet)"
+            if _is_tensor_dict(obj)
+            else ""
+        )
+        raise CheckpointError(
+            f"{path}: not a sparc checkpoint: no format={FORMAT!r} marker{hint}; "
+            "write checkpoints with sparc.checkpoint.save_checkpoint or sparc-init"
+        )
     version = obj.get("format_version")
     if not isinstance(version, int) or version > FORMAT_VERSION or version < 1:
-        raise CheckpointError(f"{path}: checkpoint format_version={version!r}; this sparc reads version "
-                              f"{FORMAT_VERSION} (a newer version needs a newer sparc)")
+        raise CheckpointError(
+            f"{path}: checkpoint format_version={version!r}; this sparc reads version "
+            f"{FORMAT_VERSION} (a newer version needs a newer sparc)"
+        )
     if not isinstance(obj.get("config"), dict):
         raise CheckpointError(f"{path}: the checkpoint has no config dict; re-save it with save_checkpoint")
     try:
@@ -191,23 +219,29 @@ def _unpack(path: Path, obj: dict[str, Any]) -> tuple[SpaRCConfig, dict[str, tor
 
 
 def _is_tensor_dict(obj: Any) -> bool:
-    return isinstance(obj, dict) and all(isinstance(k, str) and isinstance(v, torch.Tensor)
-                                         for k, v in obj.items())
+    return isinstance(obj, dict) and all(
+        isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in obj.items()
+    )
 
 
 # ------------------------------------------------------------------------------------- matching a model
-def state_dict_mismatch(expected: dict[str, torch.Tensor], given: dict[str, torch.Tensor]
-                        ) -> tuple[list[str], list[str], list[tuple[str, tuple, tuple]]]:
+def state_dict_mismatch(
+    expected: dict[str, torch.Tensor], given: dict[str, torch.Tensor]
+) -> tuple[list[str], list[str], list[tuple[str, tuple, tuple]]]:
     """(missing keys, unexpected keys, [(key, expected shape, given shape)]) of `given` vs `expected`."""
     missing = [k for k in expected if k not in given]
     unexpected = [k for k in given if k not in expected]
-    shapes = [(k, tuple(v.shape), tuple(given[k].shape)) for k, v in expected.items()
-              if k in given and tuple(v.shape) != tuple(given[k].shape)]
+    shapes = [
+        (k, tuple(v.shape), tuple(given[k].shape))
+        for k, v in expected.items()
+        if k in given and tuple(v.shape) != tuple(given[k].shape)
+    ]
     return missing, unexpected, shapes
 
 
-def describe_mismatch(missing: list[str], unexpected: list[str], shapes: list[tuple[str, tuple, tuple]]
-                      ) -> str:
+def describe_mismatch(
+    missing: list[str], unexpected: list[str], shapes: list[tuple[str, tuple, tuple]]
+) -> str:
     """Human-readable listing: the first ~10 of each kind by name, plus counts."""
     parts = []
     for label, items in (("missing", missing), ("unexpected", unexpected)):
@@ -221,8 +255,9 @@ def describe_mismatch(missing: list[str], unexpected: list[str], shapes: list[tu
     return "; ".join(parts)
 
 
-def load_state_dict_checked(module: nn.Module, state_dict: dict[str, torch.Tensor], strict: bool = True,
-                            source: str = "checkpoint") -> tuple[list[str], list[str]]:
+def load_state_dict_checked(
+    module: nn.Module, state_dict: dict[str, torch.Tensor], strict: bool = True, source: str = "checkpoint"
+) -> tuple[list[str], list[str]]:
     """Load `state_dict` into `module`, raising CheckpointError with a key listing on a mismatch.
 
     Shape mismatches always raise; missing/unexpected keys raise when `strict`, else they are
@@ -230,8 +265,10 @@ def load_state_dict_checked(module: nn.Module, state_dict: dict[str, torch.Tenso
     """
     missing, unexpected, shapes = state_dict_mismatch(module.state_dict(), state_dict)
     if shapes or (strict and (missing or unexpected)):
-        raise CheckpointError(f"{source} does not fit the model: {describe_mismatch(missing, unexpected, shapes)}"
-                              "; was it written for another variant or config?")
+        raise CheckpointError(
+            f"{source} does not fit the model: {describe_mismatch(missing, unexpected, shapes)}"
+            "; was it written for another variant or config?"
+        )
     module.load_state_dict({k: v for k, v in state_dict.items() if k not in unexpected}, strict=False)
     return missing, unexpected
 
@@ -244,8 +281,10 @@ def load_model(path: str | os.PathLike, expect_variant: str | None = None, stric
     """
     cfg, state_dict, _meta = read_checkpoint(path)
     if expect_variant is not None and cfg.name != expect_variant:
-        raise CheckpointError(f"{path}: checkpoint is variant {cfg.name!r}, expected {expect_variant!r}; "
-                              f"pass the {expect_variant!r} checkpoint or drop the variant requirement")
+        raise CheckpointError(
+            f"{path}: checkpoint is variant {cfg.name!r}, expected {expect_variant!r}; "
+            f"pass the {expect_variant!r} checkpoint or drop the variant requirement"
+        )
     from sparc.model import build_model
 
     model = build_model(cfg)

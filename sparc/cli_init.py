@@ -38,8 +38,12 @@ def parse_value(text: str, current: Any, field: str) -> Any:
         raise ConfigError(f"--set {field}={text}: not a valid {type(current).__name__}") from None
     if isinstance(current, bool) and isinstance(value, bool):
         return value
-    if isinstance(current, int) and not isinstance(current, bool) and isinstance(value, int) \
-            and not isinstance(value, bool):
+    if (
+        isinstance(current, int)
+        and not isinstance(current, bool)
+        and isinstance(value, int)
+        and not isinstance(value, bool)
+    ):
         return value
     if isinstance(current, float) and isinstance(value, (int, float)) and not isinstance(value, bool):
         return float(value)
@@ -72,7 +76,9 @@ def calibration_images(seed: int, n: int = CALIBRATION_IMAGES, size: tuple[int, 
 
     g = torch.Generator().manual_seed(seed)
     h, w = size
-    coarse = torch.rand(n, 3, h // 16, w // 16, generator=g, dtype=torch.float64) * 255.0  # (n, 3, h/16, w/16)
+    coarse = (
+        torch.rand(n, 3, h // 16, w // 16, generator=g, dtype=torch.float64) * 255.0
+    )  # (n, 3, h/16, w/16)
     smooth = F.interpolate(coarse, size=(h, w), mode="bilinear", align_corners=False)  # (n, 3, H, W)
     fine = torch.randn(n, 3, h, w, generator=g, dtype=torch.float64) * 20.0  # (n, 3, H, W)
     img = (smooth + fine).round().clamp(0, 255).to(torch.uint8)  # (n, 3, H, W)
@@ -100,22 +106,41 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="sparc-init",
         description="Write a seeded random-init SpaRC checkpoint (config + weights in one file). "
-                    "The same variant, overrides and seed always give bit-identical weights.",
+        "The same variant, overrides and seed always give bit-identical weights.",
         epilog="examples:\n  sparc-init --variant tiny --seed 0 -o tiny.pt\n"
-               "  sparc-init --variant large -o large.safetensors --set image_size=256,704\n"
-               "  sparc-init --variant base --reduced -o base_small.pt   # test-sized shapes",
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+        "  sparc-init --variant large -o large.safetensors --set image_size=256,704\n"
+        "  sparc-init --variant base --reduced -o base_small.pt   # test-sized shapes",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--variant", required=True, choices=sorted(PRESETS), help="model preset")
     p.add_argument("--seed", type=int, default=0, help="torch RNG seed for the init (default 0)")
-    p.add_argument("-o", "--output", required=True, type=Path,
-                   help="checkpoint path; '.safetensors' writes safetensors, anything else torch.save")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
-                   help="change a config field, e.g. num_queries=900, image_size=256,704, "
-                        "radar.grid_size=0.1 (repeatable)")
-    p.add_argument("--reduced", action="store_true",
-                   help="start from the preset's reduced (test-sized) config, sparc.config.reduced_config")
-    p.add_argument("--no-bn-calibration", dest="calibrate_bn", action="store_false",
-                   help="keep identity BatchNorm statistics (a random ResNet-101 then overflows FP16)")
+    p.add_argument(
+        "-o",
+        "--output",
+        required=True,
+        type=Path,
+        help="checkpoint path; '.safetensors' writes safetensors, anything else torch.save",
+    )
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="change a config field, e.g. num_queries=900, image_size=256,704, "
+        "radar.grid_size=0.1 (repeatable)",
+    )
+    p.add_argument(
+        "--reduced",
+        action="store_true",
+        help="start from the preset's reduced (test-sized) config, sparc.config.reduced_config",
+    )
+    p.add_argument(
+        "--no-bn-calibration",
+        dest="calibrate_bn",
+        action="store_false",
+        help="keep identity BatchNorm statistics (a random ResNet-101 then overflows FP16)",
+    )
     return p
 
 
@@ -134,13 +159,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     model = seeded_module(lambda: build_model(cfg), args.seed, args.calibrate_bn)
     import torch
 
-    meta = {"init": "random", "seed": args.seed, "variant": args.variant, "reduced": args.reduced,
-            "overrides": list(args.overrides), "bn_calibration": args.calibrate_bn,
-            "sparc_version": __version__, "torch_version": torch.__version__}
+    meta = {
+        "init": "random",
+        "seed": args.seed,
+        "variant": args.variant,
+        "reduced": args.reduced,
+        "overrides": list(args.overrides),
+        "bn_calibration": args.calibrate_bn,
+        "sparc_version": __version__,
+        "torch_version": torch.__version__,
+    }
     path = save_checkpoint(args.output, cfg, model.state_dict(), meta)
     n_params = sum(p.numel() for p in model.parameters())
-    print(f"wrote {path}: variant {cfg.name}, seed {args.seed}, {n_params / 1e6:.2f} M parameters, "
-          f"sha256 {checkpoint_sha256(path)}")
+    print(
+        f"wrote {path}: variant {cfg.name}, seed {args.seed}, {n_params / 1e6:.2f} M parameters, "
+        f"sha256 {checkpoint_sha256(path)}"
+    )
     return 0
 
 

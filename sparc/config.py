@@ -16,15 +16,38 @@ from typing import Any
 from sparc.errors import ModelError
 
 NUSCENES_CLASSES = (
-    "car", "truck", "construction_vehicle", "bus", "trailer",
-    "barrier", "motorcycle", "bicycle", "pedestrian", "traffic_cone",
+    "car",
+    "truck",
+    "construction_vehicle",
+    "bus",
+    "trailer",
+    "barrier",
+    "motorcycle",
+    "bicycle",
+    "pedestrian",
+    "traffic_cone",
 )
 TRUCKSCENES_CLASSES = (
-    "car", "truck", "bus", "trailer", "other_vehicle", "pedestrian",
-    "motorcycle", "bicycle", "traffic_cone", "barrier", "animal", "traffic_sign",
+    "car",
+    "truck",
+    "bus",
+    "trailer",
+    "other_vehicle",
+    "pedestrian",
+    "motorcycle",
+    "bicycle",
+    "traffic_cone",
+    "barrier",
+    "animal",
+    "traffic_sign",
 )
 NUSCENES_CAMERAS = (
-    "CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_BACK_RIGHT", "CAM_BACK", "CAM_BACK_LEFT", "CAM_FRONT_LEFT",
+    "CAM_FRONT",
+    "CAM_FRONT_RIGHT",
+    "CAM_BACK_RIGHT",
+    "CAM_BACK",
+    "CAM_BACK_LEFT",
+    "CAM_FRONT_LEFT",
 )
 TRUCKSCENES_CAMERAS = ("CAMERA_LEFT_FRONT", "CAMERA_LEFT_BACK", "CAMERA_RIGHT_FRONT", "CAMERA_RIGHT_BACK")
 
@@ -180,38 +203,65 @@ def _check(cond: bool, msg: str) -> None:
 def validate(cfg: SpaRCConfig) -> None:
     """Raises ConfigError naming the first bad field."""
     r = cfg.radar
-    _check(cfg.backbone_depth in RESNET_DEPTHS, f"backbone_depth={cfg.backbone_depth}: use one of {RESNET_DEPTHS}")
+    _check(
+        cfg.backbone_depth in RESNET_DEPTHS,
+        f"backbone_depth={cfg.backbone_depth}: use one of {RESNET_DEPTHS}",
+    )
     h, w = cfg.image_size
-    _check(h > 0 and w > 0 and h % 32 == 0 and w % 32 == 0,
-           f"image_size={cfg.image_size}: height and width must be positive multiples of 32")
-    _check(cfg.num_cams == len(cfg.camera_names),
-           f"num_cams={cfg.num_cams} but camera_names has {len(cfg.camera_names)} entries")
+    _check(
+        h > 0 and w > 0 and h % 32 == 0 and w % 32 == 0,
+        f"image_size={cfg.image_size}: height and width must be positive multiples of 32",
+    )
+    _check(
+        cfg.num_cams == len(cfg.camera_names),
+        f"num_cams={cfg.num_cams} but camera_names has {len(cfg.camera_names)} entries",
+    )
     _check(tuple(cfg.fpn_strides) == (16, 32), f"fpn_strides={cfg.fpn_strides}: only (16, 32) is supported")
     _check(cfg.embed_dims % cfg.num_heads == 0, "embed_dims must be divisible by num_heads")
     _check(cfg.embed_dims % cfg.num_groups == 0, "embed_dims must be divisible by num_groups")
-    _check(cfg.embed_dims % cfg.sff_heads == 0 and cfg.embed_dims % cfg.rar_heads == 0,
-           "embed_dims must be divisible by sff_heads and rar_heads")
+    _check(
+        cfg.embed_dims % cfg.sff_heads == 0 and cfg.embed_dims % cfg.rar_heads == 0,
+        "embed_dims must be divisible by sff_heads and rar_heads",
+    )
     _check(cfg.num_decoder_layers >= 1, "num_decoder_layers must be >= 1")
     _check(cfg.num_queries >= 1, "num_queries must be >= 1")
-    _check(0 < cfg.num_propagated <= cfg.memory_len,
-           f"num_propagated={cfg.num_propagated} must be in 1..memory_len={cfg.memory_len}")
-    _check(1 <= cfg.lsa_k <= cfg.num_queries + cfg.memory_len,
-           f"lsa_k={cfg.lsa_k} must be in 1..num_queries+memory_len")
+    _check(
+        0 < cfg.num_propagated <= cfg.memory_len,
+        f"num_propagated={cfg.num_propagated} must be in 1..memory_len={cfg.memory_len}",
+    )
+    _check(
+        1 <= cfg.lsa_k <= cfg.num_queries + cfg.memory_len,
+        f"lsa_k={cfg.lsa_k} must be in 1..num_queries+memory_len",
+    )
     _check(1 <= cfg.sff_k <= cfg.max_radar_points, "sff_k must be in 1..max_radar_points")
     _check(cfg.max_radar_points >= 1, "max_radar_points must be >= 1")
-    _check(1 <= cfg.num_detections <= cfg.num_queries * cfg.num_classes,
-           "num_detections must be in 1..num_queries*num_classes")
-    _check(len(cfg.point_cloud_range) == 6 and len(cfg.post_center_range) == 6,
-           "point_cloud_range and post_center_range need 6 values (xmin, ymin, zmin, xmax, ymax, zmax)")
+    _check(
+        1 <= cfg.num_detections <= cfg.num_queries * cfg.num_classes,
+        "num_detections must be in 1..num_queries*num_classes",
+    )
+    _check(
+        len(cfg.point_cloud_range) == 6 and len(cfg.post_center_range) == 6,
+        "point_cloud_range and post_center_range need 6 values (xmin, ymin, zmin, xmax, ymax, zmax)",
+    )
     pcr = cfg.point_cloud_range
     _check(all(pcr[i] < pcr[i + 3] for i in range(3)), f"point_cloud_range={pcr}: min must be below max")
     _check(r.mode in RADAR_MODES, f"radar.mode={r.mode!r}: use one of {RADAR_MODES}")
     _check(all(o in SERIAL_ORDERS for o in r.orders), f"radar.orders={r.orders}: use {SERIAL_ORDERS}")
     _check(r.grid_size > 0, "radar.grid_size must be > 0")
-    for name in ("enc_depths", "enc_channels", "enc_heads", "enc_patch_size",
-                 "dec_depths", "dec_channels", "dec_heads", "dec_patch_size"):
-        _check(len(getattr(r, name)) >= r.num_stages,
-               f"radar.{name} has {len(getattr(r, name))} entries, fewer than num_stages={r.num_stages}")
+    for name in (
+        "enc_depths",
+        "enc_channels",
+        "enc_heads",
+        "enc_patch_size",
+        "dec_depths",
+        "dec_channels",
+        "dec_heads",
+        "dec_patch_size",
+    ):
+        _check(
+            len(getattr(r, name)) >= r.num_stages,
+            f"radar.{name} has {len(getattr(r, name))} entries, fewer than num_stages={r.num_stages}",
+        )
     _check(1 <= r.num_stages <= 4, f"radar.num_stages={r.num_stages}: must be in 1..4")
     _check(r.in_channels == 7, "radar.in_channels must be 7 (x, y, z, rcs, vx_comp, vy_comp, dt)")
 
@@ -227,23 +277,54 @@ def _register(cfg: SpaRCConfig) -> None:
     PRESETS[cfg.name] = cfg
 
 
-_register(SpaRCConfig(name="tiny", backbone_depth=18, num_decoder_layers=4, num_queries=300,
-                      radar=_tiny_radar()))
-_register(SpaRCConfig(name="small", backbone_depth=50, num_decoder_layers=4, num_queries=300,
-                      radar=RadarEncoderConfig(num_stages=2)))
-_register(SpaRCConfig(name="base", backbone_depth=50, num_decoder_layers=6, num_queries=644,
-                      radar=RadarEncoderConfig(num_stages=3)))
-_register(SpaRCConfig(name="large", backbone_depth=101, num_decoder_layers=6, num_queries=644,
-                      image_size=(512, 1408), radar=RadarEncoderConfig(num_stages=4)))
+_register(
+    SpaRCConfig(name="tiny", backbone_depth=18, num_decoder_layers=4, num_queries=300, radar=_tiny_radar())
+)
+_register(
+    SpaRCConfig(
+        name="small",
+        backbone_depth=50,
+        num_decoder_layers=4,
+        num_queries=300,
+        radar=RadarEncoderConfig(num_stages=2),
+    )
+)
+_register(
+    SpaRCConfig(
+        name="base",
+        backbone_depth=50,
+        num_decoder_layers=6,
+        num_queries=644,
+        radar=RadarEncoderConfig(num_stages=3),
+    )
+)
+_register(
+    SpaRCConfig(
+        name="large",
+        backbone_depth=101,
+        num_decoder_layers=6,
+        num_queries=644,
+        image_size=(512, 1408),
+        radar=RadarEncoderConfig(num_stages=4),
+    )
+)
 # TruckScenes (paper): range +-152.4 m, queries scaled linearly to 1800, 12 classes, 4 cameras, 4D radar.
-_register(SpaRCConfig(
-    name="truckscenes", backbone_depth=50, num_decoder_layers=6, num_queries=1800,
-    num_cams=4, camera_names=TRUCKSCENES_CAMERAS, class_names=TRUCKSCENES_CLASSES,
-    point_cloud_range=(-152.4, -152.4, -5.0, 152.4, 152.4, 5.0),  # z range: not in the paper
-    post_center_range=(-162.4, -162.4, -10.0, 162.4, 162.4, 10.0),
-    max_radar_points=4096,  # 6 4D radars return far more points than nuScenes' 5
-    sff_depth_max=160.0, radar=RadarEncoderConfig(num_stages=3),
-))
+_register(
+    SpaRCConfig(
+        name="truckscenes",
+        backbone_depth=50,
+        num_decoder_layers=6,
+        num_queries=1800,
+        num_cams=4,
+        camera_names=TRUCKSCENES_CAMERAS,
+        class_names=TRUCKSCENES_CLASSES,
+        point_cloud_range=(-152.4, -152.4, -5.0, 152.4, 152.4, 5.0),  # z range: not in the paper
+        post_center_range=(-162.4, -162.4, -10.0, 162.4, 162.4, 10.0),
+        max_radar_points=4096,  # 6 4D radars return far more points than nuScenes' 5
+        sff_depth_max=160.0,
+        radar=RadarEncoderConfig(num_stages=3),
+    )
+)
 
 
 def get_config(name: str, **overrides: Any) -> SpaRCConfig:
@@ -257,7 +338,15 @@ def get_config(name: str, **overrides: Any) -> SpaRCConfig:
 def reduced_config(name: str, **overrides: Any) -> SpaRCConfig:
     """A small, fast config of a preset for tests and validation: the same structure, small sizes."""
     base = get_config(name)
-    small = dict(image_size=(64, 192), num_queries=min(base.num_queries, 40), memory_len=48,
-                 num_propagated=16, ffn_dims=128, max_radar_points=256, lsa_k=8, num_detections=50)
+    small = dict(
+        image_size=(64, 192),
+        num_queries=min(base.num_queries, 40),
+        memory_len=48,
+        num_propagated=16,
+        ffn_dims=128,
+        max_radar_points=256,
+        lsa_k=8,
+        num_detections=50,
+    )
     small.update(overrides)
     return base.replace(**small)

@@ -31,19 +31,26 @@ class PretrainedReport:
     unexpected: list[str] = field(default_factory=list)
 
     def __str__(self) -> str:
-        return (f"loaded {len(self.loaded)} tensors, dropped {len(self.dropped)} ({', '.join(self.dropped)}), "
-                f"missing {len(self.missing)} {self.missing[:10]}, unexpected {len(self.unexpected)} "
-                f"{self.unexpected[:10]}")
+        return (
+            f"loaded {len(self.loaded)} tensors, dropped {len(self.dropped)} ({', '.join(self.dropped)}), "
+            f"missing {len(self.missing)} {self.missing[:10]}, unexpected {len(self.unexpected)} "
+            f"{self.unexpected[:10]}"
+        )
 
 
 def _find_resnet(target: nn.Module) -> ResNet:
     """The ResNet inside a SpaRC model (`.camera.backbone`), a CameraBackbone (`.backbone`) or itself."""
-    for candidate in (target, getattr(target, "backbone", None),
-                      getattr(getattr(target, "camera", None), "backbone", None)):
+    for candidate in (
+        target,
+        getattr(target, "backbone", None),
+        getattr(getattr(target, "camera", None), "backbone", None),
+    ):
         if isinstance(candidate, ResNet):
             return candidate
-    raise TypeError(f"{type(target).__name__} holds no ResNet: pass a SpaRC model, a CameraBackbone "
-                    "or a sparc.modules.resnet.ResNet")
+    raise TypeError(
+        f"{type(target).__name__} holds no ResNet: pass a SpaRC model, a CameraBackbone "
+        "or a sparc.modules.resnet.ResNet"
+    )
 
 
 def _read_state_dict(source: dict[str, torch.Tensor] | str | os.PathLike) -> dict[str, torch.Tensor]:
@@ -61,16 +68,19 @@ def _read_state_dict(source: dict[str, torch.Tensor] | str | os.PathLike) -> dic
         else:
             obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:
-        raise CheckpointError(f"{path}: cannot read pretrained weights safely ({type(e).__name__}: "
-                              f"{str(e)[:200]}); a file with pickled code objects is refused") from None
+        raise CheckpointError(
+            f"{path}: cannot read pretrained weights safely ({type(e).__name__}: "
+            f"{str(e)[:200]}); a file with pickled code objects is refused"
+        ) from None
     obj = obj.get("state_dict", obj) if isinstance(obj, dict) else obj
     if not isinstance(obj, dict):
         raise CheckpointError(f"{path}: holds a {type(obj).__name__}, not a state_dict")
     return obj
 
 
-def load_torchvision_resnet(target: nn.Module, state_dict_or_path: dict[str, torch.Tensor] | str | os.PathLike,
-                            strict: bool = True) -> PretrainedReport:
+def load_torchvision_resnet(
+    target: nn.Module, state_dict_or_path: dict[str, torch.Tensor] | str | os.PathLike, strict: bool = True
+) -> PretrainedReport:
     """Load torchvision-format ResNet ImageNet weights into the camera backbone of `target`.
 
     Drops `fc.*`; every other key must match the backbone by name and shape (`strict=False`: missing and
@@ -82,12 +92,14 @@ def load_torchvision_resnet(target: nn.Module, state_dict_or_path: dict[str, tor
     filtered = {}
     for key, value in _read_state_dict(state_dict_or_path).items():
         for prefix in _WRAPPER_PREFIXES:
-            key = key[len(prefix):] if key.startswith(prefix) else key
+            key = key[len(prefix) :] if key.startswith(prefix) else key
         if key.startswith(_DROPPED_PREFIXES):
             report.dropped.append(key)
         else:
             filtered[key] = value
     source = f"pretrained ResNet weights (for a ResNet-{resnet.depth} backbone)"
-    report.missing, report.unexpected = load_state_dict_checked(resnet, filtered, strict=strict, source=source)
+    report.missing, report.unexpected = load_state_dict_checked(
+        resnet, filtered, strict=strict, source=source
+    )
     report.loaded = [k for k in filtered if k not in report.unexpected]
     return report

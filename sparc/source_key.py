@@ -26,8 +26,9 @@ def package_sources(packages: tuple[str, ...] = EXPORT_PACKAGES) -> list[tuple[s
     for name in packages:
         spec = importlib.util.find_spec(name)
         if spec is None or not spec.submodule_search_locations:
-            raise ModuleNotFoundError(f"{name} is not an installed package; install the project "
-                                      f"(pip install -e .)")
+            raise ModuleNotFoundError(
+                f"{name} is not an installed package; install the project (pip install -e .)"
+            )
         roots += [(name, Path(loc).resolve()) for loc in spec.submodule_search_locations]
     claimed: dict[Path, str] = {}
     for name, root in sorted(roots, key=lambda r: len(r[1].parts), reverse=True):  # deepest first

@@ -36,8 +36,14 @@ class TensorSpec:
     state_of: str | None = None  # for a state output: the input it replaces next frame
 
     def to_dict(self) -> dict:
-        return {"name": self.name, "shape": list(self.shape), "dtype": self.dtype, "doc": self.doc,
-                "state": self.state, "state_of": self.state_of}
+        return {
+            "name": self.name,
+            "shape": list(self.shape),
+            "dtype": self.dtype,
+            "doc": self.doc,
+            "state": self.state,
+            "state_of": self.state_of,
+        }
 
 
 @dataclass(frozen=True)
@@ -63,8 +69,11 @@ class GraphSpec:
         return [(t.state_of, t.name) for t in self.outputs if t.state_of is not None]
 
     def to_dict(self) -> dict:
-        return {"name": self.name, "inputs": [t.to_dict() for t in self.inputs],
-                "outputs": [t.to_dict() for t in self.outputs]}
+        return {
+            "name": self.name,
+            "inputs": [t.to_dict() for t in self.inputs],
+            "outputs": [t.to_dict() for t in self.outputs],
+        }
 
 
 def feature_dtype(precision: str) -> str:
@@ -115,8 +124,14 @@ def radar_encoder_spec(cfg: SpaRCConfig, precision: str = "fp32") -> GraphSpec:
             TensorSpec("radar_points", (p, 7), "float32", "x, y, z, rcs, vx_comp, vy_comp, dt; zero padded"),
             TensorSpec("radar_valid", (p,), "bool", "True for real points"),
         ),
-        outputs=(TensorSpec("radar_feats", (p, cfg.radar.out_channels), feature_dtype(precision),
-                            "per-point features; zero in padded slots"),),
+        outputs=(
+            TensorSpec(
+                "radar_feats",
+                (p, cfg.radar.out_channels),
+                feature_dtype(precision),
+                "per-point features; zero in padded slots",
+            ),
+        ),
     )
 
 
@@ -126,7 +141,9 @@ def fusion_decoder_spec(cfg: SpaRCConfig, precision: str = "fp32") -> GraphSpec:
     mem_in, mem_out = _memory_specs(cfg)
     d = cfg.num_detections
     inputs = (
-        *cam.outputs, *rad.outputs, *rad.inputs,
+        *cam.outputs,
+        *rad.outputs,
+        *rad.inputs,
         TensorSpec("ego2img", (cfg.num_cams, 4, 4), "float32", "reference frame -> network-input pixels"),
         *mem_in,
         TensorSpec("ego_delta", (4, 4), "float32", "previous reference frame -> current reference frame"),

@@ -26,7 +26,21 @@ from sparc.synth.tables import TABLES
 from sparc.synth.world import CAMERAS, IMAGE_H, IMAGE_W, LIDAR, OBJECT_CLASSES, RADARS
 
 __all__ = [
-    "CAMERAS", "FAULT_KINDS", "FAULT_SCENE", "GROUND_BGR", "IMAGE_H", "IMAGE_W", "JPEG_QUALITY", "LIDAR",
-    "OBJECT_CLASSES", "RADARS", "SKY_BGR", "SPLIT_ALL", "SPLIT_FAULTS", "SPLIT_MAIN", "TABLES", "SynthError",
+    "CAMERAS",
+    "FAULT_KINDS",
+    "FAULT_SCENE",
+    "GROUND_BGR",
+    "IMAGE_H",
+    "IMAGE_W",
+    "JPEG_QUALITY",
+    "LIDAR",
+    "OBJECT_CLASSES",
+    "RADARS",
+    "SKY_BGR",
+    "SPLIT_ALL",
+    "SPLIT_FAULTS",
+    "SPLIT_MAIN",
+    "TABLES",
+    "SynthError",
     "make_recording",
 ]

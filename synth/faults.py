@@ -16,10 +16,24 @@ from sparc.synth.tables import RecordingWriter
 from sparc.synth.world import CAMERAS, IMAGE_H, IMAGE_W, RADARS, ScenePlan
 
 FAULT_SCENE = "scene-faults"
-FAULT_KINDS = ("missing_jpeg", "truncated_jpeg", "wrong_size_jpeg", "truncated_pcd", "nan_pcd", "empty_pcd",
-               "oversized_pcd")
-_FAULT_CHANNELS = ("CAM_FRONT", "CAM_FRONT_LEFT", "CAM_BACK", "RADAR_FRONT", "RADAR_FRONT_LEFT",
-                   "RADAR_FRONT_RIGHT", "RADAR_BACK_LEFT")
+FAULT_KINDS = (
+    "missing_jpeg",
+    "truncated_jpeg",
+    "wrong_size_jpeg",
+    "truncated_pcd",
+    "nan_pcd",
+    "empty_pcd",
+    "oversized_pcd",
+)
+_FAULT_CHANNELS = (
+    "CAM_FRONT",
+    "CAM_FRONT_LEFT",
+    "CAM_BACK",
+    "RADAR_FRONT",
+    "RADAR_FRONT_LEFT",
+    "RADAR_FRONT_RIGHT",
+    "RADAR_BACK_LEFT",
+)
 
 
 def apply_faults(writer: RecordingWriter, plan: ScenePlan) -> list[dict]:
@@ -29,14 +43,23 @@ def apply_faults(writer: RecordingWriter, plan: ScenePlan) -> list[dict]:
         k = 1 + i % (plan.frames - 1) if plan.frames > 1 else 0
         record, index = writer.key_records[(plan.name, channel, k)]
         detail = _break_file(writer, plan, kind, channel, record, index)
-        entries.append({"scene": plan.name, "sample_token": record["sample_token"],
-                        "sample_data_token": record["token"], "channel": channel,
-                        "file": record["filename"], "kind": kind, "detail": detail})
+        entries.append(
+            {
+                "scene": plan.name,
+                "sample_token": record["sample_token"],
+                "sample_data_token": record["token"],
+                "channel": channel,
+                "file": record["filename"],
+                "kind": kind,
+                "detail": detail,
+            }
+        )
     return entries
 
 
-def _break_file(writer: RecordingWriter, plan: ScenePlan, kind: str, channel: str, record: dict,
-                index: int) -> str:
+def _break_file(
+    writer: RecordingWriter, plan: ScenePlan, kind: str, channel: str, record: dict, index: int
+) -> str:
     """Breaks the keyframe file of `record` (chain position `index`) as `kind`; returns what was done."""
     path = writer.root / record["filename"]
     data = path.read_bytes()
@@ -49,8 +72,11 @@ def _break_file(writer: RecordingWriter, plan: ScenePlan, kind: str, channel: st
         return f"cut to {len(data) * 2 // 5} of {len(data)} bytes (no JPEG end marker)"
     if kind == "wrong_size_jpeg":
         mount = next(m for m in CAMERAS if m.channel == channel)
-        img = cv2.resize(render_camera(plan, mount, t, background(mount)), (IMAGE_W // 2, IMAGE_H // 2),
-                         interpolation=cv2.INTER_AREA)
+        img = cv2.resize(
+            render_camera(plan, mount, t, background(mount)),
+            (IMAGE_W // 2, IMAGE_H // 2),
+            interpolation=cv2.INTER_AREA,
+        )
         encode_jpeg(path, img)
         return f"image is {IMAGE_W // 2}x{IMAGE_H // 2}; the record says {IMAGE_W}x{IMAGE_H}"
     points = read_nuscenes_radar_pcd(path)
@@ -61,8 +87,11 @@ def _break_file(writer: RecordingWriter, plan: ScenePlan, kind: str, channel: st
         return f"cut to {keep} of {len(data)} bytes ({len(points)} points in the header)"
     if kind == "nan_pcd":
         rows = [r for r in (1, 3, 5) if r < len(points)]
-        floats = [i for i, name in enumerate(NUSCENES_RADAR_FIELDS) if name in
-                  ("x", "y", "z", "rcs", "vx", "vy", "vx_comp", "vy_comp")]
+        floats = [
+            i
+            for i, name in enumerate(NUSCENES_RADAR_FIELDS)
+            if name in ("x", "y", "z", "rcs", "vx", "vy", "vx_comp", "vy_comp")
+        ]
         points[np.ix_(rows, floats)] = np.nan
         write_nuscenes_radar_pcd(path, points)
         return f"{len(rows)} rows with NaN float fields (rows {rows})"
@@ -71,7 +100,6 @@ def _break_file(writer: RecordingWriter, plan: ScenePlan, kind: str, channel: st
         return "empty cloud (one all-NaN point, as the devkit writes it)"
     mount = next(m for m in RADARS if m.channel == channel)
     extra = max(19 * len(points), 2600 - len(points))  # 20x, and more than the default max_radar_points
-    big, _ = make_radar_sweep(plan, mount, t, writer.radar_rng(plan, mount, index),
-                              extra_clutter=extra)
+    big, _ = make_radar_sweep(plan, mount, t, writer.radar_rng(plan, mount, index), extra_clutter=extra)
     write_nuscenes_radar_pcd(path, big)
     return f"{len(big)} points instead of {len(points)}"

@@ -50,10 +50,15 @@ def random_frame(cfg, radar_points: int, seed: int = 0) -> dict[str, np.ndarray]
     pts[:n_valid, 6] = rng.uniform(0, 0.5, n_valid)
     valid = np.zeros(p, bool)
     valid[:n_valid] = True
-    return {"images": rng.integers(0, 255, (cfg.num_cams, h, w, 3), dtype=np.uint8), "radar_points": pts,
-            "radar_valid": valid, "ego2img": camera_ring(cfg.num_cams, h, w, focal=0.55 * w, height=0.0),
-            "ego_delta": np.eye(4, dtype=np.float32), "dt": np.array([0.5], np.float32),
-            "prev_exists": np.array([1.0], np.float32)}
+    return {
+        "images": rng.integers(0, 255, (cfg.num_cams, h, w, 3), dtype=np.uint8),
+        "radar_points": pts,
+        "radar_valid": valid,
+        "ego2img": camera_ring(cfg.num_cams, h, w, focal=0.55 * w, height=0.0),
+        "ego_delta": np.eye(4, dtype=np.float32),
+        "dt": np.array([0.5], np.float32),
+        "prev_exists": np.array([1.0], np.float32),
+    }
 
 
 def synthetic_frames(cfg, num_frames: int = 3, seed: int = 0) -> list[dict[str, np.ndarray]]:
@@ -71,8 +76,15 @@ def synthetic_frames(cfg, num_frames: int = 3, seed: int = 0) -> list[dict[str, 
         pts[:m, 6] = rng.choice([0.0, 0.08, 0.15, 0.23, 0.3, 0.38], m)
         delta = np.eye(4, dtype=np.float32)
         delta[0, 3] = -2.5 if i else 0.0
-        frames.append({"images": rng.integers(0, 256, (n, h, w, 3), dtype=np.uint8),
-                       "ego2img": camera_ring(n, h, w), "radar_points": pts, "radar_valid": np.arange(p) < m,
-                       "ego_delta": delta, "dt": np.array([0.5 if i else 0.0], np.float32),
-                       "prev_exists": np.array([1.0 if i else 0.0], np.float32)})
+        frames.append(
+            {
+                "images": rng.integers(0, 256, (n, h, w, 3), dtype=np.uint8),
+                "ego2img": camera_ring(n, h, w),
+                "radar_points": pts,
+                "radar_valid": np.arange(p) < m,
+                "ego_delta": delta,
+                "dt": np.array([0.5 if i else 0.0], np.float32),
+                "prev_exists": np.array([1.0 if i else 0.0], np.float32),
+            }
+        )
     return frames

@@ -15,8 +15,14 @@ RADAR_FOV_DEG, RADAR_RANGE = 60.0, 70.0
 _F = {name: i for i, name in enumerate(NUSCENES_RADAR_FIELDS)}
 
 
-def _radar_rows(rng: np.random.Generator, xy: np.ndarray, rcs: np.ndarray, v_comp: np.ndarray,
-                v_raw: np.ndarray, dyn_prop: np.ndarray) -> np.ndarray:
+def _radar_rows(
+    rng: np.random.Generator,
+    xy: np.ndarray,
+    rcs: np.ndarray,
+    v_comp: np.ndarray,
+    v_raw: np.ndarray,
+    dyn_prop: np.ndarray,
+) -> np.ndarray:
     """[n, 18] radar points with valid states (they pass the devkit's default filters)."""
     n = len(xy)
     pts = np.zeros((n, 18), np.float32)
@@ -42,8 +48,9 @@ def _in_fov(p: np.ndarray) -> np.ndarray:
     return (r > 1.0) & (r < RADAR_RANGE) & (np.abs(np.degrees(np.arctan2(p[:, 1], p[:, 0]))) < RADAR_FOV_DEG)
 
 
-def make_radar_sweep(plan: ScenePlan, mount: Mount, t: float, rng: np.random.Generator,
-                     extra_clutter: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def make_radar_sweep(
+    plan: ScenePlan, mount: Mount, t: float, rng: np.random.Generator, extra_clutter: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
     """[n, 18] points of radar `mount` at t, and per point the actor index (-1 = clutter / filtered).
 
     Object points lie in the object's footprint (z near the radar's height); vx_comp, vy_comp are the
@@ -60,8 +67,9 @@ def make_radar_sweep(plan: ScenePlan, mount: Mount, t: float, rng: np.random.Gen
     owner = np.repeat(seen, [plan.actors[i].cls.radar_points for i in seen])  # (m,)
     local = rng.uniform(-0.4, 0.4, (len(owner), 2)) * st.sizes[owner][:, [1, 0]]  # (m, 2): along l, w
     c, s = np.cos(st.yaws[owner]), np.sin(st.yaws[owner])
-    offset = np.stack([local[:, 0] * c - local[:, 1] * s, local[:, 0] * s + local[:, 1] * c,
-                       np.zeros(len(owner))], axis=1)  # (m, 3) global
+    offset = np.stack(
+        [local[:, 0] * c - local[:, 1] * s, local[:, 0] * s + local[:, 1] * c, np.zeros(len(owner))], axis=1
+    )  # (m, 3) global
     p = (st.centres[owner] + offset) @ rot.T + trans  # (m, 3) radar frame
     v_comp = st.velocities[owner] @ rot.T  # (m, 3)
     v_raw = (st.velocities[owner] - v_sensor) @ rot.T
@@ -69,8 +77,14 @@ def make_radar_sweep(plan: ScenePlan, mount: Mount, t: float, rng: np.random.Gen
     speed = np.linalg.norm(st.velocities[owner], axis=1)
     dyn = np.where(speed < 0.3, 1, np.where(radial < -0.3, 2, 0))
     rcs = np.array([plan.actors[i].cls.rcs for i in owner]).reshape(-1) + rng.normal(0.0, 2.0, len(owner))
-    on_objects = _radar_rows(rng, p[:, :2], rcs, v_comp[:, :2] + rng.normal(0.0, 0.05, (len(owner), 2)),
-                             v_raw[:, :2] + rng.normal(0.0, 0.05, (len(owner), 2)), dyn)
+    on_objects = _radar_rows(
+        rng,
+        p[:, :2],
+        rcs,
+        v_comp[:, :2] + rng.normal(0.0, 0.05, (len(owner), 2)),
+        v_raw[:, :2] + rng.normal(0.0, 0.05, (len(owner), 2)),
+        dyn,
+    )
     v_static = rot @ -v_sensor  # the static world seen from the moving radar
     clutter = _clutter(rng, int(rng.integers(10, 16)) + extra_clutter, v_static)
     dropped = _filtered(rng, int(rng.integers(6, 11)), v_static)
@@ -98,8 +112,9 @@ def _clutter(rng, n: int, v_static: np.ndarray) -> np.ndarray:
     az = np.radians(rng.uniform(-RADAR_FOV_DEG, RADAR_FOV_DEG, n))
     xy = np.stack([r * np.cos(az), r * np.sin(az)], axis=1)  # (n, 2)
     v_raw = np.tile(v_static[:2], (n, 1)) + rng.normal(0.0, 0.05, (n, 2))
-    return _radar_rows(rng, xy, rng.uniform(-10.0, 10.0, n), rng.normal(0.0, 0.1, (n, 2)), v_raw,
-                       rng.choice([1, 3, 5], n))
+    return _radar_rows(
+        rng, xy, rng.uniform(-10.0, 10.0, n), rng.normal(0.0, 0.1, (n, 2)), v_raw, rng.choice([1, 3, 5], n)
+    )
 
 
 def _filtered(rng, n: int, v_static: np.ndarray) -> np.ndarray:

@@ -16,8 +16,14 @@ from sparc.synth.world import plan_scene
 SPLIT_MAIN, SPLIT_FAULTS, SPLIT_ALL = "synthetic_val", "synthetic_faults", "synthetic_all"
 
 
-def make_recording(out_dir: str | os.PathLike, scenes: int = 2, frames: int = 10, seed: int = 0,
-                   faults: bool = False, version: str = "v1.0-mini") -> dict:
+def make_recording(
+    out_dir: str | os.PathLike,
+    scenes: int = 2,
+    frames: int = 10,
+    seed: int = 0,
+    faults: bool = False,
+    version: str = "v1.0-mini",
+) -> dict:
     """Writes a synthetic nuScenes-format recording to `out_dir` (the DATAROOT); returns a summary.
 
     scenes x frames keyframes at 2 Hz (cameras 12 Hz, radars 13 Hz as sweeps); `faults` adds
@@ -26,8 +32,9 @@ def make_recording(out_dir: str | os.PathLike, scenes: int = 2, frames: int = 10
     Raises RecordingArgumentError (a ValueError) for no scenes or fewer than one frame.
     """
     if scenes < 0 or frames < 1 or (scenes == 0 and not faults):
-        raise RecordingArgumentError(f"scenes={scenes}, frames={frames}: need frames >= 1 and at least one "
-                                     f"scene")
+        raise RecordingArgumentError(
+            f"scenes={scenes}, frames={frames}: need frames >= 1 and at least one scene"
+        )
     start = time.perf_counter()
     root = Path(out_dir)
     root.mkdir(parents=True, exist_ok=True)
@@ -48,8 +55,15 @@ def make_recording(out_dir: str | os.PathLike, scenes: int = 2, frames: int = 10
     write_splits(root, version, splits)
     (root / "faults.json").write_text(json.dumps(manifest, indent=1))
     size = sum(f.stat().st_size for f in root.rglob("*") if f.is_file())
-    return {"dataroot": str(root), "version": version, "scenes": [p.name for p in plans], "splits": splits,
-            "faults": manifest, "num_samples": len(writer.tables["sample"]),
-            "num_sample_data": len(writer.tables["sample_data"]),
-            "num_annotations": len(writer.tables["sample_annotation"]),
-            "bytes": size, "seconds": time.perf_counter() - start}
+    return {
+        "dataroot": str(root),
+        "version": version,
+        "scenes": [p.name for p in plans],
+        "splits": splits,
+        "faults": manifest,
+        "num_samples": len(writer.tables["sample"]),
+        "num_sample_data": len(writer.tables["sample_data"]),
+        "num_annotations": len(writer.tables["sample_annotation"]),
+        "bytes": size,
+        "seconds": time.perf_counter() - start,
+    }

@@ -20,7 +20,9 @@ _CLIP_N = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 4.0], [-1.0, 0.0, 4.0], [0.0, 1.
 _CLIP_D = np.array([0.5, 0.0, 0.0, 0.0, 0.0])
 
 
-def _clip_polygon(poly: list[tuple[float, float, float]], planes: list[int]) -> list[tuple[float, float, float]]:
+def _clip_polygon(
+    poly: list[tuple[float, float, float]], planes: list[int]
+) -> list[tuple[float, float, float]]:
     """Sutherland-Hodgman clipping of a convex 3D polygon against the clip half-spaces `planes`."""
     for j in planes:
         (nx, ny, nz), d = _CLIP_N[j].tolist(), float(_CLIP_D[j])
@@ -85,7 +87,9 @@ def background(mount: Mount) -> np.ndarray:
 
 def encode_jpeg(path: Path, img: np.ndarray) -> None:
     """Writes `img` (BGR) to `path` as an optimised JPEG of quality JPEG_QUALITY."""
-    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY, cv2.IMWRITE_JPEG_OPTIMIZE, 1])
+    ok, buf = cv2.imencode(
+        ".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY, cv2.IMWRITE_JPEG_OPTIMIZE, 1]
+    )
     if not ok:
         raise ImageEncodeError(f"OpenCV could not encode {path} as JPEG")
     path.write_bytes(buf.tobytes())

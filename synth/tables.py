@@ -38,10 +38,31 @@ from sparc.synth.world import (
     world_to_sensor,
 )
 
-TABLES = ("attribute", "calibrated_sensor", "category", "ego_pose", "instance", "log", "map", "sample",
-          "sample_annotation", "sample_data", "scene", "sensor", "visibility")
-ATTRIBUTES = ("vehicle.moving", "vehicle.parked", "vehicle.stopped", "pedestrian.moving", "pedestrian.standing",
-              "pedestrian.sitting_lying_down", "cycle.with_rider", "cycle.without_rider")
+TABLES = (
+    "attribute",
+    "calibrated_sensor",
+    "category",
+    "ego_pose",
+    "instance",
+    "log",
+    "map",
+    "sample",
+    "sample_annotation",
+    "sample_data",
+    "scene",
+    "sensor",
+    "visibility",
+)
+ATTRIBUTES = (
+    "vehicle.moving",
+    "vehicle.parked",
+    "vehicle.stopped",
+    "pedestrian.moving",
+    "pedestrian.standing",
+    "pedestrian.sitting_lying_down",
+    "cycle.with_rider",
+    "cycle.without_rider",
+)
 VISIBILITIES = (("1", "v0-40"), ("2", "v40-60"), ("3", "v60-80"), ("4", "v80-100"))
 
 
@@ -86,26 +107,44 @@ class RecordingWriter:
     def _static_tables(self) -> None:
         t = self.tables
         for c in OBJECT_CLASSES.values():
-            t["category"].append({"token": self.tok("category", c.category), "name": c.category,
-                                  "description": f"synthetic {c.detection_name}"})
+            t["category"].append(
+                {
+                    "token": self.tok("category", c.category),
+                    "name": c.category,
+                    "description": f"synthetic {c.detection_name}",
+                }
+            )
         for name in ATTRIBUTES:
             t["attribute"].append({"token": self.tok("attribute", name), "name": name, "description": name})
         for token, level in VISIBILITIES:
             t["visibility"].append({"token": token, "level": level, "description": f"visibility {level}"})
         for m in (*CAMERAS, *RADARS, LIDAR):
-            t["sensor"].append({"token": self.tok("sensor", m.channel), "channel": m.channel,
-                                "modality": m.modality})
+            t["sensor"].append(
+                {"token": self.tok("sensor", m.channel), "channel": m.channel, "modality": m.modality}
+            )
 
     def add_scene(self, plan: ScenePlan) -> None:
         log_token = self.tok("log", plan.name)
-        self.tables["log"].append({"token": log_token, "logfile": plan.log_name, "vehicle": "synthetic",
-                                   "date_captured": "2018-08-01", "location": "synthetic"})
+        self.tables["log"].append(
+            {
+                "token": log_token,
+                "logfile": plan.log_name,
+                "vehicle": "synthetic",
+                "date_captured": "2018-08-01",
+                "location": "synthetic",
+            }
+        )
         sample_tokens = [self.tok("sample", plan.name, k) for k in range(plan.frames)]
         for k, token in enumerate(sample_tokens):
-            self.tables["sample"].append({
-                "token": token, "timestamp": plan.t0_us + round(k * 1e6 / KEYFRAME_HZ),
-                "prev": sample_tokens[k - 1] if k > 0 else "", "next": sample_tokens[k + 1] if k + 1 < plan.frames
-                else "", "scene_token": self.tok("scene", plan.name)})
+            self.tables["sample"].append(
+                {
+                    "token": token,
+                    "timestamp": plan.t0_us + round(k * 1e6 / KEYFRAME_HZ),
+                    "prev": sample_tokens[k - 1] if k > 0 else "",
+                    "next": sample_tokens[k + 1] if k + 1 < plan.frames else "",
+                    "scene_token": self.tok("scene", plan.name),
+                }
+            )
         radar_counts = np.zeros((plan.frames, len(plan.actors)), np.int64)
         for i, mount in enumerate(CAMERAS):
             self._add_chain(plan, mount, camera_captures(plan, i), sample_tokens, radar_counts)
@@ -113,34 +152,66 @@ class RecordingWriter:
             self._add_chain(plan, mount, radar_captures(plan, i), sample_tokens, radar_counts)
         self._add_chain(plan, LIDAR, lidar_captures(plan), sample_tokens, radar_counts)
         self._add_annotations(plan, sample_tokens, radar_counts)
-        self.tables["scene"].append({
-            "token": self.tok("scene", plan.name), "log_token": log_token, "nbr_samples": plan.frames,
-            "first_sample_token": sample_tokens[0], "last_sample_token": sample_tokens[-1], "name": plan.name,
-            "description": f"synthetic drive, {len(plan.actors)} objects, seed {self.seed}"})
+        self.tables["scene"].append(
+            {
+                "token": self.tok("scene", plan.name),
+                "log_token": log_token,
+                "nbr_samples": plan.frames,
+                "first_sample_token": sample_tokens[0],
+                "last_sample_token": sample_tokens[-1],
+                "name": plan.name,
+                "description": f"synthetic drive, {len(plan.actors)} objects, seed {self.seed}",
+            }
+        )
 
-    def _add_chain(self, plan: ScenePlan, mount: Mount, caps: list[Capture], sample_tokens: list[str],
-                   radar_counts: np.ndarray) -> None:
+    def _add_chain(
+        self,
+        plan: ScenePlan,
+        mount: Mount,
+        caps: list[Capture],
+        sample_tokens: list[str],
+        radar_counts: np.ndarray,
+    ) -> None:
         cs_token = self.tok("calibrated_sensor", plan.name, mount.channel)
-        self.tables["calibrated_sensor"].append({
-            "token": cs_token, "sensor_token": self.tok("sensor", mount.channel),
-            "translation": list(mount.translation), "rotation": _quat(mount.rotation),
-            "camera_intrinsic": mount.camera_matrix.tolist() if mount.intrinsic else []})
+        self.tables["calibrated_sensor"].append(
+            {
+                "token": cs_token,
+                "sensor_token": self.tok("sensor", mount.channel),
+                "translation": list(mount.translation),
+                "rotation": _quat(mount.rotation),
+                "camera_intrinsic": mount.camera_matrix.tolist() if mount.intrinsic else [],
+            }
+        )
         tokens = [self.tok("sample_data", plan.name, mount.channel, i) for i in range(len(caps))]
         sky_ground = background(mount) if mount.modality == "camera" else None
         for i, cap in enumerate(caps):
             t = plan.seconds(cap.timestamp)
             rot, trans = plan.ego_pose(t)
-            self.tables["ego_pose"].append({"token": tokens[i], "timestamp": cap.timestamp,
-                                            "rotation": _quat(rot), "translation": trans.tolist()})
+            self.tables["ego_pose"].append(
+                {
+                    "token": tokens[i],
+                    "timestamp": cap.timestamp,
+                    "rotation": _quat(rot),
+                    "translation": trans.tolist(),
+                }
+            )
             ext = {"camera": "jpg", "radar": "pcd", "lidar": "pcd.bin"}[mount.modality]
             folder = "samples" if cap.is_key_frame else "sweeps"
             filename = f"{folder}/{mount.channel}/{plan.log_name}__{mount.channel}__{cap.timestamp}.{ext}"
             record = {
-                "token": tokens[i], "sample_token": sample_tokens[cap.sample_index], "ego_pose_token": tokens[i],
-                "calibrated_sensor_token": cs_token, "timestamp": cap.timestamp, "fileformat": ext.split(".")[0],
-                "is_key_frame": cap.is_key_frame, "height": IMAGE_H if sky_ground is not None else 0,
-                "width": IMAGE_W if sky_ground is not None else 0, "filename": filename,
-                "prev": tokens[i - 1] if i > 0 else "", "next": tokens[i + 1] if i + 1 < len(caps) else ""}
+                "token": tokens[i],
+                "sample_token": sample_tokens[cap.sample_index],
+                "ego_pose_token": tokens[i],
+                "calibrated_sensor_token": cs_token,
+                "timestamp": cap.timestamp,
+                "fileformat": ext.split(".")[0],
+                "is_key_frame": cap.is_key_frame,
+                "height": IMAGE_H if sky_ground is not None else 0,
+                "width": IMAGE_W if sky_ground is not None else 0,
+                "filename": filename,
+                "prev": tokens[i - 1] if i > 0 else "",
+                "next": tokens[i + 1] if i + 1 < len(caps) else "",
+            }
             self.tables["sample_data"].append(record)
             if cap.is_key_frame:
                 self.key_records[(plan.name, mount.channel, cap.sample_index)] = (record, i)
@@ -179,17 +250,31 @@ class RecordingWriter:
                 centre, yaw = states[k].centres[a_idx], float(states[k].yaws[a_idx])
                 dist = float(np.linalg.norm(centre[:2] - plan.ego_pose(k / KEYFRAME_HZ)[1][:2]))
                 w, _, h = actor.cls.size
-                self.tables["sample_annotation"].append({
-                    "token": anns[k], "sample_token": sample_tokens[k], "instance_token": inst,
-                    "visibility_token": visibility(dist),
-                    "attribute_tokens": [self.tok("attribute", attr)] if attr else [],
-                    "translation": centre.tolist(), "size": list(actor.cls.size), "rotation": yaw_quat(yaw),
-                    "prev": anns[k - 1] if k > 0 else "", "next": anns[k + 1] if k + 1 < plan.frames else "",
-                    "num_lidar_pts": max(1, int(4000.0 * w * h / max(dist, 1.0) ** 2)),
-                    "num_radar_pts": int(radar_counts[k, a_idx])})
-            self.tables["instance"].append({
-                "token": inst, "category_token": self.tok("category", actor.cls.category),
-                "nbr_annotations": plan.frames, "first_annotation_token": anns[0], "last_annotation_token": anns[-1]})
+                self.tables["sample_annotation"].append(
+                    {
+                        "token": anns[k],
+                        "sample_token": sample_tokens[k],
+                        "instance_token": inst,
+                        "visibility_token": visibility(dist),
+                        "attribute_tokens": [self.tok("attribute", attr)] if attr else [],
+                        "translation": centre.tolist(),
+                        "size": list(actor.cls.size),
+                        "rotation": yaw_quat(yaw),
+                        "prev": anns[k - 1] if k > 0 else "",
+                        "next": anns[k + 1] if k + 1 < plan.frames else "",
+                        "num_lidar_pts": max(1, int(4000.0 * w * h / max(dist, 1.0) ** 2)),
+                        "num_radar_pts": int(radar_counts[k, a_idx]),
+                    }
+                )
+            self.tables["instance"].append(
+                {
+                    "token": inst,
+                    "category_token": self.tok("category", actor.cls.category),
+                    "nbr_annotations": plan.frames,
+                    "first_annotation_token": anns[0],
+                    "last_annotation_token": anns[-1],
+                }
+            )
 
     def flush(self) -> None:
         """Waits for every JPEG still being encoded."""
@@ -203,8 +288,14 @@ class RecordingWriter:
         map_file = self.root / "maps" / f"{map_token}.png"
         map_file.parent.mkdir(parents=True, exist_ok=True)
         cv2.imwrite(str(map_file), np.full((16, 16), 128, np.uint8))
-        self.tables["map"] = [{"token": map_token, "log_tokens": [r["token"] for r in self.tables["log"]],
-                               "category": "semantic_prior", "filename": f"maps/{map_token}.png"}]
+        self.tables["map"] = [
+            {
+                "token": map_token,
+                "log_tokens": [r["token"] for r in self.tables["log"]],
+                "category": "semantic_prior",
+                "filename": f"maps/{map_token}.png",
+            }
+        ]
         out = self.root / version
         out.mkdir(parents=True, exist_ok=True)
         for name in TABLES:

@@ -76,35 +76,48 @@ class ObjectClass:
     radar_points: int  # returns per visible sweep
 
 
-OBJECT_CLASSES = {c.detection_name: c for c in (
-    ObjectClass("car", "vehicle.car", (1.9, 4.6, 1.7), (40, 40, 220), 8.0, 3),
-    ObjectClass("truck", "vehicle.truck", (2.5, 7.0, 3.0), (0, 160, 255), 15.0, 5),
-    ObjectClass("construction_vehicle", "vehicle.construction", (2.8, 6.5, 3.2), (0, 230, 230), 14.0, 4),
-    ObjectClass("bus", "vehicle.bus.rigid", (2.9, 11.0, 3.4), (220, 60, 0), 18.0, 6),
-    ObjectClass("trailer", "vehicle.trailer", (2.6, 10.0, 3.6), (200, 0, 200), 16.0, 4),
-    ObjectClass("barrier", "movable_object.barrier", (2.3, 0.5, 1.0), (255, 255, 255), 2.0, 1),
-    ObjectClass("motorcycle", "vehicle.motorcycle", (0.8, 2.1, 1.5), (120, 0, 90), 3.0, 2),
-    ObjectClass("bicycle", "vehicle.bicycle", (0.6, 1.7, 1.3), (230, 230, 0), 0.0, 1),
-    ObjectClass("pedestrian", "human.pedestrian.adult", (0.7, 0.7, 1.75), (0, 220, 0), -3.0, 1),
-    ObjectClass("traffic_cone", "movable_object.trafficcone", (0.4, 0.4, 0.9), (150, 120, 255), -6.0, 1),
-)}
+OBJECT_CLASSES = {
+    c.detection_name: c
+    for c in (
+        ObjectClass("car", "vehicle.car", (1.9, 4.6, 1.7), (40, 40, 220), 8.0, 3),
+        ObjectClass("truck", "vehicle.truck", (2.5, 7.0, 3.0), (0, 160, 255), 15.0, 5),
+        ObjectClass("construction_vehicle", "vehicle.construction", (2.8, 6.5, 3.2), (0, 230, 230), 14.0, 4),
+        ObjectClass("bus", "vehicle.bus.rigid", (2.9, 11.0, 3.4), (220, 60, 0), 18.0, 6),
+        ObjectClass("trailer", "vehicle.trailer", (2.6, 10.0, 3.6), (200, 0, 200), 16.0, 4),
+        ObjectClass("barrier", "movable_object.barrier", (2.3, 0.5, 1.0), (255, 255, 255), 2.0, 1),
+        ObjectClass("motorcycle", "vehicle.motorcycle", (0.8, 2.1, 1.5), (120, 0, 90), 3.0, 2),
+        ObjectClass("bicycle", "vehicle.bicycle", (0.6, 1.7, 1.3), (230, 230, 0), 0.0, 1),
+        ObjectClass("pedestrian", "human.pedestrian.adult", (0.7, 0.7, 1.75), (0, 220, 0), -3.0, 1),
+        ObjectClass("traffic_cone", "movable_object.trafficcone", (0.4, 0.4, 0.9), (150, 120, 255), -6.0, 1),
+    )
+}
 
 # Where objects are placed, relative to the ego at mid-scene along its (curved) road:
 # (class, metres ahead, metres left, motion, speed along the road in m/s; None = the ego's speed).
 _SLOTS = (
-    ("car", 14.0, 0.0, "moving", None), ("car", -13.0, 0.0, "moving", None),
-    ("car", 32.0, 3.0, "moving", -6.0), ("car", 7.0, 6.0, "parked", 0.0), ("car", -9.0, -6.0, "parked", 0.0),
-    ("truck", 28.0, -6.5, "parked", 0.0), ("bus", -34.0, 3.2, "moving", -5.0),
-    ("trailer", -28.0, 6.8, "parked", 0.0), ("construction_vehicle", 44.0, 7.5, "parked", 0.0),
-    ("pedestrian", 10.0, 8.5, "moving", 1.3), ("pedestrian", -6.0, -8.5, "standing", 0.0),
-    ("pedestrian", 20.0, -8.7, "moving", -1.2), ("bicycle", 4.0, -2.6, "moving", 3.5),
-    ("motorcycle", 22.0, -2.4, "moving", 5.0), ("barrier", 12.0, -4.2, "across", 0.0),
-    ("barrier", 15.0, -4.2, "across", 0.0), ("traffic_cone", 8.0, 4.6, "static", 0.0),
+    ("car", 14.0, 0.0, "moving", None),
+    ("car", -13.0, 0.0, "moving", None),
+    ("car", 32.0, 3.0, "moving", -6.0),
+    ("car", 7.0, 6.0, "parked", 0.0),
+    ("car", -9.0, -6.0, "parked", 0.0),
+    ("truck", 28.0, -6.5, "parked", 0.0),
+    ("bus", -34.0, 3.2, "moving", -5.0),
+    ("trailer", -28.0, 6.8, "parked", 0.0),
+    ("construction_vehicle", 44.0, 7.5, "parked", 0.0),
+    ("pedestrian", 10.0, 8.5, "moving", 1.3),
+    ("pedestrian", -6.0, -8.5, "standing", 0.0),
+    ("pedestrian", 20.0, -8.7, "moving", -1.2),
+    ("bicycle", 4.0, -2.6, "moving", 3.5),
+    ("motorcycle", 22.0, -2.4, "moving", 5.0),
+    ("barrier", 12.0, -4.2, "across", 0.0),
+    ("barrier", 15.0, -4.2, "across", 0.0),
+    ("traffic_cone", 8.0, 4.6, "static", 0.0),
     ("traffic_cone", 10.0, 4.6, "static", 0.0),
 )
 
 
 # ---------------------------------------------------------------- a curved road, ego, actors
+
 
 @dataclass(frozen=True)
 class Road:
@@ -209,8 +222,16 @@ def plan_scene(seed: int, index: int, name: str, frames: int) -> ScenePlan:
             yaw_offset = math.pi if v < 0 else 0.0  # facing the way it moves
         else:
             yaw_offset = math.pi if rng.random() < 0.3 else 0.0  # parked either way round
-        actors.append(Actor(OBJECT_CLASSES[cls_name], s_mid - v * t_mid, left + float(rng.uniform(-0.2, 0.2)),
-                            v, yaw_offset, motion))
+        actors.append(
+            Actor(
+                OBJECT_CLASSES[cls_name],
+                s_mid - v * t_mid,
+                left + float(rng.uniform(-0.2, 0.2)),
+                v,
+                yaw_offset,
+                motion,
+            )
+        )
     t0 = _T0_US + index * 3_600_000_000 + seed * 86_400_000_000
     return ScenePlan(index, name, f"synthetic-{seed}-{name}", t0, frames, road, speed, tuple(actors))
 
@@ -237,6 +258,7 @@ def world_to_sensor(plan: ScenePlan, mount: Mount, t: float) -> tuple[np.ndarray
 
 
 # ---------------------------------------------------------------- sensor timelines
+
 
 @dataclass(frozen=True)
 class Capture:
@@ -276,4 +298,6 @@ def radar_captures(plan: ScenePlan, radar_index: int) -> list[Capture]:
 
 def lidar_captures(plan: ScenePlan) -> list[Capture]:
     """One LIDAR_TOP keyframe per sample, at the sample time."""
-    return [Capture(LIDAR.channel, plan.t0_us + round(k * 1e6 / KEYFRAME_HZ), True, k) for k in range(plan.frames)]
+    return [
+        Capture(LIDAR.channel, plan.t0_us + round(k * 1e6 / KEYFRAME_HZ), True, k) for k in range(plan.frames)
+    ]

@@ -59,8 +59,13 @@ class CameraPreprocessor:
     expected_size: (w, h) every source image must have when its record carries no size (None: any).
     """
 
-    def __init__(self, image_size: tuple[int, int], cameras: Sequence[str], on_error: str = "degrade",
-                 expected_size: tuple[int, int] | None = None) -> None:
+    def __init__(
+        self,
+        image_size: tuple[int, int],
+        cameras: Sequence[str],
+        on_error: str = "degrade",
+        expected_size: tuple[int, int] | None = None,
+    ) -> None:
         self.image_size = (int(image_size[0]), int(image_size[1]))
         self.cameras = tuple(cameras)
         self.on_error = check_policy(on_error)
@@ -81,9 +86,11 @@ class CameraPreprocessor:
     def __call__(self, frame: Frame) -> CameraInput:
         self._check_order(frame)
         n, (h, w) = len(self.cameras), self.image_size
-        out = CameraInput(images=np.zeros((n, h, w, 3), dtype=np.uint8),  # (N, H, W, 3)
-                          ego2img=np.zeros((n, 4, 4), dtype=np.float32),  # (N, 4, 4)
-                          valid=np.zeros(n, dtype=bool))
+        out = CameraInput(
+            images=np.zeros((n, h, w, 3), dtype=np.uint8),  # (N, H, W, 3)
+            ego2img=np.zeros((n, 4, 4), dtype=np.float32),  # (N, 4, 4)
+            valid=np.zeros(n, dtype=bool),
+        )
         for i, rec in enumerate(frame.cameras):
             if rec is not None:
                 self._camera(frame, rec, i, out)
@@ -92,8 +99,10 @@ class CameraPreprocessor:
     def _check_order(self, frame: Frame) -> None:
         names = [None if r is None else r.channel for r in frame.cameras]
         if len(names) != len(self.cameras) or any(c not in (None, e) for c, e in zip(names, self.cameras)):
-            raise SelectionError(f"frame cameras {names} do not match the preprocessor's camera order "
-                                 f"{list(self.cameras)}; build the source with cameras={list(self.cameras)}")
+            raise SelectionError(
+                f"frame cameras {names} do not match the preprocessor's camera order "
+                f"{list(self.cameras)}; build the source with cameras={list(self.cameras)}"
+            )
 
     def _camera(self, frame: Frame, rec: CameraRecord, i: int, out: CameraInput) -> None:
         """Fills slot i: the network image (or zeros) and ego2img (when the source size is known)."""
@@ -126,21 +135,31 @@ class CameraPreprocessor:
         except FileNotFoundError:
             raise MissingFileError("image file does not exist", file=rec.path, sensor=rec.channel) from None
         except OSError as err:
-            raise CorruptFileError(f"image file cannot be read ({err})", file=rec.path,
-                                   sensor=rec.channel) from err
+            raise CorruptFileError(
+                f"image file cannot be read ({err})", file=rec.path, sensor=rec.channel
+            ) from err
         return decode_image(data, rec.path, rec.channel)
 
     def _check_size(self, rec: CameraRecord, src_size: tuple[int, int]) -> None:
         expected = rec.image_size or self.expected_size
         if expected is not None and tuple(expected) != src_size:
-            raise ImageSizeError(f"decoded image is {src_size[0]}x{src_size[1]} but "
-                                 f"{expected[0]}x{expected[1]} is recorded", file=rec.location,
-                                 sensor=rec.channel)
+            raise ImageSizeError(
+                f"decoded image is {src_size[0]}x{src_size[1]} but {expected[0]}x{expected[1]} is recorded",
+                file=rec.location,
+                sensor=rec.channel,
+            )
 
     def _ego2img(self, frame: Frame, rec: CameraRecord, aug: ImageAug) -> np.ndarray:
         try:
-            mat = ego2img(rec.intrinsic, rec.sensor2ego, frame.ref2ego, aug, sensor_ego2global=rec.ego2global,
-                          key_ego2global=frame.ego2global, sensor=rec.channel)
+            mat = ego2img(
+                rec.intrinsic,
+                rec.sensor2ego,
+                frame.ref2ego,
+                aug,
+                sensor_ego2global=rec.ego2global,
+                key_ego2global=frame.ego2global,
+                sensor=rec.channel,
+            )
         except CalibrationError as err:
             raise CalibrationInputError.from_calib(err, file=rec.location, frame=frame.label) from err
         return mat.astype(np.float32)
@@ -149,8 +168,9 @@ class CameraPreprocessor:
 def decode_image(data: bytes, path: str, channel: str) -> np.ndarray:
     """JPEG/PNG bytes -> (h, w, 3) uint8 BGR; a truncated JPEG (no end marker) is a CorruptFileError."""
     if data[:2] == b"\xff\xd8" and not data.rstrip(b"\x00\r\n").endswith(b"\xff\xd9"):
-        raise CorruptFileError(f"JPEG is truncated ({len(data)} bytes, no end-of-image marker)",
-                               file=path, sensor=channel)
+        raise CorruptFileError(
+            f"JPEG is truncated ({len(data)} bytes, no end-of-image marker)", file=path, sensor=channel
+        )
     image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR) if data else None
     if image is None:
         raise CorruptFileError(f"image cannot be decoded ({len(data)} bytes)", file=path, sensor=channel)
@@ -160,6 +180,9 @@ def decode_image(data: bytes, path: str, channel: str) -> np.ndarray:
 def check_image_array(image: np.ndarray, where: str, channel: str) -> np.ndarray:
     """A live (h, w, 3) uint8 BGR image as it is; any other dtype or shape is a CorruptFileError."""
     if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3 or 0 in image.shape:
-        raise CorruptFileError(f"image array must be (h, w, 3) uint8 BGR, got {image.dtype} {image.shape}",
-                               file=where, sensor=channel)
+        raise CorruptFileError(
+            f"image array must be (h, w, 3) uint8 BGR, got {image.dtype} {image.shape}",
+            file=where,
+            sensor=channel,
+        )
     return image

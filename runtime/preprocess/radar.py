@@ -61,11 +61,14 @@ def nuscenes_sweep(pts: np.ndarray) -> SweepPoints:
     keep = default_radar_filter(pts)
     p = pts[keep].astype(np.float64)
     vel = np.stack([p[:, _NUS["vx_comp"]], p[:, _NUS["vy_comp"]], np.zeros(len(p))], axis=1)  # (n, 3)
-    return SweepPoints(xyz=p[:, 0:3], vel=vel, rcs=p[:, _NUS["rcs"]], num_read=len(pts),
-                       num_filtered=int((~keep).sum()))
+    return SweepPoints(
+        xyz=p[:, 0:3], vel=vel, rcs=p[:, _NUS["rcs"]], num_read=len(pts), num_filtered=int((~keep).sum())
+    )
 
 
-def truckscenes_sweep(fields: Mapping[str, np.ndarray], where: str = "", what: str = "radar points") -> SweepPoints:
+def truckscenes_sweep(
+    fields: Mapping[str, np.ndarray], where: str = "", what: str = "radar points"
+) -> SweepPoints:
     """TruckScenes 4D radar fields by name; velocity = (vrel_x, vrel_y, vrel_z). No state filters."""
     missing = [f for f in TRUCKSCENES_RADAR_FIELDS if f not in fields]
     if missing:
@@ -93,11 +96,15 @@ def _nuscenes_array(pts) -> np.ndarray:
         missing = [f for f in NUSCENES_RADAR_FIELDS if f not in names]
         if missing:
             raise CorruptFileError(f"radar points lack the nuScenes fields {missing}")
-        pts = np.stack([np.asarray(pts[f], dtype=np.float32).reshape(-1) for f in NUSCENES_RADAR_FIELDS], axis=1)
+        pts = np.stack(
+            [np.asarray(pts[f], dtype=np.float32).reshape(-1) for f in NUSCENES_RADAR_FIELDS], axis=1
+        )
     pts = np.asarray(pts)
     if pts.ndim != 2 or pts.shape[1] != len(NUSCENES_RADAR_FIELDS):
-        raise CorruptFileError(f"radar points have shape {pts.shape}; expected [n, 18] in the nuScenes "
-                               f"field order {list(NUSCENES_RADAR_FIELDS)}")
+        raise CorruptFileError(
+            f"radar points have shape {pts.shape}; expected [n, 18] in the nuScenes "
+            f"field order {list(NUSCENES_RADAR_FIELDS)}"
+        )
     return pts
 
 
@@ -105,7 +112,9 @@ def _fields_of(pts) -> Mapping[str, np.ndarray]:
     if isinstance(pts, np.ndarray) and pts.dtype.names:
         return {f: pts[f] for f in pts.dtype.names}
     if not isinstance(pts, Mapping):
-        raise CorruptFileError("TruckScenes radar points must be a structured array or a dict of named fields")
+        raise CorruptFileError(
+            "TruckScenes radar points must be a structured array or a dict of named fields"
+        )
     return pts
 
 
@@ -148,9 +157,12 @@ class RadarReport:
         return sum(s.dropped_limit for s in self.per_radar.values())
 
     def to_dict(self) -> dict:
-        return {"per_radar": {ch: vars(s).copy() for ch, s in self.per_radar.items()},
-                "num_valid": self.num_valid, "dropped_limit": self.dropped_limit,
-                "issues": [vars(i).copy() for i in self.issues]}
+        return {
+            "per_radar": {ch: vars(s).copy() for ch, s in self.per_radar.items()},
+            "num_valid": self.num_valid,
+            "dropped_limit": self.dropped_limit,
+            "issues": [vars(i).copy() for i in self.issues],
+        }
 
 
 @dataclass
@@ -191,13 +203,19 @@ class AccumulatedPoints:
 class RadarPreprocessor:
     """Frame -> RadarInput with P = max_points slots; `radar_format` picks the sweep reader."""
 
-    def __init__(self, max_points: int, point_cloud_range: Sequence[float], radar_format: str = "nuscenes",
-                 on_error: str = "degrade") -> None:
+    def __init__(
+        self,
+        max_points: int,
+        point_cloud_range: Sequence[float],
+        radar_format: str = "nuscenes",
+        on_error: str = "degrade",
+    ) -> None:
         if max_points < 1:
             raise ValueError(f"max_points={max_points}: need at least 1 slot")
         if len(point_cloud_range) != 6:
-            raise ValueError(f"point_cloud_range={point_cloud_range}: need "
-                             "(xmin, ymin, zmin, xmax, ymax, zmax)")
+            raise ValueError(
+                f"point_cloud_range={point_cloud_range}: need (xmin, ymin, zmin, xmax, ymax, zmax)"
+            )
         if radar_format not in RADAR_READERS:
             raise ValueError(f"radar_format={radar_format!r}: use one of {sorted(RADAR_READERS)}")
         self.max_points = int(max_points)
@@ -223,11 +241,18 @@ class RadarPreprocessor:
             report.per_radar[ch].kept = int(kept_counts[r])
         points = np.zeros((self.max_points, len(FEATURES)), dtype=np.float32)  # (P, 7)
         valid = np.zeros(self.max_points, dtype=bool)  # (P,)
-        points[:len(idx)] = acc.feats[idx]
-        valid[:len(idx)] = True
+        points[: len(idx)] = acc.feats[idx]
+        valid[: len(idx)] = True
         if len(idx) == 0:
-            report.issues.append(FrameIssue("radar_empty", None, None, "no radar point survived reading and "
-                                            "filtering", "radar encoder runs on padding only"))
+            report.issues.append(
+                FrameIssue(
+                    "radar_empty",
+                    None,
+                    None,
+                    "no radar point survived reading and filtering",
+                    "radar encoder runs on padding only",
+                )
+            )
         return RadarInput(points=points, valid=valid, report=report)
 
     # ------------------------------------------------------------------ steps
@@ -255,36 +280,58 @@ class RadarPreprocessor:
         if not parts:
             empty = np.zeros(0, dtype=int)
             return AccumulatedPoints(np.zeros((0, 7)), empty, empty, np.zeros((0, 3)), channels, empty, files)
-        return AccumulatedPoints(np.concatenate(parts), np.concatenate(ranks), np.concatenate(radars),
-                                 np.concatenate(raws), channels, np.concatenate(sweep_ids), files)
+        return AccumulatedPoints(
+            np.concatenate(parts),
+            np.concatenate(ranks),
+            np.concatenate(radars),
+            np.concatenate(raws),
+            channels,
+            np.concatenate(sweep_ids),
+            files,
+        )
 
-    def _sweep(self, frame: Frame, sweep: RadarSweepRecord, stats: RadarChannelStats,
-               report: RadarReport) -> tuple[np.ndarray, np.ndarray] | None:
+    def _sweep(
+        self, frame: Frame, sweep: RadarSweepRecord, stats: RadarChannelStats, report: RadarReport
+    ) -> tuple[np.ndarray, np.ndarray] | None:
         """(feats [n, 7], sensor xyz [n, 3]) of one sweep, or None when it is skipped."""
         try:
             pts = self._read(sweep)
             finite = self._finite_rows(frame, sweep, pts, report)
         except InputError as err:
-            handle(err.located(sensor=sweep.channel, frame=frame.label, file=sweep.location),
-                   self.on_error, report.issues, "sweep skipped")
+            handle(
+                err.located(sensor=sweep.channel, frame=frame.label, file=sweep.location),
+                self.on_error,
+                report.issues,
+                "sweep skipped",
+            )
             stats.sweeps_skipped += 1
             return None
         stats.sweeps_used += 1
         if pts.num_read == 0:
-            report.issues.append(FrameIssue("radar_empty", sweep.channel, sweep.location, "radar cloud is empty",
-                                            "no points from this sweep"))
+            report.issues.append(
+                FrameIssue(
+                    "radar_empty",
+                    sweep.channel,
+                    sweep.location,
+                    "radar cloud is empty",
+                    "no points from this sweep",
+                )
+            )
         stats.points_read += pts.num_read
         stats.dropped_filter += pts.num_filtered
         stats.dropped_nan += int((~finite).sum())
         xyz, vel, rcs = pts.xyz[finite], pts.vel[finite], pts.rcs[finite]
         to_ref = sweep_to_reference(sweep.sensor2ego, sweep.ego2global, frame.ego2global, frame.ref2ego)
         dt = max(0.0, (frame.timestamp_us - sweep.timestamp_us) * 1e-6)
-        feats = np.concatenate([
-            apply_points(to_ref, xyz),  # (n, 3)
-            rcs[:, None],  # (n, 1)
-            apply_vectors(to_ref, vel)[:, :2],  # (n, 2): velocity rotated into the reference frame
-            np.full((len(xyz), 1), dt),  # (n, 1)
-        ], axis=1)  # (n, 7)
+        feats = np.concatenate(
+            [
+                apply_points(to_ref, xyz),  # (n, 3)
+                rcs[:, None],  # (n, 1)
+                apply_vectors(to_ref, vel)[:, :2],  # (n, 2): velocity rotated into the reference frame
+                np.full((len(xyz), 1), dt),  # (n, 1)
+            ],
+            axis=1,
+        )  # (n, 7)
         return feats, xyz
 
     def _read(self, sweep: RadarSweepRecord) -> SweepPoints:
@@ -294,46 +341,57 @@ class RadarPreprocessor:
             raise MissingFileError("radar sweep file does not exist", file=sweep.path, sensor=sweep.channel)
         return self.reader(sweep.path)
 
-    def _finite_rows(self, frame: Frame, sweep: RadarSweepRecord, pts: SweepPoints,
-                     report: RadarReport) -> np.ndarray:
+    def _finite_rows(
+        self, frame: Frame, sweep: RadarSweepRecord, pts: SweepPoints, report: RadarReport
+    ) -> np.ndarray:
         """Mask of rows without NaN/inf; under "fail" a NaN row is a CorruptFileError."""
         finite = np.isfinite(pts.xyz).all(1) & np.isfinite(pts.vel).all(1) & np.isfinite(pts.rcs)
         bad = int((~finite).sum())
         if bad:
-            err = CorruptFileError(f"{bad} of {len(finite)} radar points hold NaN or inf", file=sweep.location,
-                                   sensor=sweep.channel, frame=frame.label)
+            err = CorruptFileError(
+                f"{bad} of {len(finite)} radar points hold NaN or inf",
+                file=sweep.location,
+                sensor=sweep.channel,
+                frame=frame.label,
+            )
             if self.on_error == "fail":
                 raise err
-            report.issues.append(FrameIssue("radar_nan", sweep.channel, sweep.location, err.reason,
-                                            f"{bad} rows dropped"))
+            report.issues.append(
+                FrameIssue("radar_nan", sweep.channel, sweep.location, err.reason, f"{bad} rows dropped")
+            )
         return finite
 
     def _in_range(self, xyz: np.ndarray) -> np.ndarray:
         lo, hi = self.pcr[:3], self.pcr[3:]
         return ((xyz >= lo) & (xyz < hi)).all(axis=1)
 
-    def _reduce(self, frame: Frame, acc: AccumulatedPoints, idx: np.ndarray,
-                report: RadarReport) -> np.ndarray:
+    def _reduce(
+        self, frame: Frame, acc: AccumulatedPoints, idx: np.ndarray, report: RadarReport
+    ) -> np.ndarray:
         """At most max_points of `idx`: newest sweep first, then nearest, then input order; kept sorted."""
         if len(idx) <= self.max_points:
             return idx
         dist = np.hypot(acc.feats[idx, 0], acc.feats[idx, 1])
         order = np.lexsort((idx, dist, acc.rank[idx]))  # last key is primary
-        kept = np.sort(idx[order[:self.max_points]])
+        kept = np.sort(idx[order[: self.max_points]])
         dropped = np.zeros(len(acc.feats), dtype=bool)
         dropped[idx] = True
         dropped[kept] = False
         self._count(report, acc, dropped, "dropped_limit")
-        per_radar = ", ".join(f"{ch} {st.dropped_limit}" for ch, st in report.per_radar.items()
-                              if st.dropped_limit)
+        per_radar = ", ".join(
+            f"{ch} {st.dropped_limit}" for ch, st in report.per_radar.items() if st.dropped_limit
+        )
         sizes = np.bincount(acc.sweep[idx], minlength=len(acc.sweep_files))
         big_ch, big_path = acc.sweep_files[int(np.argmax(sizes))]
-        msg = (f"{len(idx)} radar points in range exceed max_points={self.max_points}: kept the newest "
-               f"sweeps, nearest first; dropped {len(idx) - self.max_points} ({per_radar}); largest sweep "
-               f"{big_path} ({int(sizes.max())} points in range)")
+        msg = (
+            f"{len(idx)} radar points in range exceed max_points={self.max_points}: kept the newest "
+            f"sweeps, nearest first; dropped {len(idx) - self.max_points} ({per_radar}); largest sweep "
+            f"{big_path} ({int(sizes.max())} points in range)"
+        )
         log.warning("%s [%s]", msg, frame.label)
-        report.issues.append(FrameIssue("radar_limit", big_ch, big_path, msg,
-                                        f"{len(idx) - self.max_points} points dropped"))
+        report.issues.append(
+            FrameIssue("radar_limit", big_ch, big_path, msg, f"{len(idx) - self.max_points} points dropped")
+        )
         return kept
 
     @staticmethod

@@ -21,8 +21,15 @@ class InputError(SparcRuntimeError):
     kind = "input"
     action = "check the recording; rerun with on_error='degrade' to skip the input and go on"
 
-    def __init__(self, reason: str, *, file: str | None = None, sensor: str | None = None,
-                 frame: str | None = None, action: str | None = None) -> None:
+    def __init__(
+        self,
+        reason: str,
+        *,
+        file: str | None = None,
+        sensor: str | None = None,
+        frame: str | None = None,
+        action: str | None = None,
+    ) -> None:
         self.reason, self.file, self.sensor, self.frame = reason, file, sensor, frame
         if action is not None:
             self.action = action
@@ -32,8 +39,9 @@ class InputError(SparcRuntimeError):
         where = f"sensor {self.sensor or '-'}, file {self.file or '-'}, frame {self.frame or '-'}"
         return f"{self.kind}: {self.reason} [{where}]; {self.action}"
 
-    def located(self, *, file: str | None = None, sensor: str | None = None,
-                frame: str | None = None) -> InputError:
+    def located(
+        self, *, file: str | None = None, sensor: str | None = None, frame: str | None = None
+    ) -> InputError:
         """Fills the location fields that are still unset (in place) and refreshes the message."""
         self.file, self.sensor, self.frame = self.file or file, self.sensor or sensor, self.frame or frame
         self.args = (self._message(),)
@@ -48,8 +56,9 @@ class InputError(SparcRuntimeError):
 
     def to_issue(self, action: str) -> FrameIssue:
         """The FrameIssue recorded when this error is degraded instead of raised."""
-        return FrameIssue(kind=self.kind, sensor=self.sensor, file=self.file, message=self.reason,
-                          action=action)
+        return FrameIssue(
+            kind=self.kind, sensor=self.sensor, file=self.file, message=self.reason, action=action
+        )
 
 
 class MissingFileError(InputError):
@@ -85,13 +94,26 @@ class CalibrationInputError(InputError, _CalibCalibrationError):
     kind = "calibration"
     action = _CalibCalibrationError.action
 
-    def __init__(self, reason: str, *, file: str | None = None, sensor: str | None = None,
-                 frame: str | None = None, action: str | None = None) -> None:
+    def __init__(
+        self,
+        reason: str,
+        *,
+        file: str | None = None,
+        sensor: str | None = None,
+        frame: str | None = None,
+        action: str | None = None,
+    ) -> None:
         InputError.__init__(self, reason, file=file, sensor=sensor, frame=frame, action=action)
 
     @classmethod
-    def from_calib(cls, err: _CalibCalibrationError, *, sensor: str | None = None,
-                   file: str | None = None, frame: str | None = None) -> CalibrationInputError:
+    def from_calib(
+        cls,
+        err: _CalibCalibrationError,
+        *,
+        sensor: str | None = None,
+        file: str | None = None,
+        frame: str | None = None,
+    ) -> CalibrationInputError:
         """calib/'s error with the reader's location fields added."""
         return cls(err.reason, sensor=err.sensor or sensor, file=err.file or file, frame=err.frame or frame)
 

@@ -33,7 +33,9 @@ class CameraRecord:
     sensor2ego: np.ndarray  # (4, 4) float64
     ego2global: np.ndarray  # (4, 4) float64, ego pose at the camera's timestamp
     image_size: tuple[int, int] | None = None  # (w, h) as recorded in the table, None if not recorded
-    data: np.ndarray | bytes | None = None  # live image: (h, w, 3) uint8 BGR or JPEG/PNG bytes; None: read `path`
+    data: np.ndarray | bytes | None = (
+        None  # live image: (h, w, 3) uint8 BGR or JPEG/PNG bytes; None: read `path`
+    )
 
     @property
     def location(self) -> str:
@@ -108,11 +110,21 @@ class Frame:
     error: InputError | None = None  # set when the frame cannot be processed at all (record it as failed)
 
     @classmethod
-    def from_arrays(cls, *, cameras: Mapping[str, CameraArrays | None], camera_names: Sequence[str],
-                    radars: Mapping[str, Sequence[SweepArrays]], ego2global: np.ndarray, timestamp_us: int,
-                    sample_token: str, scene_name: str = "live", scene_token: str | None = None,
-                    scene_start: bool = False, index_in_scene: int = 0,
-                    ref2ego: np.ndarray | None = None) -> Frame:
+    def from_arrays(
+        cls,
+        *,
+        cameras: Mapping[str, CameraArrays | None],
+        camera_names: Sequence[str],
+        radars: Mapping[str, Sequence[SweepArrays]],
+        ego2global: np.ndarray,
+        timestamp_us: int,
+        sample_token: str,
+        scene_name: str = "live",
+        scene_token: str | None = None,
+        scene_start: bool = False,
+        index_in_scene: int = 0,
+        ref2ego: np.ndarray | None = None,
+    ) -> Frame:
         """A frame from live sensor data, no dataset on disk.
 
         cameras: channel -> image and calibration; camera_names: the model's camera order
@@ -126,34 +138,61 @@ class Frame:
         """
         pose = _matrix(ego2global, (4, 4), "ego2global")
         ts = int(timestamp_us)
-        frame = cls(scene_name=scene_name, scene_token=scene_token or scene_name, sample_token=sample_token,
-                    index_in_scene=int(index_in_scene), scene_start=bool(scene_start), timestamp_us=ts,
-                    ego2global=pose, ref2ego=np.eye(4) if ref2ego is None else _matrix(ref2ego, (4, 4), "ref2ego"))
+        frame = cls(
+            scene_name=scene_name,
+            scene_token=scene_token or scene_name,
+            sample_token=sample_token,
+            index_in_scene=int(index_in_scene),
+            scene_start=bool(scene_start),
+            timestamp_us=ts,
+            ego2global=pose,
+            ref2ego=np.eye(4) if ref2ego is None else _matrix(ref2ego, (4, 4), "ref2ego"),
+        )
         for name in cameras:
             if name not in camera_names:
-                raise SelectionError(f"camera {name!r} is not one of the model's cameras {list(camera_names)}")
+                raise SelectionError(
+                    f"camera {name!r} is not one of the model's cameras {list(camera_names)}"
+                )
         for name in camera_names:
             cam = cameras.get(name)
             if cam is None:
                 frame.cameras.append(None)
-                err = MissingRecordError("no image for this camera in the live frame", sensor=name,
-                                         frame=frame.label)
+                err = MissingRecordError(
+                    "no image for this camera in the live frame", sensor=name, frame=frame.label
+                )
                 frame.issues.append(err.to_issue("camera zero-filled"))
                 continue
-            frame.cameras.append(CameraRecord(
-                channel=name, path="", timestamp_us=ts if cam.timestamp_us is None else int(cam.timestamp_us),
-                intrinsic=_matrix(cam.intrinsic, (3, 3), f"{name} intrinsic"),
-                sensor2ego=_matrix(cam.sensor2ego, (4, 4), f"{name} sensor2ego"),
-                ego2global=pose if cam.ego2global is None else _matrix(cam.ego2global, (4, 4), f"{name} ego2global"),
-                image_size=None if cam.image_size is None else (int(cam.image_size[0]), int(cam.image_size[1])),
-                data=cam.image))
+            frame.cameras.append(
+                CameraRecord(
+                    channel=name,
+                    path="",
+                    timestamp_us=ts if cam.timestamp_us is None else int(cam.timestamp_us),
+                    intrinsic=_matrix(cam.intrinsic, (3, 3), f"{name} intrinsic"),
+                    sensor2ego=_matrix(cam.sensor2ego, (4, 4), f"{name} sensor2ego"),
+                    ego2global=pose
+                    if cam.ego2global is None
+                    else _matrix(cam.ego2global, (4, 4), f"{name} ego2global"),
+                    image_size=None
+                    if cam.image_size is None
+                    else (int(cam.image_size[0]), int(cam.image_size[1])),
+                    data=cam.image,
+                )
+            )
         for name, sweeps in radars.items():
             for k, sw in enumerate(sweeps):
-                frame.radars.append(RadarSweepRecord(
-                    channel=name, path="", timestamp_us=ts if sw.timestamp_us is None else int(sw.timestamp_us),
-                    sensor2ego=_matrix(sw.sensor2ego, (4, 4), f"{name} sensor2ego"),
-                    ego2global=pose if sw.ego2global is None else _matrix(sw.ego2global, (4, 4), f"{name} ego2global"),
-                    is_key_frame=k == 0, data=sw.points))
+                frame.radars.append(
+                    RadarSweepRecord(
+                        channel=name,
+                        path="",
+                        timestamp_us=ts if sw.timestamp_us is None else int(sw.timestamp_us),
+                        sensor2ego=_matrix(sw.sensor2ego, (4, 4), f"{name} sensor2ego"),
+                        ego2global=pose
+                        if sw.ego2global is None
+                        else _matrix(sw.ego2global, (4, 4), f"{name} ego2global"),
+                        is_key_frame=k == 0,
+                        data=sw.points,
+                    )
+                )
         return frame
 
     @property
@@ -176,6 +215,8 @@ def _matrix(value, shape: tuple[int, int], what: str) -> np.ndarray:
     calibration checks (unit rotation, finite values) run in calib/ when the frame is preprocessed."""
     arr = np.asarray(value, dtype=np.float64)
     if arr.shape != shape:
-        raise CalibrationInputError(f"{what} must be {shape[0]}x{shape[1]}, got shape {arr.shape}",
-                               sensor=what.split()[0] if " " in what else None)
+        raise CalibrationInputError(
+            f"{what} must be {shape[0]}x{shape[1]}, got shape {arr.shape}",
+            sensor=what.split()[0] if " " in what else None,
+        )
     return arr

@@ -37,13 +37,28 @@ from sparc.runtime.sources.frame import CameraRecord, Frame, RadarSweepRecord
 log = logging.getLogger(__name__)
 
 NUSCENES_TABLES = (
-    "attribute", "calibrated_sensor", "category", "ego_pose", "instance", "log", "map", "sample",
-    "sample_annotation", "sample_data", "scene", "sensor", "visibility",
+    "attribute",
+    "calibrated_sensor",
+    "category",
+    "ego_pose",
+    "instance",
+    "log",
+    "map",
+    "sample",
+    "sample_annotation",
+    "sample_data",
+    "scene",
+    "sensor",
+    "visibility",
 )
 # Tables this reader needs; the others only have to exist (the devkit reads them).
 _USED_TABLES = ("calibrated_sensor", "ego_pose", "sample", "sample_data", "scene", "sensor")
 NUSCENES_RADARS = (
-    "RADAR_FRONT", "RADAR_FRONT_LEFT", "RADAR_FRONT_RIGHT", "RADAR_BACK_LEFT", "RADAR_BACK_RIGHT",
+    "RADAR_FRONT",
+    "RADAR_FRONT_LEFT",
+    "RADAR_FRONT_RIGHT",
+    "RADAR_BACK_LEFT",
+    "RADAR_BACK_RIGHT",
 )
 
 
@@ -61,10 +76,18 @@ class NuScenesSource:
     POSE_CHANNELS: tuple[str, ...] = ("LIDAR_TOP",)  # keyframe pose: first of these present, else a camera
     RADAR_FORMAT = "nuscenes"  # how sparc.runtime.preprocess.radar reads this source's sweeps
 
-    def __init__(self, dataroot: str | os.PathLike, version: str, scenes: Sequence[str] | None = None,
-                 split: str | None = None, cameras: Sequence[str] | None = None,
-                 radars: Sequence[str] | None = None, sweeps: int = 6, reference_frame: str = "ego",
-                 on_error: str = "degrade") -> None:
+    def __init__(
+        self,
+        dataroot: str | os.PathLike,
+        version: str,
+        scenes: Sequence[str] | None = None,
+        split: str | None = None,
+        cameras: Sequence[str] | None = None,
+        radars: Sequence[str] | None = None,
+        sweeps: int = 6,
+        reference_frame: str = "ego",
+        on_error: str = "degrade",
+    ) -> None:
         self.dataroot, self.version = str(dataroot), version
         self.on_error = check_policy(on_error)
         if sweeps < 1:
@@ -121,15 +144,20 @@ class NuScenesSource:
     def _load_tables(self) -> dict[str, list[dict]]:
         folder = os.path.join(self.dataroot, self.version)
         if not os.path.isdir(folder):
-            raise MissingFileError(f"no table folder {folder}", file=folder,
-                                   action=f"pass the dataroot that contains {self.version}/ and its tables")
+            raise MissingFileError(
+                f"no table folder {folder}",
+                file=folder,
+                action=f"pass the dataroot that contains {self.version}/ and its tables",
+            )
         tables = {}
         for name in self.TABLES:
             path = self.table_path(name)
             if not os.path.exists(path):
-                raise MissingFileError(f"table {name}.json is missing", file=path,
-                                       action=f"a recording needs all {len(self.TABLES)} tables: "
-                                              f"{', '.join(self.TABLES)}")
+                raise MissingFileError(
+                    f"table {name}.json is missing",
+                    file=path,
+                    action=f"a recording needs all {len(self.TABLES)} tables: {', '.join(self.TABLES)}",
+                )
             if name not in _USED_TABLES:
                 continue
             try:
@@ -203,16 +231,25 @@ class NuScenesSource:
         official = _official_split(split)
         if official is None:
             have = f"{path} has {sorted(splits)}" if splits else f"{path} does not exist"
-            raise SelectionError(f"unknown split {split!r}: {have}, and it is not an official nuScenes split "
-                                 f"(those need nuscenes-devkit installed); pass scenes=[...] or add the split to "
-                                 f"splits.json as {{\"name\": [scene names]}}")
+            raise SelectionError(
+                f"unknown split {split!r}: {have}, and it is not an official nuScenes split "
+                f"(those need nuscenes-devkit installed); pass scenes=[...] or add the split to "
+                f'splits.json as {{"name": [scene names]}}'
+            )
         present = [name for name in official if name in self._scene_by_name]
         if not present:
-            raise SelectionError(f"official split {split!r} has none of this recording's scenes "
-                                 f"({len(self._scene_by_name)} scenes in {self.version})")
+            raise SelectionError(
+                f"official split {split!r} has none of this recording's scenes "
+                f"({len(self._scene_by_name)} scenes in {self.version})"
+            )
         if len(present) < len(official):
-            log.warning("split %s: %d of its %d scenes are in %s; reading those", split, len(present),
-                        len(official), self.version)
+            log.warning(
+                "split %s: %d of its %d scenes are in %s; reading those",
+                split,
+                len(present),
+                len(official),
+                self.version,
+            )
         return present
 
     def _sample_chain(self, scene: dict) -> list[str]:
@@ -220,11 +257,15 @@ class NuScenesSource:
         tokens, token = [], scene.get("first_sample_token", "")
         while token:
             if token not in self._sample:
-                raise CorruptFileError(f"scene {scene['name']}: sample {token} (sample #{len(tokens)}) is "
-                                       f"not in the sample table", file=self.table_path("sample"))
+                raise CorruptFileError(
+                    f"scene {scene['name']}: sample {token} (sample #{len(tokens)}) is "
+                    f"not in the sample table",
+                    file=self.table_path("sample"),
+                )
             if len(tokens) > len(self._sample):
-                raise CorruptFileError(f"scene {scene['name']}: the sample next chain loops",
-                                       file=self.table_path("sample"))
+                raise CorruptFileError(
+                    f"scene {scene['name']}: the sample next chain loops", file=self.table_path("sample")
+                )
             tokens.append(token)
             token = self._sample[token].get("next", "")
         return tokens
@@ -234,9 +275,16 @@ class NuScenesSource:
     def frame(self, scene: dict, sample_token: str, index: int, prev_ts: int | None = None) -> Frame:
         """The Frame of one sample; `prev_ts` is the previous frame's timestamp (order check)."""
         sample = self._sample[sample_token]
-        frame = Frame(scene_name=scene["name"], scene_token=scene["token"], sample_token=sample_token,
-                      index_in_scene=index, scene_start=index == 0, timestamp_us=int(sample["timestamp"]),
-                      ego2global=np.eye(4), ref2ego=np.eye(4))
+        frame = Frame(
+            scene_name=scene["name"],
+            scene_token=scene["token"],
+            sample_token=sample_token,
+            index_in_scene=index,
+            scene_start=index == 0,
+            timestamp_us=int(sample["timestamp"]),
+            ego2global=np.eye(4),
+            ref2ego=np.eye(4),
+        )
         keys = self._key_sd.get(sample_token, {})
         try:
             self._check_order(frame, prev_ts)
@@ -255,8 +303,11 @@ class NuScenesSource:
     def _check_order(self, frame: Frame, prev_ts: int | None) -> None:
         if prev_ts is None or frame.timestamp_us > prev_ts:
             return
-        err = TimestampOrderError(f"sample timestamp {frame.timestamp_us} is not after the previous sample's "
-                                  f"{prev_ts}", file=self.table_path("sample"), frame=frame.label)
+        err = TimestampOrderError(
+            f"sample timestamp {frame.timestamp_us} is not after the previous sample's {prev_ts}",
+            file=self.table_path("sample"),
+            frame=frame.label,
+        )
         handle(err, self.on_error, frame.issues, "memory reset: frame treated as a scene start")
         frame.scene_start = True
 
@@ -272,28 +323,44 @@ class NuScenesSource:
                 handle(err, self.on_error, frame.issues, "next sensor's ego pose used as the keyframe pose")
         if last is not None:
             raise last
-        raise MissingRecordError(f"no keyframe sample_data of {list(self.POSE_CHANNELS)} or any camera for "
-                                 f"this sample, so it has no reference pose",
-                                 file=self.table_path("sample_data"), frame=frame.label)
+        raise MissingRecordError(
+            f"no keyframe sample_data of {list(self.POSE_CHANNELS)} or any camera for "
+            f"this sample, so it has no reference pose",
+            file=self.table_path("sample_data"),
+            frame=frame.label,
+        )
 
     def _ref2ego(self, frame: Frame, keys: dict[str, dict]) -> np.ndarray:
         if self.reference_frame == "ego":
             return np.eye(4)
         ch = self.reference_frame
         if ch not in keys:
-            raise MissingRecordError(f"reference frame {ch} has no keyframe sample_data in this sample",
-                                     sensor=ch, file=self.table_path("sample_data"), frame=frame.label)
+            raise MissingRecordError(
+                f"reference frame {ch} has no keyframe sample_data in this sample",
+                sensor=ch,
+                file=self.table_path("sample_data"),
+                frame=frame.label,
+            )
         try:
             return reference_to_ego(ch, {ch: self._sensor2ego(keys[ch], ch, frame)})
         except CalibrationError as err:
-            raise CalibrationInputError.from_calib(err, file=self.table_path("calibrated_sensor"),
-                                              frame=frame.label) from err
+            raise CalibrationInputError.from_calib(
+                err, file=self.table_path("calibrated_sensor"), frame=frame.label
+            ) from err
 
     def _camera(self, frame: Frame, sd: dict | None, channel: str) -> CameraRecord | None:
         if sd is None:
-            handle(MissingRecordError("no keyframe sample_data for this camera", sensor=channel,
-                                      file=self.table_path("sample_data"), frame=frame.label),
-                   self.on_error, frame.issues, "camera zero-filled")
+            handle(
+                MissingRecordError(
+                    "no keyframe sample_data for this camera",
+                    sensor=channel,
+                    file=self.table_path("sample_data"),
+                    frame=frame.label,
+                ),
+                self.on_error,
+                frame.issues,
+                "camera zero-filled",
+            )
             return None
         try:
             cs = self._calib_record(sd, channel, frame)
@@ -303,25 +370,44 @@ class NuScenesSource:
             handle(err, self.on_error, frame.issues, "camera zero-filled")
             return None
         w, h = int(sd.get("width") or 0), int(sd.get("height") or 0)
-        return CameraRecord(channel=channel, path=self._data_path(sd), timestamp_us=int(sd["timestamp"]),
-                            intrinsic=intrinsic, sensor2ego=sensor2ego, ego2global=pose,
-                            image_size=(w, h) if w > 0 and h > 0 else None)
+        return CameraRecord(
+            channel=channel,
+            path=self._data_path(sd),
+            timestamp_us=int(sd["timestamp"]),
+            intrinsic=intrinsic,
+            sensor2ego=sensor2ego,
+            ego2global=pose,
+            image_size=(w, h) if w > 0 and h > 0 else None,
+        )
 
     def _radar_sweeps(self, frame: Frame, sd: dict | None, channel: str) -> list[RadarSweepRecord]:
         """The keyframe sweep and up to sweeps-1 previous ones, newest first."""
         if sd is None:
-            handle(MissingRecordError("no keyframe sample_data for this radar", sensor=channel,
-                                      file=self.table_path("sample_data"), frame=frame.label),
-                   self.on_error, frame.issues, "radar skipped")
+            handle(
+                MissingRecordError(
+                    "no keyframe sample_data for this radar",
+                    sensor=channel,
+                    file=self.table_path("sample_data"),
+                    frame=frame.label,
+                ),
+                self.on_error,
+                frame.issues,
+                "radar skipped",
+            )
             return []
         out: list[RadarSweepRecord] = []
         while sd is not None and len(out) < self.sweeps:
             try:
-                out.append(RadarSweepRecord(
-                    channel=channel, path=self._data_path(sd), timestamp_us=int(sd["timestamp"]),
-                    sensor2ego=self._sensor2ego(sd, channel, frame),
-                    ego2global=self._ego2global(sd, channel, frame),
-                    is_key_frame=bool(sd.get("is_key_frame"))))
+                out.append(
+                    RadarSweepRecord(
+                        channel=channel,
+                        path=self._data_path(sd),
+                        timestamp_us=int(sd["timestamp"]),
+                        sensor2ego=self._sensor2ego(sd, channel, frame),
+                        ego2global=self._ego2global(sd, channel, frame),
+                        is_key_frame=bool(sd.get("is_key_frame")),
+                    )
+                )
             except CalibrationInputError as err:
                 handle(err, self.on_error, frame.issues, "sweep skipped")
             sd = self._prev_sweep(frame, sd, channel)
@@ -334,12 +420,19 @@ class NuScenesSource:
         prev = self._sd.get(token)
         if prev is None:
             err: InputError = MissingRecordError(
-                f"sample_data {sd['token']} has prev {token}, which is not in the table", sensor=channel,
-                file=self.table_path("sample_data"), frame=frame.label)
+                f"sample_data {sd['token']} has prev {token}, which is not in the table",
+                sensor=channel,
+                file=self.table_path("sample_data"),
+                frame=frame.label,
+            )
         elif int(prev["timestamp"]) >= int(sd["timestamp"]):
-            err = TimestampOrderError(f"sweep {prev['filename']} ({prev['timestamp']}) is not older than its "
-                                      f"next sweep {sd['filename']} ({sd['timestamp']})", sensor=channel,
-                                      file=self.table_path("sample_data"), frame=frame.label)
+            err = TimestampOrderError(
+                f"sweep {prev['filename']} ({prev['timestamp']}) is not older than its "
+                f"next sweep {sd['filename']} ({sd['timestamp']})",
+                sensor=channel,
+                file=self.table_path("sample_data"),
+                frame=frame.label,
+            )
         else:
             return prev
         handle(err, self.on_error, frame.issues, "older sweeps of this radar not used")
@@ -353,17 +446,22 @@ class NuScenesSource:
     def _calib_record(self, sd: dict, channel: str, frame: Frame) -> dict:
         cs = self._calib.get(sd.get("calibrated_sensor_token", ""))
         if cs is None:
-            raise CalibrationInputError(f"calibrated_sensor {sd.get('calibrated_sensor_token')!r} of sample_data "
-                                   f"{sd['token']} is missing", sensor=channel,
-                                   file=self.table_path("calibrated_sensor"), frame=frame.label)
+            raise CalibrationInputError(
+                f"calibrated_sensor {sd.get('calibrated_sensor_token')!r} of sample_data "
+                f"{sd['token']} is missing",
+                sensor=channel,
+                file=self.table_path("calibrated_sensor"),
+                frame=frame.label,
+            )
         return cs
 
     def _intrinsic(self, cs: dict, channel: str, frame: Frame) -> np.ndarray:
         try:
             return check_intrinsic(cs.get("camera_intrinsic"), sensor=channel)
         except CalibrationError as err:
-            raise CalibrationInputError.from_calib(err, file=self.table_path("calibrated_sensor"),
-                                              frame=frame.label) from err
+            raise CalibrationInputError.from_calib(
+                err, file=self.table_path("calibrated_sensor"), frame=frame.label
+            ) from err
 
     def _sensor2ego(self, sd: dict, channel: str, frame: Frame) -> np.ndarray:
         cs = self._calib_record(sd, channel, frame)
@@ -372,17 +470,21 @@ class NuScenesSource:
     def _ego2global(self, sd: dict, channel: str, frame: Frame) -> np.ndarray:
         pose = self._pose.get(sd.get("ego_pose_token", ""))
         if pose is None:
-            raise CalibrationInputError(f"ego_pose {sd.get('ego_pose_token')!r} of sample_data {sd['token']} is "
-                                   "missing",
-                                   sensor=channel, file=self.table_path("ego_pose"), frame=frame.label)
+            raise CalibrationInputError(
+                f"ego_pose {sd.get('ego_pose_token')!r} of sample_data {sd['token']} is missing",
+                sensor=channel,
+                file=self.table_path("ego_pose"),
+                frame=frame.label,
+            )
         return self._cached_transform("ego_pose", pose, channel, frame)
 
     def _cached_transform(self, table: str, rec: dict, channel: str, frame: Frame) -> np.ndarray:
         key = (table, rec["token"])
         if key not in self._transform_cache:
             try:
-                self._transform_cache[key] = make_transform(rec.get("rotation"), rec.get("translation"),
-                                                            sensor=channel)
+                self._transform_cache[key] = make_transform(
+                    rec.get("rotation"), rec.get("translation"), sensor=channel
+                )
             except CalibrationError as err:
                 where = f"{self.table_path(table)} (token {rec['token']})"
                 raise CalibrationInputError.from_calib(err, file=where, frame=frame.label) from err

@@ -12,13 +12,28 @@ from sparc.config import TRUCKSCENES_CAMERAS
 from sparc.runtime.sources.nuscenes import NuScenesSource
 
 TRUCKSCENES_TABLES = (
-    "attribute", "calibrated_sensor", "category", "ego_motion_cabin", "ego_motion_chassis", "ego_pose",
-    "instance", "sample", "sample_annotation", "sample_data", "scene", "sensor", "visibility",
+    "attribute",
+    "calibrated_sensor",
+    "category",
+    "ego_motion_cabin",
+    "ego_motion_chassis",
+    "ego_pose",
+    "instance",
+    "sample",
+    "sample_annotation",
+    "sample_data",
+    "scene",
+    "sensor",
+    "visibility",
     "weather_annotation",
 )
 TRUCKSCENES_RADARS = (
-    "RADAR_LEFT_FRONT", "RADAR_LEFT_BACK", "RADAR_LEFT_SIDE",
-    "RADAR_RIGHT_FRONT", "RADAR_RIGHT_BACK", "RADAR_RIGHT_SIDE",
+    "RADAR_LEFT_FRONT",
+    "RADAR_LEFT_BACK",
+    "RADAR_LEFT_SIDE",
+    "RADAR_RIGHT_FRONT",
+    "RADAR_RIGHT_BACK",
+    "RADAR_RIGHT_SIDE",
 )
 
 

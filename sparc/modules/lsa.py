@@ -44,7 +44,7 @@ class LocalSelfAttention(nn.Module):
         q_len, c = query.shape
         dh = c // self.heads
         mask = self.head_mask.to(query.dtype)  # (C, H)
-        q = self.q_proj(query + query_pos) * (dh ** -0.5)  # (Q, C)
+        q = self.q_proj(query + query_pos) * (dh**-0.5)  # (Q, C)
         keys = gather_rows(self.k_proj(key + key_pos), nbr_idx)  # (Q, k, C)
         vals = gather_rows(self.v_proj(key), nbr_idx)  # (Q, k, C)
         logits = torch.matmul(keys, q[:, :, None] * mask).float()  # (Q, k, H)

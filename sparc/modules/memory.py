@@ -37,8 +37,9 @@ class MemoryState(NamedTuple):
     pose: torch.Tensor
 
 
-def propagate(state: MemoryState, ego_delta: torch.Tensor, dt: torch.Tensor,
-              prev_exists: torch.Tensor) -> MemoryState:
+def propagate(
+    state: MemoryState, ego_delta: torch.Tensor, dt: torch.Tensor, prev_exists: torch.Tensor
+) -> MemoryState:
     """Moves the queue from the previous into the current reference frame, ages it, zeroes it at a
     scene start. ego_delta [4, 4], dt [1], prev_exists [1]."""
     delta = ego_delta.float()
@@ -48,8 +49,9 @@ def propagate(state: MemoryState, ego_delta: torch.Tensor, dt: torch.Tensor,
     vel = state.vel.float() @ rot[:2, :2].T  # (M, 2): rotation about the vertical axis
     pose = torch.matmul(delta[None], state.pose.float())  # (M, 4, 4): entry frame -> current frame
     age = state.age.float() + dt.float()  # (M, 1)
-    return MemoryState(state.embed * keep.to(state.embed.dtype), ref * keep, vel * keep, age * keep,
-                       pose * keep)
+    return MemoryState(
+        state.embed * keep.to(state.embed.dtype), ref * keep, vel * keep, age * keep, pose * keep
+    )
 
 
 def memory_valid(state: MemoryState) -> torch.Tensor:
@@ -62,8 +64,15 @@ def motion_code(vel: torch.Tensor, age: torch.Tensor, pose: torch.Tensor) -> tor
     return torch.cat([vel.float(), age.float(), pose[:, :3, :].reshape(-1, 12).float()], dim=1)
 
 
-def push(state: MemoryState, embed: torch.Tensor, centre: torch.Tensor, vel: torch.Tensor,
-         score: torch.Tensor, valid: torch.Tensor, k: int) -> MemoryState:
+def push(
+    state: MemoryState,
+    embed: torch.Tensor,
+    centre: torch.Tensor,
+    vel: torch.Tensor,
+    score: torch.Tensor,
+    valid: torch.Tensor,
+    k: int,
+) -> MemoryState:
     """Prepends the k best queries of this frame and truncates to the queue length.
 
     embed [Q, C] last-layer features, centre [Q, 3] metres, vel [Q, 2], score [Q] max class score,

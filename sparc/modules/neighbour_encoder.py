@@ -49,8 +49,9 @@ class NeighbourEncoder(nn.Module):
         self.fuse = nn.Linear(2 * c, c)
         self.norm = nn.LayerNorm(c)
 
-    def forward(self, feats: torch.Tensor, xyz: torch.Tensor, grid: torch.Tensor,
-                valid: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, feats: torch.Tensor, xyz: torch.Tensor, grid: torch.Tensor, valid: torch.Tensor
+    ) -> torch.Tensor:
         k = min(self.k, xyz.shape[0])
         x = self.embed(feats)  # (P, C)
         idx, nbr_valid = knn(xyz, xyz, valid, k)  # (P, k)
@@ -62,4 +63,3 @@ class NeighbourEncoder(nn.Module):
         nearest, _ = knn(xyz, centre_xyz, centre_valid, 1)  # (P, 1)
         up = gather_rows(centre, nearest[:, 0])  # (P, C)
         return self.norm(self.fuse(torch.cat([x, up], dim=1)))  # (P, 2C) -> (P, C)
-

@@ -33,7 +33,11 @@ def point_stem(in_channels: int, channels: int, depth: int) -> nn.Sequential:
     """Per-point embedding: `depth` x (Linear + LayerNorm + GELU)."""
     layers: list[nn.Module] = []
     for i in range(depth):
-        layers += [nn.Linear(in_channels if i == 0 else channels, channels), nn.LayerNorm(channels), nn.GELU()]
+        layers += [
+            nn.Linear(in_channels if i == 0 else channels, channels),
+            nn.LayerNorm(channels),
+            nn.GELU(),
+        ]
     return nn.Sequential(*layers)
 
 
@@ -54,8 +58,15 @@ class DropPath(nn.Module):
 class PointLevel:
     """The points of one U-Net level: coordinates, cells, validity, and cached orders and neighbours."""
 
-    def __init__(self, xyz: torch.Tensor, grid: torch.Tensor, valid: torch.Tensor, depth: int,
-                 orders: list[str], k: int):
+    def __init__(
+        self,
+        xyz: torch.Tensor,
+        grid: torch.Tensor,
+        valid: torch.Tensor,
+        depth: int,
+        orders: list[str],
+        k: int,
+    ):
         self.xyz = xyz  # (P, 3) metres (cell means at coarse levels)
         self.grid = grid  # (P, 3) int64 cells of this level
         self.valid = valid  # (P,) bool
@@ -96,8 +107,14 @@ class NeighbourConv(nn.Module):
         self.out = nn.Linear(channels, channels)
         self.norm = nn.LayerNorm(channels)
 
-    def forward(self, x: torch.Tensor, key_xyz: torch.Tensor, query_xyz: torch.Tensor,
-                idx: torch.Tensor, nbr_valid: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self,
+        x: torch.Tensor,
+        key_xyz: torch.Tensor,
+        query_xyz: torch.Tensor,
+        idx: torch.Tensor,
+        nbr_valid: torch.Tensor,
+    ) -> torch.Tensor:
         g = self.feat(x) + self.pos(key_xyz / REL_POS_SCALE_M)  # (K, C)
         idx = torch.where(nbr_valid, idx, idx[:, :1])  # (Q, k) invalid slots -> nearest neighbour
         h = gather_rows(g, idx).amax(dim=1) - self.pos(query_xyz / REL_POS_SCALE_M)  # (Q, k, C) -> (Q, C)
@@ -111,24 +128,31 @@ class PatchAttention(nn.Module):
     def __init__(self, channels: int, heads: int, patch_size: int, qkv_bias: bool):
         super().__init__()
         if channels % heads != 0:
-            raise ConfigError(f"radar attention: {channels} channels do not split into {heads} heads; "
-                              "change radar.enc_heads/dec_heads or the channels")
+            raise ConfigError(
+                f"radar attention: {channels} channels do not split into {heads} heads; "
+                "change radar.enc_heads/dec_heads or the channels"
+            )
         self.heads = heads
         self.patch = patch_size
         self.scale = (channels // heads) ** -0.5
         self.qkv = nn.Linear(channels, 3 * channels, bias=qkv_bias)
         self.proj = nn.Linear(channels, channels)
 
-    def forward(self, x: torch.Tensor, perm: torch.Tensor, inverse: torch.Tensor,
-                valid: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, x: torch.Tensor, perm: torch.Tensor, inverse: torch.Tensor, valid: torch.Tensor
+    ) -> torch.Tensor:
         p, c = x.shape
         k = self.patch
         n = math.ceil(p / k)  # patches; the tail is padded with invalid slots
         pad = torch.zeros(n * k - p, dtype=perm.dtype, device=perm.device)
         idx = torch.cat([perm, pad])  # (n*k,) slots in order
-        key_valid = torch.cat([gather_rows(valid, perm), pad.to(torch.bool)]).reshape(n, 1, 1, k)  # (n, 1, 1, k)
+        key_valid = torch.cat([gather_rows(valid, perm), pad.to(torch.bool)]).reshape(
+            n, 1, 1, k
+        )  # (n, 1, 1, k)
         qkv = self.qkv(gather_rows(x, idx))  # (n*k, 3C)
-        q, kk, v = qkv.reshape(n, k, 3, self.heads, c // self.heads).permute(2, 0, 3, 1, 4).unbind(0)  # (n, H, k, D)
+        q, kk, v = (
+            qkv.reshape(n, k, 3, self.heads, c // self.heads).permute(2, 0, 3, 1, 4).unbind(0)
+        )  # (n, H, k, D)
         attn = (q * self.scale) @ kk.transpose(-2, -1)  # (n, H, k, k)
         attn = attn.masked_fill(~key_valid, torch.finfo(attn.dtype).min).softmax(dim=-1)
         out = (attn @ v).transpose(1, 2).reshape(n * k, c)  # (n, H, k, D) -> (n, k, H, D) -> (n*k, C)
@@ -138,8 +162,15 @@ class PatchAttention(nn.Module):
 class Block(nn.Module):
     """PTv3 block: CPE, pre-norm patch attention and pre-norm MLP, each with a residual."""
 
-    def __init__(self, channels: int, heads: int, patch_size: int, r: RadarEncoderConfig,
-                 drop_path: float, order_index: int):
+    def __init__(
+        self,
+        channels: int,
+        heads: int,
+        patch_size: int,
+        r: RadarEncoderConfig,
+        drop_path: float,
+        order_index: int,
+    ):
         super().__init__()
         self.order_index = order_index
         self.cpe = NeighbourConv(channels, channels)
@@ -215,8 +246,9 @@ class GridUnpooling(nn.Module):
         return self.proj_skip(skip) + gather_rows(self.proj(coarse), rep)  # (P, C)
 
 
-def _blocks(r: RadarEncoderConfig, channels: int, heads: int, patch: int, drop: list[float],
-            first_index: int) -> nn.ModuleList:
+def _blocks(
+    r: RadarEncoderConfig, channels: int, heads: int, patch: int, drop: list[float], first_index: int
+) -> nn.ModuleList:
     return nn.ModuleList(Block(channels, heads, patch, r, d, first_index + i) for i, d in enumerate(drop))
 
 
@@ -237,13 +269,17 @@ class PTv3UNet(nn.Module):
         n = 0
         for i in range(s):
             d = r.enc_depths[i]
-            self.encoder.append(_blocks(r, enc[i], r.enc_heads[i], r.enc_patch_size[i], enc_drop[n:n + d], n))
+            self.encoder.append(
+                _blocks(r, enc[i], r.enc_heads[i], r.enc_patch_size[i], enc_drop[n : n + d], n)
+            )
             n += d
         m = 0
         for i in range(s - 2, -1, -1):  # decoder stages, coarse to fine
             d = r.dec_depths[i]
             self.unpools.append(GridUnpooling(enc[s - 1] if i == s - 2 else dec[i + 1], enc[i], dec[i]))
-            self.decoder.append(_blocks(r, dec[i], r.dec_heads[i], r.dec_patch_size[i], dec_drop[m:m + d], n))
+            self.decoder.append(
+                _blocks(r, dec[i], r.dec_heads[i], r.dec_patch_size[i], dec_drop[m : m + d], n)
+            )
             n, m = n + d, m + d
 
     def _orders(self) -> list[str]:
@@ -252,8 +288,9 @@ class PTv3UNet(nn.Module):
             orders = [orders[i] for i in torch.randperm(len(orders)).tolist()]
         return orders
 
-    def forward(self, feats: torch.Tensor, xyz: torch.Tensor, grid: torch.Tensor,
-                valid: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, feats: torch.Tensor, xyz: torch.Tensor, grid: torch.Tensor, valid: torch.Tensor
+    ) -> torch.Tensor:
         """feats [P, 7] normalised, xyz [P, 3] metres, grid [P, 3] int64 level-0 cells, valid [P]."""
         level = PointLevel(xyz, grid, valid, self.depth, self._orders(), self.r.cpe_neighbours)
         x = self.embed_proj(self.embed(feats))  # (P, enc_channels[0])

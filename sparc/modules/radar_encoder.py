@@ -43,11 +43,14 @@ class RadarEncoder(nn.Module):
     def _check(self, radar_points: torch.Tensor, radar_valid: torch.Tensor) -> None:
         p = self.num_points
         if tuple(radar_points.shape) != (p, 7) or radar_points.dtype != torch.float32:
-            raise RadarInputError(f"radar_points must be float32 [{p}, 7] (max_radar_points={p}), got "
-                                  f"{radar_points.dtype} {list(radar_points.shape)}; pad or reduce the points")
+            raise RadarInputError(
+                f"radar_points must be float32 [{p}, 7] (max_radar_points={p}), got "
+                f"{radar_points.dtype} {list(radar_points.shape)}; pad or reduce the points"
+            )
         if tuple(radar_valid.shape) != (p,) or radar_valid.dtype != torch.bool:
-            raise RadarInputError(f"radar_valid must be bool [{p}], got {radar_valid.dtype} "
-                                  f"{list(radar_valid.shape)}")
+            raise RadarInputError(
+                f"radar_valid must be bool [{p}], got {radar_valid.dtype} {list(radar_valid.shape)}"
+            )
 
     def normalise(self, points: torch.Tensor) -> torch.Tensor:
         """Network input features: xyz / range to [0, 1], standardised rcs, raw velocities and dt. [P, 7]."""

@@ -66,7 +66,7 @@ class RangeAdaptiveRadarAttention(nn.Module):
         radar_valid [P] bool."""
         q_len, c = query.shape
         dh = c // self.heads
-        q = self.q_proj(query + query_pos) * (dh ** -0.5)  # (Q, C): scale folded into q
+        q = self.q_proj(query + query_pos) * (dh**-0.5)  # (Q, C): scale folded into q
         q = q.reshape(q_len, self.heads, dh).transpose(0, 1)  # (H, Q, dh)
         k = self.k_proj(radar + radar_pos).reshape(-1, self.heads, dh).transpose(0, 1)  # (H, P, dh)
         bias = range_bias(query_xyz, radar_xyz, self.alpha, self.r_max)  # (Q, P)

@@ -34,12 +34,14 @@ def bit_depth(cfg: SpaRCConfig) -> int:
     if depth > MAX_BIT_DEPTH:
         raise ConfigError(
             f"radar.grid_size={cfg.radar.grid_size} over point_cloud_range={cfg.point_cloud_range} needs "
-            f"{depth} bits per axis (max {MAX_BIT_DEPTH}); use a coarser grid_size or a smaller range")
+            f"{depth} bits per axis (max {MAX_BIT_DEPTH}); use a coarser grid_size or a smaller range"
+        )
     return depth
 
 
-def grid_coords(xyz: torch.Tensor, pcr_min: torch.Tensor, grid_size: float,
-                cells: tuple[int, int, int]) -> torch.Tensor:
+def grid_coords(
+    xyz: torch.Tensor, pcr_min: torch.Tensor, grid_size: float, cells: tuple[int, int, int]
+) -> torch.Tensor:
     """Cell index of each point, floor((xyz - pcr_min) / grid_size) clamped into the range. [P, 3] int64."""
     g = torch.floor((xyz - pcr_min) / grid_size)  # (P, 3)
     hi = torch.tensor([n - 1 for n in cells], dtype=g.dtype, device=g.device)  # (3,)
@@ -51,8 +53,9 @@ def interleave_bits(grid: torch.Tensor, depth: int) -> torch.Tensor:
     """Morton interleave of `depth` bits per axis: bit i of x -> 3i+2, of y -> 3i+1, of z -> 3i. [P] int64."""
     dev = grid.device
     pow2 = torch.tensor([1 << i for i in range(depth)], dtype=torch.int64, device=dev)  # (depth,)
-    weight = torch.tensor([[1 << (3 * i + 2 - a) for i in range(depth)] for a in range(3)],
-                          dtype=torch.int64, device=dev)  # (3, depth)
+    weight = torch.tensor(
+        [[1 << (3 * i + 2 - a) for i in range(depth)] for a in range(3)], dtype=torch.int64, device=dev
+    )  # (3, depth)
     bits = (grid[:, :, None] & pow2) != 0  # (P, 3, depth)
     return (bits.to(torch.int64) * weight).sum(dim=(1, 2))  # (P,)
 
@@ -108,8 +111,10 @@ def sort_key(code: torch.Tensor, valid: torch.Tensor, depth: int) -> torch.Tenso
     """Unique int64 sort key: the code (invalid points: the largest code) * P + slot. [P]."""
     p = code.shape[0]
     if 3 * depth + p.bit_length() > 62:
-        raise ConfigError(f"{p} points with {depth}-bit grid codes overflow int64 sort keys; "
-                          "use fewer radar slots or a coarser radar.grid_size")
+        raise ConfigError(
+            f"{p} points with {depth}-bit grid codes overflow int64 sort keys; "
+            "use fewer radar slots or a coarser radar.grid_size"
+        )
     big = torch.full_like(code, 1 << (3 * depth))
     slot = torch.arange(p, dtype=torch.int64, device=code.device)  # (P,)
     # Unique keys make the sort order independent of how a sort breaks ties (torch vs ONNX TopK).

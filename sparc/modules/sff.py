@@ -127,7 +127,7 @@ class SFFLevel(nn.Module):
         q = q.reshape(n, w, h, nh, dh).permute(0, 1, 3, 2, 4)  # (N, W, nh, H, dh)
         kk = keys.reshape(n, w, k, nh, dh).permute(0, 1, 3, 4, 2)  # (N, W, nh, dh, K)
         v = values.reshape(n, w, k, nh, dh).permute(0, 1, 3, 2, 4)  # (N, W, nh, K, dh)
-        scores = torch.matmul(q, kk) * (dh ** -0.5)  # (N, W, nh, H, K)
+        scores = torch.matmul(q, kk) * (dh**-0.5)  # (N, W, nh, H, K)
         key_mask = sel_valid[:, :, None, None, :]  # (N, W, 1, 1, K)
         scores = torch.where(key_mask, scores, torch.finfo(scores.dtype).min)
         weights = torch.softmax(scores, dim=-1)  # (N, W, nh, H, K); exactly 0 on masked keys
@@ -142,7 +142,8 @@ class SparseFrustumFusion(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.levels = nn.ModuleList(
-            SFFLevel(cfg, s, size) for s, size in zip(cfg.fpn_strides, cfg.feature_sizes()))
+            SFFLevel(cfg, s, size) for s, size in zip(cfg.fpn_strides, cfg.feature_sizes())
+        )
 
     def forward(self, feats, radar_feats, radar_points, radar_valid, ego2img) -> list[torch.Tensor]:
         """feats [img_feats_s16 [N, C, H16, W16], img_feats_s32 [N, C, H32, W32]], radar_feats [P, Cr],
@@ -160,14 +161,20 @@ class SparseFrustumFusion(nn.Module):
         cfg = self.cfg
         n, p, c = cfg.num_cams, cfg.max_radar_points, cfg.embed_dims
         if len(feats) != len(self.levels):
-            raise SFFShapeError(f"feats has {len(feats)} levels; pass one map per FPN stride {cfg.fpn_strides}")
+            raise SFFShapeError(
+                f"feats has {len(feats)} levels; pass one map per FPN stride {cfg.fpn_strides}"
+            )
         expected = {f"feats[{i}]": (n, c, *hw) for i, hw in enumerate(cfg.feature_sizes())}
-        expected.update(radar_feats=(p, cfg.radar.out_channels), radar_points=(p, 7), radar_valid=(p,),
-                        ego2img=(n, 4, 4))
+        expected.update(
+            radar_feats=(p, cfg.radar.out_channels), radar_points=(p, 7), radar_valid=(p,), ego2img=(n, 4, 4)
+        )
         got = {f"feats[{i}]": f for i, f in enumerate(feats)}
-        got.update(radar_feats=radar_feats, radar_points=radar_points, radar_valid=radar_valid,
-                   ego2img=ego2img)
+        got.update(
+            radar_feats=radar_feats, radar_points=radar_points, radar_valid=radar_valid, ego2img=ego2img
+        )
         for name, shape in expected.items():
             if tuple(got[name].shape) != shape:
-                raise SFFShapeError(f"{name} has shape {tuple(got[name].shape)}, the config expects {shape}; "
-                                    "build the inputs from sparc.spec for this config")
+                raise SFFShapeError(
+                    f"{name} has shape {tuple(got[name].shape)}, the config expects {shape}; "
+                    "build the inputs from sparc.spec for this config"
+                )

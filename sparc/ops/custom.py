@@ -26,7 +26,7 @@ _STATE = threading.local()
 
 
 def current_mode() -> str:
-    """"custom" inside `custom_ops_enabled()`, else "reference"."""
+    """ "custom" inside `custom_ops_enabled()`, else "reference"."""
     return getattr(_STATE, "mode", "reference")
 
 
@@ -43,8 +43,9 @@ def custom_ops_enabled(enabled: bool = True) -> Iterator[None]:
 
 # --- torch.library registrations ---------------------------------------------------------------
 @torch.library.custom_op("sparc::knn", mutates_args=())
-def knn_op(query: torch.Tensor, keys: torch.Tensor, key_valid: torch.Tensor,
-           k: int) -> tuple[torch.Tensor, torch.Tensor]:
+def knn_op(
+    query: torch.Tensor, keys: torch.Tensor, key_valid: torch.Tensor, k: int
+) -> tuple[torch.Tensor, torch.Tensor]:
     idx, valid = _knn_ref(query, keys, key_valid, k)
     return idx.clone(), valid.clone()
 
@@ -56,8 +57,9 @@ def _knn_fake(query, keys, key_valid, k):
 
 
 @torch.library.custom_op("sparc::column_topk", mutates_args=())
-def column_topk_op(u: torch.Tensor, valid: torch.Tensor, centers: torch.Tensor,
-                   k: int) -> tuple[torch.Tensor, torch.Tensor]:
+def column_topk_op(
+    u: torch.Tensor, valid: torch.Tensor, centers: torch.Tensor, k: int
+) -> tuple[torch.Tensor, torch.Tensor]:
     idx, sel_valid = _column_topk_ref(u, valid, centers, k)
     return idx.clone(), sel_valid.clone()
 
@@ -69,16 +71,20 @@ def _column_topk_fake(u, valid, centers, k):
 
 
 @torch.library.custom_op("sparc::topk_gather", mutates_args=())
-def topk_gather_op(scores: torch.Tensor, table: torch.Tensor, k: int,
-                   row_divisor: int = 1) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def topk_gather_op(
+    scores: torch.Tensor, table: torch.Tensor, k: int, row_divisor: int = 1
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     top, idx, rows = _topk_gather_ref(scores, table, k, row_divisor)
     return top.clone(), idx.clone(), rows.clone()
 
 
 @topk_gather_op.register_fake
 def _topk_gather_fake(scores, table, k, row_divisor=1):
-    return (scores.new_empty((k,)), scores.new_empty((k,), dtype=torch.int64),
-            table.new_empty((k, *table.shape[1:])))
+    return (
+        scores.new_empty((k,)),
+        scores.new_empty((k,), dtype=torch.int64),
+        table.new_empty((k, *table.shape[1:])),
+    )
 
 
 _CUSTOM = {"knn": knn_op, "column_topk": column_topk_op, "topk_gather": topk_gather_op}

@@ -16,16 +16,46 @@ from pathlib import Path
 
 import pytest
 
-BENCH_ARGS = ("--variants", "tiny", "--reduced", "--quick-export", "--set", "max_radar_points=1024",
-              "--backends", "ort", "torch-eager", "--precisions", "fp32", "--schedules", "sequential",
-              "pipelined", "--frames", "2", "--warmup", "1", "--repeats", "2", "--pause", "0.1",
-              "--scaling-variant", "tiny", "--points", "256", "1024", "--queries", "20", "40",
-              "--scaling-rounds", "1")
+BENCH_ARGS = (
+    "--variants",
+    "tiny",
+    "--reduced",
+    "--quick-export",
+    "--set",
+    "max_radar_points=1024",
+    "--backends",
+    "ort",
+    "torch-eager",
+    "--precisions",
+    "fp32",
+    "--schedules",
+    "sequential",
+    "pipelined",
+    "--frames",
+    "2",
+    "--warmup",
+    "1",
+    "--repeats",
+    "2",
+    "--pause",
+    "0.1",
+    "--scaling-variant",
+    "tiny",
+    "--points",
+    "256",
+    "1024",
+    "--queries",
+    "20",
+    "40",
+    "--scaling-rounds",
+    "1",
+)
 
 
 def bench(args, timeout: float = 1500) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "sparc.benchmarks.cli", *args], capture_output=True, text=True,
-                          timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "sparc.benchmarks.cli", *args], capture_output=True, text=True, timeout=timeout
+    )
 
 
 @pytest.fixture(scope="session")

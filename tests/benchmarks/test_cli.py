@@ -36,7 +36,9 @@ def test_results_json_matches_its_schema(bench_run):
 def test_every_configuration_of_the_matrix_has_a_row(bench_run):
     doc = _ok(bench_run)
     labels = sorted(r["label"] for r in doc["rows"])
-    assert labels == sorted(["tiny ort fp32 sequential", "tiny ort fp32 pipelined", "tiny torch-eager fp32 sequential"])
+    assert labels == sorted(
+        ["tiny ort fp32 sequential", "tiny ort fp32 pipelined", "tiny torch-eager fp32 sequential"]
+    )
     assert doc["failed"] == []
 
 
@@ -59,7 +61,9 @@ def test_each_configuration_ran_in_its_own_process_and_ort_workers_never_loaded_
 def test_repeats_are_interleaved_across_configurations(bench_run):
     rows = _ok(bench_run)["rows"]
     windows = sorted((w[0], w[1], r["label"], i) for r in rows for i, w in enumerate(r["repeat_windows"]))
-    assert [i for *_, i in windows] == [0] * len(rows) + [1] * len(rows)  # every first repeat before any second
+    assert [i for *_, i in windows] == [0] * len(rows) + [1] * len(
+        rows
+    )  # every first repeat before any second
     assert all(a[1] <= b[0] for a, b in zip(windows, windows[1:]))  # one configuration at a time
 
 

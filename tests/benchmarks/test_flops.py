@@ -14,17 +14,26 @@ def _model(node, inputs, outputs, inits=()):
 def test_single_convolution_matches_hand_count():
     w = numpy_helper.from_array(np.zeros((8, 4, 3, 3), np.float32), "w")
     node = helper.make_node("Conv", ["x", "w"], ["y"], pads=[1, 1, 1, 1], strides=[2, 2])
-    m = _model(node, [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, 4, 16, 16])],
-               [helper.make_tensor_value_info("y", TensorProto.FLOAT, None)], [w])
+    m = _model(
+        node,
+        [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, 4, 16, 16])],
+        [helper.make_tensor_value_info("y", TensorProto.FLOAT, None)],
+        [w],
+    )
     # output 1 x 8 x 8 x 8, each a 4*3*3 multiply-add
     assert count(m).flops == 2 * (8 * 8 * 8) * (4 * 3 * 3)
 
 
 def test_single_matmul_matches_hand_count():
     node = helper.make_node("MatMul", ["a", "b"], ["c"])
-    m = _model(node, [helper.make_tensor_value_info("a", TensorProto.FLOAT, [3, 5, 7]),
-                      helper.make_tensor_value_info("b", TensorProto.FLOAT, [7, 11])],
-               [helper.make_tensor_value_info("c", TensorProto.FLOAT, None)])
+    m = _model(
+        node,
+        [
+            helper.make_tensor_value_info("a", TensorProto.FLOAT, [3, 5, 7]),
+            helper.make_tensor_value_info("b", TensorProto.FLOAT, [7, 11]),
+        ],
+        [helper.make_tensor_value_info("c", TensorProto.FLOAT, None)],
+    )
     cost = count(m)
     assert cost.flops == 2 * 3 * 5 * 7 * 11
     assert cost.bytes_moved == 4 * (3 * 5 * 7 + 7 * 11 + 3 * 5 * 11)

@@ -11,9 +11,18 @@ SCHEDULES = ["sequential", "concurrent", "pipelined"]
 
 
 def test_default_matrix_ort_fp32_every_schedule_fp16_last_schedule_torch_first():
-    got = [c.short for c in build_matrix(["tiny"], ["ort", "torch-eager", "torch-bf16"], ["fp32", "fp16"], SCHEDULES)]
-    assert got == ["ort fp32 sequential", "ort fp32 concurrent", "ort fp32 pipelined", "ort fp16 pipelined",
-                   "torch-eager fp32 sequential", "torch-bf16 bf16 sequential"]
+    got = [
+        c.short
+        for c in build_matrix(["tiny"], ["ort", "torch-eager", "torch-bf16"], ["fp32", "fp16"], SCHEDULES)
+    ]
+    assert got == [
+        "ort fp32 sequential",
+        "ort fp32 concurrent",
+        "ort fp32 pipelined",
+        "ort fp16 pipelined",
+        "torch-eager fp32 sequential",
+        "torch-bf16 bf16 sequential",
+    ]
 
 
 def test_full_matrix_crosses_everything():
@@ -28,5 +37,9 @@ def test_cuda_only_backend_is_refused_on_the_cpu():
 
 
 def test_rotation_starts_each_repeat_with_the_next_configuration():
-    assert [rotated(["a", "b", "c"], r) for r in range(4)] == [["a", "b", "c"], ["b", "c", "a"], ["c", "a", "b"],
-                                                            ["a", "b", "c"]]
+    assert [rotated(["a", "b", "c"], r) for r in range(4)] == [
+        ["a", "b", "c"],
+        ["b", "c", "a"],
+        ["c", "a", "b"],
+        ["a", "b", "c"],
+    ]

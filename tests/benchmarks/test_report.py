@@ -6,14 +6,31 @@ from sparc.benchmarks.report import check_schema, ratios
 
 
 def _stats(p50: float) -> dict:
-    return {"n": 3, "mean": p50, "p50": p50, "p90": p50, "p99": p50, "max": p50, "min": p50,
-            "noise_min": p50, "noise_max": p50, "repeat_p50": [p50]}
+    return {
+        "n": 3,
+        "mean": p50,
+        "p50": p50,
+        "p90": p50,
+        "p99": p50,
+        "max": p50,
+        "min": p50,
+        "noise_min": p50,
+        "noise_max": p50,
+        "repeat_p50": [p50],
+    }
 
 
 def _row(backend: str, precision: str, schedule: str, wall: float, latency: float) -> dict:
-    return {"variant": "tiny", "backend": backend, "precision": precision, "schedule": schedule,
-            "label": f"tiny {backend} {precision} {schedule}", "stages": {"camera_backbone": _stats(latency / 2)},
-            "frame_wall": _stats(wall), "frame_latency": _stats(latency)}
+    return {
+        "variant": "tiny",
+        "backend": backend,
+        "precision": precision,
+        "schedule": schedule,
+        "label": f"tiny {backend} {precision} {schedule}",
+        "stages": {"camera_backbone": _stats(latency / 2)},
+        "frame_wall": _stats(wall),
+        "frame_latency": _stats(latency),
+    }
 
 
 def test_schema_check_names_a_missing_field_and_a_string_where_a_number_belongs():
@@ -27,9 +44,12 @@ def test_schema_check_rejects_a_bool_as_a_number():
 
 
 def test_ratios_divide_the_slower_by_the_faster_configuration():
-    rows = [_row("ort", "fp32", "sequential", 100.0, 100.0), _row("ort", "fp32", "pipelined", 50.0, 90.0),
-            _row("torch-eager", "fp32", "sequential", 400.0, 400.0),
-            _row("torch-bf16", "bf16", "sequential", 200.0, 200.0)]
+    rows = [
+        _row("ort", "fp32", "sequential", 100.0, 100.0),
+        _row("ort", "fp32", "pipelined", 50.0, 90.0),
+        _row("torch-eager", "fp32", "sequential", 400.0, 400.0),
+        _row("torch-bf16", "bf16", "sequential", 200.0, 200.0),
+    ]
     got = {r["name"]: r["value"] for r in ratios(rows)}
     assert got["ORT vs torch eager"] == 4.0
     assert got["best ORT vs best torch"] == 200.0 / 50.0

@@ -17,8 +17,15 @@ def test_stage_stats_pools_frames_and_keeps_each_repeats_median():
 
 
 def test_aggregate_throughput_is_frames_per_second_of_the_wall_time():
-    frames = [{"camera_backbone": 100.0, "frame_wall": 250.0, "frame_latency": 300.0, "sum_of_stages": 300.0,
-               "concurrency_saved": 50.0}] * 2
+    frames = [
+        {
+            "camera_backbone": 100.0,
+            "frame_wall": 250.0,
+            "frame_latency": 300.0,
+            "sum_of_stages": 300.0,
+            "concurrency_saved": 50.0,
+        }
+    ] * 2
     agg = aggregate([{"frames": frames}, {"frames": frames}])
     assert agg["throughput_fps"]["mean"] == pytest.approx(4.0)
     assert agg["frames_measured"] == 4
@@ -32,8 +39,11 @@ def test_ratio_range_uses_the_extreme_repeat_medians():
 
 
 def test_limit_divides_graph_flops_by_the_median_time_and_the_peak():
-    lim = limit({"camera_backbone": {"p50": 500.0}}, {"camera_backbone": {"flops": 10**11, "bytes_moved": 10**9}},
-                peak_gflops=400.0)
+    lim = limit(
+        {"camera_backbone": {"p50": 500.0}},
+        {"camera_backbone": {"flops": 10**11, "bytes_moved": 10**9}},
+        peak_gflops=400.0,
+    )
     assert lim["camera_backbone"]["achieved_gflops"] == pytest.approx(200.0)
     assert lim["camera_backbone"]["fraction_of_peak"] == pytest.approx(0.5)
     assert lim["camera_backbone"]["achieved_gbytes_s"] == pytest.approx(2.0)

@@ -29,13 +29,16 @@ def _cam2ego():
     return make_transform(CAM_ROT, [1.7, 0.0, 1.5])
 
 
-@pytest.mark.parametrize("k, needle", [
-    ([], "missing or empty"),
-    (None, "missing or empty"),
-    (np.eye(2), "shape"),
-    ([[np.nan, 0, 800], [0, 1000, 450], [0, 0, 1]], "NaN"),
-    ([[-1000, 0, 800], [0, 1000, 450], [0, 0, 1]], "focal"),
-])
+@pytest.mark.parametrize(
+    "k, needle",
+    [
+        ([], "missing or empty"),
+        (None, "missing or empty"),
+        (np.eye(2), "shape"),
+        ([[np.nan, 0, 800], [0, 1000, 450], [0, 0, 1]], "NaN"),
+        ([[-1000, 0, 800], [0, 1000, 450], [0, 0, 1]], "focal"),
+    ],
+)
 def test_malformed_intrinsic_raises_calibration_error_naming_sensor(k, needle):
     with pytest.raises(CalibrationError, match=needle) as info:
         check_intrinsic(k, sensor="CAM_FRONT_LEFT")
@@ -58,11 +61,11 @@ def test_projected_point_stays_on_the_same_image_content_after_resize_and_crop()
     aug = ImageAug.for_network((1600, 900), (256, 704))
     point_ego = np.array([[20.0, -3.0, 0.5]])  # ahead, a bit right, below the camera
     full = ego2img(K_FRONT, _cam2ego(), np.eye(4))
-    (u, v), = project(full, point_ego)[0]
+    ((u, v),) = project(full, point_ego)[0]
     image = np.zeros((900, 1600, 3), np.uint8)
     cv2.circle(image, (int(round(u)), int(round(v))), 6, (255, 255, 255), -1)
     net = aug.apply_image(image)
-    (un, vn), = project(ego2img(K_FRONT, _cam2ego(), np.eye(4), aug), point_ego)[0]
+    ((un, vn),) = project(ego2img(K_FRONT, _cam2ego(), np.eye(4), aug), point_ego)[0]
     ys, xs = np.nonzero(net[..., 0] > 127)
     assert abs(xs.mean() - un) < 1.0 and abs(ys.mean() - vn) < 1.0
 

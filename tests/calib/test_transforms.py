@@ -71,12 +71,15 @@ def test_vectors_are_rotated_not_translated():
     np.testing.assert_allclose(apply_vectors(t, [[2.0, 0.0, 0.0]]), [[0.0, 2.0, 0.0]], atol=1e-12)
 
 
-@pytest.mark.parametrize("quat, needle", [
-    ([1.0, 0.1, 0.0, 0.0], "norm"),
-    ([np.nan, 0.0, 0.0, 1.0], "NaN"),
-    ([1.0, 0.0, 0.0], "shape"),
-    ("abcd", "not numeric"),
-])
+@pytest.mark.parametrize(
+    "quat, needle",
+    [
+        ([1.0, 0.1, 0.0, 0.0], "norm"),
+        ([np.nan, 0.0, 0.0, 1.0], "NaN"),
+        ([1.0, 0.0, 0.0], "shape"),
+        ("abcd", "not numeric"),
+    ],
+)
 def test_malformed_quaternion_raises_calibration_error_naming_sensor(quat, needle):
     with pytest.raises(CalibrationError, match=needle) as info:
         make_transform(quat, [0.0, 0.0, 0.0], sensor="RADAR_FRONT")

@@ -68,8 +68,10 @@ def test_validation_passed_for_every_graph_output_and_precision(export):
     v = Manifest.load(export[1]).validation
     assert v["passed"] and "frames 0..2" in v["frames"]
     gating = [(c["graph"], c["output"], c["source"]) for c in v["checks"] if c["gating"]]
-    sources = {"fp32": ["onnxruntime fp32 vs torch fp32, same inputs"],
-               "fp16": ["onnxruntime fp16 chain vs torch fp32 chain"]}
+    sources = {
+        "fp32": ["onnxruntime fp32 vs torch fp32, same inputs"],
+        "fp16": ["onnxruntime fp16 chain vs torch fp32 chain"],
+    }
     for prec in PRECISIONS:
         for g, spec in graph_specs(Manifest.load(export[1]).config, prec).items():
             for t in spec.outputs:
@@ -78,7 +80,9 @@ def test_validation_passed_for_every_graph_output_and_precision(export):
                         assert (g, t.name, src) in gating
     assert all(c["passed"] for c in v["checks"] if c["gating"])
     assert {d["source"] for d in v["detection"] if d["gating"]} == {
-        "onnxruntime fp32 chain vs torch fp32 chain", "onnxruntime fp16 chain vs torch fp32 chain"}
+        "onnxruntime fp32 chain vs torch fp32 chain",
+        "onnxruntime fp16 chain vs torch fp32 chain",
+    }
 
 
 def test_fp16_kept_nodes_are_recorded_with_reasons(export):
@@ -115,8 +119,12 @@ def test_custom_and_standard_graphs_give_identical_outputs(export, graph):
     standard = xo.inline_sparc(custom)
     assert xo.domains(standard) <= {"", "ai.onnx"} and xo.used_ops(custom)
     feeds = _frame_feeds(m.config, graph)
-    for a, b in zip(_session(m.graph_path(graph, "fp32")).run(None, feeds),
-                    ort.InferenceSession(standard.SerializeToString(), providers=["CPUExecutionProvider"]).run(None, feeds)):
+    for a, b in zip(
+        _session(m.graph_path(graph, "fp32")).run(None, feeds),
+        ort.InferenceSession(standard.SerializeToString(), providers=["CPUExecutionProvider"]).run(
+            None, feeds
+        ),
+    ):
         np.testing.assert_array_equal(a, b)
 
 
@@ -136,8 +144,12 @@ def test_standard_graphs_run_in_reference_evaluator(export, checkpoint, graph):
     state = {i: chain[0][o] for i, o in graph_specs(m.config)["fusion_decoder"].state_pairs()}
     available = {**frames[1], **state, **chain[1]}
     standard = xo.inline_sparc(onnx.load(str(m.graph_path(graph, "fp32"))))
-    got = dict(zip(spec.output_names, ReferenceEvaluator(standard).run(
-        None, {t.name: available[t.name] for t in spec.inputs})))
+    got = dict(
+        zip(
+            spec.output_names,
+            ReferenceEvaluator(standard).run(None, {t.name: available[t.name] for t in spec.inputs}),
+        )
+    )
     want = {t.name: chain[1][t.name] for t in spec.outputs}
     got, groups = aligned(graph, want, got, "fp32")
     for t in spec.outputs:
@@ -145,7 +157,8 @@ def test_standard_graphs_run_in_reference_evaluator(export, checkpoint, graph):
             assert groups[t.name].agree >= 0.98
         elif t.dtype in ("float32", "float16"):
             assert np.abs(got[t.name] - want[t.name]).max() <= tolerance_for("fp32", t.name).limit(
-                float(np.abs(want[t.name]).max()))
+                float(np.abs(want[t.name]).max())
+            )
         else:
             np.testing.assert_array_equal(got[t.name], want[t.name])
 

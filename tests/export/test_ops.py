@@ -26,15 +26,28 @@ class AllOps(torch.nn.Module):
         return idx, nbr_valid, col_idx, col_valid, top, top_idx, rows
 
 
-SPEC = GraphSpec("all_ops", inputs=(
-    TensorSpec("q", (20, 3), "float32"), TensorSpec("keys", (40, 3), "float32"),
-    TensorSpec("valid", (40,), "bool"), TensorSpec("u", (2, 30), "float32"),
-    TensorSpec("u_valid", (2, 30), "bool"), TensorSpec("centres", (8,), "float32"),
-    TensorSpec("scores", (36,), "float32"), TensorSpec("table", (12, 4), "float32")),
-    outputs=(TensorSpec("idx", (20, 6), "int64"), TensorSpec("nbr_valid", (20, 6), "bool"),
-             TensorSpec("col_idx", (2, 8, 4), "int64"), TensorSpec("col_valid", (2, 8, 4), "bool"),
-             TensorSpec("top", (5,), "float32"), TensorSpec("top_idx", (5,), "int64"),
-             TensorSpec("rows", (5, 4), "float32")))
+SPEC = GraphSpec(
+    "all_ops",
+    inputs=(
+        TensorSpec("q", (20, 3), "float32"),
+        TensorSpec("keys", (40, 3), "float32"),
+        TensorSpec("valid", (40,), "bool"),
+        TensorSpec("u", (2, 30), "float32"),
+        TensorSpec("u_valid", (2, 30), "bool"),
+        TensorSpec("centres", (8,), "float32"),
+        TensorSpec("scores", (36,), "float32"),
+        TensorSpec("table", (12, 4), "float32"),
+    ),
+    outputs=(
+        TensorSpec("idx", (20, 6), "int64"),
+        TensorSpec("nbr_valid", (20, 6), "bool"),
+        TensorSpec("col_idx", (2, 8, 4), "int64"),
+        TensorSpec("col_valid", (2, 8, 4), "bool"),
+        TensorSpec("top", (5,), "float32"),
+        TensorSpec("top_idx", (5,), "int64"),
+        TensorSpec("rows", (5, 4), "float32"),
+    ),
+)
 
 
 def _arrays(seed=0):
@@ -44,10 +57,16 @@ def _arrays(seed=0):
     u_valid = rng.random((2, 30)) < 0.5
     u_valid[1] = False  # a view without any valid point: every slot invalid
     u_valid[1, :2] = True
-    return {"q": rng.normal(size=(20, 3)).astype(np.float32), "keys": rng.normal(size=(40, 3)).astype(np.float32),
-            "valid": valid, "u": rng.uniform(0, 8, (2, 30)).astype(np.float32), "u_valid": u_valid,
-            "centres": np.arange(8, dtype=np.float32) + 0.5, "scores": rng.random(36).astype(np.float32),
-            "table": rng.normal(size=(12, 4)).astype(np.float32)}
+    return {
+        "q": rng.normal(size=(20, 3)).astype(np.float32),
+        "keys": rng.normal(size=(40, 3)).astype(np.float32),
+        "valid": valid,
+        "u": rng.uniform(0, 8, (2, 30)).astype(np.float32),
+        "u_valid": u_valid,
+        "centres": np.arange(8, dtype=np.float32) + 0.5,
+        "scores": rng.random(36).astype(np.float32),
+        "table": rng.normal(size=(12, 4)).astype(np.float32),
+    }
 
 
 @pytest.fixture(scope="module")
@@ -81,7 +100,9 @@ def test_custom_mode_emits_one_sparc_node_per_op_with_a_local_function(custom_mo
     sparc_nodes = [n.op_type for n in custom_model.graph.node if n.domain == xo.DOMAIN]
     assert sorted(sparc_nodes) == ["ColumnTopK", "KNN", "TopKGather"]
     assert {(f.domain, f.name) for f in custom_model.functions} == {(xo.DOMAIN, n) for n in xo.OP_NAMES}
-    attrs = {n.op_type: {a.name: a.i for a in n.attribute} for n in custom_model.graph.node if n.domain == "sparc"}
+    attrs = {
+        n.op_type: {a.name: a.i for a in n.attribute} for n in custom_model.graph.node if n.domain == "sparc"
+    }
     assert attrs["KNN"] == {"k": 6} and attrs["TopKGather"] == {"k": 5, "row_divisor": 3}
 
 
@@ -114,9 +135,15 @@ def test_reference_evaluator_matches_torch_reference(custom_model):
 
 def test_fp16_inputs_run_through_the_function_bodies():
     """The bodies are type-polymorphic like the reference: FP16 scores and table stay FP16."""
-    spec = GraphSpec("tg", inputs=(TensorSpec("scores", (36,), "float32"), TensorSpec("table", (12, 4), "float32")),
-                     outputs=(TensorSpec("top", (5,), "float32"), TensorSpec("top_idx", (5,), "int64"),
-                              TensorSpec("rows", (5, 4), "float32")))
+    spec = GraphSpec(
+        "tg",
+        inputs=(TensorSpec("scores", (36,), "float32"), TensorSpec("table", (12, 4), "float32")),
+        outputs=(
+            TensorSpec("top", (5,), "float32"),
+            TensorSpec("top_idx", (5,), "int64"),
+            TensorSpec("rows", (5, 4), "float32"),
+        ),
+    )
 
     class TG(torch.nn.Module):
         def forward(self, s, t):
@@ -127,7 +154,9 @@ def test_fp16_inputs_run_through_the_function_bodies():
         if t.type.tensor_type.elem_type == onnx.TensorProto.FLOAT:
             t.type.tensor_type.elem_type = onnx.TensorProto.FLOAT16
     a = _arrays()
-    out = _ort(m).run(None, {"scores": a["scores"].astype(np.float16), "table": a["table"].astype(np.float16)})
+    out = _ort(m).run(
+        None, {"scores": a["scores"].astype(np.float16), "table": a["table"].astype(np.float16)}
+    )
     want = torch.topk(torch.from_numpy(a["scores"].astype(np.float16)), 5)
     assert out[0].dtype == np.float16 and out[2].dtype == np.float16
     np.testing.assert_array_equal(out[1], want.indices.numpy())
@@ -139,7 +168,8 @@ def test_mode_switch_routes_to_torch_custom_ops_and_restores():
     with custom_ops_enabled():
         assert current_mode() == "custom"
         graph = torch.fx.experimental.proxy_tensor.make_fx(lambda q, k, v: sops.knn(q, k, v, 6))(
-            a["q"], a["keys"], a["valid"])
+            a["q"], a["keys"], a["valid"]
+        )
         eager = sops.knn(a["q"], a["keys"], a["valid"], 6)
     assert current_mode() == "reference"
     assert any("sparc.knn" in str(n.target) for n in graph.graph.nodes)

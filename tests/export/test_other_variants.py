@@ -27,15 +27,20 @@ def radar(request, tmp_path_factory):
     onnx_model = export_graph(model.radar, spec)
     frames = synthetic_frames(cfg, 3)
     with torch.no_grad():
-        ref = [model.radar(torch.from_numpy(f["radar_points"]), torch.from_numpy(f["radar_valid"])).numpy()
-               for f in frames]
+        ref = [
+            model.radar(torch.from_numpy(f["radar_points"]), torch.from_numpy(f["radar_valid"])).numpy()
+            for f in frames
+        ]
     return cfg, onnx_model, frames, ref, tmp_path_factory.mktemp(request.param)
 
 
 def _run(model, path, frames):
     onnx.save(model, str(path))
     run = ort_runner({"radar_encoder": path})
-    return [run("radar_encoder", {k: f[k] for k in ("radar_points", "radar_valid")})["radar_feats"] for f in frames]
+    return [
+        run("radar_encoder", {k: f[k] for k in ("radar_points", "radar_valid")})["radar_feats"]
+        for f in frames
+    ]
 
 
 def test_fp32_radar_encoder_matches_torch(radar):
@@ -49,7 +54,10 @@ def test_fp32_radar_encoder_matches_torch(radar):
 def test_fp16_radar_encoder_meets_fp16_tolerance(radar):
     cfg, model, frames, ref, tmp = radar
     s32, s16 = graph_specs(cfg, "fp32")["radar_encoder"], graph_specs(cfg, "fp16")["radar_encoder"]
-    cases = [Case({k: f[k] for k in ("radar_points", "radar_valid")}, {"radar_feats": r}) for f, r in zip(frames, ref)]
+    cases = [
+        Case({k: f[k] for k in ("radar_points", "radar_valid")}, {"radar_feats": r})
+        for f, r in zip(frames, ref)
+    ]
     keep, decisions = choose_fp32_nodes(model, "radar_encoder", s32, s16, cases, log=lambda m: None)
     m16 = convert_to_fp16(model, s16, set(keep))
     tol = tolerance_for("fp16", "radar_feats")

@@ -16,8 +16,12 @@ from sparc.spec import GRAPH_NAMES
 def _detections(seed=0, n=20):
     rng = np.random.default_rng(seed)
     boxes = rng.uniform(-40, 40, (n, 9)).astype(np.float32)
-    return {"scores": np.sort(rng.random(n).astype(np.float32))[::-1], "labels": rng.integers(0, 10, n),
-            "boxes": boxes, "box_valid": np.ones(n, bool)}
+    return {
+        "scores": np.sort(rng.random(n).astype(np.float32))[::-1],
+        "labels": rng.integers(0, 10, n),
+        "boxes": boxes,
+        "box_valid": np.ones(n, bool),
+    }
 
 
 def test_metrics_of_known_difference():
@@ -72,8 +76,10 @@ def test_detection_match_reports_centre_distance():
 
 
 def test_table_has_one_line_per_output_with_verdict():
-    checks = [OutputCheck("g", "a", "src", (2,), 1e-6, 1e-5, 1.0, tol="1e-4"),
-              OutputCheck("g", "b", "src", (2,), mismatches=1, tol="exact", passed=False)]
+    checks = [
+        OutputCheck("g", "a", "src", (2,), 1e-6, 1e-5, 1.0, tol="1e-4"),
+        OutputCheck("g", "b", "src", (2,), mismatches=1, tol="exact", passed=False),
+    ]
     text = format_checks(checks)
     assert "Validating g [src]" in text and text.count("PASS") == 1 and text.count("FAIL") == 1
 
@@ -108,15 +114,53 @@ def _report(decoder_ok=True):
     from sparc.export.validate import Report
 
     checks = []
-    for graph, outs in (("camera_backbone", ("img_feats_s16", "img_feats_s32")), ("radar_encoder", ("radar_feats",)),
-                        ("fusion_decoder", ("scores", "boxes", "new_mem_embed"))):
+    for graph, outs in (
+        ("camera_backbone", ("img_feats_s16", "img_feats_s32")),
+        ("radar_encoder", ("radar_feats",)),
+        ("fusion_decoder", ("scores", "boxes", "new_mem_embed")),
+    ):
         for i, out in enumerate(outs):
-            checks.append(OutputCheck(graph, out, "same inputs", (2,), 1e-6 * (i + 1), 1e-5, 1.0, tol="1e-4",
-                                      precision="fp32", score=0.01 * (i + 1), worst=f"max abs {i + 1}e-06"))
-        checks.append(OutputCheck(graph, outs[0], "chain", (2,), 1.0, 1.0, 0.5, passed=False, gating=False,
-                                  precision="fp32", score=3.0, worst="max abs 1"))
-    det = {"source": "chain", "detections": 40, "matched": 0.975, "centre_m_p95": 0.012, "score_delta_max": 0.003,
-           "passed": decoder_ok, "gating": True, "precision": "fp32"}
+            checks.append(
+                OutputCheck(
+                    graph,
+                    out,
+                    "same inputs",
+                    (2,),
+                    1e-6 * (i + 1),
+                    1e-5,
+                    1.0,
+                    tol="1e-4",
+                    precision="fp32",
+                    score=0.01 * (i + 1),
+                    worst=f"max abs {i + 1}e-06",
+                )
+            )
+        checks.append(
+            OutputCheck(
+                graph,
+                outs[0],
+                "chain",
+                (2,),
+                1.0,
+                1.0,
+                0.5,
+                passed=False,
+                gating=False,
+                precision="fp32",
+                score=3.0,
+                worst="max abs 1",
+            )
+        )
+    det = {
+        "source": "chain",
+        "detections": 40,
+        "matched": 0.975,
+        "centre_m_p95": 0.012,
+        "score_delta_max": 0.003,
+        "passed": decoder_ok,
+        "gating": True,
+        "precision": "fp32",
+    }
     return Report(checks=checks, detection=[det])
 
 
@@ -149,8 +193,9 @@ def test_a_failed_detection_gate_fails_the_decoder_row_and_the_verdict():
     report = _report(decoder_ok=False)
     row = next(line for line in format_summary(report, "fp32").splitlines() if "fusion_decoder" in line)
     assert "FAIL" in row
-    assert format_verdict(report, ["fp32"]).startswith("VALIDATION FAILED") and "fp32 detections" in \
-        format_verdict(report, ["fp32"])
+    assert format_verdict(report, ["fp32"]).startswith(
+        "VALIDATION FAILED"
+    ) and "fp32 detections" in format_verdict(report, ["fp32"])
 
 
 def test_verdict_line_of_a_passing_report():
@@ -165,16 +210,21 @@ def test_row_details_reach_the_console_only_when_verbose(tmp_path):
     for verbose in (False, True):
         opts, printed = ExportOptions(checkpoint="c", out_dir=str(tmp_path), verbose=verbose), []
         _detail(opts, printed.append)("Validating g [src]")
-        assert opts.details == ["Validating g [src]"] and printed == (["Validating g [src]"] if verbose else [])
+        assert opts.details == ["Validating g [src]"] and printed == (
+            ["Validating g [src]"] if verbose else []
+        )
 
 
 def _identity_file(tmp_path):
     import onnx
     from onnx import TensorProto, helper
 
-    graph = helper.make_graph([helper.make_node("Identity", ["x"], ["y"])], "g",
-                              [helper.make_tensor_value_info("x", TensorProto.FLOAT, [2])],
-                              [helper.make_tensor_value_info("y", TensorProto.FLOAT, [2])])
+    graph = helper.make_graph(
+        [helper.make_node("Identity", ["x"], ["y"])],
+        "g",
+        [helper.make_tensor_value_info("x", TensorProto.FLOAT, [2])],
+        [helper.make_tensor_value_info("y", TensorProto.FLOAT, [2])],
+    )
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)])
     onnx.save(model, tmp_path / "g.onnx")
     return model, tmp_path / "g.onnx"

@@ -62,13 +62,16 @@ def _build_tiny_export(out: Path) -> None:
 
     out.mkdir(parents=True)
     ckpt = out / "tiny.pt"
-    steps = [[sys.executable, "-m", "sparc.cli_init", *INIT_ARGS, "-o", str(ckpt)],
-             [sys.executable, "-m", "sparc.export.cli", str(ckpt), "-o", str(out / "export"), *EXPORT_ARGS]]
+    steps = [
+        [sys.executable, "-m", "sparc.cli_init", *INIT_ARGS, "-o", str(ckpt)],
+        [sys.executable, "-m", "sparc.export.cli", str(ckpt), "-o", str(out / "export"), *EXPORT_ARGS],
+    ]
     for cmd in steps:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1500)
         if proc.returncode != 0:
-            raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n"
-                               f"{proc.stderr[-3000:]}")
+            raise RuntimeError(
+                f"{' '.join(cmd)} failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
+            )
 
 
 @pytest.fixture(scope="session")

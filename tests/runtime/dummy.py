@@ -25,14 +25,29 @@ from sparc.runtime.sources.frame import Frame
 from sparc.runtime.types import Preprocessed
 from sparc.spec import graph_specs
 
-_DT = {"uint8": TensorProto.UINT8, "bool": TensorProto.BOOL, "int64": TensorProto.INT64,
-       "float32": TensorProto.FLOAT, "float16": TensorProto.FLOAT16}
+_DT = {
+    "uint8": TensorProto.UINT8,
+    "bool": TensorProto.BOOL,
+    "int64": TensorProto.INT64,
+    "float32": TensorProto.FLOAT,
+    "float16": TensorProto.FLOAT16,
+}
 
 
 def tiny_cfg():
-    return reduced_config("tiny", image_size=(64, 96), num_cams=2, camera_names=("CAM_FRONT", "CAM_BACK"),
-                          max_radar_points=1024, memory_len=8, num_propagated=4, num_queries=8,
-                          num_detections=12, lsa_k=4, sff_k=4)
+    return reduced_config(
+        "tiny",
+        image_size=(64, 96),
+        num_cams=2,
+        camera_names=("CAM_FRONT", "CAM_BACK"),
+        max_radar_points=1024,
+        memory_len=8,
+        num_propagated=4,
+        num_queries=8,
+        num_detections=12,
+        lsa_k=4,
+        sff_k=4,
+    )
 
 
 def _vi(t):
@@ -53,24 +68,31 @@ def _model(spec, nodes):
 
 def camera_graph(spec, rng):
     c = spec.outputs[0].shape[1]
-    nodes = [helper.make_node("Cast", ["images"], ["x"], to=TensorProto.FLOAT),
-             helper.make_node("Transpose", ["x"], ["xt"], perm=[0, 3, 1, 2])]  # (N, 3, H, W)
+    nodes = [
+        helper.make_node("Cast", ["images"], ["x"], to=TensorProto.FLOAT),
+        helper.make_node("Transpose", ["x"], ["xt"], perm=[0, 3, 1, 2]),
+    ]  # (N, 3, H, W)
     for out, stride in (("img_feats_s16", 16), ("img_feats_s32", 32)):
-        nodes += [helper.make_node("AveragePool", ["xt"], [f"p{stride}"], kernel_shape=[stride, stride],
-                                   strides=[stride, stride]),
-                  _const(f"w{stride}", rng.normal(size=(c, 3, 1, 1)).astype(np.float32) / 255),
-                  helper.make_node("Conv", [f"p{stride}", f"w{stride}"], [out])]
+        nodes += [
+            helper.make_node(
+                "AveragePool", ["xt"], [f"p{stride}"], kernel_shape=[stride, stride], strides=[stride, stride]
+            ),
+            _const(f"w{stride}", rng.normal(size=(c, 3, 1, 1)).astype(np.float32) / 255),
+            helper.make_node("Conv", [f"p{stride}", f"w{stride}"], [out]),
+        ]
     return _model(spec, nodes)
 
 
 def radar_graph(spec, rng):
     c = spec.outputs[0].shape[1]
-    nodes = [_const("w", rng.normal(size=(7, c)).astype(np.float32)),
-             helper.make_node("MatMul", ["radar_points", "w"], ["f"]),
-             helper.make_node("Cast", ["radar_valid"], ["v"], to=TensorProto.FLOAT),
-             _const("ax1", np.array([1], np.int64)),
-             helper.make_node("Unsqueeze", ["v", "ax1"], ["v1"]),
-             helper.make_node("Mul", ["f", "v1"], ["radar_feats"])]
+    nodes = [
+        _const("w", rng.normal(size=(7, c)).astype(np.float32)),
+        helper.make_node("MatMul", ["radar_points", "w"], ["f"]),
+        helper.make_node("Cast", ["radar_valid"], ["v"], to=TensorProto.FLOAT),
+        _const("ax1", np.array([1], np.int64)),
+        helper.make_node("Unsqueeze", ["v", "ax1"], ["v1"]),
+        helper.make_node("Mul", ["f", "v1"], ["radar_feats"]),
+    ]
     return _model(spec, nodes)
 
 
@@ -80,28 +102,47 @@ def _mean(name, out):
 
 def decoder_graph(spec, cfg, rng):
     d, ncls = cfg.num_detections, cfg.num_classes
-    base_boxes = np.concatenate([rng.uniform(-30, 30, (d, 3)), rng.uniform(0.5, 4, (d, 3)),
-                                 rng.uniform(-3, 3, (d, 1)), rng.uniform(-5, 5, (d, 2))], 1).astype(np.float32)
-    nodes = [_mean("img_feats_s16", "a16"), _mean("img_feats_s32", "a32"), _mean("radar_feats", "ar"),
-             helper.make_node("Sum", ["a16", "a32", "ar"], ["a"]),
-             _mean("mem_embed", "m0"), _mean("prev_exists", "pe"), _mean("dt", "dts"),
-             helper.make_node("Mul", ["m0", "pe"], ["m"]),
-             _const("base", np.linspace(2, -2, d).astype(np.float32)),
-             _const("c001", np.float32(0.01)), _const("c01", np.float32(0.1)), _const("half", np.float32(0.5)),
-             helper.make_node("Mul", ["a", "c001"], ["a1"]), helper.make_node("Mul", ["dts", "c01"], ["t1"]),
-             helper.make_node("Sum", ["base", "a1", "m", "t1"], ["logit"]),
-             helper.make_node("Sigmoid", ["logit"], ["scores"]),
-             _const("labels", (np.arange(d) % ncls).astype(np.int64)),
-             _const("bb", base_boxes), _const("xmask", np.eye(9, dtype=np.float32)[0]),
-             _const("ax1", np.array([1], np.int64)),
-             helper.make_node("Unsqueeze", ["scores", "ax1"], ["s1"]),
-             helper.make_node("Mul", ["s1", "xmask"], ["sx"]),
-             helper.make_node("Add", ["bb", "sx"], ["boxes"]),
-             _const("box_valid", np.arange(d) % 7 != 6)]
+    base_boxes = np.concatenate(
+        [
+            rng.uniform(-30, 30, (d, 3)),
+            rng.uniform(0.5, 4, (d, 3)),
+            rng.uniform(-3, 3, (d, 1)),
+            rng.uniform(-5, 5, (d, 2)),
+        ],
+        1,
+    ).astype(np.float32)
+    nodes = [
+        _mean("img_feats_s16", "a16"),
+        _mean("img_feats_s32", "a32"),
+        _mean("radar_feats", "ar"),
+        helper.make_node("Sum", ["a16", "a32", "ar"], ["a"]),
+        _mean("mem_embed", "m0"),
+        _mean("prev_exists", "pe"),
+        _mean("dt", "dts"),
+        helper.make_node("Mul", ["m0", "pe"], ["m"]),
+        _const("base", np.linspace(2, -2, d).astype(np.float32)),
+        _const("c001", np.float32(0.01)),
+        _const("c01", np.float32(0.1)),
+        _const("half", np.float32(0.5)),
+        helper.make_node("Mul", ["a", "c001"], ["a1"]),
+        helper.make_node("Mul", ["dts", "c01"], ["t1"]),
+        helper.make_node("Sum", ["base", "a1", "m", "t1"], ["logit"]),
+        helper.make_node("Sigmoid", ["logit"], ["scores"]),
+        _const("labels", (np.arange(d) % ncls).astype(np.int64)),
+        _const("bb", base_boxes),
+        _const("xmask", np.eye(9, dtype=np.float32)[0]),
+        _const("ax1", np.array([1], np.int64)),
+        helper.make_node("Unsqueeze", ["scores", "ax1"], ["s1"]),
+        helper.make_node("Mul", ["s1", "xmask"], ["sx"]),
+        helper.make_node("Add", ["bb", "sx"], ["boxes"]),
+        _const("box_valid", np.arange(d) % 7 != 6),
+    ]
     for name in ("mem_embed", "mem_ref", "mem_vel", "mem_age", "mem_pose"):
-        nodes += [helper.make_node("Mul", [name, "pe"], [f"{name}_p"]),
-                  helper.make_node("Mul", [f"{name}_p", "half"], [f"{name}_h"]),
-                  helper.make_node("Add", [f"{name}_h", "a"], [f"new_{name}"])]
+        nodes += [
+            helper.make_node("Mul", [name, "pe"], [f"{name}_p"]),
+            helper.make_node("Mul", [f"{name}_p", "half"], [f"{name}_h"]),
+            helper.make_node("Add", [f"{name}_h", "a"], [f"new_{name}"]),
+        ]
     return _model(spec, nodes)
 
 
@@ -112,9 +153,11 @@ def write_dummy_export(out_dir: Path, cfg=None, seed: int = 0) -> Path:
     out_dir.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
     specs = graph_specs(cfg, "fp32")
-    models = {"camera_backbone": camera_graph(specs["camera_backbone"], rng),
-              "radar_encoder": radar_graph(specs["radar_encoder"], rng),
-              "fusion_decoder": decoder_graph(specs["fusion_decoder"], cfg, rng)}
+    models = {
+        "camera_backbone": camera_graph(specs["camera_backbone"], rng),
+        "radar_encoder": radar_graph(specs["radar_encoder"], rng),
+        "fusion_decoder": decoder_graph(specs["fusion_decoder"], cfg, rng),
+    }
     files = {}
     for name, model in models.items():
         onnx.save(model, out_dir / f"{name}.fp32.onnx")
@@ -123,8 +166,14 @@ def write_dummy_export(out_dir: Path, cfg=None, seed: int = 0) -> Path:
     return out_dir
 
 
-def make_frames(scene: str, n: int, start_us: int = 1_000_000, step_us: int = 500_000,
-                yaw_rate: float = 0.05, speed: float = 5.0) -> list[Frame]:
+def make_frames(
+    scene: str,
+    n: int,
+    start_us: int = 1_000_000,
+    step_us: int = 500_000,
+    yaw_rate: float = 0.05,
+    speed: float = 5.0,
+) -> list[Frame]:
     """n keyframes of a scene driving on a gentle curve far from the origin (global poses in metres)."""
     frames = []
     for i in range(n):
@@ -133,9 +182,18 @@ def make_frames(scene: str, n: int, start_us: int = 1_000_000, step_us: int = 50
         pose = np.eye(4)
         pose[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
         pose[:3, 3] = [1800.0 + speed * t, 900.0 + 0.3 * speed * t, 0.5]
-        frames.append(Frame(scene_name=scene, scene_token=f"tok-{scene}", sample_token=f"{scene}-{i:03d}",
-                            index_in_scene=i, scene_start=i == 0, timestamp_us=start_us + i * step_us,
-                            ego2global=pose, ref2ego=np.eye(4)))
+        frames.append(
+            Frame(
+                scene_name=scene,
+                scene_token=f"tok-{scene}",
+                sample_token=f"{scene}-{i:03d}",
+                index_in_scene=i,
+                scene_start=i == 0,
+                timestamp_us=start_us + i * step_us,
+                ego2global=pose,
+                ref2ego=np.eye(4),
+            )
+        )
     return frames
 
 
@@ -151,8 +209,9 @@ class DummyCamera:
         h, w = self.cfg.image_size
         seed = sum(frame.sample_token.encode())
         images = np.random.default_rng(seed).integers(0, 256, (self.cfg.num_cams, h, w, 3), dtype=np.uint8)
-        return Preprocessed({"images": images,
-                             "ego2img": np.tile(np.eye(4, dtype=np.float32), (self.cfg.num_cams, 1, 1))})
+        return Preprocessed(
+            {"images": images, "ego2img": np.tile(np.eye(4, dtype=np.float32), (self.cfg.num_cams, 1, 1))}
+        )
 
 
 class DummyRadar:
@@ -170,6 +229,13 @@ class DummyRadar:
         pts[~valid] = 0
         if frame.sample_token in self.nan:
             pts[0, 0] = np.nan
-        issues = [FrameIssue("radar_nan", "RADAR_FRONT", None, f"NaN rows in {frame.sample_token}", "rows dropped")] \
-            if frame.sample_token in self.degraded else []
+        issues = (
+            [
+                FrameIssue(
+                    "radar_nan", "RADAR_FRONT", None, f"NaN rows in {frame.sample_token}", "rows dropped"
+                )
+            ]
+            if frame.sample_token in self.degraded
+            else []
+        )
         return Preprocessed({"radar_points": pts, "radar_valid": valid}, issues)

@@ -16,20 +16,39 @@ from sparc.runtime.cli import EXIT_INTERRUPTED, EXIT_OK, EXIT_SETUP, EXIT_STOPPE
 from sparc.runtime.results import check_submission
 from sparc.runtime.timing import STAGES
 
-ATTRS = ["pedestrian.moving", "pedestrian.sitting_lying_down", "pedestrian.standing", "cycle.with_rider",
-         "cycle.without_rider", "vehicle.moving", "vehicle.parked", "vehicle.stopped"]
+ATTRS = [
+    "pedestrian.moving",
+    "pedestrian.sitting_lying_down",
+    "pedestrian.standing",
+    "cycle.with_rider",
+    "cycle.without_rider",
+    "vehicle.moving",
+    "vehicle.parked",
+    "vehicle.stopped",
+]
 
 
 def _split_tokens(rec, split):
     root = rec / "v1.0-mini"
     scenes = json.loads((root / "splits.json").read_text())[split]
     scene_tokens = {s["token"] for s in json.loads((root / "scene.json").read_text()) if s["name"] in scenes}
-    return {s["token"] for s in json.loads((root / "sample.json").read_text()) if s["scene_token"] in scene_tokens}
+    return {
+        s["token"] for s in json.loads((root / "sample.json").read_text()) if s["scene_token"] in scene_tokens
+    }
 
 
 def _args(export, rec, out, *extra):
-    return [str(export), "--data", str(rec), "--version", "v1.0-mini", "--out", str(out / "results.json"),
-            "--no-progress", *extra]
+    return [
+        str(export),
+        "--data",
+        str(rec),
+        "--version",
+        "v1.0-mini",
+        "--out",
+        str(out / "results.json"),
+        "--no-progress",
+        *extra,
+    ]
 
 
 def test_help_explains_every_option(capsys):
@@ -37,15 +56,38 @@ def test_help_explains_every_option(capsys):
         build_parser().parse_args(["--help"])
     assert e.value.code == 0
     text = capsys.readouterr().out
-    for opt in ("--data", "--version", "--split", "--scenes", "--format", "--precision", "--schedule",
-                "--backend", "--threads", "--out", "--latency", "--trace", "--providers", "--max-gap"):
+    for opt in (
+        "--data",
+        "--version",
+        "--split",
+        "--scenes",
+        "--format",
+        "--precision",
+        "--schedule",
+        "--backend",
+        "--threads",
+        "--out",
+        "--latency",
+        "--trace",
+        "--providers",
+        "--max-gap",
+    ):
         assert opt in text
     assert "pipelined" in text and "torch" in text and "Perfetto" in text
 
 
 def test_run_writes_results_report_and_trace(dummy_export, small_recording, tmp_path, capsys):
-    code = main(_args(dummy_export, small_recording, tmp_path, "--split", "synthetic_val",
-                      "--trace", str(tmp_path / "trace.json")))
+    code = main(
+        _args(
+            dummy_export,
+            small_recording,
+            tmp_path,
+            "--split",
+            "synthetic_val",
+            "--trace",
+            str(tmp_path / "trace.json"),
+        )
+    )
     assert code == EXIT_OK
     doc = json.loads((tmp_path / "results.json").read_text())
     tokens = _split_tokens(small_recording, "synthetic_val")
@@ -69,15 +111,17 @@ def faults_run(dummy_export, small_recording, tmp_path_factory):
     return report, json.loads((out / "results.json").read_text())
 
 
-@pytest.mark.parametrize("kind", ["missing_jpeg", "wrong_size_jpeg", "truncated_pcd", "nan_pcd",
-                                  "empty_pcd", "oversized_pcd"])
+@pytest.mark.parametrize(
+    "kind", ["missing_jpeg", "wrong_size_jpeg", "truncated_pcd", "nan_pcd", "empty_pcd", "oversized_pcd"]
+)
 def test_faults_scene_input_is_reported_with_its_sensor(kind, faults_run, small_recording):
     report, _ = faults_run
     fault = next(f for f in json.loads((small_recording / "faults.json").read_text()) if f["kind"] == kind)
     frame = {f["sample_token"]: f for f in report["frames"]}[fault["sample_token"]]
     assert frame["status"] in ("degraded", "failed")
-    assert any(fault["channel"] in r and os.path.basename(fault["file"]) in r for r in frame["reasons"]), \
+    assert any(fault["channel"] in r and os.path.basename(fault["file"]) in r for r in frame["reasons"]), (
         frame["reasons"]
+    )
 
 
 def test_faults_scene_run_completes_with_every_frame_written(faults_run):
@@ -87,7 +131,9 @@ def test_faults_scene_run_completes_with_every_frame_written(faults_run):
 
 
 def test_on_error_fail_stops_at_the_first_bad_frame(dummy_export, small_recording, tmp_path):
-    code = main(_args(dummy_export, small_recording, tmp_path, "--split", "synthetic_faults", "--on-error", "fail"))
+    code = main(
+        _args(dummy_export, small_recording, tmp_path, "--split", "synthetic_faults", "--on-error", "fail")
+    )
     assert code == EXIT_STOPPED
     report = json.loads((tmp_path / "results.latency.json").read_text())
     assert report["ended"].startswith("stopped") and report["frames"][-1]["status"] == "failed"
@@ -109,8 +155,12 @@ def test_unknown_scene_is_a_setup_error(dummy_export, small_recording, tmp_path,
 
 
 def _spawn(args):
-    return subprocess.Popen([sys.executable, "-m", "sparc.runtime.cli", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "sparc.runtime.cli", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def _wait_for_frames(path, n, proc, timeout=60):

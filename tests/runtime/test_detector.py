@@ -31,8 +31,23 @@ def cli_results(tiny_export, small_recording, tmp_path_factory):
     out = {}
     for schedule in SCHEDULES:
         path = tmp_path_factory.mktemp(f"cli_{schedule}") / "results.json"
-        assert main([str(tiny_export), "--data", str(small_recording), "--split", SPLIT, "--schedule", schedule,
-                     "--out", str(path), "--no-progress"]) == EXIT_OK
+        assert (
+            main(
+                [
+                    str(tiny_export),
+                    "--data",
+                    str(small_recording),
+                    "--split",
+                    SPLIT,
+                    "--schedule",
+                    schedule,
+                    "--out",
+                    str(path),
+                    "--no-progress",
+                ]
+            )
+            == EXIT_OK
+        )
         out[schedule] = json.loads(path.read_text())["results"]
     return out
 
@@ -72,20 +87,38 @@ def _live(frame, drop: tuple[str, ...] = (), jpeg_bytes: tuple[str, ...] = (), c
             continue
         with open(rec.path, "rb") as f:
             data = f.read()
-        image = data if rec.channel in jpeg_bytes else cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-        cameras[rec.channel] = CameraArrays(image=image, intrinsic=rec.intrinsic, sensor2ego=rec.sensor2ego,
-                                            ego2global=rec.ego2global, timestamp_us=rec.timestamp_us,
-                                            image_size=rec.image_size)
+        image = (
+            data
+            if rec.channel in jpeg_bytes
+            else cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+        )
+        cameras[rec.channel] = CameraArrays(
+            image=image,
+            intrinsic=rec.intrinsic,
+            sensor2ego=rec.sensor2ego,
+            ego2global=rec.ego2global,
+            timestamp_us=rec.timestamp_us,
+            image_size=rec.image_size,
+        )
     radars: dict[str, list[SweepArrays]] = {}
     for sw in frame.radars:
-        radars.setdefault(sw.channel, []).append(SweepArrays(read_nuscenes_radar_pcd(sw.path), sw.sensor2ego,
-                                                             sw.ego2global, sw.timestamp_us))
+        radars.setdefault(sw.channel, []).append(
+            SweepArrays(read_nuscenes_radar_pcd(sw.path), sw.sensor2ego, sw.ego2global, sw.timestamp_us)
+        )
     names = camera_names or [r.channel for r in frame.cameras if r is not None]
-    return Frame.from_arrays(cameras=cameras, camera_names=names, radars=radars, ego2global=frame.ego2global,
-                             timestamp_us=frame.timestamp_us, sample_token=frame.sample_token,
-                             scene_name=frame.scene_name, scene_token=frame.scene_token,
-                             scene_start=frame.scene_start, index_in_scene=frame.index_in_scene,
-                             ref2ego=frame.ref2ego)
+    return Frame.from_arrays(
+        cameras=cameras,
+        camera_names=names,
+        radars=radars,
+        ego2global=frame.ego2global,
+        timestamp_us=frame.timestamp_us,
+        sample_token=frame.sample_token,
+        scene_name=frame.scene_name,
+        scene_token=frame.scene_token,
+        scene_start=frame.scene_start,
+        index_in_scene=frame.index_in_scene,
+        ref2ego=frame.ref2ego,
+    )
 
 
 def test_frames_from_arrays_give_the_same_boxes(cli_results, tiny_export, small_recording):
@@ -97,6 +130,7 @@ def test_frames_from_arrays_give_the_same_boxes(cli_results, tiny_export, small_
 
 
 # --- errors and degraded input (stand-in graphs: fast) ------------------------------------------
+
 
 @pytest.fixture
 def dummy_det(dummy_export):
@@ -117,7 +151,9 @@ def test_wrong_image_size_degrades_the_frame(dummy_det, small_recording):
     frame = _live(next(iter(_recording(dummy_det, small_recording))))
     frame.cameras[0].data = frame.cameras[0].data[:100]  # a crop: no longer the calibrated size
     dets = dummy_det.step(frame)
-    assert dets.status == Status.DEGRADED and any("image_size" in r and "CAM_FRONT" in r for r in dets.reasons)
+    assert dets.status == Status.DEGRADED and any(
+        "image_size" in r and "CAM_FRONT" in r for r in dets.reasons
+    )
 
 
 def test_reset_forgets_the_memory(dummy_det, small_recording):

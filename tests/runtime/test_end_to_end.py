@@ -27,30 +27,61 @@ from sparc.runtime.timing import Timings
 from sparc.runtime.types import SCHEDULES
 
 DECODER_OUTS = ("scores", "labels", "boxes", "box_valid")
-COMPARED = ("img_feats_s16", "img_feats_s32", "radar_feats", "new_mem_embed", "new_mem_ref", "new_mem_vel",
-            "new_mem_age", "new_mem_pose")
+COMPARED = (
+    "img_feats_s16",
+    "img_feats_s32",
+    "radar_feats",
+    "new_mem_embed",
+    "new_mem_ref",
+    "new_mem_vel",
+    "new_mem_age",
+    "new_mem_pose",
+)
 
 
 def _cli(export, rec, out, *extra) -> dict:
-    args = [str(export), "--data", str(rec), "--version", "v1.0-mini", "--out", str(out / "results.json"),
-            "--no-progress", *extra]
+    args = [
+        str(export),
+        "--data",
+        str(rec),
+        "--version",
+        "v1.0-mini",
+        "--out",
+        str(out / "results.json"),
+        "--no-progress",
+        *extra,
+    ]
     assert main(args) == EXIT_OK
-    return {"results": json.loads((out / "results.json").read_text()),
-            "text": (out / "results.json").read_text(),
-            "report": json.loads((out / "results.latency.json").read_text())}
+    return {
+        "results": json.loads((out / "results.json").read_text()),
+        "text": (out / "results.json").read_text(),
+        "report": json.loads((out / "results.latency.json").read_text()),
+    }
 
 
 @pytest.fixture(scope="module")
 def schedule_runs(tiny_export, small_recording, tmp_path_factory):
     """The validation split under every schedule (ORT, fp32)."""
-    return {s: _cli(tiny_export, small_recording, tmp_path_factory.mktemp(s), "--split", "synthetic_val",
-                    "--schedule", s) for s in SCHEDULES}
+    return {
+        s: _cli(
+            tiny_export,
+            small_recording,
+            tmp_path_factory.mktemp(s),
+            "--split",
+            "synthetic_val",
+            "--schedule",
+            s,
+        )
+        for s in SCHEDULES
+    }
 
 
 def _split_tokens(rec, split):
     root = rec / "v1.0-mini"
     scenes = json.loads((root / "splits.json").read_text())[split]
-    tokens = {s["token"]: s["name"] for s in json.loads((root / "scene.json").read_text()) if s["name"] in scenes}
+    tokens = {
+        s["token"]: s["name"] for s in json.loads((root / "scene.json").read_text()) if s["name"] in scenes
+    }
     return [s["token"] for s in json.loads((root / "sample.json").read_text()) if s["scene_token"] in tokens]
 
 
@@ -62,8 +93,14 @@ def test_devkit_detection_eval_accepts_the_results(schedule_runs, small_recordin
     path = tmp_path / "results.json"
     path.write_text(schedule_runs["sequential"]["text"])
     nusc = NuScenes(version="v1.0-mini", dataroot=str(small_recording), verbose=False)
-    ev = DetectionEval(nusc, config_factory("detection_cvpr_2019"), str(path), eval_set="synthetic_val",
-                       output_dir=str(tmp_path / "eval"), verbose=False)
+    ev = DetectionEval(
+        nusc,
+        config_factory("detection_cvpr_2019"),
+        str(path),
+        eval_set="synthetic_val",
+        output_dir=str(tmp_path / "eval"),
+        verbose=False,
+    )
     metrics, _ = ev.evaluate()
     assert set(ev.sample_tokens) == set(_split_tokens(small_recording, "synthetic_val"))
     summary = metrics.serialize()
@@ -97,7 +134,9 @@ def test_report_has_every_stage_and_a_status_per_frame(schedule_runs):
 def test_scene_alone_equals_scene_after_another(schedule_runs, tiny_export, small_recording, tmp_path):
     alone = _cli(tiny_export, small_recording, tmp_path, "--scenes", "scene-0002", "--schedule", "sequential")
     both = schedule_runs["sequential"]["results"]["results"]
-    assert alone["results"]["results"] and all(both[t] == boxes for t, boxes in alone["results"]["results"].items())
+    assert alone["results"]["results"] and all(
+        both[t] == boxes for t, boxes in alone["results"]["results"].items()
+    )
 
 
 def _runner_outputs(export, rec, frames_filter, max_gap=2.0, keep=DECODER_OUTS, **options):
@@ -106,10 +145,17 @@ def _runner_outputs(export, rec, frames_filter, max_gap=2.0, keep=DECODER_OUTS, 
     det = Detector.from_export(export, **options)
     source = open_recording(rec, "v1.0-mini", config=det, split="synthetic_val")
     outs = {}
-    runner = Runner(det.backend, det.camera_pre, det.radar_pre, MemoryState(det.backend.specs["fusion_decoder"], max_gap),
-                    None, det.config.class_names, schedule="sequential", timings=Timings(),
-                    on_outputs=lambda st, fr, a: outs.__setitem__(fr.sample_token,
-                                                                  {k: a[k].copy() for k in keep}))
+    runner = Runner(
+        det.backend,
+        det.camera_pre,
+        det.radar_pre,
+        MemoryState(det.backend.specs["fusion_decoder"], max_gap),
+        None,
+        det.config.class_names,
+        schedule="sequential",
+        timings=Timings(),
+        on_outputs=lambda st, fr, a: outs.__setitem__(fr.sample_token, {k: a[k].copy() for k in keep}),
+    )
     runner.run(frames_filter(list(source)))
     return outs, runner.statuses, det.manifest
 
@@ -139,8 +185,9 @@ def test_ort_and_torch_backends_agree_frame_by_frame(tiny_export, small_recordin
     ckpt = str(tiny_export.parent / "tiny.pt")
     names = (*DECODER_OUTS, *COMPARED)
     ort_out, _, _ = _runner_outputs(tiny_export, small_recording, first_scene, keep=names)
-    torch_out, _, _ = _runner_outputs(tiny_export, small_recording, first_scene, backend="torch",
-                                      checkpoint=ckpt, keep=names)
+    torch_out, _, _ = _runner_outputs(
+        tiny_export, small_recording, first_scene, backend="torch", checkpoint=ckpt, keep=names
+    )
     assert ort_out.keys() == torch_out.keys() and len(ort_out) == 3
     for token in torch_out:
         ref, test = torch_out[token], ort_out[token]
@@ -151,14 +198,33 @@ def test_ort_and_torch_backends_agree_frame_by_frame(tiny_export, small_recordin
                 continue
             tol = tolerance_for("fp32", name)
             max_abs = metrics(ref[name], test[name])[0]
-            assert max_abs <= tol.limit(float(np.abs(ref[name]).max())), (token, name, max_abs, tol.describe())
+            assert max_abs <= tol.limit(float(np.abs(ref[name]).max())), (
+                token,
+                name,
+                max_abs,
+                tol.describe(),
+            )
 
 
 def test_killed_run_leaves_the_finished_frames(schedule_runs, tiny_export, small_recording, tmp_path):
     out = tmp_path / "results.json"
-    proc = subprocess.Popen([sys.executable, "-m", "sparc.runtime.cli", str(tiny_export), "--data",
-                             str(small_recording), "--split", "synthetic_val", "--out", str(out), "--no-progress"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "sparc.runtime.cli",
+            str(tiny_export),
+            "--data",
+            str(small_recording),
+            "--split",
+            "synthetic_val",
+            "--out",
+            str(out),
+            "--no-progress",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     end = time.time() + 120
     done = {}
     while time.time() < end and proc.poll() is None and len(done) < 2:
@@ -175,14 +241,17 @@ def test_killed_run_leaves_the_finished_frames(schedule_runs, tiny_export, small
     assert all(full[t] == boxes for t, boxes in done.items())
 
 
-def test_faults_scene_every_broken_input_is_reported_and_the_run_completes(tiny_export, small_recording, tmp_path):
+def test_faults_scene_every_broken_input_is_reported_and_the_run_completes(
+    tiny_export, small_recording, tmp_path
+):
     run = _cli(tiny_export, small_recording, tmp_path, "--split", "synthetic_faults")
     frames = {f["sample_token"]: f for f in run["report"]["frames"]}
     for fault in json.loads((small_recording / "faults.json").read_text()):
         frame = frames[fault["sample_token"]]
         assert frame["status"] in ("degraded", "failed"), fault
-        assert any(fault["channel"] in r and os.path.basename(fault["file"]) in r for r in frame["reasons"]), \
-            (fault["kind"], frame["reasons"])
+        assert any(
+            fault["channel"] in r and os.path.basename(fault["file"]) in r for r in frame["reasons"]
+        ), (fault["kind"], frame["reasons"])
     assert run["report"]["ended"] == "complete"
     assert list(run["results"]["results"]) == list(frames)
 

@@ -18,14 +18,25 @@ CALLS = {"n": 0}
 def _topk_gather_model() -> onnx.ModelProto:
     from sparc.export.ops import function_proto
 
-    node = helper.make_node("TopKGather", ["scores", "table"], ["top", "idx", "rows"], domain="sparc",
-                            k=K, row_divisor=DIV)
-    graph = helper.make_graph([node], "g", [helper.make_tensor_value_info("scores", TensorProto.FLOAT, [12]),
-                                            helper.make_tensor_value_info("table", TensorProto.FLOAT, [4, 2])],
-                              [helper.make_tensor_value_info("top", TensorProto.FLOAT, [K]),
-                               helper.make_tensor_value_info("idx", TensorProto.INT64, [K]),
-                               helper.make_tensor_value_info("rows", TensorProto.FLOAT, [K, 2])])
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18), helper.make_opsetid("sparc", 1)])
+    node = helper.make_node(
+        "TopKGather", ["scores", "table"], ["top", "idx", "rows"], domain="sparc", k=K, row_divisor=DIV
+    )
+    graph = helper.make_graph(
+        [node],
+        "g",
+        [
+            helper.make_tensor_value_info("scores", TensorProto.FLOAT, [12]),
+            helper.make_tensor_value_info("table", TensorProto.FLOAT, [4, 2]),
+        ],
+        [
+            helper.make_tensor_value_info("top", TensorProto.FLOAT, [K]),
+            helper.make_tensor_value_info("idx", TensorProto.INT64, [K]),
+            helper.make_tensor_value_info("rows", TensorProto.FLOAT, [K, 2]),
+        ],
+    )
+    model = helper.make_model(
+        graph, opset_imports=[helper.make_opsetid("", 18), helper.make_opsetid("sparc", 1)]
+    )
     model.functions.append(function_proto("TopKGather", 18))
     return model
 
@@ -38,8 +49,13 @@ def export_dir(tmp_path):
     for g in GRAPH_NAMES:
         onnx.save(model, tmp_path / f"{g}.onnx")
         files[g] = f"{g}.onnx"
-    write_manifest(tmp_path, cfg=reduced_config("tiny"), graph_files={"fp32": files}, ops_mode="custom",
-                   custom_ops=[{"domain": "sparc", "name": "TopKGather", "graphs": list(GRAPH_NAMES)}])
+    write_manifest(
+        tmp_path,
+        cfg=reduced_config("tiny"),
+        graph_files={"fp32": files},
+        ops_mode="custom",
+        custom_ops=[{"domain": "sparc", "name": "TopKGather", "graphs": list(GRAPH_NAMES)}],
+    )
     kernels.clear_kernels()
     yield Manifest.load(tmp_path)
     kernels.clear_kernels()
@@ -58,9 +74,12 @@ def _expected(feeds):
 def _define_pyop():
     from onnxruntime_extensions import PyOp, onnx_op
 
-    @onnx_op(op_type="TopKGather", inputs=[PyOp.dt_float, PyOp.dt_float],
-             outputs=[PyOp.dt_float, PyOp.dt_int64, PyOp.dt_float],
-             attrs={"k": PyOp.dt_int64, "row_divisor": PyOp.dt_int64})
+    @onnx_op(
+        op_type="TopKGather",
+        inputs=[PyOp.dt_float, PyOp.dt_float],
+        outputs=[PyOp.dt_float, PyOp.dt_int64, PyOp.dt_float],
+        attrs={"k": PyOp.dt_int64, "row_divisor": PyOp.dt_int64},
+    )
     def topk_gather(scores, table, k, row_divisor):
         CALLS["n"] += 1
         idx = np.argsort(-scores, kind="stable")[:k]
@@ -70,8 +89,14 @@ def _define_pyop():
 def _pyop_kernel(**kw) -> Kernel:
     from onnxruntime_extensions import get_library_path
 
-    return Kernel(op="TopKGather", setup=_define_pyop, library=get_library_path(), domain="ai.onnx.contrib",
-                  name="test pyop", **kw)
+    return Kernel(
+        op="TopKGather",
+        setup=_define_pyop,
+        library=get_library_path(),
+        domain="ai.onnx.contrib",
+        name="test pyop",
+        **kw,
+    )
 
 
 def _run(manifest):
@@ -115,8 +140,15 @@ def test_unknown_op_cannot_be_registered():
 
 
 def test_tensorrt_plugin_library_goes_into_provider_options(export_dir):
-    kernels.register_kernel(Kernel(op="TopKGather", target="tensorrt", plugin="SparcTopKGather",
-                                   providers=("TensorrtExecutionProvider",), library=__file__))
+    kernels.register_kernel(
+        Kernel(
+            op="TopKGather",
+            target="tensorrt",
+            plugin="SparcTopKGather",
+            providers=("TensorrtExecutionProvider",),
+            library=__file__,
+        )
+    )
     opts = kernels.provider_options_for(export_dir, ["TensorrtExecutionProvider", "CPUExecutionProvider"])
     assert opts == [{"trt_extra_plugin_lib_paths": __file__}, {}]
 

@@ -22,10 +22,18 @@ def _export_dir(tmp_path, precisions=("fp32", "fp16"), cfg=None):
             (tmp_path / rel).write_bytes(f"graph {g} {prec}".encode())
             files[prec][g] = rel
     kept = {"fp16": [{"node": "n1", "op_type": "Softmax", "reason": "max abs 3e-2 in fp16"}]}
-    write_manifest(tmp_path, cfg=cfg, graph_files=files, checkpoint_path="ck.pt", checkpoint_sha256="ab",
-                   opset=18, ops_mode="custom", kept_fp32=kept,
-                   custom_ops=[{"domain": "sparc", "name": "KNN", "graphs": ["fusion_decoder"]}],
-                   tools={"onnx": "1.23"})
+    write_manifest(
+        tmp_path,
+        cfg=cfg,
+        graph_files=files,
+        checkpoint_path="ck.pt",
+        checkpoint_sha256="ab",
+        opset=18,
+        ops_mode="custom",
+        kept_fp32=kept,
+        custom_ops=[{"domain": "sparc", "name": "KNN", "graphs": ["fusion_decoder"]}],
+        tools={"onnx": "1.23"},
+    )
     return cfg
 
 
@@ -85,6 +93,8 @@ def test_missing_graph_file_is_reported(tmp_path):
 
 
 def test_manifest_and_kernels_do_not_import_torch():
-    code = ("import sys, sparc.runtime.manifest, sparc.runtime.kernels; "
-            "sys.exit(1 if 'torch' in sys.modules else 0)")
+    code = (
+        "import sys, sparc.runtime.manifest, sparc.runtime.kernels; "
+        "sys.exit(1 if 'torch' in sys.modules else 0)"
+    )
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0

@@ -20,8 +20,12 @@ _BLOCK_TORCH = textwrap.dedent("""
 
 
 def _run(code: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-c", _BLOCK_TORCH + textwrap.dedent(code)], capture_output=True,
-                          text=True, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-c", _BLOCK_TORCH + textwrap.dedent(code)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
 
 
 def test_every_runtime_calib_and_synth_module_imports_without_torch():
@@ -41,8 +45,15 @@ def test_every_runtime_calib_and_synth_module_imports_without_torch():
         print(len(names), "modules", " ".join(names))
     """)
     assert proc.returncode == 0, proc.stderr
-    for name in ("sparc.runtime.cli", "sparc.runtime.scheduler", "sparc.runtime.backends",
-                 "sparc.runtime.sessions", "sparc.calib.projection", "sparc.synth.cli", "sparc.synth.frames"):
+    for name in (
+        "sparc.runtime.cli",
+        "sparc.runtime.scheduler",
+        "sparc.runtime.backends",
+        "sparc.runtime.sessions",
+        "sparc.calib.projection",
+        "sparc.synth.cli",
+        "sparc.synth.frames",
+    ):
         assert name in proc.stdout
 
 

@@ -11,8 +11,16 @@ from sparc.config import NUSCENES_CLASSES
 from sparc.runtime.postprocess import PostprocessError, attribute_name, to_submission_boxes
 from sparc.runtime.results import check_submission
 
-ATTRS = ["pedestrian.moving", "pedestrian.sitting_lying_down", "pedestrian.standing", "cycle.with_rider",
-         "cycle.without_rider", "vehicle.moving", "vehicle.parked", "vehicle.stopped"]
+ATTRS = [
+    "pedestrian.moving",
+    "pedestrian.sitting_lying_down",
+    "pedestrian.standing",
+    "cycle.with_rider",
+    "cycle.without_rider",
+    "vehicle.moving",
+    "vehicle.parked",
+    "vehicle.stopped",
+]
 
 
 def _pose(yaw=0.7, t=(1834.25, 871.5, 1.2), roll=0.02):
@@ -25,10 +33,21 @@ def _pose(yaw=0.7, t=(1834.25, 871.5, 1.2), roll=0.02):
 
 def _outputs(d=6, seed=0):
     rng = np.random.default_rng(seed)
-    boxes = np.concatenate([rng.uniform(-40, 40, (d, 3)), rng.uniform(0.5, 5, (d, 3)),
-                            rng.uniform(-3, 3, (d, 1)), rng.uniform(-8, 8, (d, 2))], 1).astype(np.float32)
-    return {"scores": np.sort(rng.uniform(0.05, 0.95, d)).astype(np.float32)[::-1].copy(),
-            "labels": (np.arange(d) % 10).astype(np.int64), "boxes": boxes, "box_valid": np.ones(d, bool)}
+    boxes = np.concatenate(
+        [
+            rng.uniform(-40, 40, (d, 3)),
+            rng.uniform(0.5, 5, (d, 3)),
+            rng.uniform(-3, 3, (d, 1)),
+            rng.uniform(-8, 8, (d, 2)),
+        ],
+        1,
+    ).astype(np.float32)
+    return {
+        "scores": np.sort(rng.uniform(0.05, 0.95, d)).astype(np.float32)[::-1].copy(),
+        "labels": (np.arange(d) % 10).astype(np.int64),
+        "boxes": boxes,
+        "box_valid": np.ones(d, bool),
+    }
 
 
 def test_boxes_match_devkit_box_rotate_translate():
@@ -83,12 +102,20 @@ def test_at_most_max_boxes_highest_scores_kept():
     assert kept[-1] >= np.sort(out["scores"])[::-1][499]
 
 
-@pytest.mark.parametrize("name,speed,want", [
-    ("car", 0.1, "vehicle.parked"), ("car", 3.0, "vehicle.moving"), ("bus", 0.0, "vehicle.stopped"),
-    ("pedestrian", 0.1, "pedestrian.standing"), ("pedestrian", 1.2, "pedestrian.moving"),
-    ("bicycle", 0.1, "cycle.without_rider"), ("motorcycle", 4.0, "cycle.with_rider"),
-    ("barrier", 5.0, ""), ("traffic_cone", 0.0, ""),
-])
+@pytest.mark.parametrize(
+    "name,speed,want",
+    [
+        ("car", 0.1, "vehicle.parked"),
+        ("car", 3.0, "vehicle.moving"),
+        ("bus", 0.0, "vehicle.stopped"),
+        ("pedestrian", 0.1, "pedestrian.standing"),
+        ("pedestrian", 1.2, "pedestrian.moving"),
+        ("bicycle", 0.1, "cycle.without_rider"),
+        ("motorcycle", 4.0, "cycle.with_rider"),
+        ("barrier", 5.0, ""),
+        ("traffic_cone", 0.0, ""),
+    ],
+)
 def test_attribute_follows_speed_rule(name, speed, want):
     assert attribute_name(name, speed) == want
 

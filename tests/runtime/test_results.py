@@ -15,9 +15,16 @@ from sparc.runtime.results import ResultsError, ResultsWriter, check_submission,
 
 
 def _box(token, score=0.5, name="car"):
-    return {"sample_token": token, "translation": [1.0, 2.0, 0.5], "size": [1.8, 4.5, 1.6],
-            "rotation": [1.0, 0.0, 0.0, 0.0], "velocity": [0.0, 0.0], "detection_name": name,
-            "detection_score": score, "attribute_name": "vehicle.parked"}
+    return {
+        "sample_token": token,
+        "translation": [1.0, 2.0, 0.5],
+        "size": [1.8, 4.5, 1.6],
+        "rotation": [1.0, 0.0, 0.0, 0.0],
+        "velocity": [0.0, 0.0],
+        "detection_name": name,
+        "detection_score": score,
+        "attribute_name": "vehicle.parked",
+    }
 
 
 def test_file_is_a_valid_submission_after_open_and_every_add(tmp_path):

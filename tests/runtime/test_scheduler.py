@@ -41,9 +41,17 @@ def _run(dummy_export, dummy, frames, schedule="sequential", sink=None, max_gap=
     def keep(status, frame, arrays):
         outputs[frame.sample_token] = {k: arrays[k].copy() for k in DECODER_OUTS}
 
-    runner = Runner(backend, camera or dummy.DummyCamera(cfg), radar or dummy.DummyRadar(cfg),
-                    MemoryState(backend.specs["fusion_decoder"], max_gap), sink or ListSink(),
-                    cfg.class_names, schedule=schedule, timings=Timings(warmup=0), on_outputs=keep)
+    runner = Runner(
+        backend,
+        camera or dummy.DummyCamera(cfg),
+        radar or dummy.DummyRadar(cfg),
+        MemoryState(backend.specs["fusion_decoder"], max_gap),
+        sink or ListSink(),
+        cfg.class_names,
+        schedule=schedule,
+        timings=Timings(warmup=0),
+        on_outputs=keep,
+    )
     statuses = runner.run(frames)
     return statuses, outputs, runner
 
@@ -108,8 +116,13 @@ def _as_scene_start(frame):
 def test_broken_camera_fails_the_frame_and_the_run_goes_on(dummy_export, dummy):
     cfg = Manifest.load(dummy_export).config
     sink = ListSink()
-    statuses, _, _ = _run(dummy_export, dummy, dummy.make_frames("A", 3), sink=sink,
-                          camera=dummy.DummyCamera(cfg, broken={"A-001"}))
+    statuses, _, _ = _run(
+        dummy_export,
+        dummy,
+        dummy.make_frames("A", 3),
+        sink=sink,
+        camera=dummy.DummyCamera(cfg, broken={"A-001"}),
+    )
     assert [s.status for s in statuses] == [OK, FAILED, OK]
     assert "camera preprocess" in statuses[1].reasons[0] and "corrupt" in statuses[1].reasons[0]
     assert sink.results["A-001"] == [] and len(sink.results["A-002"]) > 0
@@ -117,8 +130,9 @@ def test_broken_camera_fails_the_frame_and_the_run_goes_on(dummy_export, dummy):
 
 def test_degraded_input_is_reported(dummy_export, dummy):
     cfg = Manifest.load(dummy_export).config
-    statuses, _, _ = _run(dummy_export, dummy, dummy.make_frames("A", 2),
-                          radar=dummy.DummyRadar(cfg, degraded={"A-000"}))
+    statuses, _, _ = _run(
+        dummy_export, dummy, dummy.make_frames("A", 2), radar=dummy.DummyRadar(cfg, degraded={"A-000"})
+    )
     assert [s.status for s in statuses] == [DEGRADED, OK]
     assert "radar_nan" in statuses[0].reasons[0] and "RADAR_FRONT" in statuses[0].reasons[0]
 
@@ -162,7 +176,9 @@ def test_interrupt_keeps_finished_frames_and_stops_threads(dummy_export, dummy, 
 def test_concurrent_branches_run_on_their_own_threads(dummy_export, dummy):
     _, _, runner = _run(dummy_export, dummy, dummy.make_frames("A", 2), "concurrent")
     threads = {s.stage: s.thread for s in runner.timings.spans}
-    assert threads["camera_preprocess"].startswith("camera") and threads["camera_backbone"].startswith("camera")
+    assert threads["camera_preprocess"].startswith("camera") and threads["camera_backbone"].startswith(
+        "camera"
+    )
     assert threads["radar_preprocess"].startswith("radar") and threads["radar_encoder"].startswith("radar")
     assert threads["read"] == threads["fusion_decoder"] == threading.main_thread().name
 
@@ -178,7 +194,9 @@ def test_pipelined_prefetch_thread_reads_and_preprocesses(dummy_export, dummy):
 def test_statuses_and_schedules_are_the_enums_of_types():
     from sparc.runtime.types import Schedule, Status
 
-    assert (OK, DEGRADED, FAILED) == (Status.OK, Status.DEGRADED, Status.FAILED) == ("ok", "degraded", "failed")
+    assert (
+        (OK, DEGRADED, FAILED) == (Status.OK, Status.DEGRADED, Status.FAILED) == ("ok", "degraded", "failed")
+    )
     assert list(SCHEDULES) == [Schedule.SEQUENTIAL, Schedule.CONCURRENT, Schedule.PIPELINED]
     assert json.dumps([Status.OK, Schedule.PIPELINED]) == '["ok", "pipelined"]'
 
@@ -187,7 +205,9 @@ def test_issues_stay_typed_until_the_report(dummy_export, dummy):
     from sparc.runtime.sources.errors import FrameIssue
 
     cfg = Manifest.load(dummy_export).config
-    statuses, _, _ = _run(dummy_export, dummy, dummy.make_frames("A", 1), radar=dummy.DummyRadar(cfg, degraded={"A-000"}))
+    statuses, _, _ = _run(
+        dummy_export, dummy, dummy.make_frames("A", 1), radar=dummy.DummyRadar(cfg, degraded={"A-000"})
+    )
     (issue,) = statuses[0].issues
     assert isinstance(issue, FrameIssue) and issue.kind == "radar_nan" and issue.sensor == "RADAR_FRONT"
     assert statuses[0].to_dict()["reasons"] == [str(issue)]
@@ -197,15 +217,24 @@ def test_unknown_schedule_is_refused(dummy_export, dummy):
     manifest = Manifest.load(dummy_export)
     backend = OrtBackend(manifest, "fp32", ["cpu"])
     with pytest.raises(SchedulerError, match="schedule"):
-        Runner(backend, None, None, MemoryState(backend.specs["fusion_decoder"]), ListSink(), (),
-               schedule="parallel")
+        Runner(
+            backend,
+            None,
+            None,
+            MemoryState(backend.specs["fusion_decoder"]),
+            ListSink(),
+            (),
+            schedule="parallel",
+        )
 
 
 # --- sessions and thread budgets ------------------------------------------------------------------
 
+
 def test_thread_budget_text_sets_graphs():
-    assert parse_threads("3", "concurrent", cores=2).intra == {g: 3 for g in
-                                                              ("camera_backbone", "radar_encoder", "fusion_decoder")}
+    assert parse_threads("3", "concurrent", cores=2).intra == {
+        g: 3 for g in ("camera_backbone", "radar_encoder", "fusion_decoder")
+    }
     b = parse_threads("radar=2,decoder=1", "sequential", cores=4)
     assert b.intra == {"camera_backbone": 4, "radar_encoder": 2, "fusion_decoder": 1} and b.spinning
 
@@ -236,7 +265,9 @@ def test_wrong_feed_is_refused_with_graph_and_tensor_named(dummy_export):
     spec = backend.specs["radar_encoder"]
     pts = np.zeros(spec.inputs[0].shape, np.float64)  # float64 instead of float32
     with pytest.raises(SessionError, match="radar_encoder: input 'radar_points' must be float32"):
-        backend.run("radar_encoder", {"radar_points": pts, "radar_valid": np.zeros(spec.inputs[1].shape, bool)})
+        backend.run(
+            "radar_encoder", {"radar_points": pts, "radar_valid": np.zeros(spec.inputs[1].shape, bool)}
+        )
     with pytest.raises(SessionError, match="'radar_valid' was not fed"):
         backend.run("radar_encoder", {"radar_points": pts.astype(np.float32)})
 
@@ -259,7 +290,9 @@ def test_pipelined_prefetches_at_most_one_frame_ahead(dummy_export, dummy):
 
 def test_nan_outputs_degrade_the_frame_and_do_not_poison_the_next(dummy_export, dummy):
     cfg = Manifest.load(dummy_export).config
-    statuses, _, _ = _run(dummy_export, dummy, dummy.make_frames("A", 3), radar=dummy.DummyRadar(cfg, nan={"A-001"}))
+    statuses, _, _ = _run(
+        dummy_export, dummy, dummy.make_frames("A", 3), radar=dummy.DummyRadar(cfg, nan={"A-001"})
+    )
     assert [s.status for s in statuses] == [OK, DEGRADED, OK]
     assert statuses[1].boxes == 0 and any("NaN" in r for r in statuses[1].reasons)
     assert "NaN" in statuses[2].memory and statuses[2].boxes > 0

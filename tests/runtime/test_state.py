@@ -16,8 +16,9 @@ def spec():
 
 
 def _new_outputs(spec, value):
-    return {o: np.full(t.shape, value, np.float32) for o, t in
-            ((t.name, t) for t in spec.outputs if t.state_of)}
+    return {
+        o: np.full(t.shape, value, np.float32) for o, t in ((t.name, t) for t in spec.outputs if t.state_of)
+    }
 
 
 def _frames(dummy, n=3, **kw):

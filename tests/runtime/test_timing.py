@@ -48,8 +48,15 @@ def test_too_few_frames_uses_all_and_says_so():
 def test_concurrency_saved_is_sum_of_stages_minus_wall():
     t = Timings(warmup=0)
     # camera and radar branches overlap: 30 ms + 20 ms of work in 30 ms, then a 10 ms decoder.
-    _frame(t, 0, [("camera_backbone", 0.0, 0.030, "camera"), ("radar_encoder", 0.0, 0.020, "radar"),
-                  ("fusion_decoder", 0.030, 0.040, "main")])
+    _frame(
+        t,
+        0,
+        [
+            ("camera_backbone", 0.0, 0.030, "camera"),
+            ("radar_encoder", 0.0, 0.020, "radar"),
+            ("fusion_decoder", 0.030, 0.040, "main"),
+        ],
+    )
     s = t.summary()
     assert s["sum_of_stages"]["mean"] == pytest.approx(60.0)
     assert s["frame_wall"]["mean"] == pytest.approx(40.0)
@@ -101,8 +108,15 @@ def test_table_and_json_carry_the_same_numbers():
 
 def test_trace_has_one_event_per_span_on_its_thread_row(tmp_path):
     t = Timings()
-    _frame(t, 0, [("camera_backbone", 0.0, 0.03, "camera_0"), ("radar_encoder", 0.0, 0.02, "radar_0"),
-                  ("fusion_decoder", 0.03, 0.04, "MainThread")])
+    _frame(
+        t,
+        0,
+        [
+            ("camera_backbone", 0.0, 0.03, "camera_0"),
+            ("radar_encoder", 0.0, 0.02, "radar_0"),
+            ("fusion_decoder", 0.03, 0.04, "MainThread"),
+        ],
+    )
     events = trace_events(t, {0: "tok0"})
     xs = [e for e in events if e["ph"] == "X"]
     assert sorted(e["name"] for e in xs) == ["camera_backbone", "fusion_decoder", "radar_encoder"]

@@ -23,8 +23,6 @@ torch.set_num_threads(2)
 SUFFIXES = [".pt", ".safetensors"]
 
 
-
-
 def _camera(variant: str = "tiny", seed: int = 0) -> CameraBackbone:
     torch.manual_seed(seed)
     model = CameraBackbone(reduced_config(variant))
@@ -36,7 +34,9 @@ def _camera(variant: str = "tiny", seed: int = 0) -> CameraBackbone:
 
 
 def _images(seed: int = 1) -> torch.Tensor:
-    return torch.randint(0, 256, (2, 64, 192, 3), dtype=torch.uint8, generator=torch.Generator().manual_seed(seed))
+    return torch.randint(
+        0, 256, (2, 64, 192, 3), dtype=torch.uint8, generator=torch.Generator().manual_seed(seed)
+    )
 
 
 @pytest.mark.parametrize("suffix", SUFFIXES)
@@ -95,8 +95,16 @@ def test_bare_state_dict_is_not_a_sparc_checkpoint(tmp_path):
 
 def test_newer_format_version_is_refused(tmp_path):
     cfg = reduced_config("tiny")
-    torch.save({"format": "sparc-checkpoint", "format_version": 99, "config": cfg.to_dict(),
-                "state_dict": {}, "meta": {}}, tmp_path / "future.pt")
+    torch.save(
+        {
+            "format": "sparc-checkpoint",
+            "format_version": 99,
+            "config": cfg.to_dict(),
+            "state_dict": {},
+            "meta": {},
+        },
+        tmp_path / "future.pt",
+    )
     with pytest.raises(CheckpointError, match="format_version=99"):
         read_checkpoint(tmp_path / "future.pt")
 
@@ -120,7 +128,9 @@ def test_other_variant_weights_name_missing_unexpected_and_shape_mismatched_keys
 def test_mismatch_listing_shows_ten_names_and_the_count():
     sd = {f"extra.{i}": torch.zeros(1) for i in range(25)}
     sd.update(_camera().state_dict())
-    with pytest.raises(CheckpointError, match=r"25 unexpected keys: extra\.0, .*extra\.9, \.\.\. \(\+15 more\)"):
+    with pytest.raises(
+        CheckpointError, match=r"25 unexpected keys: extra\.0, .*extra\.9, \.\.\. \(\+15 more\)"
+    ):
         load_state_dict_checked(_camera(), sd)
 
 
@@ -151,7 +161,9 @@ def test_sha256_is_the_file_digest_and_changes_with_the_weights(tmp_path):
 def test_same_content_gives_identical_file_bytes_whatever_the_file_name(tmp_path, suffix):
     model = _camera()
     a = save_checkpoint(tmp_path / f"a{suffix}", model.cfg, model.state_dict(), {"seed": 0, "note": "x"})
-    b = save_checkpoint(tmp_path / f"other_name{suffix}", model.cfg, model.state_dict(), {"seed": 0, "note": "x"})
+    b = save_checkpoint(
+        tmp_path / f"other_name{suffix}", model.cfg, model.state_dict(), {"seed": 0, "note": "x"}
+    )
     assert a.read_bytes() == b.read_bytes()
 
 
@@ -176,12 +188,19 @@ def _frame(cfg) -> dict[str, torch.Tensor]:
     points = torch.rand(p, 7, generator=g) * torch.tensor([80.0, 80.0, 4.0, 20.0, 10.0, 10.0, 0.5])
     points[:, :2] -= 40.0
     valid = torch.arange(p) < p // 2
-    k = torch.tensor([[100.0, 0.0, w / 2, 0.0], [0.0, 100.0, h / 2, 0.0], [0.0, 0.0, 1.0, 0.0], [0, 0, 0, 1.0]])
+    k = torch.tensor(
+        [[100.0, 0.0, w / 2, 0.0], [0.0, 100.0, h / 2, 0.0], [0.0, 0.0, 1.0, 0.0], [0, 0, 0, 1.0]]
+    )
     axes = torch.tensor([[0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0, 0, 0, 1.0]])
-    return {"images": torch.randint(0, 256, (cfg.num_cams, h, w, 3), dtype=torch.uint8, generator=g),
-            "radar_points": points * valid[:, None], "radar_valid": valid,
-            "ego2img": (k @ axes).expand(cfg.num_cams, 4, 4).contiguous(),
-            "ego_delta": torch.eye(4), "dt": torch.tensor([0.5]), "prev_exists": torch.tensor([1.0])}
+    return {
+        "images": torch.randint(0, 256, (cfg.num_cams, h, w, 3), dtype=torch.uint8, generator=g),
+        "radar_points": points * valid[:, None],
+        "radar_valid": valid,
+        "ego2img": (k @ axes).expand(cfg.num_cams, 4, 4).contiguous(),
+        "ego_delta": torch.eye(4),
+        "dt": torch.tensor([0.5]),
+        "prev_exists": torch.tensor([1.0]),
+    }
 
 
 @pytest.mark.parametrize("suffix", SUFFIXES)

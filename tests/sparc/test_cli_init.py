@@ -12,27 +12,30 @@ from sparc.modules.camera_backbone import CameraBackbone
 torch.set_num_threads(2)
 
 
-
-
 def _tensor_bytes(state_dict: dict[str, torch.Tensor]) -> dict[str, bytes]:
     return {k: v.numpy().tobytes() for k, v in state_dict.items()}
 
 
 def test_overrides_are_parsed_with_the_field_types():
-    cfg = apply_overrides(reduced_config("tiny"),
-                          ["image_size=128,352", "num_queries=30", "radar.grid_size=1", "sff_depth_max=80"])
+    cfg = apply_overrides(
+        reduced_config("tiny"),
+        ["image_size=128,352", "num_queries=30", "radar.grid_size=1", "sff_depth_max=80"],
+    )
     assert cfg.image_size == (128, 352) and cfg.num_queries == 30
     assert cfg.radar.grid_size == 1.0 and isinstance(cfg.radar.grid_size, float)
     assert cfg.sff_depth_max == 80.0
 
 
-@pytest.mark.parametrize("assignment, message", [
-    ("num_querys=3", "unknown field"),
-    ("num_queries=3.5", "expected a int"),
-    ("radar=3", "set its fields one by one"),
-    ("image_size=100,352", "multiples of 32"),
-    ("num_queries", "use FIELD=VALUE"),
-])
+@pytest.mark.parametrize(
+    "assignment, message",
+    [
+        ("num_querys=3", "unknown field"),
+        ("num_queries=3.5", "expected a int"),
+        ("radar=3", "set its fields one by one"),
+        ("image_size=100,352", "multiples of 32"),
+        ("num_queries", "use FIELD=VALUE"),
+    ],
+)
 def test_bad_override_raises_config_error_naming_the_problem(assignment, message):
     with pytest.raises(ConfigError, match=message):
         apply_overrides(reduced_config("tiny"), [assignment])
@@ -63,7 +66,9 @@ def test_seeded_init_leaves_the_callers_rng_untouched():
 def test_bn_calibration_keeps_random_resnet101_features_in_fp16_range():
     from sparc.cli_init import calibration_images
 
-    model = seeded_module(lambda: CameraBackbone(reduced_config("large")), 0, calibrate_bn=False)  # ResNet-101
+    model = seeded_module(
+        lambda: CameraBackbone(reduced_config("large")), 0, calibrate_bn=False
+    )  # ResNet-101
     images = calibration_images(seed=7, n=2, size=(64, 192))  # not the calibration images themselves
     with torch.no_grad():
         before = max(f.abs().max().item() for f in model(images))

@@ -3,16 +3,24 @@ import pytest
 from sparc.config import PRESETS, ConfigError, SpaRCConfig, get_config, reduced_config
 
 
-@pytest.mark.parametrize("name,depth,layers,queries,blocks,size", [
-    ("tiny", 18, 4, 300, 2, (256, 704)),
-    ("small", 50, 4, 300, 2, (256, 704)),
-    ("base", 50, 6, 644, 3, (256, 704)),
-    ("large", 101, 6, 644, 4, (512, 1408)),
-])
+@pytest.mark.parametrize(
+    "name,depth,layers,queries,blocks,size",
+    [
+        ("tiny", 18, 4, 300, 2, (256, 704)),
+        ("small", 50, 4, 300, 2, (256, 704)),
+        ("base", 50, 6, 644, 3, (256, 704)),
+        ("large", 101, 6, 644, 4, (512, 1408)),
+    ],
+)
 def test_presets_match_paper_model_configurations(name, depth, layers, queries, blocks, size):
     cfg = get_config(name)
-    assert (cfg.backbone_depth, cfg.num_decoder_layers, cfg.num_queries, cfg.radar.num_stages,
-            cfg.image_size) == (depth, layers, queries, blocks, size)
+    assert (
+        cfg.backbone_depth,
+        cfg.num_decoder_layers,
+        cfg.num_queries,
+        cfg.radar.num_stages,
+        cfg.image_size,
+    ) == (depth, layers, queries, blocks, size)
     assert cfg.sff_k == 16 and cfg.lsa_k == 32 and cfg.embed_dims == 256 and cfg.fpn_strides == (16, 32)
 
 
@@ -27,13 +35,16 @@ def test_truckscenes_preset_scales_range_and_queries():
     assert cfg.num_cams == 4
 
 
-@pytest.mark.parametrize("changes,field", [
-    (dict(backbone_depth=42), "backbone_depth"),
-    (dict(image_size=(250, 704)), "image_size"),
-    (dict(num_propagated=5000), "num_propagated"),
-    (dict(radar=dict(mode="voxel")), "radar.mode"),
-    (dict(radar=dict(num_stages=5)), "num_stages"),
-])
+@pytest.mark.parametrize(
+    "changes,field",
+    [
+        (dict(backbone_depth=42), "backbone_depth"),
+        (dict(image_size=(250, 704)), "image_size"),
+        (dict(num_propagated=5000), "num_propagated"),
+        (dict(radar=dict(mode="voxel")), "radar.mode"),
+        (dict(radar=dict(num_stages=5)), "num_stages"),
+    ],
+)
 def test_invalid_values_raise_config_error_naming_the_field(changes, field):
     with pytest.raises(ConfigError, match=field.split(".")[-1]):
         get_config("base", **changes)

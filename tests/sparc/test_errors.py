@@ -9,8 +9,15 @@ from sparc.modules.radar_encoder import RadarInputError
 from sparc.modules.sff import SFFShapeError
 
 
-@pytest.mark.parametrize("cls, builtin", [(CheckpointError, RuntimeError), (ConfigError, ValueError),
-                                          (RadarInputError, ValueError), (SFFShapeError, ValueError)])
+@pytest.mark.parametrize(
+    "cls, builtin",
+    [
+        (CheckpointError, RuntimeError),
+        (ConfigError, ValueError),
+        (RadarInputError, ValueError),
+        (SFFShapeError, ValueError),
+    ],
+)
 def test_model_errors_are_model_errors_and_keep_their_builtin_base(cls, builtin):
     assert issubclass(cls, ModelError) and issubclass(cls, SparcError) and issubclass(cls, builtin)
 

@@ -16,4 +16,3 @@ def rec(tmp_path_factory) -> tuple[dict, NuScenes]:
     root = tmp_path_factory.mktemp("rec")
     info = make_recording(root, scenes=1, frames=3, seed=0, faults=True, version=VERSION)
     return info, NuScenes(VERSION, str(root), verbose=False)
-

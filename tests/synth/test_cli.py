@@ -34,13 +34,21 @@ def test_console_script_help_lists_every_option():
 
 
 def test_console_script_writes_a_tiny_recording(tmp_path):
-    proc = subprocess.run([_console_script(), str(tmp_path / "r"), "--scenes", "1", "--frames", "1"],
-                          capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [_console_script(), str(tmp_path / "r"), "--scenes", "1", "--frames", "1"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr
     assert "wrote 1 scenes" in proc.stdout and (tmp_path / "r" / "v1.0-mini" / "splits.json").is_file()
 
 
 def test_the_generator_is_no_longer_part_of_sparc_runtime():
-    proc = subprocess.run([sys.executable, "-c", "import sparc.runtime.sources.synthetic"], capture_output=True,
-                          text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-c", "import sparc.runtime.sources.synthetic"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode != 0 and "ModuleNotFoundError" in proc.stderr

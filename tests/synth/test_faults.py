@@ -18,15 +18,20 @@ def faulty_files(info: dict) -> set[str]:
     return {f["file"] for f in info["faults"]}
 
 
-
 def test_fault_manifest_lists_each_kind_once_and_each_file_is_broken_that_way(rec):
     info, nusc = rec
     root = Path(nusc.dataroot)
     manifest = json.loads((root / "faults.json").read_text())
     assert manifest == info["faults"] and sorted(f["kind"] for f in manifest) == sorted(FAULT_KINDS)
-    usual = np.median([len(read_nuscenes_radar_pcd(root / sd["filename"])) for sd in nusc.sample_data
-                       if sd["channel"] == "RADAR_FRONT" and sd["is_key_frame"]
-                       and sd["filename"] not in faulty_files(info)])
+    usual = np.median(
+        [
+            len(read_nuscenes_radar_pcd(root / sd["filename"]))
+            for sd in nusc.sample_data
+            if sd["channel"] == "RADAR_FRONT"
+            and sd["is_key_frame"]
+            and sd["filename"] not in faulty_files(info)
+        ]
+    )
     for f in manifest:
         sd = nusc.get("sample_data", f["sample_data_token"])
         assert sd["filename"] == f["file"] and sd["sample_token"] == f["sample_token"] and sd["is_key_frame"]
@@ -49,4 +54,8 @@ def test_fault_manifest_lists_each_kind_once_and_each_file_is_broken_that_way(re
             elif kind == "empty_pcd":
                 assert pts.shape == (0, 18)
             else:
-                assert kind == "oversized_pcd" and len(pts) >= 20 * usual and default_radar_filter(pts).sum() > 2048
+                assert (
+                    kind == "oversized_pcd"
+                    and len(pts) >= 20 * usual
+                    and default_radar_filter(pts).sum() > 2048
+                )

@@ -18,7 +18,6 @@ def faulty_files(info: dict) -> set[str]:
     return {f["file"] for f in info["faults"]}
 
 
-
 def _global_radar(nusc: NuScenes, token: str) -> tuple[np.ndarray, np.ndarray]:
     """Filtered points of a radar sample_data: global xy (n, 2) and global compensated velocity (n, 2)."""
     sd = nusc.get("sample_data", token)
@@ -27,8 +26,9 @@ def _global_radar(nusc: NuScenes, token: str) -> tuple[np.ndarray, np.ndarray]:
     cs = nusc.get("calibrated_sensor", sd["calibrated_sensor_token"])
     pose = nusc.get("ego_pose", sd["ego_pose_token"])
     rot = Quaternion(pose["rotation"]).rotation_matrix @ Quaternion(cs["rotation"]).rotation_matrix
-    xyz = pts[:, :3].astype(np.float64) @ rot.T + (Quaternion(pose["rotation"]).rotation_matrix
-                                                   @ np.array(cs["translation"]) + pose["translation"])
+    xyz = pts[:, :3].astype(np.float64) @ rot.T + (
+        Quaternion(pose["rotation"]).rotation_matrix @ np.array(cs["translation"]) + pose["translation"]
+    )
     vel = np.concatenate([pts[:, 8:10], np.zeros((len(pts), 1))], 1).astype(np.float64) @ rot.T
     return xyz[:, :2], vel[:, :2]
 
@@ -51,8 +51,11 @@ def test_radar_points_inside_moving_boxes_carry_the_boxes_velocity(rec):
                     continue
                 yaw = Quaternion(ann["rotation"]).yaw_pitch_roll[0]
                 rel = (xy - np.array(ann["translation"][:2])) @ np.array(
-                    [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])  # (n, 2) box frame
-                inside = (np.abs(rel[:, 0]) < ann["size"][1] * 0.4) & (np.abs(rel[:, 1]) < ann["size"][0] * 0.4)
+                    [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
+                )  # (n, 2) box frame
+                inside = (np.abs(rel[:, 0]) < ann["size"][1] * 0.4) & (
+                    np.abs(rel[:, 1]) < ann["size"][0] * 0.4
+                )
                 for v in vel[inside]:
                     assert np.linalg.norm(v - v_box) < 0.5
                     matched += 1

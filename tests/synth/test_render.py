@@ -16,7 +16,6 @@ def faulty_files(info: dict) -> set[str]:
     return {f["file"] for f in info["faults"]}
 
 
-
 def _palette() -> tuple[list[str], np.ndarray]:
     names = [*OBJECT_CLASSES, "sky", "ground"]
     colours = [c.colour for c in OBJECT_CLASSES.values()] + [SKY_BGR, GROUND_BGR]
@@ -40,14 +39,20 @@ def test_annotated_box_centre_projects_onto_pixels_of_that_objects_colour(rec):
                 u, v = view_points(box.center[:, None], k, normalize=True)[:2, 0]
                 if box.center[2] < 1.0 or not (2 <= u < img.shape[1] - 2 and 2 <= v < img.shape[0] - 2):
                     continue
-                patch = img[int(v) - 1:int(v) + 2, int(u) - 1:int(u) + 2].reshape(-1, 3).mean(0)
+                patch = img[int(v) - 1 : int(v) + 2, int(u) - 1 : int(u) + 2].reshape(-1, 3).mean(0)
                 seen = names[int(np.argmin(np.abs(colours - patch).max(axis=1)))]
-                expected = category_to_detection_name(nusc.get("sample_annotation", box.token)["category_name"])
+                expected = category_to_detection_name(
+                    nusc.get("sample_annotation", box.token)["category_name"]
+                )
                 checked += 1
                 if seen == expected:
                     own += 1
                     continue
                 # Otherwise a nearer annotated object of the seen class must hide it.
-                nearer = [category_to_detection_name(box2.name) for box2 in boxes if depth[box2.token] < depth[box.token]]
+                nearer = [
+                    category_to_detection_name(box2.name)
+                    for box2 in boxes
+                    if depth[box2.token] < depth[box.token]
+                ]
                 assert seen in nearer, f"{channel}: centre of {expected} shows {seen}"
     assert checked >= 30 and own / checked > 0.85

@@ -51,8 +51,12 @@ def test_keyframe_flags_folders_and_sensor_rates_match_nuscenes(rec):
         assert sd["is_key_frame"] == key
         assert sd["filename"].startswith(("samples/" if key else "sweeps/") + sd["channel"] + "/")
     for channel, hz in (("CAM_FRONT", 12.0), ("RADAR_FRONT", 13.0)):
-        times = sorted(sd["timestamp"] for sd in nusc.sample_data if sd["channel"] == channel
-                       and nusc.get("sample", sd["sample_token"])["scene_token"] == nusc.scene[0]["token"])
+        times = sorted(
+            sd["timestamp"]
+            for sd in nusc.sample_data
+            if sd["channel"] == channel
+            and nusc.get("sample", sd["sample_token"])["scene_token"] == nusc.scene[0]["token"]
+        )
         assert np.median(np.diff(times)) == pytest.approx(1e6 / hz, rel=0.01)
     samples = sorted(s["timestamp"] for s in nusc.sample if s["scene_token"] == nusc.scene[0]["token"])
     assert np.diff(samples).tolist() == [500_000] * (len(samples) - 1)
@@ -85,8 +89,10 @@ def test_same_seed_gives_identical_tables_and_radar_files_and_another_seed_does_
         files = sorted((root / VERSION).glob("*.json")) + sorted(root.glob("s*/RADAR_*/*.pcd"))
         return {str(f.relative_to(root)): f.read_bytes() for f in files}
 
-    runs = [snapshot(Path(make_recording(tmp_path / name, scenes=1, frames=1, seed=seed)["dataroot"]))
-            for name, seed in (("a", 3), ("b", 3), ("c", 4))]
+    runs = [
+        snapshot(Path(make_recording(tmp_path / name, scenes=1, frames=1, seed=seed)["dataroot"]))
+        for name, seed in (("a", 3), ("b", 3), ("c", 4))
+    ]
     assert len(runs[0]) > 13 and runs[0] == runs[1]
     assert runs[0][f"{VERSION}/sample_annotation.json"] != runs[2][f"{VERSION}/sample_annotation.json"]
 
@@ -98,16 +104,38 @@ def test_devkit_detection_eval_scores_the_ground_truth_as_perfect(rec, tmp_path)
         boxes = []
         for t in sample["anns"]:
             ann = nusc.get("sample_annotation", t)
-            attr = nusc.get("attribute", ann["attribute_tokens"][0])["name"] if ann["attribute_tokens"] else ""
-            boxes.append({"sample_token": sample["token"], "translation": ann["translation"], "size": ann["size"],
-                          "rotation": ann["rotation"], "velocity": nusc.box_velocity(t)[:2].tolist(),
-                          "detection_name": category_to_detection_name(ann["category_name"]),
-                          "detection_score": 0.9, "attribute_name": attr})
+            attr = (
+                nusc.get("attribute", ann["attribute_tokens"][0])["name"] if ann["attribute_tokens"] else ""
+            )
+            boxes.append(
+                {
+                    "sample_token": sample["token"],
+                    "translation": ann["translation"],
+                    "size": ann["size"],
+                    "rotation": ann["rotation"],
+                    "velocity": nusc.box_velocity(t)[:2].tolist(),
+                    "detection_name": category_to_detection_name(ann["category_name"]),
+                    "detection_score": 0.9,
+                    "attribute_name": attr,
+                }
+            )
         results[sample["token"]] = boxes
-    meta = {"use_camera": True, "use_lidar": False, "use_radar": True, "use_map": False, "use_external": False}
+    meta = {
+        "use_camera": True,
+        "use_lidar": False,
+        "use_radar": True,
+        "use_map": False,
+        "use_external": False,
+    }
     path = tmp_path / "results.json"
     path.write_text(json.dumps({"meta": meta, "results": results}))
-    ev = DetectionEval(nusc, config_factory("detection_cvpr_2019"), str(path), eval_set=SPLIT_MAIN,
-                       output_dir=str(tmp_path), verbose=False)
+    ev = DetectionEval(
+        nusc,
+        config_factory("detection_cvpr_2019"),
+        str(path),
+        eval_set=SPLIT_MAIN,
+        output_dir=str(tmp_path),
+        verbose=False,
+    )
     metrics, _ = ev.evaluate()
     assert metrics.mean_ap > 0.99

@@ -48,11 +48,11 @@ def test_ego2img_is_calibs_matrix_for_the_network_input(tmp_path):
 
 
 def test_a_dot_projects_onto_itself_in_the_network_image(tmp_path):
-    (u, v), = project(ego2img(K, CAM2EGO, np.eye(4)), [[25.0, 2.0, 0.0]])[0]
+    ((u, v),) = project(ego2img(K, CAM2EGO, np.eye(4)), [[25.0, 2.0, 0.0]])[0]
     img = np.zeros((900, 1600, 3), np.uint8)
     cv2.circle(img, (int(round(u)), int(round(v))), 8, (255, 255, 255), -1)
     out = CameraPreprocessor((256, 704), CAMS)(_frame(tmp_path, [img, img]))
-    (un, vn), = project(out.ego2img[0], [[25.0, 2.0, 0.0]])[0]
+    ((un, vn),) = project(out.ego2img[0], [[25.0, 2.0, 0.0]])[0]
     ys, xs = np.nonzero(out.images[0, :, :, 1] > 127)
     assert abs(xs.mean() - un) < 1.0 and abs(ys.mean() - vn) < 1.0
 
@@ -134,4 +134,6 @@ def test_live_image_of_the_wrong_size_is_zero_filled_and_named(tmp_path):
 
 def test_live_image_that_is_not_bgr_uint8_is_corrupt(tmp_path):
     with pytest.raises(CorruptFileError, match="uint8 BGR"):
-        CameraPreprocessor((256, 704), CAMS, on_error="fail")(_live_frame(tmp_path, [_image()[..., 0], _image()]))
+        CameraPreprocessor((256, 704), CAMS, on_error="fail")(
+            _live_frame(tmp_path, [_image()[..., 0], _image()])
+        )

@@ -46,8 +46,13 @@ def test_positions_and_velocities_are_rotated_into_the_reference_frame(tmp_path)
 
 
 def test_dt_is_seconds_before_the_keyframe(tmp_path):
-    frame = _frame(tmp_path, [("RADAR_FRONT", _points([[5.0, 0, 0]]), 0, np.eye(4)),
-                              ("RADAR_FRONT", _points([[6.0, 0, 0]]), 75_000, np.eye(4))])
+    frame = _frame(
+        tmp_path,
+        [
+            ("RADAR_FRONT", _points([[5.0, 0, 0]]), 0, np.eye(4)),
+            ("RADAR_FRONT", _points([[6.0, 0, 0]]), 75_000, np.eye(4)),
+        ],
+    )
     out = RadarPreprocessor(4, PCR)(frame)
     np.testing.assert_allclose(out.points[:2, 6], [0.0, 0.075], atol=1e-7)
 
@@ -85,8 +90,10 @@ def test_nan_rows_raise_under_fail_naming_file_sensor_and_frame(tmp_path):
 
 
 def test_missing_sweep_is_skipped_and_reported_under_degrade(tmp_path):
-    frame = _frame(tmp_path, [("RADAR_FRONT", _points([[3.0, 0, 0]]), 0, np.eye(4)),
-                              ("RADAR_FRONT", None, 70_000, np.eye(4))])
+    frame = _frame(
+        tmp_path,
+        [("RADAR_FRONT", _points([[3.0, 0, 0]]), 0, np.eye(4)), ("RADAR_FRONT", None, 70_000, np.eye(4))],
+    )
     out = RadarPreprocessor(4, PCR)(frame)
     assert out.valid.sum() == 1 and out.report.per_radar["RADAR_FRONT"].sweeps_skipped == 1
     assert out.report.issues[0].kind == "missing_file" and out.report.issues[0].action == "sweep skipped"
@@ -109,8 +116,11 @@ def test_truncated_sweep_is_skipped_with_corrupt_file_issue(tmp_path):
 
 def _crowded_frame(tmp_path):
     rng = np.random.default_rng(0)
-    sweeps = [(ch, _points(rng.uniform(-40, 40, size=(30, 3)) * [1, 1, 0.05]), age, np.eye(4))
-              for ch in ("RADAR_FRONT", "RADAR_BACK_LEFT") for age in (0, 70_000, 140_000)]
+    sweeps = [
+        (ch, _points(rng.uniform(-40, 40, size=(30, 3)) * [1, 1, 0.05]), age, np.eye(4))
+        for ch in ("RADAR_FRONT", "RADAR_BACK_LEFT")
+        for age in (0, 70_000, 140_000)
+    ]
     return _frame(tmp_path, sweeps)
 
 
@@ -170,4 +180,6 @@ def test_live_sweep_of_the_wrong_shape_is_skipped_and_named(tmp_path):
     frame.radars[0].data, frame.radars[0].path = np.zeros((4, 7)), ""
     out = RadarPreprocessor(16, PCR)(frame)
     assert out.report.per_radar["RADAR_FRONT"].sweeps_skipped == 1
-    assert any(i.kind == "corrupt_file" and i.sensor == "RADAR_FRONT" and "[n, 18]" in i.message for i in out.issues)
+    assert any(
+        i.kind == "corrupt_file" and i.sensor == "RADAR_FRONT" and "[n, 18]" in i.message for i in out.issues
+    )

@@ -39,6 +39,7 @@ def _faults(recording):
 
 # ---------------------------------------------------------------- against the devkit
 
+
 def test_sample_lists_match_the_devkit(recording, devkit):
     frames = _frames(recording)
     expected = []
@@ -95,11 +96,13 @@ def test_annotated_box_centres_project_inside_their_rendered_objects(recording, 
             colour = next(c.colour for c in OBJECT_CLASSES.values() if c.category == ann["category_name"])
             centre = apply_points(invert(frame.ego2global), [ann["translation"]])
             for n in range(len(NUSCENES_CAMERAS)):
-                (u, v), = project(out.ego2img[n], centre)[0]
+                ((u, v),) = project(out.ego2img[n], centre)[0]
                 depth = project(out.ego2img[n], centre)[1][0]
                 if depth < 1.0 or not (2 <= u < 702 and 2 <= v < 254):
                     continue
-                pixel = np.median(out.images[n, int(v) - 1:int(v) + 2, int(u) - 1:int(u) + 2], axis=(0, 1))
+                pixel = np.median(
+                    out.images[n, int(v) - 1 : int(v) + 2, int(u) - 1 : int(u) + 2], axis=(0, 1)
+                )
                 total += 1
                 assert np.abs(pixel - SKY_BGR).max() > 20 and np.abs(pixel - GROUND_BGR).max() > 20
                 hits += int(np.abs(pixel - colour).max() <= 20)
@@ -107,6 +110,7 @@ def test_annotated_box_centres_project_inside_their_rendered_objects(recording, 
 
 
 # ---------------------------------------------------------------- selection
+
 
 def test_split_selects_its_scenes_and_len_counts_their_samples(recording):
     splits = json.loads((recording / VERSION / "splits.json").read_text())
@@ -161,23 +165,34 @@ def test_ego_reference_pose_is_the_lidar_top_keyframe_pose(recording, devkit):
 
 # ---------------------------------------------------------------- faults.json
 
+
 def _fault(recording, kind):
     return next(f for f in _faults(recording) if f["kind"] == kind)
 
 
 def _fault_frame(recording, fault, on_error, camera: bool):
     only = [fault["channel"]]  # just the broken sensor, so "fail" raises for this fault and no other
-    src = NuScenesSource(recording, VERSION, scenes=[fault["scene"]], on_error=on_error,
-                         cameras=only if camera else [], radars=[] if camera else only)
+    src = NuScenesSource(
+        recording,
+        VERSION,
+        scenes=[fault["scene"]],
+        on_error=on_error,
+        cameras=only if camera else [],
+        radars=[] if camera else only,
+    )
     return next(f for f in src if f.sample_token == fault["sample_token"])
 
 
 # fault kind -> (error under "fail", FrameIssue.kind under "degrade")
-CAMERA_FAULTS = {"missing_jpeg": (MissingFileError, "missing_file"),
-                 "truncated_jpeg": (CorruptFileError, "corrupt_file"),
-                 "wrong_size_jpeg": (ImageSizeError, "image_size")}
-RADAR_FAULTS = {"truncated_pcd": (CorruptFileError, "corrupt_file"),
-                "nan_pcd": (CorruptFileError, "radar_nan")}
+CAMERA_FAULTS = {
+    "missing_jpeg": (MissingFileError, "missing_file"),
+    "truncated_jpeg": (CorruptFileError, "corrupt_file"),
+    "wrong_size_jpeg": (ImageSizeError, "image_size"),
+}
+RADAR_FAULTS = {
+    "truncated_pcd": (CorruptFileError, "corrupt_file"),
+    "nan_pcd": (CorruptFileError, "radar_nan"),
+}
 
 
 @pytest.mark.parametrize("kind", sorted(CAMERA_FAULTS))
@@ -237,7 +252,11 @@ def test_oversized_cloud_is_reduced_to_max_points_and_reported(recording, on_err
     out = RadarPreprocessor(2048, PCR, on_error=on_error)(frame)
     assert out.valid.all() and out.report.dropped_limit > 0
     (issue,) = out.report.issues
-    assert issue.kind == "radar_limit" and issue.sensor == fault["channel"] and issue.file.endswith(fault["file"])
+    assert (
+        issue.kind == "radar_limit"
+        and issue.sensor == fault["channel"]
+        and issue.file.endswith(fault["file"])
+    )
     assert out.report.per_radar[fault["channel"]].kept == 2048
 
 
@@ -248,9 +267,11 @@ def test_every_fault_kind_is_covered_here(recording):
 
 # ---------------------------------------------------------------- broken table records
 
+
 @pytest.fixture
 def edited(recording, tmp_path):
     """edit(table, fn) -> dataroot whose tables are the recording's with fn applied to one table."""
+
     def edit(table, fn):
         os.symlink(recording / "samples", tmp_path / "samples")
         os.symlink(recording / "sweeps", tmp_path / "sweeps")
@@ -261,28 +282,36 @@ def edited(recording, tmp_path):
                 fn(data)
             (tmp_path / VERSION / f.name).write_text(json.dumps(data))
         return tmp_path
+
     return edit
 
 
 def _cs_of(recording, channel):
     sensors = json.loads((recording / VERSION / "sensor.json").read_text())
     sensor = next(s for s in sensors if s["channel"] == channel)
-    return next(c for c in json.loads((recording / VERSION / "calibrated_sensor.json").read_text())
-                if c["sensor_token"] == sensor["token"])["token"]
+    return next(
+        c
+        for c in json.loads((recording / VERSION / "calibrated_sensor.json").read_text())
+        if c["sensor_token"] == sensor["token"]
+    )["token"]
 
 
 def _set_cs(token, **changes):
     def fn(records):
         next(r for r in records if r["token"] == token).update(changes)
+
     return fn
 
 
-@pytest.mark.parametrize("changes, needle", [
-    ({"rotation": [1.0, 0.2, 0.0, 0.0]}, "norm"),
-    ({"translation": [1.0, float("nan"), 1.5]}, "NaN"),
-    ({"rotation": [1.0, 0.0, 0.0]}, "shape"),
-    ({"camera_intrinsic": []}, "missing or empty"),
-])
+@pytest.mark.parametrize(
+    "changes, needle",
+    [
+        ({"rotation": [1.0, 0.2, 0.0, 0.0]}, "norm"),
+        ({"translation": [1.0, float("nan"), 1.5]}, "NaN"),
+        ({"rotation": [1.0, 0.0, 0.0]}, "shape"),
+        ({"camera_intrinsic": []}, "missing or empty"),
+    ],
+)
 def test_broken_camera_calibration_raises_naming_the_sensor_under_fail(recording, edited, changes, needle):
     root = edited("calibrated_sensor", _set_cs(_cs_of(recording, "CAM_BACK"), **changes))
     with pytest.raises(CalibrationInputError, match=needle) as info:
@@ -311,6 +340,7 @@ def test_broken_reference_pose_marks_the_frame_failed_or_raises(recording, edite
 
     def nan_lidar_reference(records):  # the LIDAR_TOP calibration is the reference frame here
         next(r for r in records if r["token"] == cs)["rotation"] = [float("nan")] * 4
+
     root = edited("calibrated_sensor", nan_lidar_reference)
     frames = _frames(root, scenes=["scene-0001"], reference_frame="LIDAR_TOP")
     assert all(isinstance(f.error, CalibrationInputError) and f.error.sensor == "LIDAR_TOP" for f in frames)
@@ -326,6 +356,7 @@ def _swap_second_sample_timestamp(recording):
         by = {r["token"]: r for r in records}
         first = by[scene["first_sample_token"]]
         by[first["next"]]["timestamp"] = first["timestamp"] - 1
+
     return fn
 
 

@@ -19,8 +19,18 @@ from sparc.runtime.sources.pcd import (
 )
 from sparc.synth import make_recording
 
-_INT_RANGES = {"dyn_prop": 8, "id": 300, "is_quality_valid": 2, "ambig_state": 5, "x_rms": 20, "y_rms": 20,
-               "invalid_state": 18, "pdh0": 8, "vx_rms": 20, "vy_rms": 20}
+_INT_RANGES = {
+    "dyn_prop": 8,
+    "id": 300,
+    "is_quality_valid": 2,
+    "ambig_state": 5,
+    "x_rms": 20,
+    "y_rms": 20,
+    "invalid_state": 18,
+    "pdh0": 8,
+    "vx_rms": 20,
+    "vy_rms": 20,
+}
 
 
 def _random_points(n: int, seed: int = 0) -> np.ndarray:
@@ -116,9 +126,11 @@ def test_generic_reader_returns_nuscenes_fields_by_name(tmp_path):
 
 
 def _truckscenes_header(n: int, data: str) -> bytes:
-    return ("# .PCD v0.7\nVERSION 0.7\nFIELDS x y z vrel_x vrel_y vrel_z rcs\nSIZE 4 4 4 4 4 4 4\n"
-            "TYPE F F F F F F F\nCOUNT 1 1 1 1 1 1 1\n"
-            f"WIDTH {n}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA {data}\n").encode()
+    return (
+        "# .PCD v0.7\nVERSION 0.7\nFIELDS x y z vrel_x vrel_y vrel_z rcs\nSIZE 4 4 4 4 4 4 4\n"
+        "TYPE F F F F F F F\nCOUNT 1 1 1 1 1 1 1\n"
+        f"WIDTH {n}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA {data}\n"
+    ).encode()
 
 
 def test_generic_reader_parses_ascii_by_field_name(tmp_path):
@@ -135,13 +147,14 @@ def test_generic_reader_decodes_binary_compressed_column_layout(tmp_path):
     raw = vals.T.tobytes()  # field-major, as binary_compressed stores it
     # LZF stream: literal runs of at most 32 bytes, plus one back-reference repeating the last 4 bytes.
     body = raw[:-4]
-    lzf = b"".join(bytes([len(body[i:i + 32]) - 1]) + body[i:i + 32] for i in range(0, len(body), 32))
+    lzf = b"".join(bytes([len(body[i : i + 32]) - 1]) + body[i : i + 32] for i in range(0, len(body), 32))
     lzf += bytes([(2 << 5) | 0, 3])  # copy 4 bytes from 4 bytes back
     path = tmp_path / "c.pcd"
     expected = vals.copy()
     expected[1, 6] = vals[0, 6]  # field-major: the back-reference repeats rcs of point 0
-    path.write_bytes(_truckscenes_header(2, "binary_compressed")
-                     + np.array([len(lzf), len(raw)], "<u4").tobytes() + lzf)
+    path.write_bytes(
+        _truckscenes_header(2, "binary_compressed") + np.array([len(lzf), len(raw)], "<u4").tobytes() + lzf
+    )
     fields = read_pcd_fields(path)
     assert np.array_equal(np.stack([fields[k] for k in fields], axis=1), expected)
 
@@ -176,4 +189,6 @@ def test_default_filter_matches_devkit_on_every_recorded_radar_file(recorded_rad
     for path in recorded_radar_files:
         ours = read_nuscenes_radar_pcd(path)
         devkit = RadarPointCloud.from_file(str(path)).points.T  # (n_kept, 18)
-        assert np.array_equal(devkit, ours[default_radar_filter(ours)].astype(np.float64), equal_nan=True), path
+        assert np.array_equal(devkit, ours[default_radar_filter(ours)].astype(np.float64), equal_nan=True), (
+            path
+        )

@@ -32,11 +32,24 @@ def _yaw_quat(yaw):
 
 def _write_pcd(path, cols: dict, encoding: str) -> None:
     n = len(cols["x"])
-    header = "\n".join([
-        "# .PCD v0.7", "VERSION 0.7", "FIELDS " + " ".join(FIELD_ORDER), "SIZE" + " 4" * 7, "TYPE" + " F" * 7,
-        "COUNT" + " 1" * 7, f"WIDTH {n}", "HEIGHT 1", "VIEWPOINT 0 0 0 1 0 0 0", f"POINTS {n}",
-        f"DATA {encoding}",
-    ]) + "\n"
+    header = (
+        "\n".join(
+            [
+                "# .PCD v0.7",
+                "VERSION 0.7",
+                "FIELDS " + " ".join(FIELD_ORDER),
+                "SIZE" + " 4" * 7,
+                "TYPE" + " F" * 7,
+                "COUNT" + " 1" * 7,
+                f"WIDTH {n}",
+                "HEIGHT 1",
+                "VIEWPOINT 0 0 0 1 0 0 0",
+                f"POINTS {n}",
+                f"DATA {encoding}",
+            ]
+        )
+        + "\n"
+    )
     table = np.stack([np.asarray(cols[f], np.float32) for f in FIELD_ORDER], axis=1)  # (n, 7)
     if encoding == "ascii":
         body = "".join(" ".join(f"{v:.6f}" for v in row) + "\n" for row in table).encode()
@@ -44,7 +57,7 @@ def _write_pcd(path, cols: dict, encoding: str) -> None:
         body = table.tobytes()
     else:  # field by field, LZF made of literal runs only (each run: length-1 byte, then <= 32 bytes)
         raw = table.T.copy().tobytes()
-        lzf = b"".join(bytes([len(raw[i:i + 32]) - 1]) + raw[i:i + 32] for i in range(0, len(raw), 32))
+        lzf = b"".join(bytes([len(raw[i : i + 32]) - 1]) + raw[i : i + 32] for i in range(0, len(raw), 32))
         body = np.array([len(lzf), len(raw)], "<u4").tobytes() + lzf
     path.write_bytes(header.encode() + body)
 
@@ -52,9 +65,15 @@ def _write_pcd(path, cols: dict, encoding: str) -> None:
 def _radar_cols(k: int, ch_i: int) -> dict:
     rng = np.random.default_rng([k, ch_i])
     n = 4
-    return {"x": rng.uniform(2, 30, n), "y": rng.uniform(-5, 5, n), "z": rng.uniform(-1, 1, n),
-            "rcs": rng.uniform(-5, 20, n), "vrel_x": rng.uniform(-3, 3, n), "vrel_y": rng.uniform(-3, 3, n),
-            "vrel_z": np.zeros(n)}
+    return {
+        "x": rng.uniform(2, 30, n),
+        "y": rng.uniform(-5, 5, n),
+        "z": rng.uniform(-1, 1, n),
+        "rcs": rng.uniform(-5, 20, n),
+        "vrel_x": rng.uniform(-3, 3, n),
+        "vrel_y": rng.uniform(-3, 3, n),
+        "vrel_z": np.zeros(n),
+    }
 
 
 class _Tables:
@@ -69,31 +88,64 @@ class _Tables:
 def write_tiny_truckscenes(root) -> dict:
     """Writes the folder; returns what the tests check against."""
     tb = _Tables()
-    sensors = ([(c, "camera") for c in TRUCKSCENES_CAMERAS] + [(r, "radar") for r in TRUCKSCENES_RADARS]
-               + [("LIDAR_LEFT", "lidar")])
+    sensors = (
+        [(c, "camera") for c in TRUCKSCENES_CAMERAS]
+        + [(r, "radar") for r in TRUCKSCENES_RADARS]
+        + [("LIDAR_LEFT", "lidar")]
+    )
     cs_tok = {}
     for ch, modality in sensors:
         tb.add("sensor", token=f"s-{ch}", channel=ch, modality=modality)
         k = [[400.0, 0, 160.0], [0, 400.0, 80.0], [0, 0, 1]] if modality == "camera" else []
-        rot = matrix_to_quat(np.array([[0, 0, 1], [-1, 0, 0], [0, -1, 0]], float)) if modality == "camera" \
+        rot = (
+            matrix_to_quat(np.array([[0, 0, 1], [-1, 0, 0], [0, -1, 0]], float))
+            if modality == "camera"
             else _yaw_quat(RADAR_YAW.get(ch, 0.0))
-        cs_tok[ch] = tb.add("calibrated_sensor", token=f"cs-{ch}", sensor_token=f"s-{ch}",
-                            translation=[2.0, 0.0, 1.5], rotation=list(rot), camera_intrinsic=k)
+        )
+        cs_tok[ch] = tb.add(
+            "calibrated_sensor",
+            token=f"cs-{ch}",
+            sensor_token=f"s-{ch}",
+            translation=[2.0, 0.0, 1.5],
+            rotation=list(rot),
+            camera_intrinsic=k,
+        )
     sample_ts = [1_000_000 + 500_000 * i for i in range(SAMPLES)]
     for i, ts in enumerate(sample_ts):
-        tb.add("sample", token=f"smp{i}", timestamp=ts, scene_token="sc0",
-               prev=f"smp{i - 1}" if i else "", next=f"smp{i + 1}" if i < SAMPLES - 1 else "")
-    tb.add("scene", token="sc0", name="truck-scene-0", first_sample_token="smp0",
-           last_sample_token=f"smp{SAMPLES - 1}", nbr_samples=SAMPLES, description="")
+        tb.add(
+            "sample",
+            token=f"smp{i}",
+            timestamp=ts,
+            scene_token="sc0",
+            prev=f"smp{i - 1}" if i else "",
+            next=f"smp{i + 1}" if i < SAMPLES - 1 else "",
+        )
+    tb.add(
+        "scene",
+        token="sc0",
+        name="truck-scene-0",
+        first_sample_token="smp0",
+        last_sample_token=f"smp{SAMPLES - 1}",
+        nbr_samples=SAMPLES,
+        description="",
+    )
 
     def pose(ts):  # the truck drives along x at 10 m/s
-        return tb.add("ego_pose", token=f"ep{len(tb.t['ego_pose'])}", timestamp=ts,
-                      translation=[10.0 * ts * 1e-6, 0.0, 0.0], rotation=[1.0, 0, 0, 0])
+        return tb.add(
+            "ego_pose",
+            token=f"ep{len(tb.t['ego_pose'])}",
+            timestamp=ts,
+            translation=[10.0 * ts * 1e-6, 0.0, 0.0],
+            rotation=[1.0, 0, 0, 0],
+        )
 
     for ch, modality in sensors:
         prev = ""
-        times = [(ts - 50_000 * j, i, j == 0) for i, ts in enumerate(sample_ts)
-                 for j in reversed(range(SWEEPS_PER_SAMPLE if modality == "radar" else 1))]
+        times = [
+            (ts - 50_000 * j, i, j == 0)
+            for i, ts in enumerate(sample_ts)
+            for j in reversed(range(SWEEPS_PER_SAMPLE if modality == "radar" else 1))
+        ]
         for k, (ts, i, key) in enumerate(times):
             folder = "samples" if key else "sweeps"
             ext = {"camera": "jpg", "radar": "pcd", "lidar": "pcd"}[modality]
@@ -107,10 +159,21 @@ def write_tiny_truckscenes(root) -> dict:
             tok = f"sd-{ch}-{k}"
             if prev:
                 tb.t["sample_data"][-1]["next"] = tok
-            tb.add("sample_data", token=tok, sample_token=f"smp{i}", ego_pose_token=pose(ts),
-                   calibrated_sensor_token=cs_tok[ch], filename=name, fileformat=ext, is_key_frame=key,
-                   timestamp=ts, prev=prev, next="", width=320 if modality == "camera" else 0,
-                   height=160 if modality == "camera" else 0)
+            tb.add(
+                "sample_data",
+                token=tok,
+                sample_token=f"smp{i}",
+                ego_pose_token=pose(ts),
+                calibrated_sensor_token=cs_tok[ch],
+                filename=name,
+                fileformat=ext,
+                is_key_frame=key,
+                timestamp=ts,
+                prev=prev,
+                next="",
+                width=320 if modality == "camera" else 0,
+                height=160 if modality == "camera" else 0,
+            )
             prev = tok
     (root / VERSION).mkdir(parents=True)
     for name, recs in tb.t.items():

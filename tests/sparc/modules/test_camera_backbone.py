@@ -14,13 +14,22 @@ from sparc.pretrained import load_torchvision_resnet
 torch.set_num_threads(2)
 
 # torchvision's published layouts (torchvision/models/resnet.py): blocks per stage and block kind.
-TV_LAYOUT = {18: ("basic", [2, 2, 2, 2]), 34: ("basic", [3, 4, 6, 3]),
-             50: ("bottleneck", [3, 4, 6, 3]), 101: ("bottleneck", [3, 4, 23, 3])}
+TV_LAYOUT = {
+    18: ("basic", [2, 2, 2, 2]),
+    34: ("basic", [3, 4, 6, 3]),
+    50: ("bottleneck", [3, 4, 6, 3]),
+    101: ("bottleneck", [3, 4, 23, 3]),
+}
 
 
 def _bn(prefix: str, c: int) -> dict[str, tuple]:
-    return {f"{prefix}.weight": (c,), f"{prefix}.bias": (c,), f"{prefix}.running_mean": (c,),
-            f"{prefix}.running_var": (c,), f"{prefix}.num_batches_tracked": ()}
+    return {
+        f"{prefix}.weight": (c,),
+        f"{prefix}.bias": (c,),
+        f"{prefix}.running_mean": (c,),
+        f"{prefix}.running_var": (c,),
+        f"{prefix}.num_batches_tracked": (),
+    }
 
 
 def torchvision_resnet_shapes(depth: int) -> dict[str, tuple]:
@@ -49,8 +58,14 @@ def torchvision_resnet_shapes(depth: int) -> dict[str, tuple]:
 
 def torchvision_state_dict(depth: int, seed: int = 0) -> dict[str, torch.Tensor]:
     g = torch.Generator().manual_seed(seed)
-    return {k: (torch.randint(0, 100, s, generator=g) if k.endswith("num_batches_tracked")
-                else torch.randn(s, generator=g)) for k, s in torchvision_resnet_shapes(depth).items()}
+    return {
+        k: (
+            torch.randint(0, 100, s, generator=g)
+            if k.endswith("num_batches_tracked")
+            else torch.randn(s, generator=g)
+        )
+        for k, s in torchvision_resnet_shapes(depth).items()
+    }
 
 
 @pytest.mark.parametrize("depth", sorted({18, 34} | {c.backbone_depth for c in PRESETS.values()}))
@@ -122,7 +137,11 @@ def test_foreign_key_in_torchvision_weights_is_named():
 
 
 def test_resnet50_weights_for_resnet18_backbone_report_shape_mismatch():
-    with pytest.raises(CheckpointError, match=r"shape mismatches: layer1\.0\.conv1\.weight "
-                       r"\(model \(64, 64, 3, 3\), checkpoint \(64, 64, 1, 1\)\)"):
-        load_torchvision_resnet(CameraBackbone(reduced_config("tiny")), torchvision_state_dict(50),
-                                strict=False)
+    with pytest.raises(
+        CheckpointError,
+        match=r"shape mismatches: layer1\.0\.conv1\.weight "
+        r"\(model \(64, 64, 3, 3\), checkpoint \(64, 64, 1, 1\)\)",
+    ):
+        load_torchvision_resnet(
+            CameraBackbone(reduced_config("tiny")), torchvision_state_dict(50), strict=False
+        )

@@ -71,8 +71,10 @@ def _state_after_a_frame(model, spec, cfg, seed):
     x = frame_inputs(cfg, seed)
     out = run(model, spec, x)
     g = torch.Generator().manual_seed(seed)
-    return {n: out[f"new_{n}"] + 0.1 * torch.randn(out[f"new_{n}"].shape, generator=g)
-            for n in ("mem_embed", "mem_ref", "mem_vel", "mem_age")} | {"mem_pose": out["new_mem_pose"]}
+    return {
+        n: out[f"new_{n}"] + 0.1 * torch.randn(out[f"new_{n}"].shape, generator=g)
+        for n in ("mem_embed", "mem_ref", "mem_vel", "mem_age")
+    } | {"mem_pose": out["new_mem_pose"]}
 
 
 def test_outputs_do_not_depend_on_the_previous_state_when_prev_exists_is_zero():
@@ -103,4 +105,4 @@ def test_memory_keeps_pushed_queries_and_ages_them_over_frames():
     # entries of the last three frames: ages 0, dt, 2 dt; the never-filled tail stays zero
     ages = x["mem_age"][:, 0].numpy()
     np.testing.assert_allclose(ages[: 3 * k], np.repeat([0.0, 0.5, 1.0], k), atol=1e-6)
-    assert (x["mem_pose"][3 * k:] == 0).all()
+    assert (x["mem_pose"][3 * k :] == 0).all()

@@ -15,8 +15,16 @@ def test_decoding_inverts_the_box_code():
     ref = torch.tensor([[0.3, 0.6, 0.5]])
     box = torch.tensor([[-10.0, 5.0, 0.5, 1.9, 4.5, 1.6, 2.5, 3.0, -1.0]])
     centre = coder.normalise(box[:, :3])
-    code = torch.cat([inverse_sigmoid(centre) - inverse_sigmoid(ref), box[:, 3:6].log(),
-                      torch.sin(box[:, 6:7]), torch.cos(box[:, 6:7]), box[:, 7:9]], dim=1)
+    code = torch.cat(
+        [
+            inverse_sigmoid(centre) - inverse_sigmoid(ref),
+            box[:, 3:6].log(),
+            torch.sin(box[:, 6:7]),
+            torch.cos(box[:, 6:7]),
+            box[:, 7:9],
+        ],
+        dim=1,
+    )
     out = coder.decode(code, coder.refine(code, ref))
     torch.testing.assert_close(out, box, atol=1e-4, rtol=1e-5)
 

@@ -13,8 +13,12 @@ C, HEADS = 32, 4
 def _setup(num_q: int = 6, num_k: int = 15, seed: int = 0):
     g = torch.Generator().manual_seed(seed)
     lsa = LocalSelfAttention(C, HEADS).eval()
-    x = dict(query=torch.randn(num_q, C, generator=g), query_pos=torch.randn(num_q, C, generator=g),
-             key=torch.randn(num_k, C, generator=g), key_pos=torch.randn(num_k, C, generator=g))
+    x = dict(
+        query=torch.randn(num_q, C, generator=g),
+        query_pos=torch.randn(num_q, C, generator=g),
+        key=torch.randn(num_k, C, generator=g),
+        key_pos=torch.randn(num_k, C, generator=g),
+    )
     xyz = torch.randn(num_k, 3, generator=g) * 10
     mha = nn.MultiheadAttention(C, HEADS)
     with torch.no_grad():
@@ -42,8 +46,7 @@ def test_lsa_ignores_invalid_keys_like_a_key_padding_mask():
     idx, ok = find_neighbours(xyz[:num_q], xyz, valid, num_k)
     with torch.no_grad():
         out = lsa(**x, nbr_idx=idx, nbr_valid=ok)
-        ref, _ = mha(x["query"] + x["query_pos"], x["key"] + x["key_pos"], x["key"],
-                     key_padding_mask=~valid)
+        ref, _ = mha(x["query"] + x["query_pos"], x["key"] + x["key_pos"], x["key"], key_padding_mask=~valid)
     torch.testing.assert_close(out, ref, atol=1e-5, rtol=1e-5)
 
 

@@ -13,8 +13,13 @@ def _state(m: int = 5, c: int = 4, seed: int = 0) -> MemoryState:
     g = torch.Generator().manual_seed(seed)
     pose = torch.eye(4).repeat(m, 1, 1)
     pose[:, :3, 3] = torch.randn(m, 3, generator=g)
-    return MemoryState(torch.randn(m, c, generator=g), torch.randn(m, 3, generator=g) * 10,
-                       torch.randn(m, 2, generator=g), torch.rand(m, 1, generator=g), pose)
+    return MemoryState(
+        torch.randn(m, c, generator=g),
+        torch.randn(m, 3, generator=g) * 10,
+        torch.randn(m, 2, generator=g),
+        torch.rand(m, 1, generator=g),
+        pose,
+    )
 
 
 def _ego_delta(yaw_deg: float, t) -> torch.Tensor:
@@ -61,6 +66,13 @@ def test_push_prepends_the_top_scoring_queries_with_age_zero_and_identity_pose()
 def test_push_stores_a_picked_invalid_query_as_an_invalid_entry():
     state = _state(m=5)
     valid = torch.tensor([True, False, False])
-    out = push(state, torch.randn(3, 4), torch.randn(3, 3), torch.randn(3, 2), torch.tensor([0.5, 0.0, 0.0]),
-               valid, k=2)
+    out = push(
+        state,
+        torch.randn(3, 4),
+        torch.randn(3, 3),
+        torch.randn(3, 2),
+        torch.tensor([0.5, 0.0, 0.0]),
+        valid,
+        k=2,
+    )
     assert memory_valid(out)[:2].tolist() == [True, False]

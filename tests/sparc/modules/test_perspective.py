@@ -60,8 +60,14 @@ def _aggregation_setup():
         pa.offset.bias.uniform_(-1.0, 1.0, generator=g)
         pa.weight.weight.normal_(0.0, 0.1, generator=g)
     q, c = 10, cfg.embed_dims
-    ref = torch.stack([torch.rand(q, generator=g) * 10 + 10, torch.rand(q, generator=g) * 6 - 3,
-                       torch.rand(q, generator=g) - 0.5], dim=1)
+    ref = torch.stack(
+        [
+            torch.rand(q, generator=g) * 10 + 10,
+            torch.rand(q, generator=g) * 6 - 3,
+            torch.rand(q, generator=g) - 0.5,
+        ],
+        dim=1,
+    )
     feats = [torch.randn(3, c, h, w, generator=g) for h, w in cfg.feature_sizes()]
     args = (torch.randn(q, c, generator=g), torch.randn(q, c, generator=g), ref)
     return pa, args, feats, yawed_cameras((0.0, 180.0, 90.0), cfg.image_size)

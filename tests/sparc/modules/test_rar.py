@@ -14,10 +14,15 @@ def _setup(alpha: float, seed: int = 0):
     g = torch.Generator().manual_seed(seed)
     c, q, p = cfg.embed_dims, 7, 30
     rar = RangeAdaptiveRadarAttention(cfg).eval()
-    args = dict(query=torch.randn(q, c, generator=g), query_pos=torch.randn(q, c, generator=g),
-                query_xyz=torch.randn(q, 3, generator=g) * 20, radar=torch.randn(p, c, generator=g),
-                radar_pos=torch.randn(p, c, generator=g), radar_xyz=torch.randn(p, 3, generator=g) * 20,
-                radar_valid=torch.rand(p, generator=g) > 0.3)
+    args = dict(
+        query=torch.randn(q, c, generator=g),
+        query_pos=torch.randn(q, c, generator=g),
+        query_xyz=torch.randn(q, 3, generator=g) * 20,
+        radar=torch.randn(p, c, generator=g),
+        radar_pos=torch.randn(p, c, generator=g),
+        radar_xyz=torch.randn(p, 3, generator=g) * 20,
+        radar_valid=torch.rand(p, generator=g) > 0.3,
+    )
     return cfg, rar, args
 
 
@@ -28,8 +33,12 @@ def test_rar_with_zero_alpha_equals_plain_multihead_attention():
         mha.in_proj_weight.copy_(torch.cat([rar.q_proj.weight, rar.k_proj.weight, rar.v_proj.weight]))
         mha.in_proj_bias.copy_(torch.cat([rar.q_proj.bias, rar.k_proj.bias, rar.v_proj.bias]))
         mha.out_proj.load_state_dict(rar.out_proj.state_dict())
-        ref, _ = mha(a["query"] + a["query_pos"], a["radar"] + a["radar_pos"], a["radar"],
-                     key_padding_mask=~a["radar_valid"])
+        ref, _ = mha(
+            a["query"] + a["query_pos"],
+            a["radar"] + a["radar_pos"],
+            a["radar"],
+            key_padding_mask=~a["radar_valid"],
+        )
         out = rar(**a)
     torch.testing.assert_close(out, ref, atol=1e-5, rtol=1e-5)
 

@@ -57,10 +57,12 @@ def model(cfg):
 
 def test_project_points_matches_hand_computation():
     # Camera 0 at the origin looking along ego x; camera 1 the same, shifted 1 m back along ego x.
-    intr = torch.tensor([[100.0, 0.0, 50.0, 0.0], [0.0, 100.0, 25.0, 0.0], [0.0, 0.0, 1.0, 0.0],
-                         [0.0, 0.0, 0.0, 1.0]])
-    ego2cam = torch.tensor([[0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [1.0, 0.0, 0.0, 0.0],
-                            [0.0, 0.0, 0.0, 1.0]])
+    intr = torch.tensor(
+        [[100.0, 0.0, 50.0, 0.0], [0.0, 100.0, 25.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
+    )
+    ego2cam = torch.tensor(
+        [[0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
+    )
     shift = torch.eye(4)
     shift[0, 3] = 1.0  # camera 1 sits at x = -1, so points are 1 m deeper
     ego2img = torch.stack([intr @ ego2cam, intr @ ego2cam @ shift])
@@ -160,11 +162,14 @@ def test_unselected_slots_ignore_non_finite_geometry(cfg, model):
         assert torch.equal(a, b) and not torch.equal(a, f)
 
 
-@pytest.mark.parametrize("name,overrides", [
-    ("tiny", dict(embed_dims=32, sff_heads=4, sff_k=8)),
-    ("small", dict(embed_dims=64, sff_heads=8, sff_k=16, image_size=(64, 128))),
-    ("truckscenes", dict(embed_dims=16, sff_heads=2, sff_k=4, max_radar_points=64)),
-])
+@pytest.mark.parametrize(
+    "name,overrides",
+    [
+        ("tiny", dict(embed_dims=32, sff_heads=4, sff_k=8)),
+        ("small", dict(embed_dims=64, sff_heads=8, sff_k=16, image_size=(64, 128))),
+        ("truckscenes", dict(embed_dims=16, sff_heads=2, sff_k=4, max_radar_points=64)),
+    ],
+)
 def test_output_shapes_equal_input_shapes(name, overrides):
     cfg = reduced_config(name, **overrides)
     inputs = sff_inputs(cfg, seed=5)
