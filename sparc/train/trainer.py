@@ -61,6 +61,8 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
     try:  # kernels without a deterministic variant warn (CPU kernels are deterministic for a thread count)
         torch.use_deterministic_algorithms(True, warn_only=True)
+        # ...but not its NaN-filling of every torch.empty: measured as the largest CPU cost of a step
+        torch.utils.deterministic.fill_uninitialized_memory = False
     except RuntimeError:  # pragma: no cover - older torch
         pass
 
