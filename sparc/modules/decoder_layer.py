@@ -49,11 +49,14 @@ class DecoderLayer(nn.Module):
         self.ffn = nn.Sequential(nn.Linear(c, f), nn.ReLU(inplace=True), nn.Linear(f, c))
         self.norms = nn.ModuleList(nn.LayerNorm(c) for _ in range(4))
 
-    def forward(self, query: torch.Tensor, query_pos: torch.Tensor, ref_xyz: torch.Tensor,
-                ctx: FrameContext) -> torch.Tensor:
+    def forward(
+        self, query: torch.Tensor, query_pos: torch.Tensor, ref_xyz: torch.Tensor, ctx: FrameContext
+    ) -> torch.Tensor:
         """query, query_pos [Q, C]; ref_xyz [Q, 3] metres (float32). Returns the updated query [Q, C]."""
-        x = self.norms[0](query + self.rar(query, query_pos, ref_xyz, ctx.radar, ctx.radar_pos,
-                                           ctx.radar_xyz, ctx.radar_valid))
+        x = self.norms[0](
+            query
+            + self.rar(query, query_pos, ref_xyz, ctx.radar, ctx.radar_pos, ctx.radar_xyz, ctx.radar_valid)
+        )
         x = self.norms[1](x + self.perspective(x, query_pos, ref_xyz, ctx.table, ctx.ego2img))
         key = torch.cat([x, ctx.mem_key], dim=0)  # (Q + K, C)
         key_pos = torch.cat([query_pos, ctx.mem_key_pos], dim=0)  # (Q + K, C)

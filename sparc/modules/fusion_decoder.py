@@ -53,14 +53,31 @@ class FusionDecoder(nn.Module):
         self.head = DetectionHead(cfg)
         self.num_total = cfg.num_queries + cfg.num_propagated  # queries per frame
 
-    def forward(self, img_feats_s16, img_feats_s32, radar_feats, radar_points, radar_valid, ego2img,
-                mem_embed, mem_ref, mem_vel, mem_age, mem_pose, ego_delta, dt, prev_exists):
+    def forward(
+        self,
+        img_feats_s16,
+        img_feats_s32,
+        radar_feats,
+        radar_points,
+        radar_valid,
+        ego2img,
+        mem_embed,
+        mem_ref,
+        mem_vel,
+        mem_age,
+        mem_pose,
+        ego_delta,
+        dt,
+        prev_exists,
+    ):
         cfg, coder = self.cfg, self.head.coder
         feats = self.sff([img_feats_s16, img_feats_s32], radar_feats, radar_points, radar_valid, ego2img)
-        mem = propagate(MemoryState(mem_embed, mem_ref, mem_vel, mem_age, mem_pose), ego_delta, dt,
-                        prev_exists)
-        query, ref, pos_cond, valid, ctx = self._prepare(feats, radar_feats, radar_points, radar_valid,
-                                                         ego2img, mem)
+        mem = propagate(
+            MemoryState(mem_embed, mem_ref, mem_vel, mem_age, mem_pose), ego_delta, dt, prev_exists
+        )
+        query, ref, pos_cond, valid, ctx = self._prepare(
+            feats, radar_feats, radar_points, radar_valid, ego2img, mem
+        )
         for layer, reg in zip(self.layers, self.head.reg_branches):
             query = layer(query, self._position(ref, pos_cond), coder.denormalise(ref), ctx)
             code = reg(query)  # (Q, 10)
@@ -68,12 +85,28 @@ class FusionDecoder(nn.Module):
         scores = torch.sigmoid(self.head.cls_branches[-1](query).float()) * valid[:, None].float()  # (Q, K)
         boxes = coder.decode(code, ref)  # (Q, 9)
         dets = decode_detections(coder, scores, boxes, cfg.num_detections)
-        new_mem = push(mem, query, boxes[:, :3], boxes[:, 7:9], scores.max(dim=1).values, valid,
-                       cfg.num_propagated)
+        new_mem = push(
+            mem, query, boxes[:, :3], boxes[:, 7:9], scores.max(dim=1).values, valid, cfg.num_propagated
+        )
         return (*dets, *new_mem)
 
-    def forward_train(self, img_feats_s16, img_feats_s32, radar_feats, radar_points, radar_valid, ego2img,
-                      mem_embed, mem_ref, mem_vel, mem_age, mem_pose, ego_delta, dt, prev_exists) -> TrainOutputs:
+    def forward_train(
+        self,
+        img_feats_s16,
+        img_feats_s32,
+        radar_feats,
+        radar_points,
+        radar_valid,
+        ego2img,
+        mem_embed,
+        mem_ref,
+        mem_vel,
+        mem_age,
+        mem_pose,
+        ego_delta,
+        dt,
+        prev_exists,
+    ) -> TrainOutputs:
         """The same layers as `forward`, keeping every layer's raw predictions for the losses.
 
         Same inputs as `forward`. Reference points are detached between layers (DETR3D's iterative
@@ -81,10 +114,12 @@ class FusionDecoder(nn.Module):
         which changes gradients only; the values equal `forward`'s."""
         coder = self.head.coder
         feats = self.sff([img_feats_s16, img_feats_s32], radar_feats, radar_points, radar_valid, ego2img)
-        mem = propagate(MemoryState(mem_embed, mem_ref, mem_vel, mem_age, mem_pose), ego_delta, dt,
-                        prev_exists)
-        query, ref, pos_cond, valid, ctx = self._prepare(feats, radar_feats, radar_points, radar_valid,
-                                                         ego2img, mem)
+        mem = propagate(
+            MemoryState(mem_embed, mem_ref, mem_vel, mem_age, mem_pose), ego_delta, dt, prev_exists
+        )
+        query, ref, pos_cond, valid, ctx = self._prepare(
+            feats, radar_feats, radar_points, radar_valid, ego2img, mem
+        )
         logits, codes = [], []
         for layer, reg, cls in zip(self.layers, self.head.reg_branches, self.head.cls_branches):
             query = layer(query, self._position(ref, pos_cond), coder.denormalise(ref), ctx)
@@ -95,8 +130,9 @@ class FusionDecoder(nn.Module):
             ref = new_ref.detach()
         scores = torch.sigmoid(logits[-1]) * valid[:, None].float()  # (Q, K)
         boxes = coder.decode(code, new_ref)  # (Q, 9)
-        new_mem = push(mem, query, boxes[:, :3], boxes[:, 7:9], scores.max(dim=1).values, valid,
-                       self.cfg.num_propagated)
+        new_mem = push(
+            mem, query, boxes[:, :3], boxes[:, 7:9], scores.max(dim=1).values, valid, self.cfg.num_propagated
+        )
         return TrainOutputs(torch.stack(logits), torch.stack(codes), valid, new_mem)
 
     def _prepare(self, feats, radar_feats, radar_points, radar_valid, ego2img, mem: MemoryState):
@@ -108,11 +144,16 @@ class FusionDecoder(nn.Module):
         radar_xyz = radar_points[:, :3].float()  # (P, 3)
         ctx = FrameContext(
             radar=self.radar_tokens(radar_feats, radar_points),
-            radar_pos=self.pos_embed(coder.normalise(radar_xyz)), radar_xyz=radar_xyz,
-            radar_valid=radar_valid, table=feature_table(feats), ego2img=ego2img.float(),
+            radar_pos=self.pos_embed(coder.normalise(radar_xyz)),
+            radar_xyz=radar_xyz,
+            radar_valid=radar_valid,
+            table=feature_table(feats),
+            ego2img=ego2img.float(),
             mem_key=content[q_total:],
             mem_key_pos=self._position(ref_all[q_total:], [c[q_total:] for c in cond]),
-            nbr_idx=nbr_idx, nbr_valid=nbr_valid)
+            nbr_idx=nbr_idx,
+            nbr_valid=nbr_valid,
+        )
         pos_cond = [c[:q_total] for c in cond]
         return content[:q_total], ref_all[:q_total], pos_cond, valid_all[:q_total], ctx
 

@@ -78,8 +78,13 @@ def _cls_branch(c: int, num_classes: int) -> nn.Sequential:
 
 
 def _reg_branch(c: int) -> nn.Sequential:
-    return nn.Sequential(nn.Linear(c, c), nn.ReLU(inplace=True), nn.Linear(c, c), nn.ReLU(inplace=True),
-                         nn.Linear(c, CODE_SIZE))
+    return nn.Sequential(
+        nn.Linear(c, c),
+        nn.ReLU(inplace=True),
+        nn.Linear(c, c),
+        nn.ReLU(inplace=True),
+        nn.Linear(c, CODE_SIZE),
+    )
 
 
 class DetectionHead(nn.Module):

@@ -12,12 +12,17 @@ from sparc.train.config import DEVICES, PRECISIONS, TrainConfig
 
 def build_parser() -> argparse.ArgumentParser:
     d = TrainConfig()
-    p = argparse.ArgumentParser(prog="sparc-train", description="Train a SpaRC checkpoint on a labelled "
-                                "nuScenes-format recording (streaming, one keyframe per step).")
+    p = argparse.ArgumentParser(
+        prog="sparc-train",
+        description="Train a SpaRC checkpoint on a labelled "
+        "nuScenes-format recording (streaming, one keyframe per step).",
+    )
     p.add_argument("--variant", default=d.variant, help="model preset (default %(default)s)")
     p.add_argument("--data", required=True, help="DATAROOT of the recording")
     p.add_argument("--version", default=d.version, help="table folder under DATAROOT (default %(default)s)")
-    p.add_argument("--split", default=None, help="training split (splits.json or official); default: all scenes")
+    p.add_argument(
+        "--split", default=None, help="training split (splits.json or official); default: all scenes"
+    )
     p.add_argument("--val-split", default=None, help="split evaluated at the end (nuScenes DetectionEval)")
     p.add_argument("--out", required=True, help="checkpoint written every --checkpoint-every steps")
     p.add_argument("--init", default=None, help="start from this checkpoint's weights (same variant)")
@@ -26,8 +31,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--warmup-steps", type=int, default=d.warmup_steps)
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--device", choices=DEVICES, default=d.device)
-    p.add_argument("--precision", choices=PRECISIONS, default=d.precision,
-                   help="bf16: autocast of the forward (CPU with AMX, or CUDA)")
+    p.add_argument(
+        "--precision",
+        choices=PRECISIONS,
+        default=d.precision,
+        help="bf16: autocast of the forward (CPU with AMX, or CUDA)",
+    )
     p.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every)
     p.add_argument("--resume", action="store_true", help="continue from OUT.trainstate.pt exactly")
     p.add_argument("--log", default=None, help="JSONL step log (default OUT.log.jsonl; PNG beside it)")
@@ -42,24 +51,50 @@ def main(argv: list[str] | None = None) -> int:
     from sparc.train.trainer import train
 
     try:
-        tc = TrainConfig(variant=a.variant, data=a.data, version=a.version, split=a.split, val_split=a.val_split,
-                         out=a.out, init=a.init, steps=a.steps, lr=a.lr, warmup_steps=a.warmup_steps, seed=a.seed,
-                         device=a.device, precision=a.precision, checkpoint_every=a.checkpoint_every, log=a.log,
-                         reduced=a.reduced, threads=a.threads, progress=not a.no_progress)
+        tc = TrainConfig(
+            variant=a.variant,
+            data=a.data,
+            version=a.version,
+            split=a.split,
+            val_split=a.val_split,
+            out=a.out,
+            init=a.init,
+            steps=a.steps,
+            lr=a.lr,
+            warmup_steps=a.warmup_steps,
+            seed=a.seed,
+            device=a.device,
+            precision=a.precision,
+            checkpoint_every=a.checkpoint_every,
+            log=a.log,
+            reduced=a.reduced,
+            threads=a.threads,
+            progress=not a.no_progress,
+        )
         result = train(tc, resume=a.resume)
     except SparcError as err:
         print(f"sparc-train: error: {err}", file=sys.stderr)
         return 2
     done = result.records[-1] if result.records else None
     rate = (result.steps - (result.records[0].step - 1 if result.records else 0)) / max(result.wall_s, 1e-9)
-    print(f"trained {result.steps} steps in {result.wall_s:.1f} s ({rate:.2f} step/s); "
-          f"last loss {result.final_loss:.4f}; checkpoint {result.checkpoint}; log {result.log}"
-          + (f"; plot {result.plot}" if result.plot else ""))
+    print(
+        f"trained {result.steps} steps in {result.wall_s:.1f} s ({rate:.2f} step/s); "
+        f"last loss {result.final_loss:.4f}; checkpoint {result.checkpoint}; log {result.log}"
+        + (f"; plot {result.plot}" if result.plot else "")
+    )
     if done is not None:
         print(f"mean step time {sum(r.step_s for r in result.records) / len(result.records):.3f} s")
     if result.evaluation is not None:
-        print("evaluation: " + json.dumps({k: v for k, v in result.evaluation.items()
-                                           if k in ("split", "frames", "NDS", "mAP", "scorer", "note")}))
+        print(
+            "evaluation: "
+            + json.dumps(
+                {
+                    k: v
+                    for k, v in result.evaluation.items()
+                    if k in ("split", "frames", "NDS", "mAP", "scorer", "note")
+                }
+            )
+        )
     return 0
 
 

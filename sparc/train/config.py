@@ -64,7 +64,9 @@ class TrainConfig:
         if self.device not in DEVICES:
             raise TrainError(f"device={self.device!r}: use one of {DEVICES}")
         if self.steps < 1 or self.checkpoint_every < 1:
-            raise TrainError(f"steps={self.steps}, checkpoint_every={self.checkpoint_every}: both must be >= 1")
+            raise TrainError(
+                f"steps={self.steps}, checkpoint_every={self.checkpoint_every}: both must be >= 1"
+            )
         if len(self.code_weights) != 10:
             raise TrainError(f"code_weights has {len(self.code_weights)} entries; the box code has 10")
         self.code_weights = tuple(float(w) for w in self.code_weights)

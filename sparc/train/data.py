@@ -36,8 +36,15 @@ class PreparedFrame:
 def open_source(data: str, version: str, split: str | None, cfg) -> NuScenesSource:
     """The recording's split as a NuScenesSource with the model's cameras, sweeps and reference frame."""
     try:
-        return NuScenesSource(data, version, split=split, cameras=cfg.camera_names, sweeps=cfg.radar_sweeps,
-                              reference_frame=cfg.reference_frame, on_error="degrade")
+        return NuScenesSource(
+            data,
+            version,
+            split=split,
+            cameras=cfg.camera_names,
+            sweeps=cfg.radar_sweeps,
+            reference_frame=cfg.reference_frame,
+            on_error="degrade",
+        )
     except (InputError, SelectionError) as err:
         what = f"split {split!r}" if split else "the recording"
         raise TrainError(f"cannot open {what} of {data}/{version}: {err}") from err
@@ -46,8 +53,17 @@ def open_source(data: str, version: str, split: str | None, cfg) -> NuScenesSour
 class TrainFrames:
     """The frames of one split with targets; `with_targets=False` for unlabelled evaluation."""
 
-    def __init__(self, data: str, version: str, split: str | None, cfg, seed: int = 0, cache_frames: int = 64,
-                 min_box_points: int = 1, with_targets: bool = True):
+    def __init__(
+        self,
+        data: str,
+        version: str,
+        split: str | None,
+        cfg,
+        seed: int = 0,
+        cache_frames: int = 64,
+        min_box_points: int = 1,
+        with_targets: bool = True,
+    ):
         self.cfg, self.seed = cfg, int(seed)
         self.source = open_source(data, version, split, cfg)
         self.frames = list(self.source)  # records only (paths and poses), no file bytes
@@ -55,8 +71,10 @@ class TrainFrames:
             raise TrainError(f"split {split!r} of {data}/{version} has no frames; pick a split with scenes")
         broken = [f for f in self.frames if f.error is not None]
         if broken:
-            raise TrainError(f"{len(broken)} frame(s) of split {split!r} cannot be built (first: {broken[0].label}: "
-                             f"{broken[0].error}); fix the recording or train on a split without them")
+            raise TrainError(
+                f"{len(broken)} frame(s) of split {split!r} cannot be built (first: {broken[0].label}: "
+                f"{broken[0].error}); fix the recording or train on a split without them"
+            )
         self.scenes: list[list[int]] = []
         for i, f in enumerate(self.frames):
             if f.scene_start or not self.scenes:
@@ -67,9 +85,11 @@ class TrainFrames:
             self.annotations = AnnotationIndex(self.source, cfg.class_names, min_box_points)
             labelled = sum(1 for f in self.frames if self.annotations.boxes.get(f.sample_token))
             if labelled == 0:
-                raise TrainError(f"no annotated boxes of the classes {list(cfg.class_names)} in split {split!r} of "
-                                 f"{data}/{version} ({self.annotations.num_annotations} sample_annotation records "
-                                 "in the recording); training needs a labelled recording")
+                raise TrainError(
+                    f"no annotated boxes of the classes {list(cfg.class_names)} in split {split!r} of "
+                    f"{data}/{version} ({self.annotations.num_annotations} sample_annotation records "
+                    "in the recording); training needs a labelled recording"
+                )
         self.camera = CameraPreprocessor.from_config(cfg)
         self.radar = RadarPreprocessor.from_config(cfg, self.source.RADAR_FORMAT)
         self._cache: OrderedDict[int, PreparedFrame] = OrderedDict()
@@ -95,11 +115,17 @@ class TrainFrames:
             return self._cache[index]
         frame = self.frames[index]
         cam, rad = self.camera(frame), self.radar(frame)
-        arrays = {"images": cam.images, "ego2img": cam.ego2img, "radar_points": rad.points,
-                  "radar_valid": rad.valid}
+        arrays = {
+            "images": cam.images,
+            "ego2img": cam.ego2img,
+            "radar_points": rad.points,
+            "radar_valid": rad.valid,
+        }
         targets = None
         if self.annotations is not None:
-            targets = self.annotations.targets(frame.sample_token, frame.ref2global, self.cfg.point_cloud_range)
+            targets = self.annotations.targets(
+                frame.sample_token, frame.ref2global, self.cfg.point_cloud_range
+            )
         out = PreparedFrame(frame, arrays, targets)
         if self.cache_frames > 0:
             self._cache[index] = out

@@ -23,8 +23,13 @@ from sparc.train.data import TrainFrames
 
 log = logging.getLogger(__name__)
 
-SUBMISSION_META = {"use_camera": True, "use_lidar": False, "use_radar": True, "use_map": False,
-                   "use_external": False}
+SUBMISSION_META = {
+    "use_camera": True,
+    "use_lidar": False,
+    "use_radar": True,
+    "use_map": False,
+    "use_external": False,
+}
 
 
 @torch.no_grad()
@@ -41,7 +46,9 @@ def predict(model, frames: TrainFrames, device: str = "cpu") -> dict[str, list[d
         state = {s: named.pop(s) for s, _ in memory.pairs}
         dets, new_state = model(named, state)
         memory.commit(frame, {o: new_state[s].float().cpu().numpy() for s, o in memory.pairs})
-        out = {k: v.float().cpu().numpy() if v.is_floating_point() else v.cpu().numpy() for k, v in dets.items()}
+        out = {
+            k: v.float().cpu().numpy() if v.is_floating_point() else v.cpu().numpy() for k, v in dets.items()
+        }
         boxes, _ = to_submission_boxes(out, frame.ref2global, frame.sample_token, model.cfg.class_names)
         results[frame.sample_token] = boxes
     return results
@@ -56,12 +63,23 @@ def devkit_metrics(dataroot: str, version: str, split: str, results_path: str, o
     except Exception:  # not installed, or its imports fail on this machine
         return None
     nusc = NuScenes(version=version, dataroot=dataroot, verbose=False)
-    ev = DetectionEval(nusc, config_factory("detection_cvpr_2019"), results_path, eval_set=split,
-                       output_dir=out_dir, verbose=False)
+    ev = DetectionEval(
+        nusc,
+        config_factory("detection_cvpr_2019"),
+        results_path,
+        eval_set=split,
+        output_dir=out_dir,
+        verbose=False,
+    )
     metrics, _ = ev.evaluate()
     s = metrics.serialize()
-    return {"scorer": "nuscenes-devkit DetectionEval", "NDS": s["nd_score"], "mAP": s["mean_ap"],
-            "per_class_AP": s["mean_dist_aps"], "tp_errors": s["tp_errors"]}
+    return {
+        "scorer": "nuscenes-devkit DetectionEval",
+        "NDS": s["nd_score"],
+        "mAP": s["mean_ap"],
+        "per_class_AP": s["mean_dist_aps"],
+        "tp_errors": s["tp_errors"],
+    }
 
 
 def evaluate(model, dataroot: str, version: str, split: str, out_dir: str, device: str = "cpu") -> dict:
@@ -75,7 +93,10 @@ def evaluate(model, dataroot: str, version: str, split: str, out_dir: str, devic
     metrics = devkit_metrics(dataroot, version, split, str(path), str(out))
     if metrics is None:
         log.warning("nuscenes-devkit is not importable: results written to %s, not scored", path)
-        metrics = {"scorer": None, "note": "nuscenes-devkit not importable; the own mAP/NDS is not written yet"}
+        metrics = {
+            "scorer": None,
+            "note": "nuscenes-devkit not importable; the own mAP/NDS is not written yet",
+        }
     metrics.update({"split": split, "frames": len(frames), "results": str(path)})
     atomic_write(out / "metrics.json", json.dumps(metrics, indent=1))
     return metrics

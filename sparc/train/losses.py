@@ -14,8 +14,9 @@ import torch.nn.functional as F
 from sparc.train.matching import hungarian_match
 
 
-def sigmoid_focal_loss(logits: torch.Tensor, targets: torch.Tensor, alpha: float = 0.25,
-                       gamma: float = 2.0) -> torch.Tensor:
+def sigmoid_focal_loss(
+    logits: torch.Tensor, targets: torch.Tensor, alpha: float = 0.25, gamma: float = 2.0
+) -> torch.Tensor:
     """Element-wise focal loss [..] of logits and {0, 1} targets (the sum is taken by the caller)."""
     logits, targets = logits.float(), targets.float()
     p = torch.sigmoid(logits)
@@ -44,21 +45,37 @@ def l1_term(codes, query_idx, target_codes, code_weights, num_norm: float) -> to
     return (diff * code_weights.to(diff)).sum() / num_norm
 
 
-def detection_losses(logits: torch.Tensor, codes: torch.Tensor, valid: torch.Tensor, labels: torch.Tensor,
-                     targets: torch.Tensor, tc) -> tuple[torch.Tensor, dict[str, torch.Tensor], list]:
+def detection_losses(
+    logits: torch.Tensor,
+    codes: torch.Tensor,
+    valid: torch.Tensor,
+    labels: torch.Tensor,
+    targets: torch.Tensor,
+    tc,
+) -> tuple[torch.Tensor, dict[str, torch.Tensor], list]:
     """(total loss, {"l{i}.cls" / "l{i}.box": term}, per-layer matches) over all layers.
 
     logits [L, Q, K], codes [L, Q, 10], valid [Q], labels [G], targets [G, 10]; tc: a TrainConfig."""
     weights = torch.tensor(tc.code_weights, dtype=torch.float32, device=codes.device)
     terms, matches = {}, []
     for i in range(logits.shape[0]):
-        q, g = hungarian_match(logits[i].detach(), codes[i].detach(), valid, labels, targets, weights,
-                               cls_weight=tc.match_cls_weight, box_weight=tc.match_box_weight,
-                               alpha=tc.focal_alpha, gamma=tc.focal_gamma)
+        q, g = hungarian_match(
+            logits[i].detach(),
+            codes[i].detach(),
+            valid,
+            labels,
+            targets,
+            weights,
+            cls_weight=tc.match_cls_weight,
+            box_weight=tc.match_box_weight,
+            alpha=tc.focal_alpha,
+            gamma=tc.focal_gamma,
+        )
         num_norm = float(max(len(q), 1))
         qi, gi = torch.from_numpy(q).to(codes.device), torch.from_numpy(g).to(codes.device)
         matches.append((q, g))
-        terms[f"l{i}.cls"] = tc.cls_weight * focal_term(logits[i], valid, qi, labels[gi], num_norm,
-                                                        tc.focal_alpha, tc.focal_gamma)
+        terms[f"l{i}.cls"] = tc.cls_weight * focal_term(
+            logits[i], valid, qi, labels[gi], num_norm, tc.focal_alpha, tc.focal_gamma
+        )
         terms[f"l{i}.box"] = tc.box_weight * l1_term(codes[i], qi, targets[gi], weights, num_norm)
     return sum(terms.values()), terms, matches

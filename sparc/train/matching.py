@@ -16,7 +16,9 @@ from scipy.optimize import linear_sum_assignment
 FOCAL_EPS = 1e-12
 
 
-def focal_cost(logits: torch.Tensor, labels: torch.Tensor, alpha: float = 0.25, gamma: float = 2.0) -> torch.Tensor:
+def focal_cost(
+    logits: torch.Tensor, labels: torch.Tensor, alpha: float = 0.25, gamma: float = 2.0
+) -> torch.Tensor:
     """[Q, G] classification cost of logits [Q, K] for ground-truth labels [G]."""
     p = torch.sigmoid(logits.float())
     neg = -(1 - p + FOCAL_EPS).log() * (1 - alpha) * p.pow(gamma)
@@ -31,16 +33,25 @@ def l1_cost(pred: torch.Tensor, target: torch.Tensor, code_weights: torch.Tensor
     return (diff * code_weights.to(diff)).sum(-1)
 
 
-def match_cost(logits, codes, labels, targets, code_weights, cls_weight=2.0, box_weight=0.25,
-               alpha=0.25, gamma=2.0) -> torch.Tensor:
+def match_cost(
+    logits, codes, labels, targets, code_weights, cls_weight=2.0, box_weight=0.25, alpha=0.25, gamma=2.0
+) -> torch.Tensor:
     """[Q, G] total matching cost."""
-    return (cls_weight * focal_cost(logits, labels, alpha, gamma)
-            + box_weight * l1_cost(codes, targets, code_weights))
+    return cls_weight * focal_cost(logits, labels, alpha, gamma) + box_weight * l1_cost(
+        codes, targets, code_weights
+    )
 
 
 @torch.no_grad()
-def hungarian_match(logits: torch.Tensor, codes: torch.Tensor, valid: torch.Tensor, labels: torch.Tensor,
-                    targets: torch.Tensor, code_weights: torch.Tensor, **cost_kw) -> tuple[np.ndarray, np.ndarray]:
+def hungarian_match(
+    logits: torch.Tensor,
+    codes: torch.Tensor,
+    valid: torch.Tensor,
+    labels: torch.Tensor,
+    targets: torch.Tensor,
+    code_weights: torch.Tensor,
+    **cost_kw,
+) -> tuple[np.ndarray, np.ndarray]:
     """(query indices, ground-truth indices) of the minimum-cost matching, min(valid queries, G) pairs,
     sorted by ground-truth index. logits [Q, K], codes [Q, 10], valid [Q] bool, labels [G], targets [G, 10]."""
     g = labels.shape[0]

@@ -21,12 +21,20 @@ from sparc.calib import invert, quat_to_matrix
 
 # nuscenes-devkit's category_to_detection_name (nuScenes' 10 detection classes).
 NUSCENES_DETECTION_MAPPING = {
-    "movable_object.barrier": "barrier", "vehicle.bicycle": "bicycle", "vehicle.bus.bendy": "bus",
-    "vehicle.bus.rigid": "bus", "vehicle.car": "car", "vehicle.construction": "construction_vehicle",
-    "vehicle.motorcycle": "motorcycle", "human.pedestrian.adult": "pedestrian",
-    "human.pedestrian.child": "pedestrian", "human.pedestrian.construction_worker": "pedestrian",
-    "human.pedestrian.police_officer": "pedestrian", "movable_object.trafficcone": "traffic_cone",
-    "vehicle.trailer": "trailer", "vehicle.truck": "truck",
+    "movable_object.barrier": "barrier",
+    "vehicle.bicycle": "bicycle",
+    "vehicle.bus.bendy": "bus",
+    "vehicle.bus.rigid": "bus",
+    "vehicle.car": "car",
+    "vehicle.construction": "construction_vehicle",
+    "vehicle.motorcycle": "motorcycle",
+    "human.pedestrian.adult": "pedestrian",
+    "human.pedestrian.child": "pedestrian",
+    "human.pedestrian.construction_worker": "pedestrian",
+    "human.pedestrian.police_officer": "pedestrian",
+    "movable_object.trafficcone": "traffic_cone",
+    "vehicle.trailer": "trailer",
+    "vehicle.truck": "truck",
 }
 MAX_VELOCITY_GAP_S = 1.5  # box_velocity's max_time_diff (doubled for the centred difference)
 
@@ -77,11 +85,15 @@ class AnnotationIndex:
             name = detection_name(categories.get(inst["category_token"], ""), class_names) if inst else None
             if name is None:
                 continue
-            self.boxes.setdefault(a["sample_token"], []).append(GlobalBox(
-                label=class_names.index(name), translation=np.asarray(a["translation"], dtype=np.float64),
-                size=np.asarray(a["size"], dtype=np.float64),
-                rotation=quat_to_matrix(a["rotation"], sensor="sample_annotation"),
-                velocity=box_velocity(a, by_token, samples)))
+            self.boxes.setdefault(a["sample_token"], []).append(
+                GlobalBox(
+                    label=class_names.index(name),
+                    translation=np.asarray(a["translation"], dtype=np.float64),
+                    size=np.asarray(a["size"], dtype=np.float64),
+                    rotation=quat_to_matrix(a["rotation"], sensor="sample_annotation"),
+                    velocity=box_velocity(a, by_token, samples),
+                )
+            )
 
     def targets(self, sample_token: str, ref2global: np.ndarray, point_cloud_range) -> FrameTargets:
         """The frame's boxes in its reference frame, those with centres inside the x/y range
@@ -110,9 +122,13 @@ def box_velocity(ann: dict, by_token: dict[str, dict], samples: dict[str, dict])
         return np.full(2, np.nan)
     first = by_token.get(ann["prev"], ann) if has_prev else ann
     last = by_token.get(ann["next"], ann) if has_next else ann
-    dt = 1e-6 * (int(samples[last["sample_token"]]["timestamp"]) - int(samples[first["sample_token"]]["timestamp"]))
+    dt = 1e-6 * (
+        int(samples[last["sample_token"]]["timestamp"]) - int(samples[first["sample_token"]]["timestamp"])
+    )
     limit = MAX_VELOCITY_GAP_S * (2 if has_prev and has_next else 1)
     if dt > limit or dt <= 0:
         return np.full(2, np.nan)
-    diff = np.asarray(last["translation"], dtype=np.float64) - np.asarray(first["translation"], dtype=np.float64)
+    diff = np.asarray(last["translation"], dtype=np.float64) - np.asarray(
+        first["translation"], dtype=np.float64
+    )
     return (diff / dt)[:2]

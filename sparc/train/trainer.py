@@ -109,8 +109,15 @@ class Trainer:
         init_state = self._read_init() if tc.init else None
         if not tc.data:
             raise TrainError("no recording given: pass the DATAROOT of a labelled nuScenes-format recording")
-        self.data = TrainFrames(tc.data, tc.version, tc.split, self.cfg, seed=tc.seed,
-                                cache_frames=tc.cache_frames, min_box_points=tc.min_box_points)
+        self.data = TrainFrames(
+            tc.data,
+            tc.version,
+            tc.split,
+            self.cfg,
+            seed=tc.seed,
+            cache_frames=tc.cache_frames,
+            min_box_points=tc.min_box_points,
+        )
         self.device = torch.device(tc.device)
         self.model = SpaRC(self.cfg)
         if init_state is not None:
@@ -134,20 +141,26 @@ class Trainer:
         except CheckpointError as err:
             raise TrainError(f"--init: {err}") from err
         if cfg.name != self.cfg.name:
-            raise TrainError(f"--init {self.tc.init} is a {cfg.name!r} checkpoint but this run trains "
-                             f"{self.cfg.name!r}; pass a {self.cfg.name!r} checkpoint or --variant {cfg.name}")
+            raise TrainError(
+                f"--init {self.tc.init} is a {cfg.name!r} checkpoint but this run trains "
+                f"{self.cfg.name!r}; pass a {self.cfg.name!r} checkpoint or --variant {cfg.name}"
+            )
         if cfg.to_dict() != self.cfg.to_dict():
             diff = sorted(k for k, v in self.cfg.to_dict().items() if cfg.to_dict().get(k) != v)
-            raise TrainError(f"--init {self.tc.init}: its {cfg.name!r} config differs in {diff} from this run's "
-                             "(--reduced or model overrides?); train with the checkpoint's config")
+            raise TrainError(
+                f"--init {self.tc.init}: its {cfg.name!r} config differs in {diff} from this run's "
+                "(--reduced or model overrides?); train with the checkpoint's config"
+            )
         return state_dict
 
     def _param_groups(self) -> list[dict]:
         backbone = [p for p in self.model.camera.backbone.parameters() if p.requires_grad]
         ids = {id(p) for p in backbone}
         rest = [p for p in self.model.parameters() if p.requires_grad and id(p) not in ids]
-        return [{"params": rest, "lr": self.tc.lr},
-                {"params": backbone, "lr": self.tc.lr * self.tc.backbone_lr_mult}]
+        return [
+            {"params": rest, "lr": self.tc.lr},
+            {"params": backbone, "lr": self.tc.lr * self.tc.backbone_lr_mult},
+        ]
 
     def _train_mode(self) -> None:
         self.model.train()
@@ -169,9 +182,18 @@ class Trainer:
         with autocast(self.tc):
             f16, f32 = m.camera(t["images"])
             radar_feats = m.radar(t["radar_points"], t["radar_valid"])
-            return m.decoder.forward_train(f16, f32, radar_feats, t["radar_points"], t["radar_valid"],
-                                           t["ego2img"], *(t[n] for n in self.state_names), t["ego_delta"],
-                                           t["dt"], t["prev_exists"])
+            return m.decoder.forward_train(
+                f16,
+                f32,
+                radar_feats,
+                t["radar_points"],
+                t["radar_valid"],
+                t["ego2img"],
+                *(t[n] for n in self.state_names),
+                t["ego_delta"],
+                t["dt"],
+                t["prev_exists"],
+            )
 
     def train_step(self) -> StepRecord:
         tc, start = self.tc, time.perf_counter()
@@ -182,29 +204,42 @@ class Trainer:
         out = self.forward(prepared, feeds)
         labels = self._tensor(prepared.targets.labels)
         targets = self._tensor(prepared.targets.codes)
-        loss, terms, _ = detection_losses(out.logits.float(), out.codes.float(), out.valid, labels, targets, tc)
+        loss, terms, _ = detection_losses(
+            out.logits.float(), out.codes.float(), out.valid, labels, targets, tc
+        )
         step1 = self.step + 1
         for name, value in terms.items():
             if not torch.isfinite(value):
-                raise TrainError(f"step {step1}: loss term {name} is {value.item()} on {prepared.frame.label}; "
-                                 f"stopped before the update, the last good checkpoint ({tc.out}) is kept")
+                raise TrainError(
+                    f"step {step1}: loss term {name} is {value.item()} on {prepared.frame.label}; "
+                    f"stopped before the update, the last good checkpoint ({tc.out}) is kept"
+                )
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), tc.grad_clip)
         if not torch.isfinite(grad_norm):
-            raise TrainError(f"step {step1}: the gradient norm is {grad_norm.item()} (loss {loss.item():.4f}) on "
-                             f"{prepared.frame.label}; stopped before the update, the last good checkpoint "
-                             f"({tc.out}) is kept")
+            raise TrainError(
+                f"step {step1}: the gradient norm is {grad_norm.item()} (loss {loss.item():.4f}) on "
+                f"{prepared.frame.label}; stopped before the update, the last good checkpoint "
+                f"({tc.out}) is kept"
+            )
         lr = self.optimizer.param_groups[0]["lr"]
         self.optimizer.step()
         self.scheduler.step()
         outs = dict(zip((o for _, o in self.memory.pairs), out.new_mem))
         self.memory.commit(prepared.frame, {k: v.detach().float().cpu().numpy() for k, v in outs.items()})
         self.step = step1
-        return StepRecord(step=step1, loss=float(loss.detach()), terms={k: float(v.detach()) for k, v in terms.items()},
-                          lr=lr, grad_norm=float(grad_norm), step_s=time.perf_counter() - start,
-                          frame=prepared.frame.label, num_gt=len(prepared.targets),
-                          memory=info.to_dict()["memory"])
+        return StepRecord(
+            step=step1,
+            loss=float(loss.detach()),
+            terms={k: float(v.detach()) for k, v in terms.items()},
+            lr=lr,
+            grad_norm=float(grad_norm),
+            step_s=time.perf_counter() - start,
+            frame=prepared.frame.label,
+            num_gt=len(prepared.targets),
+            memory=info.to_dict()["memory"],
+        )
 
     # ------------------------------------------------------------------ checkpoints and resume
 
@@ -212,27 +247,38 @@ class Trainer:
         """Train state, then checkpoint, each atomic (a crash between them leaves a state that resumes)."""
         tc = self.tc
         state = {
-            "format": STATE_FORMAT, "format_version": STATE_VERSION, "step": self.step,
-            "model_config": json.dumps(self.cfg.to_dict(), sort_keys=True), "seed": tc.seed,
-            "model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
-            "scheduler": self.scheduler.state_dict(), "torch_rng": torch.get_rng_state(),
+            "format": STATE_FORMAT,
+            "format_version": STATE_VERSION,
+            "step": self.step,
+            "model_config": json.dumps(self.cfg.to_dict(), sort_keys=True),
+            "seed": tc.seed,
+            "model": self.model.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "torch_rng": torch.get_rng_state(),
             "memory": {k: torch.from_numpy(np.array(v)) for k, v in self.memory.arrays.items()},
         }
         if torch.cuda.is_available() and self.device.type == "cuda":
             state["cuda_rng"] = torch.cuda.get_rng_state()
         with atomic_path(tc.state_path) as tmp:
             torch.save(state, tmp)
-        meta = {"origin": "sparc-train", "trained_steps": self.step, "seed": tc.seed,
-                "train_config": tc.to_dict(),
-                "last_loss": self.records[-1].loss if self.records else None}
+        meta = {
+            "origin": "sparc-train",
+            "trained_steps": self.step,
+            "seed": tc.seed,
+            "train_config": tc.to_dict(),
+            "last_loss": self.records[-1].loss if self.records else None,
+        }
         save_checkpoint(tc.out, self.cfg, self.model.state_dict(), meta)
 
     def resume(self) -> None:
         """Continue from OUT.trainstate.pt: weights, optimizer, scheduler, RNG and memory as saved."""
         path = self.tc.state_path
         if not os.path.exists(path):
-            raise TrainError(f"--resume: no train state {path} (written with every checkpoint of --out "
-                             f"{self.tc.out}); start without --resume")
+            raise TrainError(
+                f"--resume: no train state {path} (written with every checkpoint of --out "
+                f"{self.tc.out}); start without --resume"
+            )
         try:
             state = torch.load(path, map_location="cpu", weights_only=True)
         except Exception as err:
@@ -240,13 +286,17 @@ class Trainer:
         if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
             raise TrainError(f"--resume: {path} is not a sparc train state")
         if state["model_config"] != json.dumps(self.cfg.to_dict(), sort_keys=True):
-            raise TrainError(f"--resume: {path} was written for another model config (variant, --reduced or "
-                             "overrides differ); resume with the original options")
+            raise TrainError(
+                f"--resume: {path} was written for another model config (variant, --reduced or "
+                "overrides differ); resume with the original options"
+            )
         if state["seed"] != self.tc.seed:
             raise TrainError(f"--resume: {path} was trained with --seed {state['seed']}, not {self.tc.seed}")
         if state["step"] >= self.tc.steps:
-            raise TrainError(f"--resume: {path} is at step {state['step']}, not below --steps {self.tc.steps}; "
-                             "raise --steps to train on")
+            raise TrainError(
+                f"--resume: {path} is at step {state['step']}, not below --steps {self.tc.steps}; "
+                "raise --steps to train on"
+            )
         self.model.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
@@ -271,7 +321,9 @@ class Trainer:
         stop = tc.steps if until is None else min(until, tc.steps)
         if self.step == 0:
             _write_log(tc.log_path, [])
-        bar = tqdm(total=tc.steps, initial=self.step, disable=not tc.progress, unit="step", dynamic_ncols=True)
+        bar = tqdm(
+            total=tc.steps, initial=self.step, disable=not tc.progress, unit="step", dynamic_ncols=True
+        )
         plot = None
         try:
             while self.step < stop:
@@ -288,8 +340,9 @@ class Trainer:
         finally:
             bar.close()
         last = self.records[-1].loss if self.records else float("nan")
-        return TrainResult(tc.out, self.step, time.perf_counter() - start, last, tc.log_path, plot,
-                           records=self.records)
+        return TrainResult(
+            tc.out, self.step, time.perf_counter() - start, last, tc.log_path, plot, records=self.records
+        )
 
 
 def train(tc: TrainConfig, resume: bool = False) -> TrainResult:
@@ -305,12 +358,14 @@ def train(tc: TrainConfig, resume: bool = False) -> TrainResult:
     if tc.val_split:
         from sparc.train.evaluate import evaluate
 
-        result.evaluation = evaluate(trainer.model, tc.data, tc.version, tc.val_split,
-                                     out_dir=f"{tc.out}.eval", device=tc.device)
+        result.evaluation = evaluate(
+            trainer.model, tc.data, tc.version, tc.val_split, out_dir=f"{tc.out}.eval", device=tc.device
+        )
     return result
 
 
 # ---------------------------------------------------------------------- log and plot
+
 
 def read_log(path: str) -> list[StepRecord]:
     if not os.path.exists(path):

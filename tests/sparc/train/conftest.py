@@ -12,8 +12,17 @@ except ImportError:  # the generator before its move out of the runtime
 from sparc.train import TrainConfig
 
 # A reduced tiny small enough for CI steps of ~0.2 s on one core: two cameras, 64x160 images.
-FAST_MODEL = dict(embed_dims=64, num_decoder_layers=2, num_queries=40, memory_len=32, num_propagated=8,
-                  image_size=(64, 160), num_cams=2, camera_names=("CAM_FRONT", "CAM_BACK"), ffn_dims=128)
+FAST_MODEL = dict(
+    embed_dims=64,
+    num_decoder_layers=2,
+    num_queries=40,
+    memory_len=32,
+    num_propagated=8,
+    image_size=(64, 160),
+    num_cams=2,
+    camera_names=("CAM_FRONT", "CAM_BACK"),
+    ffn_dims=128,
+)
 SPLIT = SPLIT_MAIN
 
 
@@ -26,8 +35,19 @@ def recording(tmp_path_factory):
 
 
 def fast_config(recording, out, **changes) -> TrainConfig:
-    kw = dict(data=str(recording), split=SPLIT, out=str(out), steps=3, reduced=True, threads=1, progress=False,
-              plot=False, warmup_steps=1, checkpoint_every=1000, model_overrides=dict(FAST_MODEL))
+    kw = dict(
+        data=str(recording),
+        split=SPLIT,
+        out=str(out),
+        steps=3,
+        reduced=True,
+        threads=1,
+        progress=False,
+        plot=False,
+        warmup_steps=1,
+        checkpoint_every=1000,
+        model_overrides=dict(FAST_MODEL),
+    )
     kw.update(changes)
     return TrainConfig(**kw)
 

@@ -12,7 +12,7 @@ def _focal(x: float, t: float, alpha=0.25, gamma=2.0) -> float:
     p = 1 / (1 + math.exp(-x))
     if t == 1:
         return -alpha * (1 - p) ** gamma * math.log(p)
-    return -(1 - alpha) * p ** gamma * math.log(1 - p)
+    return -(1 - alpha) * p**gamma * math.log(1 - p)
 
 
 def test_sigmoid_focal_loss_equals_hand_computation():
@@ -41,11 +41,22 @@ def test_l1_term_weights_codes_and_masks_unknown_velocity():
 
 
 def test_detection_losses_weight_every_layer_and_normalise_by_matches():
-    tc = SimpleNamespace(code_weights=tuple(WEIGHTS.tolist()), match_cls_weight=2.0, match_box_weight=0.25,
-                         focal_alpha=0.25, focal_gamma=2.0, cls_weight=2.0, box_weight=0.25)
+    tc = SimpleNamespace(
+        code_weights=tuple(WEIGHTS.tolist()),
+        match_cls_weight=2.0,
+        match_box_weight=0.25,
+        focal_alpha=0.25,
+        focal_gamma=2.0,
+        cls_weight=2.0,
+        box_weight=0.25,
+    )
     gen = torch.Generator().manual_seed(0)
     logits, codes = torch.randn(3, 5, 4, generator=gen), torch.randn(3, 5, 10, generator=gen)
-    valid, labels, targets = torch.ones(5, dtype=torch.bool), torch.tensor([1, 3]), torch.randn(2, 10, generator=gen)
+    valid, labels, targets = (
+        torch.ones(5, dtype=torch.bool),
+        torch.tensor([1, 3]),
+        torch.randn(2, 10, generator=gen),
+    )
     total, terms, matches = detection_losses(logits, codes, valid, labels, targets, tc)
     assert sorted(terms) == ["l0.box", "l0.cls", "l1.box", "l1.cls", "l2.box", "l2.cls"]
     for i, (q, g) in enumerate(matches):

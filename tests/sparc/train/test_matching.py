@@ -54,6 +54,6 @@ def test_matching_ignores_unknown_velocity_in_the_box_cost():
 def test_focal_cost_equals_hand_computation():
     x, a, gamma = 0.3, 0.25, 2.0
     p = 1 / (1 + np.exp(-x))
-    expected = a * (1 - p) ** gamma * -np.log(p) - (1 - a) * p ** gamma * -np.log(1 - p)
+    expected = a * (1 - p) ** gamma * -np.log(p) - (1 - a) * p**gamma * -np.log(1 - p)
     got = focal_cost(torch.tensor([[x, -1.0]]), torch.tensor([0]))
     np.testing.assert_allclose(got.item(), expected, rtol=1e-5)

@@ -32,7 +32,9 @@ def _detections(trainer):
             state = {s: named.pop(s) for s, _ in memory.pairs}
             dets, new_state = model(named, state)
             memory.commit(frame, {o: new_state[s].numpy() for s, o in memory.pairs})
-            out.append((prepared.targets, dets["scores"].numpy(), dets["labels"].numpy(), dets["boxes"].numpy()))
+            out.append(
+                (prepared.targets, dets["scores"].numpy(), dets["labels"].numpy(), dets["boxes"].numpy())
+            )
     return out
 
 
@@ -40,8 +42,9 @@ def _detections(trainer):
 def test_overfit_two_frames_detects_every_object(tmp_path):
     rec = tmp_path / "rec"
     make_recording(rec, scenes=1, frames=2, seed=1)
-    tc = fast_config(rec, tmp_path / "o.pt", steps=STEPS, lr=LR, weight_decay=0.0, warmup_steps=20,
-                     backbone_lr_mult=1.0)
+    tc = fast_config(
+        rec, tmp_path / "o.pt", steps=STEPS, lr=LR, weight_decay=0.0, warmup_steps=20, backbone_lr_mult=1.0
+    )
     trainer = Trainer(tc)
     result = trainer.run()
     losses = [r.loss for r in result.records]

@@ -27,8 +27,15 @@ def test_velocity_equals_devkit_box_velocity(source, recording):
 def test_category_mapping_equals_devkit():
     from nuscenes.eval.detection.utils import category_to_detection_name
 
-    for cat in ("vehicle.car", "vehicle.bus.bendy", "human.pedestrian.child", "animal", "vehicle.emergency.police",
-                "movable_object.trafficcone", "human.pedestrian.stroller"):
+    for cat in (
+        "vehicle.car",
+        "vehicle.bus.bendy",
+        "human.pedestrian.child",
+        "animal",
+        "vehicle.emergency.police",
+        "movable_object.trafficcone",
+        "human.pedestrian.stroller",
+    ):
         assert detection_name(cat, NUSCENES_CLASSES) == category_to_detection_name(cat)
 
 
@@ -41,9 +48,15 @@ def test_target_codes_decode_back_to_the_global_annotations(source):
     frame = next(iter(source))
     t = index.targets(frame.sample_token, frame.ref2global, (-1e3, -1e3, -10, 1e3, 1e3, 10))
     c = t.codes.astype(np.float64)
-    boxes = np.concatenate([c[:, :3], np.exp(c[:, 3:6]), np.arctan2(c[:, 6:7], c[:, 7:8]), c[:, 8:10]], axis=1)
-    out = {"scores": np.ones(len(t), np.float32), "labels": t.labels, "boxes": boxes.astype(np.float32),
-           "box_valid": np.ones(len(t), bool)}
+    boxes = np.concatenate(
+        [c[:, :3], np.exp(c[:, 3:6]), np.arctan2(c[:, 6:7], c[:, 7:8]), c[:, 8:10]], axis=1
+    )
+    out = {
+        "scores": np.ones(len(t), np.float32),
+        "labels": t.labels,
+        "boxes": boxes.astype(np.float32),
+        "box_valid": np.ones(len(t), bool),
+    }
     posted, _ = to_submission_boxes(out, frame.ref2global, frame.sample_token, NUSCENES_CLASSES)
     ref = sorted(anns[frame.sample_token], key=lambda a: a["translation"])
     posted = sorted(posted, key=lambda b: b["translation"])

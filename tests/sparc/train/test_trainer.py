@@ -48,7 +48,9 @@ def test_resume_equals_an_uninterrupted_run(recording, tmp_path):
 
 
 def test_lr_warms_up_linearly_then_decays_by_cosine(recording, tmp_path):
-    tc = fast_config(recording, tmp_path / "x.pt", steps=110, warmup_steps=10, warmup_ratio=0.5, min_lr_ratio=0.0)
+    tc = fast_config(
+        recording, tmp_path / "x.pt", steps=110, warmup_steps=10, warmup_ratio=0.5, min_lr_ratio=0.0
+    )
     assert lr_factor(0, tc) == 0.5 and lr_factor(5, tc) == 0.75 and lr_factor(10, tc) == 1.0
     assert abs(lr_factor(60, tc) - 0.5) < 1e-12 and lr_factor(110, tc) == 0.0
 
@@ -87,15 +89,41 @@ def test_init_checkpoint_of_another_variant_is_refused(recording, tmp_path):
 
 
 def test_cli_reports_bad_input_as_an_error(recording, tmp_path, capsys):
-    rc = main(["--data", str(recording), "--split", "nope", "--out", str(tmp_path / "x.pt"), "--reduced",
-               "--no-progress"])
+    rc = main(
+        [
+            "--data",
+            str(recording),
+            "--split",
+            "nope",
+            "--out",
+            str(tmp_path / "x.pt"),
+            "--reduced",
+            "--no-progress",
+        ]
+    )
     assert rc == 2 and "unknown split 'nope'" in capsys.readouterr().err
 
 
 def test_cli_trains_checkpoints_and_scores_the_val_split(recording, tmp_path, capsys):
     out = tmp_path / "cli.pt"
-    rc = main(["--data", str(recording), "--split", "synthetic_val", "--val-split", "synthetic_val", "--out",
-               str(out), "--reduced", "--steps", "1", "--threads", "1", "--no-progress"])
+    rc = main(
+        [
+            "--data",
+            str(recording),
+            "--split",
+            "synthetic_val",
+            "--val-split",
+            "synthetic_val",
+            "--out",
+            str(out),
+            "--reduced",
+            "--steps",
+            "1",
+            "--threads",
+            "1",
+            "--no-progress",
+        ]
+    )
     text = capsys.readouterr().out
     assert rc == 0 and "trained 1 steps" in text and "nuscenes-devkit DetectionEval" in text
     metrics = json.loads((tmp_path / "cli.pt.eval" / "metrics.json").read_text())
