@@ -7,17 +7,28 @@ keyframe and the camera's timestamp included). A missing, corrupt or wrongly siz
 and recorded as a FrameIssue (on_error="degrade") or raised as an InputError (on_error="fail"). A
 camera absent from the tables (None in frame.cameras) is zero-filled with an all-zero ego2img, so no
 point projects into it; the source has already recorded its issue.
+
+decode_scale="auto": a JPEG whose header size (read from its SOF marker, `jpeg_size`) divides by 2, 4
+or 8 and stays >= the resize target in both axes is decoded straight to that fraction by libjpeg's DCT
+scaling (cv2.IMREAD_REDUCED_COLOR_*), then resized to the same network input. The geometry (ImageAug,
+ego2img) is that of the header size, so it is exactly the full-size path's; only the pixels differ
+slightly (measured on the generated recording: see the commit that added it). The size check uses the
+header size; a reduced decode whose size is not header/scale (e.g. an EXIF rotation) falls back to the
+full decode. decode_threads > 1 decodes + resizes the cameras in a thread pool (cv2 releases the GIL);
+results and issues are merged in camera order, so the output is the serial one byte for byte.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
 from sparc.calib import CalibrationError, ImageAug, ego2img
+from sparc.calib.image_aug import crop_with_padding
 from sparc.runtime.sources.errors import (
     CalibrationInputError,
     CorruptFileError,
@@ -32,6 +43,9 @@ from sparc.runtime.sources.errors import (
 from sparc.runtime.sources.frame import CameraRecord, Frame
 
 ZERO_FILLED = "camera zero-filled"
+DECODE_SCALES = ("full", "auto")
+# cv2 flags for a JPEG decoded straight to 1/s of its size, largest reduction first
+_REDUCED = ((8, cv2.IMREAD_REDUCED_COLOR_8), (4, cv2.IMREAD_REDUCED_COLOR_4), (2, cv2.IMREAD_REDUCED_COLOR_2))
 
 
 @dataclass
@@ -57,6 +71,9 @@ class CameraPreprocessor:
     """Frame -> CameraInput for cameras in `cameras` order at network size `image_size` (H, W).
 
     expected_size: (w, h) every source image must have when its record carries no size (None: any).
+    decode_scale: "full" = decode every JPEG at full size; "auto" = at the largest 1/2, 1/4, 1/8 still
+    >= the resize target (same geometry, pixels within a few levels; see the module docstring).
+    decode_threads: cameras decoded + resized at once (1: serially, in the caller's thread).
     """
 
     def __init__(
@@ -65,17 +82,40 @@ class CameraPreprocessor:
         cameras: Sequence[str],
         on_error: str = "degrade",
         expected_size: tuple[int, int] | None = None,
+        decode_scale: str = "full",
+        decode_threads: int = 1,
     ) -> None:
+        if decode_scale not in DECODE_SCALES:
+            raise ValueError(f"decode_scale={decode_scale!r}: use one of {list(DECODE_SCALES)}")
+        if int(decode_threads) < 1:
+            raise ValueError(f"decode_threads={decode_threads}: use 1 or more")
         self.image_size = (int(image_size[0]), int(image_size[1]))
         self.cameras = tuple(cameras)
         self.on_error = check_policy(on_error)
         self.expected_size = None if expected_size is None else tuple(expected_size)
+        self.decode_scale = decode_scale
+        self.decode_threads = int(decode_threads)
         self._augs: dict[tuple[int, int], ImageAug] = {}
+        self._pool: ThreadPoolExecutor | None = None
 
     @classmethod
-    def from_config(cls, cfg, on_error: str = "degrade") -> CameraPreprocessor:
+    def from_config(
+        cls, cfg, on_error: str = "degrade", decode_scale: str = "full", decode_threads: int = 1
+    ) -> CameraPreprocessor:
         """From a SpaRCConfig (image_size, camera_names)."""
-        return cls(cfg.image_size, cfg.camera_names, on_error)
+        return cls(
+            cfg.image_size,
+            cfg.camera_names,
+            on_error,
+            decode_scale=decode_scale,
+            decode_threads=decode_threads,
+        )
+
+    def close(self) -> None:
+        """Stops the decode threads (a later call starts them again)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
 
     def aug(self, src_size: tuple[int, int]) -> ImageAug:
         """The resize + crop for a source image of (w, h) (cached per size)."""
@@ -91,9 +131,15 @@ class CameraPreprocessor:
             ego2img=np.zeros((n, 4, 4), dtype=np.float32),  # (N, 4, 4)
             valid=np.zeros(n, dtype=bool),
         )
-        for i, rec in enumerate(frame.cameras):
-            if rec is not None:
-                self._camera(frame, rec, i, out)
+        present = [(i, rec) for i, rec in enumerate(frame.cameras) if rec is not None]
+        if self.decode_threads > 1 and len(present) > 1:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(self.decode_threads, thread_name_prefix="camera-decode")
+            loaded = list(self._pool.map(lambda ir: self._load(ir[1]), present))  # camera order
+        else:
+            loaded = (self._load(rec) for _, rec in present)  # lazily: "fail" stops at the first
+        for (i, rec), result in zip(present, loaded):
+            self._fill(frame, rec, i, result, out)
         return out
 
     def _check_order(self, frame: Frame) -> None:
@@ -104,15 +150,21 @@ class CameraPreprocessor:
                 f"{list(self.cameras)}; build the source with cameras={list(self.cameras)}"
             )
 
-    def _camera(self, frame: Frame, rec: CameraRecord, i: int, out: CameraInput) -> None:
-        """Fills slot i: the network image (or zeros) and ego2img (when the source size is known)."""
+    def _load(self, rec: CameraRecord) -> tuple[np.ndarray | None, tuple[int, int] | None, InputError | None]:
+        """(network image, source size (w, h), None) or (None, None, the InputError); thread-safe."""
         try:
-            image = self._decode(rec)
-            src_size = (image.shape[1], image.shape[0])
+            image, src_size = self._decode(rec)
             self._check_size(rec, src_size)
+            return self._apply(image, self.aug(src_size)), src_size, None
         except InputError as err:
+            return None, None, err
+
+    def _fill(self, frame: Frame, rec: CameraRecord, i: int, result, out: CameraInput) -> None:
+        """Fills slot i: the network image (or zeros) and ego2img (when the source size is known)."""
+        image, src_size, err = result
+        if err is not None:
             handle(err.located(frame=frame.label), self.on_error, out.issues, ZERO_FILLED)
-            image, src_size = None, rec.image_size or self.expected_size
+            src_size = rec.image_size or self.expected_size
         if src_size is not None:
             try:
                 out.ego2img[i] = self._ego2img(frame, rec, self.aug(src_size))
@@ -120,25 +172,61 @@ class CameraPreprocessor:
                 handle(err, self.on_error, out.issues, ZERO_FILLED)
                 return
         if image is not None:
-            out.images[i] = self.aug(src_size).apply_image(image)
+            out.images[i] = image
             out.valid[i] = True
 
-    def _decode(self, rec: CameraRecord) -> np.ndarray:
-        """(h, w, 3) uint8 BGR of the record's in-memory image or file; MissingFileError / CorruptFileError."""
+    @staticmethod
+    def _apply(image: np.ndarray, aug: ImageAug) -> np.ndarray:
+        """The network input of a decoded image of aug's source size or a reduced decode of it (the
+        same resized size and crop: only the resize factor differs)."""
+        if (image.shape[1], image.shape[0]) == aug.src_size:
+            return aug.apply_image(image)
+        resized = cv2.resize(image, aug.resized_size, interpolation=cv2.INTER_LINEAR)  # (rh, rw, 3)
+        return crop_with_padding(resized, aug.crop_xy, aug.out_size)
+
+    def _decode(self, rec: CameraRecord) -> tuple[np.ndarray, tuple[int, int]]:
+        """(h, w, 3) uint8 BGR of the record's in-memory image or file, possibly a reduced decode, and
+        the source size (w, h) it stands for; MissingFileError / CorruptFileError."""
         if isinstance(rec.data, np.ndarray):
-            return check_image_array(rec.data, rec.location, rec.channel)
+            image = check_image_array(rec.data, rec.location, rec.channel)
+            return image, (image.shape[1], image.shape[0])
         if rec.data is not None:  # encoded bytes (JPEG/PNG) handed over live
-            return decode_image(bytes(rec.data), rec.location, rec.channel)
-        try:
-            with open(rec.path, "rb") as f:
-                data = f.read()
-        except FileNotFoundError:
-            raise MissingFileError("image file does not exist", file=rec.path, sensor=rec.channel) from None
-        except OSError as err:
-            raise CorruptFileError(
-                f"image file cannot be read ({err})", file=rec.path, sensor=rec.channel
-            ) from err
-        return decode_image(data, rec.path, rec.channel)
+            data, where = bytes(rec.data), rec.location
+        else:
+            try:
+                with open(rec.path, "rb") as f:
+                    data = f.read()
+            except FileNotFoundError:
+                raise MissingFileError(
+                    "image file does not exist", file=rec.path, sensor=rec.channel
+                ) from None
+            except OSError as err:
+                raise CorruptFileError(
+                    f"image file cannot be read ({err})", file=rec.path, sensor=rec.channel
+                ) from err
+            where = rec.path
+        if self.decode_scale == "auto":
+            reduced = self._decode_reduced(data, where, rec.channel)
+            if reduced is not None:
+                return reduced
+        image = decode_image(data, where, rec.channel)
+        return image, (image.shape[1], image.shape[0])
+
+    def _decode_reduced(
+        self, data: bytes, where: str, channel: str
+    ) -> tuple[np.ndarray, tuple[int, int]] | None:
+        """A JPEG decoded at 1/2, 1/4 or 1/8 with its header size, or None for the full decode (not a
+        JPEG, no usable reduction, or a reduced size that is not header/scale)."""
+        size = jpeg_size(data)
+        if size is None:
+            return None
+        scale, flag = reduction_for(size, self.aug(size).resized_size)
+        if scale == 1:
+            return None
+        image = decode_image(data, where, channel, flag)
+        if (image.shape[1] * scale, image.shape[0] * scale) != size:
+            return None
+        return image, size
 
     def _check_size(self, rec: CameraRecord, src_size: tuple[int, int]) -> None:
         expected = rec.image_size or self.expected_size
@@ -165,13 +253,58 @@ class CameraPreprocessor:
         return mat.astype(np.float32)
 
 
-def decode_image(data: bytes, path: str, channel: str) -> np.ndarray:
-    """JPEG/PNG bytes -> (h, w, 3) uint8 BGR; a truncated JPEG (no end marker) is a CorruptFileError."""
+def reduction_for(src_size: tuple[int, int], target: tuple[int, int]) -> tuple[int, int]:
+    """(s, cv2 flag) of the largest reduction 1/s (8, 4, 2) that divides src_size (w, h) exactly and
+    leaves both axes >= target (w, h); (1, IMREAD_COLOR) when none does."""
+    for s, flag in _REDUCED:
+        if src_size[0] % s == 0 and src_size[1] % s == 0:
+            if src_size[0] // s >= target[0] and src_size[1] // s >= target[1]:
+                return s, flag
+    return 1, cv2.IMREAD_COLOR
+
+
+_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}  # frame markers (DHT, JPG, DAC are not)
+
+
+def jpeg_size(data: bytes) -> tuple[int, int] | None:
+    """(w, h) from a JPEG's SOF marker; None for anything that is not a well-formed JPEG header
+    (never raises: the caller then decodes at full size and reports what the decoder finds)."""
+    if len(data) < 4 or data[:2] != b"\xff\xd8":
+        return None
+    pos, end = 2, len(data)
+    while pos + 4 <= end:
+        if data[pos] != 0xFF:
+            return None
+        marker = data[pos + 1]
+        if marker == 0xFF:  # fill byte
+            pos += 1
+            continue
+        if marker in (0x01, *range(0xD0, 0xD8)):  # stand-alone markers (TEM, RSTn)
+            pos += 2
+            continue
+        if marker in (0xD8, 0xD9, 0xDA):  # SOI again, EOI or SOS before any frame header
+            return None
+        length = int.from_bytes(data[pos + 2 : pos + 4], "big")
+        if length < 2 or pos + 2 + length > end:
+            return None
+        if marker in _SOF:
+            if length < 8:
+                return None
+            h = int.from_bytes(data[pos + 5 : pos + 7], "big")
+            w = int.from_bytes(data[pos + 7 : pos + 9], "big")
+            return (w, h) if w > 0 and h > 0 else None
+        pos += 2 + length
+    return None
+
+
+def decode_image(data: bytes, path: str, channel: str, flag: int = cv2.IMREAD_COLOR) -> np.ndarray:
+    """JPEG/PNG bytes -> (h, w, 3) uint8 BGR (flag: IMREAD_COLOR or a cv2.IMREAD_REDUCED_COLOR_*);
+    a truncated JPEG (no end marker) is a CorruptFileError."""
     if data[:2] == b"\xff\xd8" and not data.rstrip(b"\x00\r\n").endswith(b"\xff\xd9"):
         raise CorruptFileError(
             f"JPEG is truncated ({len(data)} bytes, no end-of-image marker)", file=path, sensor=channel
         )
-    image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR) if data else None
+    image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flag) if data else None
     if image is None:
         raise CorruptFileError(f"image cannot be decoded ({len(data)} bytes)", file=path, sensor=channel)
     return image

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from sparc.calib import ImageAug, ego2img, make_transform, project
-from sparc.runtime.preprocess.camera import CameraPreprocessor
+from sparc.runtime.preprocess.camera import CameraPreprocessor, jpeg_size, reduction_for
 from sparc.runtime.sources.errors import CorruptFileError, ImageSizeError, MissingFileError, SelectionError
 from sparc.runtime.sources.frame import CameraRecord, Frame
 
@@ -137,3 +137,96 @@ def test_live_image_that_is_not_bgr_uint8_is_corrupt(tmp_path):
         CameraPreprocessor((256, 704), CAMS, on_error="fail")(
             _live_frame(tmp_path, [_image()[..., 0], _image()])
         )
+
+
+def _textured(seed=0, size=(900, 1600)):
+    """A smooth random texture (blurred noise): natural-image-like, no hard edges."""
+    noise = np.random.default_rng(seed).integers(0, 256, (size[0] // 16, size[1] // 16, 3), dtype=np.uint8)
+    return cv2.GaussianBlur(cv2.resize(noise, (size[1], size[0]), interpolation=cv2.INTER_CUBIC), (9, 9), 0)
+
+
+def _both(tmp_path, images, **kw):
+    frame = _frame(tmp_path, images)
+    full = CameraPreprocessor((256, 704), CAMS, decode_scale="full", **kw)(frame)
+    return full, CameraPreprocessor((256, 704), CAMS, decode_scale="auto", **kw)(frame)
+
+
+def test_nuscenes_size_decodes_at_half_scale_for_the_network_resize():
+    assert reduction_for((1600, 900), (704, 396)) == (2, cv2.IMREAD_REDUCED_COLOR_2)
+    assert reduction_for((3200, 1800), (704, 396)) == (4, cv2.IMREAD_REDUCED_COLOR_4)
+    assert reduction_for((1600, 900), (1408, 792))[0] == 1  # large variant: no reduction fits
+    assert reduction_for((1601, 900), (704, 396))[0] == 1  # not exactly divisible: full decode
+
+
+def test_reduced_decode_gives_the_full_decode_ego2img(tmp_path):
+    full, auto = _both(tmp_path, [_textured(0), _textured(1)])
+    np.testing.assert_array_equal(auto.ego2img, full.ego2img)
+    assert auto.valid.all() and not auto.issues
+
+
+def test_reduced_decode_pixels_are_within_tolerance_of_full_decode(tmp_path):
+    full, auto = _both(tmp_path, [_textured(0), _textured(1)])
+    diff = np.abs(auto.images.astype(int) - full.images.astype(int))
+    assert diff.mean() < 1.0 and diff.max() <= 8  # measured: mean 0.60, max 5
+    assert not np.array_equal(auto.images, full.images)  # the reduced path really ran
+
+
+def test_wrong_image_size_is_flagged_under_reduced_decode(tmp_path):
+    big = _textured(0, (1800, 3200))  # would decode at 1/4 straight to 800x450
+    with pytest.raises(ImageSizeError, match="3200x1800"):
+        CameraPreprocessor((256, 704), CAMS, on_error="fail", decode_scale="auto")(
+            _frame(tmp_path, [_image(), big])
+        )
+    out = CameraPreprocessor((256, 704), CAMS, decode_scale="auto")(
+        _frame(tmp_path, [np.zeros((450, 800, 3), np.uint8), _image()])
+    )
+    assert out.valid.tolist() == [False, True] and out.issues[0].kind == "image_size"
+    assert "800x450" in out.issues[0].message
+
+
+def test_corrupt_bytes_are_flagged_under_reduced_decode(tmp_path):
+    ok, buf = cv2.imencode(".jpg", _image())
+    truncated, header_only = buf.tobytes()[: len(buf) // 2], buf.tobytes()[:600] + b"\xff\xd9"
+    pre = CameraPreprocessor((256, 704), CAMS, on_error="fail", decode_scale="auto")
+    with pytest.raises(CorruptFileError, match="truncated"):
+        pre(_frame(tmp_path, [_image(), truncated]))
+    out = CameraPreprocessor((256, 704), CAMS, decode_scale="auto")(
+        _frame(tmp_path, [b"not an image", header_only])
+    )
+    assert out.valid.tolist() == [False, False] and [i.kind for i in out.issues] == ["corrupt_file"] * 2
+
+
+def test_jpeg_size_reads_the_header_and_never_raises_on_malformed_bytes():
+    data = cv2.imencode(".jpg", _textured(0, (450, 800)))[1].tobytes()
+    assert jpeg_size(data) == (800, 450)
+    rng = np.random.default_rng(0)
+    for n in (0, 1, 2, 3, 4, 20, 100, 300):
+        assert jpeg_size(data[:n]) in (None, (800, 450))
+    for _ in range(200):
+        bad = bytearray(data[:700])
+        bad[rng.integers(2, 700)] = rng.integers(0, 256)
+        size = jpeg_size(bytes(bad))
+        assert size is None or (len(size) == 2 and min(size) > 0)
+    assert jpeg_size(b"\x89PNG\r\n\x1a\n" + data[2:]) is None
+
+
+@pytest.mark.parametrize("scale", ["full", "auto"])
+def test_parallel_decode_gives_serial_arrays_and_issue_order(tmp_path, scale):
+    def run(images, threads):
+        return CameraPreprocessor((256, 704), CAMS, decode_scale=scale, decode_threads=threads)(
+            _frame(tmp_path, images)
+        )
+
+    for images in ([_textured(0), _textured(1)], [b"not an image", np.zeros((450, 800, 3), np.uint8)]):
+        serial, parallel = run(images, 1), run(images, 2)
+        np.testing.assert_array_equal(parallel.images, serial.images)
+        np.testing.assert_array_equal(parallel.ego2img, serial.ego2img)
+        assert parallel.valid.tolist() == serial.valid.tolist()
+        assert [(i.kind, i.sensor) for i in parallel.issues] == [(i.kind, i.sensor) for i in serial.issues]
+    assert [i.sensor for i in serial.issues] == list(CAMS)
+
+
+def test_parallel_decode_under_fail_raises_the_first_cameras_error(tmp_path):
+    frame = _frame(tmp_path, [b"not an image", np.zeros((450, 800, 3), np.uint8)])
+    with pytest.raises(CorruptFileError, match="CAM_FRONT"):
+        CameraPreprocessor((256, 704), CAMS, on_error="fail", decode_threads=2)(frame)
