@@ -28,7 +28,7 @@ from sparc.runtime.backends import BACKENDS, Backend, make_backend
 from sparc.runtime.detections import Detections
 from sparc.runtime.errors import RunError
 from sparc.runtime.manifest import Manifest
-from sparc.runtime.preprocess.camera import CameraPreprocessor
+from sparc.runtime.preprocess.camera import DECODE_SCALES, CameraPreprocessor
 from sparc.runtime.preprocess.radar import RADAR_READERS, RadarPreprocessor
 from sparc.runtime.results import MAX_BOXES_PER_SAMPLE
 from sparc.runtime.scheduler import FrameStatus, Runner
@@ -61,6 +61,11 @@ class DetectorConfig:
     checkpoint: str | None = None  # backend "torch": the checkpoint (None: the one the manifest records)
     warmup: int = 1  # frames left out of the latency statistics
     radar_format: str = "nuscenes"  # sweep layout of the frames' radar files/arrays ("truckscenes": by name)
+    # JPEG decode: "full" = full size, then resize; "auto" = straight to 1/2, 1/4 or 1/8 where still >= the
+    # resize target (nuScenes: 800x450, ~3.8x faster camera preprocess; same ego2img, pixels differ at hard
+    # edges: mean 0.17, max 79 levels on the generated recording). "full" until export validation shows
+    # detection-level agreement for "auto".
+    decode: str = "full"
 
     def check(self) -> DetectorConfig:
         """Itself with the schedule as an enum; RunError naming a bad option."""
@@ -78,6 +83,8 @@ class DetectorConfig:
             raise RunError(f"max_gap={self.max_gap}: use a positive number of seconds")
         if self.warmup < 0:
             raise RunError(f"warmup={self.warmup}: use 0 or more frames")
+        if self.decode not in DECODE_SCALES:
+            raise RunError(f"decode={self.decode!r}: use one of {list(DECODE_SCALES)}")
         if self.radar_format not in RADAR_READERS:
             raise RunError(f"radar_format={self.radar_format!r}: use one of {sorted(RADAR_READERS)}")
         try:
@@ -114,7 +121,9 @@ class Detector:
         if self.options.schedule == Schedule.AUTO:
             raise RunError("Detector(...) needs a resolved schedule; Detector.from_export resolves 'auto'")
         self.config: SpaRCConfig = manifest.config
-        self.camera_pre = CameraPreprocessor.from_config(self.config, on_error=self.options.on_error)
+        self.camera_pre = CameraPreprocessor.from_config(
+            self.config, on_error=self.options.on_error, decode_scale=self.options.decode
+        )
         self.radar_pre = RadarPreprocessor.from_config(
             self.config, radar_format=self.options.radar_format, on_error=self.options.on_error
         )
@@ -139,6 +148,7 @@ class Detector:
         checkpoint: str | None = None,
         warmup: int = 1,
         radar_format: str = "nuscenes",
+        decode: str = "full",
     ) -> Detector:
         """Loads EXPORT_DIR (manifest.json and graphs written by sparc-export) and opens its sessions.
 
@@ -163,6 +173,7 @@ class Detector:
             checkpoint=checkpoint,
             warmup=warmup,
             radar_format=radar_format,
+            decode=decode,
         ).check()
         manifest = Manifest.load(export_dir)
         resolved = resolve_providers(list(options.providers))
