@@ -46,6 +46,14 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--validate-version", default=None, help="table folder under DATAROOT (auto-detected)")
     p.add_argument("--validate-frames", type=int, default=3, help="consecutive frames (>= 3)")
+    p.add_argument(
+        "--backends",
+        nargs="+",
+        choices=("ort", "openvino"),
+        default=["ort"],
+        help="validate on these backends too; openvino: each fp32 graph in f32 and bf16, recorded in "
+        "the manifest for sparc-run --backend openvino --precision best (needs the openvino extra)",
+    )
     p.add_argument("--force", action="store_true", help="replace an existing export directory")
     p.add_argument(
         "--keep-failed",
@@ -74,6 +82,7 @@ def main(argv: list[str] | None = None) -> int:
         out_dir=args.output,
         precisions=tuple(p for p in PRECISIONS if p in args.precision),
         ops_mode=args.ops,
+        backends=tuple(args.backends),
         opset=args.opset,
         max_radar_points=args.max_radar_points,
         validate_data=args.validate_data,

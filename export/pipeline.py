@@ -58,6 +58,7 @@ class ExportOptions:
     variant: str | None = None
     force: bool = False
     keep_failed: bool = False
+    backends: tuple[str, ...] = ("ort",)  # + "openvino": validate the fp32 graphs there too (manifest)
     verbose: bool = False  # every validation row and FP16 measurement on the console too
     timings: dict = field(default_factory=dict)
     details: list[str] = field(default_factory=list)  # the report file's lines (REPORT_NAME)
@@ -294,11 +295,20 @@ def _export_into(model, opts: ExportOptions, tmp: Path, start: float, log) -> bo
             if c.gating and not c.passed and not opts.verbose:
                 log(f"  failed: {c.precision} {c.graph} {c.output} [{c.source}]: {c.worst}")
         return False
-    _write_manifest(model, opts, tmp, models32, fp16, report, start)
+    backends = {}
+    if "openvino" in opts.backends and "fp32" in opts.precisions:
+        from sparc.export.openvino import validate_openvino
+
+        log("openvino validation: each graph on the torch fp32 inputs of that graph (fp32, bf16 hint)")
+        paths = {g: str(tmp / "fp32" / f"{g}.onnx") for g in GRAPH_NAMES}
+        backends["openvino"] = validate_openvino(cfg, paths, frames, chain32, log)
+    _write_manifest(model, opts, tmp, models32, fp16, report, start, backends)
     return True
 
 
-def _write_manifest(model, opts, tmp: Path, models32, fp16, report: Report, start: float) -> None:
+def _write_manifest(
+    model, opts, tmp: Path, models32, fp16, report: Report, start: float, backends: dict | None = None
+) -> None:
     from sparc.checkpoint import checkpoint_sha256
 
     files = {p: {g: f"{p}/{g}.onnx" for g in GRAPH_NAMES} for p in opts.precisions}
@@ -324,6 +334,7 @@ def _write_manifest(model, opts, tmp: Path, models32, fp16, report: Report, star
         custom_ops=custom_ops_record({"fp32": models32}) if opts.ops_mode == "custom" else [],
         kept_fp32=kept,
         validation=validation,
+        backend_validation=backends,
         tools=tool_versions(),
     )
 

@@ -4,6 +4,8 @@
 outputs by spec name, whatever runs underneath:
 
 - `OrtBackend`: the exported ONNX graphs in ONNX Runtime (the edge path; no torch);
+- `OpenVinoBackend` (runtime/openvino.py): the FP32 graphs compiled by OpenVINO for the CPU, f32 or
+  bf16 per graph as validated (imported only when chosen: the `openvino` extra);
 - `TorchBackend`: the torch stage modules of the checkpoint the export came from, on the same
   preprocessed arrays, so reference detections and timings come from the same frames. torch is
   imported only when this backend is built.
@@ -21,7 +23,7 @@ from sparc.runtime.manifest import file_sha256
 from sparc.runtime.sessions import GraphSession, ThreadBudget, cpu_cores, open_sessions, resolve_providers
 from sparc.spec import GRAPH_NAMES, GraphSpec, graph_specs
 
-BACKENDS = ("ort", "torch")
+BACKENDS = ("ort", "openvino", "torch")
 
 
 class BackendError(SparcRuntimeError, RuntimeError):
@@ -177,7 +179,13 @@ def make_backend(
     budget: ThreadBudget | None = None,
     checkpoint: str | None = None,
 ) -> Backend:
-    """--backend ort | torch."""
+    """--backend ort | openvino | torch. precision "best": per graph the fastest that passed validation
+    on this backend (ort and torch: fp32, the only precision that is faster there on CPU)."""
+    if kind == "openvino":
+        from sparc.runtime.openvino import OpenVinoBackend
+
+        return OpenVinoBackend(manifest, precision, budget)
+    precision = "fp32" if precision == "best" else precision
     if kind == "ort":
         return OrtBackend(manifest, precision, providers, budget)
     if kind == "torch":

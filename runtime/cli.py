@@ -95,7 +95,13 @@ def build_parser() -> argparse.ArgumentParser:
         "stop the run at the first input problem",
     )
     run = p.add_argument_group("execution")
-    run.add_argument("--precision", choices=("fp32", "fp16"), default="fp32", help="which exported graphs")
+    run.add_argument(
+        "--precision",
+        choices=("fp32", "fp16", "bf16", "best"),
+        default="fp32",
+        help="ort/torch: which exported graphs (fp32, fp16); openvino: fp32 or bf16 execution; best: "
+        "per graph the fastest precision that passed validation on this backend",
+    )
     run.add_argument(
         "--schedule",
         choices=[Schedule.AUTO.value, *(x.value for x in SCHEDULES)],
@@ -106,9 +112,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument(
         "--backend",
-        choices=("ort", "torch"),
+        choices=("ort", "openvino", "torch"),
         default="ort",
-        help="ort: the ONNX graphs in ONNX Runtime; torch: the checkpoint's torch modules on "
+        help="ort: the ONNX graphs in ONNX Runtime; openvino: the FP32 graphs in OpenVINO on the CPU "
+        "(pip install 'sparc-deploy[openvino]'); torch: the checkpoint's torch modules on "
         "the same preprocessed frames (reference detections and timings)",
     )
     run.add_argument(
@@ -277,7 +284,8 @@ def run(args) -> int:
     summary = det.timings.summary()
     title = (
         f"sparc-run {det.manifest.variant} {args.precision} backend={det.backend.name} schedule={det.schedule} "
-        f"frames={len(statuses)}/{total} ok={counts['ok']} degraded={counts['degraded']} "
+        + (f"[{det.backend.label()}] " if hasattr(det.backend, "label") else "")
+        + f"frames={len(statuses)}/{total} ok={counts['ok']} degraded={counts['degraded']} "
         f"failed={counts['failed']} ({ended})"
     )
     print(format_table(summary, title))

@@ -38,15 +38,25 @@ from sparc.runtime.state import DEFAULT_MAX_GAP_S, MemoryState
 from sparc.runtime.timing import Timings
 from sparc.runtime.types import Schedule, schedule_of
 
-PRECISIONS = ("fp32", "fp16")
+PRECISIONS = ("fp32", "fp16", "bf16", "best")
+# Which precisions each backend runs ("best": per graph the fastest that passed validation).
+BACKEND_PRECISIONS = {
+    "ort": ("fp32", "fp16", "best"),
+    "torch": ("fp32", "fp16", "best"),
+    "openvino": ("fp32", "bf16", "best"),
+}
 
 
 @dataclass(frozen=True)
 class DetectorConfig:
     """How a Detector runs an export (everything about the model itself comes from the manifest)."""
 
-    backend: str = "ort"  # "ort": the ONNX graphs in ONNX Runtime; "torch": the checkpoint's stage modules
-    precision: str = "fp32"  # which exported graphs (the export must hold them)
+    # "ort": the ONNX graphs in ONNX Runtime; "openvino": the FP32 graphs in OpenVINO (CPU);
+    # "torch": the checkpoint's stage modules
+    backend: str = "ort"
+    # ort/torch: which exported graphs (the export must hold them); openvino: fp32 or bf16 execution;
+    # "best": per graph the fastest precision that passed validation on this backend
+    precision: str = "fp32"
     schedule: Schedule = Schedule.AUTO  # AUTO: pipelined on 2+ cores or an accelerator, else sequential
     # Intra-op threads: None = a budget for the schedule and the cores (branches running at once share
     # the cores); "N" for every graph; or "camera=N,radar=N,decoder=N".
@@ -71,8 +81,11 @@ class DetectorConfig:
         """Itself with the schedule as an enum; RunError naming a bad option."""
         if self.backend not in BACKENDS:
             raise RunError(f"backend={self.backend!r}: use one of {list(BACKENDS)}")
-        if self.precision not in PRECISIONS:
-            raise RunError(f"precision={self.precision!r}: use one of {list(PRECISIONS)}")
+        if self.precision not in BACKEND_PRECISIONS[self.backend]:
+            raise RunError(
+                f"precision={self.precision!r} with backend {self.backend}: use one of "
+                f"{list(BACKEND_PRECISIONS[self.backend])}"
+            )
         if self.on_error not in POLICIES:
             raise RunError(f"on_error={self.on_error!r}: use one of {list(POLICIES)}")
         if not 1 <= self.max_boxes <= MAX_BOXES_PER_SAMPLE:

@@ -19,6 +19,8 @@ Schema (format "sparc-export", format_version 1)::
         "fp16": {"graphs": {...}, "kept_fp32": [{"node": str, "op_type": str, "reason": str}]}
       },
       "validation": {...},   # the exporter's parity report (free-form, see sparc.export.validate)
+      "backend_validation": {"openvino": {graph: {"fp32" | "bf16": {"passed": bool, "ms": float,
+                             "worst": str, "checks": [...]}}}},   # optional: sparc-export --backends
       "tools": {"torch": "2.13.0", "onnx": ..., "onnxruntime": ..., ...},
       "created": ISO-8601 UTC timestamp
     }
@@ -143,6 +145,11 @@ class Manifest:
     def validation(self) -> dict:
         return dict(self.data.get("validation", {}))
 
+    def backend_validation(self, backend: str) -> dict:
+        """{graph: {precision: {"passed", "ms", "worst", ...}}} recorded for a backend other than ORT
+        (`sparc-export --backends openvino`); empty when that backend was not validated."""
+        return dict(self.data.get("backend_validation", {}).get(backend, {}))
+
     @property
     def tools(self) -> dict:
         return dict(self.data.get("tools", {}))
@@ -262,6 +269,7 @@ def write_manifest(
     custom_ops: list[dict] | None = None,
     kept_fp32: dict[str, list[dict]] | None = None,
     validation: dict | None = None,
+    backend_validation: dict | None = None,
     tools: dict | None = None,
     created: str | None = None,
 ) -> Path:
@@ -270,6 +278,7 @@ def write_manifest(
     graph_files: {precision: {graph_name: file path relative to export_dir}}; the files must exist
     (their SHA-256 is recorded) and their interfaces are taken from sparc.spec for `cfg`.
     kept_fp32: {precision: [{"node", "op_type", "reason"}]}.
+    backend_validation: {backend: {graph: {precision: record}}} (see Manifest.backend_validation).
     """
     if ops_mode not in OPS_MODES:
         raise ManifestError(f"ops_mode={ops_mode!r}: use one of {OPS_MODES}")
@@ -295,6 +304,7 @@ def write_manifest(
         "custom_ops": list(custom_ops or []),
         "precisions": precisions,
         "validation": validation or {},
+        "backend_validation": backend_validation or {},
         "tools": tools or {},
         "created": created or _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
     }

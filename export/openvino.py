@@ -1,0 +1,46 @@
+"""OpenVINO validation of the FP32 graphs, per graph and OpenVINO precision (f32, bf16 hint).
+
+Each graph runs on the torch FP32 chain's inputs of that graph (`run_isolated`) and is judged with
+the export's own metrics and tolerances (`compare_chains`): fp32 against the "fp32" set, bf16 against
+the reduced-precision ("fp16") set. The per-(graph, precision) verdict, the worst output and the
+median time per call go into the manifest (`backend_validation.openvino`), where `--precision best`
+reads them. A failure does not fail the export: the runtime runs that graph elsewhere and says so.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sparc.export.validate import compare_chains, run_isolated
+from sparc.spec import GRAPH_NAMES
+
+JUDGE = {"fp32": "fp32", "bf16": "fp16"}  # TOLERANCES set per OpenVINO precision
+
+
+def validate_openvino(cfg, paths: dict[str, str], frames, chain32, log=print, threads: int = 2) -> dict:
+    """{graph: {precision: {"passed", "ms", "worst", "checks"}}} for OpenVINO f32 and bf16."""
+    from sparc.runtime.openvino import OV_PRECISIONS, validation_runner
+
+    records: dict[str, dict] = {g: {} for g in GRAPH_NAMES}
+    for prec in OV_PRECISIONS:
+        timings: dict[str, list[float]] = {}
+        runner = validation_runner(paths, prec, threads, timings)
+        runner_outs = run_isolated(runner, cfg, "fp32", frames, chain32)
+        src = f"openvino {prec} vs torch fp32, same inputs"
+        checks = compare_chains(cfg, chain32, runner_outs, "fp32", src, judge=JUDGE[prec])
+        for g in GRAPH_NAMES:
+            mine = [c for c in checks if c.graph == g and c.gating]
+            bad = [c for c in mine if not c.passed]
+            worst = max(mine, key=lambda c: c.score)
+            records[g][prec] = {
+                "passed": not bad,
+                "ms": float(np.median(timings[g][1:] or timings[g])),
+                "worst": f"{worst.output}: {worst.worst}",
+                "tolerance": JUDGE[prec],
+                "checks": [c.to_dict() for c in mine],
+            }
+            verdict = "pass" if not bad else "FAIL"
+            log(
+                f"openvino {prec:4s} {g:16s} {verdict}  {records[g][prec]['ms']:8.1f} ms  worst {worst.output}: {worst.worst}"
+            )
+    return records

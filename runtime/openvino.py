@@ -1,0 +1,197 @@
+"""`--backend openvino`: the export's FP32 ONNX graphs compiled by OpenVINO for the CPU (torch-free).
+
+- Reading: OpenVINO's ONNX frontend does not convert `sparc`-domain nodes, even with their model-local
+  functions, so a graph that has them is inlined at load (`onnx.inliner.inline_local_functions`: the
+  functions' bodies are the standard decompositions of sparc/export/ops.py, the same that `--ops
+  standard` writes) and handed over as bytes. Inlining at load rather than writing standard-op copies:
+  onnx is already a runtime dependency, every existing export works unchanged, and the export keeps
+  one file (and one hash) per graph.
+- Precision per graph: "fp32" (`INFERENCE_PRECISION_HINT` f32) or "bf16" (the bf16 hint: real bf16
+  arithmetic on AMX, of the FP32 graph). "best" runs, per graph, the fastest precision that passed the
+  OpenVINO validation recorded in the manifest (`sparc-export --backends openvino`). A graph that failed
+  on OpenVINO in every precision runs in ONNX Runtime (FP32) within this backend; `describe()` and the
+  latency report's title say so. Never silent.
+- Threads: `INFERENCE_NUM_THREADS` per compiled model from the runtime's ThreadBudget, one stream,
+  the latency hint, so the camera and radar branches still overlap under concurrent/pipelined.
+- Feeds are checked against the spec exactly as ONNX Runtime's (`GraphSession.check_feeds`); outputs
+  come back by spec name in the spec's dtypes.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from sparc.runtime.backends import Backend, BackendError
+from sparc.runtime.sessions import CPU, GraphSession, ThreadBudget, cpu_cores
+from sparc.spec import GRAPH_NAMES, GraphSpec
+
+OV_PRECISIONS = ("fp32", "bf16")
+RUN_PRECISIONS = (*OV_PRECISIONS, "best")
+INFERENCE_PRECISION = {"fp32": "f32", "bf16": "bf16"}
+BACKEND_KEY = "openvino"  # the manifest's backend_validation key
+
+
+def import_openvino():
+    """The openvino module, or BackendError naming the extra to install."""
+    try:
+        import openvino
+    except ImportError as e:
+        raise BackendError(
+            f"--backend openvino needs the openvino package ({e}); install the openvino extra "
+            f"(pip install 'sparc-deploy[openvino]') or use --backend ort"
+        ) from e
+    return openvino
+
+
+def read_graph(core, path):
+    """An ov.Model of an ONNX file; sparc-domain nodes are inlined to their standard-op bodies first."""
+    import onnx
+    import onnx.inliner
+
+    proto = onnx.load(str(path))
+    if not proto.functions and all(n.domain in ("", "ai.onnx") for n in proto.graph.node):
+        return core.read_model(str(path))
+    proto = onnx.inliner.inline_local_functions(proto)
+    left = {n.domain for n in proto.graph.node} - {"", "ai.onnx"}
+    if left:
+        raise BackendError(f"{path}: nodes of domains {sorted(left)} have no standard-op body for OpenVINO")
+    return core.read_model(proto.SerializeToString())
+
+
+def compile_config(precision: str, threads: int) -> dict:
+    return {
+        "INFERENCE_NUM_THREADS": int(threads),
+        "NUM_STREAMS": 1,
+        "PERFORMANCE_HINT": "LATENCY",
+        "INFERENCE_PRECISION_HINT": INFERENCE_PRECISION[precision],
+    }
+
+
+class OvGraph:
+    """One graph compiled for the CPU with its own infer request; spec-named, checked feeds/outputs."""
+
+    def __init__(self, core, path, graph: str, spec: GraphSpec, precision: str, threads: int):
+        if precision not in OV_PRECISIONS:
+            raise BackendError(f"{graph}: OpenVINO precision {precision!r}: use one of {OV_PRECISIONS}")
+        self.graph, self.spec, self.precision, self.threads = graph, spec, precision, threads
+        try:
+            self.compiled = core.compile_model(
+                read_graph(core, path), "CPU", compile_config(precision, threads)
+            )
+        except BackendError:
+            raise
+        except Exception as e:  # OpenVINO raises RuntimeError subclasses of its own
+            raise BackendError(f"{graph} ({precision}): OpenVINO could not compile {path}: {e}") from e
+        names = {n for o in self.compiled.outputs for n in o.get_names()}
+        missing = [n for n in spec.output_names if n not in names]
+        if missing:
+            raise BackendError(f"{graph}: the compiled model lacks outputs {missing}; re-export")
+        self.request = self.compiled.create_infer_request()
+
+    check_feeds = GraphSession.check_feeds  # the same checks (and messages) as ONNX Runtime's sessions
+
+    def run(self, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        self.request.infer(self.check_feeds(feeds))
+        return {
+            t.name: np.array(self.request.get_tensor(t.name).data, dtype=t.dtype, copy=True)
+            for t in self.spec.outputs
+        }
+
+
+def plan(manifest, precision: str) -> dict[str, dict]:
+    """Per graph {"runner": "openvino"|"ort", "precision", "reason"} from the recorded validation.
+
+    "best": the fastest (recorded ms) OpenVINO precision that passed; an explicit precision runs when it
+    passed or was not validated, else the fastest that passed. A graph that passed in no precision runs
+    in ONNX Runtime FP32."""
+    if precision not in RUN_PRECISIONS:
+        raise BackendError(f"--backend openvino --precision {precision!r}: use one of {RUN_PRECISIONS}")
+    records = manifest.backend_validation(BACKEND_KEY)
+    out = {}
+    for g in GRAPH_NAMES:
+        rec = records.get(g, {})
+        if not rec:
+            p = "fp32" if precision == "best" else precision
+            out[g] = {"runner": "openvino", "precision": p, "reason": "not validated on OpenVINO"}
+            continue
+        passed = sorted((r["ms"], p) for p, r in rec.items() if r.get("passed"))
+        if precision != "best" and rec.get(precision, {}).get("passed", True):
+            out[g] = {"runner": "openvino", "precision": precision, "reason": "requested, validated"}
+        elif passed:
+            p = passed[0][1]
+            why = "fastest that passed" + ("" if precision == "best" else f" ({precision} failed)")
+            out[g] = {"runner": "openvino", "precision": p, "reason": f"{why}: {rec[p]['ms']:.1f} ms"}
+        else:
+            fails = "; ".join(f"{p}: {r.get('worst', 'failed')}" for p, r in rec.items())
+            out[g] = {"runner": "ort", "precision": "fp32", "reason": f"failed on OpenVINO ({fails})"}
+    return out
+
+
+class OpenVinoBackend(Backend):
+    """The FP32 graphs in OpenVINO (CPU), per-graph precision; failing graphs in ONNX Runtime."""
+
+    name = "openvino"
+
+    def __init__(self, manifest, precision: str = "best", budget: ThreadBudget | None = None):
+        ov = import_openvino()
+        if "fp32" not in manifest.precisions:
+            raise BackendError(f"--backend openvino reads the fp32 graphs; {manifest.path} has none")
+        self.precision = precision
+        self.budget = budget or ThreadBudget({g: cpu_cores() for g in GRAPH_NAMES})
+        self.plan = plan(manifest, precision)
+        self.version = ov.__version__
+        core = ov.Core()
+        self.graphs: dict = {}
+        for g in GRAPH_NAMES:
+            threads = self.budget.intra.get(g, cpu_cores())
+            step = self.plan[g]
+            if step["runner"] == "ort":
+                self.graphs[g] = GraphSession(manifest, g, "fp32", [CPU], threads, self.budget.spinning)
+            else:
+                spec = manifest.graph_spec(g, "fp32")
+                path = manifest.graph_path(g, "fp32")
+                self.graphs[g] = OvGraph(core, path, g, spec, step["precision"], threads)
+        self.specs = {g: s.spec for g, s in self.graphs.items()}
+
+    def run(self, graph: str, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        return self.graphs[graph].run(feeds)
+
+    def label(self) -> str:
+        """camera_backbone=openvino/bf16 radar_encoder=ort/fp32 ... (the latency report's title)."""
+        return " ".join(f"{g}={s['runner']}/{s['precision']}" for g, s in self.plan.items())
+
+    def describe(self) -> dict:
+        return {
+            "backend": self.name,
+            "precision": self.precision,
+            "openvino": self.version,
+            "graphs": {g: dict(s) for g, s in self.plan.items()},
+            "threads": self.budget.to_dict(),
+        }
+
+    def close(self) -> None:
+        self.graphs.clear()
+
+
+def validation_runner(paths: dict[str, str], precision: str, threads: int = 2, timings: dict | None = None):
+    """A validation Runner (graph, feeds) -> outputs of OpenVINO graphs; `timings[graph]` collects ms."""
+    ov = import_openvino()
+    core = ov.Core()
+    compiled = {
+        g: core.compile_model(read_graph(core, p), "CPU", compile_config(precision, threads))
+        for g, p in paths.items()
+    }
+    requests = {g: c.create_infer_request() for g, c in compiled.items()}
+
+    def run(graph: str, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        req = requests[graph]
+        names = [o.get_any_name() for o in compiled[graph].outputs]
+        start = time.perf_counter()
+        req.infer({i.get_any_name(): feeds[i.get_any_name()] for i in compiled[graph].inputs})
+        if timings is not None:
+            timings.setdefault(graph, []).append((time.perf_counter() - start) * 1e3)
+        return {n: np.array(req.get_tensor(n).data, copy=True) for n in names}
+
+    return run
