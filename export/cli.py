@@ -47,6 +47,16 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--validate-version", default=None, help="table folder under DATAROOT (auto-detected)")
     p.add_argument("--validate-frames", type=int, default=3, help="consecutive frames (>= 3)")
     p.add_argument(
+        "--accuracy-split",
+        default=None,
+        help="labelled --validate-data: the split whose NDS/mAP gates each precision against torch fp32 "
+        "(default: the recording's val split, else every scene)",
+    )
+    p.add_argument(
+        "--accuracy-frames", type=int, default=None, help="cap on the accuracy split's frames (default: all)"
+    )
+    p.add_argument("--no-accuracy", action="store_true", help="skip the NDS/mAP accuracy gate")
+    p.add_argument(
         "--backends",
         nargs="+",
         choices=("ort", "openvino"),
@@ -88,6 +98,9 @@ def main(argv: list[str] | None = None) -> int:
         validate_data=args.validate_data,
         validate_version=args.validate_version,
         frames=args.validate_frames,
+        accuracy_split=args.accuracy_split,
+        accuracy_frames=args.accuracy_frames,
+        accuracy=not args.no_accuracy,
         variant=args.variant,
         force=args.force,
         keep_failed=args.keep_failed,

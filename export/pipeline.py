@@ -60,6 +60,11 @@ class ExportOptions:
     keep_failed: bool = False
     backends: tuple[str, ...] = ("ort",)  # + "openvino": validate the fp32 graphs there too (manifest)
     verbose: bool = False  # every validation row and FP16 measurement on the console too
+    # accuracy gate (sparc.export.accuracy) on a labelled --validate-data: split (None: its val split,
+    # else every scene), frame cap (None: all), and whether to run it at all
+    accuracy_split: str | None = None
+    accuracy_frames: int | None = None
+    accuracy: bool = True
     timings: dict = field(default_factory=dict)
     details: list[str] = field(default_factory=list)  # the report file's lines (REPORT_NAME)
 
@@ -303,11 +308,51 @@ def _export_into(model, opts: ExportOptions, tmp: Path, start: float, log) -> bo
         paths = {g: str(tmp / "fp32" / f"{g}.onnx") for g in GRAPH_NAMES}
         backends["openvino"] = validate_openvino(cfg, paths, frames, chain32, log)
     _write_manifest(model, opts, tmp, models32, fp16, report, start, backends)
+    if opts.accuracy and opts.validate_data is not None:
+        acc = _accuracy(opts, tmp, log)
+        if not acc.passed:
+            (tmp / "manifest.json").unlink(missing_ok=True)
+            return False
+        if not acc.skipped:  # the manifest again, now with its accuracy section
+            _write_manifest(model, opts, tmp, models32, fp16, report, start, backends, acc.to_dict())
     return True
 
 
+def _accuracy(opts: ExportOptions, tmp: Path, log):
+    """The accuracy gate over the provisional export in `tmp`; its tables go to stdout and the report."""
+    from sparc.export.accuracy import format_accuracy, format_accuracy_details, run_accuracy
+    from sparc.export.frames import find_version
+
+    version = opts.validate_version or find_version(opts.validate_data)
+    acc = run_accuracy(
+        tmp,
+        opts.checkpoint,
+        opts.validate_data,
+        version,
+        opts.precisions,
+        opts.backends,
+        split=opts.accuracy_split,
+        max_frames=opts.accuracy_frames,
+        log=log,
+    )
+    log(format_accuracy(acc))
+    opts.details.append(format_accuracy_details(acc))
+    (tmp / REPORT_NAME).write_text("\n".join(opts.details) + "\n", encoding="utf-8")
+    if not acc.skipped:
+        opts.timings["accuracy"] = round(acc.seconds, 1)
+    return acc
+
+
 def _write_manifest(
-    model, opts, tmp: Path, models32, fp16, report: Report, start: float, backends: dict | None = None
+    model,
+    opts,
+    tmp: Path,
+    models32,
+    fp16,
+    report: Report,
+    start: float,
+    backends: dict | None = None,
+    accuracy: dict | None = None,
 ) -> None:
     from sparc.checkpoint import checkpoint_sha256
 
@@ -336,6 +381,7 @@ def _write_manifest(
         validation=validation,
         backend_validation=backends,
         tools=tool_versions(),
+        accuracy=accuracy,
     )
 
 

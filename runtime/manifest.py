@@ -21,6 +21,8 @@ Schema (format "sparc-export", format_version 1)::
       "validation": {...},   # the exporter's parity report (free-form, see sparc.export.validate)
       "backend_validation": {"openvino": {graph: {"fp32" | "bf16": {"passed": bool, "ms": float,
                              "worst": str, "checks": [...]}}}},   # optional: sparc-export --backends
+      "accuracy": {"passed": bool, "split": str, "frames": int, "rows": [{"backend", "precision", "NDS",
+                   "mAP", "dNDS", "tolerance", "passed", "per_class_AP", ...}]},  # labelled --validate-data
       "tools": {"torch": "2.13.0", "onnx": ..., "onnxruntime": ..., ...},
       "created": ISO-8601 UTC timestamp
     }
@@ -144,6 +146,12 @@ class Manifest:
     @property
     def validation(self) -> dict:
         return dict(self.data.get("validation", {}))
+
+    @property
+    def accuracy(self) -> dict:
+        """NDS/mAP per precision and backend next to torch FP32 (sparc.export.accuracy); empty when the
+        validation recording had no annotations."""
+        return dict(self.data.get("accuracy", {}))
 
     def backend_validation(self, backend: str) -> dict:
         """{graph: {precision: {"passed", "ms", "worst", ...}}} recorded for a backend other than ORT
@@ -271,6 +279,7 @@ def write_manifest(
     validation: dict | None = None,
     backend_validation: dict | None = None,
     tools: dict | None = None,
+    accuracy: dict | None = None,
     created: str | None = None,
 ) -> Path:
     """Writes EXPORT_DIR/manifest.json atomically and returns its path.
@@ -305,6 +314,7 @@ def write_manifest(
         "precisions": precisions,
         "validation": validation or {},
         "backend_validation": backend_validation or {},
+        "accuracy": accuracy or {},
         "tools": tools or {},
         "created": created or _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
     }

@@ -3,9 +3,9 @@
 The model runs frame by frame through the export path (`SpaRC.forward`, the graphs' own computation)
 with the runtime's memory state and preprocessing; boxes go through the runtime's
 `to_submission_boxes`, so the results file is what `sparc-run` would write for the same weights.
-Scored with the official nuscenes-devkit DetectionEval when it is importable (NDS, mAP, per-class AP).
-The project's own torch-free mAP/NDS is not written yet: without the devkit only the submission is
-written and `metrics` says so.
+Scored with the official nuscenes-devkit DetectionEval when it is importable (NDS, mAP, per-class AP),
+else with the project's own torch-free `sparc.runtime.metrics` (equal to the devkit's to 1e-6,
+tests/runtime/test_metrics.py).
 """
 
 from __future__ import annotations
@@ -92,11 +92,11 @@ def evaluate(model, dataroot: str, version: str, split: str, out_dir: str, devic
     atomic_write(path, json.dumps({"meta": SUBMISSION_META, "results": results}))
     metrics = devkit_metrics(dataroot, version, split, str(path), str(out))
     if metrics is None:
-        log.warning("nuscenes-devkit is not importable: results written to %s, not scored", path)
-        metrics = {
-            "scorer": None,
-            "note": "nuscenes-devkit not importable; the own mAP/NDS is not written yet",
-        }
+        from sparc.runtime.metrics import evaluate_recording
+
+        log.info("nuscenes-devkit is not importable: scoring %s with sparc.runtime.metrics", path)
+        own = evaluate_recording(str(path), dataroot, version, split=split).to_dict()
+        metrics = {k: own[k] for k in ("scorer", "NDS", "mAP", "per_class_AP", "tp_errors")}
     metrics.update({"split": split, "frames": len(frames), "results": str(path)})
     atomic_write(out / "metrics.json", json.dumps(metrics, indent=1))
     return metrics
