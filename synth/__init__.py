@@ -4,8 +4,11 @@ benchmarks and training (`sparc-make-recording`). Not part of the edge runtime; 
 The folder `synth/` installs as `sparc.synth` (setup.py maps the top-level folders onto one import root).
 
 - world.py: the sensor rig (CAMERAS, RADARS, LIDAR mounts), OBJECT_CLASSES, a curved road with the ego
-  and actors on it (ScenePlan, plan_scene), box corners, and each sensor's capture times
+  and actors on it (ScenePlan, plan_scene: the fixed "slots" layout or the "random" one for training),
+  box corners, and each sensor's capture times
 - render.py: camera images (sky, ground, flat-coloured silhouettes of the boxes) and JPEG encoding
+- texture.py: the textured style (ground/sky textures, shaded objects and scenery, exposure, blur, noise)
+  and per-keyframe occlusion (visibility tokens)
 - radar.py: radar sweeps (points on objects with compensated Doppler, clutter, points the filters drop)
 - tables.py: the 13 nuScenes tables and the data files they point at (RecordingWriter), splits.json
 - faults.py: the faults scene (FAULT_SCENE, one broken input per FAULT_KINDS entry, faults.json)
@@ -20,10 +23,10 @@ recording is read back by exactly the code that writes it. Everything is determi
 
 from sparc.synth.errors import SynthError
 from sparc.synth.faults import FAULT_KINDS, FAULT_SCENE
-from sparc.synth.recording import SPLIT_ALL, SPLIT_FAULTS, SPLIT_MAIN, make_recording
+from sparc.synth.recording import SPLIT_ALL, SPLIT_FAULTS, SPLIT_MAIN, SPLIT_TRAIN, make_recording
 from sparc.synth.render import GROUND_BGR, JPEG_QUALITY, SKY_BGR
-from sparc.synth.tables import TABLES
-from sparc.synth.world import CAMERAS, IMAGE_H, IMAGE_W, LIDAR, OBJECT_CLASSES, RADARS
+from sparc.synth.tables import STYLES, TABLES
+from sparc.synth.world import CAMERAS, IMAGE_H, IMAGE_W, LAYOUTS, LIDAR, OBJECT_CLASSES, RADARS
 
 __all__ = [
     "CAMERAS",
@@ -33,6 +36,7 @@ __all__ = [
     "IMAGE_H",
     "IMAGE_W",
     "JPEG_QUALITY",
+    "LAYOUTS",
     "LIDAR",
     "OBJECT_CLASSES",
     "RADARS",
@@ -40,6 +44,8 @@ __all__ = [
     "SPLIT_ALL",
     "SPLIT_FAULTS",
     "SPLIT_MAIN",
+    "SPLIT_TRAIN",
+    "STYLES",
     "TABLES",
     "SynthError",
     "make_recording",

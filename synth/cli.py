@@ -1,11 +1,26 @@
-"""`sparc-make-recording OUT_DIR [--scenes N] [--frames N] [--seed N] [--faults] [--version V]`."""
+"""`sparc-make-recording OUT_DIR [--scenes N] [--frames N] [--seed N] [--faults] [--version V]
+[--style flat|textured] [--layout slots|random] [--val-scenes N] [--val-seed N] [--train]`.
+
+A training recording (textured images, random layouts, train and val splits from disjoint seeds):
+    sparc-make-recording OUT --train --scenes 40 --val-scenes 6 --frames 20 --seed 1
+(--train is --style textured --layout random).
+"""
 
 from __future__ import annotations
 
 import argparse
 
 from sparc.synth.faults import FAULT_KINDS, FAULT_SCENE
-from sparc.synth.recording import SPLIT_ALL, SPLIT_FAULTS, SPLIT_MAIN, make_recording
+from sparc.synth.recording import (
+    SPLIT_ALL,
+    SPLIT_FAULTS,
+    SPLIT_MAIN,
+    SPLIT_TRAIN,
+    VAL_SEED_OFFSET,
+    make_recording,
+)
+from sparc.synth.tables import STYLES
+from sparc.synth.world import LAYOUTS
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -26,15 +41,59 @@ def main(argv: list[str] | None = None) -> int:
         "listed in OUT_DIR/faults.json",
     )
     parser.add_argument("--version", default="v1.0-mini", help="table folder name (default: v1.0-mini)")
+    parser.add_argument(
+        "--style",
+        choices=STYLES,
+        default=None,
+        help="camera images: flat colours (default) or textured (ground and sky textures, shaded "
+        "objects, exposure, blur, sensor noise; for training)",
+    )
+    parser.add_argument(
+        "--layout",
+        choices=LAYOUTS,
+        default=None,
+        help="actors: the fixed slots (default) or random (all 10 classes with size priors, 5-60 m, "
+        "speeds both ways, occlusion, scenery)",
+    )
+    parser.add_argument(
+        "--val-scenes",
+        type=int,
+        default=0,
+        help=f"add N held-out scenes from --val-seed: then {SPLIT_TRAIN} = the --scenes scenes and "
+        f"{SPLIT_MAIN} = the held-out ones (default: 0, {SPLIT_MAIN} = all scenes)",
+    )
+    parser.add_argument(
+        "--val-seed",
+        type=int,
+        default=None,
+        help=f"seed of the held-out scenes (default: seed + {VAL_SEED_OFFSET})",
+    )
+    parser.add_argument(
+        "--train", action="store_true", help="training data: --style textured --layout random"
+    )
     args = parser.parse_args(argv)
+    style = args.style or ("textured" if args.train else "flat")
+    layout = args.layout or ("random" if args.train else "slots")
     try:
-        info = make_recording(args.out_dir, args.scenes, args.frames, args.seed, args.faults, args.version)
+        info = make_recording(
+            args.out_dir,
+            args.scenes,
+            args.frames,
+            args.seed,
+            args.faults,
+            args.version,
+            style=style,
+            layout=layout,
+            val_scenes=args.val_scenes,
+            val_seed=args.val_seed,
+        )
     except ValueError as err:
         parser.error(str(err))
     print(
         f"wrote {len(info['scenes'])} scenes, {info['num_samples']} samples, {info['num_sample_data']} "
         f"sample_data, {info['num_annotations']} annotations, {len(info['faults'])} faults to "
-        f"{info['dataroot']} ({info['bytes'] / 1e6:.1f} MB in {info['seconds']:.1f} s)"
+        f"{info['dataroot']} ({info['bytes'] / 1e6:.1f} MB in {info['seconds']:.1f} s; style {style}, "
+        f"layout {layout}, splits {', '.join(f'{k}: {len(v)}' for k, v in info['splits'].items())})"
     )
     return 0
 

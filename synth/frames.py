@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from sparc.runtime.preprocess.radar_order import radar_indices
+
 # Ego -> camera axes (x right, y down, z forward) of a camera looking along the ego's x axis.
 _EGO_TO_CAM_AXES = np.array([[0, -1, 0, 0], [0, 0, -1, 0], [1, 0, 0, 0], [0, 0, 0, 1]], float)
 
@@ -54,6 +56,7 @@ def random_frame(cfg, radar_points: int, seed: int = 0) -> dict[str, np.ndarray]
         "images": rng.integers(0, 255, (cfg.num_cams, h, w, 3), dtype=np.uint8),
         "radar_points": pts,
         "radar_valid": valid,
+        **radar_indices(cfg, pts, valid),  # the radar encoder's int32 index inputs
         "ego2img": camera_ring(cfg.num_cams, h, w, focal=0.55 * w, height=0.0),
         "ego_delta": np.eye(4, dtype=np.float32),
         "dt": np.array([0.5], np.float32),
@@ -82,6 +85,7 @@ def synthetic_frames(cfg, num_frames: int = 3, seed: int = 0) -> list[dict[str, 
                 "ego2img": camera_ring(n, h, w),
                 "radar_points": pts,
                 "radar_valid": np.arange(p) < m,
+                **radar_indices(cfg, pts, np.arange(p) < m),  # the radar encoder's int32 index inputs
                 "ego_delta": delta,
                 "dt": np.array([0.5 if i else 0.0], np.float32),
                 "prev_exists": np.array([1.0 if i else 0.0], np.float32),

@@ -10,10 +10,12 @@ from pathlib import Path
 
 from sparc.synth.errors import RecordingArgumentError
 from sparc.synth.faults import FAULT_SCENE, apply_faults
-from sparc.synth.tables import RecordingWriter, write_splits
-from sparc.synth.world import plan_scene
+from sparc.synth.tables import STYLES, RecordingWriter, write_splits
+from sparc.synth.world import LAYOUTS, plan_scene
 
 SPLIT_MAIN, SPLIT_FAULTS, SPLIT_ALL = "synthetic_val", "synthetic_faults", "synthetic_all"
+SPLIT_TRAIN = "synthetic_train"  # with val_scenes > 0; SPLIT_MAIN (synthetic_val) is then the held-out part
+VAL_SEED_OFFSET = 1_000_003  # default val seed = seed + this (disjoint from any train seed in use)
 
 
 def make_recording(
@@ -23,33 +25,57 @@ def make_recording(
     seed: int = 0,
     faults: bool = False,
     version: str = "v1.0-mini",
+    style: str = "flat",
+    layout: str = "slots",
+    val_scenes: int = 0,
+    val_seed: int | None = None,
 ) -> dict:
     """Writes a synthetic nuScenes-format recording to `out_dir` (the DATAROOT); returns a summary.
 
     scenes x frames keyframes at 2 Hz (cameras 12 Hz, radars 13 Hz as sweeps); `faults` adds
     FAULT_SCENE with one broken input per FAULT_KINDS entry, listed in DATAROOT/faults.json.
     Splits (DATAROOT/<version>/splits.json): SPLIT_MAIN (the normal scenes), SPLIT_FAULTS, SPLIT_ALL.
-    Raises RecordingArgumentError (a ValueError) for no scenes or fewer than one frame.
+    With val_scenes > 0 the `scenes` scenes (seed `seed`, named scene-0001...) form SPLIT_TRAIN and
+    val_scenes more scenes drawn from `val_seed` (default seed + VAL_SEED_OFFSET; named scene-v0001...)
+    form SPLIT_MAIN: disjoint seeds, so no val scene shares a layout, texture or noise draw with training.
+    style: "flat" (render.py, the default the tests pin) or "textured" (texture.py); layout: "slots" (the
+    fixed arrangement) or "random" (world.plan_scene: all classes, sizes, speeds, occlusion, scenery).
+    Raises RecordingArgumentError (a ValueError) for no scenes, fewer than one frame, an unknown style or
+    layout, or a val seed equal to the train seed.
     """
-    if scenes < 0 or frames < 1 or (scenes == 0 and not faults):
+    if scenes < 0 or frames < 1 or val_scenes < 0 or (scenes + val_scenes == 0 and not faults):
         raise RecordingArgumentError(
-            f"scenes={scenes}, frames={frames}: need frames >= 1 and at least one scene"
+            f"scenes={scenes}, val_scenes={val_scenes}, frames={frames}: need frames >= 1 and at least one scene"
+        )
+    if style not in STYLES or layout not in LAYOUTS:
+        raise RecordingArgumentError(
+            f"style={style!r}, layout={layout!r}: expected one of {STYLES}, {LAYOUTS}"
+        )
+    val_seed = seed + VAL_SEED_OFFSET if val_seed is None else val_seed
+    if val_scenes and val_seed == seed:
+        raise RecordingArgumentError(
+            f"val_seed={val_seed} equals seed: the splits must come from disjoint seeds"
         )
     start = time.perf_counter()
     root = Path(out_dir)
     root.mkdir(parents=True, exist_ok=True)
     names = [f"scene-{i + 1:04d}" for i in range(scenes)]
-    plans = [plan_scene(seed, i, name, frames) for i, name in enumerate(names)]
+    plans = [plan_scene(seed, i, name, frames, layout) for i, name in enumerate(names)]
+    val_names = [f"scene-v{i + 1:04d}" for i in range(val_scenes)]
+    plans += [plan_scene(val_seed, i, name, frames, layout) for i, name in enumerate(val_names)]
     if faults:
-        plans.append(plan_scene(seed, scenes, FAULT_SCENE, frames))
+        plans.append(plan_scene(seed, scenes, FAULT_SCENE, frames, layout))
     with ThreadPoolExecutor(max_workers=2) as pool:
-        writer = RecordingWriter(root, seed, pool)
+        writer = RecordingWriter(root, seed, pool, style)
         for plan in plans:
             writer.add_scene(plan)
         writer.flush()
     manifest = apply_faults(writer, plans[-1]) if faults else []
     writer.write_tables(version)
-    splits = {SPLIT_MAIN: names, SPLIT_ALL: [p.name for p in plans]}
+    if val_scenes:
+        splits = {SPLIT_TRAIN: names, SPLIT_MAIN: val_names, SPLIT_ALL: [p.name for p in plans]}
+    else:
+        splits = {SPLIT_MAIN: names, SPLIT_ALL: [p.name for p in plans]}
     if faults:
         splits[SPLIT_FAULTS] = [FAULT_SCENE]
     write_splits(root, version, splits)
@@ -57,6 +83,9 @@ def make_recording(
     size = sum(f.stat().st_size for f in root.rglob("*") if f.is_file())
     return {
         "dataroot": str(root),
+        "style": style,
+        "layout": layout,
+        "seeds": {"train" if val_scenes else "main": seed, **({"val": val_seed} if val_scenes else {})},
         "version": version,
         "scenes": [p.name for p in plans],
         "splits": splits,

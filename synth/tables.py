@@ -18,8 +18,10 @@ import numpy as np
 
 from sparc.calib.rotation import matrix_to_quat, yaw_quat
 from sparc.runtime.sources.pcd import write_nuscenes_radar_pcd
+from sparc.synth.errors import RecordingArgumentError
 from sparc.synth.radar import make_radar_sweep
 from sparc.synth.render import background, encode_jpeg, render_camera
+from sparc.synth.texture import TexturedRenderer
 from sparc.synth.world import (
     CAMERAS,
     IMAGE_H,
@@ -63,6 +65,7 @@ ATTRIBUTES = (
     "cycle.with_rider",
     "cycle.without_rider",
 )
+STYLES = ("flat", "textured")  # camera image styles: render.py, texture.py
 VISIBILITIES = (("1", "v0-40"), ("2", "v40-60"), ("3", "v60-80"), ("4", "v80-100"))
 
 
@@ -89,11 +92,21 @@ def visibility(distance: float) -> str:
     return "4" if distance < 20 else "3" if distance < 35 else "2" if distance < 50 else "1"
 
 
+def visibility_of_fraction(frac: float) -> str:
+    """The visibility token of an object whose silhouettes are `frac` visible (nuScenes' 0-40 ... 80-100 %)."""
+    return "1" if frac < 0.4 else "2" if frac < 0.6 else "3" if frac < 0.8 else "4"
+
+
 class RecordingWriter:
     """Builds the 13 tables scene by scene and writes the data files (JPEG encoding on a thread pool)."""
 
-    def __init__(self, root: Path, seed: int, pool: ThreadPoolExecutor) -> None:
-        self.root, self.seed, self.pool = root, seed, pool
+    def __init__(self, root: Path, seed: int, pool: ThreadPoolExecutor, style: str = "flat") -> None:
+        if style not in STYLES:
+            raise RecordingArgumentError(f"style {style!r}: expected one of {STYLES}")
+        self.root, self.seed, self.pool, self.style = root, seed, pool, style
+        self.renderer: TexturedRenderer | None = None
+        # (scene, sample index) -> per actor (visible px, silhouette px) over the keyframe images (textured)
+        self.seen: dict[tuple[str, int], np.ndarray] = {}
         self.tables: dict[str, list[dict]] = {name: [] for name in TABLES}
         self.pending: list = []
         # (scene, channel, sample index) -> (keyframe sample_data record, its index in the channel's chain)
@@ -124,6 +137,7 @@ class RecordingWriter:
             )
 
     def add_scene(self, plan: ScenePlan) -> None:
+        self.renderer = TexturedRenderer(plan) if self.style == "textured" else None
         log_token = self.tok("log", plan.name)
         self.tables["log"].append(
             {
@@ -220,7 +234,14 @@ class RecordingWriter:
     def _write_data(self, plan, mount, index, t, path: Path, sky_ground, cap, radar_counts) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         if mount.modality == "camera":
-            img = render_camera(plan, mount, t, sky_ground)
+            if self.renderer is None:
+                img = render_camera(plan, mount, t, sky_ground)
+            else:
+                rng = np.random.default_rng([plan.seed, plan.index, 3, CAMERAS.index(mount), index])
+                img, seen = self.renderer.render(mount, t, rng, visibility=cap.is_key_frame)
+                if seen is not None:
+                    key = (plan.name, cap.sample_index)
+                    self.seen[key] = self.seen.get(key, 0) + seen
             while len(self.pending) >= 6:  # bound the images waiting for the encoder
                 self.pending.pop(0).result()
             self.pending.append(self.pool.submit(encode_jpeg, path, img))
@@ -238,7 +259,7 @@ class RecordingWriter:
 
     def radar_rng(self, plan: ScenePlan, mount: Mount, index: int) -> np.random.Generator:
         """The generator of sweep `index` of radar `mount` (the faults scene re-draws a sweep with it)."""
-        return np.random.default_rng([self.seed, plan.index, 2, RADARS.index(mount), index])
+        return np.random.default_rng([plan.seed, plan.index, 2, RADARS.index(mount), index])
 
     def _add_annotations(self, plan: ScenePlan, sample_tokens: list[str], radar_counts: np.ndarray) -> None:
         states = [plan.states(k / KEYFRAME_HZ) for k in range(plan.frames)]
@@ -249,20 +270,27 @@ class RecordingWriter:
             for k in range(plan.frames):
                 centre, yaw = states[k].centres[a_idx], float(states[k].yaws[a_idx])
                 dist = float(np.linalg.norm(centre[:2] - plan.ego_pose(k / KEYFRAME_HZ)[1][:2]))
-                w, _, h = actor.cls.size
+                w, _, h = actor.dims
+                lidar_pts = max(1, int(4000.0 * w * h / max(dist, 1.0) ** 2))
+                vis_token = visibility(dist)
+                seen = self.seen.get((plan.name, k))
+                if seen is not None:  # textured: the visible fraction of the silhouettes, occlusion included
+                    frac = float(seen[a_idx, 0] / seen[a_idx, 1]) if seen[a_idx, 1] > 0 else 0.0
+                    vis_token = visibility_of_fraction(frac)
+                    lidar_pts = max(1, int(lidar_pts * min(frac, 1.0))) if frac >= 0.05 else 0
                 self.tables["sample_annotation"].append(
                     {
                         "token": anns[k],
                         "sample_token": sample_tokens[k],
                         "instance_token": inst,
-                        "visibility_token": visibility(dist),
+                        "visibility_token": vis_token,
                         "attribute_tokens": [self.tok("attribute", attr)] if attr else [],
                         "translation": centre.tolist(),
-                        "size": list(actor.cls.size),
+                        "size": list(actor.dims),
                         "rotation": yaw_quat(yaw),
                         "prev": anns[k - 1] if k > 0 else "",
                         "next": anns[k + 1] if k + 1 < plan.frames else "",
-                        "num_lidar_pts": max(1, int(4000.0 * w * h / max(dist, 1.0) ** 2)),
+                        "num_lidar_pts": lidar_pts,
                         "num_radar_pts": int(radar_counts[k, a_idx]),
                     }
                 )

@@ -152,6 +152,13 @@ class Actor:
     speed: float  # along the road, m/s (negative = towards the road's start)
     yaw_offset: float  # box yaw relative to the road heading
     motion: str
+    size: tuple[float, float, float] | None = None  # w, l, h (m); None = the class's size
+    look: int = 0  # per-instance appearance draw (colour, texture) for the textured style
+
+    @property
+    def dims(self) -> tuple[float, float, float]:
+        """This instance's w, l, h (m)."""
+        return self.cls.size if self.size is None else self.size
 
 
 @dataclass(frozen=True)
@@ -176,6 +183,8 @@ class ScenePlan:
     road: Road
     ego_speed: float
     actors: tuple[Actor, ...]
+    seed: int = 0  # the seed the plan was drawn from (per-sensor random streams derive from it)
+    props: tuple[Actor, ...] = ()  # unannotated static scenery (buildings, poles, trees); random layout
 
     def ego_pose(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """ego -> global rotation (3, 3) and translation (3,) at t seconds after the first keyframe."""
@@ -192,21 +201,38 @@ class ScenePlan:
 
     def states(self, t: float) -> ActorStates:
         """Every actor's box and velocity at time t (the velocity is the exact time derivative)."""
-        a = self.actors
-        speed = np.array([x.speed for x in a])
-        lateral = np.array([x.lateral for x in a])
-        s = np.array([x.s0 for x in a]) + speed * t
-        heading = self.road.heading_at(s)
-        sizes = np.array([x.cls.size for x in a])
-        xy = self.road.point(s, lateral)  # (N, 2)
-        centres = np.concatenate([xy, sizes[:, 2:3] / 2.0], axis=1)  # (N, 3): boxes stand on z = 0
-        v = speed * (1.0 - self.road.curvature * lateral)
-        vel = np.stack([v * np.cos(heading), v * np.sin(heading), np.zeros_like(v)], axis=1)  # (N, 3)
-        return ActorStates(centres, heading + np.array([x.yaw_offset for x in a]), vel, sizes)
+        return _states(self.road, self.actors, t)
+
+    def prop_states(self) -> ActorStates:
+        """The scenery props' boxes (static)."""
+        return _states(self.road, self.props, 0.0)
 
 
-def plan_scene(seed: int, index: int, name: str, frames: int) -> ScenePlan:
-    """The road, ego speed and actors of scene `index` (`frames` keyframes at 2 Hz) for `seed`."""
+def _states(road: Road, a: tuple[Actor, ...], t: float) -> ActorStates:
+    speed = np.array([x.speed for x in a], dtype=np.float64)
+    lateral = np.array([x.lateral for x in a], dtype=np.float64)
+    s = np.array([x.s0 for x in a], dtype=np.float64) + speed * t
+    heading = road.heading_at(s)
+    sizes = np.array([x.dims for x in a], dtype=np.float64).reshape(-1, 3)
+    xy = road.point(s, lateral).reshape(-1, 2)  # (N, 2)
+    centres = np.concatenate([xy, sizes[:, 2:3] / 2.0], axis=1)  # (N, 3): boxes stand on z = 0
+    v = speed * (1.0 - road.curvature * lateral)
+    vel = np.stack([v * np.cos(heading), v * np.sin(heading), np.zeros_like(v)], axis=1)  # (N, 3)
+    yaw = heading + np.array([x.yaw_offset for x in a], dtype=np.float64)
+    return ActorStates(centres, yaw, vel, sizes)
+
+
+LAYOUTS = ("slots", "random")
+
+
+def plan_scene(seed: int, index: int, name: str, frames: int, layout: str = "slots") -> ScenePlan:
+    """The road, ego speed and actors of scene `index` (`frames` keyframes at 2 Hz) for `seed`.
+
+    layout "slots": the fixed _SLOTS arrangement with small jitter (tests and demos pin it); "random":
+    random_actors (every class, sizes, speeds both ways, 5-60 m, occlusion) and scenery props.
+    """
+    if layout == "random":
+        return _plan_random(seed, index, name, frames)
     rng = np.random.default_rng([seed, index, 1])
     origin = (600.0 + (index * 547.31 + seed * 13.7) % 1200.0, 800.0 + (index * 311.93 + seed * 7.1) % 1000.0)
     speed = float(rng.uniform(4.0, 8.0))
@@ -233,7 +259,197 @@ def plan_scene(seed: int, index: int, name: str, frames: int) -> ScenePlan:
             )
         )
     t0 = _T0_US + index * 3_600_000_000 + seed * 86_400_000_000
-    return ScenePlan(index, name, f"synthetic-{seed}-{name}", t0, frames, road, speed, tuple(actors))
+    return ScenePlan(index, name, f"synthetic-{seed}-{name}", t0, frames, road, speed, tuple(actors), seed)
+
+
+# ---------------------------------------------------------------- the random layout (training data)
+
+# Road cross-section (lateral metres, + = left of the ego's path): the ego drives in lane 0; lane -3.5 goes
+# the same way, lanes 3.5 and 7.0 come the other way; shoulders (parking, cycles), sidewalks, then scenery.
+LANE_LINES = (-5.25, -1.75, 1.75, 5.25, 8.75)  # road edges at -5.25 and 8.75; 1.75 is the centre line
+SHOULDERS = ((-7.6, -5.25), (8.75, 11.1))
+SIDEWALKS = ((-11.0, -7.6), (11.1, 14.5))
+# nuScenes-like size priors: mean and standard deviation of w, l, h (m) per class.
+SIZE_PRIORS = {
+    "car": ((1.95, 4.62, 1.73), (0.12, 0.35, 0.15)),
+    "truck": ((2.51, 6.93, 2.84), (0.25, 1.4, 0.45)),
+    "construction_vehicle": ((2.85, 6.37, 3.19), (0.35, 1.2, 0.5)),
+    "bus": ((2.94, 11.1, 3.47), (0.12, 0.9, 0.25)),
+    "trailer": ((2.9, 12.3, 3.87), (0.2, 1.8, 0.35)),
+    "barrier": ((2.53, 0.5, 0.98), (0.35, 0.08, 0.1)),
+    "motorcycle": ((0.77, 2.11, 1.47), (0.1, 0.2, 0.12)),
+    "bicycle": ((0.6, 1.7, 1.28), (0.08, 0.15, 0.1)),
+    "pedestrian": ((0.67, 0.73, 1.77), (0.08, 0.1, 0.12)),
+    "traffic_cone": ((0.41, 0.41, 1.07), (0.05, 0.05, 0.12)),
+}
+# Extra actors beyond one of each class are drawn with these weights.
+_CLASS_WEIGHTS = {
+    "car": 0.34,
+    "pedestrian": 0.2,
+    "truck": 0.06,
+    "bus": 0.035,
+    "trailer": 0.03,
+    "construction_vehicle": 0.03,
+    "barrier": 0.1,
+    "traffic_cone": 0.1,
+    "motorcycle": 0.045,
+    "bicycle": 0.06,
+}
+_VEHICLES = ("car", "truck", "bus", "trailer", "construction_vehicle", "motorcycle")
+PROP_CLASSES = {
+    c.detection_name: c
+    for c in (
+        ObjectClass("building", "static.building", (10.0, 15.0, 8.0), (150, 160, 170), 20.0, 0),
+        ObjectClass("pole", "static.pole", (0.25, 0.25, 6.0), (110, 110, 110), 5.0, 0),
+        ObjectClass("tree", "static.vegetation", (0.8, 0.8, 5.0), (40, 100, 50), 0.0, 0),
+        ObjectClass("wall", "static.wall", (0.4, 20.0, 1.2), (160, 170, 175), 5.0, 0),
+    )
+}
+
+
+def _footprint(cls_name: str, size, yaw_offset: float) -> tuple[float, float]:
+    """Half extents (along, across the road) of a box footprint."""
+    width, length, _ = size
+    if cls_name in ("pedestrian", "traffic_cone"):
+        r = math.hypot(width, length) / 2.0
+        return r, r
+    if abs(math.sin(yaw_offset)) > 0.7:
+        return width / 2.0, length / 2.0
+    return length / 2.0, width / 2.0
+
+
+def _role(rng: np.random.Generator, name: str, ego_speed: float, lanes: dict[float, float]):
+    """(lateral, speed, yaw_offset, motion) of a new actor of class `name`."""
+    u = rng.random()
+    if name in _VEHICLES and (u < 0.6 or name == "bus" and u < 0.8):
+        lane = float(rng.choice(list(lanes)))
+        v = lanes[lane] * (0.35 if name == "construction_vehicle" else 1.0)
+        return lane + rng.uniform(-0.3, 0.3), v, (math.pi if v < 0 else 0.0), "moving"
+    if name in _VEHICLES:  # parked (or stopped) on a shoulder, either way round
+        lo, hi = SHOULDERS[int(rng.integers(0, 2))]
+        return (
+            (lo + hi) / 2.0 + rng.uniform(-0.2, 0.2),
+            0.0,
+            (math.pi if rng.random() < 0.4 else 0.0),
+            "parked",
+        )
+    if name == "bicycle":
+        lo, hi = SHOULDERS[int(rng.integers(0, 2))] if u < 0.75 else SIDEWALKS[int(rng.integers(0, 2))]
+        v = rng.uniform(2.5, 6.5) * rng.choice([-1.0, 1.0]) if u < 0.75 else 0.0
+        return rng.uniform(lo + 0.4, hi - 0.4), v, (math.pi if v < 0 else 0.0), "moving" if v else "parked"
+    if name == "pedestrian":
+        lo, hi = SIDEWALKS[int(rng.integers(0, 2))]
+        v = rng.uniform(0.7, 1.9) * rng.choice([-1.0, 1.0]) if u < 0.65 else 0.0
+        yaw = (math.pi if v < 0 else 0.0) if v else rng.uniform(-math.pi, math.pi)
+        return rng.uniform(lo + 0.4, hi - 0.4), v, yaw, "moving" if v else "standing"
+    if name == "traffic_cone":
+        lateral = float(rng.choice(LANE_LINES)) + rng.uniform(-0.4, 0.4)
+        return lateral, 0.0, rng.uniform(-math.pi, math.pi), "static"
+    side = SHOULDERS[int(rng.integers(0, 2))]  # barrier: a line along a shoulder's outer edge
+    lateral = (side[0] + 0.5 if side[0] < 0 else side[1] - 0.5) + rng.uniform(-0.3, 0.3)
+    return lateral, 0.0, math.pi / 2.0 + rng.normal(0.0, 0.05), "across"
+
+
+def _conflicts(a: tuple, placed: list[tuple], t_range: tuple[float, float]) -> bool:
+    """Whether footprint a = (s0, lateral, speed, half_along, half_across) overlaps any placed one in time."""
+    s0, lat, v, ha, hc = a
+    for s1, lat1, v1, ha1, hc1 in placed:
+        if abs(lat - lat1) >= hc + hc1 + 0.3:
+            continue
+        d0 = s0 - s1 + (v - v1) * t_range[0]
+        d1 = s0 - s1 + (v - v1) * t_range[1]
+        gap = 0.0 if d0 * d1 <= 0 else min(abs(d0), abs(d1))
+        if gap < ha + ha1 + 0.8:
+            return True
+    return False
+
+
+def _plan_random(seed: int, index: int, name: str, frames: int) -> ScenePlan:
+    """A scene with random actors (all 10 classes, nuScenes size priors, 5-60 m away, both directions) and
+    unannotated scenery; `plan_scene(..., layout="random")`."""
+    rng = np.random.default_rng([seed, index, 7])
+    origin = (600.0 + (index * 547.31 + seed * 13.7) % 1200.0, 800.0 + (index * 311.93 + seed * 7.1) % 1000.0)
+    ego_speed = 0.0 if rng.random() < 0.08 else float(rng.uniform(3.0, 12.0))
+    road = Road(origin, float(rng.uniform(-math.pi, math.pi)), float(rng.uniform(-0.008, 0.008)))
+    duration = (frames - 1) / KEYFRAME_HZ
+    t_mid, t_range = duration / 2.0, (-PRE_ROLL_S - 0.1, duration + 0.1)
+    lanes = {
+        0.0: ego_speed,
+        -3.5: max(0.0, ego_speed + float(rng.uniform(-4.0, 5.0))),
+        3.5: -float(rng.uniform(3.0, 13.0)),
+        7.0: -float(rng.uniform(3.0, 13.0)),
+    }
+    placed = [(0.0, 0.0, ego_speed, 2.6, 1.1)]  # the ego itself
+    names = list(SIZE_PRIORS)
+    extra = int(rng.integers(14, 34))
+    names += list(rng.choice(list(_CLASS_WEIGHTS), extra, p=np.array(list(_CLASS_WEIGHTS.values())) / 1.0))
+    actors = []
+    for cls_name in names:
+        mean, sd = SIZE_PRIORS[cls_name]
+        size = tuple(float(max(0.15, m + s * rng.normal())) for m, s in zip(mean, sd))
+        for _ in range(25):
+            lateral, v, yaw_offset, motion = _role(rng, cls_name, ego_speed, lanes)
+            ahead = float(rng.uniform(-58.0, 58.0))
+            if not 5.0 <= math.hypot(ahead, lateral) <= 60.0:
+                continue
+            s_mid = ego_speed * t_mid + ahead
+            s0 = s_mid - v * t_mid
+            ha, hc = _footprint(cls_name, size, yaw_offset)
+            cand = (s0, float(lateral), float(v), ha, hc)
+            if not _conflicts(cand, placed, t_range):
+                placed.append(cand)
+                look = int(rng.integers(0, 2**31 - 1))
+                actors.append(
+                    Actor(
+                        OBJECT_CLASSES[cls_name],
+                        s0,
+                        float(lateral),
+                        float(v),
+                        float(yaw_offset),
+                        motion,
+                        size,
+                        look,
+                    )
+                )
+                break
+    props = _scenery(rng, ego_speed * duration)
+    t0 = _T0_US + index * 3_600_000_000 + seed * 86_400_000_000
+    return ScenePlan(
+        index, name, f"synthetic-{seed}-{name}", t0, frames, road, ego_speed, tuple(actors), seed, props
+    )
+
+
+def _scenery(rng: np.random.Generator, travel: float) -> tuple[Actor, ...]:
+    """Buildings, walls, poles and trees beyond the sidewalks, along the ego's path (-90 m .. travel + 90 m)."""
+    props = []
+    for side in (-1.0, 1.0):
+        edge = SIDEWALKS[0][0] if side < 0 else SIDEWALKS[1][1]
+        s = -90.0 + float(rng.uniform(0.0, 10.0))
+        while s < travel + 90.0:  # buildings (or gaps, walls) in a row
+            u = rng.random()
+            length = float(rng.uniform(8.0, 28.0))
+            if u < 0.65:
+                w, h = float(rng.uniform(6.0, 16.0)), float(rng.uniform(4.0, 20.0))
+                lateral = edge + side * (float(rng.uniform(2.0, 8.0)) + w / 2.0)
+                props.append(_prop(rng, "building", s + length / 2, lateral, (w, length, h)))
+            elif u < 0.85:
+                h = float(rng.uniform(0.8, 2.2))
+                props.append(_prop(rng, "wall", s + length / 2, edge + side * 0.6, (0.4, length, h)))
+            s += length + float(rng.uniform(1.0, 12.0))
+        s = -90.0 + float(rng.uniform(0.0, 20.0))
+        while s < travel + 90.0:  # poles and trees at the sidewalk's outer edge
+            kind = "pole" if rng.random() < 0.5 else "tree"
+            mean = PROP_CLASSES[kind].size
+            size = (mean[0] * float(rng.uniform(0.7, 1.5)),) * 2 + (mean[2] * float(rng.uniform(0.7, 1.4)),)
+            props.append(_prop(rng, kind, s, edge + side * 0.3, size))
+            s += float(rng.uniform(12.0, 35.0))
+    return tuple(props)
+
+
+def _prop(rng: np.random.Generator, kind: str, s: float, lateral: float, size) -> Actor:
+    return Actor(
+        PROP_CLASSES[kind], s, lateral, 0.0, 0.0, "static", tuple(size), int(rng.integers(0, 2**31 - 1))
+    )
 
 
 # Unit box corners (8, 3), index = 4 * ix + 2 * iy + iz; box x along the length, y along the width.
