@@ -18,9 +18,11 @@ Everything is drawn at half resolution with OpenCV polygons and vectorised numpy
 It also measures occlusion: each keyframe's id buffer gives, per actor, the visible fraction of its
 silhouette over all cameras (tables.py turns it into the visibility token and num_lidar_pts).
 
-Cost (this machine, 2 shared cores, one thread): one 1600x900 image about 35 ms to render plus
-about 12 ms to encode as JPEG; one keyframe interval (6 cameras x 6 images at 12 Hz, 5 radars x ~6.5 sweeps,
-the tables) about 1.9 s, against 0.9 s in the flat style. See `python -m sparc.synth.texture` for a timing.
+Cost (measured on the dev machine, 2 shared cores): one 1600x900 image about 40 ms to render and 14 ms
+to encode as JPEG (on the writer's thread pool); one keyframe interval of a recording (6 cameras x 6
+images at 12 Hz, 5 radars x ~6.5 sweeps, LIDAR_TOP, the tables) about 2.5 s in this style against 1.0 s
+in the flat style, so a 40-scene x 20-frame training recording takes about 30 minutes.
+`python -m sparc.synth.texture` prints the per-image render time.
 """
 
 from __future__ import annotations
@@ -220,30 +222,6 @@ def _rays(mount: Mount) -> _Rays:
     )
 
 
-def _road_coords(
-    plan: ScenePlan, x: np.ndarray, y: np.ndarray, s_ego: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Arc length and lateral offset (float32) of global ground points near the ego at arc length s_ego."""
-    road = plan.road
-    k, h0 = road.curvature, road.heading
-    ox, oy = road.origin
-    if abs(k) < 1e-6:
-        px, py = x - np.float32(ox), y - np.float32(oy)
-        c, s = np.float32(math.cos(h0)), np.float32(math.sin(h0))
-        return px * c + py * s, -px * s + py * c
-    r = 1.0 / k
-    cxy = (ox - math.sin(h0) * r, oy + math.cos(h0) * r)
-    qx, qy = x - np.float32(cxy[0]), y - np.float32(cxy[1])
-    rho = np.sqrt(qx * qx + qy * qy)
-    if k > 0:
-        heading, lat = np.arctan2(qx, -qy), np.float32(r) - rho
-    else:
-        heading, lat = np.arctan2(-qx, qy), np.float32(r) + rho
-    h_ego = float(road.heading_at(s_ego))
-    dh = (heading - np.float32(h_ego) + np.float32(math.pi)) % np.float32(2 * math.pi) - np.float32(math.pi)
-    return np.float32(s_ego) + dh / np.float32(k), lat
-
-
 # ---------------------------------------------------------------- object appearance
 
 _CAR_COLOURS = (
@@ -397,24 +375,35 @@ class TexturedRenderer:
         rays, plan = self._mount_cache(mount), self.plan
         sky, a, b, c = self._camera_cache(mount, rays)
         img = np.empty((_HH, _HW, 3), np.float32)
-        r_e, t_e = plan.ego_pose(t)
-        yaw = math.atan2(r_e[1, 0], r_e[0, 0])
         img[: rays.horizon] = sky
-        # Ground: global xy of each ground ray, road coordinates, the atlas (near and blurred far).
-        cs, sn = np.float32(math.cos(yaw)), np.float32(math.sin(yaw))
-        gx = rays.gx * cs - rays.gy * sn + np.float32(t_e[0])
-        gy = rays.gx * sn + rays.gy * cs + np.float32(t_e[1])
-        along, lat = _road_coords(plan, gx, gy, plan.ego_speed * t)
-        mx = (np.clip(lat, -_ATLAS_LAT + 0.1, _ATLAS_LAT - 0.1) + np.float32(_ATLAS_LAT)) / np.float32(
-            _ATLAS_RES
-        ) - 0.5
-        my = (along % np.float32(_ATLAS_PERIOD)) / np.float32(_ATLAS_RES) - 0.5
+        # Ground: the atlas at each ray's road coordinates (the ego frame is the road frame at s_ego, so
+        # the lateral offset and the arc length from the ego are fixed per camera and scene).
+        mx, my_base = self._road_maps(mount, rays)
+        rows = np.float32(self.atlas.shape[0])
+        my = (my_base + np.float32((plan.ego_speed * t) % _ATLAS_PERIOD / _ATLAS_RES)) % rows
         near = cv2.remap(self.atlas, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
         far = cv2.remap(self.atlas_far, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
         shade = 1.0 - (0.45 / 255.0) * shadows[rays.horizon :].astype(np.float32)
         ground = (near * a + far * b) * shade[..., None] + c
         img[rays.horizon :] = ground
         return img
+
+    def _road_maps(self, mount: Mount, rays: _Rays) -> tuple[np.ndarray, np.ndarray]:
+        """Atlas column (lateral) and row offset (arc length from the ego) of each ground ray."""
+        key = "road:" + mount.channel
+        if key not in self.cache:
+            k = self.plan.road.curvature
+            x, y = rays.gx.astype(np.float64), rays.gy.astype(np.float64)
+            if abs(k) < 1e-6:
+                along, lat = x, y
+            else:
+                r = 1.0 / k
+                lat = r - np.sign(r) * np.hypot(x, r - y)
+                along = np.arctan2(x, np.abs(r - y)) * abs(r)
+            mx = (np.clip(lat, -_ATLAS_LAT + 0.1, _ATLAS_LAT - 0.1) + _ATLAS_LAT) / _ATLAS_RES - 0.5
+            my = (along % _ATLAS_PERIOD) / _ATLAS_RES - 0.5
+            self.cache[key] = (mx.astype(np.float32), my.astype(np.float32))
+        return self.cache[key]
 
     def _camera_cache(self, mount: Mount, rays: _Rays):
         """Per camera: the sky (clouds fixed to the camera) and the ground's near/far/haze weights."""
@@ -503,11 +492,13 @@ class TexturedRenderer:
             if cam_pos[2] > cw[0, 2]:
                 faces.append(("top", _TOP, np.array([0.0, 0.0, 1.0])))
             parts = self.parts[i]
+            tiny = k[0, 0] * max(allst.sizes[i]) / max(depth[i], 1e-3) < 10.0  # pixels: body colour only
             for name, quad, n in faces:
                 shade = look.ambient + (1 - look.ambient) * max(0.0, float(n @ sun))
                 bl, br, tr, tl = (corners[i, j] for j in quad)
                 ea, eb = br - bl, tl - bl
-                for a0, a1, b0, b1, colour, lit in parts["side" if name in ("left", "right") else name]:
+                quads = parts["side" if name in ("left", "right") else name]
+                for a0, a1, b0, b1, colour, lit in quads[:1] if tiny else quads:
                     poly = np.stack([bl + a0 * ea + b0 * eb, bl + a1 * ea + b0 * eb, bl + a1 * ea + b1 * eb,
                                      bl + a0 * ea + b1 * eb])  # fmt: skip
                     f = shade if lit else 0.6 + 0.4 * shade
