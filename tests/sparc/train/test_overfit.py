@@ -1,7 +1,6 @@
 """Overfit: a reduced tiny trained on the 2 keyframes of a generated scene detects its objects.
 
-Measured on the shared 2-core CI machine: see the report in the module's commit (about 0.25 s a step
-on one free core). Marked `slow` (deselect with `-m "not slow"`)."""
+About 0.2 s a step on one free core (2 min), 0.35-1.3 s on a loaded one. Marked `slow` (deselect with `-m "not slow"`)."""
 
 import numpy as np
 import pytest
@@ -17,7 +16,8 @@ except ImportError:  # the generator before its move out of the runtime
 
 from .conftest import fast_config
 
-STEPS, LR = 500, 2e-3
+# 500 steps left one traffic cone 1.06 m off (seed 1); 700 put every object within 0.13 m.
+STEPS, LR = 700, 2e-3
 
 
 def _detections(trainer):
