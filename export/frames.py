@@ -99,8 +99,7 @@ def _read_frames(cfg: SpaRCConfig, root: Path, num_frames: int, version: str):
                 {
                     "images": cam.images,
                     "ego2img": cam.ego2img,
-                    "radar_points": rad.points,
-                    "radar_valid": rad.valid,
+                    **rad.arrays,  # radar_points, radar_valid and the encoder's index inputs (sparc.spec)
                     "ego_delta": feeds["ego_delta"],
                     "dt": feeds["dt"],
                     "prev_exists": feeds["prev_exists"],

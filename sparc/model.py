@@ -16,7 +16,7 @@ from sparc.errors import ModelError
 from sparc.modules.camera_backbone import CameraBackbone
 from sparc.modules.fusion_decoder import FusionDecoder
 from sparc.modules.radar_encoder import RadarEncoder
-from sparc.spec import GRAPH_NAMES, graph_specs, initial_state
+from sparc.spec import GRAPH_NAMES, RADAR_INDEX_INPUTS, graph_specs, initial_state
 
 # graph name (sparc.spec.GRAPH_NAMES) -> the SpaRC attribute holding the stage module exported as it
 STAGE_ATTRS = {"camera_backbone": "camera", "radar_encoder": "radar", "fusion_decoder": "decoder"}
@@ -37,12 +37,13 @@ class SpaRC(nn.Module):
         self.specs = graph_specs(cfg)
 
     def forward(self, frame: dict[str, torch.Tensor], state: dict[str, torch.Tensor]):
-        """frame: images, radar_points, radar_valid, ego2img, ego_delta, dt, prev_exists (spec names);
+        """frame: images, radar_points, radar_valid, the radar index inputs (radar_perm, ...; computed by
+        the radar encoder when absent), ego2img, ego_delta, dt, prev_exists (spec names);
         state: the memory tensors. Returns (detections: scores/labels/boxes/box_valid, new state)."""
         named = {**frame, **state}
         for graph, module in self.stages.items():
             spec = self.specs[graph]
-            outs = module(*(named[n] for n in spec.input_names))
+            outs = module(*(named.get(n) if n in RADAR_INDEX_INPUTS else named[n] for n in spec.input_names))
             named.update(zip(spec.output_names, outs if isinstance(outs, (tuple, list)) else (outs,)))
         dec = self.specs["fusion_decoder"]
         new_state = {s_in: named[s_out] for s_in, s_out in dec.state_pairs()}

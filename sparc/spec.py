@@ -23,14 +23,15 @@ from dataclasses import dataclass
 from sparc.config import SpaRCConfig
 
 GRAPH_NAMES = ("camera_backbone", "radar_encoder", "fusion_decoder")
-PRECISIONS = ("fp32", "fp16")
+PRECISIONS = ("fp32", "fp16", "int8")
+DEFAULT_PRECISIONS = ("fp32", "fp16")  # sparc-export without --precision; int8 on request
 
 
 @dataclass(frozen=True)
 class TensorSpec:
     name: str
     shape: tuple[int, ...]
-    dtype: str  # numpy dtype name: uint8, bool, int64, float32, float16
+    dtype: str  # numpy dtype name: uint8, bool, int32, int64, float32, float16
     doc: str = ""
     state: str | None = None  # for a state input: "zeros" or "identity" (its initial value); outputs: None
     state_of: str | None = None  # for a state output: the input it replaces next frame
@@ -116,6 +117,36 @@ def camera_backbone_spec(cfg: SpaRCConfig, precision: str = "fp32") -> GraphSpec
     )
 
 
+def radar_index_specs(cfg: SpaRCConfig) -> tuple[TensorSpec, ...]:
+    """The radar encoder's int32 index inputs, made by the torch-free radar preprocessing
+    (sparc.runtime.preprocess.radar_order) because their codes need more than 32 bits (DESIGN.md).
+
+    L = U-Net levels (radar.num_stages; Tiny: 1), O = serialization orders (radar.orders; Tiny: z only).
+    """
+    p, r = cfg.max_radar_points, cfg.radar
+    if r.mode == "neighbour":
+        return (
+            TensorSpec("radar_perm", (1, 1, p), "int32", "z-order: sorted position -> slot, valid first"),
+        )
+    levels, orders = r.num_stages, len(r.orders)
+    specs = [
+        TensorSpec(
+            "radar_perm", (levels, orders, p), "int32", "per level and order: sorted position -> slot"
+        ),
+        TensorSpec("radar_inverse", (levels, orders, p), "int32", "per level and order: slot -> position"),
+    ]
+    if levels > 1:
+        specs.append(
+            TensorSpec(
+                "radar_pool", (levels - 1, p), "int32", "level l -> l+1: representative slot of each slot"
+            )
+        )
+    return tuple(specs)
+
+
+RADAR_INDEX_INPUTS = ("radar_perm", "radar_inverse", "radar_pool")  # every name radar_index_specs uses
+
+
 def radar_encoder_spec(cfg: SpaRCConfig, precision: str = "fp32") -> GraphSpec:
     p = cfg.max_radar_points
     return GraphSpec(
@@ -123,6 +154,7 @@ def radar_encoder_spec(cfg: SpaRCConfig, precision: str = "fp32") -> GraphSpec:
         inputs=(
             TensorSpec("radar_points", (p, 7), "float32", "x, y, z, rcs, vx_comp, vy_comp, dt; zero padded"),
             TensorSpec("radar_valid", (p,), "bool", "True for real points"),
+            *radar_index_specs(cfg),
         ),
         outputs=(
             TensorSpec(
@@ -143,7 +175,7 @@ def fusion_decoder_spec(cfg: SpaRCConfig, precision: str = "fp32") -> GraphSpec:
     inputs = (
         *cam.outputs,
         *rad.outputs,
-        *rad.inputs,
+        *rad.inputs[:2],  # radar_points, radar_valid (the index inputs are the encoder's only)
         TensorSpec("ego2img", (cfg.num_cams, 4, 4), "float32", "reference frame -> network-input pixels"),
         *mem_in,
         TensorSpec("ego_delta", (4, 4), "float32", "previous reference frame -> current reference frame"),

@@ -1,4 +1,6 @@
-"""Radar sweeps of a Frame -> the radar encoder's inputs (`radar_points` [P, 7], `radar_valid` [P]).
+"""Radar sweeps of a Frame -> the radar encoder's inputs (`radar_points` [P, 7], `radar_valid` [P], and
+with a config the int32 serialization/pooling indices of `sparc.spec.radar_index_specs`, computed
+exactly in int64 by `sparc.runtime.preprocess.radar_order`).
 
 Per sweep: read the file or take the live array (nuScenes 18-field PCD with the devkit's default filters, or TruckScenes
 fields by name), drop rows with NaN, move positions and velocities into the frame's reference frame
@@ -20,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sparc.calib import apply_points, apply_vectors, sweep_to_reference
+from sparc.runtime.preprocess.radar_order import RadarOrder
 from sparc.runtime.sources.errors import (
     CorruptFileError,
     FrameIssue,
@@ -172,11 +175,12 @@ class RadarInput:
     points: np.ndarray  # (P, 7) float32, zero padded
     valid: np.ndarray  # (P,) bool
     report: RadarReport
+    indices: dict[str, np.ndarray] = field(default_factory=dict)  # radar_perm, ... (int32; spec names)
 
     @property
     def arrays(self) -> dict[str, np.ndarray]:
         """The radar encoder's spec-named inputs."""
-        return {"radar_points": self.points, "radar_valid": self.valid}
+        return {"radar_points": self.points, "radar_valid": self.valid, **self.indices}
 
     @property
     def issues(self) -> list[FrameIssue]:
@@ -209,7 +213,9 @@ class RadarPreprocessor:
         point_cloud_range: Sequence[float],
         radar_format: str = "nuscenes",
         on_error: str = "degrade",
+        order: RadarOrder | None = None,
     ) -> None:
+        """order: the radar encoder's index computation (from_config sets it); None: points only."""
         if max_points < 1:
             raise ValueError(f"max_points={max_points}: need at least 1 slot")
         if len(point_cloud_range) != 6:
@@ -223,11 +229,14 @@ class RadarPreprocessor:
         self.reader = RADAR_READERS[radar_format]
         self.array_reader = RADAR_ARRAY_READERS[radar_format]
         self.on_error = check_policy(on_error)
+        if order is not None and order.num_points != self.max_points:
+            raise ValueError(f"order is for {order.num_points} slots, max_points={max_points}")
+        self.order = order
 
     @classmethod
     def from_config(cls, cfg, radar_format: str = "nuscenes", on_error: str = "degrade") -> RadarPreprocessor:
-        """From a SpaRCConfig (max_radar_points, point_cloud_range)."""
-        return cls(cfg.max_radar_points, cfg.point_cloud_range, radar_format, on_error)
+        """From a SpaRCConfig (max_radar_points, point_cloud_range, the radar encoder's index inputs)."""
+        return cls(cfg.max_radar_points, cfg.point_cloud_range, radar_format, on_error, RadarOrder(cfg))
 
     def __call__(self, frame: Frame) -> RadarInput:
         report = RadarReport()
@@ -253,7 +262,8 @@ class RadarPreprocessor:
                     "radar encoder runs on padding only",
                 )
             )
-        return RadarInput(points=points, valid=valid, report=report)
+        indices = self.order(points, valid) if self.order is not None else {}
+        return RadarInput(points=points, valid=valid, report=report, indices=indices)
 
     # ------------------------------------------------------------------ steps
 

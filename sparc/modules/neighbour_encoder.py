@@ -21,16 +21,15 @@ from torch import nn
 
 from sparc.config import RadarEncoderConfig
 from sparc.modules.ptv3 import NeighbourConv, point_stem
-from sparc.modules.serialization import serialize
 from sparc.ops import gather_rows, knn
 
 CENTRE_STRIDE = 4  # one coarse centre per 4 valid points along the z-order (not in the paper)
 
 
-def coarse_centres(grid: torch.Tensor, valid: torch.Tensor, depth: int):
-    """Every CENTRE_STRIDE-th valid point along the z-order: slots [M] int64 and valid [M] bool."""
-    perm, _ = serialize(grid, valid, depth, "z")  # valid points first
-    picks = torch.arange(0, perm.shape[0], CENTRE_STRIDE, dtype=torch.int64, device=grid.device)  # (M,)
+def coarse_centres(perm: torch.Tensor, valid: torch.Tensor):
+    """Every CENTRE_STRIDE-th valid point along the z-order (perm [P] int32, valid points first; from
+    the radar preprocessing): slots [M] int32 and valid [M] bool."""
+    picks = torch.arange(0, perm.shape[0], CENTRE_STRIDE, dtype=torch.int64, device=perm.device)  # (M,)
     slots = gather_rows(perm, picks)  # (M,)
     return slots, gather_rows(valid, slots)
 
@@ -38,10 +37,9 @@ def coarse_centres(grid: torch.Tensor, valid: torch.Tensor, depth: int):
 class NeighbourEncoder(nn.Module):
     """Tiny's radar encoder: features [P, 7] -> [P, neighbour_channels]."""
 
-    def __init__(self, r: RadarEncoderConfig, depth: int):
+    def __init__(self, r: RadarEncoderConfig):
         super().__init__()
         c = r.neighbour_channels
-        self.depth = depth
         self.k = r.neighbour_k
         self.embed = point_stem(r.in_channels, c, r.embed_depth)
         self.fine = NeighbourConv(c, c)
@@ -50,13 +48,14 @@ class NeighbourEncoder(nn.Module):
         self.norm = nn.LayerNorm(c)
 
     def forward(
-        self, feats: torch.Tensor, xyz: torch.Tensor, grid: torch.Tensor, valid: torch.Tensor
+        self, feats: torch.Tensor, xyz: torch.Tensor, valid: torch.Tensor, perm: torch.Tensor
     ) -> torch.Tensor:
+        """feats [P, 7], xyz [P, 3] metres, valid [P], perm [1, 1, P] int32 (z-order, radar_perm)."""
         k = min(self.k, xyz.shape[0])
         x = self.embed(feats)  # (P, C)
         idx, nbr_valid = knn(xyz, xyz, valid, k)  # (P, k)
         x = x + self.fine(x, xyz, xyz, idx, nbr_valid)
-        slots, centre_valid = coarse_centres(grid, valid, self.depth)  # (M,)
+        slots, centre_valid = coarse_centres(perm[0, 0], valid)  # (M,)
         centre_xyz = gather_rows(xyz, slots)  # (M, 3)
         centre_nbrs = gather_rows(idx, slots), gather_rows(nbr_valid, slots)  # (M, k) each
         centre = self.coarse(x, xyz, centre_xyz, *centre_nbrs)  # (M, C)

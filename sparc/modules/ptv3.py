@@ -13,6 +13,10 @@ Every level of the U-Net keeps all P slots; a validity mask says which slots hol
 - Grid pooling (stride 2): parent cell = grid // 2; the first point of each parent cell along the
   z-order is the cell's representative (valid at the coarser level); features Linear then max-reduced
   into it, coordinates averaged. Unpooling gathers each point's representative's coarse features.
+- The integer work (serialization codes, orders, cells) is not in here: the graph takes, per level, the
+  int32 permutations of every order and the representative of every slot (`radar_perm`,
+  `radar_inverse`, `radar_pool` in sparc.spec; sparc.runtime.preprocess.radar_order makes them) and
+  only gathers/scatters with them.
 """
 
 from __future__ import annotations
@@ -23,7 +27,6 @@ import torch
 from torch import nn
 
 from sparc.config import ConfigError, RadarEncoderConfig
-from sparc.modules.serialization import inverse_permutation, serialize, sort_key, z_order_code
 from sparc.ops import gather_rows, knn
 
 REL_POS_SCALE_M = 4.0  # metres; relative neighbour offsets are divided by this (typical radar spacing)
@@ -56,32 +59,29 @@ class DropPath(nn.Module):
 
 
 class PointLevel:
-    """The points of one U-Net level: coordinates, cells, validity, and cached orders and neighbours."""
+    """The points of one U-Net level: coordinates, validity, the orders' permutations, cached neighbours."""
 
     def __init__(
         self,
         xyz: torch.Tensor,
-        grid: torch.Tensor,
         valid: torch.Tensor,
-        depth: int,
-        orders: list[str],
+        perm: torch.Tensor,
+        inverse: torch.Tensor,
+        order_ids: list[int],
         k: int,
     ):
         self.xyz = xyz  # (P, 3) metres (cell means at coarse levels)
-        self.grid = grid  # (P, 3) int64 cells of this level
         self.valid = valid  # (P,) bool
-        self.depth = depth  # bits per axis of `grid`
-        self.orders = orders
+        self.perm = perm  # (O, P) int32: sorted position -> slot, per serialization order
+        self.inverse = inverse  # (O, P) int32: slot -> sorted position
+        self.order_ids = order_ids  # block i uses order order_ids[i % O] (shuffled in training)
         self.k = min(k, xyz.shape[0])
-        self._orders: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}
         self._nbrs: tuple[torch.Tensor, torch.Tensor] | None = None
 
     def order(self, index: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """(perm, inverse) of serialization order `index % len(orders)`, computed once per level."""
-        name = self.orders[index % len(self.orders)]
-        if name not in self._orders:
-            self._orders[name] = serialize(self.grid, self.valid, self.depth, name)
-        return self._orders[name]
+        """(perm, inverse) [P] of serialization order `index % O`."""
+        o = self.order_ids[index % len(self.order_ids)]
+        return self.perm[o], self.inverse[o]
 
     def neighbours(self) -> tuple[torch.Tensor, torch.Tensor]:
         """k nearest valid points of every slot: idx [P, k] int64, nbr_valid [P, k] bool (cached)."""
@@ -188,28 +188,6 @@ class Block(nn.Module):
         return x + self.drop_path(self.mlp(self.norm2(x)))
 
 
-def pool_cells(grid: torch.Tensor, valid: torch.Tensor, depth: int):
-    """Parent cells (grid // 2) and their representatives, the first point of each cell along z-order.
-
-    Returns parent [P, 3] int64, rep [P] int64 (slot of each point's representative; an invalid point
-    is its own) and coarse_valid [P] bool (slots that are representatives of valid points).
-    """
-    p = grid.shape[0]
-    # Integer floor division as `//`: torch.div(..., rounding_mode=...) exports through float32 (inexact).
-    parent = grid // 2  # (P, 3)
-    code = z_order_code(parent, max(depth - 1, 1))  # (P,)
-    perm = torch.argsort(sort_key(code, valid, depth))
-    cell = gather_rows(code, perm)  # (P,) sorted cell codes (valid ones first)
-    sorted_valid = gather_rows(valid, perm)  # (P,)
-    first = torch.cat([sorted_valid[:1], (cell[1:] != cell[:-1]) & sorted_valid[1:]])  # (P,)
-    group = torch.clamp_min(torch.cumsum(first.to(torch.int64), dim=0) - 1, 0)  # (P,) cell rank
-    pos = torch.arange(p, dtype=torch.int64, device=grid.device)
-    first_pos = torch.full_like(pos, p - 1).scatter_reduce(0, group, pos, "amin")  # (P,) per group
-    rep_sorted = torch.where(sorted_valid, gather_rows(perm, gather_rows(first_pos, group)), perm)
-    rep = gather_rows(rep_sorted, inverse_permutation(perm))  # (P,) slot order
-    return parent, rep, valid & (rep == pos)
-
-
 class GridPooling(nn.Module):
     """Stride-2 grid pooling into representative slots: Linear, max over the cell, LN + GELU."""
 
@@ -219,9 +197,12 @@ class GridPooling(nn.Module):
         self.norm = nn.LayerNorm(channels)
         self.act = nn.GELU()
 
-    def forward(self, x: torch.Tensor, level: PointLevel):
-        """Returns (coarse features [P, C], the coarse PointLevel, rep [P] point -> representative)."""
-        parent, rep, coarse_valid = pool_cells(level.grid, level.valid, level.depth)
+    def forward(self, x: torch.Tensor, level: PointLevel, rep: torch.Tensor):
+        """rep [P] int32: representative slot of each slot (radar_pool). Returns (coarse features [P, C],
+        coarse xyz [P, 3] (cell means at representative slots), coarse_valid [P])."""
+        slot = torch.arange(rep.shape[0], dtype=rep.dtype, device=rep.device)
+        coarse_valid = level.valid & (rep == slot)  # (P,) representatives of valid points
+        rep = rep.to(torch.int64)  # scatter indices (values < P)
         f = self.proj(x)  # (P, C)
         init = torch.full_like(f, torch.finfo(f.dtype).min)
         f = init.scatter_reduce(0, rep[:, None].expand_as(f), f, "amax")  # (P, C) max into representatives
@@ -230,8 +211,7 @@ class GridPooling(nn.Module):
         sums = torch.zeros_like(level.xyz).scatter_add(0, rep[:, None].expand_as(level.xyz), level.xyz * w)
         count = torch.zeros_like(w).scatter_add(0, rep[:, None], w)  # (P, 1)
         xyz = sums / count.clamp_min(1.0)  # (P, 3) cell means at representative slots
-        coarse = PointLevel(xyz, parent, coarse_valid, max(level.depth - 1, 1), level.orders, level.k)
-        return f, coarse, rep
+        return f, xyz, coarse_valid
 
 
 class GridUnpooling(nn.Module):
@@ -255,10 +235,10 @@ def _blocks(
 class PTv3UNet(nn.Module):
     """The reduced PTv3 U-Net over static point slots: features [P, 7] -> [P, out_channels]."""
 
-    def __init__(self, r: RadarEncoderConfig, depth: int):
+    def __init__(self, r: RadarEncoderConfig):
         super().__init__()
         s = r.num_stages
-        self.r, self.depth = r, depth
+        self.r = r
         enc, dec = r.enc_channels, r.dec_channels
         self.embed = point_stem(r.in_channels, r.embed_channels, r.embed_depth)
         self.embed_proj = nn.Linear(r.embed_channels, enc[0]) if r.embed_channels != enc[0] else nn.Identity()
@@ -282,30 +262,38 @@ class PTv3UNet(nn.Module):
             )
             n, m = n + d, m + d
 
-    def _orders(self) -> list[str]:
-        orders = list(self.r.orders)
+    def _order_ids(self) -> list[int]:
+        ids = list(range(len(self.r.orders)))
         if self.training and self.r.shuffle_orders:
-            orders = [orders[i] for i in torch.randperm(len(orders)).tolist()]
-        return orders
+            ids = torch.randperm(len(ids)).tolist()
+        return ids
 
     def forward(
-        self, feats: torch.Tensor, xyz: torch.Tensor, grid: torch.Tensor, valid: torch.Tensor
+        self,
+        feats: torch.Tensor,
+        xyz: torch.Tensor,
+        valid: torch.Tensor,
+        perm: torch.Tensor,
+        inverse: torch.Tensor,
+        pool: torch.Tensor | None,
     ) -> torch.Tensor:
-        """feats [P, 7] normalised, xyz [P, 3] metres, grid [P, 3] int64 level-0 cells, valid [P]."""
-        level = PointLevel(xyz, grid, valid, self.depth, self._orders(), self.r.cpe_neighbours)
+        """feats [P, 7] normalised, xyz [P, 3] metres, valid [P]; perm/inverse [L, O, P] int32 and pool
+        [L-1, P] int32 (sparc.spec.radar_index_specs)."""
+        level = PointLevel(xyz, valid, perm[0], inverse[0], self._order_ids(), self.r.cpe_neighbours)
         x = self.embed_proj(self.embed(feats))  # (P, enc_channels[0])
-        x, skips = self._encode(x, level)
+        x, skips = self._encode(x, level, perm, inverse, pool)
         return self._decode(x, skips)
 
-    def _encode(self, x: torch.Tensor, level: PointLevel):
+    def _encode(self, x: torch.Tensor, level: PointLevel, perm, inverse, pool):
         """Encoder stages; returns the deepest features and (features, level, rep) of every finer stage."""
         skips = []
         for i, blocks in enumerate(self.encoder):
             if i > 0:
-                pooled, coarse, rep = self.pools[i - 1](x, level)
+                rep = pool[i - 1]  # (P,) int32
+                pooled, xyz, valid = self.pools[i - 1](x, level, rep)
                 skips.append((x, level, rep))
-                x, level = pooled, coarse
-                level.orders = self._orders()
+                x = pooled
+                level = PointLevel(xyz, valid, perm[i], inverse[i], self._order_ids(), self.r.cpe_neighbours)
             for blk in blocks:
                 x = blk(x, level)
         return x, skips

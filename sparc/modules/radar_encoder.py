@@ -2,9 +2,15 @@
 
 Input points are (x, y, z, rcs, vx_comp, vy_comp, dt) in the reference frame with raw rcs. Inside:
 padded slots are zeroed (so their values never matter), rcs is normalised by `cfg.rcs_norm`, xyz by
-the point-cloud range to [0, 1], the level-0 grid cells are computed at `radar.grid_size`, and the
-points go through the reduced PTv3 U-Net (`radar.mode == "ptv3"`, Small/Base/Large) or Tiny's
-neighbour aggregation (`"neighbour"`). Padded slots of the output are exactly zero.
+the point-cloud range to [0, 1], and the points go through the reduced PTv3 U-Net (`radar.mode ==
+"ptv3"`, Small/Base/Large) or Tiny's neighbour aggregation (`"neighbour"`). Padded slots of the output
+are exactly zero.
+
+The serialization orders and pooling cells come in as int32 inputs (`sparc.spec.radar_index_specs`:
+radar_perm, radar_inverse, radar_pool), computed exactly in numpy int64 by the radar preprocessing
+(`sparc.runtime.preprocess.radar_order`): the 48-bit codes never enter the graph (OpenVINO and TensorRT
+compute int64 in int32). A caller that passes points only (a training loop, a notebook) gets them
+computed here by the same numpy code.
 """
 
 from __future__ import annotations
@@ -16,7 +22,8 @@ from sparc.config import SpaRCConfig
 from sparc.errors import ModelError
 from sparc.modules.neighbour_encoder import NeighbourEncoder
 from sparc.modules.ptv3 import PTv3UNet
-from sparc.modules.serialization import bit_depth, grid_cells, grid_coords
+from sparc.runtime.preprocess.radar_order import RadarOrder
+from sparc.spec import radar_index_specs
 
 
 class RadarInputError(ModelError, ValueError):
@@ -31,14 +38,13 @@ class RadarEncoder(nn.Module):
         r = cfg.radar
         self.num_points = cfg.max_radar_points
         self.out_channels = r.out_channels
-        self.grid_size = float(r.grid_size)
-        self.cells = grid_cells(cfg)
-        depth = bit_depth(cfg)
+        self.order = RadarOrder(cfg)  # numpy int64 serialization/pooling -> int32 index inputs
+        self.index_specs = radar_index_specs(cfg)
         pcr = torch.tensor(cfg.point_cloud_range, dtype=torch.float32)
         self.register_buffer("pcr_min", pcr[:3].clone(), persistent=False)
         self.register_buffer("pcr_size", pcr[3:] - pcr[:3], persistent=False)
         self.register_buffer("rcs_norm", torch.tensor(cfg.rcs_norm, dtype=torch.float32), persistent=False)
-        self.body = PTv3UNet(r, depth) if r.mode == "ptv3" else NeighbourEncoder(r, depth)
+        self.body = PTv3UNet(r) if r.mode == "ptv3" else NeighbourEncoder(r)
 
     def _check(self, radar_points: torch.Tensor, radar_valid: torch.Tensor) -> None:
         p = self.num_points
@@ -58,10 +64,29 @@ class RadarEncoder(nn.Module):
         rcs = (points[:, 3:4] - self.rcs_norm[0]) / self.rcs_norm[1]  # (P, 1)
         return torch.cat([xyz, rcs, points[:, 4:]], dim=1)  # (P, 7)
 
-    def forward(self, radar_points: torch.Tensor, radar_valid: torch.Tensor) -> torch.Tensor:
+    def indices(self, radar_points: torch.Tensor, radar_valid: torch.Tensor) -> list[torch.Tensor]:
+        """The index inputs computed from the points (numpy, exact), on the points' device."""
+        arrays = self.order(radar_points.detach().cpu().numpy(), radar_valid.detach().cpu().numpy())
+        return [torch.from_numpy(arrays[t.name]).to(radar_points.device) for t in self.index_specs]
+
+    def forward(
+        self,
+        radar_points: torch.Tensor,
+        radar_valid: torch.Tensor,
+        radar_perm: torch.Tensor | None = None,
+        radar_inverse: torch.Tensor | None = None,
+        radar_pool: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """Index inputs as in sparc.spec.radar_index_specs (Tiny: radar_perm only); None: computed here."""
         self._check(radar_points, radar_valid)
+        if radar_perm is None:
+            radar_perm, *rest = self.indices(radar_points, radar_valid)
+            radar_inverse, radar_pool = (*rest, None, None)[:2]
         points = torch.where(radar_valid[:, None], radar_points, torch.zeros_like(radar_points))  # (P, 7)
         xyz = points[:, :3]  # (P, 3) metres
-        grid = grid_coords(xyz, self.pcr_min, self.grid_size, self.cells)  # (P, 3) int64
-        feats = self.body(self.normalise(points), xyz, grid, radar_valid)  # (P, C)
+        feats = self.normalise(points)  # (P, 7)
+        if isinstance(self.body, PTv3UNet):
+            feats = self.body(feats, xyz, radar_valid, radar_perm, radar_inverse, radar_pool)  # (P, C)
+        else:
+            feats = self.body(feats, xyz, radar_valid, radar_perm)  # (P, C)
         return torch.where(radar_valid[:, None], feats, torch.zeros_like(feats))

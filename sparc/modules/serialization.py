@@ -5,38 +5,29 @@ code on one of four curves (`SERIAL_ORDERS`): z-order (Morton), transposed z-ord
 Hilbert and transposed Hilbert. Sorting points by code puts spatially close points next to each other,
 so fixed-size patches along the order are local neighbourhoods.
 
-Everything is static for export: the bit depth comes from the config's range (never from the data),
-the bit loops are unrolled over that fixed depth, and only int64 And/Xor/Mul/Sum/Where ops and one
-argsort (ONNX TopK) are used. Codes of invalid points are the largest code, so they sort last.
+The codes need up to 48 bits, so the deployed path computes them outside the graph, exactly in numpy
+int64 (`sparc.runtime.preprocess.radar_order`, fed to the radar encoder as int32 permutations and
+pooling indices; DESIGN.md "The three graphs"). This torch implementation is the reference those
+arrays are tested against. Codes of invalid points are the largest code, so they sort last.
 """
 
 from __future__ import annotations
 
-import math
-
 import torch
 
 from sparc.config import ConfigError, SpaRCConfig
-
-MAX_BIT_DEPTH = 16  # bits per axis; PTv3's limit, and it keeps code * P inside int64
+from sparc.runtime.preprocess import radar_order
+from sparc.runtime.preprocess.radar_order import MAX_BIT_DEPTH  # noqa: F401  (re-exported)
 
 
 def grid_cells(cfg: SpaRCConfig) -> tuple[int, int, int]:
     """Number of grid cells along x, y, z of the point-cloud range at `cfg.radar.grid_size`."""
-    pcr, gs = cfg.point_cloud_range, cfg.radar.grid_size
-    # The small tolerance keeps e.g. 102.4 / 0.05 = 2048.0000000000002 at 2048 cells.
-    return tuple(max(1, math.ceil((pcr[i + 3] - pcr[i]) / gs - 1e-6)) for i in range(3))
+    return radar_order.grid_cells(cfg.point_cloud_range, cfg.radar.grid_size)
 
 
 def bit_depth(cfg: SpaRCConfig) -> int:
     """Fixed bits per axis of the level-0 grid: enough for the largest cell index of the range."""
-    depth = max(1, max((n - 1).bit_length() for n in grid_cells(cfg)))
-    if depth > MAX_BIT_DEPTH:
-        raise ConfigError(
-            f"radar.grid_size={cfg.radar.grid_size} over point_cloud_range={cfg.point_cloud_range} needs "
-            f"{depth} bits per axis (max {MAX_BIT_DEPTH}); use a coarser grid_size or a smaller range"
-        )
-    return depth
+    return radar_order.bit_depth(cfg.point_cloud_range, cfg.radar.grid_size)
 
 
 def grid_coords(
@@ -135,3 +126,23 @@ def serialize(grid: torch.Tensor, valid: torch.Tensor, depth: int, order: str):
     key = sort_key(encode(grid, depth, order), valid, depth)  # (P,)
     perm = torch.argsort(key)
     return perm, inverse_permutation(perm)
+
+
+def pool_cells(grid: torch.Tensor, valid: torch.Tensor, depth: int):
+    """Parent cells (grid // 2) and their representatives, the first point of each cell along z-order.
+
+    Returns parent [P, 3] int64, rep [P] int64 (slot of each point's representative; an invalid point
+    is its own) and coarse_valid [P] bool (slots that are representatives of valid points).
+    """
+    p = grid.shape[0]
+    parent = grid // 2  # (P, 3)
+    code = z_order_code(parent, max(depth - 1, 1))  # (P,)
+    perm = torch.argsort(sort_key(code, valid, depth))
+    cell, sorted_valid = code[perm], valid[perm]  # (P,) sorted cell codes (valid ones first)
+    first = torch.cat([sorted_valid[:1], (cell[1:] != cell[:-1]) & sorted_valid[1:]])  # (P,)
+    group = torch.clamp_min(torch.cumsum(first.to(torch.int64), dim=0) - 1, 0)  # (P,) cell rank
+    pos = torch.arange(p, dtype=torch.int64, device=grid.device)
+    first_pos = torch.full_like(pos, p - 1).scatter_reduce(0, group, pos, "amin")  # (P,) per group
+    rep_sorted = torch.where(sorted_valid, perm[first_pos[group]], perm)
+    rep = rep_sorted[inverse_permutation(perm)]  # (P,) slot order
+    return parent, rep, valid & (rep == pos)

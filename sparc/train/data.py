@@ -29,7 +29,7 @@ class PreparedFrame:
     """One frame's graph inputs (spec names, numpy) and targets."""
 
     frame: object  # the source's Frame (poses, tokens, scene_start)
-    arrays: dict[str, np.ndarray]  # images, ego2img, radar_points, radar_valid
+    arrays: dict[str, np.ndarray]  # images, ego2img, the radar encoder's inputs (points, valid, indices)
     targets: FrameTargets | None
 
 
@@ -115,12 +115,7 @@ class TrainFrames:
             return self._cache[index]
         frame = self.frames[index]
         cam, rad = self.camera(frame), self.radar(frame)
-        arrays = {
-            "images": cam.images,
-            "ego2img": cam.ego2img,
-            "radar_points": rad.points,
-            "radar_valid": rad.valid,
-        }
+        arrays = {"images": cam.images, "ego2img": cam.ego2img, **rad.arrays}
         targets = None
         if self.annotations is not None:
             targets = self.annotations.targets(

@@ -4,7 +4,8 @@ The graphs have exactly the interfaces of `sparc.spec.graph_specs(cfg)` and comp
 deterministic functions of their inputs, so that schedule equality, memory carry-over and resets
 are observable without the real model:
 - camera_backbone: average pooling (stride 16 / 32) of the images and a fixed 1x1 convolution;
-- radar_encoder: a fixed linear map of the points, zeroed where radar_valid is False;
+- radar_encoder: a fixed linear map of the points, zeroed where radar_valid is False (its int32 index
+  inputs, sparc.spec.radar_index_specs, are declared and must be fed, but not used);
 - fusion_decoder: scores = sigmoid(base + 0.01 * mean(features) + mean(memory) * prev_exists + 0.1 dt),
   fixed labels, boxes = fixed boxes with the score added to x; new memory = 0.5 * memory *
   prev_exists + mean(features); box_valid False for every 7th box.
@@ -20,6 +21,7 @@ from onnx import TensorProto, helper, numpy_helper
 
 from sparc.config import reduced_config
 from sparc.runtime.manifest import write_manifest
+from sparc.runtime.preprocess.radar_order import radar_indices
 from sparc.runtime.sources.errors import FrameIssue
 from sparc.runtime.sources.frame import Frame
 from sparc.runtime.types import Preprocessed
@@ -28,6 +30,7 @@ from sparc.spec import graph_specs
 _DT = {
     "uint8": TensorProto.UINT8,
     "bool": TensorProto.BOOL,
+    "int32": TensorProto.INT32,
     "int64": TensorProto.INT64,
     "float32": TensorProto.FLOAT,
     "float16": TensorProto.FLOAT16,
@@ -238,4 +241,5 @@ class DummyRadar:
             if frame.sample_token in self.degraded
             else []
         )
-        return Preprocessed({"radar_points": pts, "radar_valid": valid}, issues)
+        indices = radar_indices(self.cfg, np.nan_to_num(pts), valid)  # as RadarPreprocessor feeds them
+        return Preprocessed({"radar_points": pts, "radar_valid": valid, **indices}, issues)

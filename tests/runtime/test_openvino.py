@@ -1,6 +1,8 @@
-"""--backend openvino: its f32 graphs agree with ONNX Runtime within the export's tolerances, the radar
-encoder's int64 disagreement is caught and that graph runs in ONNX Runtime (reported), `best` picks per
-graph from the recorded validation, and a missing openvino package gives the typed error."""
+"""--backend openvino: its f32 graphs agree with ONNX Runtime within the export's tolerances (the radar
+encoder too, now that its int64 serialization work is done in the preprocessing and fed as int32), a
+graph whose OpenVINO validation failed runs in ONNX Runtime (reported; tested with an injected failing
+record), `best` picks per graph from the recorded validation, and a missing openvino package gives the
+typed error."""
 
 from __future__ import annotations
 
@@ -63,13 +65,13 @@ def test_fusion_decoder_f32_matches_ort_at_detection_level(chains):
     assert d["passed"], d
 
 
-def test_radar_encoder_disagreement_is_detected(chains):
-    """OpenVINO's CPU plugin computes int64 in int32; the serialization codes need 48 bits."""
+def test_radar_encoder_f32_matches_ort_within_the_fp32_tolerance(chains):
+    """OpenVINO's CPU plugin computes int64 in int32; the 48-bit serialization codes now stay outside
+    the graph (int32 permutations and pooling indices are fed), so the graphs agree."""
     _, ref, test = chains
-    score, worst = judged_error(
-        ref[0]["radar_feats"], test[0]["radar_feats"], tolerance_for("fp32", "radar_feats")
-    )
-    assert score > 1.0, f"expected the known radar-encoder disagreement, got {worst}"
+    for r, t in zip(ref, test):
+        score, worst = judged_error(r["radar_feats"], t["radar_feats"], tolerance_for("fp32", "radar_feats"))
+        assert score <= 1.0, worst
 
 
 def _with_records(tiny_export, tmp_path, records):
@@ -89,7 +91,7 @@ def _rec(passed, ms):
 
 RECORDS = {
     "camera_backbone": {"fp32": _rec(True, 300.0), "bf16": _rec(True, 50.0)},
-    "radar_encoder": {"fp32": _rec(False, 17.0), "bf16": _rec(False, 13.0)},
+    "radar_encoder": {"fp32": _rec(False, 17.0), "bf16": _rec(False, 13.0)},  # injected failures
     "fusion_decoder": {"fp32": _rec(True, 290.0), "bf16": _rec(False, 160.0)},
 }
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from sparc.calib import make_transform
-from sparc.runtime.preprocess.radar import RadarPreprocessor
+from sparc.runtime.preprocess.radar import RadarInput, RadarPreprocessor, RadarReport
 from sparc.runtime.sources.errors import CorruptFileError, MissingFileError
 from sparc.runtime.sources.frame import Frame, RadarSweepRecord
 from sparc.runtime.sources.pcd import NUSCENES_RADAR_FIELDS, write_nuscenes_radar_pcd
@@ -183,3 +183,23 @@ def test_live_sweep_of_the_wrong_shape_is_skipped_and_named(tmp_path):
     assert any(
         i.kind == "corrupt_file" and i.sensor == "RADAR_FRONT" and "[n, 18]" in i.message for i in out.issues
     )
+
+
+def test_from_config_feeds_the_radar_encoders_int32_indices():
+    from sparc.config import reduced_config
+    from sparc.runtime.preprocess.radar_order import radar_indices
+    from sparc.spec import radar_encoder_spec
+
+    cfg = reduced_config("base", max_radar_points=256)
+    pre = RadarPreprocessor.from_config(cfg)
+    rng = np.random.default_rng(0)
+    points = np.zeros((256, 7), np.float32)
+    points[:100, :3] = rng.uniform(-40, 40, (100, 3))
+    valid = np.arange(256) < 100
+    got = pre.order(points, valid)
+    spec = radar_encoder_spec(cfg)
+    assert sorted(got) == sorted(t.name for t in spec.inputs if t.dtype == "int32")
+    for name, arr in radar_indices(cfg, points, valid).items():
+        np.testing.assert_array_equal(got[name], arr)
+    arrays = RadarInput(points, valid, RadarReport(), got).arrays
+    assert set(arrays) == set(spec.input_names)

@@ -4,8 +4,9 @@ import pytest
 import torch
 
 from sparc.config import PRESETS, reduced_config
-from sparc.modules.ptv3 import Block, PointLevel, pool_cells
+from sparc.modules.ptv3 import Block, PointLevel
 from sparc.modules.radar_encoder import RadarEncoder, RadarInputError
+from sparc.modules.serialization import pool_cells, serialize
 
 torch.set_num_threads(2)
 
@@ -106,7 +107,10 @@ def test_block_output_at_valid_slots_ignores_invalid_slot_features():
     block = Block(64, 2, 64, cfg.radar, 0.0, order_index=2).eval()  # Hilbert order
     pts, valid = radar_points(80, seed=8)
     grid = torch.div(pts[:, :3] + 60.0, 0.5, rounding_mode="floor").to(torch.int64)
-    level = PointLevel(pts[:, :3], grid, valid, 8, ["z", "z-trans", "hilbert", "hilbert-trans"], 16)
+    orders = [serialize(grid, valid, 8, o) for o in ["z", "z-trans", "hilbert", "hilbert-trans"]]
+    perm = torch.stack([a for a, _ in orders]).to(torch.int32)  # (O, P)
+    inverse = torch.stack([b for _, b in orders]).to(torch.int32)
+    level = PointLevel(pts[:, :3], valid, perm, inverse, [0, 1, 2, 3], 16)
     x = torch.randn(P, 64)
     x_junk = torch.where(valid[:, None], x, torch.randn(P, 64) * 50.0)
     with torch.no_grad():
