@@ -43,6 +43,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--reduced", action="store_true", help="the variant's reduced test config")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar")
+    p.add_argument(
+        "--train-bn",
+        action="store_true",
+        help="backbone BatchNorm in train mode (from scratch, without ImageNet weights); default: frozen",
+    )
     return p
 
 
@@ -70,6 +75,7 @@ def main(argv: list[str] | None = None) -> int:
             reduced=a.reduced,
             threads=a.threads,
             progress=not a.no_progress,
+            freeze_bn=not a.train_bn,
         )
         result = train(tc, resume=a.resume)
     except SparcError as err:
