@@ -5,9 +5,9 @@ a provisional manifest in the temporary folder) runs through the runtime's `Dete
 of the accuracy split (`--accuracy-split`, default: the recording's val split, else every scene;
 `--accuracy-frames` caps them, taken in time order): once with the checkpoint's torch stage modules
 (backend "torch", FP32: the reference) and once per exported precision on ONNX Runtime (and OpenVINO
-f32/bf16 with `--backends openvino`). Each run's `Detections.to_nuscenes()` rows are scored with the
-torch-free `sparc.runtime.metrics` (equal to nuscenes-devkit's DetectionEval, tests/runtime/
-test_metrics.py) on the same samples.
+f32/bf16, and int8 when exported, with `--backends openvino`). Each run's `Detections.to_nuscenes()`
+rows are scored with the torch-free `sparc.runtime.metrics` (equal to nuscenes-devkit's
+DetectionEval, tests/runtime/test_metrics.py) on the same samples.
 
 The gate (`NDS_TOLERANCE`): |NDS - NDS(torch fp32)| within 0.01 for fp32 and fp16, 0.02 for bf16 and
 int8. A row outside fails the export; OpenVINO rows are reported, not gating (as its tensor
@@ -178,6 +178,8 @@ def run_accuracy(
             log(f"accuracy: {p} is not run by the runtime's ort backend yet; not measured")
     if "openvino" in backends and "fp32" in precisions:
         runs += [("openvino", "fp32"), ("openvino", "bf16")]
+    if "openvino" in backends and "int8" in precisions:
+        runs += [("openvino", "int8")]
     from sparc.export.frames import _quiet_runtime_logs
 
     log(f"accuracy: {len(runs)} runs over split {split or 'all scenes'} (Detector, memory carried)")

@@ -13,7 +13,7 @@ from sparc.export.errors import ExportError
 from sparc.export.frames import FramesError
 from sparc.export.graphs import DEFAULT_OPSET, OPS_MODES
 from sparc.export.pipeline import ExportOptions, run
-from sparc.spec import PRECISIONS
+from sparc.spec import DEFAULT_PRECISIONS, PRECISIONS
 
 
 def parser() -> argparse.ArgumentParser:
@@ -24,7 +24,7 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument("checkpoint", help="sparc checkpoint (.pt or .safetensors), e.g. from sparc-init")
     p.add_argument("-o", "--output", required=True, help="export directory to create")
-    p.add_argument("--precision", nargs="+", choices=PRECISIONS, default=list(PRECISIONS))
+    p.add_argument("--precision", nargs="+", choices=PRECISIONS, default=list(DEFAULT_PRECISIONS))
     p.add_argument(
         "--ops",
         choices=OPS_MODES,

@@ -23,7 +23,9 @@ import onnx
 from sparc.export.precision import always_fp32, candidate_groups, convert_to_fp16
 from sparc.export.validate import (
     DETECTION_TOLERANCE,
+    ROW_AGREEMENT,
     VALIDATION_THREADS,
+    aligned,
     detection_match,
     judged_error,
     tolerance_for,
@@ -63,8 +65,11 @@ def _session(model: onnx.ModelProto):
     )
 
 
-def measure(model16: onnx.ModelProto, graph: str, spec16: GraphSpec, cases: list[Case]) -> Measurement:
-    """Worst normalised error of an FP16 graph over the cases (frames in order).
+def measure(
+    model16: onnx.ModelProto, graph: str, spec16: GraphSpec, cases: list[Case], precision: str = "fp16"
+) -> Measurement:
+    """Worst normalised error of a reduced-precision graph over the cases (frames in order), against
+    `precision`'s tolerance set (sparc.export.validate.TOLERANCES; the INT8 pass passes "int8").
 
     A graph with state (the decoder) carries its own state from frame to frame, as deployed, and is
     judged at detection level; its memory outputs are not judged directly (entries near the k-th score
@@ -80,36 +85,43 @@ def measure(model16: onnx.ModelProto, graph: str, spec16: GraphSpec, cases: list
         state = {s_in: outs[s_out] for s_in, s_out in pairs}
         results.append(outs)
     if pairs:
-        return _detection_score([c.outputs for c in cases], results)
+        return _detection_score([c.outputs for c in cases], results, precision)
     worst, score = "", 0.0
     for case, outs in zip(cases, results):
         for t in spec16.outputs:
-            s, what = _normalised_error(t.name, case.outputs[t.name], outs[t.name])
+            s, what = _normalised_error(t.name, case.outputs[t.name], outs[t.name], precision)
             if s > score:
                 score, worst = s, what
     return Measurement(score, worst or "all outputs exact")
 
 
-def _detection_score(ref: list[dict], test: list[dict]) -> Measurement:
+def _detection_score(ref: list[dict], test: list[dict], precision: str) -> Measurement:
+    """Detection-level error as validation gates it: matched fraction, centre p95, score delta, and the
+    fraction of top-k rows agreeing within `precision`'s tolerance after matching (ROW_AGREEMENT)."""
     d = detection_match(None, ref, test, "")
     tol = DETECTION_TOLERANCE
+    agree = min(
+        (g.agree for r, t in zip(ref, test) for g in aligned("fusion_decoder", r, t, precision)[1].values()),
+        default=1.0,
+    )
     parts = {
         "unmatched": (1.0 - d["matched"]) / (1.0 - tol["matched"]),
         "centre": d["centre_m_p95"] / tol["centre_m_p95"],
         "score": d["score_delta_max"] / tol["score"],
+        "rows": (1.0 - agree) / (1.0 - ROW_AGREEMENT[precision]),
     }
     what = (
         f"detections matched {d['matched']:.1%}, centre p95 {d['centre_m_p95']:.3g} m, "
-        f"score delta max {d['score_delta_max']:.3g}"
+        f"score delta max {d['score_delta_max']:.3g}, rows agreeing {agree:.1%}"
     )
     return Measurement(max(parts.values()), what)
 
 
-def _normalised_error(name: str, ref: np.ndarray, got: np.ndarray) -> tuple[float, str]:
+def _normalised_error(name: str, ref: np.ndarray, got: np.ndarray, precision: str) -> tuple[float, str]:
     if ref.dtype.kind in "biu":
         bad = int((ref != got).sum())
         return (float(bad) * 1e3, f"{name}: {bad} of {ref.size} differ") if bad else (0.0, "")
-    s, what = judged_error(ref, got, tolerance_for("fp16", name))
+    s, what = judged_error(ref, got, tolerance_for(precision, name))
     return s, f"{name}: {what}"
 
 

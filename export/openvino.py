@@ -14,17 +14,22 @@ import numpy as np
 from sparc.export.validate import compare_chains, run_isolated
 from sparc.spec import GRAPH_NAMES
 
-JUDGE = {"fp32": "fp32", "bf16": "fp16"}  # TOLERANCES set per OpenVINO precision
+JUDGE = {"fp32": "fp32", "bf16": "fp16", "int8": "int8"}  # TOLERANCES set per OpenVINO precision
 
 
-def validate_openvino(cfg, paths: dict[str, str], frames, chain32, log=print, threads: int = 2) -> dict:
-    """{graph: {precision: {"passed", "ms", "worst", "checks"}}} for OpenVINO f32 and bf16."""
+def validate_openvino(
+    cfg, paths: dict[str, str], frames, chain32, log=print, threads: int = 2, int8_paths=None
+) -> dict:
+    """{graph: {precision: {"passed", "ms", "worst", "checks"}}} for OpenVINO f32 and bf16 (the fp32
+    graphs `paths`) and int8 (the QDQ graphs `int8_paths`, when exported)."""
     from sparc.runtime.openvino import OV_PRECISIONS, validation_runner
 
     records: dict[str, dict] = {g: {} for g in GRAPH_NAMES}
     for prec in OV_PRECISIONS:
+        if prec == "int8" and not int8_paths:
+            continue
         timings: dict[str, list[float]] = {}
-        runner = validation_runner(paths, prec, threads, timings)
+        runner = validation_runner(int8_paths if prec == "int8" else paths, prec, threads, timings)
         runner_outs = run_isolated(runner, cfg, "fp32", frames, chain32)
         src = f"openvino {prec} vs torch fp32, same inputs"
         checks = compare_chains(cfg, chain32, runner_outs, "fp32", src, judge=JUDGE[prec])

@@ -41,14 +41,14 @@ from sparc.export.validate import (
 )
 from sparc.reference import TorchReference
 from sparc.runtime.manifest import write_manifest
-from sparc.spec import GRAPH_NAMES, PRECISIONS, graph_specs
+from sparc.spec import DEFAULT_PRECISIONS, GRAPH_NAMES, graph_specs
 
 
 @dataclass
 class ExportOptions:
     checkpoint: str
     out_dir: str
-    precisions: tuple[str, ...] = PRECISIONS
+    precisions: tuple[str, ...] = DEFAULT_PRECISIONS
     ops_mode: str = "custom"
     opset: int = DEFAULT_OPSET
     max_radar_points: int | None = None
@@ -66,6 +66,7 @@ class ExportOptions:
     accuracy_frames: int | None = None
     accuracy: bool = True
     timings: dict = field(default_factory=dict)
+    int8: dict = field(default_factory=dict)  # export_int8's {"kept", "decisions"} for the manifest
     details: list[str] = field(default_factory=list)  # the report file's lines (REPORT_NAME)
 
 
@@ -169,6 +170,48 @@ def export_fp16(models32, cfg, cases, tmp: Path, log=_log, detail=None) -> dict[
         log(
             f"      {len(keep)} of {len(models32[graph].graph.node)} nodes kept FP32, "
             f"{time.perf_counter() - start:.1f} s; checker and shape inference passed"
+        )
+    return {"kept": kept, "decisions": decisions}
+
+
+def export_int8(models32, cfg, cases, tmp: Path, log=_log, detail=None) -> dict[str, list[dict]]:
+    """Static QDQ INT8 graphs (sparc.export.int8), calibrated on the validation frames; returns
+    {"kept": [...], "decisions": {...}} as export_fp16."""
+    from sparc.export.int8 import choose_int8, upstream_int8
+    from sparc.export.int8 import kept_nodes_report as int8_kept
+    from sparc.export.int8 import measure as measure_int8
+
+    s32, s8 = graph_specs(cfg, "fp32"), graph_specs(cfg, "int8")
+    decoder = GRAPH_NAMES[-1]
+    kept, decisions, done = [], {}, {}
+    for i, graph in enumerate(GRAPH_NAMES):
+        start = time.perf_counter()
+        log(f"[{i + 1}/{len(GRAPH_NAMES)}] int8 {graph}: calibrating, measuring which op types go INT8 ...")
+        # the decoder is judged on the INT8 upstream features (calibrated on torch FP32 ones); an upstream
+        # graph also through the FP32 decoder at detection level, on top of the INT8 graphs chosen before it
+        judged = upstream_int8(cases, done, s32) if graph == decoder else None
+
+        def chain(m8, graph=graph):
+            up = upstream_int8(cases, {**done, graph: m8}, s32)
+            return measure_int8(models32[decoder], decoder, s32[decoder], up)
+
+        m8, keep, decisions[graph], served = choose_int8(
+            models32[graph],
+            graph,
+            s32[graph],
+            cases[graph],
+            detail or log,
+            judged,
+            None if graph == decoder else chain,
+        )
+        done[graph] = m8
+        check_model(m8, s8[graph])
+        _save(m8, tmp / "int8" / f"{graph}.onnx")
+        kept += [{**k, "graph": graph} for k in int8_kept(models32[graph], keep)]
+        quantised = sum(n.op_type == "DequantizeLinear" for n in m8.graph.node)
+        log(
+            f"      {quantised} DequantizeLinear, {len(keep)} nodes kept FP32, calibrated on {served} "
+            f"frame feeds, {time.perf_counter() - start:.1f} s; checker and shape inference passed"
         )
     return {"kept": kept, "decisions": decisions}
 
@@ -293,6 +336,10 @@ def _export_into(model, opts: ExportOptions, tmp: Path, start: float, log) -> bo
         fp16 = export_fp16(
             models32, cfg, cases_from_chain(cfg, chain32, frames), tmp, log, _detail(opts, log)
         )
+    if "int8" in opts.precisions:
+        opts.int8 = export_int8(
+            models32, cfg, cases_from_chain(cfg, chain32, frames), tmp, log, _detail(opts, log)
+        )
     report = validate(model, opts, tmp, frames, desc, chain32, log)
     (tmp / REPORT_NAME).write_text("\n".join(opts.details) + "\n", encoding="utf-8")
     if not report.passed:
@@ -306,7 +353,8 @@ def _export_into(model, opts: ExportOptions, tmp: Path, start: float, log) -> bo
 
         log("openvino validation: each graph on the torch fp32 inputs of that graph (fp32, bf16 hint)")
         paths = {g: str(tmp / "fp32" / f"{g}.onnx") for g in GRAPH_NAMES}
-        backends["openvino"] = validate_openvino(cfg, paths, frames, chain32, log)
+        int8_paths = {g: str(tmp / "int8" / f"{g}.onnx") for g in GRAPH_NAMES} if opts.int8 else None
+        backends["openvino"] = validate_openvino(cfg, paths, frames, chain32, log, int8_paths=int8_paths)
     _write_manifest(model, opts, tmp, models32, fp16, report, start, backends)
     if opts.accuracy and opts.validate_data is not None:
         acc = _accuracy(opts, tmp, log)
@@ -362,6 +410,9 @@ def _write_manifest(
     kept = {"fp16": [{k: v for k, v in d.items()} for d in fp16["kept"]]} if "fp16" in opts.precisions else {}
     validation = report.to_dict()
     validation["fp16_decisions"] = fp16["decisions"]
+    if opts.int8:
+        kept["int8"] = opts.int8["kept"]
+        validation["int8_decisions"] = opts.int8["decisions"]
     validation["export"] = {
         "seconds": round(time.perf_counter() - start, 1),
         "graph_seconds": opts.timings,

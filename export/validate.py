@@ -90,6 +90,13 @@ TOLERANCES = {
         "scores": Tolerance(1e-2),
         "feature": Tolerance(0.0, 2e-2, min_cosine=0.999),
     },
+    # INT8 (static QDQ, sparc.export.int8): features judged by cosine, measured 0.976-0.980 on the
+    # random-init full-size tiny backbone (Conv in INT8); what matters is the detection-level gate.
+    "int8": {
+        "metric": Tolerance(0.05, 2e-3),
+        "scores": Tolerance(2e-2),
+        "feature": Tolerance(0.0, 0.25, min_cosine=0.97),
+    },
 }
 # Detection-level FP16 gate: matched fraction, 95th percentile centre distance, max score delta.
 DETECTION_TOLERANCE = {"matched": 0.9, "centre_m_p95": 0.2, "score": 0.02}
@@ -198,7 +205,7 @@ ROW_GROUPS = {
 # entries near the k-th score may change places with the first ones left out.
 # FP32: a few rows may differ where a discrete choice inside the decoder (kNN neighbours, best view,
 # top-k) meets a near tie that FP32 rounding tips the other way (measured: 5 of 300 on base).
-ROW_AGREEMENT = {"fp32": 0.98, "fp32-chain": 0.98, "fp16": 0.9}
+ROW_AGREEMENT = {"fp32": 0.98, "fp32-chain": 0.98, "fp16": 0.9, "int8": 0.9}
 # In FP16 the memory is judged through the detections it leads to (DETECTION_TOLERANCE), not directly.
 NOT_GATING_FP16 = {"new_mem_embed", "new_mem_ref", "new_mem_vel", "new_mem_age", "new_mem_pose"}
 
@@ -325,7 +332,8 @@ def compare_chains(
     for graph in GRAPH_NAMES:
         per_frame = [aligned(graph, r, t, judge) for r, t in zip(ref, test)]
         for spec in specs[graph].outputs:
-            gate = gating and judge != "fp32-chain" and not (judge == "fp16" and spec.name in NOT_GATING_FP16)
+            reduced = judge in ("fp16", "int8")  # memory judged through the detections it leads to
+            gate = gating and judge != "fp32-chain" and not (reduced and spec.name in NOT_GATING_FP16)
             c = _check(graph, spec.name, source, judge, ref, per_frame, gate)
             c.precision = precision
             checks.append(c)

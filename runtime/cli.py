@@ -97,10 +97,11 @@ def build_parser() -> argparse.ArgumentParser:
     run = p.add_argument_group("execution")
     run.add_argument(
         "--precision",
-        choices=("fp32", "fp16", "bf16", "best"),
+        choices=("fp32", "fp16", "bf16", "int8", "best"),
         default="fp32",
-        help="ort/torch: which exported graphs (fp32, fp16); openvino: fp32 or bf16 execution; best: "
-        "per graph the fastest precision that passed validation on this backend",
+        help="ort: which exported graphs (fp32, fp16, int8); torch: fp32, fp16; openvino: fp32 or bf16 "
+        "execution of the fp32 graphs, or the int8 graphs; best: per graph the fastest precision that "
+        "passed validation on this backend",
     )
     run.add_argument(
         "--schedule",

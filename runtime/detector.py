@@ -38,12 +38,12 @@ from sparc.runtime.state import DEFAULT_MAX_GAP_S, MemoryState
 from sparc.runtime.timing import Timings
 from sparc.runtime.types import Schedule, schedule_of
 
-PRECISIONS = ("fp32", "fp16", "bf16", "best")
+PRECISIONS = ("fp32", "fp16", "bf16", "int8", "best")
 # Which precisions each backend runs ("best": per graph the fastest that passed validation).
 BACKEND_PRECISIONS = {
-    "ort": ("fp32", "fp16", "best"),
+    "ort": ("fp32", "fp16", "int8", "best"),
     "torch": ("fp32", "fp16", "best"),
-    "openvino": ("fp32", "bf16", "best"),
+    "openvino": ("fp32", "bf16", "int8", "best"),
 }
 
 

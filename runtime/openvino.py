@@ -27,9 +27,11 @@ from sparc.runtime.backends import Backend, BackendError
 from sparc.runtime.sessions import CPU, GraphSession, ThreadBudget, cpu_cores
 from sparc.spec import GRAPH_NAMES, GraphSpec
 
-OV_PRECISIONS = ("fp32", "bf16")
+# "int8": the export's static QDQ INT8 graph (int8/), its non-quantised nodes in f32
+OV_PRECISIONS = ("fp32", "bf16", "int8")
 RUN_PRECISIONS = (*OV_PRECISIONS, "best")
-INFERENCE_PRECISION = {"fp32": "f32", "bf16": "bf16"}
+INFERENCE_PRECISION = {"fp32": "f32", "bf16": "bf16", "int8": "f32"}
+GRAPH_PRECISION = {"int8": "int8"}  # which exported graph an OpenVINO precision reads (else fp32)
 BACKEND_KEY = "openvino"  # the manifest's backend_validation key
 
 
@@ -150,8 +152,9 @@ class OpenVinoBackend(Backend):
             if step["runner"] == "ort":
                 self.graphs[g] = GraphSession(manifest, g, "fp32", [CPU], threads, self.budget.spinning)
             else:
-                spec = manifest.graph_spec(g, "fp32")
-                path = manifest.graph_path(g, "fp32")
+                src = GRAPH_PRECISION.get(step["precision"], "fp32")
+                spec = manifest.graph_spec(g, src)
+                path = manifest.graph_path(g, src)
                 self.graphs[g] = OvGraph(core, path, g, spec, step["precision"], threads)
         self.specs = {g: s.spec for g, s in self.graphs.items()}
 

@@ -18,7 +18,8 @@ from sparc.export.validate import run_chain
 from sparc.model import build_model
 from sparc.reference import TorchReference
 from sparc.runtime.manifest import Manifest
-from sparc.spec import GRAPH_NAMES, PRECISIONS, graph_specs
+from sparc.spec import DEFAULT_PRECISIONS as PRECISIONS
+from sparc.spec import GRAPH_NAMES, graph_specs
 from sparc.synth.frames import synthetic_frames
 
 torch.set_num_threads(2)

@@ -1,0 +1,126 @@
+"""The INT8 rung: static QDQ graphs calibrated on the validation frames, sensitive nodes kept FP32."""
+
+import numpy as np
+import onnx
+import pytest
+import torch
+
+from sparc.checkpoint import save_model
+from sparc.config import reduced_config
+from sparc.export import int8 as xi
+from sparc.export.frames import recording_frames
+from sparc.export.pipeline import ExportOptions, run
+from sparc.export.precision import candidate_groups
+from sparc.export.validate import judged_error, tolerance_for
+from sparc.model import build_model
+from sparc.runtime import kernels
+from sparc.runtime.manifest import Manifest
+
+torch.set_num_threads(2)
+READERS: list = []  # every calibration reader the export built
+LOG: list[str] = []  # what the export printed
+
+
+@pytest.fixture(scope="module")
+def export(tmp_path_factory):
+    torch.manual_seed(0)
+    model = build_model(reduced_config("tiny", num_decoder_layers=2))
+    ckpt = save_model(tmp_path_factory.mktemp("ckpt") / "tiny.pt", model)
+    out = tmp_path_factory.mktemp("export") / "tiny"
+    init = xi.FrameReader.__init__
+
+    def recording(self, feeds):
+        init(self, feeds)
+        READERS.append(self)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(xi.FrameReader, "__init__", recording)
+        code = run(
+            ExportOptions(checkpoint=str(ckpt), out_dir=str(out), precisions=("fp32", "int8")),
+            log=LOG.append,
+        )
+    return code, out, model.cfg
+
+
+def _run(path, feeds):
+    s = kernels.create_session(
+        path if isinstance(path, onnx.ModelProto) else str(path),
+        intra_op_threads=2,
+        allow_spinning=False,
+        log_severity=3,
+    )
+    names = [o.name for o in s.get_outputs()]
+    return dict(zip(names, s.run(names, {i.name: feeds[i.name] for i in s.get_inputs()})))
+
+
+def test_int8_export_passes_detection_level_validation(export):
+    code, out, _ = export
+    assert code == 0, "\n".join(LOG)
+    m = Manifest.load(out)
+    assert m.precisions == ["fp32", "int8"]
+    det = [d for d in m.validation["detection"] if d["precision"] == "int8"]
+    assert det and all(d["passed"] for d in det)
+
+
+def test_quantised_camera_convs_within_int8_tolerance_of_fp32(export):
+    """The quantiser really quantises (per-channel Conv weights, calibrated on the frames), within the
+    INT8 feature tolerance; whether the export keeps it is the detection-level decision below."""
+    _, out, cfg = export
+    m = Manifest.load(out)
+    spec = m.graph_spec("camera_backbone", "fp32")
+    model32 = xi.standard_form(onnx.load(str(m.graph_path("camera_backbone", "fp32"))))
+    frames = recording_frames(cfg, None, 3)[0]
+    reader = xi.FrameReader([{"images": f["images"]} for f in frames])
+    model8 = xi.quantize_graph(model32, spec, reader, ("Conv",), set(xi.fixed_fp32(model32, spec)))
+    assert sum(n.op_type == "DequantizeLinear" for n in model8.graph.node) > 0
+    ref = _run(m.graph_path("camera_backbone", "fp32"), frames[0])
+    got = _run(model8, frames[0])
+    for name, r in ref.items():
+        score, what = judged_error(r, got[name], tolerance_for("int8", name))
+        assert score <= 1.0, f"{name}: {what}"
+
+
+def test_upstream_groups_are_judged_through_the_fp32_decoder(export):
+    decisions = Manifest.load(export[1]).validation["int8_decisions"]
+    for graph in ("camera_backbone", "radar_encoder"):
+        tried = [t for d in decisions[graph] for t in d.get("trials", ())]
+        assert tried and all("rows agreeing" in t["measured_in_int8"] for t in tried), tried
+
+
+def test_int8_graphs_quantised_where_decided(export):
+    m = Manifest.load(export[1])
+    for graph, decisions in m.validation["int8_decisions"].items():
+        model8 = onnx.load(str(m.graph_path(graph, "int8")))
+        quantised = sum(n.op_type == "DequantizeLinear" for n in model8.graph.node) > 0
+        assert quantised == any(d.get("decision") == "int8" for d in decisions), graph
+
+
+def test_excluded_nodes_are_recorded_with_reasons(export):
+    m = Manifest.load(export[1])
+    kept = m.kept_fp32("int8")
+    assert kept and all(k["reason"] and k["node"] and k["op_type"] for k in kept)
+    assert {k["graph"] for k in kept} >= {"fusion_decoder"}
+    decisions = m.validation["int8_decisions"]
+    assert set(decisions) == {"camera_backbone", "radar_encoder", "fusion_decoder"}
+    assert all(d.get("trials") for ds in decisions.values() for d in ds if "decision" in d)
+
+
+def test_decoder_geometry_gets_no_quantised_inputs(export):
+    _, out, cfg = export
+    m = Manifest.load(out)
+    model32 = xi.standard_form(onnx.load(str(m.graph_path("fusion_decoder", "fp32"))))
+    geometry = candidate_groups(model32, m.graph_spec("fusion_decoder", "fp32"))["geometry"]
+    model8 = onnx.load(str(m.graph_path("fusion_decoder", "int8")))
+    dq = {o for n in model8.graph.node if n.op_type == "DequantizeLinear" for o in n.output}
+    fed = [n.name for n in model8.graph.node if n.name in geometry and any(i in dq for i in n.input)]
+    assert len(geometry) > 10 and fed == []
+
+
+def test_calibration_reads_the_recording_frames(export):
+    _, _, cfg = export
+    frames = recording_frames(cfg, None, 3)[0]
+    cam = [r for r in READERS if "images" in r.feeds[0]]
+    assert len(READERS) == 3 and cam and all(r.served >= len(frames) for r in READERS)
+    assert len(cam[0].feeds) == len(frames)
+    for feed, frame in zip(cam[0].feeds, frames):
+        np.testing.assert_array_equal(feed["images"], frame["images"])
