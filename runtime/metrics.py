@@ -33,6 +33,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sparc.runtime.errors import SparcRuntimeError
+
 # nuscenes-devkit's category_to_detection_name.
 DETECTION_MAPPING = {
     "movable_object.barrier": "barrier",
@@ -56,7 +58,7 @@ RECALL_POINTS = 101
 MAX_VELOCITY_GAP_S = 1.5  # box_velocity's max_time_diff (doubled for the centred difference)
 
 
-class MetricsError(ValueError):
+class MetricsError(SparcRuntimeError, ValueError):
     """A results file or recording the metric cannot score; the message says what is wrong."""
 
 

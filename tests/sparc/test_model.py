@@ -37,7 +37,7 @@ def test_reference_runs_the_stage_the_model_names(model, monkeypatch):
 
     def stage(graph):
         asked.append(graph)
-        return lambda points, valid: torch.ones(spec.outputs[0].shape)
+        return lambda *inputs: torch.ones(spec.outputs[0].shape)
 
     monkeypatch.setattr(model, "stage", stage)
     arrays = {t.name: np.zeros(t.shape, t.dtype) for t in spec.inputs}
