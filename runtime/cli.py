@@ -164,6 +164,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="Chrome trace JSON of every stage (open in Perfetto or chrome://tracing)",
     )
+    out.add_argument(
+        "--render",
+        default=None,
+        metavar="DIR",
+        help="also draw every frame as it is detected: DIR/frames/*.png (camera views with the projected "
+        "boxes, a bird's-eye view with radar points and ground truth) and DIR/sequence.mp4",
+    )
     out.add_argument("--warmup", type=int, default=1, help="frames left out of the latency statistics")
     out.add_argument("--no-progress", action="store_true", help="no progress bar")
     out.add_argument("--verbose", action="store_true", help="also log every input problem as it is read")
@@ -191,6 +198,32 @@ def _latency_path(args) -> Path:
         return Path(args.latency)
     out = Path(args.out)
     return out.with_name(f"{out.stem}.latency.json")
+
+
+class _Render:
+    """--render DIR: each frame's picture from the frame the Detector read and its submission boxes (the
+    same picture sparc-render makes from the results file)."""
+
+    def __init__(self, args) -> None:
+        from sparc.runtime.render import FrameRenderer, SequenceWriter, load_ground_truth_boxes
+
+        self.frames: dict[str, object] = {}
+        self.gt = load_ground_truth_boxes(args.data, args.version, args.split, args.scenes)
+        self.out = SequenceWriter(args.render, FrameRenderer(radar_format=args.format))
+
+    def keep(self, frames):
+        for f in frames:
+            self.frames[f.sample_token] = f
+            yield f
+
+    def add(self, dets) -> None:
+        frame = self.frames.pop(dets.sample_token, None)
+        if frame is not None:
+            gt = None if self.gt is None else self.gt.get(dets.sample_token)
+            self.out.add(frame, dets.to_nuscenes(), gt)
+
+    def close(self) -> None:
+        self.out.close()
 
 
 class _Stop(Exception):
@@ -255,11 +288,17 @@ def run(args) -> int:
     frames = (f for i, f in zip(range(total), source))
     bar = tqdm(total=total, unit="frame", disable=True if args.no_progress else None, file=sys.stderr)
     writer = ResultsWriter(args.out, submission_meta()).open()
+    render = _Render(args) if args.render else None
+    if render is not None:
+        frames = render.keep(frames)
     ended = "complete"
     previous = _install_stop_handlers(det)
     try:
         with contextlib.closing(det.run(frames, sink=writer)) as results:
             for dets in results:
+                if render is not None:
+                    with det.timings.stage("render", dets.index):
+                        render.add(dets)
                 bar.update(1)
                 if dets.status != Status.OK:
                     bar.write(
@@ -278,6 +317,8 @@ def run(args) -> int:
         for sig, old in previous.items():
             signal.signal(sig, old)
         writer.close()
+        if render is not None:
+            render.close()
         bar.close()
         det.close()
     statuses = det.statuses
