@@ -27,7 +27,7 @@ import numpy as np
 
 from sparc.atomic import atomic_write
 from sparc.runtime.errors import SparcRuntimeError
-from sparc.runtime.recording import FORMATS
+from sparc.runtime.recording import FORMATS, RADAR_FORMATS
 from sparc.runtime.sessions import cpu_cores
 from sparc.runtime.types import SCHEDULES, Schedule, Status
 
@@ -84,7 +84,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--format",
         choices=FORMATS,
         default="nuscenes",
-        help="recording format (tables, channels, radar files)",
+        help="recording format (tables, channels, radar files); rosbag2: --data is a ROS 2 bag (MCAP or "
+        "sqlite3; pip install 'sparc-deploy[ros]')",
+    )
+    data.add_argument(
+        "--topics",
+        default=None,
+        metavar="TOPICS.yaml",
+        help="--format rosbag2: the topic mapping of the rig (runtime/sources/rosbag.py; default: the "
+        "nuScenes rig as sparc-convert writes it)",
     )
     data.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
     data.add_argument(
@@ -163,6 +171,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--trace",
         default=None,
         help="Chrome trace JSON of every stage (open in Perfetto or chrome://tracing)",
+    )
+    out.add_argument(
+        "--bag-out",
+        default=None,
+        metavar="BAG",
+        help="also write the detections as a ROS 2 bag (MCAP): per frame a MarkerArray and a "
+        "Detection3DArray plus the inputs' transforms (runtime/ros/bagout.py; pip install 'sparc-deploy[ros]')",
     )
     out.add_argument(
         "--render",
@@ -273,7 +288,7 @@ def run(args) -> int:
         max_boxes=args.max_boxes,
         checkpoint=args.checkpoint,
         warmup=args.warmup,
-        radar_format=args.format,
+        radar_format=RADAR_FORMATS[args.format],
     )
     source = open_recording(
         args.data,
@@ -283,11 +298,17 @@ def run(args) -> int:
         scenes=args.scenes,
         format=args.format,
         on_error=args.on_error,
+        topics=args.topics,
     )
     total = len(source) if args.max_frames is None else min(len(source), args.max_frames)
     frames = (f for i, f in zip(range(total), source))
     bar = tqdm(total=total, unit="frame", disable=True if args.no_progress else None, file=sys.stderr)
     writer = ResultsWriter(args.out, submission_meta()).open()
+    if args.bag_out:  # the detections bag: a second sink beside the submission, fed the same boxes
+        from sparc.runtime.ros.bagout import DetectionsBagWriter, Sinks
+
+        bag = DetectionsBagWriter(args.bag_out).open()
+        frames, writer = bag.track(frames), Sinks(writer, bag)
     render = _Render(args) if args.render else None
     if render is not None:
         frames = render.keep(frames)
