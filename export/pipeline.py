@@ -40,7 +40,7 @@ from sparc.export.validate import (
     run_isolated,
 )
 from sparc.reference import TorchReference
-from sparc.runtime.manifest import write_manifest
+from sparc.runtime.manifest import is_export_dir, write_manifest
 from sparc.spec import DEFAULT_PRECISIONS, GRAPH_NAMES, graph_specs
 
 
@@ -308,6 +308,8 @@ def _run(opts: ExportOptions, log=_log) -> int:
     out = Path(opts.out_dir)
     if out.exists() and not opts.force:
         raise ExportError(f"{out} exists; pass --force to replace it")
+    if out.exists() or out.is_symlink():
+        check_replaceable(out)
     start = time.perf_counter()
     model = load(opts, log)
     tmp = out.parent / f".{out.name}.partial-{os.getpid()}"
@@ -433,6 +435,21 @@ def _write_manifest(
         backend_validation=backends,
         tools=tool_versions(),
         accuracy=accuracy,
+    )
+
+
+def check_replaceable(out: Path) -> None:
+    """ExportError unless `out` is an empty folder or a previous export (a manifest.json of ours,
+    `is_export_dir`): --force never deletes someone else's files. Says what is there."""
+    if out.is_symlink() or not out.is_dir():
+        raise ExportError(f"{out} exists and is not a folder; --force replaces only a previous export")
+    entries = sorted(p.name for p in out.iterdir())
+    if not entries or is_export_dir(out):
+        return
+    shown = ", ".join(entries[:8]) + (f", ... ({len(entries)} entries)" if len(entries) > 8 else "")
+    raise ExportError(
+        f"{out} is not a previous sparc-export (no manifest.json with format 'sparc-export'); it holds "
+        f"{shown}. --force replaces only a previous export: choose another -o or empty the folder"
     )
 
 

@@ -270,11 +270,14 @@ def run(args) -> int:
     from tqdm import tqdm
 
     from sparc.runtime.detector import Detector
+    from sparc.runtime.manifest import hash_seconds as manifest_hash_seconds
+    from sparc.runtime.outputs import check_outputs
     from sparc.runtime.recording import open_recording
     from sparc.runtime.results import ResultsWriter, submission_meta
     from sparc.runtime.timing import format_table
     from sparc.runtime.trace import write_trace
 
+    check_outputs(args.out, _latency_path(args), args.trace)  # never overwrite a foreign file
     det = Detector.from_export(
         args.export_dir,
         backend=args.backend,
@@ -372,6 +375,7 @@ def run(args) -> int:
         "counts": counts,
         "results": str(args.out),
         "latency": summary,
+        "load": {"graph_sha256_s": round(manifest_hash_seconds(), 4)},
         "frames": [s.to_dict() for s in statuses],
     }
     atomic_write(_latency_path(args), json.dumps(report, indent=1, default=str))

@@ -38,6 +38,7 @@ import datetime as _dt
 import hashlib
 import json
 import os
+import time
 from pathlib import Path
 from typing import Any
 
@@ -49,6 +50,8 @@ from sparc.spec import GRAPH_NAMES, PRECISIONS, GraphSpec, TensorSpec, graph_spe
 FORMAT = "sparc-export"
 FORMAT_VERSION = 1
 MANIFEST_NAME = "manifest.json"
+# A manifest is a few 10 KB of JSON (interfaces, validation records); anything this large is not one.
+MAX_MANIFEST_BYTES = 16 << 20
 OPS_MODES = ("custom", "standard")
 CUSTOM_DOMAIN = "sparc"
 # Fields of a TensorSpec that define the interface (doc strings may change without a re-export).
@@ -66,6 +69,37 @@ def file_sha256(path: str | os.PathLike) -> str:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
+
+
+_SHA_CACHE: dict[tuple[str, int, int], str] = {}
+# Seconds spent hashing graph files in this process (reported as load time by sparc-run).
+HASH_SECONDS = [0.0]
+
+
+def cached_sha256(path: str | os.PathLike) -> str:
+    """file_sha256, once per (real path, size, mtime_ns) in this process; the time goes to HASH_SECONDS."""
+    st = os.stat(path)
+    key = (os.path.realpath(path), st.st_size, st.st_mtime_ns)
+    if key not in _SHA_CACHE:
+        t0 = time.perf_counter()
+        _SHA_CACHE[key] = file_sha256(path)
+        HASH_SECONDS[0] += time.perf_counter() - t0
+    return _SHA_CACHE[key]
+
+
+def hash_seconds() -> float:
+    """Seconds this process has spent hashing graph files (verify_graph) so far."""
+    return HASH_SECONDS[0]
+
+
+def is_export_dir(path: str | os.PathLike) -> bool:
+    """True when `path` holds a manifest.json written by sparc-export (its "format" is FORMAT): the
+    marker `sparc-export --force` needs before it replaces a folder."""
+    try:
+        data = json.loads((Path(path) / MANIFEST_NAME).read_text())
+    except (OSError, UnicodeDecodeError, ValueError):
+        return False
+    return isinstance(data, dict) and data.get("format") == FORMAT
 
 
 def _interface(tensors: list[dict]) -> list[tuple]:
@@ -89,7 +123,7 @@ class Manifest:
         self.data = data
         try:
             self.config = SpaRCConfig.from_dict(data["config"])
-        except (ConfigError, TypeError, KeyError) as e:
+        except (ConfigError, TypeError, KeyError, ValueError, AttributeError) as e:
             raise ManifestError(
                 f"{self.path}: the recorded model config is invalid ({e}); re-export "
                 f"the checkpoint with sparc-export"
@@ -107,6 +141,11 @@ class Manifest:
             raise ManifestError(
                 f"{path} not found: {export_dir} is not a complete sparc-export directory "
                 f"(run `sparc-export CHECKPOINT -o {export_dir}`)"
+            )
+        if path.stat().st_size > MAX_MANIFEST_BYTES:
+            raise ManifestError(
+                f"{path} is {path.stat().st_size} bytes, over the bound of {MAX_MANIFEST_BYTES} bytes "
+                f"for a manifest (not read); re-export with sparc-export"
             )
         try:
             data = json.loads(path.read_text())
@@ -182,8 +221,22 @@ class Manifest:
         return graphs[graph]
 
     def graph_path(self, graph: str, precision: str) -> Path:
-        """Absolute path of a graph file; raises ManifestError if the file is missing."""
-        path = self.export_dir / self._graph_entry(graph, precision)["file"]
+        """Absolute path of a graph file; raises ManifestError if the file is missing or its recorded
+        name leaves the export directory (absolute, `..`, a symlink out: never opened)."""
+        name = self._graph_entry(graph, precision)["file"]
+        path = self.export_dir / str(name)
+        parts = str(name).replace("\\", "/").split("/")
+        real_dir = os.path.realpath(self.export_dir)
+        real = os.path.realpath(path)
+        if (
+            os.path.isabs(str(name))
+            or ".." in parts
+            or not (real == real_dir or real.startswith(real_dir.rstrip(os.sep) + os.sep))
+        ):
+            raise ManifestError(
+                f"{self.path}: the {graph} ({precision}) graph file {name!r} leaves the export directory "
+                f"{self.export_dir} (resolves to {real}); not opened. Re-export with sparc-export"
+            )
         if not path.is_file():
             raise ManifestError(f"{path} listed in {self.path} is missing; re-export with sparc-export")
         return path
@@ -209,6 +262,19 @@ class Manifest:
 
     def graph_specs(self, precision: str) -> dict[str, GraphSpec]:
         return {g: self.graph_spec(g, precision) for g in GRAPH_NAMES}
+
+    def verify_graph(self, graph: str, precision: str) -> Path:
+        """The graph's path after checking its SHA-256 against the manifest (hashed once per file per
+        process, cached by (path, size, mtime)); ManifestError naming the file on a mismatch."""
+        path = self.graph_path(graph, precision)
+        want = self._graph_entry(graph, precision).get("sha256")
+        have = cached_sha256(path)
+        if have != want:
+            raise ManifestError(
+                f"{path} does not match its SHA-256 in {self.path} (recorded {str(want)[:16]}..., file "
+                f"{have[:16]}...: modified or truncated); refusing to load it. Re-export with sparc-export"
+            )
+        return path
 
     def verify_files(self) -> None:
         """Checks that every graph file exists and matches its recorded SHA-256."""
@@ -251,8 +317,16 @@ def _check_structure(path: Path, data: Any) -> None:
             f"precisions.{prec} has graphs {sorted(block['graphs'])}, expected {list(GRAPH_NAMES)}",
         )
         for g, entry in block["graphs"].items():
+            need(isinstance(entry, dict), f"precisions.{prec}.graphs.{g} is not an object")
             for key in ("file", "sha256", "inputs", "outputs"):
                 need(key in entry, f"precisions.{prec}.graphs.{g} lacks {key!r}")
+            for key in ("file", "sha256"):
+                need(isinstance(entry[key], str), f"precisions.{prec}.graphs.{g}.{key} is not a string")
+            for key in ("inputs", "outputs"):
+                need(
+                    isinstance(entry[key], list) and all(isinstance(t, dict) for t in entry[key]),
+                    f"precisions.{prec}.graphs.{g}.{key} is not a list of objects",
+                )
 
 
 def graph_entry(export_dir: str | os.PathLike, file: str, spec: GraphSpec) -> dict:

@@ -154,7 +154,7 @@ class OpenVinoBackend(Backend):
             else:
                 src = GRAPH_PRECISION.get(step["precision"], "fp32")
                 spec = manifest.graph_spec(g, src)
-                path = manifest.graph_path(g, src)
+                path = manifest.verify_graph(g, src)  # SHA-256 against the manifest before loading
                 self.graphs[g] = OvGraph(core, path, g, spec, step["precision"], threads)
         self.specs = {g: s.spec for g, s in self.graphs.items()}
 

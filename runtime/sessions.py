@@ -164,6 +164,7 @@ class GraphSession:
     ):
         self.graph, self.precision = graph, precision
         self.spec: GraphSpec = manifest.graph_spec(graph, precision)
+        manifest.verify_graph(graph, precision)  # SHA-256 against the manifest before loading
         cache = manifest.export_dir / ".trt_cache"
         try:
             self.session = kernels.make_session(

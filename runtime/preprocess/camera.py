@@ -35,16 +35,24 @@ from sparc.runtime.sources.errors import (
     FrameIssue,
     ImageSizeError,
     InputError,
+    IntrinsicsMismatchError,
     MissingFileError,
     SelectionError,
     check_policy,
     handle,
 )
 from sparc.runtime.sources.frame import CameraRecord, Frame
+from sparc.runtime.sources.guard import MAX_JPEG_BYTES, check_file_size
 
 ZERO_FILLED = "camera zero-filled"
 DECODE_SCALES = ("full", "auto")
 # cv2 flags for a JPEG decoded straight to 1/s of its size, largest reduction first
+# Intrinsics plausible for an image of width w, height h: principal point inside the image and within
+# PP_CENTRE_TOL of the size from its centre (the intrinsics of a 2x image put it
+# at the corner, of a 1/2x image 25% off); focal lengths in [FOCAL_MIN, FOCAL_MAX] x the width
+# (nuScenes: fx/w = 0.79; a 180-degree fisheye ~ 0.16, a 10-degree telephoto ~ 5.7).
+PP_CENTRE_TOL = 0.15
+FOCAL_MIN, FOCAL_MAX = 0.1, 10.0
 _REDUCED = ((8, cv2.IMREAD_REDUCED_COLOR_8), (4, cv2.IMREAD_REDUCED_COLOR_4), (2, cv2.IMREAD_REDUCED_COLOR_2))
 
 
@@ -71,6 +79,8 @@ class CameraPreprocessor:
     """Frame -> CameraInput for cameras in `cameras` order at network size `image_size` (H, W).
 
     expected_size: (w, h) every source image must have when its record carries no size (None: any).
+    intrinsic_scale: factor applied to the recorded fx, fy, cx, cy (a recording whose images are known
+    to be downscaled from the calibrated size); the intrinsics must then fit the decoded size.
     decode_scale: "full" = decode every JPEG at full size; "auto" = at the largest 1/2, 1/4, 1/8 still
     >= the resize target (same geometry, pixels within a few levels; see the module docstring).
     decode_threads: cameras decoded + resized at once (1: serially, in the caller's thread).
@@ -84,7 +94,10 @@ class CameraPreprocessor:
         expected_size: tuple[int, int] | None = None,
         decode_scale: str = "full",
         decode_threads: int = 1,
+        intrinsic_scale: float = 1.0,
     ) -> None:
+        if not (np.isfinite(intrinsic_scale) and intrinsic_scale > 0):
+            raise ValueError(f"intrinsic_scale={intrinsic_scale}: use a factor > 0 (1.0: as recorded)")
         if decode_scale not in DECODE_SCALES:
             raise ValueError(f"decode_scale={decode_scale!r}: use one of {list(DECODE_SCALES)}")
         if int(decode_threads) < 1:
@@ -95,12 +108,20 @@ class CameraPreprocessor:
         self.expected_size = None if expected_size is None else tuple(expected_size)
         self.decode_scale = decode_scale
         self.decode_threads = int(decode_threads)
+        # Explicit, for recordings known to carry images downscaled from the calibrated size:
+        # fx, fy, cx, cy are multiplied by it before the checks and the projection (1.0: as recorded).
+        self.intrinsic_scale = float(intrinsic_scale)
         self._augs: dict[tuple[int, int], ImageAug] = {}
         self._pool: ThreadPoolExecutor | None = None
 
     @classmethod
     def from_config(
-        cls, cfg, on_error: str = "degrade", decode_scale: str = "full", decode_threads: int = 1
+        cls,
+        cfg,
+        on_error: str = "degrade",
+        decode_scale: str = "full",
+        decode_threads: int = 1,
+        intrinsic_scale: float = 1.0,
     ) -> CameraPreprocessor:
         """From a SpaRCConfig (image_size, camera_names)."""
         return cls(
@@ -109,6 +130,7 @@ class CameraPreprocessor:
             on_error,
             decode_scale=decode_scale,
             decode_threads=decode_threads,
+            intrinsic_scale=intrinsic_scale,
         )
 
     def close(self) -> None:
@@ -155,6 +177,7 @@ class CameraPreprocessor:
         try:
             image, src_size = self._decode(rec)
             self._check_size(rec, src_size)
+            self._check_intrinsic(rec, src_size)
             return self._apply(image, self.aug(src_size)), src_size, None
         except InputError as err:
             return None, None, err
@@ -165,6 +188,8 @@ class CameraPreprocessor:
         if err is not None:
             handle(err.located(frame=frame.label), self.on_error, out.issues, ZERO_FILLED)
             src_size = rec.image_size or self.expected_size
+            if isinstance(err, IntrinsicsMismatchError):
+                return  # a projection with these intrinsics is wrong: ego2img stays zero
         if src_size is not None:
             try:
                 out.ego2img[i] = self._ego2img(frame, rec, self.aug(src_size))
@@ -193,9 +218,10 @@ class CameraPreprocessor:
         if rec.data is not None:  # encoded bytes (JPEG/PNG) handed over live
             data, where = bytes(rec.data), rec.location
         else:
+            check_file_size(rec.path, MAX_JPEG_BYTES, "camera image", sensor=rec.channel)
             try:
                 with open(rec.path, "rb") as f:
-                    data = f.read()
+                    data = f.read(MAX_JPEG_BYTES + 1)
             except FileNotFoundError:
                 raise MissingFileError(
                     "image file does not exist", file=rec.path, sensor=rec.channel
@@ -237,10 +263,42 @@ class CameraPreprocessor:
                 sensor=rec.channel,
             )
 
+    def intrinsic(self, rec: CameraRecord) -> np.ndarray:
+        """The record's (3, 3) intrinsics with `intrinsic_scale` applied."""
+        k = np.asarray(rec.intrinsic, dtype=np.float64)
+        if self.intrinsic_scale == 1.0:
+            return k
+        k = k.copy()
+        k[:2] *= self.intrinsic_scale
+        return k
+
+    def _check_intrinsic(self, rec: CameraRecord, src_size: tuple[int, int]) -> None:
+        """IntrinsicsMismatchError when the intrinsics do not fit an image of src_size (w, h)."""
+        k, (w, h) = self.intrinsic(rec), src_size
+        fx, fy, cx, cy = float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2])
+        problems = []
+        if not (0 < cx < w and 0 < cy < h):
+            problems.append(f"principal point ({cx:.1f}, {cy:.1f}) is outside the image")
+        elif abs(cx - w / 2) > PP_CENTRE_TOL * w or abs(cy - h / 2) > PP_CENTRE_TOL * h:
+            problems.append(
+                f"principal point ({cx:.1f}, {cy:.1f}) is more than {PP_CENTRE_TOL:.0%} of the size from "
+                f"the centre ({w / 2:.1f}, {h / 2:.1f})"
+            )
+        for name, f in (("fx", fx), ("fy", fy)):
+            if not FOCAL_MIN * w <= f <= FOCAL_MAX * w:
+                problems.append(f"{name}={f:.1f} is outside [{FOCAL_MIN * w:.1f}, {FOCAL_MAX * w:.1f}]")
+        if problems:
+            scaled = "" if self.intrinsic_scale == 1.0 else f" (after intrinsic_scale {self.intrinsic_scale})"
+            raise IntrinsicsMismatchError(
+                f"intrinsics{scaled} do not fit the {w}x{h} image: {'; '.join(problems)}",
+                file=rec.location,
+                sensor=rec.channel,
+            )
+
     def _ego2img(self, frame: Frame, rec: CameraRecord, aug: ImageAug) -> np.ndarray:
         try:
             mat = ego2img(
-                rec.intrinsic,
+                self.intrinsic(rec),
                 rec.sensor2ego,
                 frame.ref2ego,
                 aug,

@@ -158,3 +158,34 @@ def handle(err: InputError, on_error: str, issues: list[FrameIssue], action: str
     if on_error == "fail":
         raise err
     issues.append(err.to_issue(action))
+
+
+class PathOutsideRootError(InputError):
+    """A file name from the tables that leaves the data root (`..`, absolute, a symlink out): never opened."""
+
+    kind = "path_outside_root"
+    action = "fix the file name in the tables (it must stay inside the data root) and rerun"
+
+
+class FileTooLargeError(InputError):
+    """A file far larger than its kind can be: refused before it is read."""
+
+    kind = "file_too_large"
+    action = "check the file (it is not a sensor file of this kind) or replace it and rerun"
+
+
+class SensorTimeError(InputError):
+    """A sensor's timestamp too far from its frame's time."""
+
+    kind = "sensor_time"
+    action = "fix the timestamps of this sensor's sample_data records and rerun"
+
+
+class IntrinsicsMismatchError(CalibrationInputError):
+    """A camera's intrinsics that do not fit its image size (e.g. intrinsics of another resolution)."""
+
+    kind = "intrinsics_mismatch"
+    action = (
+        "use the calibration of this image size, or (for a recording known to carry downscaled images) "
+        "set intrinsic_scale to the image/calibration size ratio"
+    )

@@ -27,12 +27,15 @@ from sparc.runtime.sources.errors import (
     InputError,
     MissingFileError,
     MissingRecordError,
+    PathOutsideRootError,
     SelectionError,
+    SensorTimeError,
     TimestampOrderError,
     check_policy,
     handle,
 )
 from sparc.runtime.sources.frame import CameraRecord, Frame, RadarSweepRecord
+from sparc.runtime.sources.guard import MAX_TABLE_BYTES, check_file_size, inside_root
 
 log = logging.getLogger(__name__)
 
@@ -60,6 +63,12 @@ NUSCENES_RADARS = (
     "RADAR_BACK_LEFT",
     "RADAR_BACK_RIGHT",
 )
+# A keyframe sensor's timestamp may differ from its sample's by at most this (nuScenes: <= ~50 ms).
+MAX_KEYFRAME_OFFSET_US = 250_000
+# An older radar sweep may be at most this much older than its sample (6 sweeps at 13 Hz: ~0.45 s).
+MAX_SWEEP_AGE_US = 2_000_000
+# Errors of one sensor record that degrade that sensor only.
+_SENSOR_ERRORS = (CalibrationInputError, PathOutsideRootError, SensorTimeError)
 
 
 class NuScenesSource:
@@ -129,6 +138,7 @@ class NuScenesSource:
             if name not in self.TABLES:
                 raise SelectionError(f"unknown table {name!r}; this source reads {list(self.TABLES)}")
             path = self.table_path(name)
+            check_file_size(path, MAX_TABLE_BYTES, "table")
             try:
                 with open(path, encoding="utf-8") as f:
                     records = json.load(f)
@@ -160,6 +170,7 @@ class NuScenesSource:
                 )
             if name not in _USED_TABLES:
                 continue
+            check_file_size(path, MAX_TABLE_BYTES, "table")
             try:
                 with open(path, encoding="utf-8") as f:
                     tables[name] = json.load(f)
@@ -366,13 +377,15 @@ class NuScenesSource:
             cs = self._calib_record(sd, channel, frame)
             intrinsic = self._intrinsic(cs, channel, frame)
             sensor2ego, pose = self._sensor2ego(sd, channel, frame), self._ego2global(sd, channel, frame)
-        except CalibrationInputError as err:
+            path = self._data_path(sd, channel, frame)
+            self._check_time(sd, channel, frame, MAX_KEYFRAME_OFFSET_US)
+        except _SENSOR_ERRORS as err:
             handle(err, self.on_error, frame.issues, "camera zero-filled")
             return None
         w, h = int(sd.get("width") or 0), int(sd.get("height") or 0)
         return CameraRecord(
             channel=channel,
-            path=self._data_path(sd),
+            path=path,
             timestamp_us=int(sd["timestamp"]),
             intrinsic=intrinsic,
             sensor2ego=sensor2ego,
@@ -396,19 +409,22 @@ class NuScenesSource:
             )
             return []
         out: list[RadarSweepRecord] = []
+        first = sd
         while sd is not None and len(out) < self.sweeps:
             try:
+                bound = MAX_KEYFRAME_OFFSET_US if sd is first else MAX_SWEEP_AGE_US
+                self._check_time(sd, channel, frame, bound)
                 out.append(
                     RadarSweepRecord(
                         channel=channel,
-                        path=self._data_path(sd),
+                        path=self._data_path(sd, channel, frame),
                         timestamp_us=int(sd["timestamp"]),
                         sensor2ego=self._sensor2ego(sd, channel, frame),
                         ego2global=self._ego2global(sd, channel, frame),
                         is_key_frame=bool(sd.get("is_key_frame")),
                     )
                 )
-            except CalibrationInputError as err:
+            except _SENSOR_ERRORS as err:
                 handle(err, self.on_error, frame.issues, "sweep skipped")
             sd = self._prev_sweep(frame, sd, channel)
         return out
@@ -440,8 +456,38 @@ class NuScenesSource:
 
     # ------------------------------------------------------------------ records -> matrices
 
-    def _data_path(self, sd: dict) -> str:
-        return os.path.join(self.dataroot, sd["filename"])
+    def _data_path(self, sd: dict, channel: str | None = None, frame: Frame | None = None) -> str:
+        """The record's file under the data root; PathOutsideRootError (nothing opened) when its name
+        is absolute, has a `..` or resolves through a symlink outside the root."""
+        return inside_root(
+            self.dataroot, sd.get("filename"), sensor=channel, frame=None if frame is None else frame.label
+        )
+
+    def _check_time(self, sd: dict, channel: str, frame: Frame, bound_us: int) -> None:
+        """SensorTimeError when the record's timestamp is more than bound_us from the frame's time
+        (a keyframe either way; an older sweep only older, and not after the frame)."""
+        try:
+            ts = int(sd["timestamp"])
+        except (KeyError, TypeError, ValueError):
+            ts = None
+        if ts is None:
+            raise SensorTimeError(
+                f"sample_data {sd.get('token')} has no integer timestamp ({sd.get('timestamp')!r})",
+                sensor=channel,
+                file=self.table_path("sample_data"),
+                frame=frame.label,
+            )
+        if any(i.kind == TimestampOrderError.kind for i in frame.issues):
+            return  # the frame's own time is already reported as wrong: no bound to check against
+        dt = ts - frame.timestamp_us
+        if abs(dt) > bound_us:
+            raise SensorTimeError(
+                f"{sd.get('filename')} at {ts} us is {dt / 1e6:+.3f} s from its frame's time "
+                f"{frame.timestamp_us} us (bound {bound_us / 1e6:.3f} s)",
+                sensor=channel,
+                file=self.table_path("sample_data"),
+                frame=frame.label,
+            )
 
     def _calib_record(self, sd: dict, channel: str, frame: Frame) -> dict:
         cs = self._calib.get(sd.get("calibrated_sensor_token", ""))

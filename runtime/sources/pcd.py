@@ -9,11 +9,11 @@ x y z vrel_x vrel_y vrel_z rcs). Every problem with a file raises `PcdError` nam
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
 import numpy as np
 
-from sparc.runtime.sources.errors import CorruptFileError
+from sparc.runtime.sources.errors import CorruptFileError, FileTooLargeError
+from sparc.runtime.sources.guard import MAX_PCD_BYTES, MAX_PCD_POINTS, check_file_size
 
 NUSCENES_RADAR_FIELDS = (
     "x",
@@ -93,11 +93,27 @@ NUSCENES_RADAR_DTYPE = _nuscenes_dtype()
 assert NUSCENES_RADAR_DTYPE.itemsize == 43
 
 
+# A field's COUNT (values per point) above this is not a point cloud field.
+MAX_FIELD_COUNT = 4096
+# Bytes after the last point that a binary body may carry (the devkit writes one newline).
+_BODY_SLACK = 16
+
+
 def _read_bytes(path: str | os.PathLike) -> bytes:
+    """The file's bytes; FileTooLargeError (before reading) when it exceeds MAX_PCD_BYTES."""
     try:
-        return Path(path).read_bytes()
+        check_file_size(path, MAX_PCD_BYTES, "radar PCD")
+        with open(path, "rb") as f:
+            data = f.read(MAX_PCD_BYTES + 1)
+    except FileTooLargeError:
+        raise
     except OSError as err:
         raise PcdError(path, f"cannot be read ({err.strerror or err})") from err
+    if len(data) > MAX_PCD_BYTES:
+        raise FileTooLargeError(
+            f"radar PCD file is over the bound of {MAX_PCD_BYTES} bytes (not read)", file=str(path)
+        )
+    return data
 
 
 def _split_header(path: str | os.PathLike, buf: bytes) -> tuple[list[str], bytes]:
@@ -157,6 +173,8 @@ def _check_nuscenes_header(path, meta: list[str]) -> int:
     if any(c != "1" for c in meta[5].split()[1:]) or len(meta[5].split()) != 19:
         raise PcdError(path, f"COUNT {meta[5].split()[1:]}: every field must have count 1")
     width = _int_value(path, meta[6], "WIDTH")
+    if width > MAX_PCD_POINTS:
+        raise PcdError(path, f"WIDTH {width} is over the bound of {MAX_PCD_POINTS} points")
     height = _int_value(path, meta[7], "HEIGHT")
     points = _int_value(path, meta[9], "POINTS")
     if width < 0 or height != 1 or points != width:
@@ -183,6 +201,12 @@ def read_nuscenes_radar_pcd(path: str | os.PathLike) -> np.ndarray:
             path,
             f"truncated: header says {width} points ({need} bytes) but only {len(data)} "
             f"bytes of point data follow",
+        )
+    if len(data) > need + _BODY_SLACK:
+        raise PcdError(
+            path,
+            f"header says {width} points ({need} bytes) but {len(data)} bytes of point data follow: "
+            f"the header disagrees with the body",
         )
     rec = np.frombuffer(data, dtype=NUSCENES_RADAR_DTYPE, count=width)
     points = np.stack([rec[name].astype(np.float32) for name in NUSCENES_RADAR_FIELDS], axis=1)  # (n, 18)
@@ -296,11 +320,16 @@ def _generic_dtype(path, header: dict[str, list[str]]) -> np.dtype:
             raise PcdError(
                 path, f"field {name!r}: unsupported TYPE {typ} / SIZE {size} / COUNT {count}"
             ) from err
+        if not 1 <= cnt <= MAX_FIELD_COUNT:
+            raise PcdError(path, f"field {name!r}: COUNT {cnt} is outside [1, {MAX_FIELD_COUNT}]")
         names.append(name)
         formats.append((fmt, (cnt,)) if cnt > 1 else fmt)
     if len(set(names)) != len(names):
         raise PcdError(path, f"FIELDS {names} repeats a name")
-    return np.dtype({"names": names, "formats": formats})
+    try:
+        return np.dtype({"names": names, "formats": formats})
+    except (TypeError, ValueError) as err:  # e.g. a field name numpy refuses
+        raise PcdError(path, f"FIELDS {names}: not a usable field layout ({err})") from err
 
 
 def _point_count(path, header: dict[str, list[str]]) -> int:
@@ -313,6 +342,15 @@ def _point_count(path, header: dict[str, list[str]]) -> int:
         raise PcdError(path, "header needs POINTS (or WIDTH and HEIGHT) as integers") from err
     if n < 0:
         raise PcdError(path, f"point count {n} is negative")
+    if n > MAX_PCD_POINTS:
+        raise PcdError(path, f"point count {n} is over the bound of {MAX_PCD_POINTS} points")
+    if "WIDTH" in header and "POINTS" in header:
+        try:
+            wh = int(header["WIDTH"][0]) * int(header.get("HEIGHT", ["1"])[0])
+        except (IndexError, ValueError) as err:
+            raise PcdError(path, "header WIDTH / HEIGHT are not integers") from err
+        if wh != n:
+            raise PcdError(path, f"WIDTH x HEIGHT = {wh} disagrees with POINTS {n}")
     return n
 
 
@@ -331,6 +369,12 @@ def read_pcd_fields(path: str | os.PathLike) -> dict[str, np.ndarray]:
     elif kind == "binary":
         if len(data) < n * dtype.itemsize:
             raise PcdError(path, f"truncated: {n} points need {n * dtype.itemsize} bytes, {len(data)} follow")
+        if len(data) > n * dtype.itemsize + _BODY_SLACK:
+            raise PcdError(
+                path,
+                f"header says {n} points ({n * dtype.itemsize} bytes) but {len(data)} bytes follow: "
+                f"the header disagrees with the body",
+            )
         rec = np.frombuffer(data, dtype=dtype, count=n)
     elif kind == "binary_compressed":
         rec = _read_compressed(path, data, dtype, n)
@@ -384,7 +428,7 @@ def _read_compressed(path, data: bytes, dtype: np.dtype, n: int) -> np.ndarray:
 def _lzf_decompress(path, src: bytes, out_size: int) -> bytes:
     """LZF (liblzf) decompression, as used by PCD binary_compressed."""
     try:
-        out = _lzf_loop(path, src)
+        out = _lzf_loop(path, src, out_size)
     except IndexError as err:
         raise PcdError(path, "binary_compressed data is corrupt (LZF stream ends inside a token)") from err
     if len(out) != out_size:
@@ -392,10 +436,12 @@ def _lzf_decompress(path, src: bytes, out_size: int) -> bytes:
     return bytes(out)
 
 
-def _lzf_loop(path, src: bytes) -> bytearray:
+def _lzf_loop(path, src: bytes, out_size: int) -> bytearray:
     out = bytearray()
     i = 0
     while i < len(src):
+        if len(out) > out_size:  # bounded: a back-reference stream may expand ~100x
+            raise PcdError(path, f"binary_compressed data decompresses past the {out_size} bytes announced")
         ctrl = src[i]
         i += 1
         if ctrl < 32:  # literal run of ctrl + 1 bytes
