@@ -186,6 +186,18 @@ def build_parser() -> argparse.ArgumentParser:
         help="also draw every frame as it is detected: DIR/frames/*.png (camera views with the projected "
         "boxes, a bird's-eye view with radar points and ground truth) and DIR/sequence.mp4",
     )
+    out.add_argument(
+        "--track",
+        action="store_true",
+        help="also track the detections (CenterPoint's greedy tracker, runtime/tracker.py; a 'track' "
+        "stage) and write a nuScenes tracking submission frame by frame to --tracks",
+    )
+    out.add_argument(
+        "--tracks",
+        default=None,
+        metavar="TRACKS.json",
+        help="--track: the tracking submission (default: next to --out as <name>.tracks.json)",
+    )
     out.add_argument("--warmup", type=int, default=1, help="frames left out of the latency statistics")
     out.add_argument("--no-progress", action="store_true", help="no progress bar")
     out.add_argument("--verbose", action="store_true", help="also log every input problem as it is read")
@@ -241,6 +253,13 @@ class _Render:
         self.out.close()
 
 
+def _tracks_path(args) -> Path:
+    if args.tracks:
+        return Path(args.tracks)
+    out = Path(args.out)
+    return out.with_name(f"{out.stem}.tracks.json")
+
+
 class _Stop(Exception):
     """--on-error fail: a frame had an input problem."""
 
@@ -292,6 +311,7 @@ def run(args) -> int:
         checkpoint=args.checkpoint,
         warmup=args.warmup,
         radar_format=RADAR_FORMATS[args.format],
+        track=args.track,
     )
     source = open_recording(
         args.data,
@@ -312,13 +332,14 @@ def run(args) -> int:
 
         bag = DetectionsBagWriter(args.bag_out).open()
         frames, writer = bag.track(frames), Sinks(writer, bag)
+    tracks = ResultsWriter(_tracks_path(args), submission_meta()).open() if args.track else None
     render = _Render(args) if args.render else None
     if render is not None:
         frames = render.keep(frames)
     ended = "complete"
     previous = _install_stop_handlers(det)
     try:
-        with contextlib.closing(det.run(frames, sink=writer)) as results:
+        with contextlib.closing(det.run(frames, sink=writer, track_sink=tracks)) as results:
             for dets in results:
                 if render is not None:
                     with det.timings.stage("render", dets.index):
@@ -341,6 +362,8 @@ def run(args) -> int:
         for sig, old in previous.items():
             signal.signal(sig, old)
         writer.close()
+        if tracks is not None:
+            tracks.close()
         if render is not None:
             render.close()
         bar.close()
@@ -374,6 +397,7 @@ def run(args) -> int:
         "frames_total": total,
         "counts": counts,
         "results": str(args.out),
+        **({"tracks": str(tracks.path), "tracking": det.tracker.stats.to_dict()} if tracks else {}),
         "latency": summary,
         "load": {"graph_sha256_s": round(manifest_hash_seconds(), 4)},
         "frames": [s.to_dict() for s in statuses],
@@ -383,6 +407,7 @@ def run(args) -> int:
         write_trace(args.trace, det.timings, {s.index: s.sample_token for s in statuses})
     print(
         f"results: {args.out}  report: {_latency_path(args)}"
+        + (f"  tracks: {tracks.path} ({det.tracker.stats.summary()})" if tracks else "")
         + (f"  trace: {args.trace}" if args.trace else "")
     )
     if ended == "interrupted":

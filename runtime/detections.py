@@ -33,6 +33,9 @@ class Detections:
     labels: np.ndarray
     class_names: tuple[str, ...]
     dropped: dict = field(default_factory=dict)  # how many decoder boxes were dropped, and why
+    # With a tracking Detector (track=True): the nuScenes tracking submission boxes of this sample
+    # (tracking_id, tracking_name, tracking_score, ...); None otherwise.
+    tracks: list[dict] | None = None
     _submission: list[dict] = field(default_factory=list, repr=False)
 
     @property

@@ -36,7 +36,8 @@ from sparc.runtime.sessions import default_schedule, parse_threads, resolve_prov
 from sparc.runtime.sources.errors import POLICIES
 from sparc.runtime.state import DEFAULT_MAX_GAP_S, MemoryState
 from sparc.runtime.timing import Timings
-from sparc.runtime.types import Schedule, schedule_of
+from sparc.runtime.tracker import Tracker, TrackerConfig
+from sparc.runtime.types import Schedule, Status, schedule_of
 
 PRECISIONS = ("fp32", "fp16", "bf16", "int8", "best")
 # Which precisions each backend runs ("best": per graph the fastest that passed validation).
@@ -76,6 +77,10 @@ class DetectorConfig:
     # edges: mean 0.17, max 79 levels on the generated recording). "full" until export validation shows
     # detection-level agreement for "auto".
     decode: str = "full"
+    # Track the detections (runtime/tracker.py, CenterPoint's greedy tracker): a "track" stage per frame
+    # and Detections.tracks; tracker: its settings (None: CenterPoint's, with this config's max_gap).
+    track: bool = False
+    tracker: TrackerConfig | None = None
 
     def check(self) -> DetectorConfig:
         """Itself with the schedule as an enum; RunError naming a bad option."""
@@ -140,6 +145,9 @@ class Detector:
         self.radar_pre = RadarPreprocessor.from_config(
             self.config, radar_format=self.options.radar_format, on_error=self.options.on_error
         )
+        self.tracker: Tracker | None = None
+        if self.options.track:
+            self.tracker = Tracker(self.options.tracker or TrackerConfig(max_gap=self.options.max_gap))
         self._loop = self._new_loop()
         self._lock = threading.Lock()  # guards against reentrant use (see the class docstring)
         self._active: Runner | None = None
@@ -162,6 +170,8 @@ class Detector:
         warmup: int = 1,
         radar_format: str = "nuscenes",
         decode: str = "full",
+        track: bool = False,
+        tracker: TrackerConfig | None = None,
     ) -> Detector:
         """Loads EXPORT_DIR (manifest.json and graphs written by sparc-export) and opens its sessions.
 
@@ -187,6 +197,8 @@ class Detector:
             warmup=warmup,
             radar_format=radar_format,
             decode=decode,
+            track=track,
+            tracker=tracker,
         ).check()
         manifest = Manifest.load(export_dir)
         resolved = resolve_providers(list(options.providers))
@@ -230,22 +242,29 @@ class Detector:
             runner = self._runner(sink=None, schedule=Schedule.SEQUENTIAL)
             dets = runner.step(frame, self._loop.next_index)
             self._loop.next_index += 1
+            self._track(dets, getattr(frame, "timestamp_us", None), None)
             return dets
 
     def run(
-        self, frames: Iterable, *, sink=None, schedule: str | Schedule | None = None
+        self, frames: Iterable, *, sink=None, schedule: str | Schedule | None = None, track_sink=None
     ) -> Iterator[Detections]:
         """Runs `frames` under the schedule (default: the Detector's), yielding each frame's Detections
         in order. sink: optional `add(sample_token, submission_boxes)` called for every frame (e.g. a
-        ResultsWriter), timed as the "write" stage. Stop early with `stop()` (after the frame in
-        progress) or by closing the iterator."""
+        ResultsWriter), timed as the "write" stage; track_sink: the same for the tracking boxes of a
+        tracking Detector. Stop early with `stop()` (after the frame in progress) or by closing the
+        iterator."""
         chosen = self.options.schedule if schedule is None else schedule_of(schedule)
+        if self.tracker is not None:
+            times: dict[str, int] = {}
+            frames = _noting_times(frames, times)
         with self._use():
             runner = self._runner(sink=sink, schedule=chosen)
             self._active = runner
             try:
                 for dets in runner.iter(frames):
                     self._loop.next_index = dets.index + 1
+                    if self.tracker is not None:
+                        self._track(dets, times.pop(dets.sample_token, None), track_sink)
                     yield dets
             finally:
                 self._active = None
@@ -294,6 +313,27 @@ class Detector:
             Timings(self.options.warmup),
         )
 
+    def _track(self, dets: Detections, timestamp_us: int | None, sink) -> None:
+        """The "track" stage: dets.tracks from the tracker (cleared when the memory was not carried:
+        scene start, new scene, gap, failed frame); the tracks go to `sink` (timed as "write")."""
+        if self.tracker is None:
+            return
+        with self._loop.timings.stage("track", dets.index):
+            if timestamp_us is None or dets.status == Status.FAILED:
+                self.tracker.reset()
+                dets.tracks = []
+            else:
+                dets.tracks = self.tracker.step(
+                    dets.sample_token,
+                    int(timestamp_us) * 1e-6,
+                    dets.to_nuscenes(),
+                    reset=dets.memory != "carried",
+                    scene=dets.scene,
+                )
+        if sink is not None:
+            with self._loop.timings.stage("write", dets.index):
+                sink.add(dets.sample_token, dets.tracks)
+
     def _runner(self, sink, schedule: Schedule) -> Runner:
         if self._closed:
             raise RunError("this Detector was closed; create a new one with Detector.from_export")
@@ -322,6 +362,13 @@ class Detector:
                 "Detector: use one Detector per thread or hold a lock"
             )
         return _Release(self._lock)
+
+
+def _noting_times(frames: Iterable, times: dict[str, int]) -> Iterator:
+    """The frames, noting each one's timestamp_us by sample token (the tracker's clock)."""
+    for frame in frames:
+        times[frame.sample_token] = frame.timestamp_us
+        yield frame
 
 
 class _Release:
