@@ -1,6 +1,6 @@
 """`sparc-convert`: a nuScenes-format recording (or a split / scenes of it) to a ROS 2 bag (MCAP).
 
-    sparc-convert DATAROOT --version VER [--split S | --scenes NAME ...] -o BAG
+    sparc-convert DATAROOT --version VER [--split S | --scenes NAME ...] -o BAG [--storage sqlite3]
 
 Topics (the default mapping of sparc.runtime.sources.rosbag): /<CAM>/image_rect_compressed
 (CompressedImage, the JPEG bytes unchanged) and /<CAM>/camera_info per camera sample_data;
@@ -26,6 +26,7 @@ import numpy as np
 
 from sparc.runtime.errors import SparcRuntimeError
 from sparc.runtime.ros import msgs as M
+from sparc.runtime.sources.errors import InputError
 from sparc.runtime.sources.nuscenes import NUSCENES_RADARS, NuScenesSource
 from sparc.runtime.sources.pcd import NUSCENES_RADAR_DTYPE, NUSCENES_RADAR_FIELDS, read_nuscenes_radar_pcd
 from sparc.runtime.sources.rosbag import TopicMapping
@@ -50,10 +51,15 @@ def convert(
     split: str | None = None,
     scenes: Sequence[str] | None = None,
     overwrite: bool = False,
+    storage: str = "mcap",
 ) -> dict:
-    """Writes the bag directory `out`; returns counts {"scenes", "samples", "messages", "bytes"}."""
+    """Writes the bag directory `out` (storage "mcap" or "sqlite3"); returns counts {"scenes", "samples",
+    "messages", "bytes"}."""
     from rosbags.rosbag2 import StoragePlugin, Writer
 
+    plugins = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
+    if storage not in plugins:
+        raise ConvertError(f"storage={storage!r}: use one of {sorted(plugins)}")
     src = NuScenesSource(dataroot, version, scenes=scenes, split=split)
     out = Path(out)
     if out.exists():
@@ -68,7 +74,7 @@ def convert(
     pose = {r["token"]: r for r in src.table("ego_pose")}
     cams, radars = set(mapping.cameras), set(NUSCENES_RADARS)
     counts = {"scenes": 0, "samples": 0, "messages": 0}
-    with Writer(out, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+    with Writer(out, version=9, storage_plugin=plugins[storage]) as w:
         conns = {}
 
         def put(topic: str, msgtype: str, us: int, message) -> None:
@@ -98,8 +104,11 @@ def convert(
                     events.append((int(ep["timestamp"]), 0, "/tf", M.TF, M.msg(M.TF, transforms=[tf])))
                 path = os.path.join(src.dataroot, sd["filename"])
                 if ch in cams:
-                    with open(path, "rb") as f:
-                        data = np.frombuffer(f.read(), dtype=np.uint8)
+                    try:
+                        with open(path, "rb") as f:
+                            data = np.frombuffer(f.read(), dtype=np.uint8)
+                    except OSError as e:
+                        raise ConvertError(f"scene {name}: {ch} image {path} cannot be read ({e})") from e
                     img = M.msg(
                         "sensor_msgs/msg/CompressedImage", header=M.header(us, ch), format="jpeg", data=data
                     )
@@ -108,7 +117,10 @@ def convert(
                     )
                     events.append((us, 1, mapping.cameras[ch]["info"], M.INFO, _camera_info(us, ch, sd, cs)))
                 elif ch in radars:
-                    rec = _radar_record(read_nuscenes_radar_pcd(path))
+                    try:
+                        rec = _radar_record(read_nuscenes_radar_pcd(path))
+                    except (OSError, InputError) as e:
+                        raise ConvertError(f"scene {name}: {ch} sweep {path} cannot be read ({e})") from e
                     events.append(
                         (us, 3, mapping.radars[ch]["points"], M.CLOUD, M.cloud_message(us, ch, rec))
                     )
@@ -180,6 +192,7 @@ def build_parser() -> argparse.ArgumentParser:
     sel.add_argument("--scenes", nargs="+", metavar="NAME")
     p.add_argument("-o", "--out", required=True, metavar="BAG", help="the bag directory to write")
     p.add_argument("--overwrite", action="store_true", help="replace BAG if it exists")
+    p.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap", help="rosbag2 storage plugin")
     return p
 
 
@@ -193,6 +206,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             split=args.split,
             scenes=args.scenes,
             overwrite=args.overwrite,
+            storage=args.storage,
         )
     except SparcRuntimeError as e:
         print(f"sparc-convert: error: {e}", file=sys.stderr)

@@ -13,7 +13,7 @@ the first camera's images (one scene named after the bag).
 The topic mapping (`TopicMapping`; a YAML file for any rig, `DEFAULT_MAPPING` for the nuScenes rig that
 sparc-convert writes):
 
-    frame_topic: /sparc/sample          # optional
+    frame_topic: /sparc/sample          # optional; null: the first camera's images are the triggers
     map_frame: map
     base_frame: base_link
     cameras:
@@ -158,6 +158,8 @@ class TopicMapping:
         if not cams:
             raise TopicMappingError(f"{where}: no cameras:")
         extra = {k: str(doc[k]) for k in keys - {"cameras", "radars"} if doc.get(k) is not None}
+        if "frame_topic" in doc and not doc["frame_topic"]:
+            extra["frame_topic"] = None  # frame_topic: null -> the first camera's images trigger the frames
         return cls(cameras=cams, radars=radars, **extra)
 
 

@@ -56,6 +56,19 @@ def test_bag_frames_equal_folder_frames(rec_and_bag):
             assert np.array_equal(value, pb.arrays[key]), key
 
 
+def test_sqlite3_bag_reads_the_same(rec_and_bag, tmp_path):
+    rec, bag = rec_and_bag
+    convert(rec, "v1.0-mini", tmp_path / "db", storage="sqlite3")
+    assert list((tmp_path / "db").glob("*.db3"))
+    cfg = SpaRCConfig()
+    a = list(open_recording(bag, config=cfg, format="rosbag2"))
+    b = list(open_recording(tmp_path / "db", config=cfg, format="rosbag2"))
+    assert [f.sample_token for f in a] == [f.sample_token for f in b]
+    for fa, fb in zip(a, b):
+        assert [c.data for c in fa.cameras] == [c.data for c in fb.cameras]
+        assert all(np.array_equal(x.data, y.data) for x, y in zip(fa.radars, fb.radars))
+
+
 def test_bag_scene_selection(rec_and_bag):
     _, bag = rec_and_bag
     src = open_recording(bag, config=SpaRCConfig(), format="rosbag2")
@@ -114,3 +127,38 @@ def test_cloud_missing_field(rec_and_bag, tmp_path):
     with pytest.raises(RecordingError, match=r"/RADAR_FRONT/points at \d+\.\d+ s lacks field") as e:
         open_recording(bag, config=SpaRCConfig(), format="rosbag2", topics=topics)
     assert isinstance(e.value.__cause__, MissingFieldError)
+
+
+def test_late_camera_degrades_the_frame(rec_and_bag, tmp_path, monkeypatch):
+    """A camera with no image near the frame time: the frame comes out degraded with the reason
+    (camera zero-filled), never skipped."""
+    import sparc.runtime.sources.rosbag as rb
+
+    _, bag = rec_and_bag
+    monkeypatch.setattr(rb, "CAMERA_TOLERANCE_US", 0)  # only the trigger camera's own image is near enough
+    src = rb.RosbagSource(bag, rb.TopicMapping.from_dict({**_mapping_dict(), "frame_topic": None}))
+    frames = list(src)
+    assert len(frames) == len(src) > 4
+    for f in frames:
+        assert f.cameras[0] is not None and all(c is None for c in f.cameras[1:])
+        missing = [i for i in f.issues if i.kind == "missing_record" and i.action == "camera zero-filled"]
+        assert len(missing) == len(f.cameras) - 1 and "/image_rect_compressed" in missing[0].message
+
+
+def _mapping_dict() -> dict:
+    cams = {
+        c: {"image": f"/{c}/image_rect_compressed", "info": f"/{c}/camera_info"}
+        for c in SpaRCConfig().camera_names
+    }
+    return {"cameras": cams, "radars": {"RADAR_FRONT": {"points": "/RADAR_FRONT/points"}}}
+
+
+def test_convert_missing_file(tmp_path):
+    from sparc.runtime.ros.convert import ConvertError
+    from sparc.synth import make_recording
+
+    make_recording(tmp_path / "rec", scenes=1, frames=1, seed=2)
+    jpg = next((tmp_path / "rec" / "samples" / "CAM_BACK").glob("*.jpg"))
+    jpg.unlink()
+    with pytest.raises(ConvertError, match="CAM_BACK image"):
+        convert(tmp_path / "rec", "v1.0-mini", tmp_path / "bag")
