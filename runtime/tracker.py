@@ -130,6 +130,17 @@ def _finite(values) -> bool:
         return False
 
 
+def _finite_box(b: dict) -> bool:
+    """Every number the tracker reads or writes is finite (and present)."""
+    keys = ("translation", "velocity", "size", "rotation")
+    return (
+        all(k in b for k in keys)
+        and _finite([*b["translation"][:2], *b["velocity"][:2]])
+        and all(_finite(b[k]) for k in ("size", "rotation"))
+        and _finite([b.get("detection_score", float("nan"))])
+    )
+
+
 class Tracker:
     """The greedy tracker's state across frames; `step` once per frame in time order."""
 
@@ -174,7 +185,7 @@ class Tracker:
         return None, dt
 
     def _usable(self, token: str, boxes: list[dict]) -> list[tuple[int, dict]]:
-        keep = []
+        cand = []
         for i, b in enumerate(boxes):
             vel = b.get("velocity")
             if vel is None or not hasattr(vel, "__len__") or len(vel) < 2:
@@ -182,23 +193,32 @@ class Tracker:
                     f"sample {token}: box {i} ({b.get('detection_name', '?')}) has no 2D velocity "
                     f"({vel!r}); the tracker moves boxes by their velocity"
                 )
-            self.stats.boxes += 1
-            name = b.get("detection_name")
-            if name not in self._classes:
-                self.stats.other_class += 1
-                continue
-            values = [*b["translation"][:2], *vel[:2], b.get("detection_score", float("nan"))]
-            if not _finite(values) or not _finite(b.get("size", ())) or not _finite(b.get("rotation", ())):
+            if b.get("detection_name") in self._classes:
+                cand.append((i, b))
+        self.stats.boxes += len(boxes)
+        self.stats.other_class += len(boxes) - len(cand)
+        try:  # one vectorised check; a ragged or non-numeric box falls back to the per-box check
+            rows = [
+                [*b["translation"][:2], *b["velocity"][:2], b["detection_score"], *b["size"], *b["rotation"]]
+                for _, b in cand
+            ]
+            finite = np.isfinite(np.asarray(rows, np.float64).reshape(len(cand), 10)).all(axis=1)
+        except (KeyError, TypeError, ValueError):
+            finite = np.array([_finite_box(b) for _, b in cand], bool)
+        keep = []
+        for (i, b), ok in zip(cand, finite.tolist()):
+            if not ok:
                 if self.config.on_unusable == "fail":
-                    raise TrackInputError(f"sample {token}: box {i} ({name}) has a NaN or infinite value")
+                    raise TrackInputError(
+                        f"sample {token}: box {i} ({b['detection_name']}) has a NaN or infinite value"
+                    )
                 self.stats.unusable += 1
                 if token not in self.stats.unusable_samples and len(self.stats.unusable_samples) < 20:
                     self.stats.unusable_samples.append(token)
-                continue
-            if float(b["detection_score"]) < self.config.score_threshold:
+            elif float(b["detection_score"]) < self.config.score_threshold:
                 self.stats.below_threshold += 1
-                continue
-            keep.append((i, b))
+            else:
+                keep.append((i, b))
         return keep
 
     def step(
@@ -230,14 +250,27 @@ class Tracker:
         match = np.full(n, -1, np.int64)
         m = len(self._ids)
         if n and m:
-            dist = np.linalg.norm(back[:, None, :] - self._pos[None, :, :], axis=2)  # (n, m)
-            ok = (cls[:, None] == self._cls[None, :]) & (dist <= self._limit[cls][:, None])
-            dist = np.where(ok, dist, np.inf)
-            for i in range(n):  # greedy, in score order
-                j = int(np.argmin(dist[i]))
-                if np.isfinite(dist[i, j]):
+            pairs_i, pairs_j, pairs_d = [], [], []
+            for c in np.unique(cls).tolist():  # distances only within a class: (n_c, m_c) blocks
+                di, tj = np.flatnonzero(cls == c), np.flatnonzero(self._cls == c)
+                if not len(tj):
+                    continue
+                d = np.linalg.norm(back[di, None, :] - self._pos[None, tj, :], axis=2)  # (n_c, m_c)
+                r, k = np.nonzero(d <= self._limit[c])
+                pairs_i.append(di[r])
+                pairs_j.append(tj[k])
+                pairs_d.append(d[r, k])
+            ii = np.concatenate(pairs_i) if pairs_i else np.zeros(0, np.int64)
+            jj = np.concatenate(pairs_j) if pairs_j else np.zeros(0, np.int64)
+            dd = np.concatenate(pairs_d) if pairs_d else np.zeros(0)
+            order = np.lexsort((jj, dd, ii))  # by detection (score order), then distance, then track
+            taken = np.zeros(m, bool)
+            # Greedy in score order: each detection takes its nearest track not taken yet (ties: the
+            # lower track index), i.e. CenterPoint's greedy_assignment on the masked distances.
+            for i, j in zip(ii[order].tolist(), jj[order].tolist()):
+                if match[i] < 0 and not taken[j]:
                     match[i] = j
-                    dist[:, j] = np.inf
+                    taken[j] = True
         ids = np.empty(n, np.int64)
         matched = match >= 0
         ids[matched] = self._ids[match[matched]]
