@@ -155,6 +155,21 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--max-boxes", type=int, default=500, help="boxes per sample (the submission allows 500)"
     )
+    scale = p.add_argument_group("scale-out (scenes sharded over workers, one merged result)")
+    scale.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="worker processes, each with its own Detector running whole scenes (longest first); "
+        "threads per worker: --threads, else max(1, cores // N)",
+    )
+    scale.add_argument(
+        "--ray",
+        default=None,
+        metavar="ADDRESS",
+        help="run the workers as Ray actors on the cluster at ADDRESS ('auto': the running one, else a "
+        "local one; 'local': a new local one); pip install 'sparc-deploy[ray]'",
+    )
     out = p.add_argument_group("outputs")
     out.add_argument(
         "--out",
@@ -423,6 +438,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         build_parser().error("--max-boxes must be in 1..500 (the submission limit)")
     _quiet_loggers(args.verbose)
     try:
+        if args.workers > 1 or args.ray:
+            from sparc.runtime.scaleout import run_sharded
+
+            return run_sharded(args)
         return run(args)
     except SparcRuntimeError as e:  # the run could not start (export, recording, options)
         print(f"sparc-run: error: {e}", file=sys.stderr)

@@ -1,0 +1,142 @@
+"""Scene-sharded runs (runtime/scaleout.py): identical merged results, retries, the report's schema, Ray.
+
+One real tiny export (conftest.tiny_export) on the generated recording with 2 scenes x 3 frames plus the
+faults scene; every sharded run is compared byte for byte with one single-process run."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+
+import pytest
+
+from sparc.runtime.cli import EXIT_OK, main
+from sparc.runtime.scaleout import SceneResult, SceneTask, Sharded, summarize_rows, threads_per_worker
+
+REPORT_KEYS = {
+    "command",
+    "ended",
+    "export_dir",
+    "variant",
+    "precision",
+    "schedule",
+    "backend",
+    "machine",
+    "data",
+    "frames_total",
+    "counts",
+    "results",
+    "latency",
+    "frames",
+}
+
+
+def _args(export, rec, out, *extra):
+    return [str(export), "--data", str(rec), "--version", "v1.0-mini", "--out", str(out / "results.json")]
+
+
+def _run(export, rec, out, *extra):
+    out.mkdir(parents=True, exist_ok=True)
+    argv = [*_args(export, rec, out), "--no-progress", "--schedule", "sequential", *extra]
+    assert main(argv) == EXIT_OK
+    return (out / "results.json").read_bytes(), json.loads((out / "results.latency.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def single(tiny_export, small_recording, tmp_path_factory):
+    return _run(tiny_export, small_recording, tmp_path_factory.mktemp("single"))
+
+
+def _same(single, sharded):
+    (res1, rep1), (res2, rep2) = single, sharded
+    assert res2 == res1  # byte-identical submission, same sample order
+    assert rep2["frames"] == rep1["frames"]  # same per-frame statuses (degraded frames included)
+    assert REPORT_KEYS <= set(rep1) and REPORT_KEYS <= set(rep2)
+    assert set(rep2["latency"]) == set(rep1["latency"])
+    assert set(rep2["latency"]["stages"]) == set(rep1["latency"]["stages"])
+    for w in rep2["scaleout"]["per_worker"]:
+        assert set(w["latency"]) == set(rep1["latency"])
+
+
+def test_two_workers_equal_one_process_even_when_a_worker_is_killed(
+    single, tiny_export, small_recording, tmp_path, monkeypatch
+):
+    """--workers 2 with a worker that dies after frame 1 of the first scene (once): the scene runs again
+    on another worker, and the merged files equal the single run's (the faults scene included)."""
+    assert any(f["status"] == "degraded" for f in single[1]["frames"])  # the faults scene is in
+    scene = single[1]["data"]["scenes"][0]
+    marker = tmp_path / "crashed"
+    monkeypatch.setenv("SPARC_SCALEOUT_CRASH", f"{scene}:1:{marker}")
+    crashed = _run(tiny_export, small_recording, tmp_path / "crash", "--workers", "2")
+    assert marker.exists()
+    _same(single, crashed)
+    scaleout = crashed[1]["scaleout"]
+    assert [r["scene"] for r in scaleout["retries"]] == [scene] and not scaleout["failed_scenes"]
+    assert scaleout["threads_per_worker"] == threads_per_worker(2, None, crashed[1]["machine"]["cores"])
+    assert crashed[1]["counts"] == single[1]["counts"]
+
+
+class _FakePool:
+    """Workers that finish scenes in reverse order, and one scene that always kills its worker."""
+
+    kind = "fake"
+
+    def __init__(self, bad: str):
+        self.bad, self.next, self.queue, self.out = bad, 0, [], []
+
+    def spawn(self):
+        self.out.append(("ready", self.next, {}))
+        self.next += 1
+        return self.next - 1
+
+    def assign(self, wid, task):
+        if task.name == self.bad:
+            self.out.append(("died", wid, "killed"))
+        else:
+            boxes = [(t, [{"t": t}]) for t in task.tokens]
+            self.queue.insert(0, ("done", wid, task.name, SceneResult(task.name, wid, boxes)))
+
+    def poll(self, timeout):
+        out, self.out = self.out, []
+        if not out and self.queue:
+            out.append(self.queue.pop(0))
+        return out
+
+    def close(self, kill=False):
+        pass
+
+
+class _Writer:
+    def __init__(self):
+        self.items = []
+
+    def add(self, token, boxes):
+        self.items.append((token, boxes))
+
+
+def test_commit_order_is_the_selection_order_and_a_twice_failed_scene_is_reported():
+    tasks = [
+        SceneTask(f"s{i}", i, 3 * i, 3 - (i == 1), tuple(f"t{i}{j}" for j in range(3))) for i in range(4)
+    ]
+    writer = _Writer()
+    sharded = Sharded(_FakePool(bad="s2"), tasks, 2, writer, log=lambda msg: None)
+    assert sharded.run() == "complete"
+    assert [t for t, _ in writer.items] == [t for task in tasks for t in task.tokens]
+    assert writer.items[6][1] == []  # the failed scene: empty box lists keep the submission evaluable
+    assert "killed" in sharded.results["s2"].failed and len(sharded.retries) == 1
+    statuses = sharded.statuses()
+    assert [s["index"] for s in statuses if s["status"] == "failed"] == [6, 7, 8]
+
+
+def test_merged_statistics_come_from_raw_rows():
+    rows = [{"read": 0.001 * i, "frame_wall": 0.01} for i in range(1, 5)]
+    s = summarize_rows(rows, [False, True, True, True], warmup=1)
+    assert s["frames"] == 4 and s["frames_measured"] == 3 and s["warmup_applied"]
+    assert s["stages"]["read"]["p50"] == pytest.approx(3.0)
+
+
+@pytest.mark.skipif(
+    importlib.util.find_spec("ray") is None, reason="Ray is not installed (sparc-deploy[ray])"
+)
+def test_ray_local_cluster_equals_one_process(single, tiny_export, small_recording, tmp_path):
+    _same(single, _run(tiny_export, small_recording, tmp_path / "ray", "--ray", "local", "--workers", "2"))
