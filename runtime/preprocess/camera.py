@@ -32,6 +32,7 @@ from sparc.calib.image_aug import crop_with_padding
 from sparc.runtime.sources.errors import (
     CalibrationInputError,
     CorruptFileError,
+    FileTooLargeError,
     FrameIssue,
     ImageSizeError,
     InputError,
@@ -53,6 +54,9 @@ DECODE_SCALES = ("full", "auto")
 # (nuScenes: fx/w = 0.79; a 180-degree fisheye ~ 0.16, a 10-degree telephoto ~ 5.7).
 PP_CENTRE_TOL = 0.15
 FOCAL_MIN, FOCAL_MAX = 0.1, 10.0
+# Pixels a JPEG header may announce (decoding allocates w x h x 3 bytes before reading the data; a
+# mutated header can claim 65535 x 65535 = 12 GB). 64 MP is above any automotive camera.
+MAX_IMAGE_PIXELS = 64_000_000
 _REDUCED = ((8, cv2.IMREAD_REDUCED_COLOR_8), (4, cv2.IMREAD_REDUCED_COLOR_4), (2, cv2.IMREAD_REDUCED_COLOR_2))
 
 
@@ -361,6 +365,14 @@ def decode_image(data: bytes, path: str, channel: str, flag: int = cv2.IMREAD_CO
     if data[:2] == b"\xff\xd8" and not data.rstrip(b"\x00\r\n").endswith(b"\xff\xd9"):
         raise CorruptFileError(
             f"JPEG is truncated ({len(data)} bytes, no end-of-image marker)", file=path, sensor=channel
+        )
+    size = jpeg_size(data)
+    if size is not None and size[0] * size[1] > MAX_IMAGE_PIXELS:
+        raise FileTooLargeError(
+            f"JPEG header announces {size[0]}x{size[1]} = {size[0] * size[1]} pixels, over the bound of "
+            f"{MAX_IMAGE_PIXELS} pixels (not decoded)",
+            file=path,
+            sensor=channel,
         )
     image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flag) if data else None
     if image is None:

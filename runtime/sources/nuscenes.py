@@ -21,6 +21,7 @@ import numpy as np
 
 from sparc.calib import CalibrationError, check_intrinsic, make_transform, reference_to_ego
 from sparc.config import NUSCENES_CAMERAS
+from sparc.errors import SparcError
 from sparc.runtime.sources.errors import (
     CalibrationInputError,
     CorruptFileError,
@@ -67,6 +68,8 @@ NUSCENES_RADARS = (
 MAX_KEYFRAME_OFFSET_US = 250_000
 # An older radar sweep may be at most this much older than its sample (6 sweeps at 13 Hz: ~0.45 s).
 MAX_SWEEP_AGE_US = 2_000_000
+# What a record of the wrong shape raises while it is indexed or read (turned into CorruptFileError).
+_MALFORMED = (KeyError, TypeError, ValueError, AttributeError, IndexError, OverflowError)
 # Errors of one sensor record that degrade that sensor only.
 _SENSOR_ERRORS = (CalibrationInputError, PathOutsideRootError, SensorTimeError)
 
@@ -105,10 +108,15 @@ class NuScenesSource:
         self.cameras = tuple(self.DEFAULT_CAMERAS if cameras is None else cameras)
         self.radars = tuple(self.DEFAULT_RADARS if radars is None else radars)
         self._tables = self._load_tables()
-        self._index()
-        self._check_channels()
-        self.scene_names = self._select_scenes(scenes, split)
-        self._samples = {name: self._sample_chain(self._scene_by_name[name]) for name in self.scene_names}
+        try:
+            self._index()
+            self._check_channels()
+            self.scene_names = self._select_scenes(scenes, split)
+            self._samples = {name: self._sample_chain(self._scene_by_name[name]) for name in self.scene_names}
+        except SparcError:
+            raise
+        except _MALFORMED as err:
+            raise self._malformed(err) from err
 
     # ------------------------------------------------------------------ public
 
@@ -120,9 +128,21 @@ class NuScenesSource:
             scene = self._scene_by_name[name]
             prev_ts = None
             for i, token in enumerate(self._samples[name]):
-                frame = self.frame(scene, token, i, prev_ts)
+                try:
+                    frame = self.frame(scene, token, i, prev_ts)
+                except SparcError:
+                    raise
+                except _MALFORMED as err:
+                    raise self._malformed(err) from err
                 prev_ts = frame.timestamp_us if prev_ts is None else max(prev_ts, frame.timestamp_us)
                 yield frame
+
+    def _malformed(self, err: Exception) -> CorruptFileError:
+        """A record of the wrong shape (a missing key, a value of the wrong type) as a typed error."""
+        return CorruptFileError(
+            f"the tables in {os.path.join(self.dataroot, self.version)} hold a malformed record "
+            f"({type(err).__name__}: {err}); every record needs its fields with their nuScenes types"
+        )
 
     def table(self, name: str) -> list[dict]:
         """The records of one table as read (for tools and tests)."""

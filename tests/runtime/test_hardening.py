@@ -11,6 +11,7 @@ import re
 import shutil
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -350,3 +351,16 @@ def test_run_with_an_attacking_file_name_completes_and_reports_hash_time(dummy_e
     degraded = [f for f in report["frames"] if f["status"] == "degraded"]
     assert any("path_outside_root" in r and "not opened" in r for r in degraded[0]["reasons"])
     assert main(args) == EXIT_OK  # a previous output of ours is replaced
+
+
+def test_jpeg_header_announcing_a_huge_image_is_not_decoded():
+    from sparc.runtime.preprocess.camera import MAX_IMAGE_PIXELS, decode_image
+
+    ok, enc = cv2.imencode(".jpg", np.zeros((8, 8, 3), np.uint8))
+    data = bytearray(enc.tobytes())
+    sof = next(i for i in range(len(data) - 1) if data[i] == 0xFF and data[i + 1] == 0xC0)
+    data[sof + 5 : sof + 9] = (60000).to_bytes(2, "big") + (60000).to_bytes(2, "big")
+    with pytest.raises(
+        FileTooLargeError, match=f"60000x60000 = 3600000000 pixels, over the bound of {MAX_IMAGE_PIXELS}"
+    ):
+        decode_image(bytes(data), "x.jpg", CAM)
