@@ -77,6 +77,9 @@ class DetectorConfig:
     # edges: mean 0.17, max 79 levels on the generated recording). "full" until export validation shows
     # detection-level agreement for "auto".
     decode: str = "full"
+    # Factor on the recorded fx, fy, cx, cy, for a recording known to carry images downscaled from the
+    # calibrated size (e.g. 0.5); the intrinsics must fit the decoded image, else the camera is zero-filled.
+    intrinsic_scale: float = 1.0
     # Track the detections (runtime/tracker.py, CenterPoint's greedy tracker): a "track" stage per frame
     # and Detections.tracks; tracker: its settings (None: CenterPoint's, with this config's max_gap).
     track: bool = False
@@ -140,7 +143,10 @@ class Detector:
             raise RunError("Detector(...) needs a resolved schedule; Detector.from_export resolves 'auto'")
         self.config: SpaRCConfig = manifest.config
         self.camera_pre = CameraPreprocessor.from_config(
-            self.config, on_error=self.options.on_error, decode_scale=self.options.decode
+            self.config,
+            on_error=self.options.on_error,
+            decode_scale=self.options.decode,
+            intrinsic_scale=self.options.intrinsic_scale,
         )
         self.radar_pre = RadarPreprocessor.from_config(
             self.config, radar_format=self.options.radar_format, on_error=self.options.on_error
@@ -172,6 +178,7 @@ class Detector:
         decode: str = "full",
         track: bool = False,
         tracker: TrackerConfig | None = None,
+        intrinsic_scale: float = 1.0,
     ) -> Detector:
         """Loads EXPORT_DIR (manifest.json and graphs written by sparc-export) and opens its sessions.
 
@@ -199,6 +206,7 @@ class Detector:
             decode=decode,
             track=track,
             tracker=tracker,
+            intrinsic_scale=intrinsic_scale,
         ).check()
         manifest = Manifest.load(export_dir)
         resolved = resolve_providers(list(options.providers))

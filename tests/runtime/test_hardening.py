@@ -364,3 +364,26 @@ def test_jpeg_header_announcing_a_huge_image_is_not_decoded():
         FileTooLargeError, match=f"60000x60000 = 3600000000 pixels, over the bound of {MAX_IMAGE_PIXELS}"
     ):
         decode_image(bytes(data), "x.jpg", CAM)
+
+
+def test_graph_hash_is_computed_once_per_file(dummy_export, monkeypatch):
+    import sparc.runtime.manifest as manifest_mod
+
+    calls = []
+    real = manifest_mod.file_sha256
+    monkeypatch.setattr(manifest_mod, "file_sha256", lambda p: calls.append(p) or real(p))
+    monkeypatch.setattr(manifest_mod, "_SHA_CACHE", {})
+    m = Manifest.load(dummy_export)
+    for _ in range(3):
+        m.verify_graph("camera_backbone", "fp32")
+    assert len(calls) == 1 and manifest_mod.hash_seconds() >= 0
+
+
+def test_detector_config_carries_intrinsic_scale(dummy_export):
+    from sparc.runtime.detector import Detector
+
+    det = Detector.from_export(dummy_export, schedule="sequential", intrinsic_scale=0.5)
+    try:
+        assert det.camera_pre.intrinsic_scale == 0.5
+    finally:
+        det.close()
