@@ -228,6 +228,9 @@ class Manifest:
         parts = str(name).replace("\\", "/").split("/")
         real_dir = os.path.realpath(self.export_dir)
         real = os.path.realpath(path)
+        top = self.export_dir / parts[0]
+        if len(parts) > 1 and top.is_symlink():  # a linked precision folder (fp32/) is a root of its own
+            real_dir = os.path.realpath(top)
         if (
             os.path.isabs(str(name))
             or ".." in parts
