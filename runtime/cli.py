@@ -251,7 +251,7 @@ class _Render:
 
         self.frames: dict[str, object] = {}
         self.gt = load_ground_truth_boxes(args.data, args.version, args.split, args.scenes)
-        self.out = SequenceWriter(args.render, FrameRenderer(radar_format=args.format))
+        self.out = SequenceWriter(args.render, FrameRenderer(radar_format=RADAR_FORMATS[args.format]))
 
     def keep(self, frames):
         for f in frames:
