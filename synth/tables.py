@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 
 from sparc.calib.rotation import matrix_to_quat, yaw_quat
+from sparc.runtime.sources.nuscenes import NUSCENES_TABLES
 from sparc.runtime.sources.pcd import write_nuscenes_radar_pcd
 from sparc.synth.errors import RecordingArgumentError
 from sparc.synth.radar import make_radar_sweep
@@ -40,21 +41,7 @@ from sparc.synth.world import (
     world_to_sensor,
 )
 
-TABLES = (
-    "attribute",
-    "calibrated_sensor",
-    "category",
-    "ego_pose",
-    "instance",
-    "log",
-    "map",
-    "sample",
-    "sample_annotation",
-    "sample_data",
-    "scene",
-    "sensor",
-    "visibility",
-)
+TABLES = NUSCENES_TABLES  # the 13 tables the runtime reader (and the devkit) loads
 ATTRIBUTES = (
     "vehicle.moving",
     "vehicle.parked",

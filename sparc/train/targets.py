@@ -18,25 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from sparc.calib import invert, quat_to_matrix
-
-# nuscenes-devkit's category_to_detection_name (nuScenes' 10 detection classes).
-NUSCENES_DETECTION_MAPPING = {
-    "movable_object.barrier": "barrier",
-    "vehicle.bicycle": "bicycle",
-    "vehicle.bus.bendy": "bus",
-    "vehicle.bus.rigid": "bus",
-    "vehicle.car": "car",
-    "vehicle.construction": "construction_vehicle",
-    "vehicle.motorcycle": "motorcycle",
-    "human.pedestrian.adult": "pedestrian",
-    "human.pedestrian.child": "pedestrian",
-    "human.pedestrian.construction_worker": "pedestrian",
-    "human.pedestrian.police_officer": "pedestrian",
-    "movable_object.trafficcone": "traffic_cone",
-    "vehicle.trailer": "trailer",
-    "vehicle.truck": "truck",
-}
-MAX_VELOCITY_GAP_S = 1.5  # box_velocity's max_time_diff (doubled for the centred difference)
+from sparc.runtime.metrics import DETECTION_MAPPING as NUSCENES_DETECTION_MAPPING
+from sparc.runtime.metrics import box_velocity as _devkit_box_velocity
 
 
 def detection_name(category: str, class_names: tuple[str, ...]) -> str | None:
@@ -116,19 +99,7 @@ class AnnotationIndex:
 
 
 def box_velocity(ann: dict, by_token: dict[str, dict], samples: dict[str, dict]) -> np.ndarray:
-    """Global (vx, vy) of an annotation as nuscenes-devkit's NuScenes.box_velocity computes it."""
-    has_prev, has_next = bool(ann.get("prev")), bool(ann.get("next"))
-    if not has_prev and not has_next:
-        return np.full(2, np.nan)
-    first = by_token.get(ann["prev"], ann) if has_prev else ann
-    last = by_token.get(ann["next"], ann) if has_next else ann
-    dt = 1e-6 * (
-        int(samples[last["sample_token"]]["timestamp"]) - int(samples[first["sample_token"]]["timestamp"])
-    )
-    limit = MAX_VELOCITY_GAP_S * (2 if has_prev and has_next else 1)
-    if dt > limit or dt <= 0:
-        return np.full(2, np.nan)
-    diff = np.asarray(last["translation"], dtype=np.float64) - np.asarray(
-        first["translation"], dtype=np.float64
-    )
-    return (diff / dt)[:2]
+    """Global (vx, vy) of an annotation as nuscenes-devkit's NuScenes.box_velocity computes it (the
+    metric's implementation, cross-checked against the devkit); NaN when unknown."""
+    timestamps = {t: int(s["timestamp"]) for t, s in samples.items()}
+    return np.asarray(_devkit_box_velocity(ann, by_token, timestamps), dtype=np.float64)
