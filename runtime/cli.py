@@ -299,6 +299,25 @@ def _install_stop_handlers(det) -> dict:
 # --- main ---------------------------------------------------------------------------------------
 
 
+def detector_options(args) -> dict:
+    """The `Detector.from_export` keyword arguments the command line sets, for one process or each
+    scale-out worker (threads and tracking are per caller)."""
+    return dict(
+        export_dir=args.export_dir,
+        backend=args.backend,
+        precision=args.precision,
+        schedule=args.schedule,
+        providers=args.providers,
+        on_error=args.on_error,
+        max_gap=args.max_gap,
+        score_threshold=args.score_threshold,
+        max_boxes=args.max_boxes,
+        checkpoint=args.checkpoint,
+        warmup=args.warmup,
+        radar_format=RADAR_FORMATS[args.format],
+    )
+
+
 def run(args) -> int:
     """sparc-run with parsed arguments: Detector + recording -> results, report, trace; the exit code."""
     from tqdm import tqdm
@@ -312,22 +331,7 @@ def run(args) -> int:
     from sparc.runtime.trace import write_trace
 
     check_outputs(args.out, _latency_path(args), args.trace)  # never overwrite a foreign file
-    det = Detector.from_export(
-        args.export_dir,
-        backend=args.backend,
-        precision=args.precision,
-        schedule=args.schedule,
-        threads=args.threads,
-        providers=args.providers,
-        on_error=args.on_error,
-        max_gap=args.max_gap,
-        score_threshold=args.score_threshold,
-        max_boxes=args.max_boxes,
-        checkpoint=args.checkpoint,
-        warmup=args.warmup,
-        radar_format=RADAR_FORMATS[args.format],
-        track=args.track,
-    )
+    det = Detector.from_export(**detector_options(args), threads=args.threads, track=args.track)
     source = open_recording(
         args.data,
         args.version,

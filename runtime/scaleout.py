@@ -518,6 +518,10 @@ def threads_per_worker(workers: int, threads: str | None, cores: int) -> str:
     return threads if threads else str(max(1, cores // max(1, workers)))
 
 
+# sparc-run options a sharded run cannot honour yet; refused rather than silently ignored.
+SINGLE_PROCESS_OPTIONS = ("trace", "track", "bag_out", "render", "topics")
+
+
 def run_sharded(args) -> int:
     """sparc-run --workers N / --ray ADDRESS: the same outputs as a single run (see the module docstring)."""
     from tqdm import tqdm
@@ -531,6 +535,7 @@ def run_sharded(args) -> int:
         EXIT_STOPPED,
         _latency_path,
         _machine,
+        detector_options,
     )
     from sparc.runtime.manifest import Manifest
     from sparc.runtime.recording import open_recording
@@ -541,8 +546,14 @@ def run_sharded(args) -> int:
 
     if args.workers < 1:
         raise ScaleoutError(f"--workers {args.workers}: use 1 or more")
-    if getattr(args, "trace", None):
-        raise ScaleoutError("--trace is per process: run without --workers/--ray for a trace")
+    unsupported = [
+        f"--{name.replace('_', '-')}" for name in SINGLE_PROCESS_OPTIONS if getattr(args, name, None)
+    ]
+    if unsupported:
+        raise ScaleoutError(
+            f"{' '.join(unsupported)} not supported with --workers/--ray yet (per-process outputs and "
+            f"state): run without --workers/--ray for them"
+        )
     manifest = Manifest.load(args.export_dir)
     cores = cpu_cores()
     threads = threads_per_worker(args.workers, args.threads, cores)
@@ -558,21 +569,7 @@ def run_sharded(args) -> int:
     tasks = plan(source, args.max_frames)
     total = sum(t.frames for t in tasks)
     spec = WorkerSpec(
-        detector=dict(
-            export_dir=str(args.export_dir),
-            backend=args.backend,
-            precision=args.precision,
-            schedule=args.schedule,
-            threads=threads,
-            providers=args.providers,
-            on_error=args.on_error,
-            max_gap=args.max_gap,
-            score_threshold=args.score_threshold,
-            max_boxes=args.max_boxes,
-            checkpoint=args.checkpoint,
-            warmup=args.warmup,
-            radar_format=args.format,
-        ),
+        detector={**detector_options(args), "export_dir": str(args.export_dir), "threads": threads},
         data=str(args.data),
         version=args.version,
         format=args.format,

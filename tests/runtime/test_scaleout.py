@@ -140,3 +140,15 @@ def test_merged_statistics_come_from_raw_rows():
 )
 def test_ray_local_cluster_equals_one_process(single, tiny_export, small_recording, tmp_path):
     _same(single, _run(tiny_export, small_recording, tmp_path / "ray", "--ray", "local", "--workers", "2"))
+
+
+@pytest.mark.parametrize("option", [["--track"], ["--render", "pictures"], ["--trace", "trace.json"]])
+def test_options_a_sharded_run_cannot_honour_are_refused_not_ignored(
+    dummy_export, small_recording, tmp_path, capsys, option
+):
+    from sparc.runtime.cli import EXIT_SETUP
+
+    argv = [*_args(dummy_export, small_recording, tmp_path), "--workers", "2", "--no-progress", *option]
+    assert main(argv) == EXIT_SETUP
+    assert f"{option[0]} not supported with --workers/--ray" in capsys.readouterr().err
+    assert not (tmp_path / "results.json").exists()
