@@ -113,7 +113,11 @@ class TopicMapping:
         """A mapping from a YAML file (see the module docstring); TopicMappingError when malformed."""
         try:
             import yaml
-
+        except ImportError as e:
+            raise TopicMappingError(
+                f"topic mapping {path}: reading YAML needs pyyaml ({e}); pip install 'sparc-deploy[ros]'"
+            ) from e
+        try:
             with open(path, encoding="utf-8") as f:
                 doc = yaml.safe_load(f)
         except OSError as e:
