@@ -318,6 +318,33 @@ def detector_options(args) -> dict:
     )
 
 
+def run_report(args, *, ended, variant, schedule, backend, scenes, total, counts, latency, frames) -> dict:
+    """The latency/report JSON's common part, for one process and for a sharded run (which adds its
+    `scaleout` block); the keys every report has, in their order."""
+    return {
+        "command": sys.argv,
+        "ended": ended,
+        "export_dir": str(args.export_dir),
+        "variant": variant,
+        "precision": args.precision,
+        "schedule": schedule,
+        "backend": backend,
+        "machine": _machine(),
+        "data": {
+            "dataroot": args.data,
+            "version": args.version,
+            "format": args.format,
+            "split": args.split,
+            "scenes": list(scenes),
+        },
+        "frames_total": total,
+        "counts": counts,
+        "results": str(args.out),
+        "latency": latency,
+        "frames": frames,
+    }
+
+
 def run(args) -> int:
     """sparc-run with parsed arguments: Detector + recording -> results, report, trace; the exit code."""
     from tqdm import tqdm
@@ -397,30 +424,21 @@ def run(args) -> int:
         f"failed={counts['failed']} ({ended})"
     )
     print(format_table(summary, title))
-    report = {
-        "command": sys.argv,
-        "ended": ended,
-        "export_dir": str(args.export_dir),
-        "variant": det.manifest.variant,
-        "precision": args.precision,
-        "schedule": det.schedule.value,
-        "backend": det.describe(),
-        "machine": _machine(),
-        "data": {
-            "dataroot": args.data,
-            "version": args.version,
-            "format": args.format,
-            "split": args.split,
-            "scenes": list(source.scene_names),
-        },
-        "frames_total": total,
-        "counts": counts,
-        "results": str(args.out),
-        **({"tracks": str(tracks.path), "tracking": det.tracker.stats.to_dict()} if tracks else {}),
-        "latency": summary,
-        "load": {"graph_sha256_s": round(manifest_hash_seconds(), 4)},
-        "frames": [s.to_dict() for s in statuses],
-    }
+    report = run_report(
+        args,
+        ended=ended,
+        variant=det.manifest.variant,
+        schedule=det.schedule.value,
+        backend=det.describe(),
+        scenes=source.scene_names,
+        total=total,
+        counts=counts,
+        latency=summary,
+        frames=[s.to_dict() for s in statuses],
+    )
+    if tracks:
+        report["tracks"], report["tracking"] = str(tracks.path), det.tracker.stats.to_dict()
+    report["load"] = {"graph_sha256_s": round(manifest_hash_seconds(), 4)}
     atomic_write(_latency_path(args), json.dumps(report, indent=1, default=str))
     if args.trace:
         write_trace(args.trace, det.timings, {s.index: s.sample_token for s in statuses})

@@ -534,8 +534,8 @@ def run_sharded(args) -> int:
         EXIT_OK,
         EXIT_STOPPED,
         _latency_path,
-        _machine,
         detector_options,
+        run_report,
     )
     from sparc.runtime.manifest import Manifest
     from sparc.runtime.recording import open_recording
@@ -619,42 +619,30 @@ def run_sharded(args) -> int:
     print(format_table(summary, title))
     for w in workers:
         print(format_table(w["latency"], f"worker {w['worker']}: {len(w['scenes'])} scenes"))
-    report = {
-        "command": sys.argv,
-        "ended": ended,
-        "export_dir": str(args.export_dir),
-        "variant": manifest.variant,
-        "precision": args.precision,
-        "schedule": schedule,
-        "backend": first.get("backend", {}),
-        "machine": _machine(),
-        "data": {
-            "dataroot": args.data,
-            "version": args.version,
-            "format": args.format,
-            "split": args.split,
-            "scenes": list(source.scene_names),
-        },
-        "frames_total": total,
-        "counts": counts,
-        "results": str(args.out),
-        "latency": summary,
-        "frames": statuses,
-        "scaleout": {
-            "mode": pool.kind,
-            "ray": args.ray,
-            "workers": args.workers,
-            "threads_per_worker": threads,
-            "threads_rule": "--threads"
-            if args.threads
-            else f"max(1, {cores} cores // {args.workers} workers)",
-            "wall_s": wall,
-            "frames_per_s": len(statuses) / wall if wall > 0 else float("nan"),
-            "retries": sharded.retries,
-            "failed_scenes": failed,
-            "scenes": [asdict(t) | {"tokens": len(t.tokens)} for t in tasks],
-            "per_worker": workers,
-        },
+    report = run_report(
+        args,
+        ended=ended,
+        variant=manifest.variant,
+        schedule=schedule,
+        backend=first.get("backend", {}),
+        scenes=source.scene_names,
+        total=total,
+        counts=counts,
+        latency=summary,
+        frames=statuses,
+    )
+    report["scaleout"] = {
+        "mode": pool.kind,
+        "ray": args.ray,
+        "workers": args.workers,
+        "threads_per_worker": threads,
+        "threads_rule": "--threads" if args.threads else f"max(1, {cores} cores // {args.workers} workers)",
+        "wall_s": wall,
+        "frames_per_s": len(statuses) / wall if wall > 0 else float("nan"),
+        "retries": sharded.retries,
+        "failed_scenes": failed,
+        "scenes": [asdict(t) | {"tokens": len(t.tokens)} for t in tasks],
+        "per_worker": workers,
     }
     atomic_write(_latency_path(args), json.dumps(report, indent=1, default=str))
     print(f"results: {args.out}  report: {_latency_path(args)}")
