@@ -38,7 +38,17 @@ def build_parser() -> argparse.ArgumentParser:
         help="bf16: autocast of the forward (CPU with AMX, or CUDA)",
     )
     p.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every)
-    p.add_argument("--resume", action="store_true", help="continue from OUT.trainstate.pt exactly")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue from OUT.trainstate.pt exactly (a finished run: evaluate and publish only)",
+    )
+    p.add_argument(
+        "--publish",
+        default=None,
+        metavar="DST",
+        help="at the end, write DST (.safetensors, FP16 weights) with the run's record and val metrics",
+    )
     p.add_argument("--log", default=None, help="JSONL step log (default OUT.log.jsonl; PNG beside it)")
     p.add_argument("--reduced", action="store_true", help="the variant's reduced test config")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
@@ -77,7 +87,9 @@ def main(argv: list[str] | None = None) -> int:
             progress=not a.no_progress,
             freeze_bn=not a.train_bn,
         )
-        result = train(tc, resume=a.resume)
+        result = train(tc, resume=a.resume, evaluate=not a.publish)
+        if a.publish:
+            result.evaluation = _publish(tc, a.publish, result, argv)
     except SparcError as err:
         print(f"sparc-train: error: {err}", file=sys.stderr)
         return 2
@@ -90,6 +102,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     if done is not None:
         print(f"mean step time {sum(r.step_s for r in result.records) / len(result.records):.3f} s")
+    if a.publish:
+        print(f"published {a.publish}")
     if result.evaluation is not None:
         print(
             "evaluation: "
@@ -102,6 +116,24 @@ def main(argv: list[str] | None = None) -> int:
             )
         )
     return 0
+
+
+def _publish(tc: TrainConfig, dst: str, result, argv: list[str] | None) -> dict | None:
+    """Write DST, then score the published (FP16-stored) weights so the recorded metrics are theirs."""
+    from sparc.checkpoint import load_model
+    from sparc.train.evaluate import evaluate
+    from sparc.train.publish import publish
+    from sparc.train.trainer import read_log
+
+    command = "sparc-train " + " ".join(sys.argv[1:] if argv is None else argv)
+    records = read_log(tc.log_path)
+    publish(tc.out, dst, log_records=records, command=command)
+    if not tc.val_split:
+        return None
+    model = load_model(dst)
+    evaluation = evaluate(model, tc.data, tc.version, tc.val_split, out_dir=f"{dst}.eval", device=tc.device)
+    publish(tc.out, dst, log_records=records, evaluation=evaluation, command=command)
+    return evaluation
 
 
 if __name__ == "__main__":

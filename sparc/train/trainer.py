@@ -292,9 +292,9 @@ class Trainer:
             )
         if state["seed"] != self.tc.seed:
             raise TrainError(f"--resume: {path} was trained with --seed {state['seed']}, not {self.tc.seed}")
-        if state["step"] >= self.tc.steps:
+        if state["step"] > self.tc.steps:
             raise TrainError(
-                f"--resume: {path} is at step {state['step']}, not below --steps {self.tc.steps}; "
+                f"--resume: {path} is at step {state['step']}, past --steps {self.tc.steps}; "
                 "raise --steps to train on"
             )
         self.model.load_state_dict(state["model"])
@@ -345,8 +345,11 @@ class Trainer:
         )
 
 
-def train(tc: TrainConfig, resume: bool = False) -> TrainResult:
-    """Train, checkpoint and (with tc.val_split) evaluate; the library entry point of sparc-train."""
+def train(tc: TrainConfig, resume: bool = False, evaluate: bool = True) -> TrainResult:
+    """Train, checkpoint and (with tc.val_split and `evaluate`) evaluate; sparc-train's library entry.
+
+    `evaluate=False` still checks the val split before any step (sparc-train --publish scores the
+    published weights instead)."""
     trainer = Trainer(tc)
     if tc.val_split:  # a bad val split is an error before any step too
         from sparc.train.data import open_source
@@ -355,10 +358,10 @@ def train(tc: TrainConfig, resume: bool = False) -> TrainResult:
     if resume:
         trainer.resume()
     result = trainer.run()
-    if tc.val_split:
-        from sparc.train.evaluate import evaluate
+    if tc.val_split and evaluate:
+        from sparc.train.evaluate import evaluate as score
 
-        result.evaluation = evaluate(
+        result.evaluation = score(
             trainer.model, tc.data, tc.version, tc.val_split, out_dir=f"{tc.out}.eval", device=tc.device
         )
     return result
