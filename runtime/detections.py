@@ -36,6 +36,7 @@ class Detections:
     # With a tracking Detector (track=True): the nuScenes tracking submission boxes of this sample
     # (tracking_id, tracking_name, tracking_score, ...); None otherwise.
     tracks: list[dict] | None = None
+    loop: int = 0  # the pass over the recording the frame came from (recording.Loops; 0 without --repeat)
     _submission: list[dict] = field(default_factory=list, repr=False)
 
     @property

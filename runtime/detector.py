@@ -259,7 +259,9 @@ class Detector:
         """Runs `frames` under the schedule (default: the Detector's), yielding each frame's Detections
         in order. sink: optional `add(sample_token, submission_boxes)` called for every frame (e.g. a
         ResultsWriter), timed as the "write" stage; track_sink: the same for the tracking boxes of a
-        tracking Detector. Stop early with `stop()` (after the frame in progress) or by closing the
+        tracking Detector. Frames of a repeated pass (`open_recording(..., repeat=N)`, frame.loop > 0)
+        are run and reported but not handed to the sinks again (one entry per sample: the first pass's).
+        Stop early with `stop()` (after the frame in progress) or by closing the
         iterator."""
         chosen = self.options.schedule if schedule is None else schedule_of(schedule)
         if self.tracker is not None:
@@ -338,7 +340,7 @@ class Detector:
                     reset=dets.memory != "carried",
                     scene=dets.scene,
                 )
-        if sink is not None:
+        if sink is not None and dets.loop == 0:  # a repeated pass: the first pass wrote this sample
             with self._loop.timings.stage("write", dets.index):
                 sink.add(dets.sample_token, dets.tracks)
 

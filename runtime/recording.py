@@ -9,12 +9,17 @@ Formats: "nuscenes" (sources/nuscenes.py: the 13 JSON tables, 18-field radar PCD
 topic-mapping YAML or None for the nuScenes rig; VERSION unused). The result is the source itself:
 iterable (frames in time order, scene by scene), `len()` frames, `scene_names`, and `RADAR_FORMAT` (the
 sweep layout the radar preprocessor reads). A recording that cannot be opened raises `RecordingError` naming it and the reason.
+
+`Loops(source, repeat)` is the same frames `repeat` times over (`sparc-run --repeat`, the soak benchmark):
+each frame carries its pass in `frame.loop`, and the first frame of every pass starts a scene, so the
+temporal memory is reset at each loop start and every pass computes the same boxes.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 
 from sparc.config import SpaRCConfig
 from sparc.runtime.errors import RecordingError
@@ -35,6 +40,7 @@ def open_recording(
     format: str = "nuscenes",
     on_error: str = "degrade",
     topics: str | os.PathLike | None = None,
+    repeat: int = 1,
 ):
     """The frames of DATAROOT/VERSION for a model.
 
@@ -42,8 +48,15 @@ def open_recording(
     reference frame decide what each frame holds). split: a name from VERSION/splits.json, or an
     official nuScenes split (val, mini_val, ...; needs nuscenes-devkit for the scene lists); scenes:
     scene names in run order (not both; neither: every scene). on_error: "degrade" = a bad record
-    becomes a FrameIssue on its frame; "fail" = it raises while the frames are read.
+    becomes a FrameIssue on its frame; "fail" = it raises while the frames are read. repeat: passes
+    over the selected scenes (`Loops`; memory reset at each pass start).
     """
+    source = _open(dataroot, version, config, split, scenes, format, on_error, topics)
+    return source if repeat == 1 else Loops(source, repeat)
+
+
+def _open(dataroot, version, config, split, scenes, format, on_error, topics):
+    """The format's source (see open_recording)."""
     cfg = getattr(config, "config", config)
     if not isinstance(cfg, SpaRCConfig):
         raise RecordingError(f"config={type(config).__name__}: pass the model's SpaRCConfig or a Detector")
@@ -84,3 +97,39 @@ def open_recording(
         )
     except (SelectionError, InputError, OSError) as e:
         raise RecordingError(f"cannot read the recording at {dataroot} ({version}): {e}") from e
+
+
+class Loops:
+    """The frames of a recording `repeat` times over, pass after pass (a long run on a short drive).
+
+    Frame `loop` is the pass (0, 1, ...); the first frame of each pass is marked `scene_start`, so the
+    memory is reset at every loop start whatever the source says (a frame that needs no change is
+    yielded as read, so one pass is the recording itself). The source is iterated once per
+    pass (it must be re-iterable: a recording, or a list; not a one-shot generator). `len()` frames,
+    `scene_names` and `RADAR_FORMAT` as the source's."""
+
+    def __init__(self, source, repeat: int = 1):
+        if isinstance(repeat, bool) or not isinstance(repeat, int) or repeat < 1:
+            raise RecordingError(f"repeat={repeat!r}: use a whole number of passes, 1 or more")
+        if iter(source) is source:
+            raise RecordingError(
+                "repeat needs a re-iterable recording (open_recording's source, or a list of frames), "
+                "not a one-shot iterator: it is read once per pass"
+            )
+        self.source, self.repeat = source, repeat
+
+    def __len__(self) -> int:
+        return len(self.source) * self.repeat
+
+    def __getattr__(self, name: str):  # scene_names, RADAR_FORMAT, ... of the source
+        if name == "source":  # not set yet (copy, unpickling): no recursion
+            raise AttributeError(name)
+        return getattr(self.source, name)
+
+    def __iter__(self) -> Iterator:
+        for loop in range(self.repeat):
+            for i, frame in enumerate(self.source):
+                start = frame.scene_start or i == 0
+                if (loop, start) != (frame.loop, frame.scene_start):  # pass 0 of a recording: as read
+                    frame = dataclasses.replace(frame, loop=loop, scene_start=start)
+                yield frame

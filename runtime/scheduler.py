@@ -32,6 +32,7 @@ from sparc.runtime.backends import Backend
 from sparc.runtime.detections import Detections
 from sparc.runtime.errors import SparcRuntimeError
 from sparc.runtime.postprocess import to_submission_boxes
+from sparc.runtime.procstats import rss_mb
 from sparc.runtime.sources.errors import FrameIssue
 from sparc.runtime.state import MemoryState
 from sparc.runtime.timing import Timings
@@ -58,6 +59,8 @@ class FrameStatus:
     boxes: int = 0
     dropped: dict = field(default_factory=dict)
     inputs: dict = field(default_factory=dict)
+    loop: int = 0  # the pass over the recording (recording.Loops; 0 without --repeat)
+    rss_mb: float = 0.0  # the process's resident memory when the frame finished (procstats.rss_mb)
 
     @property
     def reasons(self) -> list[str]:
@@ -75,6 +78,8 @@ class FrameStatus:
             "boxes": self.boxes,
             "dropped": self.dropped,
             "inputs": self.inputs,
+            "loop": self.loop,
+            "rss_mb": round(self.rss_mb, 1),
         }
 
 
@@ -112,7 +117,9 @@ class Runner:
 
     camera_pre / radar_pre: Preprocess callables (Frame -> StageInput: images + ego2img /
     radar_points + radar_valid, with their FrameIssues and info). sink: None, or has
-    `add(sample_token, boxes)` (e.g. a ResultsWriter), timed as the "write" stage. first_index: the
+    `add(sample_token, boxes)` (e.g. a ResultsWriter), timed as the "write" stage; a frame of a repeated
+    pass (`frame.loop > 0`, recording.Loops) is not written again: the submission holds each sample once,
+    with the first pass's boxes (every pass starts from a reset memory). first_index: the
     index of the first frame (a Detector numbers frames across runs). on_frame(status) after each
     frame; on_outputs(status, frame, outputs) gets every graph output of a processed frame (tests).
     """
@@ -262,7 +269,7 @@ class Runner:
         status.memory = status.memory or "not run"
         status.inputs = {k: work.info[k] for k in _PARTS if k in work.info}
         if work.frame is not None:
-            if self.sink is None:
+            if self.sink is None or status.loop > 0:  # a repeated pass: its first pass wrote the sample
                 status.boxes = len(boxes)
             else:
                 with self.timings.stage("write", work.index):
@@ -273,6 +280,7 @@ class Runner:
                         status.status, boxes = FAILED, []
                         status.errors.insert(0, f"write: {_describe(e)}")
         self.timings.frame_done(work.index)
+        status.rss_mb = rss_mb()
         self.statuses.append(status)
         if self.on_outputs is not None and status.status != FAILED:
             self.on_outputs(status, work.frame, work.arrays)
@@ -302,6 +310,7 @@ class Runner:
             labels=arrays[2],
             class_names=self.class_names,
             dropped=dict(status.dropped),
+            loop=status.loop,
             _submission=boxes,
         )
 
@@ -309,6 +318,7 @@ class Runner:
         """Decoder, postprocess and write of a frame whose branches ran."""
         frame = work.frame
         status = FrameStatus(work.index, getattr(frame, "scene_name", ""), getattr(frame, "sample_token", ""))
+        status.loop = getattr(frame, "loop", 0)
         boxes = self._decode(work, status) if work.error is None else []
         return self._finish(work, boxes, status)
 

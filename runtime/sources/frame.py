@@ -108,6 +108,7 @@ class Frame:
     radars: list[RadarSweepRecord] = field(default_factory=list)
     issues: list[FrameIssue] = field(default_factory=list)
     error: InputError | None = None  # set when the frame cannot be processed at all (record it as failed)
+    loop: int = 0  # which pass over the recording this frame belongs to (recording.Loops, sparc-run --repeat)
 
     @classmethod
     def from_arrays(

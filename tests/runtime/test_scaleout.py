@@ -47,10 +47,15 @@ def single(tiny_export, small_recording, tmp_path_factory):
     return _run(tiny_export, small_recording, tmp_path_factory.mktemp("single"))
 
 
+def _frames(report: dict) -> list[dict]:
+    """The report's frame records less rss_mb (each process has its own)."""
+    return [{k: v for k, v in f.items() if k != "rss_mb"} for f in report["frames"]]
+
+
 def _same(single, sharded):
     (res1, rep1), (res2, rep2) = single, sharded
     assert res2 == res1  # byte-identical submission, same sample order
-    assert rep2["frames"] == rep1["frames"]  # same per-frame statuses (degraded frames included)
+    assert _frames(rep2) == _frames(rep1)  # same per-frame statuses (degraded frames included)
     assert REPORT_KEYS <= set(rep1) and REPORT_KEYS <= set(rep2)
     assert set(rep2["latency"]) == set(rep1["latency"])
     assert set(rep2["latency"]["stages"]) == set(rep1["latency"]["stages"])
