@@ -94,7 +94,17 @@ def build_parser() -> argparse.ArgumentParser:
         help="--format rosbag2: the topic mapping of the rig (runtime/sources/rosbag.py; default: the "
         "nuScenes rig as sparc-convert writes it)",
     )
-    data.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
+    data.add_argument(
+        "--max-frames", type=int, default=None, help="stop after this many frames (of all --repeat passes)"
+    )
+    data.add_argument(
+        "--repeat",
+        type=int,
+        default=1,
+        metavar="N",
+        help="run the selected scenes N times over (a soak run: memory reset at each pass start, every "
+        "frame reported with its 'loop', the submission written once per sample from the first pass)",
+    )
     data.add_argument(
         "--on-error",
         choices=("degrade", "fail"),
@@ -368,6 +378,7 @@ def run(args) -> int:
         format=args.format,
         on_error=args.on_error,
         topics=args.topics,
+        repeat=args.repeat,
     )
     total = len(source) if args.max_frames is None else min(len(source), args.max_frames)
     frames = (f for i, f in zip(range(total), source))
@@ -439,6 +450,7 @@ def run(args) -> int:
     if tracks:
         report["tracks"], report["tracking"] = str(tracks.path), det.tracker.stats.to_dict()
     report["load"] = {"graph_sha256_s": round(manifest_hash_seconds(), 4)}
+    report["repeat"] = args.repeat
     atomic_write(_latency_path(args), json.dumps(report, indent=1, default=str))
     if args.trace:
         write_trace(args.trace, det.timings, {s.index: s.sample_token for s in statuses})
@@ -458,6 +470,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.max_boxes < 1 or args.max_boxes > 500:
         build_parser().error("--max-boxes must be in 1..500 (the submission limit)")
+    if args.repeat < 1:
+        build_parser().error(f"--repeat {args.repeat}: use 1 or more passes")
+    once = [f"--{o.replace('_', '-')}" for o in ("render", "bag_out") if getattr(args, o)]
+    if args.repeat > 1 and once:
+        build_parser().error(
+            f"--repeat {args.repeat} with {' '.join(once)}: these draw/write every frame, so each sample "
+            f"would appear {args.repeat} times; run them without --repeat"
+        )
     _quiet_loggers(args.verbose)
     try:
         if args.workers > 1 or args.ray:

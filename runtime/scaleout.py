@@ -554,6 +554,11 @@ def run_sharded(args) -> int:
             f"{' '.join(unsupported)} not supported with --workers/--ray yet (per-process outputs and "
             f"state): run without --workers/--ray for them"
         )
+    if getattr(args, "repeat", 1) != 1:
+        raise ScaleoutError(
+            f"--repeat {args.repeat} not supported with --workers/--ray (workers run each scene once): "
+            f"run a soak in one process (without --workers/--ray)"
+        )
     manifest = Manifest.load(args.export_dir)
     cores = cpu_cores()
     threads = threads_per_worker(args.workers, args.threads, cores)

@@ -196,3 +196,49 @@ def test_sigterm_finishes_like_ctrl_c(dummy_export, small_recording, tmp_path):
     assert report["ended"] == "interrupted"
     assert [f["sample_token"] for f in report["frames"] if f["status"] != "failed"] == list(done)
     assert "latency in ms" in out
+
+
+# --- --repeat: a long run over a short recording ---------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def repeat_run(dummy_export, small_recording, tmp_path_factory):
+    """sparc-run --repeat 3 on the validation split: (report, submission)."""
+    out = tmp_path_factory.mktemp("repeat_run")
+    assert (
+        main(_args(dummy_export, small_recording, out, "--split", "synthetic_val", "--repeat", "3"))
+        == EXIT_OK
+    )
+    report = json.loads((out / "results.latency.json").read_text())
+    return report, json.loads((out / "results.json").read_text())
+
+
+def test_repeat_reports_every_frame_once_per_pass_with_its_loop(repeat_run, small_recording):
+    report, _ = repeat_run
+    tokens = [f["sample_token"] for f in report["frames"] if f["loop"] == 0]
+    assert set(tokens) == _split_tokens(small_recording, "synthetic_val") and report["repeat"] == 3
+    assert [(f["loop"], f["sample_token"]) for f in report["frames"]] == [
+        (k, t) for k in range(3) for t in tokens
+    ]
+
+
+def test_repeat_writes_one_submission_entry_per_sample(repeat_run):
+    report, results = repeat_run
+    assert list(results["results"]) == [f["sample_token"] for f in report["frames"] if f["loop"] == 0]
+
+
+def test_frame_report_records_the_process_rss_mb(repeat_run):
+    report, _ = repeat_run
+    assert all(f["rss_mb"] > 0 for f in report["frames"])
+
+
+def test_repeat_with_workers_is_refused_naming_the_option(dummy_export, small_recording, tmp_path, capsys):
+    code = main(_args(dummy_export, small_recording, tmp_path, "--repeat", "2", "--workers", "2"))
+    assert code == EXIT_SETUP and "--repeat 2 not supported with --workers" in capsys.readouterr().err
+    assert not (tmp_path / "results.json").exists()
+
+
+def test_repeat_with_render_is_refused_by_the_parser(dummy_export, small_recording, tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(_args(dummy_export, small_recording, tmp_path, "--repeat", "2", "--render", str(tmp_path / "r")))
+    assert e.value.code == 2 and "--render" in capsys.readouterr().err
