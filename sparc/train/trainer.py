@@ -28,6 +28,7 @@ from torch import nn
 
 from sparc.atomic import atomic_path, atomic_write
 from sparc.checkpoint import CheckpointError, load_state_dict_checked, read_checkpoint, save_checkpoint
+from sparc.config import ConfigError, SpaRCConfig
 from sparc.model import SpaRC
 from sparc.runtime.state import MemoryState
 from sparc.train.config import TrainConfig
@@ -285,7 +286,7 @@ class Trainer:
             raise TrainError(f"--resume: {path} cannot be read ({type(err).__name__}: {err})") from err
         if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
             raise TrainError(f"--resume: {path} is not a sparc train state")
-        if state["model_config"] != json.dumps(self.cfg.to_dict(), sort_keys=True):
+        if not self._same_model_config(state["model_config"]):
             raise TrainError(
                 f"--resume: {path} was written for another model config (variant, --reduced or "
                 "overrides differ); resume with the original options"
@@ -310,6 +311,14 @@ class Trainer:
             self.memory.commit(prev, outs)
         self.records = [r for r in read_log(self.tc.log_path) if r.step <= self.step]
         _write_log(self.tc.log_path, self.records)
+
+    def _same_model_config(self, saved: str) -> bool:
+        """The saved config read as a checkpoint's would be (fields added since default), then compared."""
+        try:
+            then = SpaRCConfig.from_dict(json.loads(saved)).to_dict()
+        except (ValueError, ConfigError):
+            return False
+        return json.dumps(then, sort_keys=True) == json.dumps(self.cfg.to_dict(), sort_keys=True)
 
     # ------------------------------------------------------------------ the loop
 

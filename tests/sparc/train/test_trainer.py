@@ -47,6 +47,27 @@ def test_resume_equals_an_uninterrupted_run(recording, tmp_path):
     assert meta["trained_steps"] == 3 and cfg.num_cams == 2
 
 
+def test_resume_accepts_a_state_from_before_a_defaulted_config_field(recording, tmp_path):
+    import dataclasses
+
+    from sparc.config import SpaRCConfig
+
+    tc = fast_config(recording, tmp_path / "old.pt", steps=2, checkpoint_every=1)
+    Trainer(tc).run(until=1)
+    state = torch.load(tc.state_path, weights_only=True)
+    saved = json.loads(state["model_config"])
+    defaults = {
+        f.name: f.default for f in dataclasses.fields(SpaRCConfig) if f.default is not dataclasses.MISSING
+    }
+    dropped = next(k for k, v in saved.items() if k in defaults and v == defaults[k])
+    del saved[dropped]  # as written by a version without the field
+    state["model_config"] = json.dumps(saved, sort_keys=True)
+    torch.save(state, tc.state_path)
+    resumed = Trainer(tc)
+    resumed.resume()
+    assert resumed.step == 1
+
+
 def test_lr_warms_up_linearly_then_decays_by_cosine(recording, tmp_path):
     tc = fast_config(
         recording, tmp_path / "x.pt", steps=110, warmup_steps=10, warmup_ratio=0.5, min_lr_ratio=0.0
