@@ -39,7 +39,8 @@ a group passes when the fraction of rows agreeing within tolerance reaches ROW_A
 FP16: 90%); max abs / rel / cosine are printed over all matched rows.
 
 What fails the export: FP32 same-input rows; FP32 chain and FP16 chain at detection level; FP16 chain
-rows except the memory state (judged through the detections it leads to).
+rows except the memory state (judged through the detections it leads to). Report counters
+(`sparc.spec.COUNTER_OUTPUTS`: `views_dropped`) are compared exactly and printed, never gating.
 """
 
 from __future__ import annotations
@@ -49,7 +50,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sparc.spec import GRAPH_NAMES, graph_specs, initial_state
+from sparc.spec import COUNTER_OUTPUTS, GRAPH_NAMES, graph_specs, initial_state
 
 Runner = Callable[[str, dict[str, np.ndarray]], dict[str, np.ndarray]]
 # ORT intra-op threads for validation sessions (spinning off: torch shares the process and the cores).
@@ -334,6 +335,7 @@ def compare_chains(
         for spec in specs[graph].outputs:
             reduced = judge in ("fp16", "int8")  # memory judged through the detections it leads to
             gate = gating and judge != "fp32-chain" and not (reduced and spec.name in NOT_GATING_FP16)
+            gate = gate and spec.name not in COUNTER_OUTPUTS  # report counters: compared, never gating
             c = _check(graph, spec.name, source, judge, ref, per_frame, gate)
             c.precision = precision
             checks.append(c)
@@ -535,7 +537,7 @@ def format_summary(report: Report, precision: str, report_file: str = "the repor
     if informational:
         lines.append(
             f"  info, not gating: {informational} output rows outside their tolerance (memory state, "
-            f"chained tensors, torch autocast), judged through the detections; see {report_file}"
+            f"chained tensors, torch autocast, counters), judged through the detections; see {report_file}"
         )
     return "\n".join(lines)
 

@@ -128,6 +128,11 @@ class SpaRCConfig:
     ffn_dims: int = 2048  # StreamPETR's feed-forward width
     num_points: int = 13  # perspective sampling points per query (Far3D)
     num_groups: int = 8  # perspective aggregation groups (Far3D: 8 x 32 channels)
+    # Views sampled per perspective-aggregation point: the best ones (visible first, then nearest the
+    # image centre). nuScenes cameras overlap pairwise only, so 2 keeps every view a point is seen in;
+    # a rig with more overlap needs more (the decoder counts, per frame, the points that lost a visible
+    # view: `views_dropped`); 1 is SparseBEV's single view (half the gathered bytes). Not in the paper.
+    max_views_per_point: int = 2
     lsa_k: int = 32  # neighbours in local self-attention (paper)
     rar_alpha_init: float = 1.0  # initial distance penalty of range-adaptive attention (not in the paper)
     rar_heads: int = 8
@@ -175,6 +180,8 @@ class SpaRCConfig:
         if unknown:
             raise ConfigError(f"unknown config fields {sorted(unknown)}; known: {sorted(known)}")
         d = dict(d)
+        if "max_views_per_point" not in d:  # a config from before the field: the cap it replaced
+            d["max_views_per_point"] = min(cls.max_views_per_point, d.get("num_cams", cls.num_cams))
         radar = d.pop("radar", {})
         radar_known = {f.name for f in dataclasses.fields(RadarEncoderConfig)}
         if set(radar) - radar_known:
@@ -224,6 +231,11 @@ def validate(cfg: SpaRCConfig) -> None:
         "embed_dims must be divisible by sff_heads and rar_heads",
     )
     _check(cfg.num_decoder_layers >= 1, "num_decoder_layers must be >= 1")
+    _check(
+        1 <= cfg.max_views_per_point <= cfg.num_cams,
+        f"max_views_per_point={cfg.max_views_per_point}: views sampled per perspective-aggregation "
+        f"point must be in 1..num_cams={cfg.num_cams}",
+    )
     _check(cfg.num_queries >= 1, "num_queries must be >= 1")
     _check(
         0 < cfg.num_propagated <= cfg.memory_len,

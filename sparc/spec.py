@@ -25,6 +25,11 @@ from sparc.config import SpaRCConfig
 GRAPH_NAMES = ("camera_backbone", "radar_encoder", "fusion_decoder")
 PRECISIONS = ("fp32", "fp16", "int8")
 DEFAULT_PRECISIONS = ("fp32", "fp16")  # sparc-export without --precision; int8 on request
+# The decoder's per-frame counter of perspective-aggregation points that lost a visible view (the
+# `max_views_per_point` cap); the runtime reports it per frame. Counters are compared in export
+# validation but do not gate it: a sampling point on a view's border may tip either way in rounding.
+VIEWS_DROPPED = "views_dropped"
+COUNTER_OUTPUTS = (VIEWS_DROPPED,)
 
 
 @dataclass(frozen=True)
@@ -187,6 +192,13 @@ def fusion_decoder_spec(cfg: SpaRCConfig, precision: str = "fp32") -> GraphSpec:
         TensorSpec("labels", (d,), "int64", "index into class_names"),
         TensorSpec("boxes", (d, 9), "float32", "x, y, z, w, l, h, yaw, vx, vy in the reference frame"),
         TensorSpec("box_valid", (d,), "bool", "centre inside post_center_range"),
+        TensorSpec(
+            VIEWS_DROPPED,
+            (1,),
+            "int64",
+            "perspective-aggregation sampling points (all layers, valid queries) visible in more "
+            "views than max_views_per_point: each lost a visible view",
+        ),
         *mem_out,
     )
     return GraphSpec("fusion_decoder", inputs, outputs)

@@ -51,14 +51,16 @@ class DecoderLayer(nn.Module):
 
     def forward(
         self, query: torch.Tensor, query_pos: torch.Tensor, ref_xyz: torch.Tensor, ctx: FrameContext
-    ) -> torch.Tensor:
-        """query, query_pos [Q, C]; ref_xyz [Q, 3] metres (float32). Returns the updated query [Q, C]."""
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """query, query_pos [Q, C]; ref_xyz [Q, 3] metres (float32). Returns the updated query [Q, C]
+        and, per query, its sampling points that lost a visible view [Q] int64 (PerspectiveAggregation)."""
         x = self.norms[0](
             query
             + self.rar(query, query_pos, ref_xyz, ctx.radar, ctx.radar_pos, ctx.radar_xyz, ctx.radar_valid)
         )
-        x = self.norms[1](x + self.perspective(x, query_pos, ref_xyz, ctx.table, ctx.ego2img))
+        sampled, lost = self.perspective(x, query_pos, ref_xyz, ctx.table, ctx.ego2img)
+        x = self.norms[1](x + sampled)
         key = torch.cat([x, ctx.mem_key], dim=0)  # (Q + K, C)
         key_pos = torch.cat([query_pos, ctx.mem_key_pos], dim=0)  # (Q + K, C)
         x = self.norms[2](x + self.lsa(x, query_pos, key, key_pos, ctx.nbr_idx, ctx.nbr_valid))
-        return self.norms[3](x + self.ffn(x))
+        return self.norms[3](x + self.ffn(x)), lost

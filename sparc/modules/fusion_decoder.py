@@ -78,8 +78,10 @@ class FusionDecoder(nn.Module):
         query, ref, pos_cond, valid, ctx = self._prepare(
             feats, radar_feats, radar_points, radar_valid, ego2img, mem
         )
+        lost = []
         for layer, reg in zip(self.layers, self.head.reg_branches):
-            query = layer(query, self._position(ref, pos_cond), coder.denormalise(ref), ctx)
+            query, layer_lost = layer(query, self._position(ref, pos_cond), coder.denormalise(ref), ctx)
+            lost.append(layer_lost)  # (Q,)
             code = reg(query)  # (Q, 10)
             ref = coder.refine(code, ref)  # (Q, 3): this layer's centre, the next layer's reference
         scores = torch.sigmoid(self.head.cls_branches[-1](query).float()) * valid[:, None].float()  # (Q, K)
@@ -88,7 +90,8 @@ class FusionDecoder(nn.Module):
         new_mem = push(
             mem, query, boxes[:, :3], boxes[:, 7:9], scores.max(dim=1).values, valid, cfg.num_propagated
         )
-        return (*dets, *new_mem)
+        views_dropped = torch.stack(lost).masked_fill(~valid, 0).sum().reshape(1)  # (L, Q) -> (1,)
+        return (*dets, views_dropped, *new_mem)
 
     def forward_train(
         self,
@@ -122,7 +125,7 @@ class FusionDecoder(nn.Module):
         )
         logits, codes = [], []
         for layer, reg, cls in zip(self.layers, self.head.reg_branches, self.head.cls_branches):
-            query = layer(query, self._position(ref, pos_cond), coder.denormalise(ref), ctx)
+            query, _ = layer(query, self._position(ref, pos_cond), coder.denormalise(ref), ctx)
             code = reg(query)  # (Q, 10)
             new_ref = coder.refine(code, ref)  # (Q, 3) normalised
             logits.append(cls(query).float())  # (Q, K)

@@ -1,12 +1,14 @@
 """Perspective aggregation (Far3D / SparseBEV style) with a Gather-based bilinear sampler.
 
 Each query predicts `num_points` metric offsets around its 3D reference point. Every sampling point is
-projected into all views; only its `MAX_VIEWS_PER_POINT` best views are kept (visible first, then the
-one nearest the image centre), and views where it is not visible are masked. Features are sampled
-bilinearly on both FPN levels and summed with weights from a softmax over views x levels x points per
-group (`num_groups` groups of C / G channels). The weight head sees query + query_pos + a camera
-embedding (MLP + LN of the flattened top 3x4 of ego2img); it is linear, so the camera term is computed
-once per camera and added (exactly Linear(query + pos + cam)).
+projected into all views; only its `cfg.max_views_per_point` best views are kept (visible first, then
+the one nearest the image centre), and views where it is not visible are masked. A point visible in
+more views than that loses the rest; `forward` counts those points per query (the decoder reports the
+frame's total as `views_dropped`), so a cap too small for the rig never goes unseen. Features are
+sampled bilinearly on both FPN levels and summed with weights from a softmax over views x levels x
+points per group (`num_groups` groups of C / G channels). The weight head sees query + query_pos + a
+camera embedding (MLP + LN of the flattened top 3x4 of ego2img); it is linear, so the camera term is
+computed once per camera and added (exactly Linear(query + pos + cam)).
 
 Sampling is a flattened-index Gather on NHWC features (`feature_table`) with the four bilinear corners,
 zero padding and `grid_sample(align_corners=False)` semantics; ONNX Runtime's GridSample is much slower
@@ -23,9 +25,6 @@ from sparc.modules.embeddings import masked_softmax, mlp2
 from sparc.modules.projection import project_points
 from sparc.ops import gather_rows
 
-# Views sampled per point. nuScenes cameras overlap pairwise only, so 2 keeps every view a point is
-# visible in; 1 would be SparseBEV's single-view choice (half the gathered bytes).
-MAX_VIEWS_PER_POINT = 2
 OFFSET_INIT_RANGE = 2.0  # metres; offset bias ~ U(-2, 2) (Far3D)
 
 
@@ -75,13 +74,13 @@ def bilinear_sample(table: torch.Tensor, idx: torch.Tensor, w: torch.Tensor) -> 
 class PerspectiveAggregation(nn.Module):
     """Deformable multi-view, multi-level sampling around each query's reference point."""
 
-    def __init__(self, cfg: SpaRCConfig, num_views: int = MAX_VIEWS_PER_POINT):
+    def __init__(self, cfg: SpaRCConfig):
         super().__init__()
         c = cfg.embed_dims
         self.points, self.groups = cfg.num_points, cfg.num_groups
         self.sizes = list(cfg.feature_sizes())
         self.offsets_row = level_offsets(cfg.num_cams, self.sizes)
-        self.views = min(num_views, cfg.num_cams)
+        self.views = cfg.max_views_per_point  # views sampled per point (validated: 1..num_cams)
         self.image_size = tuple(cfg.image_size)
         self.offset = nn.Linear(c, self.points * 3)
         self.weight = nn.Linear(c, self.groups * len(self.sizes) * self.points)
@@ -94,7 +93,8 @@ class PerspectiveAggregation(nn.Module):
         nn.init.zeros_(self.weight.bias)
 
     def select_views(self, pts: torch.Tensor, ego2img: torch.Tensor):
-        """pts [S, 3] metres -> view [S, V] int64, uv [S, V, 2] in [0, 1], visible [S, V] bool."""
+        """pts [S, 3] metres -> view [S, V] int64, uv [S, V, 2] in [0, 1], visible [S, V] bool and
+        dropped [S] bool (the point is visible in more than V views: the others are not sampled)."""
         hi, wi = self.image_size
         uv, _, in_front = project_points(pts, ego2img, self.image_size)  # (N, S, 2), (N, S)
         scale = torch.tensor([wi, hi], dtype=torch.float32, device=pts.device)
@@ -105,7 +105,8 @@ class PerspectiveAggregation(nn.Module):
         best, view = torch.topk(score, self.views, dim=1)  # (S, V)
         s, n = uv.shape[:2]
         flat = torch.arange(s, device=pts.device)[:, None] * n + view  # (S, V) rows of (S*N)
-        return view, gather_rows(uv.reshape(s * n, 2), flat), best > 0
+        dropped = inside.sum(1) > self.views  # (S,)
+        return view, gather_rows(uv.reshape(s * n, 2), flat), best > 0, dropped
 
     def view_weights(self, q: torch.Tensor, cam: torch.Tensor, view: torch.Tensor, visible: torch.Tensor):
         """Softmax weights [Q, G, P*V*L] over (point, view, level) per group; invisible views weigh 0.
@@ -131,11 +132,12 @@ class PerspectiveAggregation(nn.Module):
 
     def forward(self, query, query_pos, ref_xyz, table, ego2img):
         """query, query_pos [Q, C]; ref_xyz [Q, 3] metres; table = feature_table(feats); ego2img
-        [N, 4, 4]. Returns [Q, C] (before the residual)."""
+        [N, 4, 4]. Returns ([Q, C] before the residual, [Q] int64: the query's sampling points that
+        were visible in more than `max_views_per_point` views)."""
         nq, c = query.shape
         q = query + query_pos
         pts = ref_xyz.float()[:, None, :] + self.offset(q).float().reshape(nq, self.points, 3)  # (Q, P, 3)
-        view, uv, visible = self.select_views(pts.reshape(-1, 3), ego2img)  # (Q*P, V), (Q*P, V, 2), ...
+        view, uv, visible, dropped = self.select_views(pts.reshape(-1, 3), ego2img)  # (Q*P, V), ...
         view = view.reshape(nq, self.points, self.views)  # (Q, P, V)
         uv = uv.reshape(nq, self.points, self.views, 2)  # (Q, P, V, 2)
         visible = visible.reshape(nq, self.points, self.views)  # (Q, P, V)
@@ -147,4 +149,5 @@ class PerspectiveAggregation(nn.Module):
         out = torch.matmul(w.reshape(nq, self.groups, -1).to(feats.dtype), feats)  # (Q, G, C)
         g = self.groups
         out = (out.reshape(nq, g, g, c // g) * self.group_eye.to(out.dtype)).sum(2)  # (Q, G, C/G): own group
-        return self.out_proj(out.reshape(nq, c))
+        lost = dropped.reshape(nq, self.points).sum(1)  # (Q,)
+        return self.out_proj(out.reshape(nq, c)), lost

@@ -18,8 +18,8 @@ from sparc.export.validate import run_chain
 from sparc.model import build_model
 from sparc.reference import TorchReference
 from sparc.runtime.manifest import Manifest
+from sparc.spec import COUNTER_OUTPUTS, GRAPH_NAMES, VIEWS_DROPPED, graph_specs
 from sparc.spec import DEFAULT_PRECISIONS as PRECISIONS
-from sparc.spec import GRAPH_NAMES, graph_specs
 from sparc.synth.frames import synthetic_frames
 
 torch.set_num_threads(2)
@@ -77,13 +77,19 @@ def test_validation_passed_for_every_graph_output_and_precision(export):
         for g, spec in graph_specs(Manifest.load(export[1]).config, prec).items():
             for t in spec.outputs:
                 for src in sources[prec]:
-                    if not (prec == "fp16" and t.state_of):
+                    if not (prec == "fp16" and t.state_of) and t.name not in COUNTER_OUTPUTS:
                         assert (g, t.name, src) in gating
     assert all(c["passed"] for c in v["checks"] if c["gating"])
     assert {d["source"] for d in v["detection"] if d["gating"]} == {
         "onnxruntime fp32 chain vs torch fp32 chain",
         "onnxruntime fp16 chain vs torch fp32 chain",
     }
+
+
+def test_views_dropped_is_compared_exactly_without_gating_the_export(export):
+    checks = [c for c in Manifest.load(export[1]).validation["checks"] if c["output"] == VIEWS_DROPPED]
+    assert checks and all(c["tol"] == "exact" and not c["gating"] for c in checks)
+    assert all(c["passed"] for c in checks)  # the synthetic ring of 6 cameras: 0 in torch and ORT
 
 
 def test_fp16_kept_nodes_are_recorded_with_reasons(export):

@@ -139,6 +139,7 @@ def decoder_graph(spec, cfg, rng):
         helper.make_node("Mul", ["s1", "xmask"], ["sx"]),
         helper.make_node("Add", ["bb", "sx"], ["boxes"]),
         _const("box_valid", np.arange(d) % 7 != 6),
+        _const("views_dropped", np.zeros(1, np.int64)),
     ]
     for name in ("mem_embed", "mem_ref", "mem_vel", "mem_age", "mem_pose"):
         nodes += [

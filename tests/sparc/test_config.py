@@ -66,3 +66,21 @@ def test_from_dict_rejects_unknown_fields():
     d["bogus"] = 1
     with pytest.raises(ConfigError, match="bogus"):
         SpaRCConfig.from_dict(d)
+
+
+@pytest.mark.parametrize("views", [0, 7])
+def test_max_views_per_point_outside_one_to_num_cams_is_a_config_error(views):
+    with pytest.raises(ConfigError, match=r"max_views_per_point=\d: .* must be in 1..num_cams=6"):
+        get_config("tiny", max_views_per_point=views)
+
+
+def test_max_views_per_point_defaults_to_the_two_views_sampled_before_the_field():
+    assert all(cfg.max_views_per_point == 2 for cfg in PRESETS.values())
+
+
+@pytest.mark.parametrize("cams", [("CAM_FRONT",), ("CAM_FRONT", "CAM_BACK")])
+def test_config_dict_without_max_views_per_point_loads_with_the_cap_it_had(cams):
+    # A checkpoint's or manifest's config from before the field: two views, one on a one-camera rig.
+    d = reduced_config("tiny", num_cams=len(cams), camera_names=cams, max_views_per_point=1).to_dict()
+    del d["max_views_per_point"]
+    assert SpaRCConfig.from_dict(d).max_views_per_point == min(2, len(cams))

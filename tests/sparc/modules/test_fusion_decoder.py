@@ -106,3 +106,50 @@ def test_memory_keeps_pushed_queries_and_ages_them_over_frames():
     ages = x["mem_age"][:, 0].numpy()
     np.testing.assert_allclose(ages[: 3 * k], np.repeat([0.0, 0.5, 1.0], k), atol=1e-6)
     assert (x["mem_pose"][3 * k :] == 0).all()
+
+
+def forward_cameras(yaws_deg, image_size) -> torch.Tensor:
+    """ego2img [n, 4, 4]: pinhole cameras with a 70 degree field of view at the origin, yawed by yaws_deg."""
+    h, w = image_size
+    f = w / 2.0 / math.tan(math.radians(35.0))
+    intr = torch.tensor([[f, 0.0, w / 2.0], [0.0, f, h / 2.0], [0.0, 0.0, 1.0]])
+    mats = []
+    for yaw in yaws_deg:
+        c, s = math.cos(math.radians(yaw)), math.sin(math.radians(yaw))
+        m = torch.eye(4)
+        m[:3, :3] = intr @ torch.tensor([[s, -c, 0.0], [0.0, 0.0, -1.0], [c, s, 0.0]])  # ego -> cam
+        mats.append(m)
+    return torch.stack(mats)
+
+
+def _views_dropped_on_overlapping_rig(max_views: int) -> int:
+    """views_dropped of a frame on three cameras yawed -20, 0, 20 degrees (a forward cone seen by all
+    three), the same weights whatever max_views (the field adds no parameters)."""
+    cfg = reduced_config("tiny", num_cams=3, camera_names=("L", "F", "R"), max_views_per_point=max_views)
+    spec = fusion_decoder_spec(cfg)
+    torch.manual_seed(0)
+    model = FusionDecoder(cfg).eval()
+    x = frame_inputs(cfg)
+    x["ego2img"] = forward_cameras((-20.0, 0.0, 20.0), cfg.image_size)
+    return int(run(model, spec, x)["views_dropped"].item())
+
+
+def test_views_dropped_counts_points_a_third_visible_view_was_dropped_for():
+    assert _views_dropped_on_overlapping_rig(2) > 0
+
+
+def test_views_dropped_is_zero_when_every_visible_view_is_sampled():
+    assert _views_dropped_on_overlapping_rig(3) == 0
+
+
+def test_views_dropped_is_zero_on_the_nuscenes_like_generated_rig():
+    from sparc.export.frames import recording_frames
+
+    cfg = reduced_config("tiny")
+    frames, _ = recording_frames(cfg, None, num_frames=1)
+    spec = fusion_decoder_spec(cfg)
+    torch.manual_seed(0)
+    model = FusionDecoder(cfg).eval()
+    x = frame_inputs(cfg)
+    x.update({k: torch.from_numpy(frames[0][k]) for k in ("ego2img", "radar_points", "radar_valid")})
+    assert cfg.num_cams == 6 and int(run(model, spec, x)["views_dropped"].item()) == 0

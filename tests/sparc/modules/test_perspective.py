@@ -2,6 +2,7 @@
 
 import math
 
+import pytest
 import torch
 import torch.nn.functional as F
 
@@ -79,8 +80,8 @@ def test_perspective_aggregation_ignores_views_where_samples_are_not_visible():
     for f in other:
         f[1:] = torch.randn_like(f[1:]) * 100.0  # only views 1 and 2 change
     with torch.no_grad():
-        out = pa(*args, feature_table(feats), ego2img)
-        out_other = pa(*args, feature_table(other), ego2img)
+        out, _ = pa(*args, feature_table(feats), ego2img)
+        out_other, _ = pa(*args, feature_table(other), ego2img)
     assert torch.equal(out, out_other)
 
 
@@ -90,15 +91,15 @@ def test_perspective_aggregation_reads_the_view_that_sees_the_samples():
     for f in other:
         f[0] = torch.randn_like(f[0])
     with torch.no_grad():
-        out = pa(*args, feature_table(feats), ego2img)
-        out_other = pa(*args, feature_table(other), ego2img)
+        out, _ = pa(*args, feature_table(feats), ego2img)
+        out_other, _ = pa(*args, feature_table(other), ego2img)
     assert not torch.allclose(out, out_other, atol=1e-3)
 
 
 def test_view_selection_keeps_visible_views_first():
     pa, args, feats, ego2img = _aggregation_setup()
     pts = torch.tensor([[15.0, 0.0, 0.0], [-15.0, 0.0, 0.0], [0.0, 0.0, 30.0]])  # front, back, overhead
-    view, uv, visible = pa.select_views(pts, ego2img)
+    view, uv, visible, _ = pa.select_views(pts, ego2img)
     assert view[0, 0] == 0 and view[1, 0] == 1
     assert visible[:2, 0].all() and not visible[:2, 1:].any() and not visible[2].any()
     torch.testing.assert_close(uv[0, 0], torch.tensor([0.5, 0.5]))
@@ -107,10 +108,63 @@ def test_view_selection_keeps_visible_views_first():
 def test_perspective_aggregation_equals_the_rig_without_the_blind_cameras():
     # Masked views take no softmax weight: removing cameras that see none of the samples changes nothing.
     pa, args, feats, ego2img = _aggregation_setup()
-    cfg1 = reduced_config("tiny", num_cams=1, camera_names=("FRONT",))
+    cfg1 = reduced_config("tiny", num_cams=1, camera_names=("FRONT",), max_views_per_point=1)
     pa1 = PerspectiveAggregation(cfg1).eval()
     pa1.load_state_dict(pa.state_dict())
     with torch.no_grad():
-        out = pa(*args, feature_table(feats), ego2img)
-        out1 = pa1(*args, feature_table([f[:1] for f in feats]), ego2img[:1])
+        out, _ = pa(*args, feature_table(feats), ego2img)
+        out1, _ = pa1(*args, feature_table([f[:1] for f in feats]), ego2img[:1])
     torch.testing.assert_close(out, out1, atol=1e-5, rtol=1e-5)
+
+
+def _overlapping_rig(max_views: int):
+    """Three cameras yawed -20, 0 and 20 degrees (70 degree field of view each) and queries 12-20 m
+    straight ahead: every sampling point is visible in all three."""
+    cfg = reduced_config(
+        "tiny", num_cams=3, camera_names=("LEFT", "FRONT", "RIGHT"), max_views_per_point=max_views
+    )
+    g = torch.Generator().manual_seed(0)
+    pa = PerspectiveAggregation(cfg).eval()
+    with torch.no_grad():
+        pa.offset.bias.uniform_(-1.0, 1.0, generator=g)
+    q, c = 6, cfg.embed_dims
+    ref = torch.stack(
+        [
+            torch.rand(q, generator=g) * 8 + 12,
+            torch.rand(q, generator=g) * 2 - 1,
+            torch.rand(q, generator=g) - 0.5,
+        ],
+        dim=1,
+    )
+    feats = [torch.randn(3, c, h, w, generator=g) for h, w in cfg.feature_sizes()]
+    args = (
+        torch.zeros(q, c),
+        torch.zeros(q, c),
+        ref,
+        feature_table(feats),
+        yawed_cameras((-20.0, 0.0, 20.0), cfg.image_size),
+    )
+    return pa, args
+
+
+@pytest.mark.parametrize("max_views", [1, 2, 3])
+def test_max_views_per_point_is_the_number_of_views_sampled_per_point(max_views):
+    pa, args = _overlapping_rig(max_views)
+    pts = args[2]  # the reference points themselves: visible in all three cameras
+    view, uv, visible, _ = pa.select_views(pts, args[4])
+    assert view.shape == (len(pts), max_views) and uv.shape == (len(pts), max_views, 2)
+    assert visible.all()
+
+
+def test_points_visible_in_three_cameras_count_as_dropped_with_two_views():
+    pa, args = _overlapping_rig(2)
+    with torch.no_grad():
+        _, lost = pa(*args)
+    assert lost.dtype == torch.int64 and lost.tolist() == [pa.points] * len(lost)
+
+
+def test_points_visible_in_three_cameras_count_zero_with_three_views():
+    pa, args = _overlapping_rig(3)
+    with torch.no_grad():
+        _, lost = pa(*args)
+    assert lost.tolist() == [0] * len(lost)
