@@ -331,6 +331,8 @@ def detector_options(args) -> dict:
 def run_report(args, *, ended, variant, schedule, backend, scenes, total, counts, latency, frames) -> dict:
     """The latency/report JSON's common part, for one process and for a sharded run (which adds its
     `scaleout` block); the keys every report has, in their order."""
+    from sparc.runtime.scheduler import views_dropped_summary
+
     return {
         "command": sys.argv,
         "ended": ended,
@@ -349,10 +351,23 @@ def run_report(args, *, ended, variant, schedule, backend, scenes, total, counts
         },
         "frames_total": total,
         "counts": counts,
+        "views_dropped": views_dropped_summary(frames),
         "results": str(args.out),
         "latency": latency,
         "frames": frames,
     }
+
+
+def _print_views_dropped(statuses, max_views: int) -> None:
+    """One line on stderr when perspective aggregation lost visible views in any frame."""
+    lost = [s.views_dropped for s in statuses if s.views_dropped]
+    if lost:
+        print(
+            f"warning: {sum(lost)} perspective-aggregation sampling points in {len(lost)} of "
+            f"{len(statuses)} frames were visible in more cameras than the model samples "
+            f"(max_views_per_point={max_views}) and lost a view (per frame: views_dropped in the report)",
+            file=sys.stderr,
+        )
 
 
 def run(args) -> int:
@@ -435,6 +450,7 @@ def run(args) -> int:
         f"failed={counts['failed']} ({ended})"
     )
     print(format_table(summary, title))
+    _print_views_dropped(statuses, det.config.max_views_per_point)
     report = run_report(
         args,
         ended=ended,

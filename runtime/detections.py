@@ -33,6 +33,9 @@ class Detections:
     labels: np.ndarray
     class_names: tuple[str, ...]
     dropped: dict = field(default_factory=dict)  # how many decoder boxes were dropped, and why
+    # perspective-aggregation sampling points (all decoder layers) visible in more cameras than the
+    # model samples (config max_views_per_point): each lost a visible view; 0 on a nuScenes-like rig
+    views_dropped: int = 0
     # With a tracking Detector (track=True): the nuScenes tracking submission boxes of this sample
     # (tracking_id, tracking_name, tracking_score, ...); None otherwise.
     tracks: list[dict] | None = None

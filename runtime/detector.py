@@ -17,6 +17,7 @@ frame loop (`scheduler.Runner`), with one memory and one `Timings` for the Detec
 
 from __future__ import annotations
 
+import logging
 import os
 import threading
 from collections.abc import Iterable, Iterator, Sequence
@@ -38,6 +39,8 @@ from sparc.runtime.state import DEFAULT_MAX_GAP_S, MemoryState
 from sparc.runtime.timing import Timings
 from sparc.runtime.tracker import Tracker, TrackerConfig
 from sparc.runtime.types import Schedule, Status, schedule_of
+
+log = logging.getLogger(__name__)
 
 PRECISIONS = ("fp32", "fp16", "bf16", "int8", "best")
 # Which precisions each backend runs ("best": per graph the fastest that passed validation).
@@ -158,6 +161,7 @@ class Detector:
         self._lock = threading.Lock()  # guards against reentrant use (see the class docstring)
         self._active: Runner | None = None
         self._closed = False
+        self._views_warned = False  # views_dropped is logged once
 
     @classmethod
     def from_export(
@@ -250,6 +254,7 @@ class Detector:
             runner = self._runner(sink=None, schedule=Schedule.SEQUENTIAL)
             dets = runner.step(frame, self._loop.next_index)
             self._loop.next_index += 1
+            self._warn_views_dropped(dets)
             self._track(dets, getattr(frame, "timestamp_us", None), None)
             return dets
 
@@ -273,6 +278,7 @@ class Detector:
             try:
                 for dets in runner.iter(frames):
                     self._loop.next_index = dets.index + 1
+                    self._warn_views_dropped(dets)
                     if self.tracker is not None:
                         self._track(dets, times.pop(dets.sample_token, None), track_sink)
                     yield dets
@@ -321,6 +327,23 @@ class Detector:
         return _Loop(
             MemoryState(self.backend.specs["fusion_decoder"], self.options.max_gap),
             Timings(self.options.warmup),
+        )
+
+    def _warn_views_dropped(self, dets: Detections) -> None:
+        """Logs the first frame whose perspective aggregation lost visible views (once per Detector)."""
+        if not dets.views_dropped or self._views_warned:
+            return
+        self._views_warned = True
+        log.warning(
+            "frame %d (%s): %d perspective-aggregation sampling points were visible in more cameras than "
+            "the model samples (max_views_per_point=%d) and lost a view: this rig's cameras overlap more "
+            "than the model's config allows (the weights do not depend on it: export a checkpoint saved "
+            "with a larger max_views_per_point). Every frame's count is in its report as views_dropped; "
+            "this warning is not repeated.",
+            dets.index,
+            dets.sample_token,
+            dets.views_dropped,
+            self.config.max_views_per_point,
         )
 
     def _track(self, dets: Detections, timestamp_us: int | None, sink) -> None:

@@ -37,6 +37,7 @@ from sparc.runtime.sources.errors import FrameIssue
 from sparc.runtime.state import MemoryState
 from sparc.runtime.timing import Timings
 from sparc.runtime.types import SCHEDULES, Preprocess, Schedule, StageIssue, Status
+from sparc.spec import VIEWS_DROPPED
 
 OK, DEGRADED, FAILED = Status.OK, Status.DEGRADED, Status.FAILED
 
@@ -58,6 +59,9 @@ class FrameStatus:
     memory: str = ""
     boxes: int = 0
     dropped: dict = field(default_factory=dict)
+    # perspective-aggregation sampling points that lost a visible view to the model's
+    # max_views_per_point (the decoder's views_dropped); 0 on a rig like nuScenes'
+    views_dropped: int = 0
     inputs: dict = field(default_factory=dict)
     loop: int = 0  # the pass over the recording (recording.Loops; 0 without --repeat)
     rss_mb: float = 0.0  # the process's resident memory when the frame finished (procstats.rss_mb)
@@ -77,10 +81,18 @@ class FrameStatus:
             "memory": self.memory,
             "boxes": self.boxes,
             "dropped": self.dropped,
+            "views_dropped": self.views_dropped,
             "inputs": self.inputs,
             "loop": self.loop,
             "rss_mb": round(self.rss_mb, 1),
         }
+
+
+def views_dropped_summary(frames: list[dict]) -> dict:
+    """The run's views_dropped from its frames' report entries (FrameStatus.to_dict()): sampling
+    points that lost a visible view over all frames, and the frames where any did."""
+    counts = [int(f.get("views_dropped", 0)) for f in frames]
+    return {"total": sum(counts), "frames_affected": sum(c > 0 for c in counts)}
 
 
 _PARTS = ("read", "camera", "radar", "decode")
@@ -221,11 +233,13 @@ class Runner:
             try:
                 feeds, info = self.state.feeds(frame)
                 outs = self.backend.run("fusion_decoder", {**work.arrays, **feeds})
+                views_dropped = int(outs[VIEWS_DROPPED].sum())
                 poisoned = self.state.commit(frame, outs)
             except Exception as e:
                 work.errors["decode"] = f"fusion_decoder: {_describe(e)}"
                 return []
         status.memory = info.to_dict()["memory"]
+        status.views_dropped = views_dropped
         if info.reset_reason and info.reset_reason.startswith("timestamp"):
             work.issues["decode"].append(
                 StageIssue("memory_reset", f"memory {status.memory}", "memory reset")
@@ -310,6 +324,7 @@ class Runner:
             labels=arrays[2],
             class_names=self.class_names,
             dropped=dict(status.dropped),
+            views_dropped=status.views_dropped,
             loop=status.loop,
             _submission=boxes,
         )

@@ -244,3 +244,20 @@ class DummyRadar:
         )
         indices = radar_indices(self.cfg, np.nan_to_num(pts), valid)  # as RadarPreprocessor feeds them
         return Preprocessed({"radar_points": pts, "radar_valid": valid, **indices}, issues)
+
+
+def report_views_dropped(monkeypatch, counts) -> None:
+    """Makes every OrtBackend's decoder report views_dropped = counts[i] for its i-th frame (the stand-in
+    decoder always reports 0), as a model with a too small max_views_per_point would on an overlapping rig."""
+    from sparc.runtime.backends import OrtBackend
+    from sparc.spec import VIEWS_DROPPED
+
+    real, it = OrtBackend.run, iter(counts)
+
+    def run(self, graph, feeds):
+        outs = real(self, graph, feeds)
+        if graph == "fusion_decoder":
+            outs[VIEWS_DROPPED] = np.array([next(it)], np.int64)
+        return outs
+
+    monkeypatch.setattr(OrtBackend, "run", run)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import signal
@@ -242,3 +243,30 @@ def test_repeat_with_render_is_refused_by_the_parser(dummy_export, small_recordi
     with pytest.raises(SystemExit) as e:
         main(_args(dummy_export, small_recording, tmp_path, "--repeat", "2", "--render", str(tmp_path / "r")))
     assert e.value.code == 2 and "--render" in capsys.readouterr().err
+
+
+def test_report_sums_views_dropped_over_the_frames(
+    dummy_export, small_recording, tmp_path, monkeypatch, dummy
+):
+    dummy.report_views_dropped(monkeypatch, itertools.cycle([0, 3]))
+    assert main(_args(dummy_export, small_recording, tmp_path, "--split", "synthetic_val")) == EXIT_OK
+    report = json.loads((tmp_path / "results.latency.json").read_text())
+    per_frame = [f["views_dropped"] for f in report["frames"]]
+    assert per_frame == [0, 3] * (len(per_frame) // 2) + [0] * (len(per_frame) % 2)
+    assert report["views_dropped"] == {"total": sum(per_frame), "frames_affected": per_frame.count(3)}
+
+
+def test_dropped_views_are_named_on_stderr_with_the_cap(
+    dummy_export, small_recording, tmp_path, monkeypatch, dummy, capsys
+):
+    dummy.report_views_dropped(monkeypatch, itertools.cycle([2]))
+    assert main(_args(dummy_export, small_recording, tmp_path, "--split", "synthetic_val")) == EXIT_OK
+    err = capsys.readouterr().err
+    assert "perspective-aggregation sampling points in" in err and "max_views_per_point=2" in err
+
+
+def test_report_counts_no_views_dropped_when_none_were(dummy_export, small_recording, tmp_path, capsys):
+    assert main(_args(dummy_export, small_recording, tmp_path, "--split", "synthetic_val")) == EXIT_OK
+    report = json.loads((tmp_path / "results.latency.json").read_text())
+    assert report["views_dropped"] == {"total": 0, "frames_affected": 0}
+    assert "max_views_per_point" not in capsys.readouterr().err

@@ -4,6 +4,7 @@ frames; errors are typed; bad input degrades a frame and names the sensor."""
 from __future__ import annotations
 
 import json
+import logging
 
 import cv2
 import numpy as np
@@ -188,3 +189,21 @@ def test_closed_detector_refuses_to_run(dummy_export, small_recording):
     det.close()
     with pytest.raises(RunError, match="closed"):
         det.step(frame)
+
+
+def test_detections_carry_the_frames_views_dropped(dummy_det, small_recording, monkeypatch, dummy):
+    dummy.report_views_dropped(monkeypatch, [4, 0])
+    frames = list(_recording(dummy_det, small_recording))[:2]
+    assert [d.views_dropped for d in dummy_det.run(frames)] == [4, 0]
+
+
+def test_detector_warns_once_when_visible_views_are_dropped(
+    dummy_det, small_recording, monkeypatch, dummy, caplog
+):
+    dummy.report_views_dropped(monkeypatch, [0, 3, 7])
+    caplog.set_level(logging.WARNING, logger="sparc.runtime.detector")
+    for frame in list(_recording(dummy_det, small_recording))[:3]:
+        dummy_det.step(frame)
+    warned = [r.getMessage() for r in caplog.records if r.name == "sparc.runtime.detector"]
+    assert len(warned) == 1 and "frame 1" in warned[0] and "3 perspective-aggregation" in warned[0]
+    assert "max_views_per_point=2" in warned[0]

@@ -12,7 +12,7 @@ import pytest
 from sparc.runtime.backends import OrtBackend
 from sparc.runtime.manifest import Manifest
 from sparc.runtime.results import ResultsWriter, submission_meta
-from sparc.runtime.scheduler import DEGRADED, FAILED, OK, Runner, SchedulerError
+from sparc.runtime.scheduler import DEGRADED, FAILED, OK, Runner, SchedulerError, views_dropped_summary
 from sparc.runtime.sessions import SCHEDULES, SessionError, default_budget, parse_threads, resolve_providers
 from sparc.runtime.state import MemoryState
 from sparc.runtime.timing import Timings
@@ -296,3 +296,15 @@ def test_nan_outputs_degrade_the_frame_and_do_not_poison_the_next(dummy_export, 
     assert [s.status for s in statuses] == [OK, DEGRADED, OK]
     assert statuses[1].boxes == 0 and any("NaN" in r for r in statuses[1].reasons)
     assert "NaN" in statuses[2].memory and statuses[2].boxes > 0
+
+
+def test_frame_report_carries_the_decoders_views_dropped(dummy_export, dummy, monkeypatch):
+    dummy.report_views_dropped(monkeypatch, [0, 5, 2])
+    statuses, _, _ = _run(dummy_export, dummy, dummy.make_frames("A", 3))
+    assert [s.to_dict()["views_dropped"] for s in statuses] == [0, 5, 2]
+    assert [s.status for s in statuses] == [OK, OK, OK]  # a model property, not a degraded input
+
+
+def test_views_dropped_summary_totals_the_points_and_counts_the_frames():
+    frames = [{"views_dropped": 0}, {"views_dropped": 5}, {"views_dropped": 2}, {"status": "failed"}]
+    assert views_dropped_summary(frames) == {"total": 7, "frames_affected": 2}
