@@ -54,12 +54,14 @@ def aggregate(repeats: list[dict]) -> dict:
     return out
 
 
-def limit(stages: dict, costs: dict[str, dict], peak_gflops: float | None) -> dict:
-    """Per graph stage: FLOPs, bytes moved, achieved GFLOP/s and GB/s at the p50, fraction of peak."""
+def limit(stages: dict, costs: dict[str, dict], peak_gflops: float | dict[str, float | None] | None) -> dict:
+    """Per graph stage: FLOPs, bytes moved, achieved GFLOP/s and GB/s at the p50, fraction of peak.
+    peak_gflops: one peak for every graph, or {graph: peak} (graphs run in different precisions)."""
     out = {}
     for g in GRAPH_STAGES:
         if g not in stages or g not in costs:
             continue
+        peak = peak_gflops.get(g) if isinstance(peak_gflops, dict) else peak_gflops
         sec = stages[g]["p50"] / 1e3
         gflops = costs[g]["flops"] / sec / 1e9 if sec > 0 else math.nan
         out[g] = {
@@ -67,8 +69,8 @@ def limit(stages: dict, costs: dict[str, dict], peak_gflops: float | None) -> di
             "bytes_moved": int(costs[g]["bytes_moved"]),
             "achieved_gflops": gflops,
             "achieved_gbytes_s": costs[g]["bytes_moved"] / sec / 1e9,
-            "peak_gflops": peak_gflops if peak_gflops else math.nan,
-            "fraction_of_peak": gflops / peak_gflops if peak_gflops else math.nan,
+            "peak_gflops": peak if peak else math.nan,
+            "fraction_of_peak": gflops / peak if peak else math.nan,
         }
     return out
 
