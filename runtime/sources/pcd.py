@@ -3,7 +3,8 @@
 nuScenes radar files are binary PCD v0.7 with a fixed header (read by position, as the devkit does) and
 18 packed little-endian fields, 43 bytes per point. An empty cloud is stored as a single all-NaN point.
 `read_pcd_fields` reads any ascii / binary / binary_compressed PCD by field name (TruckScenes radar:
-x y z vrel_x vrel_y vrel_z rcs). Every problem with a file raises `PcdError` naming the file.
+x y z vrel_x vrel_y vrel_z rcs) and `write_pcd_fields` writes such a file (binary; the generator's
+TruckScenes recordings). Every problem with a file raises `PcdError` naming the file.
 """
 
 from __future__ import annotations
@@ -381,6 +382,50 @@ def read_pcd_fields(path: str | os.PathLike) -> dict[str, np.ndarray]:
     else:
         raise PcdError(path, f"DATA {kind!r}: use ascii, binary or binary_compressed")
     return {name: np.array(rec[name]) for name in dtype.names}
+
+
+# numpy dtype kind -> PCD TYPE letter
+_PCD_TYPE_OF_KIND = {"f": "F", "i": "I", "u": "U"}
+
+
+def write_pcd_fields(path: str | os.PathLike, fields: dict[str, np.ndarray]) -> None:
+    """Writes {field: (n,) array} as a binary PCD v0.7 in the given field order (what
+    `read_pcd_fields` reads back); each field keeps its dtype (float, signed or unsigned integer)."""
+    if not fields:
+        raise ValueError("no fields to write: pass {name: (n,) array}, e.g. x, y, z")
+    cols = {name: np.asarray(col).reshape(-1) for name, col in fields.items()}
+    sizes = {len(c) for c in cols.values()}
+    if len(sizes) != 1:
+        raise ValueError(
+            f"fields have different lengths {sorted(sizes)}; every field needs one value per point"
+        )
+    types = []
+    for name, col in cols.items():
+        typ = _PCD_TYPE_OF_KIND.get(col.dtype.kind)
+        if typ is None or (typ, col.dtype.itemsize) not in _NUMPY_TYPES:
+            raise ValueError(f"field {name!r} has dtype {col.dtype}; use a float or integer dtype")
+        types.append((typ, col.dtype.itemsize))
+    n = sizes.pop()
+    dtype = np.dtype({"names": list(cols), "formats": [_NUMPY_TYPES[t] for t in types]})
+    rec = np.zeros(n, dtype=dtype)  # (n,) packed little-endian records
+    for name, col in cols.items():
+        rec[name] = col
+    header = [
+        "# .PCD v0.7 - Point Cloud Data file format",
+        "VERSION 0.7",
+        "FIELDS " + " ".join(cols),
+        "SIZE " + " ".join(str(size) for _, size in types),
+        "TYPE " + " ".join(typ for typ, _ in types),
+        "COUNT " + " ".join("1" for _ in cols),
+        f"WIDTH {n}",
+        "HEIGHT 1",
+        "VIEWPOINT 0 0 0 1 0 0 0",
+        f"POINTS {n}",
+        "DATA binary",
+    ]
+    with open(path, "wb") as f:
+        f.write(("\n".join(header) + "\n").encode("ascii"))
+        f.write(rec.tobytes())
 
 
 def _read_ascii(path, data: bytes, dtype: np.dtype, n: int) -> np.ndarray:

@@ -16,6 +16,7 @@ from sparc.runtime.sources.pcd import (
     read_nuscenes_radar_pcd,
     read_pcd_fields,
     write_nuscenes_radar_pcd,
+    write_pcd_fields,
 )
 from sparc.synth import make_recording
 
@@ -157,6 +158,20 @@ def test_generic_reader_decodes_binary_compressed_column_layout(tmp_path):
     )
     fields = read_pcd_fields(path)
     assert np.array_equal(np.stack([fields[k] for k in fields], axis=1), expected)
+
+
+def test_write_pcd_fields_round_trips_names_order_dtypes_and_values(tmp_path):
+    rng = np.random.default_rng(0)
+    cols = {
+        "z": rng.normal(size=5).astype(np.float32),
+        "x": rng.normal(size=5),  # float64
+        "ring": np.arange(5, dtype=np.int16) - 2,
+        "timestamp": np.full(5, 1_700_000_000_123_456, np.uint64),
+    }
+    write_pcd_fields(tmp_path / "w.pcd", cols)
+    back = read_pcd_fields(tmp_path / "w.pcd")
+    assert list(back) == list(cols) and [v.dtype for v in back.values()] == [v.dtype for v in cols.values()]
+    assert all(np.array_equal(back[k], cols[k]) for k in cols)
 
 
 def test_generic_reader_truncated_binary_raises_pcd_error(tmp_path):
