@@ -1,16 +1,20 @@
-"""Synthetic nuScenes-format recordings and graph-input frames, for demos, tests, export validation,
-benchmarks and training (`sparc-make-recording`). Not part of the edge runtime; torch-free.
+"""Synthetic nuScenes- and TruckScenes-format recordings and graph-input frames, for demos, tests, export
+validation, benchmarks and training (`sparc-make-recording`). Not part of the edge runtime; torch-free.
 
 The folder `synth/` installs as `sparc.synth` (setup.py maps the top-level folders onto one import root).
 
-- world.py: the sensor rig (CAMERAS, RADARS, LIDAR mounts), OBJECT_CLASSES, a curved road with the ego
-  and actors on it (ScenePlan, plan_scene: the fixed "slots" layout or the "random" one for training),
-  box corners, and each sensor's capture times
+- rig.py: the recording formats as presets of one `RecordingFormat` (FORMATS: NUSCENES, TRUCKSCENES):
+  sensor mounts (Mount), object classes (ObjectClass), rates, tables, radar/lidar files, "slots" layouts
+- world.py: a curved road with the ego and actors on it (ScenePlan, plan_scene: the format's fixed
+  "slots" layout or the "random" one for training), box corners, and each sensor's capture times; it
+  re-exports the nuScenes rig (CAMERAS, RADARS, LIDAR, OBJECT_CLASSES)
 - render.py: camera images (sky, ground, flat-coloured silhouettes of the boxes) and JPEG encoding
 - texture.py: the textured style (ground/sky textures, shaded objects and scenery, exposure, blur, noise)
   and per-keyframe occlusion (visibility tokens)
-- radar.py: radar sweeps (points on objects with compensated Doppler, clutter, points the filters drop)
-- tables.py: the 13 nuScenes tables and the data files they point at (RecordingWriter), splits.json
+- radar.py: radar sweeps (points on objects with compensated Doppler, clutter, points the filters drop;
+  TruckScenes' 4D fields)
+- tables.py: the format's tables (13 nuScenes, 14 TruckScenes) and the data files they point at
+  (RecordingWriter), splits.json
 - faults.py: the faults scene (FAULT_SCENE, one broken input per FAULT_KINDS entry, faults.json)
 - recording.py: make_recording, the whole recording in one call
 - cli.py: `sparc-make-recording`
@@ -25,6 +29,7 @@ from sparc.synth.errors import SynthError
 from sparc.synth.faults import FAULT_KINDS, FAULT_SCENE
 from sparc.synth.recording import SPLIT_ALL, SPLIT_FAULTS, SPLIT_MAIN, SPLIT_TRAIN, make_recording
 from sparc.synth.render import GROUND_BGR, JPEG_QUALITY, SKY_BGR
+from sparc.synth.rig import FORMATS, NUSCENES, TRUCKSCENES, RecordingFormat
 from sparc.synth.tables import STYLES, TABLES
 from sparc.synth.world import CAMERAS, IMAGE_H, IMAGE_W, LAYOUTS, LIDAR, OBJECT_CLASSES, RADARS
 
@@ -32,12 +37,14 @@ __all__ = [
     "CAMERAS",
     "FAULT_KINDS",
     "FAULT_SCENE",
+    "FORMATS",
     "GROUND_BGR",
     "IMAGE_H",
     "IMAGE_W",
     "JPEG_QUALITY",
     "LAYOUTS",
     "LIDAR",
+    "NUSCENES",
     "OBJECT_CLASSES",
     "RADARS",
     "SKY_BGR",
@@ -47,6 +54,8 @@ __all__ = [
     "SPLIT_TRAIN",
     "STYLES",
     "TABLES",
+    "TRUCKSCENES",
+    "RecordingFormat",
     "SynthError",
     "make_recording",
 ]

@@ -1,9 +1,12 @@
-"""`sparc-make-recording OUT_DIR [--scenes N] [--frames N] [--seed N] [--faults] [--version V]
-[--style flat|textured] [--layout slots|random] [--val-scenes N] [--val-seed N] [--train]`.
+"""`sparc-make-recording OUT_DIR [--format nuscenes|truckscenes] [--scenes N] [--frames N] [--seed N]
+[--faults] [--version V] [--style flat|textured] [--layout slots|random] [--val-scenes N] [--val-seed N]
+[--train]`.
 
 A training recording (textured images, random layouts, train and val splits from disjoint seeds):
     sparc-make-recording OUT --train --scenes 40 --val-scenes 6 --frames 20 --seed 1
-(--train is --style textured --layout random).
+(--train is --style textured --layout random). A TruckScenes-format recording (4 cameras, 6 4D radars,
+the 14 TruckScenes tables, objects out to 150 m; read with `sparc-run --format truckscenes`):
+    sparc-make-recording OUT --format truckscenes --scenes 1 --frames 4
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from sparc.synth.recording import (
     VAL_SEED_OFFSET,
     make_recording,
 )
+from sparc.synth.rig import FORMATS
 from sparc.synth.tables import STYLES
 from sparc.synth.world import LAYOUTS
 
@@ -28,9 +32,17 @@ def main(argv: list[str] | None = None) -> int:
         prog="sparc-make-recording",
         description="Write a small synthetic recording in nuScenes format (13 tables, splits.json, camera "
         "JPEGs, radar .pcd sweeps, LIDAR_TOP keyframe files) that the official nuscenes-devkit "
-        f"loads. Splits: {SPLIT_MAIN}, {SPLIT_ALL} and, with --faults, {SPLIT_FAULTS}.",
+        "loads, or in TruckScenes format (--format truckscenes: 14 tables, 4 cameras, 6 4D radars, "
+        f"LIDAR_LEFT). Splits: {SPLIT_MAIN}, {SPLIT_ALL} and, with --faults, {SPLIT_FAULTS}.",
     )
     parser.add_argument("out_dir", metavar="OUT_DIR", help="the DATAROOT to write (created if missing)")
+    parser.add_argument(
+        "--format",
+        choices=list(FORMATS),
+        default="nuscenes",
+        help="recording format (default: nuscenes); truckscenes: flat style and slots layout only, no "
+        "--faults; read it back with sparc-run --format truckscenes",
+    )
     parser.add_argument("--scenes", type=int, default=2, help="normal scenes (default: 2)")
     parser.add_argument("--frames", type=int, default=10, help="keyframes per scene at 2 Hz (default: 10)")
     parser.add_argument("--seed", type=int, default=0, help="random seed; same seed, same files (default: 0)")
@@ -86,14 +98,15 @@ def main(argv: list[str] | None = None) -> int:
             layout=layout,
             val_scenes=args.val_scenes,
             val_seed=args.val_seed,
+            format=args.format,
         )
     except ValueError as err:
         parser.error(str(err))
     print(
         f"wrote {len(info['scenes'])} scenes, {info['num_samples']} samples, {info['num_sample_data']} "
         f"sample_data, {info['num_annotations']} annotations, {len(info['faults'])} faults to "
-        f"{info['dataroot']} ({info['bytes'] / 1e6:.1f} MB in {info['seconds']:.1f} s; style {style}, "
-        f"layout {layout}, splits {', '.join(f'{k}: {len(v)}' for k, v in info['splits'].items())})"
+        f"{info['dataroot']} ({info['bytes'] / 1e6:.1f} MB in {info['seconds']:.1f} s; {args.format}, "
+        f"style {style}, layout {layout}, splits {', '.join(f'{k}: {len(v)}' for k, v in info['splits'].items())})"
     )
     return 0
 

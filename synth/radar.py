@@ -1,17 +1,20 @@
-"""Radar sweeps of the generated world, as the 18-field nuScenes radar points.
+"""Radar sweeps of the generated world, as the 18-field nuScenes radar points or TruckScenes' 4D fields.
 
 Points on the objects in view (ego-motion-compensated Doppler), clutter of the static world, and points
-the devkit's default filters drop (invalid, stopped or ambiguous states).
+the devkit's default filters drop (invalid, stopped or ambiguous states). Range and field of view are
+the recording format's (rig.RecordingFormat). `make_4d_radar_sweep` turns a sweep into TruckScenes'
+x y z vrel_x vrel_y vrel_z rcs: no state fields, elevation over the objects' height.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from sparc.runtime.sources.pcd import NUSCENES_RADAR_FIELDS
+from sparc.runtime.preprocess.radar import TRUCKSCENES_RADAR_FIELDS
+from sparc.runtime.sources.pcd import NUSCENES_RADAR_FIELDS, default_radar_filter
 from sparc.synth.world import ActorStates, Mount, ScenePlan, world_to_sensor
 
-RADAR_FOV_DEG, RADAR_RANGE = 60.0, 70.0
+CLUTTER_MAX_HEIGHT = 3.0  # metres above the ground: 4D radar clutter (guard rails, signs, bridges)
 _F = {name: i for i, name in enumerate(NUSCENES_RADAR_FIELDS)}
 
 
@@ -42,10 +45,10 @@ def _radar_rows(
     return pts
 
 
-def _in_fov(p: np.ndarray) -> np.ndarray:
+def _in_fov(p: np.ndarray, max_range: float, fov_deg: float) -> np.ndarray:
     """Bool (n,) of sensor-frame points (n, 3) inside the radar's range and azimuth field of view."""
     r = np.hypot(p[:, 0], p[:, 1])
-    return (r > 1.0) & (r < RADAR_RANGE) & (np.abs(np.degrees(np.arctan2(p[:, 1], p[:, 0]))) < RADAR_FOV_DEG)
+    return (r > 1.0) & (r < max_range) & (np.abs(np.degrees(np.arctan2(p[:, 1], p[:, 0]))) < fov_deg)
 
 
 def make_radar_sweep(
@@ -63,7 +66,8 @@ def make_radar_sweep(
     yaw_rate = plan.road.curvature * plan.ego_speed
     v_sensor = plan.ego_velocity(t) + yaw_rate * np.array([-lever[1], lever[0], 0.0])  # global (3,)
     st = plan.states(t)
-    seen = np.flatnonzero(_in_fov(st.centres @ rot.T + trans))
+    fmt = plan.fmt
+    seen = np.flatnonzero(_in_fov(st.centres @ rot.T + trans, fmt.radar_range, fmt.radar_fov_deg))
     owner = np.repeat(seen, [plan.actors[i].cls.radar_points for i in seen])  # (m,)
     local = rng.uniform(-0.4, 0.4, (len(owner), 2)) * st.sizes[owner][:, [1, 0]]  # (m, 2): along l, w
     c, s = np.cos(st.yaws[owner]), np.sin(st.yaws[owner])
@@ -86,8 +90,9 @@ def make_radar_sweep(
         dyn,
     )
     v_static = rot @ -v_sensor  # the static world seen from the moving radar
-    clutter = _clutter(rng, int(rng.integers(10, 16)) + extra_clutter, v_static)
-    dropped = _filtered(rng, int(rng.integers(6, 11)), v_static)
+    fov = (fmt.radar_range, fmt.radar_fov_deg)
+    clutter = _clutter(rng, int(rng.integers(10, 16)) + extra_clutter, v_static, *fov)
+    dropped = _filtered(rng, int(rng.integers(6, 11)), v_static, *fov)
     clutter = clutter[_outside_boxes(clutter, st, rot, trans)]  # the static world is not inside objects
     dropped = dropped[_outside_boxes(dropped, st, rot, trans)]
     points = np.concatenate([on_objects, clutter, dropped])  # (n, 18)
@@ -106,10 +111,10 @@ def _outside_boxes(points: np.ndarray, st: ActorStates, rot: np.ndarray, trans: 
     return ~inside.any(axis=1)
 
 
-def _clutter(rng, n: int, v_static: np.ndarray) -> np.ndarray:
+def _clutter(rng, n: int, v_static: np.ndarray, max_range: float, fov_deg: float) -> np.ndarray:
     """Returns of the static world (guard rails, poles): zero compensated velocity up to noise."""
-    r = rng.uniform(3.0, RADAR_RANGE, n)
-    az = np.radians(rng.uniform(-RADAR_FOV_DEG, RADAR_FOV_DEG, n))
+    r = rng.uniform(3.0, max_range, n)
+    az = np.radians(rng.uniform(-fov_deg, fov_deg, n))
     xy = np.stack([r * np.cos(az), r * np.sin(az)], axis=1)  # (n, 2)
     v_raw = np.tile(v_static[:2], (n, 1)) + rng.normal(0.0, 0.05, (n, 2))
     return _radar_rows(
@@ -117,11 +122,39 @@ def _clutter(rng, n: int, v_static: np.ndarray) -> np.ndarray:
     )
 
 
-def _filtered(rng, n: int, v_static: np.ndarray) -> np.ndarray:
+def _filtered(rng, n: int, v_static: np.ndarray, max_range: float, fov_deg: float) -> np.ndarray:
     """Clutter with one state the devkit's default filters reject (invalid, stopped or ambiguous)."""
-    pts = _clutter(rng, n, v_static)
+    pts = _clutter(rng, n, v_static, max_range, fov_deg)
     which = rng.integers(0, 3, n)
     pts[which == 0, _F["invalid_state"]] = rng.choice([1, 2, 3, 6, 7, 14], int((which == 0).sum()))
     pts[which == 1, _F["dyn_prop"]] = 7
     pts[which == 2, _F["ambig_state"]] = rng.choice([0, 1, 2, 4], int((which == 2).sum()))
     return pts
+
+
+def make_4d_radar_sweep(
+    plan: ScenePlan, mount: Mount, t: float, rng: np.random.Generator
+) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """A TruckScenes 4D radar sweep of `mount` at t: {field: (n,) float32} for the fields x y z vrel_x
+    vrel_y vrel_z rcs (radar frame), and per point the actor index (-1 = clutter).
+
+    The returns of make_radar_sweep less those the nuScenes state filters reject (a 4D radar file has
+    no state fields), with elevation: object points over 10-90 % of the object's height, clutter up to
+    CLUTTER_MAX_HEIGHT above the ground. vrel is the ego-motion-compensated Doppler: the velocity along
+    the line of sight as a vector in the radar frame (zero for the static world, up to noise).
+    """
+    points, owners = make_radar_sweep(plan, mount, t, rng)
+    keep = default_radar_filter(points)
+    points, owners = points[keep], owners[keep]
+    height = mount.translation[2]  # the radar's height above the ground (the ego origin is on it)
+    on_object = owners >= 0
+    z = rng.uniform(0.0, CLUTTER_MAX_HEIGHT, len(points)) - height
+    box_h = plan.states(t).sizes[owners[on_object], 2]
+    z[on_object] = rng.uniform(0.1, 0.9, int(on_object.sum())) * box_h - height
+    xyz = np.stack([points[:, _F["x"]], points[:, _F["y"]], z], axis=1)  # (n, 3)
+    v = np.stack([points[:, _F["vx_comp"]], points[:, _F["vy_comp"]], np.zeros(len(points))], axis=1)
+    ray = xyz / np.maximum(np.linalg.norm(xyz, axis=1, keepdims=True), 1e-6)  # (n, 3) unit lines of sight
+    vrel = np.sum(v * ray, axis=1, keepdims=True) * ray  # (n, 3): the radial part of v
+    cols = (*xyz.T, *vrel.T, points[:, _F["rcs"]])
+    fields = {name: np.asarray(c, np.float32) for name, c in zip(TRUCKSCENES_RADAR_FIELDS, cols)}
+    return fields, owners

@@ -1,4 +1,5 @@
-"""`make_recording`: a whole synthetic nuScenes-format recording in one call (tables, files, splits, faults)."""
+"""`make_recording`: a whole synthetic nuScenes- or TruckScenes-format recording in one call (tables, files,
+splits, faults)."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from pathlib import Path
 
 from sparc.synth.errors import RecordingArgumentError
 from sparc.synth.faults import FAULT_SCENE, apply_faults
+from sparc.synth.rig import FORMATS, RecordingFormat
 from sparc.synth.tables import STYLES, RecordingWriter, write_splits
 from sparc.synth.world import LAYOUTS, plan_scene
 
@@ -29,10 +31,15 @@ def make_recording(
     layout: str = "slots",
     val_scenes: int = 0,
     val_seed: int | None = None,
+    format: str = "nuscenes",
 ) -> dict:
-    """Writes a synthetic nuScenes-format recording to `out_dir` (the DATAROOT); returns a summary.
+    """Writes a synthetic recording to `out_dir` (the DATAROOT); returns a summary.
 
-    scenes x frames keyframes at 2 Hz (cameras 12 Hz, radars 13 Hz as sweeps); `faults` adds
+    format: "nuscenes" (6 cameras, 5 radars, the 13 nuScenes tables) or "truckscenes" (4 cameras, 6 4D
+    radars, the 14 TruckScenes tables, objects out to 150 m; flat style, slots layout, no faults scene):
+    rig.FORMATS, read back by `sparc-run --format FORMAT`.
+
+    scenes x frames keyframes at 2 Hz (nuScenes: cameras 12 Hz, radars 13 Hz as sweeps); `faults` adds
     FAULT_SCENE with one broken input per FAULT_KINDS entry, listed in DATAROOT/faults.json.
     Splits (DATAROOT/<version>/splits.json): SPLIT_MAIN (the normal scenes), SPLIT_FAULTS, SPLIT_ALL.
     With val_scenes > 0 the `scenes` scenes (seed `seed`, named scene-0001...) form SPLIT_TRAIN and
@@ -40,17 +47,14 @@ def make_recording(
     form SPLIT_MAIN: disjoint seeds, so no val scene shares a layout, texture or noise draw with training.
     style: "flat" (render.py, the default the tests pin) or "textured" (texture.py); layout: "slots" (the
     fixed arrangement) or "random" (world.plan_scene: all classes, sizes, speeds, occlusion, scenery).
-    Raises RecordingArgumentError (a ValueError) for no scenes, fewer than one frame, an unknown style or
-    layout, or a val seed equal to the train seed.
+    Raises RecordingArgumentError (a ValueError) for no scenes, fewer than one frame, an unknown format,
+    a style, layout or faults scene the format does not have, or a val seed equal to the train seed.
     """
     if scenes < 0 or frames < 1 or val_scenes < 0 or (scenes + val_scenes == 0 and not faults):
         raise RecordingArgumentError(
             f"scenes={scenes}, val_scenes={val_scenes}, frames={frames}: need frames >= 1 and at least one scene"
         )
-    if style not in STYLES or layout not in LAYOUTS:
-        raise RecordingArgumentError(
-            f"style={style!r}, layout={layout!r}: expected one of {STYLES}, {LAYOUTS}"
-        )
+    fmt = _format(format, style, layout, faults)
     val_seed = seed + VAL_SEED_OFFSET if val_seed is None else val_seed
     if val_scenes and val_seed == seed:
         raise RecordingArgumentError(
@@ -60,13 +64,13 @@ def make_recording(
     root = Path(out_dir)
     root.mkdir(parents=True, exist_ok=True)
     names = [f"scene-{i + 1:04d}" for i in range(scenes)]
-    plans = [plan_scene(seed, i, name, frames, layout) for i, name in enumerate(names)]
+    plans = [plan_scene(seed, i, name, frames, layout, fmt) for i, name in enumerate(names)]
     val_names = [f"scene-v{i + 1:04d}" for i in range(val_scenes)]
-    plans += [plan_scene(val_seed, i, name, frames, layout) for i, name in enumerate(val_names)]
+    plans += [plan_scene(val_seed, i, name, frames, layout, fmt) for i, name in enumerate(val_names)]
     if faults:
-        plans.append(plan_scene(seed, scenes, FAULT_SCENE, frames, layout))
+        plans.append(plan_scene(seed, scenes, FAULT_SCENE, frames, layout, fmt))
     with ThreadPoolExecutor(max_workers=2) as pool:
-        writer = RecordingWriter(root, seed, pool, style)
+        writer = RecordingWriter(root, seed, pool, style, fmt)
         for plan in plans:
             writer.add_scene(plan)
         writer.flush()
@@ -83,6 +87,7 @@ def make_recording(
     size = sum(f.stat().st_size for f in root.rglob("*") if f.is_file())
     return {
         "dataroot": str(root),
+        "format": fmt.name,
         "style": style,
         "layout": layout,
         "seeds": {"train" if val_scenes else "main": seed, **({"val": val_seed} if val_scenes else {})},
@@ -96,3 +101,24 @@ def make_recording(
         "bytes": size,
         "seconds": time.perf_counter() - start,
     }
+
+
+def _format(name: str, style: str, layout: str, faults: bool) -> RecordingFormat:
+    """The recording format `name`; RecordingArgumentError for a style, layout or faults scene it lacks."""
+    if name not in FORMATS:
+        raise RecordingArgumentError(f"format={name!r}: use one of {list(FORMATS)}")
+    fmt = FORMATS[name]
+    if style not in STYLES or layout not in LAYOUTS:
+        raise RecordingArgumentError(
+            f"style={style!r}, layout={layout!r}: expected one of {STYLES}, {LAYOUTS}"
+        )
+    if style not in fmt.styles or layout not in fmt.layouts:
+        raise RecordingArgumentError(
+            f"style={style!r}, layout={layout!r}: the {name} format has styles {fmt.styles} and layouts "
+            f"{fmt.layouts}; use those (or format='nuscenes' for the others)"
+        )
+    if faults and not fmt.faults:
+        raise RecordingArgumentError(
+            f"faults=True: the faults scene breaks nuScenes channels; drop --faults for format={name!r}"
+        )
+    return fmt

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 
 from sparc.synth.errors import ImageEncodeError
-from sparc.synth.world import IMAGE_H, IMAGE_W, Mount, ScenePlan, box_corners, world_to_sensor
+from sparc.synth.world import Mount, ScenePlan, box_corners, world_to_sensor
 
 JPEG_QUALITY = 80
 SKY_BGR, GROUND_BGR = (235, 206, 135), (90, 90, 90)
@@ -77,8 +77,10 @@ def render_camera(plan: ScenePlan, mount: Mount, t: float, background: np.ndarra
 
 
 def background(mount: Mount) -> np.ndarray:
-    """Sky above the horizon (the row of the principal point: the cameras have no pitch), ground below."""
-    img = np.empty((IMAGE_H, IMAGE_W, 3), np.uint8)
+    """Sky above the horizon (the row of the principal point: the cameras have no pitch), ground below,
+    at the camera's image size."""
+    w, h = mount.image_size
+    img = np.empty((h, w, 3), np.uint8)
     horizon = int(round(mount.intrinsic[3]))
     img[:horizon] = SKY_BGR
     img[horizon:] = GROUND_BGR

@@ -1,9 +1,13 @@
-"""The 13 nuScenes tables of a generated recording and the data files their records point at.
+"""The tables of a generated recording (the 13 nuScenes ones, or the 14 TruckScenes ones) and the data
+files their records point at.
 
 `RecordingWriter` builds the tables scene by scene (tokens are md5 hashes of the seed and a record's
 identity, so the same seed gives the same tokens), writes each sample_data file as it goes (camera JPEGs
-encoded on a thread pool, radar .pcd sweeps, LIDAR_TOP keyframe files), then `write_tables` writes
-DATAROOT/<version>/*.json and `write_splits` the splits.json the runtime's `--split` reads.
+encoded on a thread pool, radar .pcd sweeps, lidar keyframe files), then `write_tables` writes
+DATAROOT/<version>/*.json and `write_splits` the splits.json the runtime's `--split` reads. The format
+(rig.RecordingFormat) decides the sensors, the tables and the file layouts: TruckScenes recordings have
+no log or map table, ego_motion_cabin / ego_motion_chassis records beside every ego pose, an empty
+weather_annotation table, radar PCDs with the 4D fields and lidar PCDs with x y z intensity timestamp.
 """
 
 from __future__ import annotations
@@ -18,19 +22,15 @@ import numpy as np
 
 from sparc.calib.rotation import matrix_to_quat, yaw_quat
 from sparc.runtime.sources.nuscenes import NUSCENES_TABLES
-from sparc.runtime.sources.pcd import write_nuscenes_radar_pcd
+from sparc.runtime.sources.pcd import write_nuscenes_radar_pcd, write_pcd_fields
 from sparc.synth.errors import RecordingArgumentError
-from sparc.synth.radar import make_radar_sweep
+from sparc.synth.radar import make_4d_radar_sweep, make_radar_sweep
 from sparc.synth.render import background, encode_jpeg, render_camera
+from sparc.synth.rig import NUSCENES, NUSCENES_ATTRIBUTES, RecordingFormat
 from sparc.synth.texture import TexturedRenderer
 from sparc.synth.world import (
     CAMERAS,
-    IMAGE_H,
-    IMAGE_W,
     KEYFRAME_HZ,
-    LIDAR,
-    OBJECT_CLASSES,
-    RADARS,
     Actor,
     Capture,
     Mount,
@@ -42,16 +42,7 @@ from sparc.synth.world import (
 )
 
 TABLES = NUSCENES_TABLES  # the 13 tables the runtime reader (and the devkit) loads
-ATTRIBUTES = (
-    "vehicle.moving",
-    "vehicle.parked",
-    "vehicle.stopped",
-    "pedestrian.moving",
-    "pedestrian.standing",
-    "pedestrian.sitting_lying_down",
-    "cycle.with_rider",
-    "cycle.without_rider",
-)
+ATTRIBUTES = NUSCENES_ATTRIBUTES
 STYLES = ("flat", "textured")  # camera image styles: render.py, texture.py
 VISIBILITIES = (("1", "v0-40"), ("2", "v40-60"), ("3", "v60-80"), ("4", "v80-100"))
 
@@ -61,10 +52,13 @@ def _quat(rot: np.ndarray) -> list[float]:
 
 
 def attribute(actor: Actor) -> str | None:
-    """The nuScenes attribute rule: moving above 0.2 m/s, else parked / stopped / standing / no rider."""
+    """The nuScenes attribute rule: moving above 0.2 m/s, else parked / stopped / standing / no rider;
+    TruckScenes' traffic signs are pole mounted, its animals have no attribute."""
     name, moving = actor.cls.detection_name, abs(actor.speed) > 0.2
-    if name in ("barrier", "traffic_cone"):
+    if name in ("barrier", "traffic_cone", "animal"):
         return None
+    if name == "traffic_sign":
+        return "traffic_sign.pole_mounted"
     if name == "pedestrian":
         return "pedestrian.moving" if moving else "pedestrian.standing"
     if name in ("bicycle", "motorcycle"):
@@ -85,16 +79,26 @@ def visibility_of_fraction(frac: float) -> str:
 
 
 class RecordingWriter:
-    """Builds the 13 tables scene by scene and writes the data files (JPEG encoding on a thread pool)."""
+    """Builds the format's tables scene by scene and writes the data files (JPEG encoding on a thread
+    pool). Every scene added must be planned for the writer's format."""
 
-    def __init__(self, root: Path, seed: int, pool: ThreadPoolExecutor, style: str = "flat") -> None:
-        if style not in STYLES:
-            raise RecordingArgumentError(f"style {style!r}: expected one of {STYLES}")
-        self.root, self.seed, self.pool, self.style = root, seed, pool, style
+    def __init__(
+        self,
+        root: Path,
+        seed: int,
+        pool: ThreadPoolExecutor,
+        style: str = "flat",
+        fmt: RecordingFormat = NUSCENES,
+    ) -> None:
+        if style not in fmt.styles:
+            raise RecordingArgumentError(
+                f"style {style!r}: the {fmt.name} format is drawn in {fmt.styles}; pick one of those"
+            )
+        self.root, self.seed, self.pool, self.style, self.fmt = root, seed, pool, style, fmt
         self.renderer: TexturedRenderer | None = None
         # (scene, sample index) -> per actor (visible px, silhouette px) over the keyframe images (textured)
         self.seen: dict[tuple[str, int], np.ndarray] = {}
-        self.tables: dict[str, list[dict]] = {name: [] for name in TABLES}
+        self.tables: dict[str, list[dict]] = {name: [] for name in fmt.tables}
         self.pending: list = []
         # (scene, channel, sample index) -> (keyframe sample_data record, its index in the channel's chain)
         self.key_records: dict[tuple[str, str, int], tuple[dict, int]] = {}
@@ -106,35 +110,43 @@ class RecordingWriter:
 
     def _static_tables(self) -> None:
         t = self.tables
-        for c in OBJECT_CLASSES.values():
-            t["category"].append(
-                {
-                    "token": self.tok("category", c.category),
-                    "name": c.category,
-                    "description": f"synthetic {c.detection_name}",
-                }
-            )
-        for name in ATTRIBUTES:
+        for i, c in enumerate(self.fmt.classes):
+            record = {
+                "token": self.tok("category", c.category),
+                "name": c.category,
+                "description": f"synthetic {c.detection_name}",
+            }
+            if self.fmt.category_index:
+                record["index"] = i
+            t["category"].append(record)
+        for name in self.fmt.attributes:
             t["attribute"].append({"token": self.tok("attribute", name), "name": name, "description": name})
         for token, level in VISIBILITIES:
             t["visibility"].append({"token": token, "level": level, "description": f"visibility {level}"})
-        for m in (*CAMERAS, *RADARS, LIDAR):
+        for m in self.fmt.mounts:
             t["sensor"].append(
                 {"token": self.tok("sensor", m.channel), "channel": m.channel, "modality": m.modality}
             )
 
     def add_scene(self, plan: ScenePlan) -> None:
+        if plan.fmt != self.fmt:
+            raise RecordingArgumentError(
+                f"scene {plan.name} is planned for {plan.fmt.name}, the writer writes {self.fmt.name}: "
+                f"plan it with plan_scene(..., fmt=writer.fmt)"
+            )
         self.renderer = TexturedRenderer(plan) if self.style == "textured" else None
-        log_token = self.tok("log", plan.name)
-        self.tables["log"].append(
-            {
-                "token": log_token,
-                "logfile": plan.log_name,
-                "vehicle": "synthetic",
-                "date_captured": "2018-08-01",
-                "location": "synthetic",
-            }
-        )
+        log_token = ""  # TruckScenes: no log table, the scene's log_token is always empty
+        if "log" in self.tables:
+            log_token = self.tok("log", plan.name)
+            self.tables["log"].append(
+                {
+                    "token": log_token,
+                    "logfile": plan.log_name,
+                    "vehicle": "synthetic",
+                    "date_captured": "2018-08-01",
+                    "location": "synthetic",
+                }
+            )
         sample_tokens = [self.tok("sample", plan.name, k) for k in range(plan.frames)]
         for k, token in enumerate(sample_tokens):
             self.tables["sample"].append(
@@ -147,12 +159,13 @@ class RecordingWriter:
                 }
             )
         radar_counts = np.zeros((plan.frames, len(plan.actors)), np.int64)
-        for i, mount in enumerate(CAMERAS):
+        for i, mount in enumerate(self.fmt.cameras):
             self._add_chain(plan, mount, camera_captures(plan, i), sample_tokens, radar_counts)
-        for i, mount in enumerate(RADARS):
+        for i, mount in enumerate(self.fmt.radars):
             self._add_chain(plan, mount, radar_captures(plan, i), sample_tokens, radar_counts)
-        self._add_chain(plan, LIDAR, lidar_captures(plan), sample_tokens, radar_counts)
+        self._add_chain(plan, self.fmt.lidar, lidar_captures(plan), sample_tokens, radar_counts)
         self._add_annotations(plan, sample_tokens, radar_counts)
+        description = f"synthetic drive, {len(plan.actors)} objects, seed {self.seed}"
         self.tables["scene"].append(
             {
                 "token": self.tok("scene", plan.name),
@@ -161,7 +174,7 @@ class RecordingWriter:
                 "first_sample_token": sample_tokens[0],
                 "last_sample_token": sample_tokens[-1],
                 "name": plan.name,
-                "description": f"synthetic drive, {len(plan.actors)} objects, seed {self.seed}",
+                "description": self.fmt.scene_tags or description,
             }
         )
 
@@ -196,7 +209,9 @@ class RecordingWriter:
                     "translation": trans.tolist(),
                 }
             )
-            ext = {"camera": "jpg", "radar": "pcd", "lidar": "pcd.bin"}[mount.modality]
+            if "ego_motion_chassis" in self.tables:
+                self._add_ego_motion(plan, tokens[i], cap.timestamp, t)
+            ext = {"camera": "jpg", "radar": "pcd", "lidar": self.fmt.lidar_ext}[mount.modality]
             folder = "samples" if cap.is_key_frame else "sweeps"
             filename = f"{folder}/{mount.channel}/{plan.log_name}__{mount.channel}__{cap.timestamp}.{ext}"
             record = {
@@ -207,8 +222,8 @@ class RecordingWriter:
                 "timestamp": cap.timestamp,
                 "fileformat": ext.split(".")[0],
                 "is_key_frame": cap.is_key_frame,
-                "height": IMAGE_H if sky_ground is not None else 0,
-                "width": IMAGE_W if sky_ground is not None else 0,
+                "height": mount.image_size[1] if sky_ground is not None else 0,
+                "width": mount.image_size[0] if sky_ground is not None else 0,
                 "filename": filename,
                 "prev": tokens[i - 1] if i > 0 else "",
                 "next": tokens[i + 1] if i + 1 < len(caps) else "",
@@ -234,19 +249,47 @@ class RecordingWriter:
             self.pending.append(self.pool.submit(encode_jpeg, path, img))
         elif mount.modality == "radar":
             rng = self.radar_rng(plan, mount, index)
-            points, owners = make_radar_sweep(plan, mount, t, rng)
-            write_nuscenes_radar_pcd(path, points)
+            if self.fmt.radar_fields == "truckscenes":
+                fields, owners = make_4d_radar_sweep(plan, mount, t, rng)
+                write_pcd_fields(path, fields)
+            else:
+                points, owners = make_radar_sweep(plan, mount, t, rng)
+                write_nuscenes_radar_pcd(path, points)
             if cap.is_key_frame:
                 np.add.at(radar_counts[cap.sample_index], owners[owners >= 0], 1)
         else:
-            rot, trans = world_to_sensor(plan, mount, t)
-            centres = plan.states(t).centres @ rot.T + trans  # (n, 3) lidar frame
-            pts = np.concatenate([centres, np.full((len(centres), 1), 50.0), np.zeros((len(centres), 1))], 1)
-            path.write_bytes(pts.astype(np.float32).tobytes())  # (n, 5): x y z intensity ring
+            self._write_lidar(plan, mount, t, path, cap.timestamp)
+
+    def _write_lidar(self, plan: ScenePlan, mount: Mount, t: float, path: Path, timestamp: int) -> None:
+        """A lidar keyframe file with one point at each object's centre (the devkit only needs the file)."""
+        rot, trans = world_to_sensor(plan, mount, t)
+        centres = (plan.states(t).centres @ rot.T + trans).astype(np.float32)  # (n, 3) lidar frame
+        n = len(centres)
+        if self.fmt.lidar_ext == "pcd":  # TruckScenes: named fields, per-point timestamps (us)
+            cols = {"x": centres[:, 0], "y": centres[:, 1], "z": centres[:, 2]}
+            cols |= {"intensity": np.full(n, 50.0, np.float32), "timestamp": np.full(n, timestamp, np.uint64)}
+            write_pcd_fields(path, cols)
+            return
+        pts = np.concatenate([centres, np.full((n, 1), 50.0), np.zeros((n, 1))], 1)
+        path.write_bytes(pts.astype(np.float32).tobytes())  # (n, 5): x y z intensity ring
+
+    def _add_ego_motion(self, plan: ScenePlan, pose_token: str, timestamp: int, t: float) -> None:
+        """ego_motion_chassis and ego_motion_cabin records at an ego pose's time (TruckScenes): the
+        vehicle-frame velocity and acceleration of driving the road's arc at constant speed; the cabin
+        moves with the chassis (no cabin suspension in the generated world)."""
+        s = plan.ego_speed * t
+        yaw = float(plan.road.heading_at(s))
+        v, k = plan.ego_speed, plan.road.curvature
+        motion = {"vx": v, "vy": 0.0, "vz": 0.0, "ax": 0.0, "ay": v * v * k, "az": 0.0}
+        motion |= {"yaw": yaw, "pitch": 0.0, "roll": 0.0, "yaw_rate": v * k, "pitch_rate": 0.0}
+        motion["roll_rate"] = 0.0
+        for table in ("ego_motion_chassis", "ego_motion_cabin"):
+            record = {"token": self.tok(table, pose_token), "timestamp": timestamp, **motion}
+            self.tables[table].append(record)
 
     def radar_rng(self, plan: ScenePlan, mount: Mount, index: int) -> np.random.Generator:
         """The generator of sweep `index` of radar `mount` (the faults scene re-draws a sweep with it)."""
-        return np.random.default_rng([plan.seed, plan.index, 2, RADARS.index(mount), index])
+        return np.random.default_rng([plan.seed, plan.index, 2, self.fmt.radars.index(mount), index])
 
     def _add_annotations(self, plan: ScenePlan, sample_tokens: list[str], radar_counts: np.ndarray) -> None:
         states = [plan.states(k / KEYFRAME_HZ) for k in range(plan.frames)]
@@ -298,7 +341,16 @@ class RecordingWriter:
         self.pending.clear()
 
     def write_tables(self, version: str) -> None:
-        """Writes the map table's placeholder image and DATAROOT/<version>/<table>.json for all 13 tables."""
+        """Writes DATAROOT/<version>/<table>.json for every table of the format (nuScenes: 13, with the
+        map table's placeholder image; TruckScenes: 14)."""
+        if "map" in self.tables:
+            self._write_map()
+        out = self.root / version
+        out.mkdir(parents=True, exist_ok=True)
+        for name in self.fmt.tables:
+            (out / f"{name}.json").write_text(json.dumps(self.tables[name], indent=0))
+
+    def _write_map(self) -> None:
         map_token = self.tok("map")
         map_file = self.root / "maps" / f"{map_token}.png"
         map_file.parent.mkdir(parents=True, exist_ok=True)
@@ -311,10 +363,6 @@ class RecordingWriter:
                 "filename": f"maps/{map_token}.png",
             }
         ]
-        out = self.root / version
-        out.mkdir(parents=True, exist_ok=True)
-        for name in TABLES:
-            (out / f"{name}.json").write_text(json.dumps(self.tables[name], indent=0))
 
 
 def write_splits(root: Path, version: str, splits: dict[str, list[str]]) -> None:

@@ -1,5 +1,7 @@
-"""The generated world: the sensor rig, the object classes, a curved road with an ego and actors on it,
-and each sensor's capture times. Pure numpy; rendering and radar simulation read it (render.py, radar.py).
+"""The generated world: a curved road with an ego and actors on it, and each sensor's capture times.
+Pure numpy; rendering and radar simulation read it (render.py, radar.py). The rig, the object classes and
+the fixed "slots" layouts of each recording format live in rig.py (re-exported here: CAMERAS, RADARS,
+LIDAR, OBJECT_CLASSES, IMAGE_W, IMAGE_H, Mount, ObjectClass are the nuScenes rig's).
 
 Frames: global (x, y, z up), ego (x forward, y left, z up), camera (x right, y down, z forward),
 radar/lidar as mounted. Everything is deterministic for a seed.
@@ -13,107 +15,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from sparc.calib.rotation import yaw_matrix
+from sparc.synth.rig import CAMERAS as CAMERAS
+from sparc.synth.rig import IMAGE_H as IMAGE_H
+from sparc.synth.rig import IMAGE_W as IMAGE_W
+from sparc.synth.rig import LIDAR as LIDAR
+from sparc.synth.rig import NUSCENES, Mount, ObjectClass, RecordingFormat
+from sparc.synth.rig import OBJECT_CLASSES as OBJECT_CLASSES
+from sparc.synth.rig import RADARS as RADARS
 
-IMAGE_W, IMAGE_H = 1600, 900
-KEYFRAME_HZ, CAMERA_HZ, RADAR_HZ = 2.0, 12.0, 13.0
+KEYFRAME_HZ = 2.0  # samples (annotated keyframes) per second, in both formats
 PRE_ROLL_S = 0.5  # radar sweeps recorded before the first keyframe (for multi-sweep accumulation)
 _T0_US = 1533151603512404  # first keyframe of the first scene (2018-08-01, like nuScenes)
-# Camera frame axes in the sensor's "x forward, y left, z up" frame: columns are cam x, y, z.
-_CAM_AXES = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
-
-
-@dataclass(frozen=True)
-class Mount:
-    """A sensor's mounting on the ego vehicle (nuScenes-like values) and, for cameras, intrinsics."""
-
-    channel: str
-    modality: str
-    translation: tuple[float, float, float]
-    yaw_deg: float
-    intrinsic: tuple[float, float, float, float] | None = None  # fx, fy, cx, cy
-
-    @property
-    def rotation(self) -> np.ndarray:
-        """sensor -> ego rotation (3, 3)."""
-        r = yaw_matrix(math.radians(self.yaw_deg))
-        return r @ _CAM_AXES if self.modality == "camera" else r
-
-    @property
-    def camera_matrix(self) -> np.ndarray:
-        fx, fy, cx, cy = self.intrinsic
-        return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-
-
-CAMERAS = (
-    Mount("CAM_FRONT", "camera", (1.70, 0.016, 1.51), 0.0, (1266.417, 1266.417, 816.267, 491.507)),
-    Mount("CAM_FRONT_RIGHT", "camera", (1.55, -0.49, 1.50), -55.0, (1260.847, 1260.847, 807.968, 495.335)),
-    Mount("CAM_BACK_RIGHT", "camera", (1.03, -0.48, 1.57), -110.0, (1259.514, 1259.514, 807.252, 501.196)),
-    Mount("CAM_BACK", "camera", (0.03, 0.0, 1.58), 180.0, (809.221, 809.221, 829.219, 481.772)),
-    Mount("CAM_BACK_LEFT", "camera", (1.04, 0.48, 1.56), 110.0, (1256.748, 1256.748, 792.113, 492.776)),
-    Mount("CAM_FRONT_LEFT", "camera", (1.52, 0.49, 1.51), 55.0, (1272.598, 1272.598, 826.616, 479.752)),
-)
-RADARS = (
-    Mount("RADAR_FRONT", "radar", (3.41, 0.0, 0.50), 0.0),
-    Mount("RADAR_FRONT_LEFT", "radar", (2.42, 0.80, 0.50), 90.0),
-    Mount("RADAR_FRONT_RIGHT", "radar", (2.42, -0.80, 0.50), -90.0),
-    Mount("RADAR_BACK_LEFT", "radar", (-0.56, 0.61, 0.50), 176.0),
-    Mount("RADAR_BACK_RIGHT", "radar", (-0.56, -0.61, 0.50), -174.0),
-)
-LIDAR = Mount("LIDAR_TOP", "lidar", (0.94, 0.0, 1.84), -90.0)
-# Camera keyframe offsets from the sample time (ms): the cameras fire as the lidar sweeps past them.
-_CAMERA_OFFSET_MS = (12.0, 20.0, 37.0, 45.0, -22.0, -6.0)
-
-
-@dataclass(frozen=True)
-class ObjectClass:
-    """One of the 10 nuScenes detection classes as the generator draws it."""
-
-    detection_name: str
-    category: str
-    size: tuple[float, float, float]  # w, l, h (m)
-    colour: tuple[int, int, int]  # BGR fill of its silhouette in the JPEGs
-    rcs: float  # mean radar cross-section (dBsm)
-    radar_points: int  # returns per visible sweep
-
-
-OBJECT_CLASSES = {
-    c.detection_name: c
-    for c in (
-        ObjectClass("car", "vehicle.car", (1.9, 4.6, 1.7), (40, 40, 220), 8.0, 3),
-        ObjectClass("truck", "vehicle.truck", (2.5, 7.0, 3.0), (0, 160, 255), 15.0, 5),
-        ObjectClass("construction_vehicle", "vehicle.construction", (2.8, 6.5, 3.2), (0, 230, 230), 14.0, 4),
-        ObjectClass("bus", "vehicle.bus.rigid", (2.9, 11.0, 3.4), (220, 60, 0), 18.0, 6),
-        ObjectClass("trailer", "vehicle.trailer", (2.6, 10.0, 3.6), (200, 0, 200), 16.0, 4),
-        ObjectClass("barrier", "movable_object.barrier", (2.3, 0.5, 1.0), (255, 255, 255), 2.0, 1),
-        ObjectClass("motorcycle", "vehicle.motorcycle", (0.8, 2.1, 1.5), (120, 0, 90), 3.0, 2),
-        ObjectClass("bicycle", "vehicle.bicycle", (0.6, 1.7, 1.3), (230, 230, 0), 0.0, 1),
-        ObjectClass("pedestrian", "human.pedestrian.adult", (0.7, 0.7, 1.75), (0, 220, 0), -3.0, 1),
-        ObjectClass("traffic_cone", "movable_object.trafficcone", (0.4, 0.4, 0.9), (150, 120, 255), -6.0, 1),
-    )
-}
-
-# Where objects are placed, relative to the ego at mid-scene along its (curved) road:
-# (class, metres ahead, metres left, motion, speed along the road in m/s; None = the ego's speed).
-_SLOTS = (
-    ("car", 14.0, 0.0, "moving", None),
-    ("car", -13.0, 0.0, "moving", None),
-    ("car", 32.0, 3.0, "moving", -6.0),
-    ("car", 7.0, 6.0, "parked", 0.0),
-    ("car", -9.0, -6.0, "parked", 0.0),
-    ("truck", 28.0, -6.5, "parked", 0.0),
-    ("bus", -34.0, 3.2, "moving", -5.0),
-    ("trailer", -28.0, 6.8, "parked", 0.0),
-    ("construction_vehicle", 44.0, 7.5, "parked", 0.0),
-    ("pedestrian", 10.0, 8.5, "moving", 1.3),
-    ("pedestrian", -6.0, -8.5, "standing", 0.0),
-    ("pedestrian", 20.0, -8.7, "moving", -1.2),
-    ("bicycle", 4.0, -2.6, "moving", 3.5),
-    ("motorcycle", 22.0, -2.4, "moving", 5.0),
-    ("barrier", 12.0, -4.2, "across", 0.0),
-    ("barrier", 15.0, -4.2, "across", 0.0),
-    ("traffic_cone", 8.0, 4.6, "static", 0.0),
-    ("traffic_cone", 10.0, 4.6, "static", 0.0),
-)
 
 
 # ---------------------------------------------------------------- a curved road, ego, actors
@@ -185,6 +97,7 @@ class ScenePlan:
     actors: tuple[Actor, ...]
     seed: int = 0  # the seed the plan was drawn from (per-sensor random streams derive from it)
     props: tuple[Actor, ...] = ()  # unannotated static scenery (buildings, poles, trees); random layout
+    fmt: RecordingFormat = NUSCENES  # the recording format: its rig, sensor rates and classes
 
     def ego_pose(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """ego -> global rotation (3, 3) and translation (3,) at t seconds after the first keyframe."""
@@ -225,21 +138,26 @@ def _states(road: Road, a: tuple[Actor, ...], t: float) -> ActorStates:
 LAYOUTS = ("slots", "random")
 
 
-def plan_scene(seed: int, index: int, name: str, frames: int, layout: str = "slots") -> ScenePlan:
+def plan_scene(
+    seed: int, index: int, name: str, frames: int, layout: str = "slots", fmt: RecordingFormat = NUSCENES
+) -> ScenePlan:
     """The road, ego speed and actors of scene `index` (`frames` keyframes at 2 Hz) for `seed`.
 
-    layout "slots": the fixed _SLOTS arrangement with small jitter (tests and demos pin it); "random":
-    random_actors (every class, sizes, speeds both ways, 5-60 m, occlusion) and scenery props.
+    layout "slots": the format's fixed `fmt.slots` arrangement with small jitter (tests and demos pin
+    it); "random" (nuScenes only): random_actors (every class, sizes, speeds both ways, 5-60 m,
+    occlusion) and scenery props.
     """
     if layout == "random":
         return _plan_random(seed, index, name, frames)
     rng = np.random.default_rng([seed, index, 1])
     origin = (600.0 + (index * 547.31 + seed * 13.7) % 1200.0, 800.0 + (index * 311.93 + seed * 7.1) % 1000.0)
-    speed = float(rng.uniform(4.0, 8.0))
-    road = Road(origin, float(rng.uniform(-math.pi, math.pi)), float(rng.uniform(-0.006, 0.006)))
+    speed = float(rng.uniform(*fmt.ego_speed))
+    heading = float(rng.uniform(-math.pi, math.pi))
+    road = Road(origin, heading, float(rng.uniform(-fmt.max_curvature, fmt.max_curvature)))
     t_mid = (frames - 1) / KEYFRAME_HZ / 2.0
+    classes = fmt.class_by_name
     actors = []
-    for cls_name, ahead, left, motion, slot_speed in _SLOTS:
+    for cls_name, ahead, left, motion, slot_speed in fmt.slots:
         v = speed if slot_speed is None else slot_speed
         s_mid = speed * t_mid + ahead + float(rng.uniform(-1.0, 1.0))
         if motion == "across":
@@ -250,7 +168,7 @@ def plan_scene(seed: int, index: int, name: str, frames: int, layout: str = "slo
             yaw_offset = math.pi if rng.random() < 0.3 else 0.0  # parked either way round
         actors.append(
             Actor(
-                OBJECT_CLASSES[cls_name],
+                classes[cls_name],
                 s_mid - v * t_mid,
                 left + float(rng.uniform(-0.2, 0.2)),
                 v,
@@ -259,7 +177,8 @@ def plan_scene(seed: int, index: int, name: str, frames: int, layout: str = "slo
             )
         )
     t0 = _T0_US + index * 3_600_000_000 + seed * 86_400_000_000
-    return ScenePlan(index, name, f"synthetic-{seed}-{name}", t0, frames, road, speed, tuple(actors), seed)
+    log_name = f"synthetic-{seed}-{name}"
+    return ScenePlan(index, name, log_name, t0, frames, road, speed, tuple(actors), seed, fmt=fmt)
 
 
 # ---------------------------------------------------------------- the random layout (training data)
@@ -487,33 +406,37 @@ class Capture:
 
 
 def camera_captures(plan: ScenePlan, cam_index: int) -> list[Capture]:
-    """12 Hz: every keyframe followed by 5 sweeps; 6 periods = one keyframe interval (0.5 s)."""
-    per_key = int(round(CAMERA_HZ / KEYFRAME_HZ))
-    offset = _CAMERA_OFFSET_MS[cam_index] * 1000.0
+    """At the format's camera rate (nuScenes 12 Hz: every keyframe followed by 5 sweeps, 6 periods = one
+    keyframe interval of 0.5 s; TruckScenes 10 Hz: 4 sweeps), keyframes offset per camera."""
+    fmt = plan.fmt
+    per_key = int(round(fmt.camera_hz / KEYFRAME_HZ))
+    offset = fmt.camera_offsets_ms[cam_index] * 1000.0
+    channel = fmt.cameras[cam_index].channel
     caps = []
     for k in range(plan.frames):
         for j in range(per_key if k < plan.frames - 1 else 1):
-            t_us = plan.t0_us + round(k * 1e6 / KEYFRAME_HZ + j * 1e6 / CAMERA_HZ + offset)
-            caps.append(Capture(CAMERAS[cam_index].channel, t_us, j == 0, k if j == 0 else k + 1))
+            t_us = plan.t0_us + round(k * 1e6 / KEYFRAME_HZ + j * 1e6 / fmt.camera_hz + offset)
+            caps.append(Capture(channel, t_us, j == 0, k if j == 0 else k + 1))
     return caps
 
 
 def radar_captures(plan: ScenePlan, radar_index: int) -> list[Capture]:
-    """13 Hz free-running with a per-radar phase; the keyframe is the sweep nearest each sample time."""
-    period = 1e6 / RADAR_HZ
+    """Free-running at the format's radar rate (nuScenes 13 Hz, TruckScenes 20 Hz) with a per-radar
+    phase; the keyframe is the sweep nearest each sample time."""
+    period = 1e6 / plan.fmt.radar_hz
     start = -PRE_ROLL_S * 1e6 + (radar_index * 0.173 + 0.05) * period
     n = int(((plan.frames - 1) / KEYFRAME_HZ * 1e6 - start) / period) + 2
     times = start + np.arange(n) * period
     keys = {int(np.argmin(np.abs(times - k * 1e6 / KEYFRAME_HZ))): k for k in range(plan.frames)}
+    channel = plan.fmt.radars[radar_index].channel
     caps = []
     for i in range(max(keys) + 1):
         sample = keys.get(i, next((k for j, k in sorted(keys.items()) if j > i), 0))
-        caps.append(Capture(RADARS[radar_index].channel, plan.t0_us + round(times[i]), i in keys, sample))
+        caps.append(Capture(channel, plan.t0_us + round(times[i]), i in keys, sample))
     return caps
 
 
 def lidar_captures(plan: ScenePlan) -> list[Capture]:
-    """One LIDAR_TOP keyframe per sample, at the sample time."""
-    return [
-        Capture(LIDAR.channel, plan.t0_us + round(k * 1e6 / KEYFRAME_HZ), True, k) for k in range(plan.frames)
-    ]
+    """One keyframe of the format's lidar (LIDAR_TOP, LIDAR_LEFT) per sample, at the sample time."""
+    channel = plan.fmt.lidar.channel
+    return [Capture(channel, plan.t0_us + round(k * 1e6 / KEYFRAME_HZ), True, k) for k in range(plan.frames)]
