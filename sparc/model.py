@@ -16,7 +16,7 @@ from sparc.errors import ModelError
 from sparc.modules.camera_backbone import CameraBackbone
 from sparc.modules.fusion_decoder import FusionDecoder
 from sparc.modules.radar_encoder import RadarEncoder
-from sparc.spec import GRAPH_NAMES, RADAR_INDEX_INPUTS, graph_specs, initial_state
+from sparc.spec import GRAPH_NAMES, RADAR_INDEX_INPUTS, bucket_config, graph_specs, initial_state
 
 # graph name (sparc.spec.GRAPH_NAMES) -> the SpaRC attribute holding the stage module exported as it
 STAGE_ATTRS = {"camera_backbone": "camera", "radar_encoder": "radar", "fusion_decoder": "decoder"}
@@ -72,3 +72,13 @@ def build_model(variant: str | SpaRCConfig = "tiny", **overrides) -> SpaRC:
     if overrides:
         cfg = cfg.replace(**overrides)
     return SpaRC(cfg).eval()
+
+
+def with_radar_points(model: SpaRC, points: int) -> SpaRC:
+    """A model with `points` radar slots (a radar shape bucket, sparc.spec.bucket_config) sharing
+    `model`'s parameters and buffers (no parameter depends on P, so they load strictly). Eval mode."""
+    if points == model.cfg.max_radar_points:
+        return model
+    resized = SpaRC(bucket_config(model.cfg, points))
+    resized.load_state_dict(model.state_dict(keep_vars=True), assign=True)  # the same tensors, no copy
+    return resized.eval()

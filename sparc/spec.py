@@ -212,6 +212,47 @@ def graph_specs(cfg: SpaRCConfig, precision: str = "fp32") -> dict[str, GraphSpe
     }
 
 
+# --- radar shape buckets (DESIGN.md "The three graphs") ---------------------------------------------
+# The radar encoder and the fusion decoder are also exported for a few radar slot counts below
+# `max_radar_points`; the runtime runs the smallest bucket that holds a frame's valid points (valid
+# points first, zero padding after), and the full-size graphs when none does. A bucket's interface is
+# the full one with P = the bucket's size; the camera backbone does not depend on P.
+BUCKET_GRAPHS = ("radar_encoder", "fusion_decoder")
+# Candidates of the default set: doubling keeps the padded work under 2x the valid points' with one
+# file pair per doubling; below 256 slots the radar work is small beside perspective aggregation.
+BUCKET_SIZES = (256, 512, 1024, 2048)
+
+
+def default_radar_buckets(cfg: SpaRCConfig) -> tuple[int, ...]:
+    """The BUCKET_SIZES below the config's max_radar_points (nuScenes 2048: 256, 512, 1024)."""
+    return tuple(b for b in BUCKET_SIZES if cfg.sff_k <= b < cfg.max_radar_points)
+
+
+def check_radar_buckets(cfg: SpaRCConfig, sizes) -> tuple[int, ...]:
+    """Sorted, unique bucket sizes; max_radar_points itself is the full-size graph (dropped here).
+    ConfigError for a size outside sff_k..max_radar_points."""
+    from sparc.config import ConfigError
+
+    out = sorted({int(s) for s in sizes} - {cfg.max_radar_points})
+    bad = [s for s in out if not cfg.sff_k <= s < cfg.max_radar_points]
+    if bad:
+        raise ConfigError(
+            f"radar buckets {bad}: each must hold at least sff_k={cfg.sff_k} and fewer than "
+            f"max_radar_points={cfg.max_radar_points} slots (the full-size graphs hold those)"
+        )
+    return tuple(out)
+
+
+def bucket_config(cfg: SpaRCConfig, points: int) -> SpaRCConfig:
+    """The config whose graphs have `points` radar slots (same weights: no parameter depends on P)."""
+    return cfg if points == cfg.max_radar_points else cfg.replace(max_radar_points=int(points))
+
+
+def radar_bucket(num_valid: int, buckets, full: int) -> int:
+    """The smallest bucket that holds `num_valid` points, `full` (max_radar_points) when none does."""
+    return min((b for b in buckets if b >= num_valid), default=full)
+
+
 def initial_state(spec: GraphSpec) -> dict:
     """Numpy arrays for every state input of `spec`, at their declared initial value."""
     import numpy as np

@@ -6,7 +6,7 @@ import torch
 
 from sparc.config import reduced_config
 from sparc.errors import ModelError
-from sparc.model import build_model
+from sparc.model import build_model, with_radar_points
 from sparc.reference import TorchReference
 from sparc.spec import GRAPH_NAMES
 
@@ -43,3 +43,11 @@ def test_reference_runs_the_stage_the_model_names(model, monkeypatch):
     arrays = {t.name: np.zeros(t.shape, t.dtype) for t in spec.inputs}
     out = TorchReference(model).run_graph("radar_encoder", arrays)
     assert asked == ["radar_encoder"] and (out["radar_feats"] == 1).all()
+
+
+def test_with_radar_points_shares_the_weights_at_another_slot_count(model):
+    resized = with_radar_points(model, 64)
+    assert resized.cfg == model.cfg.replace(max_radar_points=64) and not resized.training
+    mine = dict(model.named_parameters())
+    assert all(p is mine[n] for n, p in resized.named_parameters())
+    assert with_radar_points(model, model.cfg.max_radar_points) is model

@@ -1,8 +1,17 @@
 import numpy as np
 import pytest
 
-from sparc.config import get_config
-from sparc.spec import GRAPH_NAMES, graph_specs, initial_state
+from sparc.config import ConfigError, get_config
+from sparc.spec import (
+    BUCKET_GRAPHS,
+    GRAPH_NAMES,
+    bucket_config,
+    check_radar_buckets,
+    default_radar_buckets,
+    graph_specs,
+    initial_state,
+    radar_bucket,
+)
 
 
 @pytest.mark.parametrize("precision", ["fp32", "fp16"])
@@ -41,3 +50,30 @@ def test_initial_state_is_zero_memory():
 
 def test_graph_names_are_the_three_stages():
     assert tuple(graph_specs(get_config("tiny"))) == GRAPH_NAMES
+
+
+def test_default_radar_buckets_double_up_to_below_max_radar_points():
+    assert default_radar_buckets(get_config("tiny")) == (256, 512, 1024)
+    assert default_radar_buckets(get_config("truckscenes")) == (256, 512, 1024, 2048)
+
+
+def test_radar_buckets_outside_sff_k_to_max_radar_points_are_refused():
+    cfg = get_config("tiny")
+    assert check_radar_buckets(cfg, [1024, 256, 2048, 256]) == (256, 1024)
+    with pytest.raises(ConfigError, match="fewer than max_radar_points=2048"):
+        check_radar_buckets(cfg, [4096])
+    with pytest.raises(ConfigError, match="sff_k=16"):
+        check_radar_buckets(cfg, [8])
+
+
+def test_a_frame_gets_the_smallest_radar_bucket_that_holds_it():
+    assert [radar_bucket(n, (256, 512), 2048) for n in (0, 256, 257, 512, 513)] == [256, 256, 512, 512, 2048]
+
+
+def test_a_bucket_interface_is_the_full_one_at_the_buckets_slots():
+    cfg = get_config("base")
+    full, small = graph_specs(cfg), graph_specs(bucket_config(cfg, 512))
+    for g in BUCKET_GRAPHS:
+        for a, b in zip(full[g].inputs + full[g].outputs, small[g].inputs + small[g].outputs):
+            want = tuple(512 if s == cfg.max_radar_points else s for s in a.shape)
+            assert (b.name, b.dtype, b.shape) == (a.name, a.dtype, want)
