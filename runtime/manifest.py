@@ -16,7 +16,9 @@ Schema (format "sparc-export", format_version 1)::
         "fp32": {"graphs": {graph_name: {"file": relative path, "sha256": str,
                                          "inputs": [TensorSpec.to_dict()], "outputs": [...]}},
                  "kept_fp32": []},
-        "fp16": {"graphs": {...}, "kept_fp32": [{"node": str, "op_type": str, "reason": str}]}
+        "fp16": {"graphs": {...}, "kept_fp32": [{"node": str, "op_type": str, "reason": str}],
+                 "radar_buckets": {"256": {"radar_encoder": {"file", "sha256", "inputs", "outputs"},
+                                           "fusion_decoder": {...}}, "512": {...}}}   # optional
       },
       "validation": {...},   # the exporter's parity report (free-form, see sparc.export.validate)
       "backend_validation": {"openvino": {graph: {"fp32" | "bf16": {"passed": bool, "ms": float,
@@ -30,6 +32,9 @@ Schema (format "sparc-export", format_version 1)::
 The graph interfaces are declared once in `sparc.spec`; `Manifest.graph_spec` rebuilds them from the
 recorded config and refuses an export whose recorded interface differs (an export made by an older
 code version): the fix is always to re-export.
+
+Radar shape buckets (`sparc.spec.BUCKET_GRAPHS` at a few radar slot counts below max_radar_points) are
+optional per precision: an export without them (older ones) runs its full-size graphs only.
 """
 
 from __future__ import annotations
@@ -45,7 +50,15 @@ from typing import Any
 from sparc.atomic import atomic_write
 from sparc.config import ConfigError, SpaRCConfig
 from sparc.runtime.errors import SparcRuntimeError
-from sparc.spec import GRAPH_NAMES, PRECISIONS, GraphSpec, TensorSpec, graph_specs
+from sparc.spec import (
+    BUCKET_GRAPHS,
+    GRAPH_NAMES,
+    PRECISIONS,
+    GraphSpec,
+    TensorSpec,
+    bucket_config,
+    graph_specs,
+)
 
 FORMAT = "sparc-export"
 FORMAT_VERSION = 1
@@ -205,6 +218,11 @@ class Manifest:
         """[{"node", "op_type", "reason"}] of nodes left in FP32 in a reduced-precision graph."""
         return list(self._precision(precision).get("kept_fp32", []))
 
+    def radar_buckets(self, precision: str) -> tuple[int, ...]:
+        """Radar slot counts below max_radar_points that `precision` has bucket graphs for, ascending;
+        () for an export without buckets (the full-size graphs run every frame)."""
+        return tuple(sorted(int(p) for p in self._precision(precision).get("radar_buckets", {})))
+
     # --- graphs ---------------------------------------------------------------------------------
     def _precision(self, precision: str) -> dict:
         if precision not in self.data["precisions"]:
@@ -214,16 +232,30 @@ class Manifest:
             )
         return self.data["precisions"][precision]
 
-    def _graph_entry(self, graph: str, precision: str) -> dict:
+    def _graph_entry(self, graph: str, precision: str, points: int | None = None) -> dict:
+        """The entry of a full-size graph, or (points: a radar bucket's slot count) of a bucket graph."""
+        if points is not None and points != self.config.max_radar_points:
+            return self._bucket_entry(graph, precision, points)
         graphs = self._precision(precision)["graphs"]
         if graph not in graphs:
             raise ManifestError(f"{self.path}: no {graph!r} graph for {precision} (have {sorted(graphs)})")
         return graphs[graph]
 
-    def graph_path(self, graph: str, precision: str) -> Path:
-        """Absolute path of a graph file; raises ManifestError if the file is missing or its recorded
-        name leaves the export directory (absolute, `..`, a symlink out: never opened)."""
-        name = self._graph_entry(graph, precision)["file"]
+    def _bucket_entry(self, graph: str, precision: str, points: int) -> dict:
+        have = self.radar_buckets(precision)
+        if points not in have or graph not in BUCKET_GRAPHS:
+            raise ManifestError(
+                f"{self.path}: no {graph!r} graph with {points} radar slots for {precision} (radar "
+                f"buckets {list(have) or 'none'} of {list(BUCKET_GRAPHS)}); re-export with "
+                f"sparc-export --radar-buckets {points}"
+            )
+        return self._precision(precision)["radar_buckets"][str(points)][graph]
+
+    def graph_path(self, graph: str, precision: str, points: int | None = None) -> Path:
+        """Absolute path of a graph file (points: of that radar bucket); raises ManifestError if the file
+        is missing or its recorded name leaves the export directory (absolute, `..`, a symlink out:
+        never opened)."""
+        name = self._graph_entry(graph, precision, points)["file"]
         path = self.export_dir / str(name)
         parts = str(name).replace("\\", "/").split("/")
         real_dir = os.path.realpath(self.export_dir)
@@ -244,14 +276,16 @@ class Manifest:
             raise ManifestError(f"{path} listed in {self.path} is missing; re-export with sparc-export")
         return path
 
-    def recorded_spec(self, graph: str, precision: str) -> GraphSpec:
+    def recorded_spec(self, graph: str, precision: str, points: int | None = None) -> GraphSpec:
         """The interface exactly as recorded in the manifest."""
-        return _spec_from_dict(graph, self._graph_entry(graph, precision))
+        return _spec_from_dict(graph, self._graph_entry(graph, precision, points))
 
-    def graph_spec(self, graph: str, precision: str) -> GraphSpec:
-        """The graph interface from sparc.spec for the recorded config, checked against the manifest."""
-        entry = self._graph_entry(graph, precision)
-        spec = graph_specs(self.config, precision)[graph]
+    def graph_spec(self, graph: str, precision: str, points: int | None = None) -> GraphSpec:
+        """The graph interface from sparc.spec for the recorded config (points: with that many radar
+        slots, a radar bucket), checked against the manifest."""
+        entry = self._graph_entry(graph, precision, points)
+        cfg = self.config if points is None else bucket_config(self.config, points)
+        spec = graph_specs(cfg, precision)[graph]
         for side in ("inputs", "outputs"):
             want = _interface([t.to_dict() for t in getattr(spec, side)])
             have = _interface(entry[side])
@@ -266,11 +300,12 @@ class Manifest:
     def graph_specs(self, precision: str) -> dict[str, GraphSpec]:
         return {g: self.graph_spec(g, precision) for g in GRAPH_NAMES}
 
-    def verify_graph(self, graph: str, precision: str) -> Path:
-        """The graph's path after checking its SHA-256 against the manifest (hashed once per file per
-        process, cached by (path, size, mtime)); ManifestError naming the file on a mismatch."""
-        path = self.graph_path(graph, precision)
-        want = self._graph_entry(graph, precision).get("sha256")
+    def verify_graph(self, graph: str, precision: str, points: int | None = None) -> Path:
+        """The graph's path (points: of that radar bucket) after checking its SHA-256 against the
+        manifest (hashed once per file per process, cached by (path, size, mtime)); ManifestError naming
+        the file on a mismatch."""
+        path = self.graph_path(graph, precision, points)
+        want = self._graph_entry(graph, precision, points).get("sha256")
         have = cached_sha256(path)
         if have != want:
             raise ManifestError(
@@ -282,9 +317,11 @@ class Manifest:
     def verify_files(self) -> None:
         """Checks that every graph file exists and matches its recorded SHA-256."""
         for precision in self.precisions:
-            for graph, entry in self._precision(precision)["graphs"].items():
-                path = self.graph_path(graph, precision)
-                if file_sha256(path) != entry["sha256"]:
+            files = [(g, None) for g in self._precision(precision)["graphs"]]
+            files += [(g, p) for p in self.radar_buckets(precision) for g in BUCKET_GRAPHS]
+            for graph, points in files:
+                path = self.graph_path(graph, precision, points)
+                if file_sha256(path) != self._graph_entry(graph, precision, points)["sha256"]:
                     raise ManifestError(
                         f"{path} does not match its SHA-256 in {self.path} (modified or "
                         f"truncated); re-export with sparc-export"
@@ -320,16 +357,35 @@ def _check_structure(path: Path, data: Any) -> None:
             f"precisions.{prec} has graphs {sorted(block['graphs'])}, expected {list(GRAPH_NAMES)}",
         )
         for g, entry in block["graphs"].items():
-            need(isinstance(entry, dict), f"precisions.{prec}.graphs.{g} is not an object")
-            for key in ("file", "sha256", "inputs", "outputs"):
-                need(key in entry, f"precisions.{prec}.graphs.{g} lacks {key!r}")
-            for key in ("file", "sha256"):
-                need(isinstance(entry[key], str), f"precisions.{prec}.graphs.{g}.{key} is not a string")
-            for key in ("inputs", "outputs"):
-                need(
-                    isinstance(entry[key], list) and all(isinstance(t, dict) for t in entry[key]),
-                    f"precisions.{prec}.graphs.{g}.{key} is not a list of objects",
-                )
+            _check_entry(need, f"precisions.{prec}.graphs.{g}", entry)
+        _check_buckets(need, prec, block.get("radar_buckets", {}))
+
+
+def _check_entry(need, where: str, entry: Any) -> None:
+    need(isinstance(entry, dict), f"{where} is not an object")
+    for key in ("file", "sha256", "inputs", "outputs"):
+        need(key in entry, f"{where} lacks {key!r}")
+    for key in ("file", "sha256"):
+        need(isinstance(entry[key], str), f"{where}.{key} is not a string")
+    for key in ("inputs", "outputs"):
+        need(
+            isinstance(entry[key], list) and all(isinstance(t, dict) for t in entry[key]),
+            f"{where}.{key} is not a list of objects",
+        )
+
+
+def _check_buckets(need, prec: str, buckets: Any) -> None:
+    """precisions.<prec>.radar_buckets (optional): {"<slots>": {graph: entry} for BUCKET_GRAPHS}."""
+    where = f"precisions.{prec}.radar_buckets"
+    need(isinstance(buckets, dict), f"{where} is not an object")
+    for points, graphs in buckets.items():
+        need(str(points).isdigit() and int(points) > 0, f"{where} key {points!r} is not a slot count")
+        need(
+            isinstance(graphs, dict) and set(graphs) == set(BUCKET_GRAPHS),
+            f"{where}.{points} must hold exactly {list(BUCKET_GRAPHS)}",
+        )
+        for g, entry in graphs.items():
+            _check_entry(need, f"{where}.{points}.{g}", entry)
 
 
 def graph_entry(export_dir: str | os.PathLike, file: str, spec: GraphSpec) -> dict:
@@ -358,6 +414,7 @@ def write_manifest(
     tools: dict | None = None,
     accuracy: dict | None = None,
     created: str | None = None,
+    radar_buckets: dict[str, dict[int, dict[str, str]]] | None = None,
 ) -> Path:
     """Writes EXPORT_DIR/manifest.json atomically and returns its path.
 
@@ -365,6 +422,8 @@ def write_manifest(
     (their SHA-256 is recorded) and their interfaces are taken from sparc.spec for `cfg`.
     kept_fp32: {precision: [{"node", "op_type", "reason"}]}.
     backend_validation: {backend: {graph: {precision: record}}} (see Manifest.backend_validation).
+    radar_buckets: {precision: {slots: {graph: file}}} of the BUCKET_GRAPHS exported with fewer radar
+    slots; their interfaces are sparc.spec's for `cfg` with max_radar_points = slots.
     """
     if ops_mode not in OPS_MODES:
         raise ManifestError(f"ops_mode={ops_mode!r}: use one of {OPS_MODES}")
@@ -377,6 +436,9 @@ def write_manifest(
             "graphs": {g: graph_entry(export_dir, graph_files[prec][g], specs[g]) for g in GRAPH_NAMES},
             "kept_fp32": list((kept_fp32 or {}).get(prec, [])),
         }
+        buckets = (radar_buckets or {}).get(prec)
+        if buckets:
+            precisions[prec]["radar_buckets"] = _bucket_entries(export_dir, cfg, prec, buckets)
     if not precisions:
         raise ManifestError(f"graph_files names no known precision (use {PRECISIONS})")
     data = {
@@ -398,3 +460,12 @@ def write_manifest(
     path = Path(export_dir) / MANIFEST_NAME
     atomic_write(path, json.dumps(data, indent=2, sort_keys=False) + "\n")
     return path
+
+
+def _bucket_entries(export_dir, cfg: SpaRCConfig, prec: str, buckets: dict[int, dict[str, str]]) -> dict:
+    """{"<slots>": {graph: graph_entry}} of one precision's radar buckets, ascending."""
+    out = {}
+    for points, files in sorted((int(p), f) for p, f in buckets.items()):
+        specs = graph_specs(bucket_config(cfg, points), prec)
+        out[str(points)] = {g: graph_entry(export_dir, files[g], specs[g]) for g in BUCKET_GRAPHS}
+    return out
