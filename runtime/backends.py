@@ -9,6 +9,11 @@ outputs by spec name, whatever runs underneath:
 - `TorchBackend`: the torch stage modules of the checkpoint the export came from, on the same
   preprocessed arrays, so reference detections and timings come from the same frames. torch is
   imported only when this backend is built.
+
+Radar shape buckets: a backend lists in `radar_buckets` the radar slot counts below max_radar_points it
+can run the radar encoder and decoder at (the export's buckets), and `run` picks the
+graph by the slot count of the feeds' `radar_valid` (`bucket_slots`), so the radar preprocessing alone
+decides which bucket a frame uses.
 """
 
 from __future__ import annotations
@@ -20,8 +25,15 @@ import numpy as np
 
 from sparc.runtime.errors import SparcRuntimeError
 from sparc.runtime.manifest import file_sha256
-from sparc.runtime.sessions import GraphSession, ThreadBudget, cpu_cores, open_sessions, resolve_providers
-from sparc.spec import GRAPH_NAMES, GraphSpec, graph_specs
+from sparc.runtime.sessions import (
+    GraphSession,
+    ThreadBudget,
+    cpu_cores,
+    open_bucket_sessions,
+    open_sessions,
+    resolve_providers,
+)
+from sparc.spec import BUCKET_GRAPHS, GRAPH_NAMES, GraphSpec, graph_specs
 
 BACKENDS = ("ort", "openvino", "torch")
 
@@ -36,6 +48,7 @@ class Backend(ABC):
     name: str = ""
     precision: str = "fp32"
     specs: dict[str, GraphSpec]
+    radar_buckets: tuple[int, ...] = ()  # radar slot counts below max_radar_points it also runs
 
     @abstractmethod
     def run(self, graph: str, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -47,6 +60,16 @@ class Backend(ABC):
 
     def close(self) -> None:  # noqa: B027 - optional hook, nothing to release by default
         """Releases sessions or models."""
+
+
+def bucket_slots(graph: str, feeds: dict, buckets) -> int | None:
+    """The radar bucket (slot count) a BUCKET_GRAPHS graph runs for these feeds: the length of
+    `radar_valid` when it is one of `buckets`, else None (the full-size graph, whose feed check
+    names a wrong shape)."""
+    if graph not in BUCKET_GRAPHS:
+        return None
+    slots = getattr(feeds.get("radar_valid"), "shape", (None,))[:1]
+    return slots[0] if slots and slots[0] in buckets else None
 
 
 class OrtBackend(Backend):
@@ -67,11 +90,14 @@ class OrtBackend(Backend):
         self.sessions: dict[str, GraphSession] = open_sessions(
             manifest, precision, self.providers, self.budget
         )
+        self.buckets = open_bucket_sessions(manifest, precision, self.providers, self.budget)
+        self.radar_buckets = tuple(self.buckets)
         self.specs = {g: s.spec for g, s in self.sessions.items()}
         self.kernel_plan = _kernel_plan(manifest, self.providers)
 
     def run(self, graph: str, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        return self.sessions[graph].run(feeds)
+        slots = bucket_slots(graph, feeds, self.buckets)
+        return (self.sessions if slots is None else self.buckets[slots])[graph].run(feeds)
 
     def describe(self) -> dict:
         return {
@@ -81,10 +107,12 @@ class OrtBackend(Backend):
             "providers": {g: s.providers for g, s in self.sessions.items()},
             "threads": self.budget.to_dict(),
             "custom_ops": self.kernel_plan,
+            "radar_buckets": list(self.radar_buckets),
         }
 
     def close(self) -> None:
         self.sessions.clear()
+        self.buckets.clear()
 
 
 def _kernel_plan(manifest, providers: list[str]) -> dict[str, str]:
@@ -134,6 +162,7 @@ class TorchBackend(Backend):
             import torch
 
             from sparc.checkpoint import load_model
+            from sparc.model import with_radar_points
             from sparc.reference import TorchReference
         except ImportError as e:
             raise BackendError(
@@ -153,11 +182,18 @@ class TorchBackend(Backend):
             )
         dtype = torch.float16 if precision == "fp16" else torch.float32
         self.reference = TorchReference(model, dtype=dtype, device=self.device)
+        # the export's radar buckets, so frames run at the slot counts the ONNX backends run them at
+        self.radar_buckets = manifest.radar_buckets("fp32") if "fp32" in manifest.precisions else ()
+        self.buckets = {
+            p: TorchReference(with_radar_points(model, p), dtype=dtype, device=self.device)
+            for p in self.radar_buckets
+        }
         self.specs = graph_specs(manifest.config, "fp32")  # torch hands features on as float32
         self.torch_version = torch.__version__
 
     def run(self, graph: str, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        return self.reference.run_graph(graph, feeds)
+        slots = bucket_slots(graph, feeds, self.buckets)
+        return (self.reference if slots is None else self.buckets[slots]).run_graph(graph, feeds)
 
     def describe(self) -> dict:
         return {
@@ -167,6 +203,7 @@ class TorchBackend(Backend):
             "threads": {"torch": self.threads},
             "checkpoint": str(self.checkpoint),
             "torch": self.torch_version,
+            "radar_buckets": list(self.radar_buckets),
         }
 
 

@@ -75,6 +75,10 @@ class DetectorConfig:
     checkpoint: str | None = None  # backend "torch": the checkpoint (None: the one the manifest records)
     warmup: int = 1  # frames left out of the latency statistics
     radar_format: str = "nuscenes"  # sweep layout of the frames' radar files/arrays ("truckscenes": by name)
+    # Radar shape buckets: run the radar encoder and decoder exported for the fewest radar slots that hold
+    # the frame's points (the export's buckets; the frame report's radar_bucket says which); False: always
+    # the full-size graphs (max_radar_points slots). Same detections within FP32 tolerance either way.
+    radar_buckets: bool = True
     # JPEG decode: "full" = full size, then resize; "auto" = straight to 1/2, 1/4 or 1/8 where still >= the
     # resize target (nuScenes: 800x450, ~3.8x faster camera preprocess; same ego2img, pixels differ at hard
     # edges: mean 0.17, max 79 levels on the generated recording). "full" until export validation shows
@@ -152,7 +156,10 @@ class Detector:
             intrinsic_scale=self.options.intrinsic_scale,
         )
         self.radar_pre = RadarPreprocessor.from_config(
-            self.config, radar_format=self.options.radar_format, on_error=self.options.on_error
+            self.config,
+            radar_format=self.options.radar_format,
+            on_error=self.options.on_error,
+            buckets=getattr(backend, "radar_buckets", ()) if self.options.radar_buckets else (),
         )
         self.tracker: Tracker | None = None
         if self.options.track:
@@ -179,6 +186,7 @@ class Detector:
         checkpoint: str | None = None,
         warmup: int = 1,
         radar_format: str = "nuscenes",
+        radar_buckets: bool = True,
         decode: str = "full",
         track: bool = False,
         tracker: TrackerConfig | None = None,
@@ -207,6 +215,7 @@ class Detector:
             checkpoint=checkpoint,
             warmup=warmup,
             radar_format=radar_format,
+            radar_buckets=radar_buckets,
             decode=decode,
             track=track,
             tracker=tracker,

@@ -299,11 +299,16 @@ def create_session(
 
 
 def make_session(
-    manifest, graph: str, precision: str, providers: Sequence[str] = ("CPUExecutionProvider",), **session_kw
+    manifest,
+    graph: str,
+    precision: str,
+    providers: Sequence[str] = ("CPUExecutionProvider",),
+    points: int | None = None,
+    **session_kw,
 ):
-    """An onnxruntime.InferenceSession for one graph of an export, kernels plugged in where available.
-    `session_kw` go to `create_session` (provider_options, intra_op_threads, inter_op_threads,
-    allow_spinning, sequential, log_severity)."""
+    """An onnxruntime.InferenceSession for one graph of an export (points: its radar bucket with that
+    many slots), kernels plugged in where available. `session_kw` go to `create_session`
+    (provider_options, intra_op_threads, inter_op_threads, allow_spinning, sequential, log_severity)."""
     return create_session(
-        manifest.graph_path(graph, precision), providers, ops=_manifest_ops(manifest), **session_kw
+        manifest.graph_path(graph, precision, points), providers, ops=_manifest_ops(manifest), **session_kw
     )

@@ -15,6 +15,9 @@
   the latency hint, so the camera and radar branches still overlap under concurrent/pipelined.
 - Feeds are checked against the spec exactly as ONNX Runtime's (`GraphSession.check_feeds`); outputs
   come back by spec name in the spec's dtypes.
+- Radar shape buckets: the radar encoder and decoder of every radar bucket of the graphs they read are
+  compiled too (same plan: precision and runner per graph); the INT8 graphs have no buckets, so a plan
+  with either in int8 runs both at full size.
 """
 
 from __future__ import annotations
@@ -23,9 +26,9 @@ import time
 
 import numpy as np
 
-from sparc.runtime.backends import Backend, BackendError
+from sparc.runtime.backends import Backend, BackendError, bucket_slots
 from sparc.runtime.sessions import CPU, GraphSession, ThreadBudget, cpu_cores
-from sparc.spec import GRAPH_NAMES, GraphSpec
+from sparc.spec import BUCKET_GRAPHS, GRAPH_NAMES, GraphSpec
 
 # "int8": the export's static QDQ INT8 graph (int8/), its non-quantised nodes in f32
 OV_PRECISIONS = ("fp32", "bf16", "int8")
@@ -145,21 +148,32 @@ class OpenVinoBackend(Backend):
         self.plan = plan(manifest, precision)
         self.version = ov.__version__
         core = ov.Core()
-        self.graphs: dict = {}
-        for g in GRAPH_NAMES:
-            threads = self.budget.intra.get(g, cpu_cores())
-            step = self.plan[g]
-            if step["runner"] == "ort":
-                self.graphs[g] = GraphSession(manifest, g, "fp32", [CPU], threads, self.budget.spinning)
-            else:
-                src = GRAPH_PRECISION.get(step["precision"], "fp32")
-                spec = manifest.graph_spec(g, src)
-                path = manifest.verify_graph(g, src)  # SHA-256 against the manifest before loading
-                self.graphs[g] = OvGraph(core, path, g, spec, step["precision"], threads)
+        self.graphs: dict = {g: self._open(manifest, core, g) for g in GRAPH_NAMES}
+        sizes = set.intersection(*(set(manifest.radar_buckets(self._source(g))) for g in BUCKET_GRAPHS))
+        self.buckets = {
+            p: {g: self._open(manifest, core, g, p) for g in BUCKET_GRAPHS} for p in sorted(sizes)
+        }
+        self.radar_buckets = tuple(self.buckets)
         self.specs = {g: s.spec for g, s in self.graphs.items()}
 
+    def _source(self, graph: str) -> str:
+        """The exported precision whose graph file `graph` reads under the plan."""
+        step = self.plan[graph]
+        return "fp32" if step["runner"] == "ort" else GRAPH_PRECISION.get(step["precision"], "fp32")
+
+    def _open(self, manifest, core, graph: str, points: int | None = None):
+        """The planned runner of one graph (points: of that radar bucket): OpenVINO or ORT FP32."""
+        threads = self.budget.intra.get(graph, cpu_cores())
+        step, src = self.plan[graph], self._source(graph)
+        if step["runner"] == "ort":
+            return GraphSession(manifest, graph, "fp32", [CPU], threads, self.budget.spinning, points)
+        spec = manifest.graph_spec(graph, src, points)
+        path = manifest.verify_graph(graph, src, points)  # SHA-256 against the manifest before loading
+        return OvGraph(core, path, graph, spec, step["precision"], threads)
+
     def run(self, graph: str, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        return self.graphs[graph].run(feeds)
+        slots = bucket_slots(graph, feeds, self.buckets)
+        return (self.graphs if slots is None else self.buckets[slots])[graph].run(feeds)
 
     def label(self) -> str:
         """camera_backbone=openvino/bf16 radar_encoder=ort/fp32 ... (the latency report's title)."""
@@ -172,10 +186,12 @@ class OpenVinoBackend(Backend):
             "openvino": self.version,
             "graphs": {g: dict(s) for g, s in self.plan.items()},
             "threads": self.budget.to_dict(),
+            "radar_buckets": list(self.radar_buckets),
         }
 
     def close(self) -> None:
         self.graphs.clear()
+        self.buckets.clear()
 
 
 def validation_runner(paths: dict[str, str], precision: str, threads: int = 2, timings: dict | None = None):

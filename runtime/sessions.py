@@ -9,6 +9,8 @@
   the graph's model-local function (the standard-ONNX fallback), so every export runs.
 - Feeds and outputs are dicts keyed by spec name; feeds are checked against the spec (name, dtype,
   shape) with a message naming the graph and tensor, so a wrong array never reaches ORT.
+- Radar shape buckets: `open_bucket_sessions` opens the radar encoder and decoder of every radar
+  bucket the export has for a precision (one session per bucket and graph, same thread budget).
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import numpy as np
 from sparc.runtime import kernels
 from sparc.runtime.errors import SparcRuntimeError
 from sparc.runtime.types import SCHEDULES, Schedule
-from sparc.spec import GRAPH_NAMES, GraphSpec
+from sparc.spec import BUCKET_GRAPHS, GRAPH_NAMES, GraphSpec
 
 CPU = "CPUExecutionProvider"
 CUDA = "CUDAExecutionProvider"
@@ -151,7 +153,8 @@ def _provider_options(manifest, providers: list[str], precision: str, cache_dir:
 
 
 class GraphSession:
-    """One graph of an export as an ORT session with spec-named, checked feeds and outputs."""
+    """One graph of an export as an ORT session with spec-named, checked feeds and outputs
+    (points: the graph of that radar bucket, None: the full-size graph)."""
 
     def __init__(
         self,
@@ -161,10 +164,11 @@ class GraphSession:
         providers: list[str],
         intra_threads: int,
         spinning: bool = True,
+        points: int | None = None,
     ):
-        self.graph, self.precision = graph, precision
-        self.spec: GraphSpec = manifest.graph_spec(graph, precision)
-        manifest.verify_graph(graph, precision)  # SHA-256 against the manifest before loading
+        self.graph, self.precision, self.points = graph, precision, points
+        self.spec: GraphSpec = manifest.graph_spec(graph, precision, points)
+        manifest.verify_graph(graph, precision, points)  # SHA-256 against the manifest before loading
         cache = manifest.export_dir / ".trt_cache"
         try:
             self.session = kernels.make_session(
@@ -177,11 +181,12 @@ class GraphSession:
                 allow_spinning=spinning,
                 sequential=True,
                 provider_options=_provider_options(manifest, providers, precision, cache),
+                points=points,
             )
         except Exception as e:  # ORT raises its own Fail/InvalidGraph/RuntimeError types
             raise SessionError(
                 f"{graph} ({precision}): onnxruntime could not load "
-                f"{manifest.graph_path(graph, precision)} with {providers}: {e}; re-export "
+                f"{manifest.graph_path(graph, precision, points)} with {providers}: {e}; re-export "
                 f"with sparc-export or choose other --providers"
             ) from e
         self.providers = self.session.get_providers()
@@ -231,4 +236,20 @@ def open_sessions(
     return {
         g: GraphSession(manifest, g, precision, providers, budget.intra.get(g, cpu_cores()), budget.spinning)
         for g in GRAPH_NAMES
+    }
+
+
+def open_bucket_sessions(
+    manifest, precision: str, providers: list[str], budget: ThreadBudget
+) -> dict[int, dict[str, GraphSession]]:
+    """{slots: {graph: session}} for every radar bucket of `precision` (BUCKET_GRAPHS each); {} for an
+    export without buckets."""
+    return {
+        points: {
+            g: GraphSession(
+                manifest, g, precision, providers, budget.intra.get(g, cpu_cores()), budget.spinning, points
+            )
+            for g in BUCKET_GRAPHS
+        }
+        for points in manifest.radar_buckets(precision)
     }

@@ -10,6 +10,10 @@ than `max_points` remain, a deterministic reduction: newest sweep first, then ne
 from the reference origin), then input order. Every dropped point is counted per radar in the report;
 a limit reduction is also logged and recorded as a FrameIssue (never silent). Empty clouds and NaN rows
 are FrameIssues too; under on_error="fail" NaN rows raise, an empty cloud (legitimate) never does.
+
+Radar shape buckets (sparc.spec.radar_bucket): given the slot counts of the buckets the backend runs,
+the arrays get the smallest bucket's slot count that holds the kept points (max_points when none
+does), and the index inputs are computed for that count; `RadarInput.info["radar_bucket"]` says which.
 """
 
 from __future__ import annotations
@@ -38,6 +42,7 @@ from sparc.runtime.sources.pcd import (
     read_nuscenes_radar_pcd,
     read_pcd_fields,
 )
+from sparc.spec import bucket_config, radar_bucket
 
 log = logging.getLogger(__name__)
 
@@ -188,7 +193,13 @@ class RadarInput:
 
     @property
     def info(self) -> dict:
-        return {"radar_points": self.report.num_valid, "radar_dropped_limit": self.report.dropped_limit}
+        """The frame report's radar entry: valid points, points dropped by the limit, and the radar
+        slot count the graphs ran at (a radar bucket, or max_radar_points)."""
+        return {
+            "radar_points": self.report.num_valid,
+            "radar_dropped_limit": self.report.dropped_limit,
+            "radar_bucket": int(self.points.shape[0]),
+        }
 
 
 @dataclass
@@ -205,7 +216,8 @@ class AccumulatedPoints:
 
 
 class RadarPreprocessor:
-    """Frame -> RadarInput with P = max_points slots; `radar_format` picks the sweep reader."""
+    """Frame -> RadarInput with P = max_points slots (or a radar bucket's fewer); `radar_format` picks
+    the sweep reader."""
 
     def __init__(
         self,
@@ -214,8 +226,11 @@ class RadarPreprocessor:
         radar_format: str = "nuscenes",
         on_error: str = "degrade",
         order: RadarOrder | None = None,
+        buckets: Mapping[int, RadarOrder | None] | None = None,
     ) -> None:
-        """order: the radar encoder's index computation (from_config sets it); None: points only."""
+        """order: the radar encoder's index computation (from_config sets it); None: points only.
+        buckets: {slots: the index computation at that slot count (None without `order`)} of the radar
+        buckets the backend runs, each below max_points; a frame gets the smallest that holds it."""
         if max_points < 1:
             raise ValueError(f"max_points={max_points}: need at least 1 slot")
         if len(point_cloud_range) != 6:
@@ -232,11 +247,26 @@ class RadarPreprocessor:
         if order is not None and order.num_points != self.max_points:
             raise ValueError(f"order is for {order.num_points} slots, max_points={max_points}")
         self.order = order
+        self.bucket_orders = dict(buckets or {})
+        for slots, bucket_order in self.bucket_orders.items():
+            if not 0 < slots < self.max_points or (bucket_order and bucket_order.num_points != slots):
+                raise ValueError(f"radar bucket {slots}: needs 1..{self.max_points - 1} slots and its order")
+
+    @property
+    def buckets(self) -> tuple[int, ...]:
+        """The radar bucket slot counts this preprocessor may choose, ascending (() : always max_points)."""
+        return tuple(sorted(self.bucket_orders))
 
     @classmethod
-    def from_config(cls, cfg, radar_format: str = "nuscenes", on_error: str = "degrade") -> RadarPreprocessor:
-        """From a SpaRCConfig (max_radar_points, point_cloud_range, the radar encoder's index inputs)."""
-        return cls(cfg.max_radar_points, cfg.point_cloud_range, radar_format, on_error, RadarOrder(cfg))
+    def from_config(
+        cls, cfg, radar_format: str = "nuscenes", on_error: str = "degrade", buckets: Sequence[int] = ()
+    ) -> RadarPreprocessor:
+        """From a SpaRCConfig (max_radar_points, point_cloud_range, the radar encoder's index inputs);
+        buckets: the radar bucket slot counts the backend runs (Backend.radar_buckets)."""
+        orders = {b: RadarOrder(bucket_config(cfg, b)) for b in buckets}
+        return cls(
+            cfg.max_radar_points, cfg.point_cloud_range, radar_format, on_error, RadarOrder(cfg), orders
+        )
 
     def __call__(self, frame: Frame) -> RadarInput:
         report = RadarReport()
@@ -248,8 +278,9 @@ class RadarPreprocessor:
         kept_counts = np.bincount(acc.radar[idx], minlength=len(acc.channels))
         for r, ch in enumerate(acc.channels):
             report.per_radar[ch].kept = int(kept_counts[r])
-        points = np.zeros((self.max_points, len(FEATURES)), dtype=np.float32)  # (P, 7)
-        valid = np.zeros(self.max_points, dtype=bool)  # (P,)
+        slots = radar_bucket(len(idx), self.buckets, self.max_points)
+        points = np.zeros((slots, len(FEATURES)), dtype=np.float32)  # (P, 7), P = the bucket's slots
+        valid = np.zeros(slots, dtype=bool)  # (P,)
         points[: len(idx)] = acc.feats[idx]
         valid[: len(idx)] = True
         if len(idx) == 0:
@@ -262,7 +293,8 @@ class RadarPreprocessor:
                     "radar encoder runs on padding only",
                 )
             )
-        indices = self.order(points, valid) if self.order is not None else {}
+        order = self.bucket_orders[slots] if slots in self.bucket_orders else self.order
+        indices = order(points, valid) if order is not None else {}
         return RadarInput(points=points, valid=valid, report=report, indices=indices)
 
     # ------------------------------------------------------------------ steps
