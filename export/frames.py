@@ -1,7 +1,8 @@
 """Validation inputs: consecutive frames of a recording, preprocessed exactly as the runtime does.
 
-`recording_frames` reads the first scene of a nuScenes-format recording (or writes a small synthetic
-one with `make_recording` when none is given), runs the runtime's camera and radar preprocessing and
+`recording_frames` reads the first scene of a nuScenes- or TruckScenes-format recording (or writes a small
+synthetic one with `make_recording` when none is given, in the format whose rig has the model's cameras:
+a TruckScenes model is validated on TruckScenes frames), runs the runtime's camera and radar preprocessing and
 its memory bookkeeping (ego_delta, dt, prev_exists), and returns one dict of graph inputs per frame
 (names as in sparc.spec). The memory tensors themselves are not included: each backend carries its
 own from frame to frame, which is what the validation checks. Frames without any recording (seeded
@@ -27,6 +28,24 @@ FRAME_INPUTS = ("images", "ego2img", "radar_points", "radar_valid", "ego_delta",
 
 class FramesError(ExportError):
     """Validation frames cannot be read; the message names the recording."""
+
+
+def table_format(folder: Path) -> str:
+    """The recording format of a table folder: "truckscenes" (its ego_motion tables) or "nuscenes"."""
+    return "truckscenes" if (folder / "ego_motion_cabin.json").is_file() else "nuscenes"
+
+
+def generated_format(cfg: SpaRCConfig) -> str:
+    """The generator format (sparc.synth.rig.FORMATS) whose rig has every camera of `cfg`."""
+    from sparc.synth.rig import FORMATS
+
+    for name, fmt in FORMATS.items():
+        if set(cfg.camera_names) <= {m.channel for m in fmt.cameras}:
+            return name
+    raise FramesError(
+        f"cameras {list(cfg.camera_names)}: no generated recording format has them "
+        f"({', '.join(FORMATS)}); pass --validate-data with a recording of this rig"
+    )
 
 
 def find_version(dataroot: str | Path) -> str:
@@ -65,7 +84,7 @@ def recording_frames(
         with tempfile.TemporaryDirectory(prefix="sparc-validate-") as tmp:
             from sparc.synth import make_recording
 
-            make_recording(tmp, scenes=1, frames=num_frames, seed=seed)
+            make_recording(tmp, scenes=1, frames=num_frames, seed=seed, format=generated_format(cfg))
             frames, desc = recording_frames(cfg, tmp, num_frames, None, seed)
             where = desc.split(", ", 1)[1]  # "scene ..., frames 0..n-1"
             return frames, f"a generated recording (make_recording seed={seed}), {where}"
@@ -76,17 +95,20 @@ def _read_frames(cfg: SpaRCConfig, root: Path, num_frames: int, version: str):
     from sparc.runtime.preprocess.camera import CameraPreprocessor
     from sparc.runtime.preprocess.radar import RadarPreprocessor
     from sparc.runtime.sources.nuscenes import NuScenesSource
+    from sparc.runtime.sources.truckscenes import TruckScenesSource
     from sparc.runtime.state import MemoryState
 
+    Source = TruckScenesSource if table_format(root / version) == "truckscenes" else NuScenesSource
+    # the model's cameras, sweeps per radar and reference frame, as the runtime's open_recording reads them
+    kw = dict(cameras=cfg.camera_names, sweeps=cfg.radar_sweeps, reference_frame=cfg.reference_frame)
     with _quiet_runtime_logs():
-        src = NuScenesSource(root, version, cameras=cfg.camera_names, reference_frame=cfg.reference_frame)
+        src = Source(root, version, **kw)
         if not src.scene_names:
             raise FramesError(f"{root}/{version}: the recording has no scenes")
         scene = src.scene_names[0]
-        src = NuScenesSource(
-            root, version, scenes=[scene], cameras=cfg.camera_names, reference_frame=cfg.reference_frame
-        )
-        camera, radar = CameraPreprocessor.from_config(cfg), RadarPreprocessor.from_config(cfg)
+        src = Source(root, version, scenes=[scene], **kw)
+        camera = CameraPreprocessor.from_config(cfg)
+        radar = RadarPreprocessor.from_config(cfg, radar_format=Source.RADAR_FORMAT)
         memory = MemoryState(fusion_decoder_spec(cfg))
         frames = []
         for frame in src:
