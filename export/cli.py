@@ -38,6 +38,16 @@ def parser() -> argparse.ArgumentParser:
         default=None,
         help="radar slot count P of the graphs (default: the checkpoint config's)",
     )
+    p.add_argument(
+        "--radar-buckets",
+        type=int,
+        nargs="*",
+        default=None,
+        metavar="SLOTS",
+        help="radar shape buckets: the radar encoder and decoder also at these radar slot counts below P; "
+        "sparc-run runs the smallest that holds a frame's points (default: 256 512 1024 2048 below P; "
+        "the flag alone: none)",
+    )
     p.add_argument("--variant", default=None, help="refuse a checkpoint of another variant (e.g. tiny)")
     p.add_argument(
         "--validate-data",
@@ -95,6 +105,7 @@ def main(argv: list[str] | None = None) -> int:
         backends=tuple(args.backends),
         opset=args.opset,
         max_radar_points=args.max_radar_points,
+        radar_buckets=None if args.radar_buckets is None else tuple(args.radar_buckets),
         validate_data=args.validate_data,
         validate_version=args.validate_version,
         frames=args.validate_frames,

@@ -1,5 +1,8 @@
 """The whole export: checkpoint -> graphs (FP32, FP16) -> validation -> manifest, all-or-nothing.
 
+Radar shape buckets (sparc.export.buckets): the radar encoder and decoder also at a few smaller radar
+slot counts (FP32 and FP16), validated against the full-size graphs on the same radar points.
+
 Everything is written into a temporary sibling of the export directory and renamed into place only
 when every graph passed the checks and the validation; a failed export leaves nothing that looks
 complete (the manifest is the last file written, and only into the temporary folder).
@@ -21,6 +24,7 @@ import numpy as np
 import onnx
 import torch
 
+from sparc.export import buckets as radar_buckets
 from sparc.export import ops as sparc_onnx
 from sparc.export.errors import ExportError
 from sparc.export.fp16 import Case, choose_fp32_nodes
@@ -41,7 +45,13 @@ from sparc.export.validate import (
 )
 from sparc.reference import TorchReference
 from sparc.runtime.manifest import is_export_dir, write_manifest
-from sparc.spec import DEFAULT_PRECISIONS, GRAPH_NAMES, graph_specs
+from sparc.spec import (
+    DEFAULT_PRECISIONS,
+    GRAPH_NAMES,
+    check_radar_buckets,
+    default_radar_buckets,
+    graph_specs,
+)
 
 
 @dataclass
@@ -52,6 +62,9 @@ class ExportOptions:
     ops_mode: str = "custom"
     opset: int = DEFAULT_OPSET
     max_radar_points: int | None = None
+    # radar shape buckets: slot counts below max_radar_points for the radar encoder and decoder
+    # (None: sparc.spec.default_radar_buckets of the config; (): the full-size graphs only)
+    radar_buckets: tuple[int, ...] | None = None
     validate_data: str | None = None
     validate_version: str | None = None
     frames: int = 3
@@ -67,6 +80,8 @@ class ExportOptions:
     accuracy: bool = True
     timings: dict = field(default_factory=dict)
     int8: dict = field(default_factory=dict)  # export_int8's {"kept", "decisions"} for the manifest
+    buckets: dict = field(default_factory=dict)  # {precision: {slots: {graph: file}}} for the manifest
+    bucket_validation: dict = field(default_factory=dict)  # validate_buckets' record for the manifest
     details: list[str] = field(default_factory=list)  # the report file's lines (REPORT_NAME)
 
 
@@ -331,6 +346,7 @@ def _run(opts: ExportOptions, log=_log) -> int:
 def _export_into(model, opts: ExportOptions, tmp: Path, start: float, log) -> bool:
     cfg = model.cfg
     models32 = export_fp32(model, opts, tmp, log)
+    buckets32 = export_buckets(model, opts, tmp, log)
     frames, desc = recording_frames(cfg, opts.validate_data, opts.frames, opts.validate_version)
     chain32 = run_chain(TorchReference(model).run_graph, cfg, "fp32", frames)
     fp16 = {"kept": [], "decisions": {}}
@@ -338,14 +354,20 @@ def _export_into(model, opts: ExportOptions, tmp: Path, start: float, log) -> bo
         fp16 = export_fp16(
             models32, cfg, cases_from_chain(cfg, chain32, frames), tmp, log, _detail(opts, log)
         )
+        if buckets32:
+            done = radar_buckets.fp16_buckets(cfg, models32, buckets32, fp16["kept"], tmp, log)
+            opts.buckets["fp16"] = _bucket_files("fp16", done)
     if "int8" in opts.precisions:
         opts.int8 = export_int8(
             models32, cfg, cases_from_chain(cfg, chain32, frames), tmp, log, _detail(opts, log)
         )
     report = validate(model, opts, tmp, frames, desc, chain32, log)
+    bucket_checks = (
+        validate_bucket_graphs(cfg, opts, tmp, frames, desc, chain32, log) if report.passed else []
+    )
     (tmp / REPORT_NAME).write_text("\n".join(opts.details) + "\n", encoding="utf-8")
-    if not report.passed:
-        for c in report.checks:  # what failed, even without --verbose (the report file is discarded)
+    if not report.passed or not opts.bucket_validation.get("passed", True):
+        for c in report.checks + bucket_checks:  # what failed, even without --verbose (report discarded)
             if c.gating and not c.passed and not opts.verbose:
                 log(f"  failed: {c.precision} {c.graph} {c.output} [{c.source}]: {c.worst}")
         return False
@@ -366,6 +388,45 @@ def _export_into(model, opts: ExportOptions, tmp: Path, start: float, log) -> bo
         if not acc.skipped:  # the manifest again, now with its accuracy section
             _write_manifest(model, opts, tmp, models32, fp16, report, start, backends, acc.to_dict())
     return True
+
+
+def export_buckets(model, opts: ExportOptions, tmp: Path, log=_log) -> dict:
+    """The FP32 radar bucket graphs ({slots: {graph: model}}); their files go to opts.buckets."""
+    cfg = model.cfg
+    sizes = default_radar_buckets(cfg) if opts.radar_buckets is None else opts.radar_buckets
+    sizes = check_radar_buckets(cfg, sizes)
+    if not sizes:
+        return {}
+    log(f"radar buckets {list(sizes)} (full size {cfg.max_radar_points}): exporting ...")
+    start = time.perf_counter()
+    models = radar_buckets.export_fp32_buckets(model, sizes, opts.ops_mode, opts.opset, tmp, log)
+    opts.timings["fp32/radar_buckets"] = round(time.perf_counter() - start, 2)
+    if "fp32" in opts.precisions:
+        opts.buckets["fp32"] = _bucket_files("fp32", models)
+    return models
+
+
+def _bucket_files(precision: str, models: dict) -> dict[int, dict[str, str]]:
+    return {
+        p: {g: radar_buckets.bucket_file(precision, p, g) for g in graphs} for p, graphs in models.items()
+    }
+
+
+def validate_bucket_graphs(cfg, opts: ExportOptions, tmp: Path, frames, desc, chain32, log=_log) -> list:
+    """Every radar bucket against its precision's full-size graphs; one line per bucket, every row to
+    the report file; the record goes to opts.bucket_validation. Returns the (gating) checks."""
+    sizes = {p: tuple(sorted(b)) for p, b in opts.buckets.items() if b}
+    if not sizes:
+        return []
+    log("radar buckets: each against the full-size graphs on the same radar points (same-input tolerances)")
+    opts.bucket_validation, checks = radar_buckets.validate_buckets(
+        cfg, tmp, sizes, frames, desc, chain32, log
+    )
+    _detail(opts, log)(format_checks(checks))
+    failed = radar_buckets.failed_buckets(opts.bucket_validation)
+    if failed:  # the verdict line's form (sparc.benchmarks.prepare reads the failed precisions from it)
+        log("VALIDATION FAILED: radar bucket graphs differ from the full-size graphs: " + ", ".join(failed))
+    return checks
 
 
 def _accuracy(opts: ExportOptions, tmp: Path, log):
@@ -412,6 +473,8 @@ def _write_manifest(
     kept = {"fp16": [{k: v for k, v in d.items()} for d in fp16["kept"]]} if "fp16" in opts.precisions else {}
     validation = report.to_dict()
     validation["fp16_decisions"] = fp16["decisions"]
+    if opts.bucket_validation:
+        validation["radar_buckets"] = opts.bucket_validation
     if opts.int8:
         kept["int8"] = opts.int8["kept"]
         validation["int8_decisions"] = opts.int8["decisions"]
@@ -435,6 +498,7 @@ def _write_manifest(
         backend_validation=backends,
         tools=tool_versions(),
         accuracy=accuracy,
+        radar_buckets={p: b for p, b in opts.buckets.items() if p in opts.precisions},
     )
 
 
