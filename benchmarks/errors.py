@@ -1,5 +1,5 @@
 """The benchmark package's error base; its typed errors (BenchError, WorkerError, MatrixError,
-PrepareError) derive from it."""
+PrepareError, AccuracyError) derive from it."""
 
 from __future__ import annotations
 
