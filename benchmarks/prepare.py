@@ -2,9 +2,11 @@
 
 - a generated recording (`sparc.synth.make_recording`), keyed by its size and seed;
 - seeded random-init checkpoints (`sparc-init`), one per variant;
-- exports: either the validated `sparc-export` (the default: the graphs users get) or, with
-  `quick=True`, graph-only FP32 exports through the export API (`export_graph` + `write_manifest`, no
-  validation, no FP16 pass), which the scaling sweep and the tests use;
+- exports: either the validated `sparc-export` (the default: the graphs users get; every precision
+  of the ladder that passes, with `--backends openvino` when OpenVINO rungs are measured; a precision
+  that fails is left out and recorded) or, with `quick=True`, graph-only FP32 exports through the
+  export API (`export_graph` + `write_manifest`, no validation, no FP16 pass), which the scaling sweep
+  and the tests use;
 - sweep exports: the radar encoder and fusion decoder of a variant at another radar slot count or query
   count (the camera graph does not depend on either and is hard-linked from the variant's export).
 
@@ -17,10 +19,11 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from sparc.benchmarks.errors import BenchmarkError
@@ -44,6 +47,30 @@ class ExportInfo:
     mode: str  # VALIDATED or QUICK
     precisions: tuple[str, ...]
     notes: tuple[str, ...] = ()  # e.g. why FP16 is missing
+    # graph precision -> why it failed validation (left out of the export; the ladder shows it, untimed)
+    failed: dict[str, str] = field(default_factory=dict)
+    # what the manifest's validation says per precision and backend (ladder.export_facts)
+    facts: dict = field(default_factory=dict)
+
+
+def load_info(
+    variant: str, export_dir: Path, checkpoint: Path, mode: str, notes=(), failed: dict | None = None
+) -> ExportInfo:
+    """An ExportInfo with the precisions and validation facts read from the export's manifest."""
+    from sparc.benchmarks.ladder import export_facts
+    from sparc.runtime.manifest import Manifest
+
+    m = Manifest.load(export_dir)
+    return ExportInfo(
+        variant,
+        Path(export_dir),
+        Path(checkpoint),
+        mode,
+        tuple(m.precisions),
+        tuple(notes),
+        dict(failed or {}),
+        export_facts(m),
+    )
 
 
 def _run(cmd: list[str], what: str, log, timeout: float = 3600) -> subprocess.CompletedProcess:
@@ -91,6 +118,13 @@ def ensure_checkpoint(
     return path
 
 
+def export_key(precisions: tuple[str, ...], backends: tuple[str, ...], quick: bool) -> str:
+    """The cache folder suffix of an export: its mode, graph precisions and validated backends."""
+    if quick:
+        return QUICK
+    return "-".join((VALIDATED, "+".join(precisions), *[b for b in backends if b != "ort"]))
+
+
 def ensure_export(
     cache: Path,
     variant: str,
@@ -99,61 +133,88 @@ def ensure_export(
     precisions: tuple[str, ...],
     quick: bool = False,
     log=print,
+    backends: tuple[str, ...] = ("ort",),
 ) -> ExportInfo:
-    """The export of `checkpoint` (all `precisions` when they validate), cached by the sources.
+    """The export of `checkpoint` (the `precisions` that validate; `backends`: sparc-export --backends),
+    cached by the sources, the checkpoint's bytes, the precisions and the backends.
 
-    Validated mode runs `sparc-export` once with every precision; when that fails validation it retries
-    FP32 alone and notes why FP16 is missing. Quick mode exports FP32 graphs only, unvalidated."""
+    Validated mode runs `sparc-export` with every precision; a precision that fails validation is left
+    out and the export retried without it (noted, and recorded in ExportInfo.failed). Quick mode exports
+    FP32 graphs only, unvalidated."""
+    from sparc.runtime.manifest import file_sha256
+
     mode = QUICK if quick else VALIDATED
-    base = cache / "exports" / f"{checkpoint.stem}-{mode}"
+    key = source_key((file_sha256(checkpoint), export_key(precisions, backends, quick)), length=12)
+    base = cache / "exports" / f"{checkpoint.stem}-{export_key(precisions, backends, quick)}-{key}"
     record = base / "bench_export.json"
     if record.is_file():
         info = json.loads(record.read_text())
-        return ExportInfo(
-            variant, base / "export", checkpoint, mode, tuple(info["precisions"]), tuple(info["notes"])
-        )
+        return load_info(variant, base / "export", checkpoint, mode, info["notes"], info.get("failed"))
     shutil.rmtree(base, ignore_errors=True)
     base.mkdir(parents=True)
+    failed: dict[str, str] = {}
     if quick:
         graph_export(checkpoint, base / "export", {}, log=log)
-        precs, notes = ("fp32",), ["quick export: FP32 graphs through the export API, not validated"]
+        notes = ["quick export: FP32 graphs through the export API, not validated"]
     else:
-        precs, notes = _validated_export(checkpoint, base / "export", recording, precisions, log)
-    record.write_text(json.dumps({"precisions": list(precs), "notes": notes}, indent=1))
-    return ExportInfo(variant, base / "export", checkpoint, mode, tuple(precs), tuple(notes))
+        notes, failed = _validated_export(checkpoint, base / "export", recording, precisions, backends, log)
+    record.write_text(json.dumps({"notes": notes, "failed": failed}, indent=1))
+    return load_info(variant, base / "export", checkpoint, mode, notes, failed)
 
 
-def _validated_export(checkpoint: Path, out: Path, recording: Path, precisions: tuple[str, ...], log):
-    """sparc-export with every precision, else FP32 alone; returns (precisions, notes)."""
+# "VALIDATION FAILED: ...: fp16 camera_backbone, int8 detections" / "ACCURACY GATE FAILED: ort int8 NDS ..."
+_TENSOR_FAIL = re.compile(r"VALIDATION FAILED: [^:]*: (.*)$", re.M)
+_ACCURACY_FAIL = re.compile(r"ACCURACY GATE FAILED: (.*)$", re.M)
+
+
+def failed_precisions(stdout: str, precisions: tuple[str, ...]) -> dict[str, str]:
+    """{precision: why} from sparc-export's verdict lines (tensor/detection validation, accuracy gate)."""
+    out: dict[str, str] = {}
+    for m in _TENSOR_FAIL.finditer(stdout):
+        for item in m.group(1).split(", "):
+            prec, _, what = item.strip().partition(" ")
+            if prec in precisions:
+                out[prec] = (out.get(prec, "") + f"; {what}").lstrip("; ")
+    for m in _ACCURACY_FAIL.finditer(stdout):
+        for item in m.group(1).split("; "):
+            parts = item.split()
+            if len(parts) > 1 and parts[1] in precisions:
+                out.setdefault(parts[1], f"accuracy gate: {item}")
+    return out
+
+
+def _export_cmd(checkpoint: Path, out: Path, recording: Path, precs, backends) -> list:
+    cmd = [sys.executable, "-m", "sparc.export.cli", checkpoint, "-o", out, "--precision", *precs]
+    return cmd + ["--backends", *backends, "--validate-data", recording, "--force"]
+
+
+def _validated_export(
+    checkpoint: Path, out: Path, recording: Path, precisions: tuple[str, ...], backends, log
+) -> tuple[list[str], dict[str, str]]:
+    """sparc-export with every precision, each one its verdict lines name as failed left out in turn
+    (FP32 is needed by every backend, so its failure ends the search, as does a crash: exit code 1
+    without a verdict line); returns (notes, {failed precision: why})."""
     notes: list[str] = []
-    attempts = [tuple(precisions)] + ([("fp32",)] if tuple(precisions) != ("fp32",) else [])
-    for precs in attempts:
-        cmd = [
-            sys.executable,
-            "-m",
-            "sparc.export.cli",
-            checkpoint,
-            "-o",
-            out,
-            "--precision",
-            *precs,
-            "--validate-data",
-            recording,
-            "--force",
-        ]
-        proc = _run(cmd, f"sparc-export {checkpoint.name} {'+'.join(precs)}", log)
+    failed: dict[str, str] = {}
+    precs = tuple(precisions)
+    while precs:  # each pass leaves out at least one precision
+        proc = _run(
+            _export_cmd(checkpoint, out, recording, precs, backends), f"sparc-export {'+'.join(precs)}", log
+        )
         (out.parent / f"sparc-export-{'+'.join(precs)}.log").write_text(proc.stdout + proc.stderr)
         if proc.returncode == 0:
-            return precs, notes
-        failed = [ln.strip() for ln in proc.stdout.splitlines() if "FAIL" in ln and "not gating" not in ln]
-        notes.append(
-            f"sparc-export --precision {' '.join(precs)} exited {proc.returncode}: "
-            f"{'; '.join(failed[:3]) or proc.stderr.strip()[-300:]}"
-        )
+            return notes, failed
+        why = failed_precisions(proc.stdout, precs) if proc.returncode == 1 else {}
+        said = "; ".join(f"{p}: {w}" for p, w in why.items()) or proc.stderr.strip()[-600:]
+        notes.append(f"sparc-export --precision {' '.join(precs)} exited {proc.returncode}: {said[:600]}")
         log(f"  {notes[-1]}")
+        failed.update(why)
+        if not why or "fp32" in why:  # a crash, or FP32 itself failed: no precision to leave out
+            break
+        precs = tuple(p for p in precs if p not in why)
     raise PrepareError(
-        f"sparc-export of {checkpoint} failed for {attempts[-1]} ({notes[-1]}); see the logs in "
-        f"{out.parent}, or run sparc-bench --quick-export for unvalidated FP32 graphs"
+        f"sparc-export of {checkpoint} failed ({notes[-1] if notes else 'no precision left'}); see the logs "
+        f"in {out.parent}, or run sparc-bench --quick-export for unvalidated FP32 graphs"
     )
 
 
