@@ -1,21 +1,32 @@
-"""`sparc-bench`: the latency-breakdown benchmark (variants x precisions x schedules x backends).
+"""`sparc-bench`: the latency-breakdown benchmark (variants x precision ladder x schedules x backends).
 
-    sparc-bench [-o OUT] [--variants tiny small] [--backends ort torch-eager torch-bf16] [--device cpu]
+    sparc-bench [-o OUT] [--variants tiny small] [--backends ort openvino torch-eager torch-bf16]
+                [--precisions fp32 fp16 bf16 int8 best] [--checkpoint tiny=CKPT] [--track] [--device cpu]
 
-Runs every configuration on the same frames of a generated recording through the runtime's frame loop,
-each configuration in its own process, repeats interleaved across configurations, and writes
-OUT/results.json (rows with every statistic as a number, metadata), OUT/results.md (tables and ratios) and
-OUT/breakdown.png (stacked per-stage bars; needs matplotlib). Checkpoints (sparc-init), exports
-(sparc-export) and the recording are built once and cached under OUT/cache (or --cache).
+Runs every configuration (benchmarks/matrix.py: the precision ladder of each backend next to the torch
+baselines) on the same frames of a generated recording through the runtime's frame loop, each
+configuration in its own process, repeats interleaved across configurations; then every configuration
+runs the whole recording once more, untimed, and its detections (tracks with --track) are scored
+(benchmarks/accuracy.py: NDS/mAP, AMOTA). A rung whose graphs failed validation is listed as such and
+not timed (benchmarks/ladder.py). Writes OUT/results.json (rows with every statistic as a number,
+metadata), OUT/results.md (tables and ratios), OUT/detections/ (each configuration's submissions) and
+OUT/breakdown.png (stacked per-stage bars; needs matplotlib). Checkpoints (sparc-init, or --checkpoint),
+exports (sparc-export) and the recording are built once and cached under OUT/cache (or --cache).
 
-Exit codes: 0 every configuration measured (configurations the export lacks, e.g. FP16 graphs that failed
-validation, are listed as skipped); 1 a configuration failed or the JSON does not match its schema;
-2 the run cannot start (e.g. --device cuda without CUDA: never a silent CPU run).
+The committed results, on a quiet machine (benchmarks/README.md: the same, and a reduced check):
+
+    sparc-bench -o benchmarks/results/xeon-2core --cache /tmp/sparc-bench-cache \
+        --checkpoint tiny=checkpoints/tiny-synthetic.safetensors --variants tiny small --scenes 3 --track
+
+Exit codes: 0 every timed configuration measured (rungs the export lacks or that failed validation are
+listed, not timed); 1 a configuration failed or the JSON does not match its schema; 2 the run cannot
+start (e.g. --device cuda without CUDA: never a silent CPU run).
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import os
 import subprocess
@@ -24,7 +35,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from sparc.benchmarks import flops, matrix, meta, prepare, report, scaling
+from sparc.benchmarks import accuracy, flops, ladder, matrix, meta, prepare, report, scaling
 from sparc.benchmarks.coordinator import WorkerError, WorkerProcess, interleave
 from sparc.benchmarks.errors import BenchmarkError
 from sparc.benchmarks.stats import aggregate, limit
@@ -33,7 +44,7 @@ from sparc.runtime.types import SCHEDULES
 from sparc.spec import GRAPH_NAMES, PRECISIONS
 
 EXIT_OK, EXIT_FAILED, EXIT_SETUP = 0, 1, 2
-SPLIT = "synthetic_val"
+SPLIT, VERSION = "synthetic_val", "v1.0-mini"  # the generated recording's split and table folder
 
 
 class BenchError(BenchmarkError, RuntimeError):
@@ -54,23 +65,47 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--backends",
         nargs="+",
-        default=list(matrix.CPU_BACKENDS),
+        default=None,
         choices=matrix.BACKENDS,
-        help="ort; torch-eager (FP32); torch-bf16 (CPU autocast + channels_last); torch-fp16 (CUDA)",
+        help="ort, openvino (precision ladders); torch-eager (FP32); torch-bf16 (CPU autocast + "
+        "channels_last); torch-fp16 (CUDA). Default: every backend of --device (openvino when installed)",
     )
     p.add_argument(
         "--precisions",
         nargs="+",
-        default=list(PRECISIONS),
-        choices=PRECISIONS,
-        help="ONNX Runtime graph precisions (the first runs under every schedule)",
+        default=list(matrix.LADDER),
+        choices=matrix.LADDER,
+        help="ladder rungs of ort/openvino (each backend runs those of its ladder; best: per graph the "
+        "fastest that passed validation)",
     )
     p.add_argument(
         "--schedules",
         nargs="+",
         default=list(SCHEDULES),
         choices=SCHEDULES,
-        help="runtime schedules (torch backends run the first, other precisions the last)",
+        help="runtime schedules (rungs and torch run the first; ort fp32 and each best run all)",
+    )
+    p.add_argument(
+        "--checkpoint",
+        dest="checkpoints",
+        action="append",
+        default=[],
+        metavar="VARIANT=CKPT",
+        help="export and benchmark this checkpoint for VARIANT (e.g. the trained "
+        "tiny=checkpoints/tiny-synthetic.safetensors) instead of a seeded random init (repeatable)",
+    )
+    p.add_argument(
+        "--recording-seed",
+        type=int,
+        default=4242,
+        help="seed of the generated recording (4242: the held-out seed no reference checkpoint trained on)",
+    )
+    p.add_argument(
+        "--scenes", type=int, default=1, help="scenes of the recording (the accuracy pass runs them all)"
+    )
+    p.add_argument("--track", action="store_true", help="track the detections: a track stage and AMOTA")
+    p.add_argument(
+        "--no-accuracy", dest="accuracy", action="store_false", help="skip the NDS/mAP/AMOTA columns"
     )
     p.add_argument("--full-matrix", action="store_true", help="cross every backend, precision and schedule")
     p.add_argument(
@@ -189,36 +224,62 @@ def given_exports(items: list[str]) -> dict[str, prepare.ExportInfo]:
 
     out = {}
     for item in items:
-        variant, sep, path = item.partition("=")
-        if not sep:
-            raise BenchError(f"--export {item!r}: use VARIANT=EXPORT_DIR")
+        variant, path = _pair(item, "--export", "VARIANT=EXPORT_DIR")
         try:
             m = Manifest.load(path)
         except ManifestError as e:
             raise BenchError(f"--export {item}: {e}") from e
         mode = prepare.VALIDATED if m.validation.get("passed") is True else "unvalidated"
-        notes = [f"given with --export {item}"]
+        notes, failed = [f"given with --export {item}"], {}
         record = (
             Path(path).parent / "bench_export.json"
         )  # an export sparc-bench built: why precisions are missing
         if record.is_file():
-            notes += json.loads(record.read_text()).get("notes", [])
-        out[variant] = prepare.ExportInfo(
-            variant, Path(path), Path(m.checkpoint.get("path", "")), mode, tuple(m.precisions), tuple(notes)
-        )
+            info = json.loads(record.read_text())
+            notes += info.get("notes", [])
+            failed = info.get("failed", {})
+        ckpt = Path(m.checkpoint.get("path", ""))
+        out[variant] = prepare.load_info(variant, Path(path), ckpt, mode, notes, failed)
+    return out
+
+
+def _pair(item: str, option: str, form: str) -> tuple[str, str]:
+    variant, sep, value = item.partition("=")
+    if not sep or variant not in PRESETS:
+        raise BenchError(f"{option} {item!r}: use {form} with VARIANT one of {', '.join(sorted(PRESETS))}")
+    return variant, value
+
+
+def given_checkpoints(items: list[str]) -> dict[str, Path]:
+    """--checkpoint VARIANT=CKPT entries; BenchError for a missing file."""
+    out = {}
+    for item in items:
+        variant, path = _pair(item, "--checkpoint", "VARIANT=CKPT")
+        if not Path(path).is_file():
+            raise BenchError(
+                f"--checkpoint {item}: no such file (train one with sparc-train, or leave it out)"
+            )
+        out[variant] = Path(path).resolve()
     return out
 
 
 def prepare_exports(
-    args, cache: Path, recording: Path, variants: list[str], log
+    args, cache: Path, recording: Path, variants: list[str], log, configs: list[matrix.BenchConfig] = ()
 ) -> dict[str, prepare.ExportInfo]:
+    """An export per variant: --export as given, else sparc-export of --checkpoint or a sparc-init
+    checkpoint with the graph precisions the configurations need (OpenVINO validation when they use it)."""
     out = given_exports(args.exports)
+    ckpts = given_checkpoints(args.checkpoints)
+    precisions = matrix.export_precisions(list(configs), PRECISIONS) if configs else ("fp32",)
+    backends = ("ort", "openvino") if any(c.worker_backend == "openvino" for c in configs) else ("ort",)
     for v in variants:
         if v in out:
             continue
-        ckpt = prepare.ensure_checkpoint(cache, v, tuple(args.overrides), args.reduced, log=log)
+        ckpt = ckpts.get(v) or prepare.ensure_checkpoint(
+            cache, v, tuple(args.overrides), args.reduced, log=log
+        )
         out[v] = prepare.ensure_export(
-            cache, v, ckpt, recording, tuple(args.precisions), args.quick_export, log
+            cache, v, ckpt, recording, precisions, args.quick_export, log, backends=backends
         )
     return out
 
@@ -253,48 +314,77 @@ def worker_config(c: matrix.BenchConfig, export: prepare.ExportInfo, recording: 
         "device": c.device,
         "export_dir": str(export.export_dir),
         "data": str(recording),
-        "version": "v1.0-mini",
+        "version": VERSION,
         "split": SPLIT,
         "frames": args.frames,
         "warmup": args.warmup,
+        "track": args.track,
     }
 
 
 # --- measurement ----------------------------------------------------------------------------------------
 
 
-def run_variant(
+def not_timed(c: matrix.BenchConfig, v: ladder.Verdict) -> dict:
+    """The "failed" entry of a rung the benchmark does not time (failed validation, not exported)."""
+    return {"label": c.label, "skipped": True, "validation": v.status, "error": v.detail, **c.to_dict()}
+
+
+def start_workers(
     configs: list[matrix.BenchConfig], export: prepare.ExportInfo, recording: Path, args, logs: Path, log
-) -> tuple[dict[str, dict], list[dict], list[dict]]:
-    """Sets up one worker per configuration, interleaves the repeats, measures each worker's peak.
-    Returns ({label: {"config", "setup", "repeats"}}, peaks, failures); a configuration whose precision
-    the export lacks (e.g. FP16 that failed validation) is a failure marked "skipped": true."""
+) -> tuple[dict[str, WorkerProcess], dict[str, dict], list[dict]]:
+    """One set-up worker per timed configuration: (workers, {label: {"config", "verdict", "setup",
+    "repeats"}}, failures); rungs the export's validation rules out are failures marked "skipped"."""
     workers: dict[str, WorkerProcess] = {}
     results: dict[str, dict] = {}
     failed: list[dict] = []
+    for c in configs:
+        v = ladder.verdict(c, export)
+        if not v.timed:
+            failed.append(not_timed(c, v))
+            log(f"  not timed {c.label}: {v.status} ({v.detail[:120]})")
+            continue
+        w = WorkerProcess(c.label, logs / f"{c.label.replace(' ', '_')}.log")
+        try:
+            setup = w.call({"op": "setup", "config": worker_config(c, export, recording, args)})
+        except WorkerError as e:
+            failed.append({"label": c.label, "error": str(e)})
+            w.close()
+            continue
+        log(f"  set up {c.label} in {setup['setup_s']:.1f} s")
+        workers[c.label] = w
+        results[c.label] = {"config": c, "verdict": v, "setup": setup, "repeats": []}
+    return workers, results, failed
+
+
+def accuracy_pass(workers: dict[str, WorkerProcess], out: Path, track: bool, log) -> tuple[dict, list[dict]]:
+    """Each worker runs the whole recording untimed and writes its submissions under out/detections/:
+    ({label: {"results", "tracks", "frames"}}, failures)."""
+    files, failed = {}, []
+    for label, w in workers.items():
+        name = label.replace(" ", "_")
+        cmd = {"op": "accuracy", "results": str(out / "detections" / f"{name}.json")}
+        cmd["tracks"] = str(out / "detections" / f"{name}.tracks.json") if track else None
+        try:
+            files[label] = w.call(cmd)
+        except WorkerError as e:
+            failed.append({"label": label, "error": f"accuracy pass: {e}"})
+            continue
+        log(f"  accuracy pass {label}: {files[label]['frames']} frames in {files[label]['seconds']:.1f} s")
+    return files, failed
+
+
+def run_variant(
+    configs: list[matrix.BenchConfig], export: prepare.ExportInfo, recording: Path, args, logs: Path, log
+) -> tuple[dict[str, dict], list[dict], list[dict], dict]:
+    """Sets up one worker per timed configuration, interleaves the repeats, runs the accuracy pass and
+    measures each worker's peaks. Returns ({label: {"config", "verdict", "setup", "repeats"}}, peaks,
+    failures, {label: accuracy files}); a rung the export lacks or that failed validation is a failure
+    marked "skipped": true, with its "validation" status."""
     peaks: list[dict] = []
+    files: dict = {}
+    workers, results, failed = start_workers(configs, export, recording, args, logs, log)
     try:
-        for c in configs:
-            if c.worker_backend == "ort" and c.precision not in export.precisions:
-                failed.append(
-                    {
-                        "label": c.label,
-                        "skipped": True,
-                        "error": f"no {c.precision} graphs in the "
-                        f"export ({'; '.join(export.notes) or 'not exported'})",
-                    }
-                )
-                continue
-            w = WorkerProcess(c.label, logs / f"{c.label.replace(' ', '_')}.log")
-            try:
-                setup = w.call({"op": "setup", "config": worker_config(c, export, recording, args)})
-            except WorkerError as e:
-                failed.append({"label": c.label, "error": str(e)})
-                w.close()
-                continue
-            log(f"  set up {c.label} in {setup['setup_s']:.1f} s")
-            workers[c.label] = w
-            results[c.label] = {"config": c, "setup": setup, "repeats": []}
         interleave(
             workers,
             args.repeats,
@@ -304,16 +394,21 @@ def run_variant(
             args.pause,
             log,
         )
-        for label, w in workers.items():
+        broken = {f["label"] for f in failed}
+        alive = {k: w for k, w in workers.items() if k not in broken}
+        if args.accuracy:
+            files, fails = accuracy_pass(alive, Path(args.out), args.track, log)
+            failed += fails
+        for label, w in alive.items():
             try:
-                peaks.append(w.call({"op": "peak"}))
+                peaks += w.call({"op": "peak"})["peaks"]
             except WorkerError as e:
                 log(f"  peak of {label} failed: {e}")
     finally:
         for w in workers.values():
             w.close()
     bad = {f["label"] for f in failed}
-    return {k: v for k, v in results.items() if k not in bad and v["repeats"]}, peaks, failed
+    return {k: v for k, v in results.items() if k not in bad and v["repeats"]}, peaks, failed, files
 
 
 def merge_peaks(peaks: list[dict]) -> list[dict]:
@@ -326,35 +421,69 @@ def merge_peaks(peaks: list[dict]) -> list[dict]:
     return list(best.values())
 
 
-def peak_for(c: matrix.BenchConfig, peaks: list[dict]) -> float | None:
-    engine = "onnxruntime" if c.worker_backend == "ort" else "torch"
-    want = (
-        {"fp32": "float32", "bf16": "bfloat16", "fp16": "float16"}[c.precision]
-        if engine == "torch"
-        else c.precision
-    )
-    if engine == "onnxruntime" and c.device == "cuda":  # the GPU's peak, measured by torch on the same device
-        engine, want = "torch", {"fp32": "float32", "fp16": "float16"}[c.precision]
+_TORCH_DTYPES = {"fp32": "float32", "bf16": "bfloat16", "fp16": "float16"}
+
+
+def peak_of(engine: str, precision: str, device: str, peaks: list[dict]) -> float | None:
     return next(
         (
             p["gflops"]
             for p in peaks
-            if (p["engine"], p["precision"], p["device"]) == (engine, want, c.device)
+            if (p["engine"], p["precision"], p["device"]) == (engine, precision, device)
         ),
         None,
     )
 
 
-def make_row(res: dict, export: prepare.ExportInfo, costs: dict, peaks: list[dict]) -> dict:
+def graph_peaks(c: matrix.BenchConfig, ran_as: dict[str, str], peaks: list[dict]) -> dict[str, float | None]:
+    """{graph: the matmul peak of the engine and precision it ran in} (torch: its dtype; ORT on CUDA:
+    the GPU's peak, measured by torch on the same device)."""
+    if c.is_torch:
+        return {g: peak_of("torch", _TORCH_DTYPES[c.precision], c.device, peaks) for g in ran_as}
+    if c.device == "cuda":  # fp32/fp16 graphs; no GPU peak measured for int8
+        return {g: peak_of("torch", _TORCH_DTYPES.get(c.precision, "?"), "cuda", peaks) for g in ran_as}
+    out = {}
+    for g, how in ran_as.items():
+        engine, _, prec = how.partition("/")
+        out[g] = peak_of("onnxruntime" if engine == "ort" else engine, prec, "cpu", peaks)
+    return out
+
+
+def graph_costs_of(ran_as: dict[str, str], costs: dict) -> dict[str, dict]:
+    """{graph: FLOPs/bytes} of the exported graph each graph ran (OpenVINO bf16 and torch: the fp32 graph)."""
+    out = {}
+    for g, how in ran_as.items():
+        prec = how.partition("/")[2]
+        src = prec if prec in costs and not how.startswith("torch") else "fp32"
+        if g in costs.get(src, {}):
+            out[g] = costs[src][g]
+    return out
+
+
+def _validation(c: matrix.BenchConfig, v: ladder.Verdict, ran: dict[str, str], export) -> dict:
+    """The row's verdict; a `best` row takes the agreement of what its graphs ran in."""
+    out = v.to_dict()
+    if c.precision == "best":
+        out["agreement"] = ladder.best_agreement(ran, export)
+    return out
+
+
+def make_row(
+    res: dict, export: prepare.ExportInfo, costs: dict, peaks: list[dict], scores: dict | None
+) -> dict:
     c: matrix.BenchConfig = res["config"]
     agg = aggregate(res["repeats"])
-    peak = peak_for(c, peaks)
-    graph_prec = c.precision if c.worker_backend == "ort" else "fp32"
+    ran = ladder.ran_as(res["setup"]["describe"])
+    gpeaks = graph_peaks(c, ran, peaks)
+    known = [p for p in gpeaks.values() if p]
     frames_run = sum(r["frames_run"] for r in res["repeats"])
     return {
         **c.to_dict(),
         "export_mode": export.mode,
         "describe": res["setup"]["describe"],
+        "validation": _validation(c, res["verdict"], ran, export),
+        "ran_as": ran,
+        "accuracy": scores,
         "pid": res["setup"]["pid"],
         "torch_loaded": any(r["torch_loaded"] for r in res["repeats"]),
         "repeat_windows": [[r["started"], r["ended"]] for r in res["repeats"]],
@@ -365,9 +494,9 @@ def make_row(res: dict, export: prepare.ExportInfo, costs: dict, peaks: list[dic
         "repeats": len(res["repeats"]),
         "frames_failed": frames_run - sum(r["frames_ok"] for r in res["repeats"]),
         "frame_issues": sorted({x for r in res["repeats"] for x in r["reasons"]})[:5],
-        "peak_gflops": peak if peak else float("nan"),
+        "peak_gflops": max(known) if known else float("nan"),
         **agg,
-        "limit": limit(agg["stages"], costs.get(graph_prec, {}), peak),
+        "limit": limit(agg["stages"], graph_costs_of(ran, costs), gpeaks),
         **(
             {"cuda_peak_mb": max(r.get("cuda_peak_mb", 0) for r in res["repeats"])}
             if c.device == "cuda"
@@ -391,6 +520,66 @@ def _scaling(args, cache: Path, recording: Path, exports: dict, logs: Path, log)
     return scaling.run(points, args.scaling_rounds, logs, v, log)
 
 
+def measure(args, configs, exports, recording: Path, cache: Path, logs: Path, log) -> tuple:
+    """Every variant's configurations measured and scored: (rows, failed, peaks, the doc's "accuracy")."""
+    pending, failed, peaks_all, files = [], [], [], {}
+    for v in args.variants:
+        mine = [c for c in configs if c.variant == v]
+        log(f"{v}: {len(mine)} configurations x {args.repeats} repeats")
+        results, peaks, fails, acc_files = run_variant(mine, exports[v], recording, args, logs, log)
+        peaks_all += peaks
+        failed += fails
+        files.update(acc_files)
+        costs = graph_costs(cache, exports[v])
+        pending += [(results[c.label], exports[v], costs) for c in mine if c.label in results]
+    scores, section = {}, None
+    if args.accuracy:
+        settings = accuracy.AccuracySettings(
+            recording, VERSION, SPLIT, args.track, Path(args.out) / "detections"
+        )
+        scores, section = accuracy.score(files, settings, log)
+    peaks = merge_peaks(peaks_all)
+    rows = [make_row(res, e, costs, peaks, scores.get(res["config"].label)) for res, e, costs in pending]
+    return rows, failed, peaks, section
+
+
+def settings_doc(args, configs: list[matrix.BenchConfig]) -> dict:
+    """The doc's "settings": the options and the planned configuration list (timed or not)."""
+    return {
+        "variants": args.variants,
+        "backends": args.backends,
+        "precisions": args.precisions,
+        "schedules": args.schedules,
+        "device": args.device,
+        "frames": args.frames,
+        "warmup": args.warmup,
+        "repeats": args.repeats,
+        "full_matrix": args.full_matrix,
+        "export_mode": prepare.QUICK if args.quick_export else prepare.VALIDATED,
+        "recording": f"generated (sparc.synth, seed {args.recording_seed}, {args.scenes} scene(s)), split {SPLIT}",
+        "reduced": args.reduced,
+        "overrides": args.overrides,
+        "checkpoints": args.checkpoints,
+        "track": args.track,
+        "accuracy": args.accuracy,
+        "configurations": [c.to_dict() for c in configs],
+    }
+
+
+def exports_doc(exports: dict[str, prepare.ExportInfo]) -> dict:
+    return {
+        v: {
+            "export_dir": str(e.export_dir),
+            "mode": e.mode,
+            "precisions": list(e.precisions),
+            "failed": dict(e.failed),
+            "notes": list(e.notes),
+            "checkpoint": str(e.checkpoint),
+        }
+        for v, e in exports.items()
+    }
+
+
 def run(args, argv: Sequence[str]) -> int:
     start = time.perf_counter()
     load_before = meta.load_average()
@@ -405,56 +594,27 @@ def run(args, argv: Sequence[str]) -> int:
 
     if load_before and load_before[0] > 1.5:
         log(f"warning: load average {load_before} (other work on the machine makes timings noisy)")
+    if args.backends is None:
+        args.backends = matrix.default_backends(args.device, importlib.util.find_spec("openvino") is not None)
     gpu = check_device(args.device, args.backends)
     configs = matrix.build_matrix(
         args.variants, args.backends, args.precisions, args.schedules, args.device, args.full_matrix
     )
-    recording = prepare.ensure_recording(cache, scenes=1, frames=max(args.frames, 3), log=log)
-    exports = prepare_exports(args, cache, recording, args.variants, log)
-    rows, failed, peaks_all = [], [], []
-    for v in args.variants:
-        log(f"{v}: {len([c for c in configs if c.variant == v])} configurations x {args.repeats} repeats")
-        results, peaks, fails = run_variant(
-            [c for c in configs if c.variant == v], exports[v], recording, args, logs, log
-        )
-        peaks_all += peaks
-        failed += fails
-        costs = graph_costs(cache, exports[v])
-        rows += [(results[c.label], exports[v], costs) for c in configs if c.label in results]
-    peaks = merge_peaks(peaks_all)
-    rows = [make_row(res, e, costs, peaks) for res, e, costs in rows]
+    recording = prepare.ensure_recording(
+        cache, scenes=args.scenes, frames=max(args.frames, 3), seed=args.recording_seed, log=log
+    )
+    exports = prepare_exports(args, cache, recording, args.variants, log, configs)
+    rows, failed, peaks, acc_section = measure(args, configs, exports, recording, cache, logs, log)
     doc = {
         "schema": report.SCHEMA_ID,
         "meta": meta.metadata_doc(list(argv), load_before),
-        "settings": {
-            "variants": args.variants,
-            "backends": args.backends,
-            "precisions": args.precisions,
-            "schedules": args.schedules,
-            "device": args.device,
-            "frames": args.frames,
-            "warmup": args.warmup,
-            "repeats": args.repeats,
-            "full_matrix": args.full_matrix,
-            "export_mode": prepare.QUICK if args.quick_export else prepare.VALIDATED,
-            "recording": f"generated (sparc.synth, seed 0), split {SPLIT}",
-            "reduced": args.reduced,
-            "overrides": args.overrides,
-        },
+        "settings": settings_doc(args, configs),
         "peaks": peaks,
         "gpu": gpu,
-        "exports": {
-            v: {
-                "export_dir": str(e.export_dir),
-                "mode": e.mode,
-                "precisions": list(e.precisions),
-                "notes": list(e.notes),
-                "checkpoint": str(e.checkpoint),
-            }
-            for v, e in exports.items()
-        },
+        "exports": exports_doc(exports),
         "rows": rows,
         "failed": failed,
+        "accuracy": acc_section,
         "ratios": report.ratios(rows),
         "scaling": None,
     }
@@ -493,7 +653,7 @@ def write_outputs(doc: dict, out: Path, plot: bool, log) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
-    for name in ("frames", "repeats"):
+    for name in ("frames", "repeats", "scenes"):
         if getattr(args, name) < 1:
             build_parser().error(f"--{name} must be >= 1")
     if not 0 <= args.warmup < args.frames:

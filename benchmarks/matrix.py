@@ -1,15 +1,24 @@
-"""Which configurations a benchmark run measures.
+"""Which configurations a benchmark run measures: the one declaration of the configuration list.
 
-A configuration is (variant, backend, precision, schedule, device). Backends on the command line:
+A configuration is (variant, backend, precision, schedule, device). `BACKEND_KINDS` below declares every
+backend once, with the precision ladder it runs:
 
-- `ort`: the exported graphs in ONNX Runtime (the CPU provider, or CUDA/TensorRT with `--device cuda`);
+- `ort`: the exported graphs in ONNX Runtime (the CPU provider, or CUDA/TensorRT with `--device cuda`),
+  ladder fp32 / fp16 / int8 / best (the runtime's `BACKEND_PRECISIONS["ort"]`);
+- `openvino`: the exported graphs compiled by OpenVINO for the CPU, ladder f32 / bf16 / int8 / best
+  (`BACKEND_PRECISIONS["openvino"]`; fp32 is OpenVINO's f32 inference precision);
 - `torch-eager`: the checkpoint's torch modules in FP32 eager mode (what a research-code user runs);
 - `torch-bf16`: bfloat16 autocast + channels_last on the CPU (the strongest torch CPU configuration);
 - `torch-fp16`: FP16 on CUDA with one stream per branch (`--device cuda` only).
 
-The default matrix keeps the run short: ONNX Runtime FP32 under every schedule, every other ORT
-precision under the last schedule given (the runtime's default, pipelined), and each torch backend
-under the first schedule (sequential: the research-code loop). `full=True` crosses everything.
+`best` is, per graph, the fastest precision that passed validation on that backend (the runtime's
+`--precision best`); the row says which precision each graph ran in.
+
+The default matrix keeps the run short: every ladder rung and torch baseline under the first schedule
+given (sequential: rungs compare with each other and with the research-code loop on clean stage
+times); the reference rung (ORT fp32) and each backend's `best` also under every other schedule (the
+schedule comparison, and the pipelined throughput of the fastest configuration). `full=True` crosses
+everything.
 """
 
 from __future__ import annotations
@@ -17,17 +26,33 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from sparc.benchmarks.errors import BenchmarkError
+from sparc.runtime.detector import BACKEND_PRECISIONS
 
-BACKENDS = ("ort", "torch-eager", "torch-bf16", "torch-fp16")
-CPU_BACKENDS = ("ort", "torch-eager", "torch-bf16")
-CUDA_BACKENDS = ("ort", "torch-eager", "torch-fp16")
-# backend -> (worker backend, torch mode, precision it runs at; None = the --precisions)
-_BACKEND_KIND = {
-    "ort": ("ort", "ort", None),
-    "torch-eager": ("torch", "eager", "fp32"),
-    "torch-bf16": ("torch", "bf16", "bf16"),
-    "torch-fp16": ("torch", "cuda-fp16", "fp16"),
+
+@dataclass(frozen=True)
+class BackendKind:
+    """How one sparc-bench backend runs."""
+
+    worker: str  # the worker's engine: "ort", "openvino" or "torch"
+    mode: str  # the torch mode (benchmarks.torch_backend.TORCH_MODES), else the engine's name
+    ladder: tuple[str, ...]  # the precisions it runs; a torch baseline has exactly one
+    devices: tuple[str, ...]  # --device values it runs on
+
+
+BACKEND_KINDS = {
+    "ort": BackendKind("ort", "ort", BACKEND_PRECISIONS["ort"], ("cpu", "cuda")),
+    "openvino": BackendKind("openvino", "openvino", BACKEND_PRECISIONS["openvino"], ("cpu",)),
+    "torch-eager": BackendKind("torch", "eager", ("fp32",), ("cpu", "cuda")),
+    "torch-bf16": BackendKind("torch", "bf16", ("bf16",), ("cpu",)),
+    "torch-fp16": BackendKind("torch", "cuda-fp16", ("fp16",), ("cuda",)),
 }
+BACKENDS = tuple(BACKEND_KINDS)
+LADDER_BACKENDS = tuple(b for b, k in BACKEND_KINDS.items() if k.worker != "torch")
+# every precision some backend runs, in ladder order (the --precisions choices)
+LADDER = tuple(dict.fromkeys(p for k in BACKEND_KINDS.values() for p in k.ladder if p != "best")) + ("best",)
+REFERENCE = ("ort", "fp32")  # the rung measured under every schedule
+CPU_BACKENDS = tuple(b for b, k in BACKEND_KINDS.items() if "cpu" in k.devices)
+CUDA_BACKENDS = tuple(b for b, k in BACKEND_KINDS.items() if "cuda" in k.devices)
 
 
 class MatrixError(BenchmarkError, ValueError):
@@ -40,7 +65,7 @@ class BenchConfig:
 
     variant: str
     backend: str  # one of BACKENDS
-    precision: str  # fp32 / fp16 (ORT graphs), bf16 / fp16 (torch autocast / half)
+    precision: str  # a rung of the backend's ladder
     schedule: str
     device: str = "cpu"
 
@@ -54,12 +79,20 @@ class BenchConfig:
         return f"{self.backend} {self.precision} {self.schedule}"
 
     @property
+    def kind(self) -> BackendKind:
+        return BACKEND_KINDS[self.backend]
+
+    @property
     def worker_backend(self) -> str:
-        return _BACKEND_KIND[self.backend][0]
+        return self.kind.worker
 
     @property
     def mode(self) -> str:
-        return _BACKEND_KIND[self.backend][1]
+        return self.kind.mode
+
+    @property
+    def is_torch(self) -> bool:
+        return self.kind.worker == "torch"
 
     def to_dict(self) -> dict:
         return {
@@ -72,6 +105,13 @@ class BenchConfig:
         }
 
 
+def default_backends(device: str, openvino_installed: bool) -> list[str]:
+    """--backends when none are given: every backend of the device (openvino only when installed)."""
+    return [
+        b for b, k in BACKEND_KINDS.items() if device in k.devices and (b != "openvino" or openvino_installed)
+    ]
+
+
 def check_backends(backends: list[str], device: str) -> None:
     allowed = CUDA_BACKENDS if device == "cuda" else CPU_BACKENDS
     bad = [b for b in backends if b not in allowed]
@@ -79,6 +119,14 @@ def check_backends(backends: list[str], device: str) -> None:
         raise MatrixError(
             f"--backends {' '.join(bad)}: not available with --device {device} (use {', '.join(allowed)})"
         )
+
+
+def _schedules_of(backend: str, precision: str, schedules: list[str], full: bool) -> list[str]:
+    if full:
+        return list(schedules)
+    if (backend, precision) == REFERENCE or (precision == "best" and backend in LADDER_BACKENDS):
+        return list(schedules)
+    return list(schedules[:1])
 
 
 def build_matrix(
@@ -89,19 +137,27 @@ def build_matrix(
     device: str = "cpu",
     full: bool = False,
 ) -> list[BenchConfig]:
-    """The configurations to measure, grouped by variant, in a stable order."""
+    """The configurations to measure, grouped by variant, in a stable order: per backend its ladder
+    rungs among `precisions` (a torch baseline runs its own precision whatever `precisions` says)."""
     check_backends(backends, device)
     if not (variants and backends and precisions and schedules):
         raise MatrixError("variants, backends, precisions and schedules must each name at least one")
     out: list[BenchConfig] = []
     for v in variants:
         for b in backends:
-            fixed = _BACKEND_KIND[b][2]
-            if fixed is not None:  # torch: one precision of its own
-                for s in schedules if full else schedules[:1]:
-                    out.append(BenchConfig(v, b, fixed, s, device))
-                continue
-            for p in precisions:
-                use = schedules if full or p == precisions[0] else schedules[-1:]
-                out += [BenchConfig(v, b, p, s, device) for s in use]
+            kind = BACKEND_KINDS[b]
+            rungs = kind.ladder if kind.worker == "torch" else [p for p in kind.ladder if p in precisions]
+            for p in rungs:
+                out += [BenchConfig(v, b, p, s, device) for s in _schedules_of(b, p, schedules, full)]
     return out
+
+
+def export_precisions(configs: list[BenchConfig], graph_precisions: tuple[str, ...]) -> tuple[str, ...]:
+    """The graph precisions an export needs for `configs` (fp32 always: OpenVINO f32/bf16 compile the fp32
+    graphs and the torch baselines share their interface); `best` asks for every graph precision."""
+    want = {"fp32"}
+    for c in configs:
+        if c.is_torch:
+            continue
+        want |= set(graph_precisions) if c.precision == "best" else {c.precision}
+    return tuple(p for p in graph_precisions if p in want)

@@ -1,8 +1,16 @@
 """The benchmark's outputs: the results JSON (with its schema), the markdown tables and the ratios.
 
 JSON: one document, `SCHEMA_ID`, with "meta" (machine, CPU flags, versions, git commit, date, command,
-load), "settings", "peaks", "exports", "rows" (one per configuration; every statistic a number),
-"failed", "ratios", "scaling" and "gpu". `check_schema(doc)` lists every missing or mistyped field.
+load), "settings" (with "configurations": the planned list, timed or not), "peaks", "exports", "rows"
+(one per timed configuration; every statistic a number; its "validation" verdict, "ran_as" per graph
+and "accuracy": NDS/mAP/AMOTA or null), "failed" (configurations not timed, with why: "skipped" ones
+were ruled out by the export's validation), "accuracy" (the scorers and the recording, or null),
+"ratios", "scaling" and "gpu". `check_schema(doc)` lists every missing or mistyped field.
+
+Markdown: the precision ladder first (every planned configuration in the declared order, with its
+validation, what each graph ran in, frame latency, the ratio to torch eager FP32 and the accuracy
+columns), then the per-stage latency, ratios, the limit (FLOPs and fraction of peak), scaling and every
+statistic.
 """
 
 from __future__ import annotations
@@ -10,6 +18,7 @@ from __future__ import annotations
 import math
 from numbers import Real
 
+from sparc.benchmarks.ladder import ran_as_text
 from sparc.benchmarks.stats import GRAPH_STAGES, ratio
 
 SCHEMA_ID = "sparc-bench/1"
@@ -49,7 +58,11 @@ ROW = {
     "concurrency_saved": STATS,
     "throughput_fps": {"mean": NUM, "noise_min": NUM, "noise_max": NUM},
     "limit": {"*": LIMIT},
+    "validation": {"status": STR, "detail": STR, "agreement": STR},
+    "ran_as": {"*": STR},
 }
+ROW_ACCURACY = {"results": STR, "frames": INT, "NDS": NUM, "mAP": NUM}
+ACCURACY = {"recording": STR, "split": STR, "scorers": {"detection": STR}, "labelled": BOOL, "note": STR}
 RATIO = {
     "name": STR,
     "variant": STR,
@@ -90,6 +103,7 @@ SCHEMA = {
         "full_matrix": BOOL,
         "export_mode": STR,
         "recording": STR,
+        "configurations": [{"label": STR, "variant": STR, "backend": STR, "precision": STR, "schedule": STR}],
     },
     "peaks": [{"engine": STR, "precision": STR, "device": STR, "gflops": NUM, "n": INT}],
     "exports": {"*": {"export_dir": STR, "mode": STR, "precisions": [STR], "notes": [STR]}},
@@ -149,8 +163,22 @@ def check_schema(doc, schema=None, path: str = "") -> list[str]:
             problems.append(f"{path}/{key}: missing")
         else:
             problems += check_schema(doc[key], sub, f"{path}/{key}")
-    if path == "" and schema is SCHEMA and doc.get("scaling") is not None:
+    if path == "" and schema is SCHEMA:
+        problems += _optional_parts(doc)
+    return problems
+
+
+def _optional_parts(doc: dict) -> list[str]:
+    """The parts that may be null: scaling, the accuracy section and each row's accuracy."""
+    problems = []
+    if doc.get("scaling") is not None:
         problems += check_schema(doc["scaling"], SCALING, "/scaling")
+    if doc.get("accuracy") is not None:
+        problems += check_schema(doc["accuracy"], ACCURACY, "/accuracy")
+    for i, r in enumerate(doc.get("rows", [])):
+        acc = r.get("accuracy") if isinstance(r, dict) else None
+        if acc is not None and "error" not in acc:
+            problems += check_schema(acc, ROW_ACCURACY, f"/rows[{i}]/accuracy")
     return problems
 
 
@@ -274,22 +302,47 @@ def ratios(rows: list[dict]) -> list[dict]:
                         f"ORT FP32 frame latency sequential / {sched}",
                     )
                 )
-        fp16 = next(
-            (r for r in rows if r["variant"] == v and r["backend"] == "ort" and r["precision"] == "fp16"),
-            None,
-        )
-        fp32 = fp16 and _find(rows, v, "ort", "fp32", fp16["schedule"])
-        if fp16 and fp32:
+        out += ladder_ratios(rows, v, eager, bf16)
+    return out
+
+
+def validated(row: dict) -> bool:
+    """The row's graphs passed validation on its backend (only such rows count as speed-ups)."""
+    return row.get("validation", {}).get("status") == "passed"
+
+
+def ladder_ratios(rows: list[dict], v: str, eager: dict | None, bf16: dict | None) -> list[dict]:
+    """Speed-ups of the validated rungs of variant v: each vs ORT fp32 on its schedule, the fastest vs
+    the torch baselines (frame latency), and pipelined vs sequential of each backend's best."""
+    mine = [r for r in rows if r["variant"] == v and validated(r) and r["frame_latency"]["n"] > 0]
+    out = []
+    for r in mine:
+        ref = _find(rows, v, "ort", "fp32", r["schedule"])
+        if ref and ref is not r:
             out.append(
                 _ratio_row(
-                    "ORT fp16 vs fp32",
+                    f"{r['backend']} {r['precision']} vs ORT fp32 ({r['schedule']})",
                     v,
-                    "frame_wall",
-                    fp32,
-                    fp16,
-                    f"ORT frame wall FP32 / FP16, {fp16['schedule']} (> 1: FP16 is faster)",
+                    "frame_latency",
+                    ref,
+                    r,
+                    f"ORT fp32 frame latency / {r['label']} (> 1: the rung is faster)",
                 )
             )
+    fastest = min(mine, key=lambda r: r["frame_latency"]["p50"], default=None)
+    for name, base in (("torch eager", eager), ("torch bf16", bf16)):
+        if fastest and base:
+            meaning = (
+                f"{base['label']} frame latency / the fastest validated configuration's ({fastest['label']})"
+            )
+            out.append(_ratio_row(f"fastest validated vs {name}", v, "frame_latency", base, fastest, meaning))
+    for b in dict.fromkeys(r["backend"] for r in mine):
+        seq, pipe = _find(rows, v, b, "best", "sequential"), _find(rows, v, b, "best", "pipelined")
+        if seq and pipe and validated(seq) and validated(pipe):
+            meaning = (
+                f"{b} best frame wall sequential / pipelined (> 1: pipelined gives more frames per second)"
+            )
+            out.append(_ratio_row(f"{b} best: pipelined vs sequential", v, "frame_wall", seq, pipe, meaning))
     return out
 
 
@@ -324,6 +377,67 @@ def _pre_ms(row: dict) -> dict | None:
         "noise_min": total - big["p50"] + big["noise_min"],
         "noise_max": total - big["p50"] + big["noise_max"],
     }
+
+
+def _acc_cell(acc: dict | None, key: str, digits: int = 3) -> str:
+    if not acc or key not in acc:
+        return "-"
+    return _f(acc[key], digits)
+
+
+def _ladder_line(c: dict, row: dict | None, miss: dict | None, eager: dict | None) -> str:
+    """One configuration of the plan: its row, or why it was not timed."""
+    head = f"| {c['variant']} | {c['backend']} | {c['precision']} | {c['schedule']} |"
+    if row is None:
+        status = (miss or {}).get("validation") or "error"
+        why = (miss or {}).get("error", "not run")
+        return f"{head} {status}: {why[:160]} | - | not timed | - | - | - | - | - | - |"
+    val, acc = row["validation"], row.get("accuracy")
+    speed = "-"
+    if eager is not None and row["frame_latency"]["n"]:
+        speed = f"{_f(eager['frame_latency']['p50'] / row['frame_latency']['p50'], 2)}x"
+    return (
+        f"{head} {val['status']} | {ran_as_text(row['ran_as'])} | {_cell(row['frame_latency'])} | "
+        f"{_cell(row['frame_wall'])} | {speed} | {_acc_cell(acc, 'NDS')} | {_acc_cell(acc, 'mAP')} | "
+        f"{_acc_cell(acc, 'AMOTA')} | {val['agreement']} |"
+    )
+
+
+def ladder_header(section: dict | None) -> list[str]:
+    """Which scorer each accuracy column uses, on what."""
+    if section is None:
+        return ["Accuracy columns not measured (--no-accuracy)."]
+    if not section["labelled"]:
+        return [f"Accuracy columns empty: {section['note']}."]
+    scorers = section["scorers"]
+    lines = [
+        f"NDS, mAP: {scorers['detection']}, on {section.get('samples', '?')} samples "
+        f"({section.get('gt_boxes', '?')} GT boxes) of split {section['split']} of {section['recording']}."
+    ]
+    if "tracking" in scorers:
+        lines.append(f"AMOTA: {scorers['tracking']}, on the same samples.")
+    else:
+        lines.append("AMOTA: tracking off (sparc-bench --track).")
+    return lines
+
+
+def ladder_table(doc: dict) -> list[str]:
+    """Every planned configuration (settings.configurations, the declared order) with validation, what
+    ran, frame latency, the speed-up over torch eager FP32 and the accuracy columns."""
+    rows = {r["label"]: r for r in doc["rows"]}
+    missing = {f["label"]: f for f in doc["failed"]}
+    head = (
+        "| variant | backend | precision | schedule | validation | ran as | frame latency p50 ms | "
+        "frame wall p50 ms | vs torch eager | NDS | mAP | AMOTA | agreement with torch FP32 (export) |"
+    )
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for c in doc["settings"].get("configurations", []):
+        row = rows.get(c["label"])
+        eager = _find(doc["rows"], c["variant"], "torch-eager", schedule="sequential") or _find(
+            doc["rows"], c["variant"], "torch-eager"
+        )
+        lines.append(_ladder_line(c, row, missing.get(c["label"]), eager))
+    return lines
 
 
 def latency_table(rows: list[dict]) -> list[str]:
@@ -447,8 +561,24 @@ def markdown(doc: dict) -> str:
     for v, e in doc["exports"].items():
         out.append(
             f"- export {v}: {e['mode']}, precisions {', '.join(e['precisions'])}"
+            + (f"; failed validation: {', '.join(e['failed'])}" if e.get("failed") else "")
             + (f"; {'; '.join(e['notes'])}" if e["notes"] else "")
         )
+    out += [
+        "",
+        "## Precision ladder",
+        "",
+        "Every configuration of the run, in the order benchmarks/matrix.py declares them. validation: "
+        "passed (the rung's graphs passed the export's validation on that backend), not validated "
+        "(timed, never counted as a speed-up), failed / not exported (not timed). best: per graph the "
+        "fastest precision that passed (ran as). vs torch eager: torch eager FP32 frame latency / the "
+        "row's. Agreement: the export's detection-level check of the ONNX Runtime chain against torch "
+        "FP32 (OpenVINO: per-graph tensor checks only).",
+        "",
+        *ladder_header(doc.get("accuracy")),
+        "",
+    ]
+    out += ladder_table(doc)
     out += [
         "",
         "## Per-stage latency",

@@ -7,14 +7,19 @@ interleave repeats of several configurations that are all loaded at once.
 Protocol: one JSON command per line on stdin, one reply per command on stdout as a line
 `@@sparc-bench <json>` (other output is ignored by the coordinator). Commands:
 
-- `{"op": "setup", "config": {...}}`: build a `sparc.runtime.Detector` (ONNX Runtime, or one of the
-  benchmark's torch modes as its backend) and open the recording with `open_recording`;
+- `{"op": "setup", "config": {...}}`: build a `sparc.runtime.Detector` (ONNX Runtime, OpenVINO, or one
+  of the benchmark's torch modes as its backend; `"track": true` adds the tracker) and open the
+  recording with `open_recording`;
 - `{"op": "repeat"}`: run the configured frames through `Detector.run` with a fresh memory and
   `Timings`; reply with the per-frame stage times (ms) after the warm-up frames and the peak RSS;
 - `{"op": "graph", "graph": NAME, "reps": N, "points": P, "warmup": W}`: time one graph N times after W
   untimed calls on a seeded random frame with P valid radar points (the scaling sweep); reply with
   the durations (ms);
-- `{"op": "peak"}`: the matrix-multiply peak of this backend's engine and precision (GFLOP/s);
+- `{"op": "accuracy", "results": PATH, "tracks": PATH | null}`: every frame of the recording split
+  through `Detector.run` (a fresh memory, untimed), the detections written to PATH as a nuScenes
+  submission (`ResultsWriter`, as sparc-run writes them) and, with tracking, the tracks to "tracks";
+- `{"op": "peak"}`: the matrix-multiply peaks of the engines and precisions this configuration's graphs
+  run in (GFLOP/s), as {"peaks": [...]};
 - `{"op": "quit"}`.
 """
 
@@ -82,18 +87,20 @@ class Worker:
     def _detector(self, config: dict):
         from sparc.runtime.detector import Detector, DetectorConfig
 
-        warmup = int(config.get("warmup", 1))
-        if config["backend"] == "ort":
+        warmup, track = int(config.get("warmup", 1)), bool(config.get("track"))
+        if config["backend"] in ("ort", "openvino"):
             # cpu: the CPU provider alone; cuda: TensorRT and/or CUDA (whichever this build has), then CPU
+            # (OpenVINO's graphs that failed there run in ORT's CPU provider)
             providers = config.get("providers") or (["cpu"] if config["device"] == "cpu" else "auto")
             return Detector.from_export(
                 config["export_dir"],
-                backend="ort",
+                backend=config["backend"],
                 precision=config["precision"],
                 schedule=config["schedule"],
                 threads=config.get("threads") or None,
                 providers=providers,
                 warmup=warmup,
+                track=track,
             )
         from sparc.benchmarks.torch_backend import make_torch_backend
         from sparc.runtime.manifest import Manifest
@@ -105,7 +112,9 @@ class Worker:
         return Detector(
             manifest,
             backend,
-            DetectorConfig(backend="torch", precision=precision, schedule=config["schedule"], warmup=warmup),
+            DetectorConfig(
+                backend="torch", precision=precision, schedule=config["schedule"], warmup=warmup, track=track
+            ),
         )
 
     def repeat(self) -> dict:
@@ -133,6 +142,28 @@ class Worker:
             "torch_loaded": "torch" in sys.modules,
             "load_average": os.getloadavg()[0],
             **self._device_memory(),
+        }
+
+    def accuracy(self, results: str, tracks: str | None = None) -> dict:
+        """Every frame of the recording through the Detector with a fresh memory, the detections to the
+        nuScenes submission `results` (and the tracks to `tracks`); the benchmark scores the files."""
+        from sparc.runtime.results import ResultsWriter, submission_meta
+
+        det = self.detector
+        det.reset(timings=True)
+        start = time.perf_counter()
+        with ResultsWriter(results, submission_meta()) as sink:
+            if tracks and det.tracker is not None:
+                with ResultsWriter(tracks, submission_meta()) as track_sink:
+                    frames = sum(1 for _ in det.run(self.source, sink=sink, track_sink=track_sink))
+            else:
+                frames, tracks = sum(1 for _ in det.run(self.source, sink=sink)), None
+        det.reset(timings=True)
+        return {
+            "frames": frames,
+            "results": results,
+            "tracks": tracks,
+            "seconds": time.perf_counter() - start,
         }
 
     def _device_memory(self) -> dict:
@@ -178,26 +209,22 @@ class Worker:
         return frame
 
     def peak(self) -> dict:
+        """{"peaks": [{"engine", "precision", "device", "gflops", "n", "by_size"}]}: one per engine and
+        precision this configuration's graphs run in (OpenVINO `best` may mix several)."""
         from sparc.benchmarks import peak as pk
         from sparc.runtime.sessions import cpu_cores
 
         c, threads = self.config, cpu_cores()
-        if c["backend"] == "ort":
-            # the CPU provider's peak (in GPU mode the GPU's peak comes from the torch worker)
-            return {
-                "engine": "onnxruntime",
-                "precision": c["precision"],
-                "device": "cpu",
-                **pk.best_peak(pk.ort_matmul_peak, precision=c["precision"], threads=threads),
-            }
-        dtype = {"eager": "float32", "bf16": "bfloat16", "cuda-fp16": "float16"}[c["mode"]]
-        device = c["device"]
-        return {
-            "engine": "torch",
-            "precision": dtype,
-            "device": device,
-            **pk.best_peak(pk.torch_matmul_peak, dtype=dtype, threads=threads, device=device),
-        }
+        if c["backend"] == "torch":
+            dtype = {"eager": "float32", "bf16": "bfloat16", "cuda-fp16": "float16"}[c["mode"]]
+            best = pk.best_peak(pk.torch_matmul_peak, dtype=dtype, threads=threads, device=c["device"])
+            return {"peaks": [{"engine": "torch", "precision": dtype, "device": c["device"], **best}]}
+        out = []  # the CPU's peaks (in GPU mode the GPU's peak comes from the torch worker)
+        for engine, precision in sorted(set(pk.engines_of(self.detector.describe()))):
+            fn = pk.ort_matmul_peak if engine == "onnxruntime" else pk.openvino_matmul_peak
+            best = pk.best_peak(fn, precision=precision, threads=threads)
+            out.append({"engine": engine, "precision": precision, "device": "cpu", **best})
+        return {"peaks": out}
 
     def handle(self, cmd: dict) -> dict:
         op = cmd.get("op")
@@ -207,6 +234,8 @@ class Worker:
             return self.repeat()
         if op == "graph":
             return self.graph(cmd["graph"], int(cmd["reps"]), int(cmd["points"]), int(cmd.get("warmup", 1)))
+        if op == "accuracy":
+            return self.accuracy(cmd["results"], cmd.get("tracks"))
         if op == "peak":
             return self.peak()
         raise ValueError(f"unknown op {op!r}")

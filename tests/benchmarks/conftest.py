@@ -2,12 +2,14 @@
 
 Checkpoint, quick (graph-only) exports, sweep exports and the recording are cached in pytest's cache under
 a key of the model/exporter sources (prepare.source_key), so a re-run with unchanged code only measures.
-The run itself is small: 3 configurations x 2 repeats of 2 frames, and a sweep of 2 points per axis
-(one of each is the base export, so one extra export per axis).
+The run itself is small: 3 configurations (4 with OpenVINO installed) x 2 repeats of 2 frames, an
+untimed accuracy pass of each over the 3-frame recording, and a sweep of 2 points per axis (one of each
+is the base export, so one extra export per axis).
 """
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import shutil
 import subprocess
@@ -16,6 +18,9 @@ from pathlib import Path
 
 import pytest
 
+# OpenVINO's fp32 rung of the quick (unvalidated) export, when the extra is installed
+OPENVINO = importlib.util.find_spec("openvino") is not None
+BENCH_BACKENDS = ("ort", *(("openvino",) if OPENVINO else ()), "torch-eager")
 BENCH_ARGS = (
     "--variants",
     "tiny",
@@ -24,8 +29,7 @@ BENCH_ARGS = (
     "--set",
     "max_radar_points=1024",
     "--backends",
-    "ort",
-    "torch-eager",
+    *BENCH_BACKENDS,
     "--precisions",
     "fp32",
     "--schedules",

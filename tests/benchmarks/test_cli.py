@@ -10,7 +10,7 @@ import pytest
 
 from sparc.benchmarks.report import check_schema
 
-from .conftest import bench
+from .conftest import OPENVINO, bench
 
 
 def _ok(bench_run) -> dict:
@@ -25,7 +25,14 @@ def test_benchmark_runs_end_to_end_and_writes_json_markdown_and_png(bench_run):
     assert (out / "results.json").stat().st_size > 0
     assert (out / "breakdown.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     md = (out / "results.md").read_text()
-    for section in ("## Per-stage latency", "## Ratios", "## The limit", "## Scaling", "## All statistics"):
+    for section in (
+        "## Precision ladder",
+        "## Per-stage latency",
+        "## Ratios",
+        "## The limit",
+        "## Scaling",
+        "## All statistics",
+    ):
         assert section in md
 
 
@@ -36,10 +43,10 @@ def test_results_json_matches_its_schema(bench_run):
 def test_every_configuration_of_the_matrix_has_a_row(bench_run):
     doc = _ok(bench_run)
     labels = sorted(r["label"] for r in doc["rows"])
-    assert labels == sorted(
-        ["tiny ort fp32 sequential", "tiny ort fp32 pipelined", "tiny torch-eager fp32 sequential"]
-    )
+    want = ["tiny ort fp32 sequential", "tiny ort fp32 pipelined", "tiny torch-eager fp32 sequential"]
+    assert labels == sorted(want + (["tiny openvino fp32 sequential"] if OPENVINO else []))
     assert doc["failed"] == []
+    assert [c["label"] for c in doc["settings"]["configurations"]] == [r["label"] for r in doc["rows"]]
 
 
 def test_every_row_measured_every_repeat_after_warmup(bench_run):
@@ -54,7 +61,9 @@ def test_each_configuration_ran_in_its_own_process_and_ort_workers_never_loaded_
     rows = _ok(bench_run)["rows"]
     pids = [r["pid"] for r in rows]
     assert len(set(pids)) == len(pids) and os.getpid() not in pids
-    assert [r["torch_loaded"] for r in rows if r["backend"] == "ort"] == [False, False]
+    assert [r["torch_loaded"] for r in rows if r["backend"] in ("ort", "openvino")] == [False] * (
+        3 if OPENVINO else 2
+    )
     assert [r["torch_loaded"] for r in rows if r["backend"] == "torch-eager"] == [True]
 
 

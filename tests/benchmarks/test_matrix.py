@@ -10,16 +10,22 @@ from sparc.benchmarks.matrix import MatrixError, build_matrix
 SCHEDULES = ["sequential", "concurrent", "pipelined"]
 
 
-def test_default_matrix_ort_fp32_every_schedule_fp16_last_schedule_torch_first():
-    got = [
-        c.short
-        for c in build_matrix(["tiny"], ["ort", "torch-eager", "torch-bf16"], ["fp32", "fp16"], SCHEDULES)
-    ]
+def test_default_matrix_ort_fp32_and_best_every_schedule_other_rungs_and_torch_first():
+    backends = ["ort", "openvino", "torch-eager", "torch-bf16"]
+    got = [c.short for c in build_matrix(["tiny"], backends, ["fp32", "fp16", "bf16", "best"], SCHEDULES)]
     assert got == [
         "ort fp32 sequential",
         "ort fp32 concurrent",
         "ort fp32 pipelined",
-        "ort fp16 pipelined",
+        "ort fp16 sequential",
+        "ort best sequential",
+        "ort best concurrent",
+        "ort best pipelined",
+        "openvino fp32 sequential",
+        "openvino bf16 sequential",
+        "openvino best sequential",
+        "openvino best concurrent",
+        "openvino best pipelined",
         "torch-eager fp32 sequential",
         "torch-bf16 bf16 sequential",
     ]
