@@ -202,7 +202,8 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="BAG",
         help="also write the detections as a ROS 2 bag (MCAP): per frame a MarkerArray and a "
-        "Detection3DArray plus the inputs' transforms (runtime/ros/bagout.py; pip install 'sparc-deploy[ros]')",
+        "Detection3DArray plus the inputs' transforms, and with --track the tracks on /sparc/tracks "
+        "(Detection3D.id = tracking_id) (runtime/ros/bagout.py; pip install 'sparc-deploy[ros]')",
     )
     out.add_argument(
         "--render",
@@ -399,19 +400,22 @@ def run(args) -> int:
     frames = (f for i, f in zip(range(total), source))
     bar = tqdm(total=total, unit="frame", disable=True if args.no_progress else None, file=sys.stderr)
     writer = ResultsWriter(args.out, submission_meta()).open()
+    tracks = ResultsWriter(_tracks_path(args), submission_meta()).open() if args.track else None
+    track_sink = tracks
     if args.bag_out:  # the detections bag: a second sink beside the submission, fed the same boxes
         from sparc.runtime.ros.bagout import DetectionsBagWriter, Sinks
 
         bag = DetectionsBagWriter(args.bag_out).open()
         frames, writer = bag.track(frames), Sinks(writer, bag)
-    tracks = ResultsWriter(_tracks_path(args), submission_meta()).open() if args.track else None
+        if tracks is not None:  # and the tracks, with their ids, beside the tracking submission
+            track_sink = Sinks(tracks, bag.tracks_sink())
     render = _Render(args) if args.render else None
     if render is not None:
         frames = render.keep(frames)
     ended = "complete"
     previous = _install_stop_handlers(det)
     try:
-        with contextlib.closing(det.run(frames, sink=writer, track_sink=tracks)) as results:
+        with contextlib.closing(det.run(frames, sink=writer, track_sink=track_sink)) as results:
             for dets in results:
                 if render is not None:
                     with det.timings.stage("render", dets.index):

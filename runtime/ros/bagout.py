@@ -5,10 +5,15 @@ scene start (base_link -> every camera and radar of the frame), /sparc/detection
 (visualization_msgs MarkerArray in the map frame: a DELETEALL, then per box a CUBE coloured by class, an
 ARROW of its velocity and a TEXT with class and score) and /sparc/detections (vision_msgs
 Detection3DArray in the map frame). The boxes are the submission boxes of the frame (global frame),
-so the markers sit where the results JSON says.
+so the markers sit where the results JSON says. With tracking (`sparc-run --bag-out BAG --track`) also
+/sparc/tracks: a Detection3DArray per frame of the frame's tracks (the tracking submission's boxes), each
+Detection3D's standard `id` field holding the track's `tracking_id` and its hypothesis the
+tracking_name/tracking_score. A topic of their own, because the tracker keeps only the tracked classes
+above its score threshold: /sparc/detections stays exactly the results JSON (ids there are the box's
+index in the frame).
 
     bag = DetectionsBagWriter("out_bag").open()
-    for dets in det.run(bag.track(frames), sink=bag): ...
+    for dets in det.run(bag.track(frames), sink=bag, track_sink=bag.tracks_sink()): ...
     bag.close()
 """
 
@@ -27,6 +32,7 @@ from sparc.runtime.ros import msgs as M
 
 MARKERS_TOPIC = "/sparc/detections/markers"
 DETECTIONS_TOPIC = "/sparc/detections"
+TRACKS_TOPIC = "/sparc/tracks"
 MARKERS_TYPE = "visualization_msgs/msg/MarkerArray"
 DETECTIONS_TYPE = "vision_msgs/msg/Detection3DArray"
 # RGB per nuScenes class (a qualitative palette); other names get grey
@@ -100,6 +106,18 @@ class DetectionsBagWriter:
         self._put(MARKERS_TOPIC, MARKERS_TYPE, us, markers(us, boxes, self.map_frame))
         self._put(DETECTIONS_TOPIC, DETECTIONS_TYPE, us, detections(us, boxes, self.map_frame))
         self.frames_written += 1
+
+    def add_tracks(self, sample_token: str, tracks: list[dict]) -> None:
+        """The frame's tracks (tracking submission dicts) as a Detection3DArray on TRACKS_TOPIC."""
+        if sample_token not in self._frames:
+            raise BagOutError(f"sample {sample_token}: its frame did not pass through track()")
+        us, _ = self._frames[sample_token]
+        self._put(TRACKS_TOPIC, DETECTIONS_TYPE, us, track_detections(us, tracks, self.map_frame))
+
+    def tracks_sink(self) -> _TracksSink:
+        """A results sink (`add(sample_token, tracks)`) for `Detector.run(track_sink=...)` writing
+        into this bag; closing it leaves the bag open (the bag is closed as the detections sink)."""
+        return _TracksSink(self)
 
     def close(self) -> None:
         if self._writer is not None:
@@ -197,36 +215,57 @@ def markers(us: int, boxes: list[dict], frame_id: str = "map"):
     return M.msg("visualization_msgs/msg/MarkerArray", markers=out)
 
 
+def _detection3d(hdr, box: dict, class_id: str, score: float, ident: str):
+    """One vision_msgs Detection3D: one hypothesis, centre pose and size (x = l), `id` = ident."""
+    pose = _pose(box["translation"], box["rotation"])
+    w, length, h = box["size"]
+    hyp = M.msg(
+        "vision_msgs/msg/ObjectHypothesisWithPose",
+        hypothesis=M.msg("vision_msgs/msg/ObjectHypothesis", class_id=class_id, score=float(score)),
+        pose=M.msg("geometry_msgs/msg/PoseWithCovariance", pose=pose, covariance=np.zeros(36)),
+    )
+    return M.msg(
+        "vision_msgs/msg/Detection3D",
+        header=hdr,
+        results=[hyp],
+        bbox=M.msg(
+            "vision_msgs/msg/BoundingBox3D",
+            center=pose,
+            size=M.msg("geometry_msgs/msg/Vector3", x=float(length), y=float(w), z=float(h)),
+        ),
+        id=ident,
+    )
+
+
 def detections(us: int, boxes: list[dict], frame_id: str = "map"):
-    """Detection3DArray: per box its class and score (one hypothesis), centre pose and size (x = l)."""
+    """Detection3DArray of submission boxes: per box its class and score, id = its index in the frame."""
     hdr = M.header(us, frame_id)
-    dets = []
-    for i, b in enumerate(boxes):
-        pose = _pose(b["translation"], b["rotation"])
-        w, length, h = b["size"]
-        hyp = M.msg(
-            "vision_msgs/msg/ObjectHypothesisWithPose",
-            hypothesis=M.msg(
-                "vision_msgs/msg/ObjectHypothesis",
-                class_id=b["detection_name"],
-                score=float(b["detection_score"]),
-            ),
-            pose=M.msg("geometry_msgs/msg/PoseWithCovariance", pose=pose, covariance=np.zeros(36)),
-        )
-        dets.append(
-            M.msg(
-                "vision_msgs/msg/Detection3D",
-                header=hdr,
-                results=[hyp],
-                bbox=M.msg(
-                    "vision_msgs/msg/BoundingBox3D",
-                    center=pose,
-                    size=M.msg("geometry_msgs/msg/Vector3", x=float(length), y=float(w), z=float(h)),
-                ),
-                id=str(i),
-            )
-        )
+    dets = [
+        _detection3d(hdr, b, b["detection_name"], b["detection_score"], str(i)) for i, b in enumerate(boxes)
+    ]
     return M.msg(DETECTIONS_TYPE, header=hdr, detections=dets)
+
+
+def track_detections(us: int, tracks: list[dict], frame_id: str = "map"):
+    """Detection3DArray of tracking boxes: per track its tracking_name and score, id = its tracking_id."""
+    hdr = M.header(us, frame_id)
+    dets = [
+        _detection3d(hdr, t, t["tracking_name"], t["tracking_score"], str(t["tracking_id"])) for t in tracks
+    ]
+    return M.msg(DETECTIONS_TYPE, header=hdr, detections=dets)
+
+
+class _TracksSink:
+    """`DetectionsBagWriter.tracks_sink()`: add() writes the tracks, close() is left to the bag."""
+
+    def __init__(self, bag: DetectionsBagWriter) -> None:
+        self.bag = bag
+
+    def add(self, sample_token: str, tracks: list[dict]) -> None:
+        self.bag.add_tracks(sample_token, tracks)
+
+    def close(self) -> None:
+        pass
 
 
 class Sinks:
