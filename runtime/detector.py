@@ -20,6 +20,7 @@ from __future__ import annotations
 import logging
 import os
 import threading
+from collections import deque
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -91,6 +92,11 @@ class DetectorConfig:
     # and Detections.tracks; tracker: its settings (None: CenterPoint's, with this config's max_gap).
     track: bool = False
     tracker: TrackerConfig | None = None
+    # Frames whose records the Detector holds: None = every frame (sparc-run, which writes the per-frame
+    # report at the end); N = the latest N frame statuses and N..2N frames' timing spans, older frames
+    # folded into the timing statistics (n, mean, max exact over all frames; percentiles over a uniform
+    # sample of N frames, summary()["percentile_frames"]), for a Detector running for hours.
+    history_frames: int | None = None
 
     def check(self) -> DetectorConfig:
         """Itself with the schedule as an enum; RunError naming a bad option."""
@@ -111,6 +117,8 @@ class DetectorConfig:
             raise RunError(f"max_gap={self.max_gap}: use a positive number of seconds")
         if self.warmup < 0:
             raise RunError(f"warmup={self.warmup}: use 0 or more frames")
+        if self.history_frames is not None and self.history_frames < 1:
+            raise RunError(f"history_frames={self.history_frames}: use 1 or more frames, or None for all")
         if self.decode not in DECODE_SCALES:
             raise RunError(f"decode={self.decode!r}: use one of {list(DECODE_SCALES)}")
         if self.radar_format not in RADAR_READERS:
@@ -128,7 +136,7 @@ class _Loop:
 
     state: MemoryState
     timings: Timings
-    statuses: list[FrameStatus] = field(default_factory=list)
+    statuses: list[FrameStatus] | deque[FrameStatus] = field(default_factory=list)  # deque: bounded
     next_index: int = 0
 
 
@@ -191,6 +199,7 @@ class Detector:
         track: bool = False,
         tracker: TrackerConfig | None = None,
         intrinsic_scale: float = 1.0,
+        history_frames: int | None = None,
     ) -> Detector:
         """Loads EXPORT_DIR (manifest.json and graphs written by sparc-export) and opens its sessions.
 
@@ -220,6 +229,7 @@ class Detector:
             track=track,
             tracker=tracker,
             intrinsic_scale=intrinsic_scale,
+            history_frames=history_frames,
         ).check()
         manifest = Manifest.load(export_dir)
         resolved = resolve_providers(list(options.providers))
@@ -252,8 +262,10 @@ class Detector:
 
     @property
     def statuses(self) -> list[FrameStatus]:
-        """What happened to each frame run so far (the report's "frames")."""
-        return self._loop.statuses
+        """What happened to each frame run so far (the report's "frames"; with history_frames=N, the
+        latest N frames)."""
+        held = self._loop.statuses
+        return held if isinstance(held, list) else list(held)
 
     def step(self, frame) -> Detections:
         """One frame in (from a recording or `Frame.from_arrays`), its detections out; the temporal
@@ -333,9 +345,11 @@ class Detector:
     _last: Runner | None = None
 
     def _new_loop(self) -> _Loop:
+        bound = self.options.history_frames
         return _Loop(
             MemoryState(self.backend.specs["fusion_decoder"], self.options.max_gap),
-            Timings(self.options.warmup),
+            Timings(self.options.warmup, history=bound),
+            [] if bound is None else deque(maxlen=bound),
         )
 
     def _warn_views_dropped(self, dets: Detections) -> None:

@@ -330,6 +330,7 @@ def summarize_rows(rows: list[dict], measured: list[bool], warmup: int) -> dict:
         "warmup_applied": any(measured) and len(measured_rows) < len([r for r in rows if r]),
         "frames": len([r for r in rows if r]),
         "frames_measured": len(measured_rows),
+        "percentile_frames": len(measured_rows),
         "stages": {n: stats_ms([r[n] for r in measured_rows if n in r]) for n in names},
         **{d: stats_ms([r[d] for r in measured_rows if d in r]) for d in DERIVED},
     }

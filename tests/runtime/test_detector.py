@@ -178,6 +178,25 @@ def test_unknown_option_raises_run_error(dummy_export):
         Detector.from_export(dummy_export, max_boxes=501)
 
 
+def test_history_frames_bounds_the_held_records_and_the_summary_counts_all(dummy_export, small_recording):
+    with Detector.from_export(dummy_export, schedule="pipelined", providers="cpu", history_frames=3) as det:
+        frames = list(_recording(det, small_recording))
+        for _ in range(8):
+            list(det.run(frames))
+        total = 8 * len(frames)
+        spans_per_frame = len(det.timings.spans) / len(det.timings.done)
+        assert len(det.statuses) == 3 and len(det.timings.done) < 6 and spans_per_frame < 20
+        assert len(det.timings._folded.sample) == 3
+        s = det.timings.summary()
+        assert s["frames"] == total and s["frames_measured"] == total - 1 and s["percentile_frames"] == 3
+        assert s["stages"]["read"]["n"] == total - 1
+
+
+def test_history_frames_below_one_raises_run_error(dummy_export):
+    with pytest.raises(RunError, match="history_frames"):
+        Detector.from_export(dummy_export, history_frames=0)
+
+
 def test_unknown_scene_raises_recording_error(dummy_det, small_recording):
     with pytest.raises(RecordingError, match="scene-9999"):
         open_recording(small_recording, "v1.0-mini", config=dummy_det, scenes=["scene-9999"])

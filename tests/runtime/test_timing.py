@@ -127,3 +127,62 @@ def test_trace_has_one_event_per_span_on_its_thread_row(tmp_path):
     assert cam["dur"] == pytest.approx(30000) and cam["args"] == {"frame": 0, "sample": "tok0"}
     doc = json.loads(write_trace(tmp_path / "trace.json", t).read_text())
     assert len(doc["traceEvents"]) == len(trace_events(t)) and doc["displayTimeUnit"] == "ms"
+
+
+def _pipelined_frames(t: Timings, n: int) -> None:
+    """n frames of three stages with varying durations, the read of each overlapping the previous."""
+    for f in range(n):
+        d = 0.001 * (1 + (7 * f) % 13)  # 1..13 ms, in a scrambled order
+        _frame(
+            t,
+            f,
+            [
+                ("read", 0.05 * f - 0.01, 0.05 * f, "prefetch"),
+                ("camera_backbone", 0.05 * f, 0.05 * f + d, "camera"),
+                ("fusion_decoder", 0.05 * f + d, 0.05 * f + 2 * d, "main"),
+            ],
+        )
+
+
+def test_bounded_history_holds_at_most_twice_the_bound_of_frames():
+    t = Timings(warmup=1, history=5)
+    _pipelined_frames(t, 500)
+    assert len(t.done) < 10 and len(t.spans) < 10 * 3 and len(t._folded.sample) <= 5
+    assert t.summary()["frames"] == 500
+
+
+def test_bounded_history_keeps_count_mean_and_max_over_all_frames():
+    full, bounded = Timings(warmup=2), Timings(warmup=2, history=8)
+    _pipelined_frames(full, 300)
+    _pipelined_frames(bounded, 300)
+    a, b = full.summary(), bounded.summary()
+    assert (b["frames"], b["frames_measured"]) == (a["frames"], a["frames_measured"]) == (300, 298)
+    pairs = [(a["stages"][n], b["stages"][n]) for n in a["stages"]] + [(a[d], b[d]) for d in DERIVED]
+    for x, y in pairs:
+        assert y["n"] == x["n"] and y["max"] == pytest.approx(x["max"])
+        assert y["mean"] == pytest.approx(x["mean"], rel=1e-9)
+
+
+def test_bounded_history_says_how_many_frames_the_percentiles_cover():
+    t = Timings(warmup=0, history=8)
+    _pipelined_frames(t, 100)
+    s = t.summary()
+    assert s["percentile_frames"] == 8 and s["frames_measured"] == 100
+    assert "percentiles over a uniform sample of 8 frames" in format_table(s)
+    assert 1.0 <= s["stages"]["camera_backbone"]["p50"] <= 13.0
+
+
+def test_unbounded_history_percentiles_cover_every_measured_frame():
+    t = Timings(warmup=1)
+    _pipelined_frames(t, 50)
+    s = t.summary()
+    assert s["percentile_frames"] == s["frames_measured"] == 49
+    assert "uniform sample" not in format_table(s)
+
+
+def test_a_span_of_a_folded_frame_is_counted_not_held():
+    t = Timings(warmup=0, history=2)
+    _pipelined_frames(t, 10)
+    held = len(t.spans)
+    t.add("render", 0, t.t0, t.t0 + 0.001)
+    assert len(t.spans) == held and t.late_spans == 1
