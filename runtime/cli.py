@@ -359,13 +359,14 @@ def run_report(args, *, ended, variant, schedule, backend, scenes, total, counts
     }
 
 
-def _print_views_dropped(statuses, max_views: int) -> None:
-    """One line on stderr when perspective aggregation lost visible views in any frame."""
-    lost = [s.views_dropped for s in statuses if s.views_dropped]
-    if lost:
+def print_views_dropped(report: dict, max_views: int) -> None:
+    """One line on stderr when perspective aggregation lost visible views in any frame of a run: from
+    the report's views_dropped summary and frames, so one process and a sharded run say the same."""
+    lost = report["views_dropped"]
+    if lost["total"]:
         print(
-            f"warning: {sum(lost)} perspective-aggregation sampling points in {len(lost)} of "
-            f"{len(statuses)} frames were visible in more cameras than the model samples "
+            f"warning: {lost['total']} perspective-aggregation sampling points in {lost['frames_affected']} "
+            f"of {len(report['frames'])} frames were visible in more cameras than the model samples "
             f"(max_views_per_point={max_views}) and lost a view (per frame: views_dropped in the report)",
             file=sys.stderr,
         )
@@ -454,7 +455,6 @@ def run(args) -> int:
         f"failed={counts['failed']} ({ended})"
     )
     print(format_table(summary, title))
-    _print_views_dropped(statuses, det.config.max_views_per_point)
     report = run_report(
         args,
         ended=ended,
@@ -467,6 +467,7 @@ def run(args) -> int:
         latency=summary,
         frames=[s.to_dict() for s in statuses],
     )
+    print_views_dropped(report, det.config.max_views_per_point)
     if tracks:
         report["tracks"], report["tracking"] = str(tracks.path), det.tracker.stats.to_dict()
     report["load"] = {"graph_sha256_s": round(manifest_hash_seconds(), 4)}

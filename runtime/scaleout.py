@@ -536,6 +536,7 @@ def run_sharded(args) -> int:
         EXIT_STOPPED,
         _latency_path,
         detector_options,
+        print_views_dropped,
         run_report,
     )
     from sparc.runtime.manifest import Manifest
@@ -637,6 +638,7 @@ def run_sharded(args) -> int:
         latency=summary,
         frames=statuses,
     )
+    print_views_dropped(report, manifest.config.max_views_per_point)
     report["scaleout"] = {
         "mode": pool.kind,
         "ray": args.ray,

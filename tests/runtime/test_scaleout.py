@@ -157,3 +157,58 @@ def test_options_a_sharded_run_cannot_honour_are_refused_not_ignored(
     assert main(argv) == EXIT_SETUP
     assert f"{option[0]} not supported with --workers/--ray" in capsys.readouterr().err
     assert not (tmp_path / "results.json").exists()
+
+
+class _InProcessPool:
+    """LocalPool's events from Detectors in this process (so a test's monkeypatch reaches the graphs)."""
+
+    kind = "in-process"
+
+    def __init__(self, spec):
+        self.spec, self.events, self.dets, self._next = spec, [], {}, 0
+
+    def spawn(self):
+        from sparc.runtime.scaleout import _detector
+
+        wid, self._next = self._next, self._next + 1
+        self.dets[wid] = det = _detector(self.spec)
+        self.events.append(("ready", wid, {"pid": 0, "backend": {}, "schedule": det.schedule.value}))
+        return wid
+
+    def assign(self, wid, task):
+        from sparc.runtime.scaleout import run_scene
+
+        result = run_scene(self.dets[wid], self.spec, task)
+        result.worker = wid
+        self.events.append(("done", wid, task.name, result))
+
+    def poll(self, timeout):
+        out, self.events = self.events, []
+        return out
+
+    def close(self, kill=False):
+        for det in self.dets.values():
+            det.close()
+
+
+def _warning(err: str) -> list[str]:
+    return [line for line in err.splitlines() if "perspective-aggregation sampling points" in line]
+
+
+def test_sharded_run_warns_of_dropped_views_as_one_process_does(
+    dummy_export, small_recording, tmp_path, monkeypatch, dummy, capsys
+):
+    import itertools
+
+    from sparc.runtime import scaleout
+
+    dummy.report_views_dropped(monkeypatch, itertools.cycle([2]))
+    monkeypatch.setattr(scaleout, "LocalPool", _InProcessPool)
+    one, sharded = tmp_path / "one", tmp_path / "sharded"
+    _run(dummy_export, small_recording, one, "--split", "synthetic_val")
+    single_err = capsys.readouterr().err
+    _run(dummy_export, small_recording, sharded, "--split", "synthetic_val", "--workers", "2")
+    sharded_err = capsys.readouterr().err
+    report = json.loads((sharded / "results.latency.json").read_text())
+    assert report["views_dropped"]["total"] > 0 and report["scaleout"]["mode"] == "in-process"
+    assert len(_warning(sharded_err)) == 1 and _warning(sharded_err) == _warning(single_err)
