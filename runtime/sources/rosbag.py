@@ -24,8 +24,13 @@ sparc-convert writes):
 Radar clouds need x y z rcs vx_comp vy_comp (or the names the mapping gives them); the other nuScenes
 fields, when absent, get values the default filters keep (dyn_prop 0, ambig_state 3, invalid_state 0,
 the rest 0). What makes the run impossible (an unknown topic, a camera without CameraInfo, a sensor
-without a transform, a first cloud lacking a field, an unreadable bag) raises at open, naming topic and
-time; what affects one frame becomes a FrameIssue (or frame.error) on it, never a skipped frame.
+without a transform, every cloud of a radar lacking a field, a bag cut short or unreadable, no frames)
+raises at open, naming topic and time; what affects one frame becomes a FrameIssue (or frame.error) on
+it, never a skipped frame: a sensor message whose stamp is not after the one logged before it on its
+topic, or that cannot be decoded, is not used and the frames logged near it say so; a frame trigger not
+after the previous one is kept where it was logged, with its memory reset (as the nuScenes path does).
+Storage file names in metadata.yaml must stay inside the bag folder (`guard.inside_root`: no `..`, no
+absolute names, no symlinks out), checked before rosbags opens anything.
 """
 
 from __future__ import annotations
@@ -36,7 +41,7 @@ import logging
 import os
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
+from pathlib import Path, PurePath
 
 import numpy as np
 
@@ -47,11 +52,14 @@ from sparc.runtime.sources.errors import (
     CorruptFileError,
     InputError,
     MissingRecordError,
+    PathOutsideRootError,
     SelectionError,
+    TimestampOrderError,
     check_policy,
     handle,
 )
 from sparc.runtime.sources.frame import CameraRecord, Frame, RadarSweepRecord
+from sparc.runtime.sources.guard import MiB, check_file_size, inside_root
 from sparc.runtime.sources.nuscenes import NUSCENES_RADARS
 from sparc.runtime.sources.pcd import NUSCENES_RADAR_DTYPE, NUSCENES_RADAR_FIELDS
 
@@ -250,6 +258,7 @@ class _Topic:
     conns: list = field(default_factory=list)
     msgs: list[_Msg] = field(default_factory=list)
     times: list[int] = field(default_factory=list)
+    last_us: int | None = None  # the stamp of the message logged last (out-of-order check)
 
 
 def _us(t) -> int:
@@ -300,10 +309,12 @@ class RosbagSource:
 
     def __iter__(self) -> Iterator[Frame]:
         index_in_scene: dict[str, int] = {}
+        prev_us: dict[str, int] = {}
         for trig in self._triggers:
             i = index_in_scene.get(trig.scene, 0)
             index_in_scene[trig.scene] = i + 1
-            yield self.frame(trig, i)
+            yield self.frame(trig, i, prev_us.get(trig.scene))
+            prev_us[trig.scene] = trig.us
 
     def close(self) -> None:
         self._reader.close()
@@ -313,15 +324,33 @@ class RosbagSource:
     def _open(self):
         from rosbags.rosbag2 import Reader
 
-        p = Path(self.path)
-        if p.is_file() and p.suffix in (".mcap", ".db3"):
-            p = p.parent  # a rosbag2 directory holds metadata.yaml beside its storage files
+        target = self._storage_target()
         try:
-            reader = Reader(p)
+            reader = Reader(target)
             reader.open()
         except Exception as e:  # rosbags raises its own ReaderError and OSErrors
-            raise CorruptFileError(f"cannot open the ROS 2 bag ({e})", file=self.path) from e
+            raise CorruptFileError(_open_reason(target, e), file=self.path) from e
         return reader
+
+    def _storage_target(self) -> Path:
+        """What rosbags opens: the bag directory (its metadata.yaml's file names checked to stay inside
+        it, nothing opened otherwise), or a lone .mcap / .db3 file without metadata.yaml beside it."""
+        p = Path(self.path)
+        if p.is_file() and p.suffix in (".mcap", ".db3"):
+            if not (p.parent / "metadata.yaml").exists():
+                return p
+            p = p.parent  # a rosbag2 directory holds metadata.yaml beside its storage files
+        if p.is_dir():
+            try:
+                for name in _storage_names(p):
+                    inside_root(p, name)
+                    inside_root(p, PurePath(name).name)  # the path rosbags opens
+            except PathOutsideRootError as err:
+                err.action = (
+                    "fix relative_file_paths in the bag's metadata.yaml (names inside the bag folder)"
+                )
+                raise err.located(file=str(p / "metadata.yaml")) from None
+        return p
 
     def _deser(self, raw: bytes, conn, log_ns: int):
         try:
@@ -338,7 +367,32 @@ class RosbagSource:
         for c in self._reader.connections:
             by_topic.setdefault(c.topic, []).append(c)
         self._bag_topics = {t: cs[0].msgtype for t, cs in by_topic.items()}
+        want = self._wanted_topics(by_topic)
+        self._topics = {t: _Topic(t, want[t][0], by_topic.get(t, [])) for t in want}
+        extra = [m.tf_static_topic] if m.tf_static_topic in by_topic else []
+        has_frames = m.frame_topic is not None and m.frame_topic in by_topic
+        if has_frames:
+            extra.append(m.frame_topic)
+        self._dynamic, self._static = _Poses(), _Poses()
+        self._infos: dict[str, list[tuple[int, object]]] = {}
+        self._first_cloud: dict[str, object] = {}
+        self._good_cloud: dict[str, object] = {}
+        self._bad: dict[str, list[tuple[int, type, str]]] = {}  # topic -> (log us, error type, reason)
+        self._triggers_read: list[_Trigger] = []
+        self._read_all([c for t in (*want, *extra) for c in by_topic.get(t, [])])
+        self._dynamic.freeze()
+        self._static.freeze()
+        for tp in self._topics.values():
+            tp.msgs.sort(key=lambda x: x.us)  # in log order but after a jump forward (_keep)
+            tp.times = [x.us for x in tp.msgs]
+        for lst in self._infos.values():
+            lst.sort(key=lambda x: x[0])
+        self._all_triggers = self._triggers_read if has_frames else self._camera_triggers()
 
+    def _wanted_topics(self, by_topic: dict[str, list]) -> dict[str, tuple[str, ...]]:
+        """The mapping's topics and their accepted types; raises for a topic absent or of the wrong type
+        (a CameraInfo topic may be absent: _check names the camera and its first image's time)."""
+        m = self.mapping
         want: dict[str, tuple[str, ...]] = {}
         for spec in m.cameras.values():
             want[spec["image"]] = IMAGE_TYPES
@@ -346,13 +400,16 @@ class RosbagSource:
         for spec in m.radars.values():
             want[spec["points"]] = (CLOUD_TYPE,)
         want[m.tf_topic] = (TF_TYPE,)
+        infos = {spec["info"] for spec in m.cameras.values()}
         for topic, types in want.items():
             if topic not in by_topic:
-                if topic in (m.tf_topic,):
+                if topic == m.tf_topic:
                     raise MissingTransformError(
                         f"the bag has no {topic} topic (ego poses); its topics: {sorted(by_topic)}",
                         file=self.path,
                     )
+                if topic in infos:
+                    continue
                 raise TopicMappingError(
                     f"topic {topic} of the mapping is not in the bag {self.path}; its topics: "
                     f"{sorted(by_topic)}"
@@ -361,73 +418,93 @@ class RosbagSource:
                 raise TopicMappingError(
                     f"topic {topic} carries {by_topic[topic][0].msgtype}, expected {' or '.join(types)}"
                 )
-        self._topics = {t: _Topic(t, by_topic[t][0].msgtype, by_topic[t]) for t in want}
-        extra = [m.tf_static_topic] if m.tf_static_topic in by_topic else []
-        has_frames = m.frame_topic is not None and m.frame_topic in by_topic
-        if has_frames:
-            extra.append(m.frame_topic)
-        self._dynamic, self._static = _Poses(), _Poses()
-        self._infos: dict[str, list[tuple[int, object]]] = {}
-        self._first_cloud: dict[str, object] = {}
-        triggers: list[_Trigger] = []
-        conns = [c for t in (*want, *extra) for c in by_topic[t]]
+        return {t: (by_topic[t][0].msgtype if t in by_topic else types[0],) for t, types in want.items()}
+
+    def _read_all(self, conns: list) -> None:
+        """One pass over the bag; a storage that fails part way raises naming the last message read."""
+        last, count = "its first message", 0
         try:
             for conn, log_ns, raw in self._reader.messages(connections=conns):
-                msg = self._deser(raw, conn, log_ns)
-                t = conn.topic
-                if conn.msgtype == TF_TYPE:
-                    poses = self._static if t == m.tf_static_topic else self._dynamic
-                    for tf in msg.transforms:
-                        r, x = tf.transform.rotation, tf.transform.translation
-                        poses.add(
-                            tf.header.frame_id,
-                            tf.child_frame_id,
-                            _us(tf.header.stamp),
-                            [r.w, r.x, r.y, r.z],
-                            [x.x, x.y, x.z],
-                        )
-                elif conn.msgtype == FRAME_TYPE:
-                    doc = json.loads(msg.data)
-                    triggers.append(
-                        _Trigger(
-                            int(doc["timestamp"]),
-                            str(doc["scene"]),
-                            str(doc.get("scene_token", doc["scene"])),
-                            str(doc["sample_token"]),
-                            {str(k): int(v) for k, v in (doc.get("keyframes") or {}).items()},
-                        )
-                    )
-                elif conn.msgtype == INFO_TYPE:
-                    self._infos.setdefault(t, []).append((_us(msg.header.stamp), msg))
-                else:
-                    self._topics[t].msgs.append(_Msg(_us(msg.header.stamp), log_ns, msg.header.frame_id))
-                    if conn.msgtype == CLOUD_TYPE and t not in self._first_cloud:
-                        self._first_cloud[t] = msg
+                self._on_message(conn, log_ns, raw)
+                last, count = f"{conn.topic} at log time {log_ns / 1e9:.6f} s", count + 1
         except InputError:
             raise
-        except Exception as e:  # a truncated or corrupt storage file
-            raise CorruptFileError(f"the bag cannot be read to its end ({e})", file=self.path) from e
-        self._dynamic.freeze()
-        self._static.freeze()
-        for tp in self._topics.values():
-            tp.msgs.sort(key=lambda x: x.us)
-            tp.times = [x.us for x in tp.msgs]
-        for lst in self._infos.values():
-            lst.sort(key=lambda x: x[0])
-        if not has_frames:
-            first = (
-                self._topics[m.cameras[self.cameras[0]]["image"]] if self.cameras[0] in m.cameras else None
+        except Exception as e:  # a truncated or corrupt storage file (rosbags, sqlite3, lz4/zstd errors)
+            raise CorruptFileError(
+                f"the bag cannot be read past {last} ({count} messages read): {type(e).__name__}: {e}",
+                file=self.path,
+                action="the storage file is cut short or corrupt: recover or re-copy it and rerun",
+            ) from e
+
+    def _on_message(self, conn, log_ns: int, raw: bytes) -> None:
+        t, m = conn.topic, self.mapping
+        if conn.msgtype in (CLOUD_TYPE, *IMAGE_TYPES):
+            try:
+                msg = self._deser(raw, conn, log_ns)
+                us = _us(msg.header.stamp)
+            except CorruptFileError as err:  # one message: the frames logged near it are degraded
+                self._bad.setdefault(t, []).append((log_ns // 1000, CorruptFileError, err.reason))
+                return
+            self._keep(t, _Msg(us, log_ns, str(msg.header.frame_id)), msg)
+            return
+        msg = self._deser(raw, conn, log_ns)  # a transform, CameraInfo or frame trigger: needed whole
+        if conn.msgtype == TF_TYPE:
+            poses = self._static if t == m.tf_static_topic else self._dynamic
+            for tf in msg.transforms:
+                r, x = tf.transform.rotation, tf.transform.translation
+                poses.add(
+                    tf.header.frame_id,
+                    tf.child_frame_id,
+                    _us(tf.header.stamp),
+                    [r.w, r.x, r.y, r.z],
+                    [x.x, x.y, x.z],
+                )
+        elif conn.msgtype == FRAME_TYPE:
+            self._triggers_read.append(_trigger(msg.data, t, log_ns, self.path))
+        else:
+            self._infos.setdefault(t, []).append((_us(msg.header.stamp), msg))
+
+    def _keep(self, topic: str, x: _Msg, msg) -> None:
+        """Indexes a sensor message; one whose stamp is not after the one logged before it on its topic
+        (out of order, or a duplicate) is not used, and the frames logged near it say so."""
+        tp = self._topics[topic]
+        prev, tp.last_us = tp.last_us, x.us
+        if prev is not None and x.us <= prev:
+            what = "cloud" if tp.msgtype == CLOUD_TYPE else "image"
+            reason = (
+                f"{what} on {topic} logged at {x.log_ns / 1e9:.6f} s has stamp {x.us / 1e6:.6f} s, not after "
+                f"the previous {what}'s {prev / 1e6:.6f} s (out of order; not used)"
             )
-            if first is None:
-                raise TopicMappingError(f"the first camera {self.cameras[0]} is not in the mapping")
-            name = Path(self.path).stem
-            triggers = [_Trigger(x.us, name, name, f"{name}_{x.us}") for x in first.msgs]
-        triggers.sort(key=lambda x: x.us)
-        self._all_triggers = triggers
+            self._bad.setdefault(topic, []).append((x.log_ns // 1000, TimestampOrderError, reason))
+            return
+        tp.msgs.append(x)
+        if tp.msgtype == CLOUD_TYPE:
+            self._first_cloud.setdefault(topic, msg)
+            if topic not in self._good_cloud and not self._missing_fields(self._radar_spec(topic), msg):
+                self._good_cloud[topic] = msg
+
+    def _radar_spec(self, topic: str) -> dict:
+        return next(s for s in self.mapping.radars.values() if s["points"] == topic)
+
+    def _camera_triggers(self) -> list[_Trigger]:
+        """Without a frame topic, every (in-order) image of the first camera triggers a frame."""
+        m = self.mapping
+        if self.cameras[0] not in m.cameras:
+            raise TopicMappingError(f"the first camera {self.cameras[0]} is not in the mapping")
+        name = Path(self.path).stem
+        return [
+            _Trigger(x.us, name, name, f"{name}_{x.us}")
+            for x in self._topics[m.cameras[self.cameras[0]]["image"]].msgs
+        ]
 
     def _check(self) -> None:
         """What makes the whole run impossible: raised now, naming topic and time."""
         m = self.mapping
+        if not self._all_triggers:
+            where = (
+                m.frame_topic if m.frame_topic in self._bag_topics else m.cameras[self.cameras[0]]["image"]
+            )
+            raise MissingRecordError(f"the bag has no frames: no message on {where}", file=self.path)
         for ch in self.cameras:
             if ch not in m.cameras:
                 raise TopicMappingError(
@@ -439,9 +516,11 @@ class RosbagSource:
                 raise MissingRecordError(f"topic {spec['image']} has no messages", sensor=ch, file=self.path)
             if not self._infos.get(spec["info"]):
                 raise MissingRecordError(
-                    f"camera topic {spec['image']} has no CameraInfo on {spec['info']}",
+                    f"camera topic {spec['image']} (first image at {img.msgs[0].us / 1e6:.6f} s) has no "
+                    f"CameraInfo on {spec['info']}",
                     sensor=ch,
                     file=self.path,
+                    action="record the camera's CameraInfo, or name its topic in the topic mapping (info:)",
                 )
             self._check_extrinsic(ch, spec["image"], img.msgs[0])
         for ch, spec in m.radars.items():
@@ -449,7 +528,8 @@ class RosbagSource:
             if not tp.msgs:
                 continue  # degraded per frame
             self._check_extrinsic(ch, spec["points"], tp.msgs[0])
-            self._fields_dtype(ch, spec, self._first_cloud[spec["points"]])  # raises MissingFieldError
+            if spec["points"] not in self._good_cloud:  # every cloud lacks a field: raise, naming the first
+                self._fields_dtype(ch, spec, self._first_cloud[spec["points"]])
         if self.reference_frame != "ego" and self.reference_frame not in (*m.cameras, *m.radars):
             raise SelectionError(f"reference_frame={self.reference_frame!r}: not a mapped sensor")
 
@@ -478,7 +558,9 @@ class RosbagSource:
 
     # ------------------------------------------------------------------ frames
 
-    def frame(self, trig: _Trigger, index: int) -> Frame:
+    def frame(self, trig: _Trigger, index: int, prev_us: int | None = None) -> Frame:
+        """The frame of trigger `trig`; under on_error="degrade" never raises for its inputs: what
+        affects one sensor is a FrameIssue, what leaves no frame to process is `frame.error`."""
         frame = Frame(
             scene_name=trig.scene,
             scene_token=trig.scene_token,
@@ -490,21 +572,50 @@ class RosbagSource:
             ref2ego=np.eye(4),
         )
         try:
-            frame.ego2global = self._ego_pose(trig.us, frame)
-            if self.reference_frame != "ego":
-                s2e = self._extrinsic(self.reference_frame, self._ref_frame_id(), trig.us, frame)
-                frame.ref2ego = reference_to_ego(self.reference_frame, {self.reference_frame: s2e})
+            self._check_order(frame, prev_us)
+            self._fill(frame, trig)
         except (InputError, CalibrationError) as err:
             if self.on_error == "fail":
                 raise
             frame.error = err if isinstance(err, InputError) else CalibrationInputError.from_calib(err)
-            log.warning("frame cannot be processed: %s", err)
-            return frame
+            frame.error.located(file=self.path, frame=frame.label)
+            log.warning("frame cannot be processed: %s", frame.error)
+        return frame
+
+    def _fill(self, frame: Frame, trig: _Trigger) -> None:
+        frame.ego2global = self._ego_pose(trig.us, frame)
+        if self.reference_frame != "ego":
+            s2e = self._extrinsic(self.reference_frame, self._ref_frame_id(), trig.us, frame)
+            frame.ref2ego = reference_to_ego(self.reference_frame, {self.reference_frame: s2e})
         picks = self._pick(trig, frame)
-        payload = self._payloads(picks)
+        payload = self._payloads(picks, frame)
         frame.cameras = [self._camera(frame, ch, picks, payload) for ch in self.cameras]
         frame.radars = [r for ch in self.radars for r in self._radar(frame, ch, picks, payload)]
-        return frame
+
+    def _check_order(self, frame: Frame, prev_us: int | None) -> None:
+        """A trigger not after the previous one of its scene (as logged): the frame is processed at its
+        stamp, its memory reset (as the nuScenes path does), and says so."""
+        if prev_us is None or frame.timestamp_us > prev_us:
+            return
+        topic = self.mapping.frame_topic if self._triggers_read else "the first camera's images"
+        err = TimestampOrderError(
+            f"frame time {frame.timestamp_us / 1e6:.6f} s on {topic} is not after the previous "
+            f"frame's {prev_us / 1e6:.6f} s",
+            file=self.path,
+            frame=frame.label,
+        )
+        handle(err, self.on_error, frame.issues, "memory reset: frame treated as a scene start")
+        frame.scene_start = True
+
+    def _bad_near(self, frame: Frame, ch: str, topic: str, action: str) -> bool:
+        """Records the messages of `topic` logged near the frame that were not used (out of order, or
+        undecodable); True when there were any."""
+        tol = CAMERA_TOLERANCE_US if ch in self.mapping.cameras else RADAR_TOLERANCE_US
+        near = [(cls, r) for us, cls, r in self._bad.get(topic, []) if abs(us - frame.timestamp_us) <= tol]
+        for cls, reason in near:
+            err = cls(reason, sensor=ch, file=self.path, frame=frame.label)
+            handle(err, self.on_error, frame.issues, action)
+        return bool(near)
 
     def _ref_frame_id(self) -> str:
         m, ch = self.mapping, self.reference_frame
@@ -555,25 +666,34 @@ class RosbagSource:
                 picks[ch] = [tp.msgs[j] for j in range(i, max(i - self.sweeps, -1), -1)]
         return picks
 
-    def _payloads(self, picks: dict[str, list[_Msg]]) -> dict[tuple[str, int], object]:
-        """The picked messages, read in one pass over their log-time window."""
-        wanted = {(ch, m.log_ns) for ch, ms in picks.items() for m in ms}
-        if not wanted:
+    def _payloads(self, picks: dict[str, list[_Msg]], frame: Frame) -> dict[tuple[str, int, int], object]:
+        """The picked messages by (channel, log time, stamp), read in one pass over their log-time
+        window; a read that fails part way keeps what it read, and `_reread_error` says why."""
+        logged = {(ch, m.log_ns) for ch, ms in picks.items() for m in ms}
+        self._reread_error = "not found at its log time"
+        if not logged:
             return {}
         topic_of = {self.mapping.cameras[ch]["image"]: ch for ch in self.cameras}
         topic_of.update({spec["points"]: ch for ch, spec in self.mapping.radars.items()})
         conns = [c for t in topic_of for c in self._topics[t].conns]
-        lo, hi = min(t for _, t in wanted), max(t for _, t in wanted)
+        lo, hi = min(t for _, t in logged), max(t for _, t in logged)
         out = {}
-        for conn, log_ns, raw in self._reader.messages(connections=conns, start=lo, stop=hi + 1):
-            key = (topic_of[conn.topic], log_ns)
-            if key in wanted and key not in out:
-                out[key] = self._deser(raw, conn, log_ns)
+        try:
+            for conn, log_ns, raw in self._reader.messages(connections=conns, start=lo, stop=hi + 1):
+                ch = topic_of[conn.topic]
+                if (ch, log_ns) in logged:
+                    msg = self._deser(raw, conn, log_ns)
+                    out.setdefault((ch, log_ns, _us(msg.header.stamp)), msg)
+        except Exception as e:  # the storage changed or fails on a second read
+            self._reread_error = f"{type(e).__name__}: {e}"
+            log.warning("frame %s: re-reading its messages failed: %s", frame.label, e)
         return out
 
     def _camera(self, frame: Frame, ch: str, picks, payload) -> CameraRecord | None:
         spec = self.mapping.cameras[ch]
         if not picks[ch]:
+            if self._bad_near(frame, ch, spec["image"], "camera zero-filled"):
+                return None
             err = MissingRecordError(
                 f"no image on {spec['image']} within {CAMERA_TOLERANCE_US / 1e6:.2f} s of "
                 f"{frame.timestamp_us / 1e6:.6f} s",
@@ -583,28 +703,17 @@ class RosbagSource:
             )
             handle(err, self.on_error, frame.issues, "camera zero-filled")
             return None
+        self._bad_near(frame, ch, spec["image"], "message not used; the nearest in-order image used")
         m = picks[ch][0]
-        msg = payload.get((ch, m.log_ns))
         try:
-            if msg is None:
-                raise CorruptFileError(f"image on {spec['image']} at {m.us / 1e6:.6f} s could not be re-read")
-            info = self._info(spec["info"], m.us)
+            msg = self._payload(payload, ch, m, spec["image"], "image")
+            info = self._info(spec["info"], m, frame, ch)
             intrinsic = check_intrinsic(np.asarray(info.k, dtype=np.float64).reshape(3, 3), sensor=ch)
             sensor2ego = self._extrinsic(ch, m.frame_id, m.us, frame)
             pose = self._ego_pose(m.us, frame, ch)
             data = _image_data(msg, spec["image"], m.us)
-        except CalibrationError as err:
-            err = (
-                err if isinstance(err, InputError) else CalibrationInputError.from_calib(err, file=self.path)
-            )
-            handle(
-                err.located(sensor=ch, frame=frame.label), self.on_error, frame.issues, "camera zero-filled"
-            )
-            return None
-        except InputError as err:
-            handle(
-                err.located(sensor=ch, frame=frame.label), self.on_error, frame.issues, "camera zero-filled"
-            )
+        except (InputError, CalibrationError) as err:
+            handle(self._located(err, ch, frame), self.on_error, frame.issues, "camera zero-filled")
             return None
         w, h = int(info.width), int(info.height)
         return CameraRecord(
@@ -618,14 +727,41 @@ class RosbagSource:
             data=data,
         )
 
-    def _info(self, topic: str, us: int):
+    def _located(self, err: Exception, ch: str, frame: Frame) -> InputError:
+        """An InputError of `err` (calib/'s CalibrationError converted) located at sensor and frame."""
+        if not isinstance(err, InputError):
+            err = CalibrationInputError.from_calib(err, file=self.path)
+        return err.located(sensor=ch, file=self.path, frame=frame.label)
+
+    def _payload(self, payload, ch: str, m: _Msg, topic: str, what: str):
+        msg = payload.get((ch, m.log_ns, m.us))
+        if msg is None:
+            raise CorruptFileError(
+                f"{what} on {topic} at {m.us / 1e6:.6f} s could not be re-read ({self._reread_error})"
+            )
+        return msg
+
+    def _info(self, topic: str, m: _Msg, frame: Frame, ch: str):
+        """The last CameraInfo at or before the image; else the first one, and the frame says so."""
         infos = self._infos[topic]
-        i = bisect.bisect_right([t for t, _ in infos], us) - 1
+        i = bisect.bisect_right([t for t, _ in infos], m.us) - 1
+        if i < 0:
+            err = MissingRecordError(
+                f"no CameraInfo on {topic} at or before the image at {m.us / 1e6:.6f} s; the first one, "
+                f"at {infos[0][0] / 1e6:.6f} s, used",
+                sensor=ch,
+                file=self.path,
+                frame=frame.label,
+                action="record CameraInfo from the first image on",
+            )
+            handle(err, self.on_error, frame.issues, "later CameraInfo used")
         return infos[max(i, 0)][1]
 
     def _radar(self, frame: Frame, ch: str, picks, payload) -> list[RadarSweepRecord]:
         spec = self.mapping.radars[ch]
         if not picks[ch]:
+            if self._bad_near(frame, ch, spec["points"], "radar skipped"):
+                return []
             err = MissingRecordError(
                 f"no cloud on {spec['points']} within {RADAR_TOLERANCE_US / 1e6:.2f} s of "
                 f"{frame.timestamp_us / 1e6:.6f} s",
@@ -635,14 +771,11 @@ class RosbagSource:
             )
             handle(err, self.on_error, frame.issues, "radar skipped")
             return []
+        self._bad_near(frame, ch, spec["points"], "message not used; the in-order sweeps used")
         out = []
         for k, m in enumerate(picks[ch]):
             try:
-                msg = payload.get((ch, m.log_ns))
-                if msg is None:
-                    raise CorruptFileError(
-                        f"cloud on {spec['points']} at {m.us / 1e6:.6f} s could not be re-read"
-                    )
+                msg = self._payload(payload, ch, m, spec["points"], "cloud")
                 out.append(
                     RadarSweepRecord(
                         channel=ch,
@@ -654,33 +787,44 @@ class RosbagSource:
                         data=self._points(ch, spec, msg, m.us),
                     )
                 )
-            except InputError as err:
-                handle(
-                    err.located(sensor=ch, frame=frame.label), self.on_error, frame.issues, "sweep skipped"
-                )
+            except (InputError, CalibrationError) as err:
+                handle(self._located(err, ch, frame), self.on_error, frame.issues, "sweep skipped")
         return out
 
-    def _fields_dtype(self, ch: str, spec: dict, msg) -> np.dtype:
-        from sparc.runtime.ros.msgs import cloud_dtype
-
+    def _missing_fields(self, spec: dict, msg) -> list[str]:
+        """The model fields `msg` lacks under the mapping's names."""
         names = {f.name for f in msg.fields}
         rename = spec.get("fields") or {}
-        missing = [
+        return [
             f"{f}" + (f" (as {rename[f]})" if f in rename else "")
             for f in REQUIRED_RADAR_FIELDS
             if rename.get(f, f) not in names
         ]
+
+    def _fields_dtype(self, ch: str, spec: dict, msg) -> np.dtype:
+        from sparc.runtime.ros.msgs import cloud_dtype
+
+        missing = self._missing_fields(spec, msg)
         if missing:
             raise MissingFieldError(
                 f"cloud on {spec['points']} at {_us(msg.header.stamp) / 1e6:.6f} s lacks field(s) "
-                f"{missing}; it has {sorted(names)}",
+                f"{missing}; it has {sorted(f.name for f in msg.fields)}",
                 sensor=ch,
                 file=self.path,
             )
         try:
-            return cloud_dtype(msg.fields, msg.point_step, bool(msg.is_bigendian))
-        except ValueError as e:
+            dt = cloud_dtype(msg.fields, msg.point_step, bool(msg.is_bigendian))
+        except (ValueError, TypeError, OverflowError, MemoryError) as e:  # numpy's dtype checks
             raise CorruptFileError(f"cloud on {spec['points']}: {e}", sensor=ch, file=self.path) from e
+        used = {(spec.get("fields") or {}).get(f, f) for f in NUSCENES_RADAR_FIELDS}
+        shaped = [n for n in dt.names if n in used and dt.fields[n][0].shape != ()]
+        if shaped:
+            raise CorruptFileError(
+                f"cloud on {spec['points']}: field(s) {shaped} have count > 1; radar fields are scalars",
+                sensor=ch,
+                file=self.path,
+            )
+        return dt
 
     def _points(self, ch: str, spec: dict, msg, us: int) -> np.ndarray:
         """The cloud as a structured array of the 18 nuScenes fields (unfiltered, like a PCD's points)."""
@@ -708,6 +852,62 @@ class RosbagSource:
         return out
 
 
+MAX_METADATA_BYTES = 16 * MiB  # a bag's metadata.yaml: a few KB per topic and file
+
+
+def _storage_names(bag: Path) -> list:
+    """The storage file names a bag directory's metadata.yaml lists (metadata.yaml itself must stay in
+    the folder); [] when it cannot be read as such (rosbags then reports what is wrong)."""
+    import yaml
+
+    meta = inside_root(bag, "metadata.yaml")
+    if not os.path.exists(meta):
+        return []
+    check_file_size(meta, MAX_METADATA_BYTES, "bag metadata")
+    try:
+        with open(meta, encoding="utf-8") as f:
+            doc = yaml.safe_load(f)
+        names = doc["rosbag2_bagfile_information"]["relative_file_paths"]
+    except Exception:  # unreadable or malformed: rosbags' own error names it
+        return []
+    if not isinstance(names, list):
+        return []
+    return [n if isinstance(n, str) else repr(n) for n in names]
+
+
+def _open_reason(target: Path, e: Exception) -> str:
+    """Why rosbags could not open the bag, with what to do for a storage file cut short."""
+    text = str(e)
+    if "malformed" in text or "not a database" in text:
+        return f"the sqlite3 storage under {target} is corrupt or cut short ({text}); re-copy or re-record it"
+    if "end magic" in text or "seems to be empty" in text:
+        return (
+            f"the MCAP storage under {target} ends without its footer: the file is cut short (an interrupted "
+            f"recording or copy) ({text}); recover it (mcap recover IN -o OUT, then ros2 bag reindex) or "
+            f"re-copy it"
+        )
+    return f"cannot open the ROS 2 bag ({text})"
+
+
+def _trigger(data, topic: str, log_ns: int, path: str) -> _Trigger:
+    """A frame trigger from its JSON (see the module docstring); CorruptFileError naming topic and time."""
+    try:
+        doc = json.loads(data)
+        return _Trigger(
+            int(doc["timestamp"]),
+            str(doc["scene"]),
+            str(doc.get("scene_token", doc["scene"])),
+            str(doc["sample_token"]),
+            {str(k): int(v) for k, v in (doc.get("keyframes") or {}).items()},
+        )
+    except (ValueError, TypeError, KeyError, AttributeError, RecursionError) as e:
+        raise CorruptFileError(
+            f"frame trigger on {topic} at log time {log_ns / 1e9:.6f} s is not JSON with timestamp, scene "
+            f"and sample_token ({type(e).__name__}: {e})",
+            file=path,
+        ) from e
+
+
 def _nearest(times: list[int], us: int) -> int | None:
     if not times:
         return None
@@ -725,13 +925,13 @@ def _image_data(msg, topic: str, us: int) -> bytes | np.ndarray:
         return bytes(np.asarray(msg.data, dtype=np.uint8))
     h, w, enc = int(msg.height), int(msg.width), str(msg.encoding).lower()
     buf = np.asarray(msg.data, dtype=np.uint8)
-    step = int(msg.step) or w * (1 if enc in ("mono8", "8uc1") else 3)
-    if enc not in ("bgr8", "rgb8", "mono8", "8uc1", "8uc3") or len(buf) < h * step:
+    ch = 1 if enc in ("mono8", "8uc1") else 3
+    step = int(msg.step) or w * ch
+    if enc not in ("bgr8", "rgb8", "mono8", "8uc1", "8uc3") or len(buf) < h * step or step < w * ch:
         raise CorruptFileError(
             f"image on {topic} at {us / 1e6:.6f} s: encoding {msg.encoding!r} {w}x{h} step {msg.step} "
             f"with {len(buf)} bytes is not a readable 8-bit image (use bgr8, rgb8 or mono8)"
         )
-    ch = 1 if enc in ("mono8", "8uc1") else 3
     img = buf[: h * step].reshape(h, step)[:, : w * ch].reshape(h, w, ch)
     if ch == 1:
         return np.repeat(img, 3, axis=2)
