@@ -35,7 +35,7 @@ INIT_ARGS = (
     *("--set", "max_radar_points=1024", "--set", "radar_sweeps=2", "--set", "backbone_depth=18"),
     *("--set", "num_decoder_layers=2", "--set", "radar.num_stages=2"),
 )
-EXPORT_ARGS = ("--precision", "fp32")
+EXPORT_ARGS = ("--precision", "fp32", "--radar-buckets")  # no buckets: the full-size graphs only
 
 
 def _build(out: Path) -> None:
