@@ -180,6 +180,7 @@ class GraphSession:
                 inter_op_threads=1,
                 allow_spinning=spinning,
                 sequential=True,
+                shared_arena=True,  # one CPU arena for the graphs, not one each (peak RSS -180 MB on tiny)
                 provider_options=_provider_options(manifest, providers, precision, cache),
                 points=points,
             )

@@ -181,3 +181,21 @@ def test_create_session_leaves_the_callers_model_unrenamed():
 
 def test_model_ops_lists_the_sparc_ops_a_model_calls():
     assert kernels.model_ops(_topk_gather_model()) == ["TopKGather"]
+
+
+def test_shared_arena_sessions_use_the_environment_allocator():
+    so = kernels._options({}, shared_arena=True)
+    assert so.get_session_config_entry("session.use_env_allocators") == "1"
+
+
+def test_shared_arena_is_registered_once_per_process():
+    assert kernels._register_shared_cpu_arena() and kernels._register_shared_cpu_arena()
+
+
+def test_shared_arena_sessions_compute_what_private_arena_sessions_do():
+    model, feeds = _topk_gather_model(), _feeds()
+    shared = [kernels.create_session(model, shared_arena=True).run(None, feeds) for _ in range(2)]
+    private = kernels.create_session(model).run(None, feeds)
+    for outs in shared:
+        for got, want in zip(outs, private):
+            np.testing.assert_array_equal(got, want)
