@@ -63,31 +63,21 @@ def _open(dataroot, version, config, split, scenes, format, on_error, topics):
     if format not in FORMATS:
         raise RecordingError(f"format={format!r}: use one of {list(FORMATS)}")
     if format == "rosbag2":
-        from sparc.runtime.sources.rosbag import RosbagSource
+        from sparc.runtime.sources.rosbag import RosbagSource as Source
 
-        try:
-            return RosbagSource(
-                dataroot,
-                topics,
-                scenes=scenes,
-                split=split,
-                cameras=cfg.camera_names,
-                sweeps=cfg.radar_sweeps,
-                reference_frame=cfg.reference_frame,
-                on_error=on_error,
-            )
-        except (SelectionError, InputError, OSError) as e:
-            raise RecordingError(f"cannot read the ROS 2 bag {dataroot}: {e}") from e
-    if topics is not None:
-        raise RecordingError(f"topics={topics!r}: a topic mapping is for format='rosbag2'")
-    if format == "truckscenes":
-        from sparc.runtime.sources.truckscenes import TruckScenesSource as Source
+        where, what = topics, f"the ROS 2 bag {dataroot}"  # a bag: its topic mapping, not a table version
     else:
-        from sparc.runtime.sources.nuscenes import NuScenesSource as Source
+        if topics is not None:
+            raise RecordingError(f"topics={topics!r}: a topic mapping is for format='rosbag2'")
+        if format == "truckscenes":
+            from sparc.runtime.sources.truckscenes import TruckScenesSource as Source
+        else:
+            from sparc.runtime.sources.nuscenes import NuScenesSource as Source
+        where, what = version, f"the recording at {dataroot} ({version})"
     try:
         return Source(
             dataroot,
-            version,
+            where,
             scenes=scenes,
             split=split,
             cameras=cfg.camera_names,
@@ -96,7 +86,7 @@ def _open(dataroot, version, config, split, scenes, format, on_error, topics):
             on_error=on_error,
         )
     except (SelectionError, InputError, OSError) as e:
-        raise RecordingError(f"cannot read the recording at {dataroot} ({version}): {e}") from e
+        raise RecordingError(f"cannot read {what}: {e}") from e
 
 
 class Loops:
