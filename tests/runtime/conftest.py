@@ -59,14 +59,15 @@ def _source_key() -> str:
     return source_key((INIT_ARGS, EXPORT_ARGS))
 
 
-def _build_tiny_export(out: Path) -> None:
+def build_export(out: Path, init_args, export_args, name: str = "tiny") -> None:
+    """sparc-init then sparc-export into OUT (OUT/NAME.pt, OUT/export), each in its own process."""
     import subprocess
 
     out.mkdir(parents=True)
-    ckpt = out / "tiny.pt"
+    ckpt = out / f"{name}.pt"
     steps = [
-        [sys.executable, "-m", "sparc.cli_init", *INIT_ARGS, "-o", str(ckpt)],
-        [sys.executable, "-m", "sparc.export.cli", str(ckpt), "-o", str(out / "export"), *EXPORT_ARGS],
+        [sys.executable, "-m", "sparc.cli_init", *init_args, "-o", str(ckpt)],
+        [sys.executable, "-m", "sparc.export.cli", str(ckpt), "-o", str(out / "export"), *export_args],
     ]
     for cmd in steps:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1500)
@@ -85,7 +86,7 @@ def tiny_export(request, tmp_path_factory) -> Path:
     cached = Path(request.config.cache.mkdir("sparc_runtime_tiny_export")) / _source_key()
     if not (cached / "export" / "manifest.json").is_file():
         build = tmp_path_factory.mktemp("tiny_export_build") / "out"
-        _build_tiny_export(build)
+        build_export(build, INIT_ARGS, EXPORT_ARGS)
         cached.parent.mkdir(parents=True, exist_ok=True)
         for old in cached.parent.iterdir():  # exports of older code
             shutil.rmtree(old, ignore_errors=True)

@@ -11,8 +11,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -22,6 +20,8 @@ from sparc.runtime.cli import EXIT_OK, main
 from sparc.runtime.detector import Detector
 from sparc.runtime.recording import RADAR_FORMATS, open_recording
 from sparc.runtime.results import check_submission
+
+from .conftest import build_export
 
 VERSION = "v1.0-mini"
 # The truckscenes preset (4 cameras, 12 classes, +-152.4 m, 4D radar) at test size: reduced shapes, a
@@ -38,21 +38,6 @@ INIT_ARGS = (
 EXPORT_ARGS = ("--precision", "fp32", "--radar-buckets")  # no buckets: the full-size graphs only
 
 
-def _build(out: Path) -> None:
-    out.mkdir(parents=True)
-    ckpt = out / "truckscenes.pt"
-    steps = [
-        [sys.executable, "-m", "sparc.cli_init", *INIT_ARGS, "-o", str(ckpt)],
-        [sys.executable, "-m", "sparc.export.cli", str(ckpt), "-o", str(out / "export"), *EXPORT_ARGS],
-    ]
-    for cmd in steps:
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1500)
-        if proc.returncode != 0:
-            raise RuntimeError(
-                f"{' '.join(cmd)} failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
-            )
-
-
 @pytest.fixture(scope="module")
 def truck_export(request, tmp_path_factory) -> Path:
     """EXPORT_DIR of the test-sized truckscenes preset (validated by sparc-export against torch)."""
@@ -63,7 +48,7 @@ def truck_export(request, tmp_path_factory) -> Path:
     )
     if not (cached / "export" / "manifest.json").is_file():
         build = tmp_path_factory.mktemp("truckscenes_export_build") / "out"
-        _build(build)
+        build_export(build, INIT_ARGS, EXPORT_ARGS, name="truckscenes")
         for old in cached.parent.iterdir():  # exports of older code
             shutil.rmtree(old, ignore_errors=True)
         try:
