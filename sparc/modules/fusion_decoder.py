@@ -18,7 +18,7 @@ from sparc.config import SpaRCConfig
 from sparc.modules.decoder_layer import DecoderLayer, FrameContext
 from sparc.modules.embeddings import QueryPositionEmbedding
 from sparc.modules.head import DetectionHead, decode_detections
-from sparc.modules.lsa import find_neighbours
+from sparc.modules.lsa import find_neighbours, grouped_neighbours
 from sparc.modules.memory import MemoryState, TemporalEncoding, memory_valid, propagate, push
 from sparc.modules.perspective import feature_table
 from sparc.modules.rar import RadarTokens
@@ -30,12 +30,15 @@ class TrainOutputs(NamedTuple):
 
     logits [L, Q, K] raw class logits; codes [L, Q, 10] box codes in the loss's form (centre in metres,
     log w, log l, log h, sin, cos, vx, vy; see `BoxCoder.loss_code`); valid [Q] bool (False for queries of
-    empty memory slots); new_mem: the memory after this frame, as `forward` pushes it (not detached)."""
+    empty memory slots); new_mem: the memory after this frame, as `forward` pushes it (not detached);
+    dn_logits [L, D, K], dn_codes [L, D, 10]: the D denoising queries' (None without denoising)."""
 
     logits: torch.Tensor
     codes: torch.Tensor
     valid: torch.Tensor
     new_mem: MemoryState
+    dn_logits: torch.Tensor | None = None
+    dn_codes: torch.Tensor | None = None
 
 
 class FusionDecoder(nn.Module):
@@ -109,19 +112,24 @@ class FusionDecoder(nn.Module):
         ego_delta,
         dt,
         prev_exists,
+        dn_ref=None,
+        dn_group=None,
     ) -> TrainOutputs:
         """The same layers as `forward`, keeping every layer's raw predictions for the losses.
 
         Same inputs as `forward`. Reference points are detached between layers (DETR3D's iterative
         refinement: each layer's regression is trained against the targets, not through later layers),
-        which changes gradients only; the values equal `forward`'s."""
+        which changes gradients only; the values equal `forward`'s. dn_ref [D, 3] (normalised) and
+        dn_group [D] add denoising queries (sparc.train.denoising) that no matching query attends to, so
+        the matching queries' predictions and the memory are the same with or without them."""
         coder = self.head.coder
         feats = self.sff([img_feats_s16, img_feats_s32], radar_feats, radar_points, radar_valid, ego2img)
         mem = propagate(
             MemoryState(mem_embed, mem_ref, mem_vel, mem_age, mem_pose), ego_delta, dt, prev_exists
         )
+        dn = None if dn_ref is None else (dn_ref, dn_group)
         query, ref, pos_cond, valid, ctx = self._prepare(
-            feats, radar_feats, radar_points, radar_valid, ego2img, mem
+            feats, radar_feats, radar_points, radar_valid, ego2img, mem, dn
         )
         logits, codes = [], []
         for layer, reg, cls in zip(self.layers, self.head.reg_branches, self.head.cls_branches):
@@ -131,19 +139,39 @@ class FusionDecoder(nn.Module):
             logits.append(cls(query).float())  # (Q, K)
             codes.append(coder.loss_code(code, new_ref))  # (Q, 10)
             ref = new_ref.detach()
-        scores = torch.sigmoid(logits[-1]) * valid[:, None].float()  # (Q, K)
-        boxes = coder.decode(code, new_ref)  # (Q, 9)
+        q = self.num_total  # rows [q:] are the denoising queries
+        valid = valid[:q]
+        scores = torch.sigmoid(logits[-1][:q]) * valid[:, None].float()  # (Q, K)
+        boxes = coder.decode(code[:q], new_ref[:q])  # (Q, 9)
         new_mem = push(
-            mem, query, boxes[:, :3], boxes[:, 7:9], scores.max(dim=1).values, valid, self.cfg.num_propagated
+            mem,
+            query[:q],
+            boxes[:, :3],
+            boxes[:, 7:9],
+            scores.max(dim=1).values,
+            valid,
+            self.cfg.num_propagated,
         )
-        return TrainOutputs(torch.stack(logits), torch.stack(codes), valid, new_mem)
+        all_logits, all_codes = torch.stack(logits), torch.stack(codes)  # (L, Q + D, K), (L, Q + D, 10)
+        if dn is None:
+            return TrainOutputs(all_logits, all_codes, valid, new_mem)
+        return TrainOutputs(
+            all_logits[:, :q], all_codes[:, :q], valid, new_mem, all_logits[:, q:], all_codes[:, q:]
+        )
 
-    def _prepare(self, feats, radar_feats, radar_points, radar_valid, ego2img, mem: MemoryState):
+    def _prepare(self, feats, radar_feats, radar_points, radar_valid, ego2img, mem: MemoryState, dn=None):
         """Per-frame queries and context: (query [Q, C], ref [Q, 3] normalised, position condition
-        (gamma, beta, time) [Q, C] each, query validity [Q] bool, FrameContext)."""
+        (gamma, beta, time) [Q, C] each, query validity [Q] bool, FrameContext). dn: (ref [D, 3], group
+        [D]) of denoising queries, appended as rows [Q:] (training only, `_with_denoising`)."""
         q_total, coder = self.num_total, self.head.coder
         content, ref_all, xyz_all, valid_all, cond = self._queries_and_memory(mem)
-        nbr_idx, nbr_valid = find_neighbours(xyz_all[:q_total], xyz_all, valid_all, self.cfg.lsa_k)
+        nbr = find_neighbours(xyz_all[:q_total], xyz_all, valid_all, self.cfg.lsa_k)
+        query, ref, valid = content[:q_total], ref_all[:q_total], valid_all[:q_total]
+        pos_cond = [c[:q_total] for c in cond]
+        if dn is not None:
+            query, ref, pos_cond, valid, nbr = self._with_denoising(
+                query, ref, pos_cond, valid, nbr, xyz_all, valid_all, *dn
+            )
         radar_xyz = radar_points[:, :3].float()  # (P, 3)
         ctx = FrameContext(
             radar=self.radar_tokens(radar_feats, radar_points),
@@ -154,11 +182,32 @@ class FusionDecoder(nn.Module):
             ego2img=ego2img.float(),
             mem_key=content[q_total:],
             mem_key_pos=self._position(ref_all[q_total:], [c[q_total:] for c in cond]),
-            nbr_idx=nbr_idx,
-            nbr_valid=nbr_valid,
+            nbr_idx=nbr[0],
+            nbr_valid=nbr[1],
         )
-        pos_cond = [c[:q_total] for c in cond]
-        return content[:q_total], ref_all[:q_total], pos_cond, valid_all[:q_total], ctx
+        return query, ref, pos_cond, valid, ctx
+
+    def _with_denoising(self, query, ref, pos_cond, valid, nbr, xyz_all, valid_all, dn_ref, dn_group):
+        """Appends D denoising queries (the learned queries' content and motion code at the noisy
+        reference points dn_ref [D, 3]) and their neighbours; the matching queries' neighbour indices
+        move past the new rows, so they still see exactly the keys they saw without them."""
+        q, d = self.num_total, dn_ref.shape[0]
+        nbr_idx, nbr_valid = nbr  # (Q, k) into [queries; memory keys]
+        nbr_idx = torch.where(nbr_idx >= q, nbr_idx + d, nbr_idx)  # (Q, k) into [queries; dn; memory keys]
+        dn_idx, dn_valid = grouped_neighbours(
+            self.head.coder.denormalise(dn_ref),
+            dn_group,
+            xyz_all[:q],
+            valid_all[:q],
+            xyz_all[q:],
+            valid_all[q:],
+            self.cfg.lsa_k,
+        )  # (D, k) each
+        query = torch.cat([query, query[:1].expand(d, -1)], dim=0)  # (Q + D, C): row 0 is a learned query
+        pos_cond = [torch.cat([c, c[:1].expand(d, -1)], dim=0) for c in pos_cond]  # (Q + D, C) each
+        ref = torch.cat([ref, dn_ref.float()], dim=0)  # (Q + D, 3)
+        valid = torch.cat([valid, torch.ones(d, dtype=torch.bool, device=valid.device)], dim=0)  # (Q + D,)
+        return query, ref, pos_cond, valid, (torch.cat([nbr_idx, dn_idx]), torch.cat([nbr_valid, dn_valid]))
 
     def _queries_and_memory(self, mem: MemoryState):
         """Rows [learned queries; memory queue]: content [R, C] (after the MLN), normalised reference

@@ -20,6 +20,30 @@ def find_neighbours(query_xyz: torch.Tensor, key_xyz: torch.Tensor, key_valid: t
     return knn(query_xyz.float(), key_xyz.float(), key_valid, k)
 
 
+def grouped_neighbours(
+    dn_xyz: torch.Tensor,
+    dn_group: torch.Tensor,
+    match_xyz: torch.Tensor,
+    match_valid: torch.Tensor,
+    mem_xyz: torch.Tensor,
+    mem_valid: torch.Tensor,
+    k: int,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Training only (query denoising, sparc.train.denoising): the k nearest keys of each denoising
+    query among [matching queries; denoising queries; memory keys] (that key order), among the denoising
+    ones only those of its own group: idx [D, k], valid [D, k]. Positions in metres: dn_xyz [D, 3],
+    match_xyz [Q, 3], mem_xyz [K, 3]; dn_group [D]; match_valid [Q], mem_valid [K] bool."""
+    keys = torch.cat([match_xyz, dn_xyz, mem_xyz], dim=0).float()  # (Q + D + K, 3)
+    same = dn_group[:, None] == dn_group[None, :]  # (D, D)
+    q, d = match_xyz.shape[0], dn_xyz.shape[0]
+    allowed = torch.cat(
+        [match_valid[None].expand(d, q), same, mem_valid[None].expand(d, mem_xyz.shape[0])], dim=1
+    )  # (D, Q + D + K)
+    dist = torch.cdist(dn_xyz.float(), keys).masked_fill(~allowed, float("inf"))  # (D, Q + D + K)
+    top, idx = torch.topk(dist, k, dim=1, largest=False)  # (D, k)
+    return idx, torch.isfinite(top)
+
+
 class LocalSelfAttention(nn.Module):
     """Multi-head attention over gathered neighbours; parameters mirror nn.MultiheadAttention's split
     q/k/v/out projections (value = key content without position, as in StreamPETR)."""

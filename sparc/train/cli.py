@@ -29,6 +29,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, default=d.steps)
     p.add_argument("--lr", type=float, default=d.lr)
     p.add_argument("--warmup-steps", type=int, default=d.warmup_steps)
+    p.add_argument(
+        "--backbone-lr-mult",
+        type=float,
+        default=d.backbone_lr_mult,
+        help="camera backbone lr = --lr x this (default %(default)s, StreamPETR's for ImageNet weights; "
+        "1.0 suits a backbone trained from scratch). --resume applies a new value, --lr and --steps",
+    )
+    p.add_argument(
+        "--dn-groups",
+        type=int,
+        default=d.dn_groups,
+        help="query denoising: noisy ground-truth copies per frame as extra training queries "
+        "(default %(default)s; 0 = off; sparc/train/denoising.py)",
+    )
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--device", choices=DEVICES, default=d.device)
     p.add_argument(
@@ -77,6 +91,8 @@ def main(argv: list[str] | None = None) -> int:
             steps=a.steps,
             lr=a.lr,
             warmup_steps=a.warmup_steps,
+            backbone_lr_mult=a.backbone_lr_mult,
+            dn_groups=a.dn_groups,
             seed=a.seed,
             device=a.device,
             precision=a.precision,

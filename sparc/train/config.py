@@ -48,6 +48,11 @@ class TrainConfig:
     match_cls_weight: float = 2.0  # FocalLossCost weight of the Hungarian cost
     match_box_weight: float = 0.25  # BBox3DL1Cost weight of the Hungarian cost
     code_weights: tuple[float, ...] = DEFAULT_CODE_WEIGHTS
+    # --- query denoising (sparc.train.denoising; StreamPETR: 10 groups, 0.4, 0.75) ---
+    dn_groups: int = 5  # noisy copies of the ground truth per frame as extra queries; 0 = no denoising
+    dn_noise_scale: float = 0.4  # centre noise, a fraction of the box's half extent per axis
+    dn_split: float = 0.75  # a copy whose noise norm is above this is a negative (background target)
+    dn_weight: float = 1.0  # weight of the denoising losses against the matching ones
     # --- data ---
     min_box_points: int = 1  # keep boxes with num_lidar_pts + num_radar_pts >= this (mmdet3d's valid_flag)
     cache_frames: int = 64  # preprocessed frames kept in memory (a small split is read from disk once)
@@ -66,6 +71,10 @@ class TrainConfig:
         if self.steps < 1 or self.checkpoint_every < 1:
             raise TrainError(
                 f"steps={self.steps}, checkpoint_every={self.checkpoint_every}: both must be >= 1"
+            )
+        if self.dn_groups < 0 or self.dn_noise_scale < 0:
+            raise TrainError(
+                f"dn_groups={self.dn_groups}, dn_noise_scale={self.dn_noise_scale}: both must be >= 0"
             )
         if len(self.code_weights) != 10:
             raise TrainError(f"code_weights has {len(self.code_weights)} entries; the box code has 10")

@@ -79,3 +79,22 @@ def detection_losses(
         )
         terms[f"l{i}.box"] = tc.box_weight * l1_term(codes[i], qi, targets[gi], weights, num_norm)
     return sum(terms.values()), terms, matches
+
+
+def denoising_losses(dn_logits: torch.Tensor, dn_codes: torch.Tensor, dn, tc) -> dict[str, torch.Tensor]:
+    """{"l{i}.dn_cls" / "l{i}.dn_box": term} of the denoising queries on every layer, without matching:
+    query j's target is its own box (dn: sparc.train.denoising.DenoisingQueries). Focal loss over all D
+    queries (negatives' targets all zero), L1 over the positives, both divided by the positives (>= 1).
+
+    dn_logits [L, D, K], dn_codes [L, D, 10]."""
+    weights = torch.tensor(tc.code_weights, dtype=torch.float32, device=dn_codes.device)
+    pos = torch.nonzero(dn.positive).flatten()  # (P,)
+    num_norm = float(max(len(pos), 1))
+    every = torch.ones(dn_logits.shape[1], dtype=torch.bool, device=dn_logits.device)  # (D,)
+    terms = {}
+    for i in range(dn_logits.shape[0]):
+        cls = focal_term(dn_logits[i], every, pos, dn.labels[pos], num_norm, tc.focal_alpha, tc.focal_gamma)
+        box = l1_term(dn_codes[i], pos, dn.codes[pos], weights, num_norm)
+        terms[f"l{i}.dn_cls"] = tc.dn_weight * tc.cls_weight * cls
+        terms[f"l{i}.dn_box"] = tc.dn_weight * tc.box_weight * box
+    return terms

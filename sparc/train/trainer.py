@@ -33,8 +33,9 @@ from sparc.model import SpaRC
 from sparc.runtime.state import MemoryState
 from sparc.train.config import TrainConfig
 from sparc.train.data import TrainFrames
+from sparc.train.denoising import make_denoising
 from sparc.train.errors import TrainError
-from sparc.train.losses import detection_losses
+from sparc.train.losses import denoising_losses, detection_losses
 
 log = logging.getLogger(__name__)
 
@@ -175,8 +176,9 @@ class Trainer:
     def _tensor(self, a: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(np.ascontiguousarray(a)).to(self.device)
 
-    def forward(self, prepared, feeds: dict[str, np.ndarray]):
-        """Raw per-layer predictions (TrainOutputs) of one prepared frame under the memory feeds."""
+    def forward(self, prepared, feeds: dict[str, np.ndarray], dn=None):
+        """Raw per-layer predictions (TrainOutputs) of one prepared frame under the memory feeds, with
+        denoising queries dn (sparc.train.denoising.DenoisingQueries) when given."""
         a = {**prepared.arrays, **feeds}
         t = {k: self._tensor(v) for k, v in a.items()}
         m = self.model
@@ -194,6 +196,7 @@ class Trainer:
                 t["ego_delta"],
                 t["dt"],
                 t["prev_exists"],
+                *((dn.ref, dn.group) if dn is not None else ()),
             )
 
     def train_step(self) -> StepRecord:
@@ -202,12 +205,16 @@ class Trainer:
         prepared = self.data.prepared(index)
         feeds, info = self.memory.feeds(prepared.frame)
         self._train_mode()
-        out = self.forward(prepared, feeds)
         labels = self._tensor(prepared.targets.labels)
         targets = self._tensor(prepared.targets.codes)
+        dn = make_denoising(labels, targets, self.model.decoder.head.coder, self.cfg.num_classes, tc)
+        out = self.forward(prepared, feeds, dn)
         loss, terms, _ = detection_losses(
             out.logits.float(), out.codes.float(), out.valid, labels, targets, tc
         )
+        if dn is not None:
+            terms.update(denoising_losses(out.dn_logits.float(), out.dn_codes.float(), dn, tc))
+            loss = sum(terms.values())
         step1 = self.step + 1
         for name, value in terms.items():
             if not torch.isfinite(value):
@@ -301,6 +308,7 @@ class Trainer:
         self.model.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
+        self._apply_schedule()
         torch.set_rng_state(state["torch_rng"])
         if "cuda_rng" in state and self.device.type == "cuda":
             torch.cuda.set_rng_state(state["cuda_rng"])
@@ -311,6 +319,16 @@ class Trainer:
             self.memory.commit(prev, outs)
         self.records = [r for r in read_log(self.tc.log_path) if r.step <= self.step]
         _write_log(self.tc.log_path, self.records)
+
+    def _apply_schedule(self) -> None:
+        """This run's --lr, --backbone-lr-mult and --steps on a resumed optimizer: the saved scheduler
+        keeps the base rates it started with, so set them and the current rates from this config."""
+        factor = lr_factor(self.scheduler.last_epoch, self.tc)
+        bases = [g["lr"] for g in self._param_groups()]  # the groups' order and base rates
+        self.scheduler.base_lrs = bases
+        for group, base in zip(self.optimizer.param_groups, bases):
+            group["initial_lr"] = base
+            group["lr"] = base * factor
 
     def _same_model_config(self, saved: str) -> bool:
         """The saved config read as a checkpoint's would be (fields added since default), then compared."""
