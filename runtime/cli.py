@@ -165,6 +165,27 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--max-boxes", type=int, default=500, help="boxes per sample (the submission allows 500)"
     )
+    run.add_argument(
+        "--decode",
+        choices=("full", "auto"),
+        default="full",
+        help="JPEG decode: full = full size, then resize; auto = straight to 1/2, 1/4 or 1/8 where still at "
+        "least the network's size (nuScenes: ~3.8x faster camera preprocess, pixels differ at hard edges)",
+    )
+    run.add_argument(
+        "--intrinsic-scale",
+        type=float,
+        default=1.0,
+        metavar="F",
+        help="multiply the recorded fx, fy, cx, cy by F, for a recording known to carry images downscaled "
+        "from the calibrated size (e.g. 0.5); stated in the report. Default: as recorded",
+    )
+    run.add_argument(
+        "--no-radar-buckets",
+        action="store_true",
+        help="always run the full-size radar graphs, not the export's smallest radar bucket that holds "
+        "the frame's points",
+    )
     scale = p.add_argument_group("scale-out (scenes sharded over workers, one merged result)")
     scale.add_argument(
         "--workers",
@@ -326,6 +347,9 @@ def detector_options(args) -> dict:
         checkpoint=args.checkpoint,
         warmup=args.warmup,
         radar_format=RADAR_FORMATS[args.format],
+        decode=args.decode,
+        intrinsic_scale=args.intrinsic_scale,
+        radar_buckets=not args.no_radar_buckets,
     )
 
 
@@ -349,6 +373,12 @@ def run_report(args, *, ended, variant, schedule, backend, scenes, total, counts
             "format": args.format,
             "split": args.split,
             "scenes": list(scenes),
+        },
+        "input_options": {  # what changes how the recording is read, as given
+            "decode": args.decode,
+            "intrinsic_scale": args.intrinsic_scale,
+            "radar_buckets": not args.no_radar_buckets,
+            "on_error": args.on_error,
         },
         "frames_total": total,
         "counts": counts,

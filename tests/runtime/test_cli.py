@@ -72,6 +72,9 @@ def test_help_explains_every_option(capsys):
         "--trace",
         "--providers",
         "--max-gap",
+        "--decode",
+        "--intrinsic-scale",
+        "--no-radar-buckets",
     ):
         assert opt in text
     assert "pipelined" in text and "torch" in text and "Perfetto" in text
@@ -270,3 +273,28 @@ def test_report_counts_no_views_dropped_when_none_were(dummy_export, small_recor
     report = json.loads((tmp_path / "results.latency.json").read_text())
     assert report["views_dropped"] == {"total": 0, "frames_affected": 0}
     assert "max_views_per_point" not in capsys.readouterr().err
+
+
+def test_intrinsic_scale_is_applied_and_stated_in_the_report(dummy_export, small_recording, tmp_path):
+    extra = ("--split", "synthetic_val", "--max-frames", "1", "--intrinsic-scale", "0.5")
+    assert main(_args(dummy_export, small_recording, tmp_path, *extra)) == EXIT_OK
+    report = json.loads((tmp_path / "results.latency.json").read_text())
+    assert report["input_options"]["intrinsic_scale"] == 0.5
+    frame = report["frames"][0]  # full-size images with halved intrinsics: every camera refused
+    assert frame["status"] == "degraded"
+    assert any("after intrinsic_scale 0.5" in r and "CAM_FRONT" in r for r in frame["reasons"]), frame[
+        "reasons"
+    ]
+
+
+def test_input_options_default_to_the_recording_as_given(dummy_export, small_recording, tmp_path):
+    extra = ("--split", "synthetic_val", "--max-frames", "1")
+    assert main(_args(dummy_export, small_recording, tmp_path, *extra)) == EXIT_OK
+    report = json.loads((tmp_path / "results.latency.json").read_text())
+    assert report["input_options"] == {
+        "decode": "full",
+        "intrinsic_scale": 1.0,
+        "radar_buckets": True,
+        "on_error": "degrade",
+    }
+    assert report["frames"][0]["status"] == "ok"
