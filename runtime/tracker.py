@@ -18,7 +18,8 @@ the SpaRC paper pairs with its detector for 63.1 AMOTA, written again here:
   than `max_age` consecutive frames, then ends;
 - a scene start, a reset of the detector's temporal memory or a gap longer than `max_gap` clears the
   tracks. Ids are never reused within a Tracker's life (CenterPoint restarts them per scene, which
-  would give the same id to two objects of a scene split by a gap).
+  would give the same id to two objects of a scene split by a gap). Scenes tracked by separate Trackers
+  (sparc-run --workers) get run-wide ids, the ones a single Tracker gives, from `TrackIds` at the merge.
 
 Bad input: a box without a 2D velocity is a `TrackInputError` naming the sample and box; a frame whose
 timestamp does not advance within a scene is a `TrackOrderError` naming both frames; boxes with a NaN or
@@ -111,6 +112,22 @@ class TrackStats:
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
+
+    @classmethod
+    def merged(cls, parts: list[dict]) -> TrackStats:
+        """The stats of one tracker over the frames of `parts` (to_dict()s of trackers that each ran some
+        of the scenes, in the run's scene order): counts summed, unusable samples in order (first 20)."""
+        out = cls()
+        for part in parts:
+            for key, value in part.items():
+                if key == "unusable_samples":
+                    out.unusable_samples = (out.unusable_samples + list(value))[:20]
+                elif key == "resets":
+                    for reason, n in value.items():
+                        out.resets[reason] = out.resets.get(reason, 0) + n
+                else:
+                    setattr(out, key, getattr(out, key) + value)
+        return out
 
     def summary(self) -> str:
         text = (
@@ -304,4 +321,29 @@ class Tracker:
                 }
             )
         self.stats.tracked += len(out)
+        return out
+
+
+class TrackIds:
+    """Run-wide tracking ids for scenes tracked by separate Trackers (sparc-run --workers: each worker
+    tracks its own scenes, numbering from 1). `rename` gives one scene's ids, in order of first
+    appearance, the next unused numbers; scenes renamed in the run's order so get exactly the ids one
+    Tracker gives over those scenes (it numbers new tracks in the order it outputs them, and a scene start
+    clears the tracks), unique across workers."""
+
+    def __init__(self, first: int = 1):
+        self._next = first
+
+    def rename(self, frames: list[tuple[str, list[dict]]]) -> list[tuple[str, list[dict]]]:
+        """[(sample_token, tracking dicts)] of one scene in frame order -> the same with run-wide ids."""
+        names: dict[str, str] = {}
+        out = []
+        for token, tracks in frames:
+            rows = []
+            for t in tracks:
+                if t["tracking_id"] not in names:
+                    names[t["tracking_id"]] = str(self._next)
+                    self._next += 1
+                rows.append({**t, "tracking_id": names[t["tracking_id"]]})  # key order kept
+            out.append((token, rows))
         return out

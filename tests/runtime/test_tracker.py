@@ -18,8 +18,10 @@ from sparc.runtime.tracker import (
     TRACKING_NAMES,
     Tracker,
     TrackerConfig,
+    TrackIds,
     TrackInputError,
     TrackOrderError,
+    TrackStats,
 )
 
 VERSION, SPLIT = "v1.0-mini", "synthetic_val"
@@ -251,3 +253,58 @@ def test_detector_track_option_gives_tracks_per_frame(dummy_export, small_record
         assert "track" in det.timings.summary()["stages"]
     assert all(t is not None for t in stepped) and len(ran) == len(stepped)
     assert [len(t) for t in ran] == [len(t) for t in stepped]
+
+
+def _scenes(seed: int = 0, scenes: int = 3, frames: int = 6) -> list[list[tuple[str, float, list]]]:
+    """Scenes of [(token, t_s, boxes)]: objects of tracked and untracked classes at constant velocity,
+    each missed in a frame now and then, 0.1 m centre noise."""
+    rng = np.random.default_rng(seed)
+    names = [*TRACKING_NAMES, "barrier"]
+    out = []
+    for s in range(scenes):
+        start = rng.uniform(-30, 30, (6, 2))
+        vel = rng.uniform(-8, 8, (6, 2))
+        kind = rng.integers(0, len(names), 6)
+        rows = []
+        for k in range(frames):
+            token, boxes = f"s{s}f{k}", []
+            for i in np.flatnonzero(rng.uniform(size=6) > 0.2):
+                x, y = start[i] + vel[i] * 0.5 * k + rng.normal(0, 0.1, 2)
+                score = float(rng.uniform(0.2, 1.0))
+                boxes.append(_box(x, y, *vel[i], names[kind[i]], score=score, token=token))
+            rows.append((token, 100.0 * s + 0.5 * k, boxes))
+        out.append(rows)
+    return out
+
+
+def _one_tracker(scenes) -> tuple[list, Tracker]:
+    tracker = Tracker()
+    out = [
+        (tok, tracker.step(tok, t, b, reset=k == 0)) for rows in scenes for k, (tok, t, b) in enumerate(rows)
+    ]
+    return out, tracker
+
+
+def _tracker_per_scene(scenes) -> tuple[list, list[Tracker]]:
+    outs, trackers = [], []
+    for rows in scenes:
+        trackers.append(tracker := Tracker())
+        outs.append([(tok, tracker.step(tok, t, b, reset=k == 0)) for k, (tok, t, b) in enumerate(rows)])
+    return outs, trackers
+
+
+def test_track_ids_renamed_per_scene_equal_one_trackers_ids():
+    scenes = _scenes()
+    one, _ = _one_tracker(scenes)
+    apart, _ = _tracker_per_scene(scenes)
+    rows = [t["tracking_id"] for _, tracks in one for t in tracks]
+    assert len(set(rows)) < len(rows)  # tracks that span frames
+    ids = TrackIds()
+    assert [f for rows in apart for f in ids.rename(rows)] == one
+
+
+def test_merged_track_stats_equal_one_trackers_stats():
+    scenes = _scenes(seed=1)
+    _, tracker = _one_tracker(scenes)
+    _, trackers = _tracker_per_scene(scenes)
+    assert TrackStats.merged([t.stats.to_dict() for t in trackers]) == tracker.stats
