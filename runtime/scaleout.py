@@ -11,6 +11,12 @@ ones before it), so the file is byte-identical to the single run's whatever the 
 order of completion. Latency: each worker's raw per-frame stage times come back with its scene and the
 statistics are computed from them (per worker and merged), never by averaging percentiles.
 
+--track: tracking is per scene (a scene start clears the tracks) and a scene never leaves its worker, so
+each worker tracks its own scenes, with a fresh Tracker per scene (its ids from 1, its own stats). The
+parent renames each scene's ids at the commit (`sparc.runtime.tracker.TrackIds`), so the tracking
+submission is written scene by scene like the detections and is byte-identical to the single run's: ids
+unique across workers, the 'track' stage in every latency row, the tracker's stats summed in the report.
+
 Faults: a worker that dies or raises mid-scene gets the scene retried once on another worker from the
 scene start (a replacement worker is started for a dead one); a second failure reports the scene's frames
 as failed with the reason (empty box lists keep the submission evaluable). A bad frame stays a degraded
@@ -34,6 +40,7 @@ from pathlib import Path
 
 from sparc.runtime.errors import RunError
 from sparc.runtime.timing import DERIVED, STAGES, stats_ms
+from sparc.runtime.tracker import Tracker, TrackIds, TrackStats
 
 CRASH_ENV = "SPARC_SCALEOUT_CRASH"
 ATTEMPTS = 2  # a scene runs at most twice (one retry)
@@ -71,6 +78,8 @@ class SceneResult:
     statuses: list = field(default_factory=list)  # FrameStatus.to_dict() per frame
     rows: list = field(default_factory=list)  # per-frame stage seconds (Timings.per_frame rows)
     measured: list = field(default_factory=list)  # row after the worker's warm-up
+    tracks: list = field(default_factory=list)  # --track: [(sample_token, tracking boxes)], scene's ids
+    tracking: dict | None = None  # --track: the scene's TrackStats.to_dict()
     failed: str | None = None  # why the scene could not be run
     stopped: str | None = None  # --on-error fail: the frame that stopped the run
 
@@ -102,12 +111,14 @@ def run_scene(det, spec: WorkerSpec, task: SceneTask, progress=None) -> SceneRes
     from sparc.runtime.types import Status
 
     det.reset()
+    if det.tracker is not None:  # the scene's own tracker: ids from 1 (renamed at the merge), its stats
+        det.tracker = Tracker(det.tracker.config)
     source = open_recording(
         spec.data, spec.version, config=det, scenes=[task.name], format=spec.format, on_error=spec.on_error
     )
-    sink, first, stopped = _Collect(), len(det.statuses), None
+    sink, tracks, first, stopped = _Collect(), _Collect(), len(det.statuses), None
     frames = itertools.islice(iter(source), task.frames)
-    runs = det.run(frames, sink=sink)
+    runs = det.run(frames, sink=sink, track_sink=tracks)
     try:
         for i, dets in enumerate(runs):
             _crash_hook(task.name, i)
@@ -123,6 +134,8 @@ def run_scene(det, spec: WorkerSpec, task: SceneTask, progress=None) -> SceneRes
     return SceneResult(
         task.name,
         boxes=sink.items,
+        tracks=tracks.items,
+        tracking=None if det.tracker is None else det.tracker.stats.to_dict(),
         statuses=[s.to_dict() for s in statuses],
         rows=[rows.get(s.index, {}) for s in statuses],
         measured=[s.index in measured and s.index in rows for s in statuses],
@@ -350,12 +363,22 @@ def plan(source, max_frames: int | None = None) -> list[SceneTask]:
 
 
 class Sharded:
-    """Runs `tasks` on a pool; commits scenes in selection order to `writer`; merges the reports."""
+    """Runs `tasks` on a pool; commits scenes in selection order to `writer` (and their tracks, with
+    run-wide ids, to `tracks` when given); merges the reports."""
 
     def __init__(
-        self, pool, tasks: list[SceneTask], workers: int, writer, bar=None, warmup: int = 1, log=None
+        self,
+        pool,
+        tasks: list[SceneTask],
+        workers: int,
+        writer,
+        bar=None,
+        warmup: int = 1,
+        log=None,
+        tracks=None,
     ):
         self.pool, self.tasks, self.n, self.writer, self.bar = pool, tasks, workers, writer, bar
+        self.tracks, self.track_ids = tracks, TrackIds()
         self.warmup, self.log = warmup, log or (lambda msg: print(msg, file=sys.stderr))
         self.results: dict[str, SceneResult] = {}
         self.attempts = {t.name: 0 for t in tasks}
@@ -458,9 +481,14 @@ class Sharded:
             if result.failed:
                 for token in task.tokens:
                     self.writer.add(token, [])
+                    if self.tracks is not None:
+                        self.tracks.add(token, [])
             else:
                 for token, boxes in result.boxes:
                     self.writer.add(token, boxes)
+                if self.tracks is not None:
+                    for token, tracks in self.track_ids.rename(result.tracks):
+                        self.tracks.add(token, tracks)
             self._next_commit += 1
 
     # --- merged outputs ---------------------------------------------------------------------------
@@ -489,6 +517,11 @@ class Sharded:
             for i, st in enumerate(result.statuses):
                 out.append({**st, "index": task.offset + i})
         return out
+
+    def tracking(self) -> TrackStats:
+        """--track: the trackers' stats over every finished scene, as one tracker's over the run."""
+        parts = [self.results[t.name].tracking for t in self.tasks if t.name in self.results]
+        return TrackStats.merged([p for p in parts if p])
 
     def latency(self) -> tuple[dict, list[dict]]:
         """(merged summary, per-worker rows with their scenes and summaries)."""
@@ -520,7 +553,7 @@ def threads_per_worker(workers: int, threads: str | None, cores: int) -> str:
 
 
 # sparc-run options a sharded run cannot honour yet; refused rather than silently ignored.
-SINGLE_PROCESS_OPTIONS = ("trace", "track", "bag_out", "render", "topics")
+SINGLE_PROCESS_OPTIONS = ("trace", "bag_out", "render", "topics")
 
 
 def run_sharded(args) -> int:
@@ -535,6 +568,7 @@ def run_sharded(args) -> int:
         EXIT_OK,
         EXIT_STOPPED,
         _latency_path,
+        _tracks_path,
         detector_options,
         print_views_dropped,
         run_report,
@@ -576,7 +610,12 @@ def run_sharded(args) -> int:
     tasks = plan(source, args.max_frames)
     total = sum(t.frames for t in tasks)
     spec = WorkerSpec(
-        detector={**detector_options(args), "export_dir": str(args.export_dir), "threads": threads},
+        detector={
+            **detector_options(args),
+            "export_dir": str(args.export_dir),
+            "threads": threads,
+            "track": bool(getattr(args, "track", False)),
+        },
         data=str(args.data),
         version=args.version,
         format=args.format,
@@ -589,7 +628,10 @@ def run_sharded(args) -> int:
         pool = LocalPool(spec)
     bar = tqdm(total=total, unit="frame", disable=True if args.no_progress else None, file=sys.stderr)
     writer = ResultsWriter(args.out, submission_meta()).open()
-    sharded = Sharded(pool, tasks, args.workers, writer, bar=bar, warmup=args.warmup, log=bar.write)
+    tracks = ResultsWriter(_tracks_path(args), submission_meta()).open() if spec.detector["track"] else None
+    sharded = Sharded(
+        pool, tasks, args.workers, writer, bar=bar, warmup=args.warmup, log=bar.write, tracks=tracks
+    )
     previous = {}
 
     def handler(signum, _frame):
@@ -609,6 +651,8 @@ def run_sharded(args) -> int:
         for sig, old in previous.items():
             signal.signal(sig, old)
         writer.close()
+        if tracks is not None:
+            tracks.close()
         bar.close()
     wall = time.perf_counter() - t0
     statuses = sharded.statuses()
@@ -639,6 +683,8 @@ def run_sharded(args) -> int:
         frames=statuses,
     )
     print_views_dropped(report, manifest.config.max_views_per_point)
+    if tracks is not None:
+        report["tracks"], report["tracking"] = str(tracks.path), sharded.tracking().to_dict()
     report["scaleout"] = {
         "mode": pool.kind,
         "ray": args.ray,
@@ -653,7 +699,10 @@ def run_sharded(args) -> int:
         "per_worker": workers,
     }
     atomic_write(_latency_path(args), json.dumps(report, indent=1, default=str))
-    print(f"results: {args.out}  report: {_latency_path(args)}")
+    print(
+        f"results: {args.out}  report: {_latency_path(args)}"
+        + (f"  tracks: {tracks.path} ({sharded.tracking().summary()})" if tracks is not None else "")
+    )
     if ended == "interrupted":
         return EXIT_INTERRUPTED
     if ended != "complete":

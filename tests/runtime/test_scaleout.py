@@ -6,6 +6,7 @@ faults scene; every sharded run is compared byte for byte with one single-proces
 from __future__ import annotations
 
 import importlib.util
+import itertools
 import json
 
 import pytest
@@ -99,7 +100,11 @@ class _FakePool:
             self.out.append(("died", wid, "killed"))
         else:
             boxes = [(t, [{"t": t}]) for t in task.tokens]
-            self.queue.insert(0, ("done", wid, task.name, SceneResult(task.name, wid, boxes)))
+            tracks = [
+                (t, [{"tracking_id": "1"}, {"tracking_id": str(2 + k)}]) for k, t in enumerate(task.tokens)
+            ]
+            result = SceneResult(task.name, wid, boxes, tracks=tracks)
+            self.queue.insert(0, ("done", wid, task.name, result))
 
     def poll(self, timeout):
         out, self.out = self.out, []
@@ -147,7 +152,9 @@ def test_ray_local_cluster_equals_one_process(single, tiny_export, small_recordi
     _same(single, _run(tiny_export, small_recording, tmp_path / "ray", "--ray", "local", "--workers", "2"))
 
 
-@pytest.mark.parametrize("option", [["--track"], ["--render", "pictures"], ["--trace", "trace.json"]])
+@pytest.mark.parametrize(
+    "option", [["--render", "pictures"], ["--trace", "trace.json"], ["--bag-out", "detections.mcap"]]
+)
 def test_options_a_sharded_run_cannot_honour_are_refused_not_ignored(
     dummy_export, small_recording, tmp_path, capsys, option
 ):
@@ -157,6 +164,15 @@ def test_options_a_sharded_run_cannot_honour_are_refused_not_ignored(
     assert main(argv) == EXIT_SETUP
     assert f"{option[0]} not supported with --workers/--ray" in capsys.readouterr().err
     assert not (tmp_path / "results.json").exists()
+
+
+def test_track_is_not_among_the_refused_options(dummy_export, small_recording, tmp_path, capsys):
+    from sparc.runtime.cli import EXIT_SETUP
+
+    argv = [*_args(dummy_export, small_recording, tmp_path), "--workers", "2", "--no-progress"]
+    assert main([*argv, "--track", "--trace", "trace.json"]) == EXIT_SETUP
+    err = capsys.readouterr().err
+    assert "--trace not supported with --workers/--ray" in err and "--track" not in err
 
 
 class _InProcessPool:
@@ -191,6 +207,91 @@ class _InProcessPool:
             det.close()
 
 
+# --- --track on workers: each worker tracks its scenes, the parent renames the ids ---------------
+
+
+def _tracked_run(export, rec, out, *extra) -> dict:
+    _run(export, rec, out, "--track", *extra)
+    return {
+        "tracks": (out / "results.tracks.json").read_bytes(),
+        "report": json.loads((out / "results.latency.json").read_text()),
+    }
+
+
+@pytest.fixture(scope="module")
+def tracked(dummy_export, small_recording, tmp_path_factory):
+    """One process --track, and --workers 2 --track with a worker killed after frame 1 of the first scene
+    (once: the scene is retried from its start on a worker that may have tracked another scene)."""
+    root = tmp_path_factory.mktemp("tracked")
+    single = _tracked_run(dummy_export, small_recording, root / "single")
+    scene = single["report"]["data"]["scenes"][0]
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("SPARC_SCALEOUT_CRASH", f"{scene}:1:{root / 'crashed'}")
+        sharded = _tracked_run(dummy_export, small_recording, root / "sharded", "--workers", "2")
+    assert (root / "crashed").exists()
+    return single, sharded
+
+
+@pytest.fixture(scope="module")
+def tracked_in_process(dummy_export, small_recording, tmp_path_factory):
+    """--workers 2 --track on in-process workers: both are ready before the first scene is assigned, so
+    both run scenes (real worker processes may not, when one starts slowly)."""
+    from sparc.runtime import scaleout
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(scaleout, "LocalPool", _InProcessPool)
+        out = tmp_path_factory.mktemp("tracked_in_process")
+        return _tracked_run(dummy_export, small_recording, out, "--workers", "2")
+
+
+def _ids_by_scene(tracks: bytes, report: dict) -> dict[str, set[str]]:
+    scene_of = {f["sample_token"]: f["scene"] for f in report["frames"]}
+    out: dict[str, set[str]] = {}
+    for token, rows in json.loads(tracks)["results"].items():
+        out.setdefault(scene_of[token], set()).update(r["tracking_id"] for r in rows)
+    return out
+
+
+def test_sharded_track_writes_the_single_process_tracking_submission(tracked):
+    """Same file, byte for byte: the same boxes, meta and ids (so the same id partition)."""
+    single, sharded = tracked
+    rows = [r["tracking_id"] for rs in json.loads(single["tracks"])["results"].values() for r in rs]
+    assert len(set(rows)) < len(rows)  # tracks that span frames: the partition is not trivial
+    assert sharded["tracks"] == single["tracks"]
+
+
+def test_sharded_tracking_ids_are_unique_across_workers(tracked_in_process):
+    sharded = tracked_in_process
+    workers = [w for w in sharded["report"]["scaleout"]["per_worker"] if w["scenes"]]
+    assert len(workers) >= 2
+    by_scene = _ids_by_scene(sharded["tracks"], sharded["report"])
+    for w, other in itertools.combinations(workers, 2):
+        mine = set().union(*(by_scene[s] for s in w["scenes"]))
+        theirs = set().union(*(by_scene[s] for s in other["scenes"]))
+        assert mine and theirs and not mine & theirs
+
+
+def test_sharded_track_stage_and_tracker_stats_are_in_the_merged_report(tracked):
+    single, sharded = tracked
+    assert "track" in sharded["report"]["latency"]["stages"]
+    assert all("track" in w["latency"]["stages"] for w in sharded["report"]["scaleout"]["per_worker"])
+    assert sharded["report"]["tracking"] == single["report"]["tracking"]
+
+
+def test_a_scenes_tracks_are_renamed_at_the_commit_so_two_workers_never_share_an_id(tmp_path):
+    """Every worker numbers its scenes' tracks from 1; the committed tracking file has each scene's ids
+    apart, and is a loadable submission."""
+    from sparc.runtime.results import ResultsWriter
+
+    tasks = [SceneTask(f"s{i}", i, 2 * i, 2, (f"t{i}0", f"t{i}1")) for i in range(3)]
+    pool = _FakePool(bad="")
+    with ResultsWriter(tmp_path / "tracks.json", {}) as tracks:
+        assert Sharded(pool, tasks, 2, _Writer(), log=lambda msg: None, tracks=tracks).run() == "complete"
+    results = json.loads((tmp_path / "tracks.json").read_text())["results"]
+    ids = [{r["tracking_id"] for t in task.tokens for r in results[t]} for task in tasks]
+    assert all(ids) and not any(a & b for a, b in itertools.combinations(ids, 2))
+
+
 def _warning(err: str) -> list[str]:
     return [line for line in err.splitlines() if "perspective-aggregation sampling points" in line]
 
@@ -198,8 +299,6 @@ def _warning(err: str) -> list[str]:
 def test_sharded_run_warns_of_dropped_views_as_one_process_does(
     dummy_export, small_recording, tmp_path, monkeypatch, dummy, capsys
 ):
-    import itertools
-
     from sparc.runtime import scaleout
 
     dummy.report_views_dropped(monkeypatch, itertools.cycle([2]))
