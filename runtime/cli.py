@@ -414,7 +414,8 @@ def run(args) -> int:
     from sparc.runtime.timing import format_table
     from sparc.runtime.trace import write_trace
 
-    check_outputs(args.out, _latency_path(args), args.trace)  # never overwrite a foreign file
+    tracks_path = _tracks_path(args) if args.track else None
+    check_outputs(args.out, _latency_path(args), args.trace, tracks_path)  # never overwrite a foreign file
     det = Detector.from_export(**detector_options(args), threads=args.threads, track=args.track)
     source = open_recording(
         args.data,
@@ -431,7 +432,7 @@ def run(args) -> int:
     frames = (f for i, f in zip(range(total), source))
     bar = tqdm(total=total, unit="frame", disable=True if args.no_progress else None, file=sys.stderr)
     writer = ResultsWriter(args.out, submission_meta()).open()
-    tracks = ResultsWriter(_tracks_path(args), submission_meta()).open() if args.track else None
+    tracks = ResultsWriter(tracks_path, submission_meta()).open() if args.track else None
     track_sink = tracks
     if args.bag_out:  # the detections bag: a second sink beside the submission, fed the same boxes
         from sparc.runtime.ros.bagout import DetectionsBagWriter, Sinks

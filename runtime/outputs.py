@@ -1,8 +1,9 @@
 """Output files of `sparc-run` that may be replaced: only previous outputs of this project.
 
-`check_outputs` refuses (OutputError, before the run starts) a --out, --latency or --trace path that
-exists and is not what sparc-run writes there: a results JSON starts with our submission "meta" block,
-a latency report with our "command" key, a trace with "traceEvents". Only the first bytes are read.
+`check_outputs` refuses (OutputError, before the run starts) a --out, --latency, --trace or --tracks path
+that exists and is not what sparc-run writes there: a results or tracking JSON starts with our submission
+"meta" block, a latency report with our "command" key, a trace with "traceEvents". Only the first bytes
+are read. One process and a sharded run (runtime/scaleout.py) check the same paths.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from sparc.runtime.errors import SparcRuntimeError
 # How each output of ours begins (results.ResultsWriter, cli's report, trace.write_trace).
 MARKERS = {
     "results": (b'{"meta": {"use_camera"',),
+    "tracks": (b'{"meta": {"use_camera"',),  # a tracking submission: the same writer and meta
     "latency": (b'{\n "command":', b'{"command":'),
     "trace": (b'{"traceEvents":',),
 }
@@ -49,8 +51,9 @@ def check_output(path: str | os.PathLike | None, kind: str) -> None:
         )
 
 
-def check_outputs(out, latency, trace) -> None:
-    """The three outputs of a run, before it starts."""
+def check_outputs(out, latency, trace, tracks=None) -> None:
+    """The outputs of a run, before it starts (tracks: the --track submission, None without --track)."""
     check_output(out, "results")
     check_output(latency, "latency")
     check_output(trace, "trace")
+    check_output(tracks, "tracks")

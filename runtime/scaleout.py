@@ -574,6 +574,7 @@ def run_sharded(args) -> int:
         run_report,
     )
     from sparc.runtime.manifest import Manifest
+    from sparc.runtime.outputs import check_outputs
     from sparc.runtime.recording import open_recording
     from sparc.runtime.results import ResultsWriter, submission_meta
     from sparc.runtime.sessions import cpu_cores
@@ -595,6 +596,7 @@ def run_sharded(args) -> int:
             f"--repeat {args.repeat} not supported with --workers/--ray (workers run each scene once): "
             f"run a soak in one process (without --workers/--ray)"
         )
+    check_outputs(args.out, _latency_path(args), None, _tracks_path(args) if args.track else None)
     manifest = Manifest.load(args.export_dir)
     cores = cpu_cores()
     threads = threads_per_worker(args.workers, args.threads, cores)

@@ -322,14 +322,25 @@ def test_export_force_onto_a_foreign_folder_is_refused(tmp_path, export_copy):
     assert is_export_dir(export_copy) and not is_export_dir(foreign)
 
 
-@pytest.mark.parametrize("flag", ["--out", "--latency", "--trace"])
-def test_run_refuses_to_overwrite_a_foreign_output(dummy_export, rec, tmp_path, flag, capsys):
+@pytest.mark.parametrize(
+    "flag, extra",
+    [
+        ("--out", ()),
+        ("--latency", ()),
+        ("--trace", ()),
+        ("--tracks", ("--track",)),
+        ("--out", ("--workers", "2")),  # a sharded run checks the same paths
+        ("--latency", ("--workers", "2")),
+        ("--tracks", ("--track", "--workers", "2")),
+    ],
+)
+def test_run_refuses_to_overwrite_a_foreign_output(dummy_export, rec, tmp_path, flag, extra, capsys):
     from sparc.runtime.cli import EXIT_SETUP, main
 
     root, _ = rec
     victim = tmp_path / "notes.json"
     victim.write_text('{"mine": 1}')
-    args = [str(dummy_export), "--data", str(root), "--version", VERSION, "--no-progress"]
+    args = [str(dummy_export), "--data", str(root), "--version", VERSION, "--no-progress", *extra]
     if flag != "--out":
         args += ["--out", str(tmp_path / "r.json")]
     assert main([*args, flag, str(victim)]) == EXIT_SETUP
