@@ -353,9 +353,12 @@ def detector_options(args) -> dict:
     )
 
 
-def run_report(args, *, ended, variant, schedule, backend, scenes, total, counts, latency, frames) -> dict:
+def run_report(
+    args, *, ended, variant, schedule, backend, scenes, total, counts, latency, frames, input_notes=()
+) -> dict:
     """The latency/report JSON's common part, for one process and for a sharded run (which adds its
-    `scaleout` block); the keys every report has, in their order."""
+    `scaleout` block); the keys every report has, in their order. input_notes: what reading the input
+    changed without an error (the source's `notes`, e.g. a bag's transforms used in stamp order)."""
     from sparc.runtime.scheduler import views_dropped_summary
 
     return {
@@ -380,6 +383,7 @@ def run_report(args, *, ended, variant, schedule, backend, scenes, total, counts
             "radar_buckets": not args.no_radar_buckets,
             "on_error": args.on_error,
         },
+        "input_notes": list(input_notes),
         "frames_total": total,
         "counts": counts,
         "views_dropped": views_dropped_summary(frames),
@@ -387,6 +391,14 @@ def run_report(args, *, ended, variant, schedule, backend, scenes, total, counts
         "latency": latency,
         "frames": frames,
     }
+
+
+def input_notes(source) -> list[str]:
+    """The source's notes (RosbagSource.notes), each also printed on stderr; [] for sources without."""
+    notes = list(getattr(source, "notes", None) or [])
+    for note in notes:
+        print(f"note: {note}", file=sys.stderr)
+    return notes
 
 
 def print_views_dropped(report: dict, max_views: int) -> None:
@@ -497,6 +509,7 @@ def run(args) -> int:
         counts=counts,
         latency=summary,
         frames=[s.to_dict() for s in statuses],
+        input_notes=input_notes(source),
     )
     print_views_dropped(report, det.config.max_views_per_point)
     if tracks:

@@ -570,6 +570,7 @@ def run_sharded(args) -> int:
         _latency_path,
         _tracks_path,
         detector_options,
+        input_notes,
         print_views_dropped,
         run_report,
     )
@@ -683,6 +684,7 @@ def run_sharded(args) -> int:
         counts=counts,
         latency=summary,
         frames=statuses,
+        input_notes=input_notes(source),
     )
     print_views_dropped(report, manifest.config.max_views_per_point)
     if tracks is not None:

@@ -184,9 +184,13 @@ class _Poses:
     def __init__(self) -> None:
         self._raw: dict[tuple[str, str], list[tuple[int, list, list]]] = {}
         self._sorted: dict[tuple[str, str], tuple[list[int], list]] = {}
+        self.reordered: dict[tuple[str, str], int] = {}  # transforms stamped before the one logged before
 
     def add(self, parent: str, child: str, us: int, rot, trans) -> None:
-        self._raw.setdefault((parent, child), []).append((us, rot, trans))
+        items = self._raw.setdefault((parent, child), [])
+        if items and us < items[-1][0]:
+            self.reordered[(parent, child)] = self.reordered.get((parent, child), 0) + 1
+        items.append((us, rot, trans))
 
     def freeze(self) -> None:
         for key, items in self._raw.items():
@@ -375,6 +379,7 @@ class RosbagSource:
             extra.append(m.frame_topic)
         self._dynamic, self._static = _Poses(), _Poses()
         self._infos: dict[str, list[tuple[int, object]]] = {}
+        self._infos_reordered: dict[str, int] = {}  # CameraInfo topic -> messages logged out of stamp order
         self._first_cloud: dict[str, object] = {}
         self._good_cloud: dict[str, object] = {}
         self._bad: dict[str, list[tuple[int, type, str]]] = {}  # topic -> (log us, error type, reason)
@@ -388,6 +393,24 @@ class RosbagSource:
         for lst in self._infos.values():
             lst.sort(key=lambda x: x[0])
         self._all_triggers = self._triggers_read if has_frames else self._camera_triggers()
+
+    @property
+    def notes(self) -> list[str]:
+        """What reading the bag changed without an error, for the run report: transforms and CameraInfo
+        logged out of stamp order, which are used in stamp order (a tf tree from several publishers
+        interleaves; images and clouds out of order are errors of their frames instead)."""
+        out = []
+        for kind, poses in (("/tf", self._dynamic), ("/tf_static", self._static)):
+            for (parent, child), n in sorted(poses.reordered.items()):
+                out.append(
+                    f"{self.path}: {n} {kind} transform(s) {parent} -> {child} logged out of stamp order; "
+                    "used in stamp order"
+                )
+        for topic, n in sorted(self._infos_reordered.items()):
+            out.append(
+                f"{self.path}: {n} CameraInfo message(s) on {topic} logged out of stamp order; used in stamp order"
+            )
+        return out
 
     def _wanted_topics(self, by_topic: dict[str, list]) -> dict[str, tuple[str, ...]]:
         """The mapping's topics and their accepted types; raises for a topic absent or of the wrong type
@@ -462,7 +485,10 @@ class RosbagSource:
         elif conn.msgtype == FRAME_TYPE:
             self._triggers_read.append(_trigger(msg.data, t, log_ns, self.path))
         else:
-            self._infos.setdefault(t, []).append((_us(msg.header.stamp), msg))
+            infos, us = self._infos.setdefault(t, []), _us(msg.header.stamp)
+            if infos and us < infos[-1][0]:
+                self._infos_reordered[t] = self._infos_reordered.get(t, 0) + 1
+            infos.append((us, msg))
 
     def _keep(self, topic: str, x: _Msg, msg) -> None:
         """Indexes a sensor message; one whose stamp is not after the one logged before it on its topic

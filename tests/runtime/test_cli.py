@@ -297,4 +297,4 @@ def test_input_options_default_to_the_recording_as_given(dummy_export, small_rec
         "radar_buckets": True,
         "on_error": "degrade",
     }
-    assert report["frames"][0]["status"] == "ok"
+    assert report["input_notes"] == [] and report["frames"][0]["status"] == "ok"

@@ -468,3 +468,38 @@ def test_mutated_bag_gives_frames_or_typed_errors(tiny_bag, tmp_path_factory):
             assert all(i.message and i.action for i in f.issues)
 
     case()
+
+
+def test_transforms_and_camera_info_out_of_stamp_order_are_noted(rec_and_bag, tmp_path):
+    """A /tf message and a CameraInfo stamped before the message logged before them on their topic are
+    used in stamp order, and the source's notes say how many, on which topic and transform."""
+    from sparc.runtime.ros.msgs import stamp
+    from sparc.runtime.sources.rosbag import RosbagSource
+
+    last: dict[str, int] = {}
+
+    def swap_back(topic, log_ns, msg):
+        if topic in ("/tf", "/CAM_FRONT/camera_info"):
+            stamped = msg.transforms if topic == "/tf" else [msg]
+            if topic in last and last[topic] > 0:  # the second message on the topic: 1 ms before the first
+                for m in stamped:
+                    m.header.stamp = stamp(last[topic] - 1000)
+                last[topic] = -1
+            elif topic not in last:
+                last[topic] = _stamp(stamped[0])
+        return [(topic, log_ns, msg)]
+
+    src = RosbagSource(_rewrite(rec_and_bag[1], tmp_path / "bag", swap_back))
+    frames = list(src)
+    assert frames and all(f.error is None for f in frames)
+    notes = src.notes
+    assert any("/tf transform(s)" in n and "out of stamp order; used in stamp order" in n for n in notes), (
+        notes
+    )
+    assert any("1 CameraInfo message(s) on /CAM_FRONT/camera_info" in n for n in notes), notes
+
+
+def test_an_in_order_bag_has_no_notes(rec_and_bag):
+    from sparc.runtime.sources.rosbag import RosbagSource
+
+    assert RosbagSource(rec_and_bag[1]).notes == []
