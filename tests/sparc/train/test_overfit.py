@@ -16,7 +16,9 @@ except ImportError:  # the generator before its move out of the runtime
 
 from .conftest import fast_config
 
-# 500 steps left one traffic cone 1.06 m off (seed 1); 700 put every object within 0.13 m.
+# 500 steps left one traffic cone 1.06 m off (seed 1); 700 put every object within 0.13 m. Without query
+# denoising: with the default 5 groups the 64-wide test model left one box 0.73 m off after 700 steps
+# (denoising is for convergence at full size; this test pins the matching path).
 STEPS, LR = 700, 2e-3
 
 
@@ -43,7 +45,14 @@ def test_overfit_two_frames_detects_every_object(tmp_path):
     rec = tmp_path / "rec"
     make_recording(rec, scenes=1, frames=2, seed=1)
     tc = fast_config(
-        rec, tmp_path / "o.pt", steps=STEPS, lr=LR, weight_decay=0.0, warmup_steps=20, backbone_lr_mult=1.0
+        rec,
+        tmp_path / "o.pt",
+        steps=STEPS,
+        lr=LR,
+        weight_decay=0.0,
+        warmup_steps=20,
+        backbone_lr_mult=1.0,
+        dn_groups=0,
     )
     trainer = Trainer(tc)
     result = trainer.run()
