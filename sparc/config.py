@@ -10,6 +10,7 @@ This module is torch-free: the runtime reads configs back from an export manifes
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -102,6 +103,10 @@ class RadarEncoderConfig:
         return self.dec_channels[0] if self.num_stages > 1 else self.enc_channels[0]
 
 
+# Config fields that only set initial weights: two configs that differ only in them describe the same model.
+INIT_ONLY_FIELDS = ("rar_alpha_init",)
+
+
 @dataclass(frozen=True)
 class SpaRCConfig:
     name: str = "base"
@@ -134,7 +139,12 @@ class SpaRCConfig:
     # view: `views_dropped`); 1 is SparseBEV's single view (half the gathered bytes). Not in the paper.
     max_views_per_point: int = 2
     lsa_k: int = 32  # neighbours in local self-attention (paper)
-    rar_alpha_init: float = 1.0  # initial distance penalty of range-adaptive attention (not in the paper)
+    # Initial distance penalty alpha of range-adaptive attention (the paper's learnable scalar; its init is
+    # not in the paper). None: r_max / 2, a 1-logit drop per 2 m (SparseBEV-like locality). AdamW moves a
+    # scalar by about lr per step, so alpha stays near its init for a whole run: at 1.0 the penalty spans
+    # 1 logit over the full range and every radar point weighs alike (measured: 1.00 -> 1.03 in 1800 steps).
+    # Init only (INIT_ONLY_FIELDS): a trained checkpoint's alpha is in its weights.
+    rar_alpha_init: float | None = None
     rar_heads: int = 8
     # --- temporal memory (StreamPETR values; the paper does not give them) ---
     memory_len: int = 1024  # queue length L
@@ -152,6 +162,16 @@ class SpaRCConfig:
     @property
     def num_classes(self) -> int:
         return len(self.class_names)
+
+    @property
+    def rar_alpha0(self) -> float:
+        """The initial RAR distance penalty (rar_alpha_init, or r_max / 2 when None)."""
+        return self.r_max / 2.0 if self.rar_alpha_init is None else float(self.rar_alpha_init)
+
+    def architecture(self) -> dict[str, Any]:
+        """to_dict() without INIT_ONLY_FIELDS: what must agree between a checkpoint and a model for the
+        weights to mean the same (--resume, --init)."""
+        return {k: v for k, v in self.to_dict().items() if k not in INIT_ONLY_FIELDS}
 
     @property
     def r_max(self) -> float:
@@ -237,6 +257,10 @@ def validate(cfg: SpaRCConfig) -> None:
         f"point must be in 1..num_cams={cfg.num_cams}",
     )
     _check(cfg.num_queries >= 1, "num_queries must be >= 1")
+    _check(
+        cfg.rar_alpha_init is None or (math.isfinite(cfg.rar_alpha_init) and cfg.rar_alpha_init >= 0),
+        f"rar_alpha_init={cfg.rar_alpha_init} must be >= 0 (or None: r_max / 2)",
+    )
     _check(
         0 < cfg.num_propagated <= cfg.memory_len,
         f"num_propagated={cfg.num_propagated} must be in 1..memory_len={cfg.memory_len}",

@@ -3,7 +3,7 @@
     Attn(q, k, v) = softmax(q k^T / sqrt(d) - alpha * ||p_q - p_k|| / r_max) v
 
 Queries (object queries at their reference points) attend to every radar point; a learnable `alpha`
-(init `cfg.rar_alpha_init`, one scalar as in the paper) penalises distance, `r_max = cfg.r_max`. Padded
+(init `cfg.rar_alpha0`, r_max / 2 by default; one scalar as in the paper) penalises distance, `r_max = cfg.r_max`. Padded
 radar slots get zero weight (and a frame without radar yields a zero update). Radar keys carry their
 Doppler velocity through a motion-aware layer norm (`RadarTokens`), computed once per frame and shared
 by all layers.
@@ -53,7 +53,7 @@ class RangeAdaptiveRadarAttention(nn.Module):
         c = cfg.embed_dims
         self.heads = cfg.rar_heads
         self.r_max = cfg.r_max
-        self.alpha = nn.Parameter(torch.tensor(float(cfg.rar_alpha_init)))
+        self.alpha = nn.Parameter(torch.tensor(cfg.rar_alpha0))
         self.q_proj = nn.Linear(c, c)
         self.k_proj = nn.Linear(c, c)
         self.v_proj = nn.Linear(c, c)

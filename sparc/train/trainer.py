@@ -147,8 +147,8 @@ class Trainer:
                 f"--init {self.tc.init} is a {cfg.name!r} checkpoint but this run trains "
                 f"{self.cfg.name!r}; pass a {self.cfg.name!r} checkpoint or --variant {cfg.name}"
             )
-        if cfg.to_dict() != self.cfg.to_dict():
-            diff = sorted(k for k, v in self.cfg.to_dict().items() if cfg.to_dict().get(k) != v)
+        if cfg.architecture() != self.cfg.architecture():
+            diff = sorted(k for k, v in self.cfg.architecture().items() if cfg.architecture().get(k) != v)
             raise TrainError(
                 f"--init {self.tc.init}: its {cfg.name!r} config differs in {diff} from this run's "
                 "(--reduced or model overrides?); train with the checkpoint's config"
@@ -331,12 +331,13 @@ class Trainer:
             group["lr"] = base * factor
 
     def _same_model_config(self, saved: str) -> bool:
-        """The saved config read as a checkpoint's would be (fields added since default), then compared."""
+        """The saved config read as a checkpoint's would be (fields added since default), then compared
+        without the init-only fields (sparc.config.INIT_ONLY_FIELDS)."""
         try:
-            then = SpaRCConfig.from_dict(json.loads(saved)).to_dict()
+            then = SpaRCConfig.from_dict(json.loads(saved)).architecture()
         except (ValueError, ConfigError):
             return False
-        return json.dumps(then, sort_keys=True) == json.dumps(self.cfg.to_dict(), sort_keys=True)
+        return json.dumps(then, sort_keys=True) == json.dumps(self.cfg.architecture(), sort_keys=True)
 
     # ------------------------------------------------------------------ the loop
 

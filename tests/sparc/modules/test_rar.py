@@ -74,3 +74,17 @@ def test_frame_without_radar_gives_a_zero_update():
     with torch.no_grad():
         out = rar(**a)
     torch.testing.assert_close(out, rar.out_proj.bias.expand_as(out))
+
+
+def test_default_alpha_is_half_the_range_a_logit_per_two_metres():
+    from sparc.config import get_config
+
+    cfg = get_config("tiny")
+    rar = RangeAdaptiveRadarAttention(cfg)
+    assert cfg.rar_alpha_init is None and abs(float(rar.alpha) - cfg.r_max / 2) < 1e-5
+    from sparc.modules.rar import range_bias
+
+    bias = range_bias(
+        torch.zeros(1, 3), torch.tensor([[0.0, 0, 0], [2.0, 0, 0]]), rar.alpha.detach(), cfg.r_max
+    )
+    assert abs(float(bias[0, 0] - bias[0, 1]) - 1.0) < 1e-4

@@ -151,3 +151,21 @@ def test_cli_trains_checkpoints_and_scores_the_val_split(recording, tmp_path, ca
     assert 0.0 <= metrics["NDS"] <= 1.0 and metrics["frames"] == 3
     assert (tmp_path / "cli.pt.log.jsonl.png").stat().st_size > 0
     assert read_checkpoint(out)[2]["trained_steps"] == 1
+
+
+def test_resume_ignores_config_fields_that_only_set_initial_weights(recording, tmp_path):
+    tc = fast_config(recording, tmp_path / "a.pt", steps=2, checkpoint_every=1)
+    Trainer(tc).run(until=1)
+    state = torch.load(tc.state_path, weights_only=True)
+    saved = json.loads(state["model_config"])
+    saved["rar_alpha_init"] = 1.0  # as written before the default became r_max / 2
+    state["model_config"] = json.dumps(saved, sort_keys=True)
+    torch.save(state, tc.state_path)
+    resumed = Trainer(tc)
+    resumed.resume()
+    assert resumed.step == 1
+    saved["num_queries"] += 1  # an architecture field still has to agree
+    state["model_config"] = json.dumps(saved, sort_keys=True)
+    torch.save(state, tc.state_path)
+    with pytest.raises(TrainError, match="another model config"):
+        Trainer(tc).resume()
