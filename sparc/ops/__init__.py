@@ -5,6 +5,9 @@
 - `topk_gather`: top-k of a score vector and the table rows they index (memory push, decoding).
 - `gather_rows`: Gather on flattened indices (never Expand + GatherElements); a plain helper.
 
+All three select through `sparc.ops.topk.ordered_topk`: ties go to the lower index, as in ONNX TopK, so
+the exported graphs pick the same entries as the reference when values tie exactly.
+
 The model calls these functions only through this module, so the exporter can route them to the
 `sparc` ONNX domain or to their standard decomposition (see sparc.export). The reference code is the
 semantics every other implementation is tested against.

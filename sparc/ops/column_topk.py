@@ -3,6 +3,7 @@
 import torch
 
 from sparc.ops.knn import INVALID_DISTANCE
+from sparc.ops.topk import ordered_topk
 
 
 def column_topk(u: torch.Tensor, valid: torch.Tensor, centers: torch.Tensor, k: int):
@@ -10,10 +11,11 @@ def column_topk(u: torch.Tensor, valid: torch.Tensor, centers: torch.Tensor, k: 
 
     u [N, P] horizontal image coordinate of each point in each view (same unit as `centers`),
     valid [N, P] bool (in front of the camera, inside the image, a real point),
-    centers [W] column centres.  Returns idx [N, W, k] int64 into P (nearest first) and
-    sel_valid [N, W, k] bool (False where the view has fewer than k valid points).
+    centers [W] column centres.  Returns idx [N, W, k] int64 into P (nearest first; equal distances
+    lower index first, as ONNX TopK) and sel_valid [N, W, k] bool (False where the view has fewer than
+    k valid points).
     """
     dist = (u[:, None, :] - centers[None, :, None]).abs()  # (N, W, P)
     dist = torch.where(valid[:, None, :], dist, torch.full_like(dist, INVALID_DISTANCE))
-    d, idx = torch.topk(dist, k, dim=2, largest=False, sorted=True)  # (N, W, k)
+    d, idx = ordered_topk(dist, k, dim=2, largest=False)  # (N, W, k)
     return idx, d < INVALID_DISTANCE * 0.5

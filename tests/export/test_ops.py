@@ -111,6 +111,23 @@ def test_custom_graph_runs_on_onnxruntime_without_a_kernel(custom_model):
     _assert_same_semantics(_ort(custom_model).run(None, arrays), _reference_outputs(arrays))
 
 
+def _tied_arrays(seed=0):
+    """`_arrays` with values on coarse grids: exact ties among the selected and at the k-th place."""
+    a = _arrays(seed)
+    rng = np.random.default_rng(seed)
+    a["q"] = rng.integers(0, 3, (20, 3)).astype(np.float32) + 0.5  # 8 grid keys at equal distance
+    a["keys"] = rng.integers(0, 4, (40, 3)).astype(np.float32)
+    a["u"] = rng.integers(0, 9, (2, 30)).astype(np.float32)  # 0.5 px either side of a column centre
+    a["scores"] = rng.integers(0, 4, 36).astype(np.float32) / 4
+    return a
+
+
+def test_ties_select_the_same_entries_on_onnxruntime_as_the_reference(custom_model):
+    for seed in range(3):
+        arrays = _tied_arrays(seed)
+        _assert_same_semantics(_ort(custom_model).run(None, arrays), _reference_outputs(arrays))
+
+
 def test_standard_mode_has_only_standard_domains(custom_model):
     std = xo.inline_sparc(custom_model)
     assert xo.domains(std) <= {"", "ai.onnx"}

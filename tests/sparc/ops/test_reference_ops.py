@@ -4,6 +4,7 @@ import numpy as np
 import torch
 
 from sparc.ops import column_topk, gather_rows, knn, topk_gather
+from sparc.ops.topk import ordered_topk
 
 
 def test_knn_returns_the_k_nearest_valid_keys():
@@ -52,3 +53,62 @@ def test_gather_rows_keeps_index_shape():
     idx = torch.tensor([[5, 0], [1, 1]])
     out = gather_rows(table, idx)
     assert out.shape == (2, 2, 2) and out[0, 0].tolist() == [10.0, 11.0]
+
+
+def _stable_first(x: np.ndarray, k: int, largest: bool) -> np.ndarray:
+    """Brute force of the tie rule: a stable sort along the last axis (equal values keep index order)."""
+    return np.argsort(-x if largest else x, axis=-1, kind="stable")[..., :k]
+
+
+def _tied(shape, levels: int, seed: int) -> torch.Tensor:
+    """Values from a few levels only: ties inside the k selected and at the k-th place in most rows."""
+    rng = np.random.default_rng(seed)
+    return torch.from_numpy(rng.integers(0, levels, shape).astype(np.float32))
+
+
+def test_ordered_topk_breaks_ties_toward_the_lower_index():
+    x = _tied((64, 200), 7, 0)
+    for largest in (False, True):
+        _, idx = ordered_topk(x, 12, dim=1, largest=largest)
+        np.testing.assert_array_equal(idx.numpy(), _stable_first(x.numpy(), 12, largest))
+
+
+def test_ordered_topk_values_and_layout_match_torch_topk_along_any_dim():
+    x = _tied((5, 300, 3), 9, 1)
+    values, idx = ordered_topk(x, 10, dim=1, largest=False)
+    assert torch.equal(values, torch.topk(x, 10, dim=1, largest=False).values)
+    assert torch.equal(torch.gather(x, 1, idx), values)
+    np.testing.assert_array_equal(
+        idx.numpy(), np.moveaxis(_stable_first(np.moveaxis(x.numpy(), 1, -1), 10, False), -1, 1)
+    )
+
+
+def test_knn_ties_keep_the_lower_key_index():
+    keys = torch.from_numpy(
+        np.stack(np.meshgrid(*[np.arange(4.0)] * 3), -1).reshape(-1, 3).astype(np.float32)
+    )
+    q = keys[:10] + 0.5  # grid cell centres: 8 keys at exactly the same distance
+    idx, _ = knn(q, keys, torch.ones(64, dtype=torch.bool), 6)
+    d = ((q[:, None] - keys[None]) ** 2).sum(-1).numpy()
+    np.testing.assert_array_equal(idx.numpy(), _stable_first(d, 6, False))
+
+
+def test_column_topk_ties_keep_the_lower_point_index():
+    centers = torch.arange(10, dtype=torch.float32) * 10 + 5
+    # every point 0, 5, 10, ... px from a column centre
+    u = torch.from_numpy(np.random.default_rng(2).integers(0, 21, (2, 60)).astype(np.float32) * 5)
+    idx, _ = column_topk(u, torch.ones(2, 60, dtype=torch.bool), centers, 4)
+    d = (u[:, None, :] - centers[None, :, None]).abs().numpy()
+    np.testing.assert_array_equal(idx.numpy(), _stable_first(d, 4, False))
+
+
+def test_topk_gather_ties_keep_the_lower_score_index():
+    scores = _tied((300,), 5, 3)
+    _, idx, _ = topk_gather(scores, torch.zeros(100, 1), 40, row_divisor=3)
+    np.testing.assert_array_equal(idx.numpy(), _stable_first(scores.numpy(), 40, True))
+
+
+def test_ordered_topk_of_the_whole_dim_is_a_stable_sort():
+    x = _tied((8, 30), 4, 4)
+    _, idx = ordered_topk(x, 30, dim=1, largest=True)
+    np.testing.assert_array_equal(idx.numpy(), _stable_first(x.numpy(), 30, True))
