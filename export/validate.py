@@ -205,7 +205,9 @@ ROW_GROUPS = {
 # Fraction of a top-k group's rows that must agree within tolerance after matching: in FP16 a few
 # entries near the k-th score may change places with the first ones left out.
 # FP32: a few rows may differ where a discrete choice inside the decoder (kNN neighbours, best view,
-# top-k) meets a near tie that FP32 rounding tips the other way (measured: 5 of 300 on base).
+# top-k) meets a near tie that FP32 rounding tips the other way (measured: 5 of 300 on base). Exact ties
+# go the same way in both (sparc.ops.topk): one SFF column tie that torch and ORT once broke apart moved
+# 39% of a flat-scored partly trained tiny's detection rows by up to 5e-4 in score.
 ROW_AGREEMENT = {"fp32": 0.98, "fp32-chain": 0.98, "fp16": 0.9, "int8": 0.9}
 # In FP16 the memory is judged through the detections it leads to (DETECTION_TOLERANCE), not directly.
 NOT_GATING_FP16 = {"new_mem_embed", "new_mem_ref", "new_mem_vel", "new_mem_age", "new_mem_pose"}

@@ -37,8 +37,11 @@ class RadarTokens(nn.Module):
 def range_bias(query_xyz: torch.Tensor, key_xyz: torch.Tensor, alpha: torch.Tensor, r_max: float):
     """-alpha * ||p_q - p_k|| / r_max, [Q, P] float32 (query_xyz [Q, 3], key_xyz [P, 3] metres).
 
-    Squared distances by |q|^2 + |k|^2 - 2 q.k (one [Q, P] matmul, no [Q, P, 3] tensor); in float32
-    over a +-160 m range the distance error stays below ~0.1 m near zero and ~1e-3 m beyond a metre.
+    Squared distances by |q|^2 + |k|^2 - 2 q.k (one [Q, P] matmul, no [Q, P, 3] tensor). Its float32
+    cancellation error, measured against float64 with queries within ~0.5 m of radar points: at most
+    2.6e-3 m over +-51.2 m and 2.9e-2 m over +-152.4 m, i.e. 1.3e-3 and 1.5e-2 logits at alpha = r_max / 2.
+    Torch and ONNX Runtime round it alike (their biases within 1 ulp), so it costs no export parity;
+    per-axis differences would be ~100x more exact at ~2x the bias's ONNX Runtime time.
     """
     q, k = query_xyz.float(), key_xyz.float()
     d2 = (q * q).sum(-1, keepdim=True) + (k * k).sum(-1)[None, :] - 2.0 * (q @ k.T)  # (Q, P)
