@@ -166,6 +166,7 @@ def validate_buckets(
         for points in sizes:
             bucket = ort_runner({g: str(tmp / bucket_file(prec, points, g)) for g in BUCKET_GRAPHS})
             ref, test = bucket_chains(cfg, prec, (full, bucket), points, frames, chain32)
+            del bucket  # its sessions end here, before the next bucket's are opened
             src = f"onnxruntime {prec} radar bucket {points} vs full size, same radar points"
             mine = compare_chains(cfg, ref, test, prec, src, judge="fp32" if prec == "fp32" else "fp16")
             mine = [c for c in mine if c.graph in BUCKET_GRAPHS]

@@ -24,7 +24,7 @@ from sparc.export.precision import always_fp32, candidate_groups, convert_to_fp1
 from sparc.export.validate import (
     DETECTION_TOLERANCE,
     ROW_AGREEMENT,
-    VALIDATION_THREADS,
+    VALIDATION_SESSION,
     aligned,
     detection_match,
     judged_error,
@@ -60,9 +60,7 @@ def _session(model: onnx.ModelProto):
     """A candidate graph's session from the runtime's factory, set up as validation's (ort_runner)."""
     from sparc.runtime import kernels
 
-    return kernels.create_session(
-        model, intra_op_threads=VALIDATION_THREADS, allow_spinning=False, log_severity=3
-    )
+    return kernels.create_session(model, **VALIDATION_SESSION)
 
 
 def measure(

@@ -239,18 +239,7 @@ def validate(model, opts: ExportOptions, tmp: Path, frames, desc: str, chain32, 
     detail = _detail(opts, log)
     log(f"validation: {len(frames)} consecutive frames of {desc}; memory carried over by each backend")
     for prec in opts.precisions:
-        paths = {g: tmp / prec / f"{g}.onnx" for g in GRAPH_NAMES}
-        runner = ort_runner(paths)
-        if prec == "fp32":
-            same = run_isolated(runner, cfg, prec, frames, chain32)
-            report.checks += compare_chains(
-                cfg, chain32, same, prec, "onnxruntime fp32 vs torch fp32, same inputs"
-            )
-        chain = run_chain(runner, cfg, prec, frames)
-        judge = "fp32-chain" if prec == "fp32" else prec
-        src = f"onnxruntime {prec} chain vs torch fp32 chain"
-        report.checks += compare_chains(cfg, chain32, chain, prec, src, judge=judge)
-        report.detection.append(detection_match(cfg, chain32, chain, src, precision=prec))
+        _validate_ort(cfg, prec, tmp, frames, chain32, report)
         if prec == "fp16":
             half = run_chain(TorchReference(model, dtype=torch.float16).run_graph, cfg, "fp32", frames)
             src = "torch fp16 autocast chain vs torch fp32 chain"
@@ -272,6 +261,22 @@ def validate(model, opts: ExportOptions, tmp: Path, frames, desc: str, chain32, 
         log(fp16_note)
     log(format_verdict(report, opts.precisions))
     return report
+
+
+def _validate_ort(cfg, prec: str, tmp: Path, frames, chain32, report: Report) -> None:
+    """One precision's ONNX Runtime rows into `report`: same inputs (FP32) and the chain against torch FP32.
+    Its sessions end with this call, before the next precision's (or torch's) runs need the memory."""
+    runner = ort_runner({g: tmp / prec / f"{g}.onnx" for g in GRAPH_NAMES})
+    if prec == "fp32":
+        same = run_isolated(runner, cfg, prec, frames, chain32)
+        report.checks += compare_chains(
+            cfg, chain32, same, prec, "onnxruntime fp32 vs torch fp32, same inputs"
+        )
+    chain = run_chain(runner, cfg, prec, frames)
+    judge = "fp32-chain" if prec == "fp32" else prec
+    src = f"onnxruntime {prec} chain vs torch fp32 chain"
+    report.checks += compare_chains(cfg, chain32, chain, prec, src, judge=judge)
+    report.detection.append(detection_match(cfg, chain32, chain, src, precision=prec))
 
 
 def tool_versions() -> dict[str, str]:
@@ -355,12 +360,16 @@ def _export_into(model, opts: ExportOptions, tmp: Path, start: float, log) -> bo
             models32, cfg, cases_from_chain(cfg, chain32, frames), tmp, log, _detail(opts, log)
         )
         if buckets32:
-            done = radar_buckets.fp16_buckets(cfg, models32, buckets32, fp16["kept"], tmp, log)
-            opts.buckets["fp16"] = _bucket_files("fp16", done)
+            opts.buckets["fp16"] = _bucket_files(
+                "fp16", radar_buckets.fp16_buckets(cfg, models32, buckets32, fp16["kept"], tmp, log)
+            )
     if "int8" in opts.precisions:
         opts.int8 = export_int8(
             models32, cfg, cases_from_chain(cfg, chain32, frames), tmp, log, _detail(opts, log)
         )
+    custom_ops = custom_ops_record({"fp32": models32}) if opts.ops_mode == "custom" else []
+    # validation reads the graph files: the in-memory graphs (tiny with buckets: ~300 MB) go first
+    del models32, buckets32
     report = validate(model, opts, tmp, frames, desc, chain32, log)
     bucket_checks = (
         validate_bucket_graphs(cfg, opts, tmp, frames, desc, chain32, log) if report.passed else []
@@ -379,14 +388,14 @@ def _export_into(model, opts: ExportOptions, tmp: Path, start: float, log) -> bo
         paths = {g: str(tmp / "fp32" / f"{g}.onnx") for g in GRAPH_NAMES}
         int8_paths = {g: str(tmp / "int8" / f"{g}.onnx") for g in GRAPH_NAMES} if opts.int8 else None
         backends["openvino"] = validate_openvino(cfg, paths, frames, chain32, log, int8_paths=int8_paths)
-    _write_manifest(model, opts, tmp, models32, fp16, report, start, backends)
+    _write_manifest(model, opts, tmp, custom_ops, fp16, report, start, backends)
     if opts.accuracy and opts.validate_data is not None:
         acc = _accuracy(opts, tmp, log)
         if not acc.passed:
             (tmp / "manifest.json").unlink(missing_ok=True)
             return False
         if not acc.skipped:  # the manifest again, now with its accuracy section
-            _write_manifest(model, opts, tmp, models32, fp16, report, start, backends, acc.to_dict())
+            _write_manifest(model, opts, tmp, custom_ops, fp16, report, start, backends, acc.to_dict())
     return True
 
 
@@ -458,7 +467,7 @@ def _write_manifest(
     model,
     opts,
     tmp: Path,
-    models32,
+    custom_ops: list[dict],
     fp16,
     report: Report,
     start: float,
@@ -492,7 +501,7 @@ def _write_manifest(
         checkpoint_sha256=checkpoint_sha256(opts.checkpoint),
         opset=opts.opset,
         ops_mode=opts.ops_mode,
-        custom_ops=custom_ops_record({"fp32": models32}) if opts.ops_mode == "custom" else [],
+        custom_ops=custom_ops,
         kept_fp32=kept,
         validation=validation,
         backend_validation=backends,

@@ -55,6 +55,18 @@ from sparc.spec import COUNTER_OUTPUTS, GRAPH_NAMES, graph_specs, initial_state
 Runner = Callable[[str, dict[str, np.ndarray]], dict[str, np.ndarray]]
 # ORT intra-op threads for validation sessions (spinning off: torch shares the process and the cores).
 VALIDATION_THREADS = 2
+# Every export validation session (ort_runner, the FP16 and INT8 measurements): spinning off, ORT's errors
+# only, and no CPU arena or memory pattern, so what a run allocated goes back when it ends instead of staying
+# with the session (an arena holds its peak, a memory pattern adds a block per run on top) while torch and
+# the next sessions need it. sparc-export of tiny (fp32+fp16, radar buckets 256/512/1024), the two set-ups
+# run side by side: peak RSS 3.78 -> 1.54 GB, user CPU 206 vs 207 s, the same graph files and report.
+VALIDATION_SESSION = {
+    "intra_op_threads": VALIDATION_THREADS,
+    "allow_spinning": False,
+    "log_severity": 3,
+    "arena": False,
+    "memory_pattern": False,
+}
 # An element is "near zero" when |ref| <= NEAR_ZERO * max|ref| of its tensor: no relative error there.
 NEAR_ZERO = 1e-3
 
@@ -301,11 +313,11 @@ def run_chain(run: Runner, cfg, precision: str, frames: list[dict[str, np.ndarra
 
 def ort_runner(paths: dict[str, str], threads: int = VALIDATION_THREADS) -> Runner:
     """ONNX Runtime CPU sessions from the runtime's session factory (registered kernels plugged in as
-    `sparc-run` plugs them in; spinning off: torch runs in the same process)."""
+    `sparc-run` plugs them in), set up as VALIDATION_SESSION. The sessions live as long as the runner."""
     from sparc.runtime import kernels
 
     sessions = {
-        g: kernels.create_session(p, intra_op_threads=threads, allow_spinning=False, log_severity=3)
+        g: kernels.create_session(p, **{**VALIDATION_SESSION, "intra_op_threads": threads})
         for g, p in paths.items()
     }
 

@@ -152,12 +152,18 @@ def _options(
     sequential: bool = False,
     log_severity: int | None = None,
     shared_arena: bool = False,
+    arena: bool = True,
+    memory_pattern: bool = True,
 ):
     import onnxruntime as ort
 
+    if shared_arena and not arena:
+        raise KernelError("shared_arena=True and arena=False contradict each other: choose one")
     so = ort.SessionOptions()
     if shared_arena and _register_shared_cpu_arena():
         so.add_session_config_entry("session.use_env_allocators", "1")
+    so.enable_cpu_mem_arena = arena
+    so.enable_mem_pattern = memory_pattern
     if intra_op_threads is not None:
         so.intra_op_num_threads = int(intra_op_threads)
     if inter_op_threads is not None:
@@ -189,7 +195,8 @@ def session_options_for(manifest, providers: Sequence[str] = ("CPUExecutionProvi
 
     Ops without a usable kernel need nothing: ORT inlines their model-local functions. `options`:
     intra_op_threads, inter_op_threads, allow_spinning (off when ORT shares cores with other thread
-    pools), sequential (ORT_SEQUENTIAL execution), log_severity (ORT's level, 3 = errors only).
+    pools), sequential (ORT_SEQUENTIAL execution), log_severity (ORT's level, 3 = errors only),
+    shared_arena, arena, memory_pattern (see create_session).
     """
     return _options(kernels_for(manifest, providers), **options)
 
@@ -314,7 +321,9 @@ def create_session(
     their model-local function. `provider_options`: extra per-provider options (same order as
     `providers`), merged over the kernels'. `options` go to the SessionOptions: intra_op_threads,
     inter_op_threads, allow_spinning, sequential, log_severity, shared_arena (one CPU arena for the
-    process, see _register_shared_cpu_arena).
+    process, see _register_shared_cpu_arena), arena (False: no CPU arena, every run's memory goes back
+    when it ends) and memory_pattern (False: no ORT memory pattern, tensors allocated one by one; see
+    sparc.runtime.sessions.MEMORY_PATTERN for why the runtime's sessions run without it).
     """
     import onnxruntime as ort
 
@@ -340,7 +349,8 @@ def make_session(
 ):
     """An onnxruntime.InferenceSession for one graph of an export (points: its radar bucket with that
     many slots), kernels plugged in where available. `session_kw` go to `create_session`
-    (provider_options, intra_op_threads, inter_op_threads, allow_spinning, sequential, log_severity)."""
+    (provider_options, intra_op_threads, inter_op_threads, allow_spinning, sequential, log_severity,
+    shared_arena, arena, memory_pattern)."""
     return create_session(
         manifest.graph_path(graph, precision, points), providers, ops=_manifest_ops(manifest), **session_kw
     )

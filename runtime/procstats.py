@@ -3,11 +3,13 @@
 `rss_mb()` is the per-frame report's `rss_mb` (the frame loop reads it once per frame, ~10 us): the
 resident set from /proc/self/statm (Linux), else the peak resident set from `resource` (macOS, BSD;
 the current size is not available there without psutil). `open_fds()` counts /proc/self/fd (the soak
-benchmark's descriptor check); None where /proc is absent.
+benchmark's descriptor check); None where /proc is absent. `release_free_heap()` hands the C heap's
+free pages back to the system (the sessions call it after loading each graph).
 """
 
 from __future__ import annotations
 
+import ctypes
 import os
 import sys
 
@@ -41,3 +43,15 @@ def open_fds() -> int | None:
         return len(os.listdir("/proc/self/fd")) - 1
     except OSError:
         return None
+
+
+def release_free_heap() -> bool:
+    """Returns the C heap's free memory to the system (glibc `malloc_trim(0)`): what ONNX Runtime parsed
+    and freed while loading a graph otherwise stays resident, since glibc keeps freed heap pages for
+    reuse. True when memory was released; False when there was none or the C library (musl, macOS,
+    Windows) has no malloc_trim."""
+    try:
+        trim = ctypes.CDLL(None).malloc_trim
+    except (OSError, AttributeError, TypeError):  # TypeError: Windows takes no CDLL(None)
+        return False
+    return bool(trim(0))

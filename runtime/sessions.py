@@ -11,6 +11,8 @@
   shape) with a message naming the graph and tensor, so a wrong array never reaches ORT.
 - Radar shape buckets: `open_bucket_sessions` opens the radar encoder and decoder of every radar
   bucket the export has for a precision (one session per bucket and graph, same thread budget).
+- Memory: CPU sessions share one arena (sparc.runtime.kernels), run without ORT's memory pattern
+  (MEMORY_PATTERN) and hand the heap that loading a graph freed back to the system.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ import numpy as np
 
 from sparc.runtime import kernels
 from sparc.runtime.errors import SparcRuntimeError
+from sparc.runtime.procstats import release_free_heap
 from sparc.runtime.types import SCHEDULES, Schedule
 from sparc.spec import BUCKET_GRAPHS, GRAPH_NAMES, GraphSpec
 
@@ -32,6 +35,14 @@ CUDA = "CUDAExecutionProvider"
 TENSORRT = "TensorrtExecutionProvider"
 PROVIDER_ALIASES = {"cpu": CPU, "cuda": CUDA, "tensorrt": TENSORRT, "trt": TENSORRT}
 GRAPH_ALIASES = {"camera": "camera_backbone", "radar": "radar_encoder", "decoder": "fusion_decoder"}
+# ORT's memory pattern (from a session's second run on, one block per run laid out as its first run
+# allocated) stays off in the runtime's sessions: in the shared arena a graph's pattern block comes on top
+# of the chunks its first run allocated tensor by tensor, and the arena keeps both. Tiny (256x704, 2048
+# radar slots, buckets 256/512/1024), pipelined: peak RSS fp32 936 -> 683 MB, fp16 1229 -> 739 MB; the
+# same detections and speed (two Detectors alternated in one process, 48 frames each, median off/on:
+# frame latency 1.00, process CPU per frame 1.00; per graph, 15-20 runs: decoder 0.97-0.98, camera
+# backbone 0.98-1.00). CPU-only sessions: with an accelerator provider ORT's default stays (not measured).
+MEMORY_PATTERN = False
 
 
 class SessionError(SparcRuntimeError, RuntimeError):
@@ -181,6 +192,7 @@ class GraphSession:
                 allow_spinning=spinning,
                 sequential=True,
                 shared_arena=True,  # one CPU arena for the graphs, not one each (peak RSS -180 MB on tiny)
+                memory_pattern=MEMORY_PATTERN if all(p == CPU for p in providers) else True,
                 provider_options=_provider_options(manifest, providers, precision, cache),
                 points=points,
             )
@@ -190,6 +202,7 @@ class GraphSession:
                 f"{manifest.graph_path(graph, precision, points)} with {providers}: {e}; re-export "
                 f"with sparc-export or choose other --providers"
             ) from e
+        release_free_heap()  # what parsing the graph left freed (tiny, 9 sessions: -30 MB resident)
         self.providers = self.session.get_providers()
         self.intra_threads = intra_threads
         self._check_interface()

@@ -255,3 +255,14 @@ def test_fp16_pass_sessions_come_from_the_runtime_session_factory(tmp_path, monk
     model, _ = _identity_file(tmp_path)
     fp16._session(model)
     assert len(calls) == 1 and calls[0][0][0] is model
+
+
+def test_validation_and_fp16_measurement_sessions_keep_no_memory_between_runs(tmp_path, monkeypatch):
+    from sparc.export import fp16
+    from sparc.export.validate import ort_runner
+
+    calls = _spy_factory(monkeypatch)
+    model, path = _identity_file(tmp_path)
+    ort_runner({"g": str(path)})
+    fp16._session(model)
+    assert [(k["arena"], k["memory_pattern"]) for _, k in calls] == [(False, False), (False, False)]

@@ -199,3 +199,31 @@ def test_shared_arena_sessions_compute_what_private_arena_sessions_do():
     for outs in shared:
         for got, want in zip(outs, private):
             np.testing.assert_array_equal(got, want)
+
+
+def test_memory_pattern_option_switches_the_sessions_memory_pattern():
+    assert kernels._options({}, memory_pattern=False).enable_mem_pattern is False
+    assert kernels._options({}).enable_mem_pattern is True
+
+
+def test_arena_option_switches_the_sessions_cpu_arena():
+    assert kernels._options({}, arena=False).enable_cpu_mem_arena is False
+    assert kernels._options({}).enable_cpu_mem_arena is True
+
+
+def test_a_shared_arena_without_an_arena_is_refused():
+    with pytest.raises(KernelError, match="contradict"):
+        kernels._options({}, shared_arena=True, arena=False)
+
+
+def test_sessions_without_memory_pattern_or_arena_compute_what_default_sessions_do():
+    model, feeds = _topk_gather_model(), _feeds()
+    want = kernels.create_session(model).run(None, feeds)
+    for options in (
+        {"memory_pattern": False, "shared_arena": True},
+        {"memory_pattern": False, "arena": False},
+    ):
+        session = kernels.create_session(model, **options)
+        for _ in range(2):  # ORT lays out a memory pattern from the second run on
+            for got, expected in zip(session.run(None, feeds), want):
+                np.testing.assert_array_equal(got, expected)

@@ -7,7 +7,7 @@ import os
 import numpy as np
 import pytest
 
-from sparc.runtime.procstats import open_fds, rss_mb
+from sparc.runtime.procstats import open_fds, release_free_heap, rss_mb
 
 pytestmark = pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="needs Linux /proc")
 
@@ -25,3 +25,24 @@ def test_open_fds_counts_a_newly_opened_file(tmp_path):
     with open(tmp_path / "held", "w"):
         assert open_fds() == n + 1
     assert open_fds() == n
+
+
+def test_release_free_heap_returns_freed_heap_pages():
+    import ctypes
+
+    libc = ctypes.CDLL(None)
+    if not hasattr(libc, "malloc_trim"):
+        pytest.skip("this C library has no malloc_trim")
+    libc.malloc.restype = ctypes.c_void_p
+    libc.free.argtypes = [ctypes.c_void_p]
+    blocks = [libc.malloc(4000) for _ in range(16000)]  # 64 MB of small heap blocks, below mmap's size
+    for b in blocks:
+        ctypes.memset(b, 1, 4000)
+    pin = libc.malloc(4000)  # keeps the heap's top in use, so free() alone cannot shrink it
+    for b in blocks:
+        libc.free(b)
+    held = rss_mb()
+    assert release_free_heap()
+    released = held - rss_mb()
+    libc.free(pin)
+    assert released > 32
