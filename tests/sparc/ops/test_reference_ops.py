@@ -112,3 +112,11 @@ def test_ordered_topk_of_the_whole_dim_is_a_stable_sort():
     x = _tied((8, 30), 4, 4)
     _, idx = ordered_topk(x, 30, dim=1, largest=True)
     np.testing.assert_array_equal(idx.numpy(), _stable_first(x.numpy(), 30, True))
+
+
+def test_ordered_topk_under_torch_compile_selects_what_eager_selects(monkeypatch):
+    x = _tied((5, 300, 3), 9, 1)
+    eager = ordered_topk(x, 10, dim=1, largest=True)
+    monkeypatch.setattr(torch.compiler, "is_compiling", lambda: True)
+    compiled = ordered_topk(x, 10, dim=1, largest=True)
+    assert torch.equal(compiled[0], eager[0]) and torch.equal(compiled[1], eager[1])
