@@ -351,10 +351,9 @@ def summarize_rows(rows: list[dict], measured: list[bool], warmup: int) -> dict:
 
 def plan(source, max_frames: int | None = None) -> list[SceneTask]:
     """The scenes of an opened recording in selection order (frame offsets, --max-frames applied)."""
-    chains = source._samples  # {scene name: [sample tokens]} of both recording formats
     tasks, offset = [], 0
     for pos, name in enumerate(source.scene_names):
-        tokens = tuple(chains[name])
+        tokens = source.scene_samples(name)
         n = len(tokens) if max_frames is None else max(0, min(len(tokens), max_frames - offset))
         if n:
             tasks.append(SceneTask(name, pos, offset, n, tokens[:n]))

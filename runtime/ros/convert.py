@@ -84,7 +84,7 @@ def convert(
             counts["messages"] += 1
 
         for name in src.scene_names:
-            tokens = src._samples[name]
+            tokens = src.scene_samples(name)
             scene = src._scene_by_name[name]
             in_scene = set(tokens)
             sds = [sd for sd in sd_table if sd.get("sample_token") in in_scene]

@@ -123,6 +123,12 @@ class NuScenesSource:
     def __len__(self) -> int:
         return sum(len(s) for s in self._samples.values())
 
+    def scene_samples(self, name: str) -> tuple[str, ...]:
+        """The sample tokens of the selected scene `name` in time order (the frames __iter__ yields)."""
+        if name not in self._samples:
+            raise SelectionError(f"scene {name!r} is not selected here; selected: {list(self.scene_names)}")
+        return tuple(self._samples[name])
+
     def __iter__(self) -> Iterator[Frame]:
         for name in self.scene_names:
             scene = self._scene_by_name[name]

@@ -118,6 +118,19 @@ def test_split_selects_its_scenes_and_len_counts_their_samples(recording):
     assert src.scene_names == splits[SPLIT_MAIN] and len(src) == len(list(src)) == 3 * len(splits[SPLIT_MAIN])
 
 
+def test_scene_samples_are_the_tokens_iteration_yields_per_scene(recording):
+    src = NuScenesSource(recording, VERSION, split=SPLIT_MAIN)
+    frames = list(src)
+    for name in src.scene_names:
+        assert src.scene_samples(name) == tuple(f.sample_token for f in frames if f.scene_name == name)
+
+
+def test_scene_samples_of_an_unselected_scene_names_the_selection(recording):
+    src = NuScenesSource(recording, VERSION, split=SPLIT_MAIN)
+    with pytest.raises(SelectionError, match=src.scene_names[0]):
+        src.scene_samples("scene-not-here")
+
+
 def test_unknown_split_lists_the_available_splits(recording):
     with pytest.raises(SelectionError, match=SPLIT_MAIN):
         NuScenesSource(recording, VERSION, split="nope")
