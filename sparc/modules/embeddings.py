@@ -29,9 +29,14 @@ SOFTMAX_RANGE = 60.0
 
 
 def floored_softmax(logits: torch.Tensor, dim: int) -> torch.Tensor:
-    """softmax(max(logits, rowmax - SOFTMAX_RANGE)) over `dim`, float32."""
+    """softmax(max(logits, rowmax - SOFTMAX_RANGE)) over `dim`, float32.
+
+    The floor is a constant to autograd: what flowed through it is the gradient of weights below e^-60,
+    0 to float32 precision, and amax's backward (a tie mask and a division per row) with maximum's second
+    branch cost 18% of a training step (full-size tiny, bf16, torch profiler; step 3.5 -> 2.75 s median of
+    9, the same frames alternated in one process). The forward, and so the exported graph, is unchanged."""
     x = logits.float()
-    floor = x.amax(dim=dim, keepdim=True) - SOFTMAX_RANGE
+    floor = x.detach().amax(dim=dim, keepdim=True) - SOFTMAX_RANGE
     return torch.softmax(torch.maximum(x, floor), dim=dim)
 
 
