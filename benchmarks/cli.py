@@ -106,6 +106,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--scenes", type=int, default=1, help="scenes of the recording (the accuracy pass runs them all)"
     )
+    p.add_argument(
+        "--recording-style",
+        choices=sorted(prepare.RECORDING_STYLES),
+        default="flat",
+        help="flat: the demo's recording; textured: the training data's look (camera-like activations, "
+        "where a precision's accuracy cost shows; what the reference checkpoint trained on)",
+    )
     p.add_argument("--track", action="store_true", help="track the detections: a track stage and AMOTA")
     p.add_argument(
         "--no-accuracy", dest="accuracy", action="store_false", help="skip the NDS/mAP/AMOTA columns"
@@ -560,7 +567,8 @@ def settings_doc(args, configs: list[matrix.BenchConfig]) -> dict:
         "repeats": args.repeats,
         "full_matrix": args.full_matrix,
         "export_mode": prepare.QUICK if args.quick_export else prepare.VALIDATED,
-        "recording": f"generated (sparc.synth, seed {args.recording_seed}, {args.scenes} scene(s)), split {SPLIT}",
+        "recording": f"generated (sparc.synth, {args.recording_style}, seed {args.recording_seed}, "
+        f"{args.scenes} scene(s)), split {SPLIT}",
         "reduced": args.reduced,
         "overrides": args.overrides,
         "checkpoints": args.checkpoints,
@@ -605,7 +613,12 @@ def run(args, argv: Sequence[str]) -> int:
         args.variants, args.backends, args.precisions, args.schedules, args.device, args.full_matrix
     )
     recording = prepare.ensure_recording(
-        cache, scenes=args.scenes, frames=max(args.frames, 3), seed=args.recording_seed, log=log
+        cache,
+        scenes=args.scenes,
+        frames=max(args.frames, 3),
+        seed=args.recording_seed,
+        log=log,
+        style=args.recording_style,
     )
     exports = prepare_exports(args, cache, recording, args.variants, log, configs)
     rows, failed, peaks, acc_section = measure(args, configs, exports, recording, cache, logs, log)

@@ -79,17 +79,29 @@ def _run(cmd: list[str], what: str, log, timeout: float = 3600) -> subprocess.Co
     return proc
 
 
-def ensure_recording(cache: Path, scenes: int, frames: int, seed: int = 0, log=print) -> Path:
-    """DATAROOT of a generated recording (split `synthetic_val`), generated once per size and seed."""
-    root = cache / f"recording_s{scenes}_f{frames}_seed{seed}"
+# Generated recordings the benchmark can run on: the demo's look, or the training data's (sparc-make-recording
+# --train: textured ground and objects, exposure, blur and noise, random layouts), on which the precisions'
+# accuracy cost is measured on camera-like activations.
+RECORDING_STYLES = {
+    "flat": {"style": "flat", "layout": "slots"},
+    "textured": {"style": "textured", "layout": "random"},
+}
+
+
+def ensure_recording(
+    cache: Path, scenes: int, frames: int, seed: int = 0, log=print, style: str = "flat"
+) -> Path:
+    """DATAROOT of a generated recording (split `synthetic_val`), generated once per size, seed and style
+    (a RECORDING_STYLES key)."""
+    root = cache / f"recording_s{scenes}_f{frames}_seed{seed}{'' if style == 'flat' else '_' + style}"
     done = root / ".complete"
     if done.is_file():
         return root
     shutil.rmtree(root, ignore_errors=True)
     from sparc.synth import make_recording
 
-    log(f"generating a recording ({scenes} scene(s) x {frames} frames) in {root}")
-    make_recording(root, scenes=scenes, frames=frames, seed=seed)
+    log(f"generating a {style} recording ({scenes} scene(s) x {frames} frames) in {root}")
+    make_recording(root, scenes=scenes, frames=frames, seed=seed, **RECORDING_STYLES[style])
     done.write_text("ok\n")
     return root
 
