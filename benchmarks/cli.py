@@ -1,6 +1,6 @@
 """`sparc-bench`: the latency-breakdown benchmark (variants x precision ladder x schedules x backends).
 
-    sparc-bench [-o OUT] [--variants tiny small] [--backends ort openvino torch-eager torch-bf16 torch-compile]
+    sparc-bench [-o OUT] [--variants tiny small] [--backends ort openvino torch-eager torch-bf16]
                 [--precisions fp32 fp16 bf16 int8 best] [--checkpoint tiny=CKPT] [--track] [--device cpu]
 
 Runs every configuration (benchmarks/matrix.py: the precision ladder of each backend next to the torch
@@ -68,10 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         choices=matrix.BACKENDS,
         help="ort, openvino (precision ladders); torch-eager (FP32); torch-bf16 (CPU autocast + "
-        "channels_last); torch-compile (torch-bf16 through torch.compile, compiled at the worker's set-up: "
-        "about a minute per variant with a warm inductor cache, a few minutes cold; the compile time is "
-        "reported apart from the latency); torch-fp16 (CUDA). Default: every backend of --device "
-        "(openvino when installed; torch-compile included)",
+        "channels_last); torch-fp16 (CUDA). Default: every backend of --device (openvino when installed)",
     )
     p.add_argument(
         "--precisions",
@@ -431,6 +428,9 @@ def merge_peaks(peaks: list[dict]) -> list[dict]:
     return list(best.values())
 
 
+_TORCH_DTYPES = {"fp32": "float32", "bf16": "bfloat16", "fp16": "float16"}
+
+
 def peak_of(engine: str, precision: str, device: str, peaks: list[dict]) -> float | None:
     return next(
         (
@@ -446,9 +446,9 @@ def graph_peaks(c: matrix.BenchConfig, ran_as: dict[str, str], peaks: list[dict]
     """{graph: the matmul peak of the engine and precision it ran in} (torch: its dtype; ORT on CUDA:
     the GPU's peak, measured by torch on the same device)."""
     if c.is_torch:
-        return {g: peak_of("torch", matrix.TORCH_DTYPES[c.precision], c.device, peaks) for g in ran_as}
+        return {g: peak_of("torch", _TORCH_DTYPES[c.precision], c.device, peaks) for g in ran_as}
     if c.device == "cuda":  # fp32/fp16 graphs; no GPU peak measured for int8
-        return {g: peak_of("torch", matrix.TORCH_DTYPES.get(c.precision, "?"), "cuda", peaks) for g in ran_as}
+        return {g: peak_of("torch", _TORCH_DTYPES.get(c.precision, "?"), "cuda", peaks) for g in ran_as}
     out = {}
     for g, how in ran_as.items():
         engine, _, prec = how.partition("/")
@@ -480,16 +480,14 @@ def make_row(
 ) -> dict:
     c: matrix.BenchConfig = res["config"]
     agg = aggregate(res["repeats"])
-    # what ran, as the last repeat left it (a torch.compile graph may fall back after the set-up)
-    describe = res["repeats"][-1].get("describe", res["setup"]["describe"])
-    ran = ladder.ran_as(describe)
+    ran = ladder.ran_as(res["setup"]["describe"])
     gpeaks = graph_peaks(c, ran, peaks)
     known = [p for p in gpeaks.values() if p]
     frames_run = sum(r["frames_run"] for r in res["repeats"])
     return {
         **c.to_dict(),
         "export_mode": export.mode,
-        "describe": describe,
+        "describe": res["setup"]["describe"],
         "validation": _validation(c, res["verdict"], ran, export),
         "ran_as": ran,
         "accuracy": scores,
@@ -511,8 +509,6 @@ def make_row(
             if c.device == "cuda"
             else {}
         ),
-        # torch-compile: set-up compile time, recompiles, fallbacks
-        **({"compile": describe["compile"]} if "compile" in describe else {}),
     }
 
 

@@ -8,9 +8,7 @@ backend once, with the precision ladder it runs:
 - `openvino`: the exported graphs compiled by OpenVINO for the CPU, ladder f32 / bf16 / int8 / best
   (`BACKEND_PRECISIONS["openvino"]`; fp32 is OpenVINO's f32 inference precision);
 - `torch-eager`: the checkpoint's torch modules in FP32 eager mode (what a research-code user runs);
-- `torch-bf16`: bfloat16 autocast + channels_last on the CPU;
-- `torch-compile`: `torch-bf16` with each stage module compiled by `torch.compile` (the strongest torch CPU
-  configuration; compiled at the worker's set-up, the compile time reported apart from the latency);
+- `torch-bf16`: bfloat16 autocast + channels_last on the CPU (the strongest torch CPU configuration);
 - `torch-fp16`: FP16 on CUDA with one stream per branch (`--device cuda` only).
 
 `best` is, per graph, the fastest precision that passed validation on that backend (the runtime's
@@ -46,13 +44,9 @@ BACKEND_KINDS = {
     "openvino": BackendKind("openvino", "openvino", BACKEND_PRECISIONS["openvino"], ("cpu",)),
     "torch-eager": BackendKind("torch", "eager", ("fp32",), ("cpu", "cuda")),
     "torch-bf16": BackendKind("torch", "bf16", ("bf16",), ("cpu",)),
-    "torch-compile": BackendKind("torch", "compile", ("bf16",), ("cpu",)),
     "torch-fp16": BackendKind("torch", "cuda-fp16", ("fp16",), ("cuda",)),
 }
 BACKENDS = tuple(BACKEND_KINDS)
-TORCH_BACKENDS = tuple(b for b, k in BACKEND_KINDS.items() if k.worker == "torch")
-# the torch dtype of each precision a torch baseline runs in (its matmul peak, the limit table)
-TORCH_DTYPES = {"fp32": "float32", "bf16": "bfloat16", "fp16": "float16"}
 LADDER_BACKENDS = tuple(b for b, k in BACKEND_KINDS.items() if k.worker != "torch")
 # every precision some backend runs, in ladder order (the --precisions choices)
 LADDER = tuple(dict.fromkeys(p for k in BACKEND_KINDS.values() for p in k.ladder if p != "best")) + ("best",)

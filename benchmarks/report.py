@@ -3,16 +3,14 @@
 JSON: one document, `SCHEMA_ID`, with "meta" (machine, CPU flags, versions, git commit, date, command,
 load), "settings" (with "configurations": the planned list, timed or not), "peaks", "exports", "rows"
 (one per timed configuration; every statistic a number; its "validation" verdict, "ran_as" per graph
-and "accuracy": NDS/mAP/AMOTA or null; a torch-compile row also "compile": set-up compile time,
-recompiles, graph breaks and any graph that fell back to eager, with why), "failed" (configurations not timed, with why: "skipped" ones
+and "accuracy": NDS/mAP/AMOTA or null), "failed" (configurations not timed, with why: "skipped" ones
 were ruled out by the export's validation), "accuracy" (the scorers and the recording, or null),
 "ratios", "scaling" and "gpu". `check_schema(doc)` lists every missing or mistyped field.
 
 Markdown: the precision ladder first (every planned configuration in the declared order, with its
 validation, what each graph ran in, frame latency, the ratio to torch eager FP32 and the accuracy
-columns), the torch.compile record of each torch-compile row, then the per-stage latency, ratios (every
-"best torch" is the fastest torch configuration measured, torch-compile included), the limit (FLOPs and
-fraction of peak), scaling and every statistic.
+columns), then the per-stage latency, ratios, the limit (FLOPs and fraction of peak), scaling and every
+statistic.
 """
 
 from __future__ import annotations
@@ -20,8 +18,7 @@ from __future__ import annotations
 import math
 from numbers import Real
 
-from sparc.benchmarks.ladder import SHORT, ran_as_text
-from sparc.benchmarks.matrix import TORCH_BACKENDS
+from sparc.benchmarks.ladder import ran_as_text
 from sparc.benchmarks.stats import GRAPH_STAGES, ratio
 
 SCHEMA_ID = "sparc-bench/1"
@@ -63,28 +60,6 @@ ROW = {
     "limit": {"*": LIMIT},
     "validation": {"status": STR, "detail": STR, "agreement": STR},
     "ran_as": {"*": STR},
-}
-# a torch-compile row's "compile" (benchmarks/torch_backend.py CompiledTorchBackend.compile_record)
-COMPILE_GRAPH = {
-    "compiled": BOOL,
-    "fallback": STR,
-    "compile_s": NUM,
-    "frames_compiled": INT,
-    "recompiles": INT,
-    "recompiles_after_warmup": INT,
-    "graph_breaks": INT,
-    "recompile_reasons": [STR],
-}
-COMPILE = {
-    "mode": STR,
-    "warmup_s": NUM,
-    "compile_s": NUM,
-    "warmup_frames": INT,
-    "recompiles": INT,
-    "recompiles_after_warmup": INT,
-    "graph_breaks": INT,
-    "fx_graph_cache": {"hit": INT, "miss": INT},
-    "graphs": {"*": COMPILE_GRAPH},
 }
 ROW_ACCURACY = {"results": STR, "frames": INT, "NDS": NUM, "mAP": NUM}
 ACCURACY = {"recording": STR, "split": STR, "scorers": {"detection": STR}, "labelled": BOOL, "note": STR}
@@ -194,8 +169,7 @@ def check_schema(doc, schema=None, path: str = "") -> list[str]:
 
 
 def _optional_parts(doc: dict) -> list[str]:
-    """The parts that may be null or belong to some rows: scaling, the accuracy section, each row's
-    accuracy, and the "compile" record every torch-compile row must have."""
+    """The parts that may be null: scaling, the accuracy section and each row's accuracy."""
     problems = []
     if doc.get("scaling") is not None:
         problems += check_schema(doc["scaling"], SCALING, "/scaling")
@@ -205,8 +179,6 @@ def _optional_parts(doc: dict) -> list[str]:
         acc = r.get("accuracy") if isinstance(r, dict) else None
         if acc is not None and "error" not in acc:
             problems += check_schema(acc, ROW_ACCURACY, f"/rows[{i}]/accuracy")
-        if isinstance(r, dict) and r.get("backend") == "torch-compile":
-            problems += check_schema(r.get("compile"), COMPILE, f"/rows[{i}]/compile")
     return problems
 
 
@@ -227,12 +199,12 @@ def _find(
     return None
 
 
-def _best(
-    rows: list[dict], variant: str, backends: tuple[str, ...], metric: str = "frame_wall"
-) -> dict | None:
-    """The configuration with the shortest median `metric` (frame wall: the highest throughput)."""
-    cands = [r for r in rows if r["variant"] == variant and r["backend"] in backends and r[metric]["n"] > 0]
-    return min(cands, key=lambda r: r[metric]["p50"], default=None)
+def _best(rows: list[dict], variant: str, backends: tuple[str, ...]) -> dict | None:
+    """The configuration with the shortest median frame wall time (highest throughput)."""
+    cands = [
+        r for r in rows if r["variant"] == variant and r["backend"] in backends and r["frame_wall"]["n"] > 0
+    ]
+    return min(cands, key=lambda r: r["frame_wall"]["p50"], default=None)
 
 
 def _ratio_row(name: str, variant: str, metric: str, slow: dict, fast: dict, meaning: str) -> dict:
@@ -257,9 +229,9 @@ def _metric(row: dict, metric: str) -> dict:
 
 
 def ratios(rows: list[dict]) -> list[dict]:
-    """The ratios that matter, per variant: ORT vs torch eager, ORT vs the best torch (every torch
-    backend measured, torch-compile included), schedules."""
+    """The ratios that matter, per variant: ORT vs torch eager, ORT vs the best torch, schedules."""
     out = []
+    torch_backends = ("torch-eager", "torch-bf16", "torch-fp16")
     for v in dict.fromkeys(r["variant"] for r in rows):
         ort_seq = _find(rows, v, "ort", "fp32", "sequential")
         eager = _find(rows, v, "torch-eager", schedule="sequential") or _find(rows, v, "torch-eager")
@@ -280,7 +252,7 @@ def ratios(rows: list[dict]) -> list[dict]:
                 for g in GRAPH_STAGES
                 if g in eager["stages"] and g in ort_seq["stages"]
             ]
-        best_t, best_o = _best(rows, v, TORCH_BACKENDS), _best(rows, v, ("ort",))
+        best_t, best_o = _best(rows, v, torch_backends), _best(rows, v, ("ort",))
         if best_t and best_o:
             out.append(
                 _ratio_row(
@@ -294,16 +266,18 @@ def ratios(rows: list[dict]) -> list[dict]:
                 )
             )
         bf16 = _find(rows, v, "torch-bf16", schedule="sequential")
-        compiled = _find(rows, v, "torch-compile", schedule="sequential")
-        for name, base, what in (
-            ("ORT vs torch bf16", bf16, "torch bf16+channels_last"),
-            ("ORT vs torch compile", compiled, "torch.compile bf16+channels_last"),
-        ):
-            if ort_seq and base:
-                meaning = (
-                    f"{what} frame latency / ORT FP32 frame latency, both sequential (> 1: ORT is faster)"
+        if ort_seq and bf16:
+            out.append(
+                _ratio_row(
+                    "ORT vs torch bf16",
+                    v,
+                    "frame_latency",
+                    bf16,
+                    ort_seq,
+                    "torch bf16+channels_last frame latency / ORT FP32 frame latency, both "
+                    "sequential (> 1: ORT is faster)",
                 )
-                out.append(_ratio_row(name, v, "frame_latency", base, ort_seq, meaning))
+            )
         for sched in ("concurrent", "pipelined"):
             other = _find(rows, v, "ort", "fp32", sched)
             if ort_seq and other:
@@ -339,8 +313,7 @@ def validated(row: dict) -> bool:
 
 def ladder_ratios(rows: list[dict], v: str, eager: dict | None, bf16: dict | None) -> list[dict]:
     """Speed-ups of the validated rungs of variant v: each vs ORT fp32 on its schedule, the fastest vs
-    the torch baselines and vs the best torch (the fastest torch row by frame latency, torch-compile
-    included when measured), and pipelined vs sequential of each backend's best."""
+    the torch baselines (frame latency), and pipelined vs sequential of each backend's best."""
     mine = [r for r in rows if r["variant"] == v and validated(r) and r["frame_latency"]["n"] > 0]
     out = []
     for r in mine:
@@ -357,8 +330,7 @@ def ladder_ratios(rows: list[dict], v: str, eager: dict | None, bf16: dict | Non
                 )
             )
     fastest = min(mine, key=lambda r: r["frame_latency"]["p50"], default=None)
-    best_torch = _best(rows, v, TORCH_BACKENDS, "frame_latency")
-    for name, base in (("torch eager", eager), ("torch bf16", bf16), ("best torch", best_torch)):
+    for name, base in (("torch eager", eager), ("torch bf16", bf16)):
         if fastest and base:
             meaning = (
                 f"{base['label']} frame latency / the fastest validated configuration's ({fastest['label']})"
@@ -466,45 +438,6 @@ def ladder_table(doc: dict) -> list[str]:
         )
         lines.append(_ladder_line(c, row, missing.get(c["label"]), eager))
     return lines
-
-
-def _compile_line(row: dict) -> str:
-    c = row["compile"]
-    graphs = c["graphs"]
-    per_graph = ", ".join(f"{SHORT.get(g, g)} {_f(x['compile_s'], 1)}" for g, x in graphs.items())
-    cache = c["fx_graph_cache"]
-    reasons = [x for g in graphs.values() for x in g["recompile_reasons"]]
-    fell = [f"{g} ({x['fallback']})" for g, x in graphs.items() if not x["compiled"]]
-    return (
-        f"- {row['label']}: mode {c['mode']}; compile {_f(c['compile_s'], 1)} s ({per_graph} s), set-up "
-        f"warm-up {_f(c['warmup_s'], 1)} s over {c['warmup_frames']} synthetic frames (inductor FX graph "
-        f"cache: {cache['hit']} hits, {cache['miss']} misses); recompiles: "
-        f"{c['recompiles'] - c['recompiles_after_warmup']} in the warm-up, {c['recompiles_after_warmup']} "
-        f"in the repeats" + (f" (first: {reasons[0]})" if reasons else "") + f"; graph breaks: "
-        f"{c['graph_breaks']}; "
-        + ("fell back to eager bf16: " + "; ".join(fell) if fell else "every graph compiled")
-    )
-
-
-def compile_lines(rows: list[dict]) -> list[str]:
-    """The torch.compile section: one line per torch-compile row (compile time, recompiles, graph breaks,
-    fallbacks); empty without such rows."""
-    mine = [r for r in rows if r.get("compile")]
-    if not mine:
-        return []
-    return [
-        "",
-        "## torch.compile",
-        "",
-        "Each stage module compiled at the worker's set-up, on synthetic frames (a scene start, then frames "
-        "with memory) until a frame compiles nothing new: no latency above includes the compile time. "
-        "Compile: dynamo + inductor time per graph (torch._dynamo metrics); a cold inductor cache compiles "
-        "every kernel, a warm one (an earlier run on this machine) loads them. Recompiles in the repeats "
-        "fall in their frames (the warm-up frames first) and show in the latency. A graph that failed to "
-        "compile runs eager bf16 (ran as torch/bf16), named here with the error.",
-        "",
-        *(_compile_line(r) for r in mine),
-    ]
 
 
 def latency_table(rows: list[dict]) -> list[str]:
@@ -646,7 +579,6 @@ def markdown(doc: dict) -> str:
         "",
     ]
     out += ladder_table(doc)
-    out += compile_lines(doc["rows"])
     out += [
         "",
         "## Per-stage latency",

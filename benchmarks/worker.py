@@ -11,9 +11,7 @@ Protocol: one JSON command per line on stdin, one reply per command on stdout as
   of the benchmark's torch modes as its backend; `"track": true` adds the tracker) and open the
   recording with `open_recording`;
 - `{"op": "repeat"}`: run the configured frames through `Detector.run` with a fresh memory and
-  `Timings`; reply with the per-frame stage times (ms) after the warm-up frames, the peak RSS and the
-  backend's `describe()` after the frames (torch-compile: its compile record so far, recompiles after
-  the set-up warm-up and fallbacks included);
+  `Timings`; reply with the per-frame stage times (ms) after the warm-up frames and the peak RSS;
 - `{"op": "graph", "graph": NAME, "reps": N, "points": P, "warmup": W}`: time one graph N times after W
   untimed calls on a seeded random frame with P valid radar points (the scaling sweep); reply with
   the durations (ms);
@@ -144,7 +142,6 @@ class Worker:
             "torch_loaded": "torch" in sys.modules,
             "load_average": os.getloadavg()[0],
             **self._device_memory(),
-            "describe": det.describe(),  # after the frames: e.g. a torch.compile graph that fell back
         }
 
     def accuracy(self, results: str, tracks: str | None = None) -> dict:
@@ -215,12 +212,11 @@ class Worker:
         """{"peaks": [{"engine", "precision", "device", "gflops", "n", "by_size"}]}: one per engine and
         precision this configuration's graphs run in (OpenVINO `best` may mix several)."""
         from sparc.benchmarks import peak as pk
-        from sparc.benchmarks.matrix import TORCH_DTYPES
         from sparc.runtime.sessions import cpu_cores
 
         c, threads = self.config, cpu_cores()
         if c["backend"] == "torch":
-            dtype = TORCH_DTYPES[c["precision"]]
+            dtype = {"eager": "float32", "bf16": "bfloat16", "cuda-fp16": "float16"}[c["mode"]]
             best = pk.best_peak(pk.torch_matmul_peak, dtype=dtype, threads=threads, device=c["device"])
             return {"peaks": [{"engine": "torch", "precision": dtype, "device": c["device"], **best}]}
         out = []  # the CPU's peaks (in GPU mode the GPU's peak comes from the torch worker)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from sparc.benchmarks.coordinator import rotated
-from sparc.benchmarks.matrix import MatrixError, build_matrix, default_backends
+from sparc.benchmarks.matrix import MatrixError, build_matrix
 
 SCHEDULES = ["sequential", "concurrent", "pipelined"]
 
@@ -49,16 +49,3 @@ def test_rotation_starts_each_repeat_with_the_next_configuration():
         ["c", "a", "b"],
         ["a", "b", "c"],
     ]
-
-
-def test_torch_compile_runs_on_the_cpu_only():
-    with pytest.raises(MatrixError, match="torch-compile"):
-        build_matrix(["tiny"], ["torch-compile"], ["fp32"], SCHEDULES, device="cuda")
-    assert [c.short for c in build_matrix(["tiny"], ["torch-compile"], ["fp32"], SCHEDULES)] == [
-        "torch-compile bf16 sequential"
-    ]
-
-
-def test_cpu_defaults_include_torch_compile_and_cuda_defaults_do_not():
-    assert "torch-compile" in default_backends("cpu", openvino_installed=False)
-    assert "torch-compile" not in default_backends("cuda", openvino_installed=False)

@@ -55,22 +55,3 @@ def test_ratios_divide_the_slower_by_the_faster_configuration():
     assert got["best ORT vs best torch"] == 200.0 / 50.0
     assert got["pipelined vs sequential"] == 2.0
     assert got["ORT vs torch bf16"] == 2.0
-
-
-def test_best_torch_is_the_fastest_torch_configuration_torch_compile_included():
-    rows = [
-        {**_row("ort", "fp32", "sequential", 100.0, 100.0), "validation": {"status": "passed"}},
-        _row("torch-eager", "fp32", "sequential", 400.0, 400.0),
-        _row("torch-bf16", "bf16", "sequential", 200.0, 200.0),
-        _row("torch-compile", "bf16", "sequential", 150.0, 160.0),
-    ]
-    got = {r["name"]: r for r in ratios(rows)}
-    for name in ("best ORT vs best torch", "fastest validated vs best torch"):
-        assert got[name]["numerator"] == "tiny torch-compile bf16 sequential"
-    assert got["fastest validated vs best torch"]["value"] == 160.0 / 100.0
-    assert got["ORT vs torch compile"]["value"] == 160.0 / 100.0
-
-
-def test_schema_check_asks_a_torch_compile_row_for_its_compile_record():
-    row = _row("torch-compile", "bf16", "sequential", 150.0, 160.0)
-    assert "/rows[0]/compile: expected an object, got NoneType" in check_schema({"rows": [row]})
