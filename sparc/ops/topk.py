@@ -16,11 +16,11 @@ def ordered_topk(x: torch.Tensor, k: int, dim: int, largest: bool) -> tuple[torc
     """torch.topk(x, k, dim, largest, sorted=True) with ties broken toward the lower index along `dim`.
 
     Returns values and int64 indices ([..., k, ...] in x's layout). Values are finite (NaN has no order
-    in either rule). Under torch.compile every row is sorted stably (`_stable_topk`, the same result): the
-    eager path's data-dependent branch and masked rows would break the graph (measured: 39 graph breaks and
-    29 recompiles over a decoder's warm-up). A tie shows as two equal neighbours among the k + 1 best; only such rows are
+    in either rule). A tie shows as two equal neighbours among the k + 1 best; only such rows are
     re-sorted stably: rare for float distances and scores, but every row whose k-th value is a fill value
-    (INVALID_DISTANCE where fewer than k keys are valid) is one.
+    (INVALID_DISTANCE where fewer than k keys are valid) is one. Under torch.compile every row is sorted
+    stably instead (`_stable_topk`, the same selection): the eager path's data-dependent branch and masked
+    rows break the graph (measured: 39 graph breaks and 29 recompiles over a decoder's warm-up).
     """
     n = x.shape[dim]
     if torch.compiler.is_compiling():
