@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+from pathlib import Path
 
 import pytest
 import torch
@@ -16,7 +17,8 @@ from sparc.checkpoint import (
     read_checkpoint,
     save_checkpoint,
 )
-from sparc.config import reduced_config
+from sparc.config import get_config, reduced_config
+from sparc.model import SpaRC
 from sparc.modules.camera_backbone import CameraBackbone
 
 torch.set_num_threads(2)
@@ -228,3 +230,15 @@ def test_wrong_variant_checkpoint_names_the_mismatched_keys(tmp_path):
     path = save_checkpoint(tmp_path / "mixed.pt", reduced_config("tiny"), small.state_dict())
     with pytest.raises(CheckpointError, match=r"does not fit the model.*camera\.backbone\.layer1\.0\.conv3"):
         load_model(path)
+
+
+REFERENCE = Path(__file__).resolve().parents[2] / "checkpoints" / "tiny-synthetic.safetensors"
+
+
+@pytest.mark.skipif(not REFERENCE.is_file(), reason="no committed reference checkpoint")
+def test_the_committed_reference_checkpoint_loads_as_tiny_with_its_training_record():
+    cfg, state_dict, meta = read_checkpoint(REFERENCE)
+    assert cfg.name == "tiny" and cfg.architecture() == get_config("tiny").architecture()
+    load_state_dict_checked(SpaRC(cfg), {k: v.float() for k, v in state_dict.items()}, strict=True)
+    assert meta["storage_dtype"] == "fp16" and meta["training"]["logged_steps"] > 0
+    assert all(torch.isfinite(v).all() for v in state_dict.values() if v.is_floating_point())
