@@ -2,7 +2,8 @@
 
 Export path: the model runs with `sparc.ops.custom.custom_ops_enabled()`, so torch.export keeps
 `torch.ops.sparc.*` as single nodes; `translation_table()` turns each into one ONNX node
-`sparc::KNN` / `sparc::ColumnTopK` / `sparc::TopKGather` (attributes k, row_divisor).
+`sparc::KNN` / `sparc::ColumnTopK` / `sparc::TopKGather` (attributes k, row_divisor) /
+`sparc::GroupedBagSum`.
 `attach_functions` then adds, for every sparc op the graph uses, a model-local FunctionProto of the
 same domain and name whose body is the standard decomposition below. ONNX Runtime runs a registered
 native kernel for such a node when there is one (runtime/kernels.py) and inlines the function when
@@ -73,7 +74,32 @@ def TopKGather(scores, table, k: int, row_divisor: int):
     return top, idx, rows
 
 
-FUNCTIONS = {"KNN": KNN, "ColumnTopK": ColumnTopK, "TopKGather": TopKGather}
+@onnxscript.script(opset=SPARC, default_opset=op)
+def GroupedBagSum(table, idx, weights):
+    """Per group of C/G channels, the weights' sum of the rows idx selects: out[b, g] = sum_s
+    weights[b, g, s] * table[idx[b, s], g]. Gathered group-major (rows of D = C/G channels), so the
+    MatMul does each group's work once (one MatMul over all groups does it G times; measured on ONNX
+    Runtime at tiny's shapes: 40 vs 42 ms, the same bytes gathered)."""
+    r = op.Shape(table, start=0, end=1)  # [R]
+    c = op.Shape(table, start=1, end=2)  # [C]
+    g = op.Shape(weights, start=1, end=2)  # [G]
+    d = op.Div(c, g)  # [D]
+    rows = op.Transpose(op.Reshape(table, op.Concat(r, g, d, axis=0)), perm=[1, 0, 2])  # (G, R, D)
+    rows = op.Reshape(rows, op.Concat(op.Constant(value_ints=[-1]), d, axis=0))  # (G*R, D)
+    one = op.Constant(value_int=1)
+    first = op.Range(op.Constant(value_int=0), op.Squeeze(g), one) * op.Squeeze(
+        r
+    )  # (G,): group g's first row
+    bags = op.Unsqueeze(idx, op.Constant(value_ints=[1])) + op.Unsqueeze(
+        first, op.Constant(value_ints=[0, 2])
+    )
+    feats = op.Gather(rows, bags, axis=0)  # (B, G, S, D)
+    w = op.Unsqueeze(op.CastLike(weights, table), op.Constant(value_ints=[2]))  # (B, G, 1, S)
+    out = op.MatMul(w, feats)  # (B, G, 1, D)
+    return op.Reshape(out, op.Concat(op.Shape(idx, start=0, end=1), c, axis=0))  # (B, C)
+
+
+FUNCTIONS = {"KNN": KNN, "ColumnTopK": ColumnTopK, "TopKGather": TopKGather, "GroupedBagSum": GroupedBagSum}
 OP_NAMES = tuple(FUNCTIONS)
 
 
@@ -116,6 +142,13 @@ SCHEMAS = {
         [("T", _FLOATS), ("V", _ANY), ("I", ["tensor(int64)"])],
         ["k", "row_divisor"],
     ),
+    "GroupedBagSum": _schema(
+        "GroupedBagSum",
+        [("table", "T"), ("idx", "I"), ("weights", "T")],
+        [("out", "T")],
+        [("T", _FLOATS), ("I", ["tensor(int64)"])],
+        [],
+    ),
 }
 _OPS = {name: values.Op(SPARC, name, op_schema=schema) for name, schema in SCHEMAS.items()}
 
@@ -133,6 +166,10 @@ def _topk_gather_translation(scores, table, k: int, row_divisor: int = 1):
     return _OPS["TopKGather"](scores, table, k=k, row_divisor=row_divisor)
 
 
+def _grouped_bag_sum_translation(table, idx, weights):
+    return _OPS["GroupedBagSum"](table, idx, weights)
+
+
 def translation_table() -> dict:
     """custom_translation_table for torch.onnx.export: torch.ops.sparc.* -> one sparc-domain node."""
     import torch
@@ -143,6 +180,7 @@ def translation_table() -> dict:
         torch.ops.sparc.knn.default: _knn_translation,
         torch.ops.sparc.column_topk.default: _column_topk_translation,
         torch.ops.sparc.topk_gather.default: _topk_gather_translation,
+        torch.ops.sparc.grouped_bag_sum.default: _grouped_bag_sum_translation,
     }
 
 

@@ -1,9 +1,12 @@
 """`--backend openvino`: the export's FP32 ONNX graphs compiled by OpenVINO for the CPU (torch-free).
 
 - Reading: OpenVINO's ONNX frontend does not convert `sparc`-domain nodes, even with their model-local
-  functions, so a graph that has them is inlined at load (`onnx.inliner.inline_local_functions`: the
+  functions, so a graph that has them is inlined at load (`onnx.inliner.inline_selected_functions`: the
   functions' bodies are the standard decompositions of sparc/export/ops.py, the same that `--ops
-  standard` writes) and handed over as bytes. Inlining at load rather than writing standard-op copies:
+  standard` writes) and handed over as bytes. `sparc::GroupedBagSum` (perspective aggregation's
+  sample-and-sum) is not inlined: a frontend conversion extension maps it to OpenVINO's
+  EmbeddingBagPackedSum (measured at tiny's shapes: 10 ms per decoder layer, vs 42 ms for its
+  Gather + MatMul body). Inlining at load rather than writing standard-op copies:
   onnx is already a runtime dependency, every existing export works unchanged, and the export keeps
   one file (and one hash) per graph.
 - Precision per graph: "fp32" (`INFERENCE_PRECISION_HINT` f32) or "bf16" (the bf16 hint: real bf16
@@ -50,17 +53,53 @@ def import_openvino():
     return openvino
 
 
+# sparc ops OpenVINO runs as one of its own operations (frontend conversion extensions, `add_sparc_ops`);
+# the other sparc ops are inlined to their standard-op bodies.
+NATIVE_OPS = ("GroupedBagSum",)
+
+
+def _grouped_bag_sum(context):
+    """sparc::GroupedBagSum(table [R, C], idx [B, S], weights [B, G, S]) as EmbeddingBagPackedSum over
+    the group-major rows [G*R, C/G] (bags [B*G, S]): each sampled row is read where it lies, the
+    [B, S, C] gathered rows are never written. R, C, G must be static (they are in every export)."""
+    import openvino.opset13 as ops
+
+    table, idx, weights = (context.get_input(i) for i in range(3))
+    (r, c), (b, g, s) = table.get_partial_shape().to_shape(), weights.get_partial_shape().to_shape()
+    d = c // g
+    rows = ops.reshape(table, [r, g, d], False)  # (R, G, D)
+    rows = ops.reshape(ops.transpose(rows, [1, 0, 2]), [g * r, d], False)  # (G*R, D)
+    first = ops.constant(np.arange(g, dtype=np.int64).reshape(1, g, 1) * r)  # (1, G, 1)
+    bags = ops.add(ops.unsqueeze(idx, [1]), first)  # (B, G, S)
+    flat = ops.reshape(bags, [b * g, s], False)  # (B*G, S)
+    sums = ops.embedding_bag_packed_sum(rows, flat, ops.reshape(weights, [b * g, s], False))  # (B*G, D)
+    return [ops.reshape(sums, [b, c], False).output(0)]  # (B, C)
+
+
+def add_sparc_ops(core) -> None:
+    """Registers the NATIVE_OPS conversions on `core` (once per Core)."""
+    from openvino.frontend.onnx import ConversionExtension
+
+    if getattr(core, "_sparc_ops", False):
+        return
+    core.add_extension(ConversionExtension("GroupedBagSum", "sparc", _grouped_bag_sum))
+    core._sparc_ops = True
+
+
 def read_graph(core, path):
-    """An ov.Model of an ONNX file; sparc-domain nodes are inlined to their standard-op bodies first."""
+    """An ov.Model of an ONNX file: NATIVE_OPS nodes become OpenVINO operations (`add_sparc_ops`), the
+    other sparc-domain nodes are inlined to their standard-op bodies first."""
     import onnx
     import onnx.inliner
 
     proto = onnx.load(str(path))
     if not proto.functions and all(n.domain in ("", "ai.onnx") for n in proto.graph.node):
         return core.read_model(str(path))
-    proto = onnx.inliner.inline_local_functions(proto)
+    add_sparc_ops(core)
+    inline = [(f.domain, f.name) for f in proto.functions if f.name not in NATIVE_OPS]
+    proto = onnx.inliner.inline_selected_functions(proto, inline, exclude=False)
     left = {n.domain for n in proto.graph.node} - {"", "ai.onnx"}
-    if left:
+    if left - {"sparc"} or {n.op_type for n in proto.graph.node if n.domain == "sparc"} - set(NATIVE_OPS):
         raise BackendError(f"{path}: nodes of domains {sorted(left)} have no standard-op body for OpenVINO")
     return core.read_model(proto.SerializeToString())
 

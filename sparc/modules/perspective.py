@@ -10,9 +10,10 @@ points per group (`num_groups` groups of C / G channels). The weight head sees q
 camera embedding (MLP + LN of the flattened top 3x4 of ego2img); it is linear, so the camera term is
 computed once per camera and added (exactly Linear(query + pos + cam)).
 
-Sampling is a flattened-index Gather on NHWC features (`feature_table`) with the four bilinear corners,
-zero padding and `grid_sample(align_corners=False)` semantics; ONNX Runtime's GridSample is much slower
-on CPU and would sample every view. Geometry is float32.
+Sampling reads rows of the NHWC features (`feature_table`) at the four bilinear corners, with zero
+padding and `grid_sample(align_corners=False)` semantics, and sums them with the group weights in one
+`sparc.ops.grouped_bag_sum` (a bag-sum kernel where the backend has one, Gather + MatMul otherwise);
+ONNX Runtime's GridSample is much slower on CPU and would sample every view. Geometry is float32.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from torch import nn
 from sparc.config import SpaRCConfig
 from sparc.modules.embeddings import masked_softmax, mlp2
 from sparc.modules.projection import project_points
-from sparc.ops import gather_rows
+from sparc.ops import gather_rows, grouped_bag_sum
 
 OFFSET_INIT_RANGE = 2.0  # metres; offset bias ~ U(-2, 2) (Far3D)
 
@@ -86,7 +87,6 @@ class PerspectiveAggregation(nn.Module):
         self.weight = nn.Linear(c, self.groups * len(self.sizes) * self.points)
         self.cam_embed = nn.Sequential(mlp2(12, c // 2, c), nn.LayerNorm(c))
         self.out_proj = nn.Linear(c, c)
-        self.register_buffer("group_eye", torch.eye(self.groups)[None, :, :, None], persistent=False)
         nn.init.zeros_(self.offset.weight)
         nn.init.uniform_(self.offset.bias, -OFFSET_INIT_RANGE, OFFSET_INIT_RANGE)
         nn.init.zeros_(self.weight.weight)
@@ -134,7 +134,7 @@ class PerspectiveAggregation(nn.Module):
         """query, query_pos [Q, C]; ref_xyz [Q, 3] metres; table = feature_table(feats); ego2img
         [N, 4, 4]. Returns ([Q, C] before the residual, [Q] int64: the query's sampling points that
         were visible in more than `max_views_per_point` views)."""
-        nq, c = query.shape
+        nq = query.shape[0]
         q = query + query_pos
         pts = ref_xyz.float()[:, None, :] + self.offset(q).float().reshape(nq, self.points, 3)  # (Q, P, 3)
         view, uv, visible, dropped = self.select_views(pts.reshape(-1, 3), ego2img)  # (Q*P, V), ...
@@ -145,9 +145,7 @@ class PerspectiveAggregation(nn.Module):
         attn = self.view_weights(q, cam, view, visible)  # (Q, G, P*V*L)
         idx, bil = self.corners(view, uv)  # (Q, P, V, L, 4) each
         w = attn[..., None] * bil.reshape(nq, 1, -1, 4)  # (Q, G, P*V*L, 4)
-        feats = gather_rows(table, idx.reshape(nq, -1))  # (Q, S, C), S = P*V*L*4
-        out = torch.matmul(w.reshape(nq, self.groups, -1).to(feats.dtype), feats)  # (Q, G, C)
-        g = self.groups
-        out = (out.reshape(nq, g, g, c // g) * self.group_eye.to(out.dtype)).sum(2)  # (Q, G, C/G): own group
+        # (Q, C): per group, the weighted sum of its channels of the S = P*V*L*4 sampled rows
+        out = grouped_bag_sum(table, idx.reshape(nq, -1), w.reshape(nq, self.groups, -1))
         lost = dropped.reshape(nq, self.points).sum(1)  # (Q,)
-        return self.out_proj(out.reshape(nq, c)), lost
+        return self.out_proj(out), lost

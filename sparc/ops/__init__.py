@@ -1,12 +1,14 @@
-"""The three custom-op kinds the model uses, as torch reference implementations.
+"""The custom ops the model uses, as torch reference implementations.
 
 - `knn`: k nearest valid keys per query (LSA, the radar encoder's neighbourhoods).
 - `column_topk`: per image column the k projected points nearest to the column (SFF).
 - `topk_gather`: top-k of a score vector and the table rows they index (memory push, decoding).
+- `grouped_bag_sum`: per-group weighted sums of gathered rows (perspective aggregation's sampling).
 - `gather_rows`: Gather on flattened indices (never Expand + GatherElements); a plain helper.
 
-All three select through `sparc.ops.topk.ordered_topk`: ties go to the lower index, as in ONNX TopK, so
-the exported graphs pick the same entries as the reference when values tie exactly.
+The three selections (knn, column_topk, topk_gather) go through `sparc.ops.topk.ordered_topk`: ties go to
+the lower index, as in ONNX TopK, so the exported graphs pick the same entries as the reference when values
+tie exactly.
 
 The model calls these functions only through this module, so the exporter can route them to the
 `sparc` ONNX domain or to their standard decomposition (see sparc.export). The reference code is the
@@ -20,5 +22,6 @@ from sparc.ops.gather import gather_rows
 knn = dispatching("knn")
 column_topk = dispatching("column_topk")
 topk_gather = dispatching("topk_gather")
+grouped_bag_sum = dispatching("grouped_bag_sum")
 
-__all__ = ["knn", "column_topk", "topk_gather", "gather_rows"]
+__all__ = ["knn", "column_topk", "topk_gather", "grouped_bag_sum", "gather_rows"]

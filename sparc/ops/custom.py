@@ -1,6 +1,6 @@
 """The sparc ops as torch custom ops, and the switch that routes `sparc.ops.*` to them.
 
-By default `sparc.ops.knn` / `column_topk` / `topk_gather` run their torch reference code. Inside
+By default `sparc.ops.knn` / `column_topk` / `topk_gather` / `grouped_bag_sum` run their torch reference code. Inside
 `custom_ops_enabled()` they call `torch.ops.sparc.*` instead: opaque ops (with fake kernels for
 tracing) that `torch.export` keeps as single nodes, so the ONNX exporter can translate each into one
 node of the ONNX domain `sparc` (sparc.export.ops). Eager results are identical in both modes: the
@@ -17,6 +17,7 @@ from collections.abc import Callable, Iterator
 
 import torch
 
+from sparc.ops.bag_sum import grouped_bag_sum as _grouped_bag_sum_ref
 from sparc.ops.column_topk import column_topk as _column_topk_ref
 from sparc.ops.knn import knn as _knn_ref
 from sparc.ops.topk_gather import topk_gather as _topk_gather_ref
@@ -32,7 +33,7 @@ def current_mode() -> str:
 
 @contextlib.contextmanager
 def custom_ops_enabled(enabled: bool = True) -> Iterator[None]:
-    """Routes sparc.ops.knn / column_topk / topk_gather to torch.ops.sparc.* while active."""
+    """Routes sparc.ops.knn / column_topk / topk_gather / grouped_bag_sum to torch.ops.sparc.*."""
     previous = current_mode()
     _STATE.mode = "custom" if enabled else "reference"
     try:
@@ -87,8 +88,28 @@ def _topk_gather_fake(scores, table, k, row_divisor=1):
     )
 
 
-_CUSTOM = {"knn": knn_op, "column_topk": column_topk_op, "topk_gather": topk_gather_op}
-REFERENCES = {"knn": _knn_ref, "column_topk": _column_topk_ref, "topk_gather": _topk_gather_ref}
+@torch.library.custom_op("sparc::grouped_bag_sum", mutates_args=())
+def grouped_bag_sum_op(table: torch.Tensor, idx: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    return _grouped_bag_sum_ref(table, idx, weights).clone()
+
+
+@grouped_bag_sum_op.register_fake
+def _grouped_bag_sum_fake(table, idx, weights):
+    return table.new_empty((idx.shape[0], table.shape[1]))
+
+
+_CUSTOM = {
+    "knn": knn_op,
+    "column_topk": column_topk_op,
+    "topk_gather": topk_gather_op,
+    "grouped_bag_sum": grouped_bag_sum_op,
+}
+REFERENCES = {
+    "knn": _knn_ref,
+    "column_topk": _column_topk_ref,
+    "topk_gather": _topk_gather_ref,
+    "grouped_bag_sum": _grouped_bag_sum_ref,
+}
 
 
 def dispatching(name: str) -> Callable:

@@ -17,13 +17,15 @@ torch.set_num_threads(2)
 
 
 class AllOps(torch.nn.Module):
-    """Every sparc op once, as the model uses them (kNN on points, SFF columns, decoding top-k)."""
+    """Every sparc op once, as the model uses them (kNN on points, SFF columns, decoding top-k,
+    perspective sampling)."""
 
-    def forward(self, q, keys, valid, u, u_valid, centres, scores, table):
+    def forward(self, q, keys, valid, u, u_valid, centres, scores, table, rows_idx, bag_w):
         idx, nbr_valid = sops.knn(q, keys, valid, 6)
         col_idx, col_valid = sops.column_topk(u, u_valid, centres, 4)
         top, top_idx, rows = sops.topk_gather(scores, table, 5, row_divisor=3)
-        return idx, nbr_valid, col_idx, col_valid, top, top_idx, rows
+        bags = sops.grouped_bag_sum(table, rows_idx, bag_w)
+        return idx, nbr_valid, col_idx, col_valid, top, top_idx, rows, bags
 
 
 SPEC = GraphSpec(
@@ -37,6 +39,8 @@ SPEC = GraphSpec(
         TensorSpec("centres", (8,), "float32"),
         TensorSpec("scores", (36,), "float32"),
         TensorSpec("table", (12, 4), "float32"),
+        TensorSpec("rows_idx", (6, 10), "int64"),
+        TensorSpec("bag_w", (6, 2, 10), "float32"),
     ),
     outputs=(
         TensorSpec("idx", (20, 6), "int64"),
@@ -46,6 +50,7 @@ SPEC = GraphSpec(
         TensorSpec("top", (5,), "float32"),
         TensorSpec("top_idx", (5,), "int64"),
         TensorSpec("rows", (5, 4), "float32"),
+        TensorSpec("bags", (6, 4), "float32"),
     ),
 )
 
@@ -66,6 +71,8 @@ def _arrays(seed=0):
         "centres": np.arange(8, dtype=np.float32) + 0.5,
         "scores": rng.random(36).astype(np.float32),
         "table": rng.normal(size=(12, 4)).astype(np.float32),
+        "rows_idx": rng.integers(0, 12, (6, 10)),
+        "bag_w": rng.random((6, 2, 10)).astype(np.float32),
     }
 
 
@@ -85,8 +92,8 @@ def _reference_outputs(arrays):
 
 def _assert_same_semantics(got, want):
     """Indices only where the reference says the slot is valid (invalid slots point anywhere)."""
-    idx, nv, cidx, cv, top, tidx, rows = want
-    g_idx, g_nv, g_cidx, g_cv, g_top, g_tidx, g_rows = got
+    idx, nv, cidx, cv, top, tidx, rows, bags = want
+    g_idx, g_nv, g_cidx, g_cv, g_top, g_tidx, g_rows, g_bags = got
     np.testing.assert_array_equal(g_nv, nv)
     np.testing.assert_array_equal(g_idx[nv], idx[nv])
     np.testing.assert_array_equal(g_cv, cv)
@@ -94,11 +101,12 @@ def _assert_same_semantics(got, want):
     np.testing.assert_array_equal(g_tidx, tidx)
     np.testing.assert_allclose(g_top, top, rtol=0, atol=0)
     np.testing.assert_allclose(g_rows, rows, rtol=0, atol=0)
+    np.testing.assert_allclose(g_bags, bags, rtol=1e-5, atol=1e-5)  # sums in another order
 
 
 def test_custom_mode_emits_one_sparc_node_per_op_with_a_local_function(custom_model):
     sparc_nodes = [n.op_type for n in custom_model.graph.node if n.domain == xo.DOMAIN]
-    assert sorted(sparc_nodes) == ["ColumnTopK", "KNN", "TopKGather"]
+    assert sorted(sparc_nodes) == ["ColumnTopK", "GroupedBagSum", "KNN", "TopKGather"]
     assert {(f.domain, f.name) for f in custom_model.functions} == {(xo.DOMAIN, n) for n in xo.OP_NAMES}
     attrs = {
         n.op_type: {a.name: a.i for a in n.attribute} for n in custom_model.graph.node if n.domain == "sparc"

@@ -131,3 +131,50 @@ def test_feeds_are_checked_like_ort(manifest):
     be = make_backend("openvino", manifest, "fp32")
     with pytest.raises(Exception, match="radar_points"):
         be.run("radar_encoder", {"radar_points": np.zeros((3, 7), np.float32)})
+
+
+def _bag_sum_graph(rows=40, channels=16, bags=6, groups=4, samples=10):
+    """One sparc::GroupedBagSum node with its model-local function, as the export writes it."""
+    import onnx
+    from onnx import TensorProto, helper
+
+    from sparc.export import ops as xo
+
+    node = helper.make_node("GroupedBagSum", ["table", "idx", "weights"], ["out"], domain=xo.DOMAIN)
+    graph = helper.make_graph(
+        [node],
+        "bag_sum",
+        [
+            helper.make_tensor_value_info("table", TensorProto.FLOAT, [rows, channels]),
+            helper.make_tensor_value_info("idx", TensorProto.INT64, [bags, samples]),
+            helper.make_tensor_value_info("weights", TensorProto.FLOAT, [bags, groups, samples]),
+        ],
+        [helper.make_tensor_value_info("out", TensorProto.FLOAT, [bags, channels])],
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)])
+    xo.attach_functions(model)
+    onnx.checker.check_model(model)
+    return model
+
+
+def test_grouped_bag_sum_runs_as_an_openvino_operation_equal_to_its_onnx_body(tmp_path):
+    import onnx
+    import onnxruntime
+
+    from sparc.runtime.openvino import compile_config, read_graph
+
+    model = _bag_sum_graph()
+    path = tmp_path / "bag_sum.onnx"
+    onnx.save(model, str(path))
+    core = openvino.Core()
+    ov_model = read_graph(core, path)
+    assert "EmbeddingBagPackedSum" in {op.get_type_name() for op in ov_model.get_ops()}
+    rng = np.random.default_rng(0)
+    feeds = {
+        "table": rng.normal(size=(40, 16)).astype(np.float32),
+        "idx": rng.integers(0, 40, (6, 10)),
+        "weights": rng.random((6, 4, 10)).astype(np.float32),
+    }
+    got = core.compile_model(ov_model, "CPU", compile_config("fp32", 1))(feeds)[0]
+    want = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"]).run(None, feeds)[0]
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)

@@ -3,7 +3,7 @@
 import numpy as np
 import torch
 
-from sparc.ops import column_topk, gather_rows, knn, topk_gather
+from sparc.ops import column_topk, gather_rows, grouped_bag_sum, knn, topk_gather
 from sparc.ops.topk import ordered_topk
 
 
@@ -120,3 +120,48 @@ def test_ordered_topk_under_torch_compile_selects_what_eager_selects(monkeypatch
     monkeypatch.setattr(torch.compiler, "is_compiling", lambda: True)
     compiled = ordered_topk(x, 10, dim=1, largest=True)
     assert torch.equal(compiled[0], eager[0]) and torch.equal(compiled[1], eager[1])
+
+
+def _bag_case(seed: int, rows=30, channels=16, bags=7, groups=4, samples=9):
+    g = torch.Generator().manual_seed(seed)
+    table = torch.randn(rows, channels, generator=g)
+    idx = torch.randint(0, rows, (bags, samples), generator=g)
+    return table, idx, torch.rand(bags, groups, samples, generator=g)
+
+
+def test_grouped_bag_sum_sums_each_groups_channels_of_the_selected_rows():
+    table, idx, w = _bag_case(0)
+    b, g, s = w.shape
+    d = table.shape[1] // g
+    want = np.zeros((b, table.shape[1]))
+    for q in range(b):
+        for grp in range(g):
+            for k in range(s):
+                want[q, grp * d : (grp + 1) * d] += (
+                    float(w[q, grp, k]) * table[idx[q, k], grp * d : (grp + 1) * d].numpy()
+                )
+    with torch.no_grad():
+        got = grouped_bag_sum(table, idx, w)
+    np.testing.assert_allclose(got.numpy(), want, rtol=1e-5, atol=1e-5)
+
+
+def test_grouped_bag_sum_training_path_computes_what_the_inference_path_does():
+    table, idx, w = _bag_case(1)
+    with torch.no_grad():
+        fast = grouped_bag_sum(table, idx, w)  # embedding_bag
+    slow = grouped_bag_sum(table.requires_grad_(), idx, w)  # gather + matmul
+    assert slow.requires_grad
+    torch.testing.assert_close(slow.detach(), fast, rtol=1e-5, atol=1e-5)
+
+
+def test_grouped_bag_sum_gradients_match_finite_differences():
+    table, idx, w = _bag_case(2, rows=8, channels=4, bags=3, groups=2, samples=5)
+    t, ww = table.double().requires_grad_(), w.double().requires_grad_()
+    assert torch.autograd.gradcheck(lambda a, b: grouped_bag_sum(a, idx, b), (t, ww))
+
+
+def test_grouped_bag_sum_keeps_the_tables_dtype():
+    table, idx, w = _bag_case(3)
+    with torch.no_grad():
+        out = grouped_bag_sum(table.bfloat16(), idx, w)
+    assert out.dtype == torch.bfloat16
