@@ -94,7 +94,7 @@ def measure(
 
 
 def _detection_score(ref: list[dict], test: list[dict], precision: str) -> Measurement:
-    """Detection-level error as validation gates it: matched fraction, centre p95, score delta, and the
+    """Detection-level error as validation gates it: matched fraction, centre p95, score delta p99, and the
     fraction of top-k rows agreeing within `precision`'s tolerance after matching (ROW_AGREEMENT)."""
     d = detection_match(None, ref, test, "")
     tol = DETECTION_TOLERANCE
@@ -105,12 +105,12 @@ def _detection_score(ref: list[dict], test: list[dict], precision: str) -> Measu
     parts = {
         "unmatched": (1.0 - d["matched"]) / (1.0 - tol["matched"]),
         "centre": d["centre_m_p95"] / tol["centre_m_p95"],
-        "score": d["score_delta_max"] / tol["score"],
+        "score": d["score_delta_p99"] / tol["score_p99"],
         "rows": (1.0 - agree) / (1.0 - ROW_AGREEMENT[precision]),
     }
     what = (
         f"detections matched {d['matched']:.1%}, centre p95 {d['centre_m_p95']:.3g} m, "
-        f"score delta max {d['score_delta_max']:.3g}, rows agreeing {agree:.1%}"
+        f"score delta p99 {d['score_delta_p99']:.3g} (max {d['score_delta_max']:.3g}), rows agreeing {agree:.1%}"
     )
     return Measurement(max(parts.values()), what)
 

@@ -75,6 +75,37 @@ def test_detection_match_reports_centre_distance():
     assert abs(d["centre_m_mean"] - 0.5) < 1e-5 and not d["passed"]
 
 
+def _with_score_deltas(ref: dict, deltas: np.ndarray) -> dict:
+    test = {k: v.copy() for k, v in ref.items()}
+    test["scores"] = ref["scores"] + deltas.astype(np.float32)
+    return test
+
+
+def test_one_outlying_score_does_not_fail_the_detection_gate():
+    ref = _detections(n=200)
+    deltas = np.full(200, 0.001)
+    deltas[17] = 0.1  # one query took another memory slot
+    d = detection_match(None, [ref], [_with_score_deltas(ref, deltas)], "outlier")
+    assert d["passed"] and abs(d["score_delta_max"] - 0.1) < 1e-5 and d["score_delta_p99"] < 0.02
+
+
+def test_scores_off_on_more_than_one_percent_of_detections_fail_the_detection_gate():
+    ref = _detections(n=200)
+    deltas = np.full(200, 0.001)
+    deltas[::40] = 0.05  # 5 of 200
+    d = detection_match(None, [ref], [_with_score_deltas(ref, deltas)], "drift")
+    assert not d["passed"] and d["score_delta_p99"] > 0.02
+
+
+def test_the_summary_names_the_detection_criterion_that_failed():
+    from sparc.export.validate import format_summary
+
+    report = _report(decoder_ok=False)
+    report.detection[0]["score_delta_p99"] = 0.05
+    row = next(line for line in format_summary(report, "fp32").splitlines() if "fusion_decoder" in line)
+    assert "detections: score delta p99 0.05" in row and "FAIL" in row
+
+
 def test_table_has_one_line_per_output_with_verdict():
     checks = [
         OutputCheck("g", "a", "src", (2,), 1e-6, 1e-5, 1.0, tol="1e-4"),
@@ -156,7 +187,8 @@ def _report(decoder_ok=True):
         "detections": 40,
         "matched": 0.975,
         "centre_m_p95": 0.012,
-        "score_delta_max": 0.003,
+        "score_delta_p99": 0.003,
+        "score_delta_max": 0.004,
         "passed": decoder_ok,
         "gating": True,
         "precision": "fp32",
