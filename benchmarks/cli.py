@@ -10,13 +10,14 @@ runs the whole recording once more, untimed, and its detections (tracks with --t
 (benchmarks/accuracy.py: NDS/mAP, AMOTA). A rung whose graphs failed validation is listed as such and
 not timed (benchmarks/ladder.py). Writes OUT/results.json (rows with every statistic as a number,
 metadata), OUT/results.md (tables and ratios), OUT/detections/ (each configuration's submissions) and
-OUT/breakdown.png (stacked per-stage bars; needs matplotlib). Checkpoints (sparc-init, or --checkpoint),
-exports (sparc-export) and the recording are built once and cached under OUT/cache (or --cache).
+OUT/breakdown.png (stacked per-stage bars; needs matplotlib). Checkpoints (tiny: the committed reference
+checkpoint; other variants, --reduced or --random-init: sparc-init; or --checkpoint), exports
+(sparc-export) and the recording are built once and cached under OUT/cache (or --cache).
 
 The committed results, on a quiet machine (benchmarks/README.md: the same, and a reduced check):
 
     sparc-bench -o benchmarks/results/xeon-2core --cache /tmp/sparc-bench-cache \
-        --checkpoint tiny=checkpoints/tiny-synthetic.safetensors --variants tiny small --scenes 3 --track
+        --variants tiny small --scenes 3 --track
 
 Exit codes: 0 every timed configuration measured (rungs the export lacks or that failed validation are
 listed, not timed); 1 a configuration failed or the JSON does not match its schema; 2 the run cannot
@@ -91,8 +92,9 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="VARIANT=CKPT",
-        help="export and benchmark this checkpoint for VARIANT (e.g. the trained "
-        "tiny=checkpoints/tiny-synthetic.safetensors) instead of a seeded random init (repeatable)",
+        help="export and benchmark this checkpoint for VARIANT instead of its default (the reference "
+        "checkpoint where one exists, tiny: checkpoints/tiny-synthetic.safetensors; else a seeded random "
+        "init) (repeatable)",
     )
     p.add_argument(
         "--recording-seed",
@@ -142,6 +144,12 @@ def build_parser() -> argparse.ArgumentParser:
         "torch backends use the checkpoint its manifest records",
     )
     p.add_argument("--reduced", action="store_true", help="reduced (test-sized) configs of the variants")
+    p.add_argument(
+        "--random-init",
+        action="store_true",
+        help="seeded random-init checkpoints (sparc-init) even where a reference checkpoint exists "
+        "(tiny: checkpoints/tiny-synthetic.safetensors, the default)",
+    )
     p.add_argument(
         "--set",
         dest="overrides",
@@ -257,6 +265,21 @@ def _pair(item: str, option: str, form: str) -> tuple[str, str]:
     return variant, value
 
 
+# The reference checkpoints a source checkout carries (checkpoints/README.md): each is its variant's
+# default at full size; --random-init (or --reduced, or --set) uses a seeded sparc-init checkpoint instead.
+REFERENCE_CHECKPOINTS = {
+    "tiny": Path(__file__).resolve().parents[1] / "checkpoints" / "tiny-synthetic.safetensors"
+}
+
+
+def reference_checkpoint(variant: str, args) -> Path | None:
+    """The committed reference checkpoint of `variant` when it applies (full size, no overrides)."""
+    path = REFERENCE_CHECKPOINTS.get(variant)
+    if path is None or args.random_init or args.reduced or args.overrides or not path.is_file():
+        return None
+    return path
+
+
 def given_checkpoints(items: list[str]) -> dict[str, Path]:
     """--checkpoint VARIANT=CKPT entries; BenchError for a missing file."""
     out = {}
@@ -282,9 +305,11 @@ def prepare_exports(
     for v in variants:
         if v in out:
             continue
-        ckpt = ckpts.get(v) or prepare.ensure_checkpoint(
-            cache, v, tuple(args.overrides), args.reduced, log=log
-        )
+        ckpt = ckpts.get(v) or reference_checkpoint(v, args)
+        if ckpt is None:
+            ckpt = prepare.ensure_checkpoint(cache, v, tuple(args.overrides), args.reduced, log=log)
+        else:
+            log(f"{v}: checkpoint {ckpt}")
         out[v] = prepare.ensure_export(
             cache, v, ckpt, recording, precisions, args.quick_export, log, backends=backends
         )

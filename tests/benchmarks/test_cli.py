@@ -115,3 +115,24 @@ def test_device_cuda_without_a_gpu_fails_with_a_clear_message(tmp_path):
     assert proc.returncode == 2
     assert "--device cuda" in proc.stderr and "no silent CPU fallback" in proc.stderr
     assert not (tmp_path / "results.json").exists()
+
+
+def _bench_args(*extra):
+    from sparc.benchmarks.cli import build_parser
+
+    return build_parser().parse_args(["--variants", "tiny", *extra])
+
+
+def test_tiny_at_full_size_defaults_to_the_committed_reference_checkpoint():
+    from sparc.benchmarks.cli import REFERENCE_CHECKPOINTS, reference_checkpoint
+
+    assert reference_checkpoint("tiny", _bench_args()) == REFERENCE_CHECKPOINTS["tiny"]
+    assert REFERENCE_CHECKPOINTS["tiny"].is_file()
+
+
+def test_random_init_reduced_and_overrides_do_not_use_the_reference_checkpoint():
+    from sparc.benchmarks.cli import reference_checkpoint
+
+    for extra in (["--random-init"], ["--reduced"], ["--set", "max_radar_points=1024"]):
+        assert reference_checkpoint("tiny", _bench_args(*extra)) is None
+    assert reference_checkpoint("small", _bench_args()) is None  # no reference checkpoint for small
