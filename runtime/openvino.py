@@ -144,10 +144,18 @@ class OvGraph:
         }
 
 
+# "best" takes another precision over a passing fp32 only when its recorded time is this much lower: one
+# validation run's timing is noisy (radar encoder int8 with no node quantised: 11.4 vs 11.9 ms), and fp32
+# keeps what the time does not show: the radar buckets (the INT8 graphs have none; measured, the decoder
+# at full size costs 371 vs 279 ms bucketed) and the native OpenVINO ops of the custom-op graph.
+BEST_MARGIN = 0.1
+
+
 def plan(manifest, precision: str) -> dict[str, dict]:
     """Per graph {"runner": "openvino"|"ort", "precision", "reason"} from the recorded validation.
 
-    "best": the fastest (recorded ms) OpenVINO precision that passed; an explicit precision runs when it
+    "best": the fastest (recorded ms) OpenVINO precision that passed, fp32 unless another is more than
+    BEST_MARGIN faster; an explicit precision runs when it
     passed or was not validated, else the fastest that passed. A graph that passed in no precision runs
     in ONNX Runtime FP32."""
     if precision not in RUN_PRECISIONS:
@@ -161,6 +169,9 @@ def plan(manifest, precision: str) -> dict[str, dict]:
             out[g] = {"runner": "openvino", "precision": p, "reason": "not validated on OpenVINO"}
             continue
         passed = sorted((r["ms"], p) for p, r in rec.items() if r.get("passed"))
+        fp32 = rec.get("fp32", {})
+        if passed and fp32.get("passed") and passed[0][0] > fp32["ms"] * (1.0 - BEST_MARGIN):
+            passed = [(fp32["ms"], "fp32")]  # not clearly faster: fp32 keeps the buckets and native ops
         if precision != "best" and rec.get(precision, {}).get("passed", True):
             out[g] = {"runner": "openvino", "precision": precision, "reason": "requested, validated"}
         elif passed:

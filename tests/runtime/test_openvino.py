@@ -121,6 +121,18 @@ def test_explicit_precision_that_failed_uses_the_one_that_passed(tiny_export, tm
     assert plan["camera_backbone"]["precision"] == "bf16"
 
 
+def test_best_keeps_fp32_unless_another_precision_is_clearly_faster(tiny_export, tmp_path):
+    from sparc.runtime.openvino import plan
+
+    records = {
+        "camera_backbone": {"fp32": _rec(True, 400.0), "int8": _rec(True, 160.0)},
+        "radar_encoder": {"fp32": _rec(True, 11.9), "int8": _rec(True, 11.4)},  # within the noise
+        "fusion_decoder": {"fp32": _rec(True, 260.0), "int8": _rec(True, 290.0)},
+    }
+    got = {g: s["precision"] for g, s in plan(_with_records(tiny_export, tmp_path, records), "best").items()}
+    assert got == {"camera_backbone": "int8", "radar_encoder": "fp32", "fusion_decoder": "fp32"}
+
+
 def test_missing_openvino_names_the_extra(manifest, monkeypatch):
     monkeypatch.setitem(sys.modules, "openvino", None)  # import openvino -> ImportError
     with pytest.raises(BackendError, match=r"sparc-deploy\[openvino\]"):
