@@ -103,7 +103,7 @@ def _ort(precision: str, export) -> Verdict:
     facts = export.facts
     if precision == "best":
         status = PASSED if facts.get("validated") else NOT_VALIDATED
-        return Verdict(status, "per graph the fastest precision that passed (ONNX Runtime CPU: fp32)")
+        return Verdict(status, "per graph the fastest precision that passed (the export's ORT CPU timings)")
     missing = _missing(precision, export)
     if missing:
         return missing

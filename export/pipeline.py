@@ -32,6 +32,7 @@ from sparc.export.frames import recording_frames
 from sparc.export.graphs import DEFAULT_OPSET, check_model, export_graph
 from sparc.export.precision import convert_to_fp16, kept_nodes_report
 from sparc.export.validate import (
+    ORT_SOURCE,
     Report,
     compare_chains,
     detection_match,
@@ -39,11 +40,13 @@ from sparc.export.validate import (
     format_detection,
     format_summary,
     format_verdict,
+    ort_records,
     ort_runner,
     run_chain,
     run_isolated,
 )
 from sparc.reference import TorchReference
+from sparc.runtime.backends import ORT_KEY
 from sparc.runtime.manifest import is_export_dir, write_manifest
 from sparc.spec import (
     DEFAULT_PRECISIONS,
@@ -266,15 +269,18 @@ def validate(model, opts: ExportOptions, tmp: Path, frames, desc: str, chain32, 
 def _validate_ort(cfg, prec: str, tmp: Path, frames, chain32, report: Report) -> None:
     """One precision's ONNX Runtime rows into `report`: same inputs (FP32) and the chain against torch FP32.
     Its sessions end with this call, before the next precision's (or torch's) runs need the memory."""
-    runner = ort_runner({g: tmp / prec / f"{g}.onnx" for g in GRAPH_NAMES})
+    times: dict[str, list[float]] = {}
+    runner = ort_runner({g: tmp / prec / f"{g}.onnx" for g in GRAPH_NAMES}, timings=times)
     if prec == "fp32":
         same = run_isolated(runner, cfg, prec, frames, chain32)
         report.checks += compare_chains(
-            cfg, chain32, same, prec, "onnxruntime fp32 vs torch fp32, same inputs"
+            cfg, chain32, same, prec, f"{ORT_SOURCE} fp32 vs torch fp32, same inputs"
         )
+    times.clear()  # the chain's calls time the graphs (backend_validation.ort)
     chain = run_chain(runner, cfg, prec, frames)
+    report.timings[prec] = times
     judge = "fp32-chain" if prec == "fp32" else prec
-    src = f"onnxruntime {prec} chain vs torch fp32 chain"
+    src = f"{ORT_SOURCE} {prec} chain vs torch fp32 chain"
     report.checks += compare_chains(cfg, chain32, chain, prec, src, judge=judge)
     report.detection.append(detection_match(cfg, chain32, chain, src, precision=prec))
 
@@ -380,7 +386,7 @@ def _export_into(model, opts: ExportOptions, tmp: Path, start: float, log) -> bo
             if c.gating and not c.passed and not opts.verbose:
                 log(f"  failed: {c.precision} {c.graph} {c.output} [{c.source}]: {c.worst}")
         return False
-    backends = {}
+    backends = {ORT_KEY: ort_records(report)}
     if "openvino" in opts.backends and "fp32" in opts.precisions:
         from sparc.export.openvino import validate_openvino
 

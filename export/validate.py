@@ -45,6 +45,7 @@ rows except the memory state (judged through the detections it leads to). Report
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -55,6 +56,7 @@ from sparc.spec import COUNTER_OUTPUTS, GRAPH_NAMES, graph_specs, initial_state
 Runner = Callable[[str, dict[str, np.ndarray]], dict[str, np.ndarray]]
 # ORT intra-op threads for validation sessions (spinning off: torch shares the process and the cores).
 VALIDATION_THREADS = 2
+ORT_SOURCE = "onnxruntime"  # how the ONNX Runtime rows' `source` begins (ort_records picks them by it)
 # Every export validation session (ort_runner, the FP16 and INT8 measurements): spinning off, ORT's errors
 # only, and no CPU arena or memory pattern, so what a run allocated goes back when it ends instead of staying
 # with the session (an arena holds its peak, a memory pattern adds a block per run on top) while torch and
@@ -153,6 +155,8 @@ class Report:
     checks: list[OutputCheck] = field(default_factory=list)
     detection: list[dict] = field(default_factory=list)
     frames: str = ""
+    # {precision: {graph: [ms per call]}}: ONNX Runtime CPU's times of each chain run (ort_records)
+    timings: dict[str, dict[str, list[float]]] = field(default_factory=dict)
 
     @property
     def passed(self) -> bool:
@@ -167,6 +171,34 @@ class Report:
             "checks": [c.to_dict() for c in self.checks],
             "detection": self.detection,
         }
+
+
+def ort_records(report: Report) -> dict[str, dict[str, dict]]:
+    """{graph: {precision: {"passed", "ms", "worst"}}} of the ONNX Runtime chains, for the manifest's
+    `backend_validation.ort` (where `--backend ort --precision best` reads them): a graph passed in a
+    precision when its gating ONNX Runtime checks and that chain's detections passed; ms is the median
+    call after the first (which pays the one-time allocations)."""
+    out: dict[str, dict[str, dict]] = {g: {} for g in GRAPH_NAMES}
+    for prec, times in report.timings.items():
+        ours = [
+            c for c in report.checks if c.precision == prec and c.gating and c.source.startswith(ORT_SOURCE)
+        ]
+        chain_ok = all(
+            d["passed"]
+            for d in report.detection
+            if d.get("precision") == prec and d.get("gating", True) and d["source"].startswith(ORT_SOURCE)
+        )
+        for g in GRAPH_NAMES:
+            mine = [c for c in ours if c.graph == g]
+            if g not in times or not mine:
+                continue
+            worst = max(mine, key=lambda c: c.score)
+            out[g][prec] = {
+                "passed": chain_ok and all(c.passed for c in mine),
+                "ms": float(np.median(times[g][1:] or times[g])),
+                "worst": f"{worst.output}: {worst.worst}",
+            }
+    return out
 
 
 # --- metrics --------------------------------------------------------------------------------------
@@ -315,9 +347,12 @@ def run_chain(run: Runner, cfg, precision: str, frames: list[dict[str, np.ndarra
     return results
 
 
-def ort_runner(paths: dict[str, str], threads: int = VALIDATION_THREADS) -> Runner:
+def ort_runner(
+    paths: dict[str, str], threads: int = VALIDATION_THREADS, timings: dict[str, list[float]] | None = None
+) -> Runner:
     """ONNX Runtime CPU sessions from the runtime's session factory (registered kernels plugged in as
-    `sparc-run` plugs them in), set up as VALIDATION_SESSION. The sessions live as long as the runner."""
+    `sparc-run` plugs them in), set up as VALIDATION_SESSION. The sessions live as long as the runner;
+    `timings[graph]` collects the ms of each call when given."""
     from sparc.runtime import kernels
 
     sessions = {
@@ -328,7 +363,11 @@ def ort_runner(paths: dict[str, str], threads: int = VALIDATION_THREADS) -> Runn
     def run(graph: str, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         s = sessions[graph]
         names = [o.name for o in s.get_outputs()]
-        return dict(zip(names, s.run(names, {i.name: feeds[i.name] for i in s.get_inputs()})))
+        start = time.perf_counter()
+        outs = s.run(names, {i.name: feeds[i.name] for i in s.get_inputs()})
+        if timings is not None:
+            timings.setdefault(graph, []).append((time.perf_counter() - start) * 1e3)
+        return dict(zip(names, outs))
 
     return run
 

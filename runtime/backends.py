@@ -26,6 +26,7 @@ import numpy as np
 from sparc.runtime.errors import SparcRuntimeError
 from sparc.runtime.manifest import file_sha256
 from sparc.runtime.sessions import (
+    CPU,
     GraphSession,
     ThreadBudget,
     cpu_cores,
@@ -33,9 +34,16 @@ from sparc.runtime.sessions import (
     open_sessions,
     resolve_providers,
 )
-from sparc.spec import BUCKET_GRAPHS, GRAPH_NAMES, GraphSpec, graph_specs
+from sparc.spec import BUCKET_GRAPHS, GRAPH_NAMES, GraphSpec, feature_dtype, graph_specs
 
 BACKENDS = ("ort", "openvino", "torch")
+ORT_KEY = "ort"  # the manifest's backend_validation key of ONNX Runtime CPU's per-graph timings
+
+# "best" takes another precision over a passing fp32 only when its recorded time is this much lower: one
+# validation run's timing is noisy (radar encoder int8 with no node quantised: 11.4 vs 11.9 ms), and fp32
+# keeps what the time does not show: the radar buckets (the INT8 graphs have none; measured, the decoder
+# at full size costs 371 vs 279 ms bucketed) and the native OpenVINO ops of the custom-op graph.
+BEST_MARGIN = 0.1
 
 
 class BackendError(SparcRuntimeError, RuntimeError):
@@ -60,6 +68,45 @@ class Backend(ABC):
 
     def close(self) -> None:  # noqa: B027 - optional hook, nothing to release by default
         """Releases sessions or models."""
+
+
+def fastest_passed(records: dict[str, dict], allowed=None) -> str | None:
+    """The precision "best" runs one graph in, from its validation records {precision: {"passed", "ms"}}
+    (only those in `allowed`, when given): the fastest that passed, fp32 unless another is more than
+    BEST_MARGIN faster; None when none passed."""
+    passed = sorted(
+        (r["ms"], p) for p, r in records.items() if r.get("passed") and (allowed is None or p in allowed)
+    )
+    if not passed:
+        return None
+    fp32 = records.get("fp32", {})
+    if fp32.get("passed") and passed[0][0] > fp32["ms"] * (1.0 - BEST_MARGIN):
+        return "fp32"
+    return passed[0][1]
+
+
+def ort_plan(manifest, precision: str, providers: list[str]) -> dict[str, dict]:
+    """Per graph {"precision", "reason"} for ONNX Runtime. An explicit precision runs every graph.
+    "best" on the CPU provider: per graph `fastest_passed` of the export's ONNX Runtime timings
+    (`backend_validation.ort`, recorded by sparc-export's validation), among the precisions whose graphs
+    hand on FP32 features (fp32, int8: ORT CPU computes the fp16 graphs in FP32, never faster, and they
+    hand on float16); fp32 without records or on another provider (nothing timed there)."""
+    if precision != "best":
+        return {g: {"precision": precision, "reason": "requested"} for g in GRAPH_NAMES}
+    records = manifest.backend_validation(ORT_KEY)
+    if providers != [CPU]:
+        why = f"best on {providers[0]}: fp32 (the export's timings are ONNX Runtime CPU's)"
+        return {g: {"precision": "fp32", "reason": why} for g in GRAPH_NAMES}
+    allowed = [p for p in manifest.precisions if feature_dtype(p) == "float32"]
+    out = {}
+    for g in GRAPH_NAMES:
+        rec = records.get(g, {})
+        p = fastest_passed(rec, allowed)
+        if p is None:
+            out[g] = {"precision": "fp32", "reason": "no ONNX Runtime timings in the manifest: fp32"}
+        else:
+            out[g] = {"precision": p, "reason": f"fastest that passed: {rec[p]['ms']:.1f} ms"}
+    return out
 
 
 def bucket_slots(graph: str, feeds: dict, buckets) -> int | None:
@@ -87,10 +134,12 @@ class OrtBackend(Backend):
         self.precision = precision
         self.providers = resolve_providers(providers)
         self.budget = budget or ThreadBudget({g: cpu_cores() for g in GRAPH_NAMES})
+        self.plan = ort_plan(manifest, precision, self.providers)
+        per_graph = {g: s["precision"] for g, s in self.plan.items()}
         self.sessions: dict[str, GraphSession] = open_sessions(
-            manifest, precision, self.providers, self.budget
+            manifest, per_graph, self.providers, self.budget
         )
-        self.buckets = open_bucket_sessions(manifest, precision, self.providers, self.budget)
+        self.buckets = open_bucket_sessions(manifest, per_graph, self.providers, self.budget)
         self.radar_buckets = tuple(self.buckets)
         self.specs = {g: s.spec for g, s in self.sessions.items()}
         self.kernel_plan = _kernel_plan(manifest, self.providers)
@@ -105,10 +154,15 @@ class OrtBackend(Backend):
             "precision": self.precision,
             "requested_providers": self.providers,
             "providers": {g: s.providers for g, s in self.sessions.items()},
+            "graphs": {g: {"runner": self.name, **s} for g, s in self.plan.items()},
             "threads": self.budget.to_dict(),
             "custom_ops": self.kernel_plan,
             "radar_buckets": list(self.radar_buckets),
         }
+
+    def label(self) -> str:
+        """camera_backbone=ort/int8 radar_encoder=ort/fp32 ... (the latency report's title)."""
+        return " ".join(f"{g}={self.name}/{s['precision']}" for g, s in self.plan.items())
 
     def close(self) -> None:
         self.sessions.clear()
@@ -217,14 +271,14 @@ def make_backend(
     checkpoint: str | None = None,
 ) -> Backend:
     """--backend ort | openvino | torch. precision "best": per graph the fastest that passed validation
-    on this backend (ort and torch: fp32, the only precision that is faster there on CPU)."""
+    on this backend (ort: `ort_plan`; torch: fp32)."""
     if kind == "openvino":
         from sparc.runtime.openvino import OpenVinoBackend
 
         return OpenVinoBackend(manifest, precision, budget)
-    precision = "fp32" if precision == "best" else precision
     if kind == "ort":
         return OrtBackend(manifest, precision, providers, budget)
+    precision = "fp32" if precision == "best" else precision
     if kind == "torch":
         threads = max(budget.intra.values()) if budget and budget.intra else None
         return TorchBackend(manifest, precision, checkpoint, threads)

@@ -29,7 +29,7 @@ import time
 
 import numpy as np
 
-from sparc.runtime.backends import Backend, BackendError, bucket_slots
+from sparc.runtime.backends import Backend, BackendError, bucket_slots, fastest_passed
 from sparc.runtime.sessions import CPU, GraphSession, ThreadBudget, cpu_cores
 from sparc.spec import BUCKET_GRAPHS, GRAPH_NAMES, GraphSpec
 
@@ -144,13 +144,6 @@ class OvGraph:
         }
 
 
-# "best" takes another precision over a passing fp32 only when its recorded time is this much lower: one
-# validation run's timing is noisy (radar encoder int8 with no node quantised: 11.4 vs 11.9 ms), and fp32
-# keeps what the time does not show: the radar buckets (the INT8 graphs have none; measured, the decoder
-# at full size costs 371 vs 279 ms bucketed) and the native OpenVINO ops of the custom-op graph.
-BEST_MARGIN = 0.1
-
-
 def plan(manifest, precision: str) -> dict[str, dict]:
     """Per graph {"runner": "openvino"|"ort", "precision", "reason"} from the recorded validation.
 
@@ -168,14 +161,11 @@ def plan(manifest, precision: str) -> dict[str, dict]:
             p = "fp32" if precision == "best" else precision
             out[g] = {"runner": "openvino", "precision": p, "reason": "not validated on OpenVINO"}
             continue
-        passed = sorted((r["ms"], p) for p, r in rec.items() if r.get("passed"))
-        fp32 = rec.get("fp32", {})
-        if passed and fp32.get("passed") and passed[0][0] > fp32["ms"] * (1.0 - BEST_MARGIN):
-            passed = [(fp32["ms"], "fp32")]  # not clearly faster: fp32 keeps the buckets and native ops
+        fastest = fastest_passed(rec)
         if precision != "best" and rec.get(precision, {}).get("passed", True):
             out[g] = {"runner": "openvino", "precision": precision, "reason": "requested, validated"}
-        elif passed:
-            p = passed[0][1]
+        elif fastest:
+            p = fastest
             why = "fastest that passed" + ("" if precision == "best" else f" ({precision} failed)")
             out[g] = {"runner": "openvino", "precision": p, "reason": f"{why}: {rec[p]['ms']:.1f} ms"}
         else:

@@ -239,31 +239,44 @@ class GraphSession:
 
 
 def open_sessions(
-    manifest, precision: str, providers: list[str], budget: ThreadBudget
+    manifest, precision: str | dict[str, str], providers: list[str], budget: ThreadBudget
 ) -> dict[str, GraphSession]:
-    """The three graph sessions of `precision`, each with its thread budget."""
-    if precision not in manifest.precisions:
-        raise SessionError(
-            f"precision {precision!r} is not in this export (have {manifest.precisions}); "
-            f"choose --precision {' or '.join(manifest.precisions)} or re-export"
-        )
+    """The three graph sessions, each in `precision` (one for all, or {graph: precision}) with its
+    thread budget."""
+    per_graph = precision if isinstance(precision, dict) else dict.fromkeys(GRAPH_NAMES, precision)
+    for p in dict.fromkeys(per_graph.values()):
+        if p not in manifest.precisions:
+            raise SessionError(
+                f"precision {p!r} is not in this export (have {manifest.precisions}); "
+                f"choose --precision {' or '.join(manifest.precisions)} or re-export"
+            )
     return {
-        g: GraphSession(manifest, g, precision, providers, budget.intra.get(g, cpu_cores()), budget.spinning)
+        g: GraphSession(
+            manifest, g, per_graph[g], providers, budget.intra.get(g, cpu_cores()), budget.spinning
+        )
         for g in GRAPH_NAMES
     }
 
 
 def open_bucket_sessions(
-    manifest, precision: str, providers: list[str], budget: ThreadBudget
+    manifest, precision: str | dict[str, str], providers: list[str], budget: ThreadBudget
 ) -> dict[int, dict[str, GraphSession]]:
-    """{slots: {graph: session}} for every radar bucket of `precision` (BUCKET_GRAPHS each); {} for an
-    export without buckets."""
+    """{slots: {graph: session}} for every radar bucket that the precisions of BUCKET_GRAPHS (one for
+    all, or {graph: precision}) all have; {} for an export without buckets (the INT8 graphs have none)."""
+    per_graph = precision if isinstance(precision, dict) else dict.fromkeys(GRAPH_NAMES, precision)
+    sizes = set.intersection(*(set(manifest.radar_buckets(per_graph[g])) for g in BUCKET_GRAPHS))
     return {
         points: {
             g: GraphSession(
-                manifest, g, precision, providers, budget.intra.get(g, cpu_cores()), budget.spinning, points
+                manifest,
+                g,
+                per_graph[g],
+                providers,
+                budget.intra.get(g, cpu_cores()),
+                budget.spinning,
+                points,
             )
             for g in BUCKET_GRAPHS
         }
-        for points in manifest.radar_buckets(precision)
+        for points in sorted(sizes)
     }

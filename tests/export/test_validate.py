@@ -298,3 +298,43 @@ def test_validation_and_fp16_measurement_sessions_keep_no_memory_between_runs(tm
     ort_runner({"g": str(path)})
     fp16._session(model)
     assert [(k["arena"], k["memory_pattern"]) for _, k in calls] == [(False, False), (False, False)]
+
+
+def _ort_report(detections_ok=True):
+    from sparc.export.validate import ORT_SOURCE, Report
+
+    src = f"{ORT_SOURCE} int8 chain vs torch fp32 chain"
+    checks = [
+        OutputCheck("camera_backbone", "img_feats_s16", src, (1,), precision="int8", score=0.2, worst="a"),
+        OutputCheck(
+            "radar_encoder", "radar_feats", src, (1,), passed=False, precision="int8", score=2.0, worst="b"
+        ),
+        OutputCheck("fusion_decoder", "scores", src, (1,), precision="int8", score=0.1, worst="c"),
+        OutputCheck("fusion_decoder", "boxes", "torch fp16 autocast", (1,), passed=False, precision="int8"),
+    ]
+    det = {"source": src, "passed": detections_ok, "gating": True, "precision": "int8"}
+    times = {"camera_backbone": [900.0, 300.0, 310.0], "radar_encoder": [9.0, 4.0], "fusion_decoder": [400.0]}
+    return Report(checks=checks, detection=[det], timings={"int8": times})
+
+
+def test_ort_records_time_each_graph_after_its_first_call():
+    from sparc.export.validate import ort_records
+
+    recs = ort_records(_ort_report())
+    assert recs["camera_backbone"]["int8"] == {"passed": True, "ms": 305.0, "worst": "img_feats_s16: a"}
+    assert recs["radar_encoder"]["int8"]["ms"] == 4.0 and recs["fusion_decoder"]["int8"]["ms"] == 400.0
+
+
+def test_ort_records_fail_a_graph_by_its_own_onnxruntime_rows():
+    from sparc.export.validate import ort_records
+
+    recs = ort_records(_ort_report())
+    assert not recs["radar_encoder"]["int8"]["passed"]
+    assert recs["fusion_decoder"]["int8"]["passed"]  # the torch row is not an ONNX Runtime row
+
+
+def test_ort_records_fail_every_graph_when_the_chain_detections_fail():
+    from sparc.export.validate import ort_records
+
+    recs = ort_records(_ort_report(detections_ok=False))
+    assert not any(r["int8"]["passed"] for r in recs.values())
