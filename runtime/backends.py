@@ -85,23 +85,51 @@ def fastest_passed(records: dict[str, dict], allowed=None) -> str | None:
     return passed[0][1]
 
 
+def best_candidates(manifest, graph: str, precisions, graph_precision=None) -> list[str]:
+    """The precisions "best" may pick for `graph` (graph_precision: which exported graph a runtime
+    precision reads, default itself): not one whose graph is the FP32 graph again (an int8 slot in which
+    the export quantised nothing: its timing differs from fp32's only by noise), and for the radar bucket
+    graphs not one that lacks fp32's radar buckets (the validation times full-size graphs, so it cannot
+    show what the buckets save: measured, the decoder at full size 371 vs 279 ms bucketed)."""
+    source = graph_precision or {}
+    out = []
+    for p in precisions:
+        src = source.get(p, p)
+        if src == "int8" and not int8_quantised(manifest, graph):
+            continue
+        if graph in BUCKET_GRAPHS and "fp32" in manifest.precisions and src in manifest.precisions:
+            if set(manifest.radar_buckets("fp32")) - set(manifest.radar_buckets(src)):
+                continue
+        out.append(p)
+    return out
+
+
+def int8_quantised(manifest, graph: str) -> bool:
+    """Whether the export's int8 graph of `graph` has INT8 nodes (its INT8 decisions' chosen op types);
+    True where the manifest does not say."""
+    decisions = manifest.data.get("validation", {}).get("int8_decisions", {}).get(graph) or []
+    chosen = next((d for d in decisions if d.get("group") == "chosen"), None)
+    return chosen is None or bool(chosen.get("op_types"))
+
+
 def ort_plan(manifest, precision: str, providers: list[str]) -> dict[str, dict]:
     """Per graph {"precision", "reason"} for ONNX Runtime. An explicit precision runs every graph.
     "best" on the CPU provider: per graph `fastest_passed` of the export's ONNX Runtime timings
     (`backend_validation.ort`, recorded by sparc-export's validation), among the precisions whose graphs
     hand on FP32 features (fp32, int8: ORT CPU computes the fp16 graphs in FP32, never faster, and they
-    hand on float16); fp32 without records or on another provider (nothing timed there)."""
+    hand on float16) and `best_candidates`; fp32 without records or on another provider (nothing timed
+    there)."""
     if precision != "best":
         return {g: {"precision": precision, "reason": "requested"} for g in GRAPH_NAMES}
     records = manifest.backend_validation(ORT_KEY)
     if providers != [CPU]:
         why = f"best on {providers[0]}: fp32 (the export's timings are ONNX Runtime CPU's)"
         return {g: {"precision": "fp32", "reason": why} for g in GRAPH_NAMES}
-    allowed = [p for p in manifest.precisions if feature_dtype(p) == "float32"]
+    fp32_features = [p for p in manifest.precisions if feature_dtype(p) == "float32"]
     out = {}
     for g in GRAPH_NAMES:
         rec = records.get(g, {})
-        p = fastest_passed(rec, allowed)
+        p = fastest_passed(rec, best_candidates(manifest, g, fp32_features))
         if p is None:
             out[g] = {"precision": "fp32", "reason": "no ONNX Runtime timings in the manifest: fp32"}
         else:

@@ -29,7 +29,7 @@ import time
 
 import numpy as np
 
-from sparc.runtime.backends import Backend, BackendError, bucket_slots, fastest_passed
+from sparc.runtime.backends import Backend, BackendError, best_candidates, bucket_slots, fastest_passed
 from sparc.runtime.sessions import CPU, GraphSession, ThreadBudget, cpu_cores
 from sparc.spec import BUCKET_GRAPHS, GRAPH_NAMES, GraphSpec
 
@@ -161,7 +161,7 @@ def plan(manifest, precision: str) -> dict[str, dict]:
             p = "fp32" if precision == "best" else precision
             out[g] = {"runner": "openvino", "precision": p, "reason": "not validated on OpenVINO"}
             continue
-        fastest = fastest_passed(rec)
+        fastest = fastest_passed(rec, best_candidates(manifest, g, rec, GRAPH_PRECISION))
         if precision != "best" and rec.get(precision, {}).get("passed", True):
             out[g] = {"runner": "openvino", "precision": precision, "reason": "requested, validated"}
         elif fastest:

@@ -33,10 +33,12 @@ def test_fastest_passed_ignores_a_failed_or_disallowed_precision():
     assert fastest_passed({"fp32": _rec(False, 1.0)}) is None
 
 
-def _with_int8(tiny_export, tmp_path, records, int8_buckets=False):
+def _with_int8(tiny_export, tmp_path, records, int8_buckets=False, unquantised=()):
     """A copy of the export's manifest with an "int8" precision that reads the fp32 graph files (its
-    radar buckets dropped unless int8_buckets, as the INT8 export writes none) and these ORT records."""
+    radar buckets dropped unless int8_buckets, as the INT8 export writes none) and these ORT records;
+    the graphs in `unquantised` have INT8 decisions that chose nothing."""
     data = json.loads((tiny_export / "manifest.json").read_text())
+    data["validation"]["int8_decisions"] = {g: [{"group": "chosen", "op_types": []}] for g in unquantised}
     int8 = json.loads(json.dumps(data["precisions"]["fp32"]))
     if not int8_buckets:
         int8.pop("radar_buckets", None)
@@ -69,11 +71,26 @@ def test_best_keeps_the_radar_buckets_when_the_bucket_graphs_run_fp32(tiny_expor
     assert be.radar_buckets == Manifest.load(tiny_export).radar_buckets("fp32") != ()
 
 
-def test_best_runs_full_size_when_a_bucket_graph_runs_a_precision_without_buckets(tiny_export, tmp_path):
-    records = {**CAMERA_INT8, "fusion_decoder": {"fp32": _rec(True, 420.0), "int8": _rec(True, 200.0)}}
-    be = make_backend("ort", _with_int8(tiny_export, tmp_path, records), "best", providers=["cpu"])
+FASTER_DECODER = {**CAMERA_INT8, "fusion_decoder": {"fp32": _rec(True, 420.0), "int8": _rec(True, 200.0)}}
+
+
+def test_best_keeps_a_bucket_graph_in_a_precision_with_the_buckets(tiny_export, tmp_path):
+    """The full-size timing cannot show what the buckets save: int8 without buckets is not a candidate."""
+    be = make_backend("ort", _with_int8(tiny_export, tmp_path, FASTER_DECODER), "best", providers=["cpu"])
+    assert be.plan["fusion_decoder"]["precision"] == "fp32"
+    assert be.radar_buckets != ()
+
+
+def test_best_picks_a_bucket_graph_precision_that_has_the_buckets(tiny_export, tmp_path):
+    m = _with_int8(tiny_export, tmp_path, FASTER_DECODER, int8_buckets=True)
+    be = make_backend("ort", m, "best", providers=["cpu"])
     assert be.plan["fusion_decoder"]["precision"] == "int8"
-    assert be.radar_buckets == ()
+    assert be.radar_buckets == m.radar_buckets("fp32")
+
+
+def test_best_never_picks_an_int8_slot_that_quantised_nothing(tiny_export, tmp_path):
+    m = _with_int8(tiny_export, tmp_path, CAMERA_INT8, unquantised=("camera_backbone",))
+    assert ort_plan(m, "best", ["CPUExecutionProvider"])["camera_backbone"]["precision"] == "fp32"
 
 
 def test_best_mixed_precisions_hand_features_on_unchanged(tiny_export, tmp_path):
