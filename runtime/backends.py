@@ -40,9 +40,9 @@ BACKENDS = ("ort", "openvino", "torch")
 ORT_KEY = "ort"  # the manifest's backend_validation key of ONNX Runtime CPU's per-graph timings
 
 # "best" takes another precision over a passing fp32 only when its recorded time is this much lower: one
-# validation run's timing is noisy (radar encoder int8 with no node quantised: 11.4 vs 11.9 ms), and fp32
-# keeps what the time does not show: the radar buckets (the INT8 graphs have none; measured, the decoder
-# at full size costs 371 vs 279 ms bucketed) and the native OpenVINO ops of the custom-op graph.
+# validation run's timing is noisy (3 frames; a graph timed 11.4 vs 11.9 ms against itself), and fp32 keeps
+# what the time does not show, such as the native OpenVINO ops of the custom-op graph (the radar buckets
+# are kept by `best_candidates`).
 BEST_MARGIN = 0.1
 
 

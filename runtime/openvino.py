@@ -30,7 +30,7 @@ import time
 import numpy as np
 
 from sparc.runtime.backends import Backend, BackendError, best_candidates, bucket_slots, fastest_passed
-from sparc.runtime.sessions import CPU, GraphSession, ThreadBudget, cpu_cores
+from sparc.runtime.sessions import CPU, GraphSession, ThreadBudget, cpu_cores, shared_buckets
 from sparc.spec import BUCKET_GRAPHS, GRAPH_NAMES, GraphSpec
 
 # "int8": the export's static QDQ INT8 graph (int8/), its non-quantised nodes in f32
@@ -189,10 +189,8 @@ class OpenVinoBackend(Backend):
         self.version = ov.__version__
         core = ov.Core()
         self.graphs: dict = {g: self._open(manifest, core, g) for g in GRAPH_NAMES}
-        sizes = set.intersection(*(set(manifest.radar_buckets(self._source(g))) for g in BUCKET_GRAPHS))
-        self.buckets = {
-            p: {g: self._open(manifest, core, g, p) for g in BUCKET_GRAPHS} for p in sorted(sizes)
-        }
+        sizes = shared_buckets(manifest, {g: self._source(g) for g in BUCKET_GRAPHS})
+        self.buckets = {p: {g: self._open(manifest, core, g, p) for g in BUCKET_GRAPHS} for p in sizes}
         self.radar_buckets = tuple(self.buckets)
         self.specs = {g: s.spec for g, s in self.graphs.items()}
 

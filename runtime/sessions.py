@@ -238,12 +238,24 @@ class GraphSession:
         return dict(zip(names, values))
 
 
+def per_graph_precisions(precision: str | dict[str, str]) -> dict[str, str]:
+    """{graph: precision} from one precision for all graphs or such a mapping."""
+    return precision if isinstance(precision, dict) else dict.fromkeys(GRAPH_NAMES, precision)
+
+
+def shared_buckets(manifest, per_graph: dict[str, str]) -> tuple[int, ...]:
+    """The radar buckets that the graph files of BUCKET_GRAPHS, in their precisions, all have (ascending;
+    () when one has none: the INT8 graphs)."""
+    sizes = set.intersection(*(set(manifest.radar_buckets(per_graph[g])) for g in BUCKET_GRAPHS))
+    return tuple(sorted(sizes))
+
+
 def open_sessions(
     manifest, precision: str | dict[str, str], providers: list[str], budget: ThreadBudget
 ) -> dict[str, GraphSession]:
     """The three graph sessions, each in `precision` (one for all, or {graph: precision}) with its
     thread budget."""
-    per_graph = precision if isinstance(precision, dict) else dict.fromkeys(GRAPH_NAMES, precision)
+    per_graph = per_graph_precisions(precision)
     for p in dict.fromkeys(per_graph.values()):
         if p not in manifest.precisions:
             raise SessionError(
@@ -261,10 +273,9 @@ def open_sessions(
 def open_bucket_sessions(
     manifest, precision: str | dict[str, str], providers: list[str], budget: ThreadBudget
 ) -> dict[int, dict[str, GraphSession]]:
-    """{slots: {graph: session}} for every radar bucket that the precisions of BUCKET_GRAPHS (one for
-    all, or {graph: precision}) all have; {} for an export without buckets (the INT8 graphs have none)."""
-    per_graph = precision if isinstance(precision, dict) else dict.fromkeys(GRAPH_NAMES, precision)
-    sizes = set.intersection(*(set(manifest.radar_buckets(per_graph[g])) for g in BUCKET_GRAPHS))
+    """{slots: {graph: session}} for every radar bucket of `shared_buckets` (precision: one for all, or
+    {graph: precision}); {} for an export without buckets."""
+    per_graph = per_graph_precisions(precision)
     return {
         points: {
             g: GraphSession(
@@ -278,5 +289,5 @@ def open_bucket_sessions(
             )
             for g in BUCKET_GRAPHS
         }
-        for points in sorted(sizes)
+        for points in shared_buckets(manifest, per_graph)
     }
