@@ -43,6 +43,26 @@ def build_parser() -> argparse.ArgumentParser:
         help="query denoising: noisy ground-truth copies per frame as extra training queries "
         "(default %(default)s; 0 = off; sparc/train/denoising.py)",
     )
+    p.add_argument(
+        "--cls-weight",
+        type=float,
+        default=d.cls_weight,
+        help="focal classification weight, of the loss and of the Hungarian cost (default %(default)s)",
+    )
+    p.add_argument(
+        "--box-weight",
+        type=float,
+        default=d.box_weight,
+        help="L1 box-code weight, of the loss and of the Hungarian cost (default %(default)s)",
+    )
+    p.add_argument(
+        "--code-weights",
+        type=_code_weights,
+        default=d.code_weights,
+        metavar="W,...",
+        help="10 comma-separated L1 weights of the box code (x, y, z, log w, log l, log h, sin, cos, vx, vy); "
+        "default DETR3D's 1 x 8 + 0.2 x 2, StreamPETR's 2,2,1,1,1,1,1,1,1,1. --resume applies new weights",
+    )
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--device", choices=DEVICES, default=d.device)
     p.add_argument(
@@ -75,34 +95,52 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _code_weights(text: str) -> tuple[float, ...]:
+    """`--code-weights 2,2,1,...`: ten floats (the count is checked by TrainConfig, with its message)."""
+    try:
+        return tuple(float(w) for w in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give 10 comma-separated numbers") from None
+
+
+def train_config(a: argparse.Namespace) -> TrainConfig:
+    """The TrainConfig of parsed arguments (raises TrainError on a bad value)."""
+    return TrainConfig(
+        variant=a.variant,
+        data=a.data,
+        version=a.version,
+        split=a.split,
+        val_split=a.val_split,
+        out=a.out,
+        init=a.init,
+        steps=a.steps,
+        lr=a.lr,
+        warmup_steps=a.warmup_steps,
+        backbone_lr_mult=a.backbone_lr_mult,
+        dn_groups=a.dn_groups,
+        cls_weight=a.cls_weight,
+        box_weight=a.box_weight,
+        match_cls_weight=a.cls_weight,
+        match_box_weight=a.box_weight,
+        code_weights=a.code_weights,
+        seed=a.seed,
+        device=a.device,
+        precision=a.precision,
+        checkpoint_every=a.checkpoint_every,
+        log=a.log,
+        reduced=a.reduced,
+        threads=a.threads,
+        progress=not a.no_progress,
+        freeze_bn=not a.train_bn,
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     a = build_parser().parse_args(argv)
     from sparc.train.trainer import train
 
     try:
-        tc = TrainConfig(
-            variant=a.variant,
-            data=a.data,
-            version=a.version,
-            split=a.split,
-            val_split=a.val_split,
-            out=a.out,
-            init=a.init,
-            steps=a.steps,
-            lr=a.lr,
-            warmup_steps=a.warmup_steps,
-            backbone_lr_mult=a.backbone_lr_mult,
-            dn_groups=a.dn_groups,
-            seed=a.seed,
-            device=a.device,
-            precision=a.precision,
-            checkpoint_every=a.checkpoint_every,
-            log=a.log,
-            reduced=a.reduced,
-            threads=a.threads,
-            progress=not a.no_progress,
-            freeze_bn=not a.train_bn,
-        )
+        tc = train_config(a)
         result = train(tc, resume=a.resume, evaluate=not a.publish)
         if a.publish:
             result.evaluation = _publish(tc, a.publish, result, argv)

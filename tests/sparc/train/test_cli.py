@@ -1,0 +1,32 @@
+import pytest
+
+from sparc.train import TrainError
+from sparc.train.cli import build_parser, train_config
+from sparc.train.config import DEFAULT_CODE_WEIGHTS
+
+
+def _config(*extra: str):
+    return train_config(build_parser().parse_args(["--data", "D", "--out", "o.pt", *extra]))
+
+
+def test_defaults_keep_the_config_loss_weights():
+    tc = _config()
+    assert (tc.cls_weight, tc.box_weight, tc.code_weights) == (2.0, 0.25, DEFAULT_CODE_WEIGHTS)
+
+
+def test_loss_weights_set_the_loss_and_the_matching_cost():
+    tc = _config("--cls-weight", "1.5", "--box-weight", "0.5", "--code-weights", "2,2,1,1,1,1,1,1,1,1")
+    assert (tc.cls_weight, tc.match_cls_weight) == (1.5, 1.5)
+    assert (tc.box_weight, tc.match_box_weight) == (0.5, 0.5)
+    assert tc.code_weights == (2.0, 2.0) + (1.0,) * 8
+
+
+def test_code_weights_of_the_wrong_length_are_refused():
+    with pytest.raises(TrainError, match="code_weights has 3 entries"):
+        _config("--code-weights", "1,2,3")
+
+
+def test_code_weights_that_are_not_numbers_are_a_usage_error(capsys):
+    with pytest.raises(SystemExit):
+        _config("--code-weights", "1,x")
+    assert "give 10 comma-separated numbers" in capsys.readouterr().err
