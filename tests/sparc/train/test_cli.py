@@ -2,7 +2,7 @@ import pytest
 
 from sparc.train import TrainError
 from sparc.train.cli import build_parser, train_config
-from sparc.train.config import DEFAULT_CODE_WEIGHTS
+from sparc.train.config import TrainConfig
 
 
 def _config(*extra: str):
@@ -10,8 +10,9 @@ def _config(*extra: str):
 
 
 def test_defaults_keep_the_config_loss_weights():
-    tc = _config()
-    assert (tc.cls_weight, tc.box_weight, tc.code_weights) == (2.0, 0.25, DEFAULT_CODE_WEIGHTS)
+    tc, d = _config(), TrainConfig()
+    assert (tc.cls_weight, tc.box_weight, tc.code_weights) == (d.cls_weight, d.box_weight, d.code_weights)
+    assert (tc.match_cls_weight, tc.match_box_weight) == (d.match_cls_weight, d.match_box_weight)
 
 
 def test_loss_weights_set_the_loss_and_the_matching_cost():
