@@ -18,7 +18,14 @@ def build_parser() -> argparse.ArgumentParser:
         "nuScenes-format recording (streaming, one keyframe per step).",
     )
     p.add_argument("--variant", default=d.variant, help="model preset (default %(default)s)")
-    p.add_argument("--data", required=True, help="DATAROOT of the recording")
+    p.add_argument(
+        "--data",
+        required=True,
+        nargs="+",
+        metavar="DATAROOT",
+        help="the labelled recording, or several: their --split scenes train together (one pool, "
+        "shuffled by scene); --val-split is read from the first",
+    )
     p.add_argument("--version", default=d.version, help="table folder under DATAROOT (default %(default)s)")
     p.add_argument(
         "--split", default=None, help="training split (splits.json or official); default: all scenes"
@@ -107,7 +114,7 @@ def train_config(a: argparse.Namespace) -> TrainConfig:
     """The TrainConfig of parsed arguments (raises TrainError on a bad value)."""
     return TrainConfig(
         variant=a.variant,
-        data=a.data,
+        data=tuple(a.data),
         version=a.version,
         split=a.split,
         val_split=a.val_split,
@@ -185,7 +192,9 @@ def _publish(tc: TrainConfig, dst: str, result, argv: list[str] | None) -> dict 
     if not tc.val_split:
         return None
     model = load_model(dst)
-    evaluation = evaluate(model, tc.data, tc.version, tc.val_split, out_dir=f"{dst}.eval", device=tc.device)
+    evaluation = evaluate(
+        model, tc.val_data, tc.version, tc.val_split, out_dir=f"{dst}.eval", device=tc.device
+    )
     publish(tc.out, dst, log_records=records, evaluation=evaluation, command=command)
     return evaluation
 

@@ -19,7 +19,9 @@ DEFAULT_CODE_WEIGHTS = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.2, 0.2)
 @dataclass
 class TrainConfig:
     variant: str = "tiny"  # a preset of sparc.config
-    data: str = ""  # DATAROOT of a nuScenes-format recording
+    # DATAROOT of a nuScenes-format recording, or a tuple of them: the `split` scenes of each are pooled
+    # (one radar format); `val_split` is read from the first (`val_data`)
+    data: str | tuple[str, ...] = ""
     version: str = "v1.0-mini"  # table folder under DATAROOT
     split: str | None = None  # training split (splits.json or official); None = every scene
     val_split: str | None = None  # evaluated at the end; None = no evaluation
@@ -79,6 +81,20 @@ class TrainConfig:
         if len(self.code_weights) != 10:
             raise TrainError(f"code_weights has {len(self.code_weights)} entries; the box code has 10")
         self.code_weights = tuple(float(w) for w in self.code_weights)
+        if not isinstance(self.data, str):
+            self.data = tuple(str(d) for d in self.data)
+            if len(self.data) == 1:
+                self.data = self.data[0]
+
+    @property
+    def roots(self) -> tuple[str, ...]:
+        """The training recordings' DATAROOTs (one or more)."""
+        return (self.data,) if isinstance(self.data, str) else tuple(self.data)
+
+    @property
+    def val_data(self) -> str:
+        """The recording `val_split` is read from: the first of `data`."""
+        return self.roots[0] if self.roots else ""
 
     @property
     def log_path(self) -> str:
@@ -99,4 +115,5 @@ class TrainConfig:
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["code_weights"] = list(self.code_weights)
+        d["data"] = self.data if isinstance(self.data, str) else list(self.data)
         return d

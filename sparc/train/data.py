@@ -2,16 +2,19 @@
 
 `TrainFrames` opens a split with `sparc.runtime.sources.nuscenes.NuScenesSource`, runs each frame
 through `CameraPreprocessor` / `RadarPreprocessor` exactly as `sparc-run` does, and pairs it with
-its targets (sparc.train.targets). Frames are ordered scene by scene, frames in time order within a
-scene (streaming training); `epoch_order(epoch)` is a seeded permutation of the scenes, so the frame
-at any step is a pure function of (seed, step) and a resumed run sees the same frames.
+its targets (sparc.train.targets). Several recordings train together: the split is read from each,
+and their scenes form one pool. Frames are ordered scene by scene, frames in time order within a
+scene (streaming training); `epoch_order(epoch)` is a seeded permutation of the pooled scenes, so the
+frame at any step is a pure function of (seed, step) and a resumed run sees the same frames.
 The memory inputs (ego_delta, dt, prev_exists and the memory tensors) come from the runtime's
 `sparc.runtime.state.MemoryState`, so resets follow the same rules as inference.
 """
 
 from __future__ import annotations
 
+import os
 from collections import OrderedDict
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -50,12 +53,22 @@ def open_source(data: str, version: str, split: str | None, cfg) -> NuScenesSour
         raise TrainError(f"cannot open {what} of {data}/{version}: {err}") from err
 
 
+@dataclass
+class _Recording:
+    """One recording's split: its source and (for training) its annotation index."""
+
+    root: str
+    source: NuScenesSource
+    annotations: AnnotationIndex | None
+
+
 class TrainFrames:
-    """The frames of one split with targets; `with_targets=False` for unlabelled evaluation."""
+    """The frames of one split of one or more recordings, with targets; `with_targets=False` for
+    unlabelled evaluation. `data` is a DATAROOT or a sequence of them (each must have `split`)."""
 
     def __init__(
         self,
-        data: str,
+        data: str | Sequence[str],
         version: str,
         split: str | None,
         cfg,
@@ -65,35 +78,60 @@ class TrainFrames:
         with_targets: bool = True,
     ):
         self.cfg, self.seed = cfg, int(seed)
-        self.source = open_source(data, version, split, cfg)
-        self.frames = list(self.source)  # records only (paths and poses), no file bytes
-        if not self.frames:
-            raise TrainError(f"split {split!r} of {data}/{version} has no frames; pick a split with scenes")
-        broken = [f for f in self.frames if f.error is not None]
-        if broken:
+        roots = [str(data)] if isinstance(data, (str, os.PathLike)) else [str(d) for d in data]
+        if len(set(roots)) != len(roots):
+            raise TrainError(f"recordings {roots}: one is given twice; give each DATAROOT once")
+        self.recordings: list[_Recording] = []
+        self.frames: list = []  # records only (paths and poses), no file bytes
+        self._owner: list[int] = []  # frame index -> index into self.recordings
+        for r, root in enumerate(roots):
+            rec, frames = self._open(root, version, split, min_box_points, with_targets)
+            self.recordings.append(rec)
+            self.frames += frames
+            self._owner += [r] * len(frames)
+        formats = sorted({rec.source.RADAR_FORMAT for rec in self.recordings})
+        if len(formats) > 1:
             raise TrainError(
-                f"{len(broken)} frame(s) of split {split!r} cannot be built (first: {broken[0].label}: "
-                f"{broken[0].error}); fix the recording or train on a split without them"
+                f"recordings {roots} mix radar formats {formats}; train on recordings of one format"
             )
         self.scenes: list[list[int]] = []
         for i, f in enumerate(self.frames):
-            if f.scene_start or not self.scenes:
+            if f.scene_start or not self.scenes or self._owner[i] != self._owner[i - 1]:
                 self.scenes.append([])
             self.scenes[-1].append(i)
-        self.annotations = None
-        if with_targets:
-            self.annotations = AnnotationIndex(self.source, cfg.class_names, min_box_points)
-            labelled = sum(1 for f in self.frames if self.annotations.boxes.get(f.sample_token))
-            if labelled == 0:
-                raise TrainError(
-                    f"no annotated boxes of the classes {list(cfg.class_names)} in split {split!r} of "
-                    f"{data}/{version} ({self.annotations.num_annotations} sample_annotation records "
-                    "in the recording); training needs a labelled recording"
-                )
         self.camera = CameraPreprocessor.from_config(cfg)
-        self.radar = RadarPreprocessor.from_config(cfg, self.source.RADAR_FORMAT)
+        self.radar = RadarPreprocessor.from_config(cfg, formats[0])
         self._cache: OrderedDict[int, PreparedFrame] = OrderedDict()
         self.cache_frames = int(cache_frames)
+
+    @property
+    def source(self) -> NuScenesSource:
+        """The first recording's source (the one `--val-split` is read from)."""
+        return self.recordings[0].source
+
+    def _open(self, root: str, version: str, split, min_box_points: int, with_targets: bool):
+        """One recording's split and its frames, checked: frames present, none broken, boxes of the
+        model's classes. Returns (_Recording, frames)."""
+        source = open_source(root, version, split, self.cfg)
+        frames = list(source)
+        if not frames:
+            raise TrainError(f"split {split!r} of {root}/{version} has no frames; pick a split with scenes")
+        broken = [f for f in frames if f.error is not None]
+        if broken:
+            raise TrainError(
+                f"{len(broken)} frame(s) of split {split!r} of {root} cannot be built (first: "
+                f"{broken[0].label}: {broken[0].error}); fix the recording or train on a split without them"
+            )
+        if not with_targets:
+            return _Recording(root, source, None), frames
+        annotations = AnnotationIndex(source, self.cfg.class_names, min_box_points)
+        if not any(annotations.boxes.get(f.sample_token) for f in frames):
+            raise TrainError(
+                f"no annotated boxes of the classes {list(self.cfg.class_names)} in split {split!r} of "
+                f"{root}/{version} ({annotations.num_annotations} sample_annotation records "
+                "in the recording); training needs a labelled recording"
+            )
+        return _Recording(root, source, annotations), frames
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -117,10 +155,9 @@ class TrainFrames:
         cam, rad = self.camera(frame), self.radar(frame)
         arrays = {"images": cam.images, "ego2img": cam.ego2img, **rad.arrays}
         targets = None
-        if self.annotations is not None:
-            targets = self.annotations.targets(
-                frame.sample_token, frame.ref2global, self.cfg.point_cloud_range
-            )
+        annotations = self.recordings[self._owner[index]].annotations
+        if annotations is not None:
+            targets = annotations.targets(frame.sample_token, frame.ref2global, self.cfg.point_cloud_range)
         out = PreparedFrame(frame, arrays, targets)
         if self.cache_frames > 0:
             self._cache[index] = out

@@ -109,10 +109,10 @@ class Trainer:
         seed_everything(tc.seed)
         self.cfg = tc.model_config()
         init_state = self._read_init() if tc.init else None
-        if not tc.data:
+        if not all(tc.roots):
             raise TrainError("no recording given: pass the DATAROOT of a labelled nuScenes-format recording")
         self.data = TrainFrames(
-            tc.data,
+            tc.roots,
             tc.version,
             tc.split,
             self.cfg,
@@ -382,7 +382,7 @@ def train(tc: TrainConfig, resume: bool = False, evaluate: bool = True) -> Train
     if tc.val_split:  # a bad val split is an error before any step too
         from sparc.train.data import open_source
 
-        open_source(tc.data, tc.version, tc.val_split, trainer.cfg)
+        open_source(tc.val_data, tc.version, tc.val_split, trainer.cfg)
     if resume:
         trainer.resume()
     result = trainer.run()
@@ -390,7 +390,7 @@ def train(tc: TrainConfig, resume: bool = False, evaluate: bool = True) -> Train
         from sparc.train.evaluate import evaluate as score
 
         result.evaluation = score(
-            trainer.model, tc.data, tc.version, tc.val_split, out_dir=f"{tc.out}.eval", device=tc.device
+            trainer.model, tc.val_data, tc.version, tc.val_split, out_dir=f"{tc.out}.eval", device=tc.device
         )
     return result
 

@@ -31,3 +31,14 @@ def test_code_weights_that_are_not_numbers_are_a_usage_error(capsys):
     with pytest.raises(SystemExit):
         _config("--code-weights", "1,x")
     assert "give 10 comma-separated numbers" in capsys.readouterr().err
+
+
+def test_several_data_roots_train_together_and_the_first_gives_the_val_split():
+    tc = _config("--data", "A", "B")
+    assert tc.roots == ("A", "B")
+    assert tc.val_data == "A"
+
+
+def test_one_data_root_stays_a_string():
+    tc = _config()
+    assert tc.data == "D" and tc.roots == ("D",)
