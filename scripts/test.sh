@@ -6,4 +6,4 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
-.venv/bin/python -m pytest -q tests "$@"
+.venv/bin/python -m pytest -q --durations=15 tests "$@"  # the 15 slowest tests, to keep the suite in its 15 minutes
