@@ -57,7 +57,6 @@ def open_source(data: str, version: str, split: str | None, cfg) -> NuScenesSour
 class _Recording:
     """One recording's split: its source and (for training) its annotation index."""
 
-    root: str
     source: NuScenesSource
     annotations: AnnotationIndex | None
 
@@ -104,11 +103,6 @@ class TrainFrames:
         self._cache: OrderedDict[int, PreparedFrame] = OrderedDict()
         self.cache_frames = int(cache_frames)
 
-    @property
-    def source(self) -> NuScenesSource:
-        """The first recording's source (the one `--val-split` is read from)."""
-        return self.recordings[0].source
-
     def _open(self, root: str, version: str, split, min_box_points: int, with_targets: bool):
         """One recording's split and its frames, checked: frames present, none broken, boxes of the
         model's classes. Returns (_Recording, frames)."""
@@ -123,7 +117,7 @@ class TrainFrames:
                 f"{broken[0].label}: {broken[0].error}); fix the recording or train on a split without them"
             )
         if not with_targets:
-            return _Recording(root, source, None), frames
+            return _Recording(source, None), frames
         annotations = AnnotationIndex(source, self.cfg.class_names, min_box_points)
         if not any(annotations.boxes.get(f.sample_token) for f in frames):
             raise TrainError(
@@ -131,7 +125,7 @@ class TrainFrames:
                 f"{root}/{version} ({annotations.num_annotations} sample_annotation records "
                 "in the recording); training needs a labelled recording"
             )
-        return _Recording(root, source, annotations), frames
+        return _Recording(source, annotations), frames
 
     def __len__(self) -> int:
         return len(self.frames)

@@ -5,23 +5,19 @@ from sparc.train import TrainError
 from sparc.train.data import TrainFrames
 from sparc.train.trainer import Trainer
 
-from .conftest import SPLIT, fast_config
+from .conftest import SPLIT, fast_config, make_recording
 
 
 @pytest.fixture(scope="module")
 def second(tmp_path_factory):
     """Another recording (another seed): 2 scenes x 2 keyframes."""
-    try:
-        from sparc.synth import make_recording
-    except ImportError:
-        from sparc.runtime.sources.synthetic import make_recording
     root = tmp_path_factory.mktemp("train_rec2")
     make_recording(root, scenes=2, frames=2, seed=7)
     return root
 
 
 def _cfg(recording, tmp_path):
-    return Trainer(fast_config(recording, tmp_path / "x.pt")).cfg
+    return fast_config(recording, tmp_path / "x.pt").model_config()
 
 
 def test_pooled_recordings_keep_every_frame_and_scene(recording, second, tmp_path):
