@@ -94,7 +94,7 @@ class TrainConfig:
     @property
     def val_data(self) -> str:
         """The recording `val_split` is read from: the first of `data`."""
-        return self.roots[0] if self.roots else ""
+        return self.roots[0]
 
     @property
     def log_path(self) -> str:
