@@ -130,6 +130,11 @@ class TrainFrames:
     def __len__(self) -> int:
         return len(self.frames)
 
+    def root_of(self, index: int) -> str:
+        """The DATAROOT that frame `index` comes from (step logs name it: scene names repeat across
+        recordings)."""
+        return self.recordings[self._owner[index]].source.dataroot
+
     def epoch_order(self, epoch: int) -> list[int]:
         """Frame indices of one epoch: scenes in a seeded random order, frames in time order."""
         perm = np.random.default_rng([self.seed, epoch]).permutation(len(self.scenes))

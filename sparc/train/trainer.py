@@ -80,6 +80,7 @@ class StepRecord:
     frame: str
     num_gt: int
     memory: str
+    recording: str = ""  # the frame's DATAROOT ("" in logs written before pooled recordings)
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
@@ -247,6 +248,7 @@ class Trainer:
             frame=prepared.frame.label,
             num_gt=len(prepared.targets),
             memory=info.to_dict()["memory"],
+            recording=self.data.root_of(index),
         )
 
     # ------------------------------------------------------------------ checkpoints and resume

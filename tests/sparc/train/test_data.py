@@ -51,3 +51,17 @@ def test_trainer_steps_over_pooled_recordings(recording, second, tmp_path):
     t = Trainer(fast_config(recording, tmp_path / "p.pt", data=(str(recording), str(second)), steps=2))
     t.run()
     assert t.step == 2 and len(t.data) == 3 + 4
+
+
+def test_each_pooled_frame_knows_its_recording(recording, second, tmp_path):
+    cfg = _cfg(recording, tmp_path)
+    one = TrainFrames(str(recording), "v1.0-mini", SPLIT, cfg)
+    pooled = TrainFrames([str(recording), str(second)], "v1.0-mini", SPLIT, cfg)
+    roots = [pooled.root_of(i) for i in range(len(pooled))]
+    assert roots == [str(recording)] * len(one) + [str(second)] * (len(pooled) - len(one))
+
+
+def test_step_records_name_the_recording_of_their_frame(recording, second, tmp_path):
+    t = Trainer(fast_config(recording, tmp_path / "r.pt", data=(str(recording), str(second)), steps=1))
+    expected = t.data.root_of(t.data.frame_at(0))
+    assert t.train_step().recording == expected
