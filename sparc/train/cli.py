@@ -76,7 +76,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--precision",
         choices=PRECISIONS,
         default=d.precision,
-        help="bf16: autocast of the forward (CPU with AMX, or CUDA)",
+        help="bf16: autocast of the forward (CUDA, or a CPU with AVX512-BF16 or AMX; elsewhere torch "
+        "emulates bf16, about 14x slower than fp32: sparc-train warns)",
     )
     p.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every)
     p.add_argument(

@@ -59,6 +59,24 @@ def autocast(tc: TrainConfig):
     return torch.autocast(tc.device, enabled=False)
 
 
+def cpu_has_native_bf16() -> bool:
+    """Whether this CPU computes bf16 matmuls natively (AVX512-BF16 or AMX). Without either, oneDNN
+    emulates them: a tiny step measured 63 s in bf16 vs 4.5 s in fp32 on an AVX2-only EPYC."""
+    probes = ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
+    return any(getattr(torch.cpu, p, lambda: False)() for p in probes)
+
+
+def warn_if_emulated_bf16(tc: TrainConfig) -> bool:
+    """Log a warning (and return True) when bf16 autocast on the CPU would be emulated."""
+    if tc.precision != "bf16" or tc.device != "cpu" or cpu_has_native_bf16():
+        return False
+    log.warning(
+        "--precision bf16 on a CPU without AVX512-BF16 or AMX: torch emulates bf16 there, about 14x "
+        "slower than fp32 (measured); use --precision fp32 on this machine"
+    )
+    return True
+
+
 def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
     try:  # kernels without a deterministic variant warn (CPU kernels are deterministic for a thread count)
@@ -107,6 +125,7 @@ class Trainer:
             raise TrainError("device='cuda' but torch sees no CUDA device; use --device cpu")
         if tc.threads:
             torch.set_num_threads(int(tc.threads))
+        warn_if_emulated_bf16(tc)
         seed_everything(tc.seed)
         self.cfg = tc.model_config()
         init_state = self._read_init() if tc.init else None

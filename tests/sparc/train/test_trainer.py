@@ -7,7 +7,7 @@ from sparc.checkpoint import read_checkpoint, save_checkpoint
 from sparc.config import reduced_config
 from sparc.train import TrainError
 from sparc.train.cli import main
-from sparc.train.trainer import Trainer, lr_factor
+from sparc.train.trainer import Trainer, lr_factor, warn_if_emulated_bf16
 
 from .conftest import fast_config
 
@@ -169,3 +169,24 @@ def test_resume_ignores_config_fields_that_only_set_initial_weights(recording, t
     torch.save(state, tc.state_path)
     with pytest.raises(TrainError, match="another model config"):
         Trainer(tc).resume()
+
+
+def _cpu_bf16(monkeypatch, native: bool):
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: native, raising=False)
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: False, raising=False)
+
+
+def test_bf16_on_a_cpu_without_native_bf16_warns(recording, tmp_path, monkeypatch, caplog):
+    _cpu_bf16(monkeypatch, native=False)
+    assert warn_if_emulated_bf16(fast_config(recording, tmp_path / "b.pt", precision="bf16"))
+    assert "use --precision fp32" in caplog.text
+
+
+def test_bf16_on_a_cpu_with_native_bf16_does_not_warn(recording, tmp_path, monkeypatch):
+    _cpu_bf16(monkeypatch, native=True)
+    assert not warn_if_emulated_bf16(fast_config(recording, tmp_path / "b.pt", precision="bf16"))
+
+
+def test_fp32_never_warns_about_bf16(recording, tmp_path, monkeypatch):
+    _cpu_bf16(monkeypatch, native=False)
+    assert not warn_if_emulated_bf16(fast_config(recording, tmp_path / "f.pt", precision="fp32"))
