@@ -60,8 +60,8 @@ def autocast(tc: TrainConfig):
 
 
 def cpu_has_native_bf16() -> bool:
-    """Whether this CPU computes bf16 matmuls natively (AVX512-BF16 or AMX). Without either, oneDNN
-    emulates them: a tiny step measured 63 s in bf16 vs 4.5 s in fp32 on an AVX2-only EPYC."""
+    """Whether this CPU computes bf16 matmuls natively (AVX512-BF16 or AMX). Without either, torch's CPU
+    kernels emulate bf16: a tiny step measured 63 s in bf16 vs 4.5 s in fp32 on an AVX2-only EPYC."""
     probes = ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
     return any(getattr(torch.cpu, p, lambda: False)() for p in probes)
 
