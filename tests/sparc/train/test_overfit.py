@@ -1,6 +1,6 @@
 """Overfit: a reduced tiny trained on the 2 keyframes of a generated scene detects its objects.
 
-About 0.2 s a step on one free core (2 min), 0.35-1.3 s on a loaded one. Marked `slow` (deselect with `-m "not slow"`)."""
+About 0.2-0.33 s a step on one free core (3-6 min), 0.35-1.3 s on a loaded one. Marked `slow` (deselect with `-m "not slow"`)."""
 
 import numpy as np
 import pytest
@@ -16,10 +16,12 @@ except ImportError:  # the generator before its move out of the runtime
 
 from .conftest import fast_config
 
-# 500 steps left one traffic cone 1.06 m off (seed 1); 700 put every object within 0.13 m. Without query
-# denoising: with the default 5 groups the 64-wide test model left one box 0.73 m off after 700 steps
-# (denoising is for convergence at full size; this test pins the matching path).
-STEPS, LR = 700, 2e-3
+# 500 steps left one traffic cone 1.06 m off (seed 1); 700 put every object within 0.13 m on an AVX-512 CPU
+# but on an AVX2-only one (other kernels, another trajectory) left one at 0.29 m with score 0.16; 1000 hit
+# every object there with scores >= 0.85, within 0.02 m. Without query denoising: with the default 5
+# groups the 64-wide test model left one box 0.73 m off after 700 steps (denoising is for convergence at
+# full size; this test pins the matching path).
+STEPS, LR = 1000, 2e-3
 
 
 def _detections(trainer):
