@@ -39,10 +39,14 @@ class SpaRC(nn.Module):
     def forward(self, frame: dict[str, torch.Tensor], state: dict[str, torch.Tensor]):
         """frame: images, radar_points, radar_valid, the radar index inputs (radar_perm, ...; computed by
         the radar encoder when absent), ego2img, ego_delta, dt, prev_exists (spec names);
-        state: the memory tensors. Returns (detections: scores/labels/boxes/box_valid, new state)."""
+        state: the memory tensors. Returns (detections: scores/labels/boxes/box_valid, new state).
+        A stage whose every output is already in `frame` (e.g. img_feats_s16/s32 computed once and shared
+        by several runs of the same images) is not run again; its inputs may then be absent."""
         named = {**frame, **state}
         for graph, module in self.stages.items():
             spec = self.specs[graph]
+            if all(o in named for o in spec.output_names):
+                continue
             outs = module(*(named.get(n) if n in RADAR_INDEX_INPUTS else named[n] for n in spec.input_names))
             named.update(zip(spec.output_names, outs if isinstance(outs, (tuple, list)) else (outs,)))
         dec = self.specs["fusion_decoder"]

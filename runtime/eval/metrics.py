@@ -95,7 +95,8 @@ class DetectionConfig:
 @dataclass
 class Boxes:
     """Boxes of one sample, in file/table order: translation (n, 3), size (n, 3) w, l, h, yaw (n,),
-    velocity (n, 2), names, attributes, scores (predictions; GT: zeros)."""
+    velocity (n, 2), names, attributes, scores (predictions; GT: zeros), and for GT the annotation's
+    num_radar_pts (n,) (None for predictions: not used by the metrics, by the ablation report)."""
 
     translation: np.ndarray
     size: np.ndarray
@@ -104,6 +105,7 @@ class Boxes:
     names: np.ndarray
     attributes: list[str]
     scores: np.ndarray
+    radar_points: np.ndarray | None = None
 
     @classmethod
     def from_rows(cls, rows: list[dict]) -> Boxes:
@@ -115,6 +117,11 @@ class Boxes:
             names=np.asarray([r["detection_name"] for r in rows], dtype=object),
             attributes=[r.get("attribute_name", "") for r in rows],
             scores=np.asarray([r.get("detection_score", 0.0) for r in rows], np.float64),
+            radar_points=(
+                np.asarray([r["num_radar_pts"] for r in rows], np.int64)
+                if all("num_radar_pts" in r for r in rows)
+                else None
+            ),
         )
 
     def __len__(self) -> int:
@@ -130,6 +137,7 @@ class Boxes:
             self.names[idx],
             [self.attributes[i] for i in idx],
             self.scores[idx],
+            None if self.radar_points is None else self.radar_points[idx],
         )
 
 
@@ -267,6 +275,7 @@ def load_ground_truth(
                 "velocity": vel,
                 "detection_name": name,
                 "attribute_name": attr[0] if attr else "",
+                "num_radar_pts": int(a.get("num_radar_pts", 0)),
             }
         )
     if count == 0:

@@ -1,0 +1,82 @@
+"""Sensor ablations: frames edited as a failing rig delivers them, features shared exactly."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from sparc.config import reduced_config
+from sparc.model import build_model
+from sparc.runtime.eval.metrics import load_ground_truth
+from sparc.runtime.io.frame import CameraRecord, Frame, RadarSweepRecord
+from sparc.train.ablation import SensorAblation, ate_by_radar_points, edit_frame, predict_ablations
+from sparc.train.data import TrainFrames
+from sparc.train.evaluate import predict
+
+from .conftest import FAST_MODEL, SPLIT
+
+pytestmark = pytest.mark.unit
+
+
+def _frame(cameras=("CAM_FRONT", "CAM_BACK"), radars=("RADAR_FRONT", "RADAR_BACK_LEFT")) -> Frame:
+    eye = np.eye(4)
+    cams = [CameraRecord(c, f"{c}.jpg", 0, np.eye(3), eye, eye) for c in cameras]
+    sweeps = [RadarSweepRecord(r, f"{r}.pcd", 0, eye, eye, True) for r in radars]
+    return Frame("scene", "st", "s", 0, True, 0, eye, eye, cameras=cams, radars=sweeps)
+
+
+@pytest.fixture(scope="module")
+def model():
+    torch.manual_seed(0)
+    return build_model(reduced_config("tiny", **FAST_MODEL))
+
+
+def test_no_radar_removes_every_sweep_and_keeps_the_cameras():
+    edited = edit_frame(_frame(), SensorAblation("x", drop_all_radars=True))
+    assert edited.radars == [] and [c.channel for c in edited.cameras] == ["CAM_FRONT", "CAM_BACK"]
+
+
+def test_a_dropped_radar_loses_only_its_own_sweeps():
+    edited = edit_frame(_frame(), SensorAblation("x", drop_radars=("RADAR_FRONT",)))
+    assert [r.channel for r in edited.radars] == ["RADAR_BACK_LEFT"]
+
+
+def test_a_missing_camera_becomes_an_absent_slot_in_its_place():
+    edited = edit_frame(_frame(), SensorAblation("x", missing_cameras=("CAM_BACK",)))
+    assert edited.cameras[0].channel == "CAM_FRONT" and edited.cameras[1] is None
+
+
+def test_a_camera_slots_features_depend_on_its_own_image_only(model):
+    rng = np.random.default_rng(0)
+    h, w = model.cfg.image_size
+    a = rng.integers(0, 255, (2, h, w, 3), dtype=np.uint8)  # (N_cam, H, W, 3)
+    b = a.copy()
+    b[1] = 0
+    with torch.no_grad():
+        fa, fb = (model.stage("camera_backbone")(torch.from_numpy(x)) for x in (a, b))
+    for x, y in zip(fa, fb):
+        assert torch.equal(x[0], y[0]) and not torch.equal(x[1], y[1])
+
+
+@pytest.fixture(scope="module")
+def frames(model, recording):
+    return TrainFrames(str(recording), "v1.0-mini", SPLIT, model.cfg, cache_frames=0, with_targets=False)
+
+
+@pytest.fixture(scope="module")
+def plain(model, frames):
+    return predict(model, frames)
+
+
+def test_the_full_ablation_equals_the_plain_evaluation(model, frames, plain):
+    ablated = predict_ablations(
+        model, frames, (SensorAblation("full"), SensorAblation("grey", grey_cameras=True))
+    )
+    assert ablated["full"] == plain and ablated["grey"] != plain
+
+
+def test_ate_by_radar_points_counts_every_gt_box_once(plain, recording):
+    gt = load_ground_truth(recording, "v1.0-mini", SPLIT)
+    bins = ate_by_radar_points(plain, recording, "v1.0-mini", SPLIT)
+    assert sum(b["gt_boxes"] for b in bins) == sum(len(b) for b in gt.boxes.values())
