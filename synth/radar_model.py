@@ -13,6 +13,7 @@ Every figure is a default: the published facts give orders of magnitude, the fie
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -173,48 +174,28 @@ ARS408 = RadarModel(
     mirror_flag_prob=0.5,
 )
 
-IMAGING_4D = RadarModel(
+IMAGING_4D = dataclasses.replace(
+    ARS408,  # the same physics; a 4D imaging radar differs in these figures
     half_detection_range_m=80.0,
-    detection_width_db=3.0,
     returns_per_cell=0.9,
     max_returns_per_object=30,
     max_returns_per_scenery=10,
     max_points=800,
     corner_fraction=0.35,
     scatter_height=(0.05, 0.9),
-    rcs_instance_sd_db=2.5,
-    rcs_sweep_sd_db=3.0,
-    rcs_point_sd_db=2.0,
-    rcs_corner_db=2.0,
-    rcs_specular_db=6.0,
-    rcs_front_db=-2.0,
     beam_profile=((0.0, 1.0), (45.0, 1.0), (60.0, 0.5)),
-    min_range_m=0.5,
     elevation_fov_deg=15.0,
-    range_sigma_m=0.1,
     range_sigma_per_m=0.001,
     azimuth_sigma_deg=((0.0, 0.15), (45.0, 0.5), (60.0, 1.5)),
     elevation_sigma_deg=0.5,
     range_resolution_m=0.2,
     azimuth_resolution_deg=((0.0, 1.5), (45.0, 2.0), (60.0, 4.0)),
     radial_speed_sigma=0.05,
-    ego_speed_sigma=0.05,
-    occlusion_leak=0.03,
     clutter_per_sweep=40.0,
     road_clutter_per_sweep=10.0,
     road_clutter_range_m=15.0,
     clutter_near_objects=0.5,
-    ghost_mirror_prob=0.06,
-    ghost_double_prob=0.04,
-    ghost_double_range_m=25.0,
     false_alarms_per_sweep=6.0,
-    low_rcs_margin_db=-4.0,
-    stopped_prob=0.15,
-    oncoming_prob=0.85,
-    crossing_prob=0.35,
-    ambiguous_prob=0.06,
-    flagged_prob=0.06,
-    mirror_flag_prob=0.5,
 )
 
 PRESETS = {"nuscenes": ARS408, "truckscenes": IMAGING_4D}  # by RecordingFormat.radar_fields
