@@ -88,6 +88,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--train", action="store_true", help="training data: --style textured --layout random"
     )
+    parser.add_argument(
+        "--camera-sweeps",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="camera images at 12 Hz between the keyframes, as nuScenes records them (default); "
+        "--no-camera-sweeps: keyframe images only, for training data (about 4x faster textured)",
+    )
     _add_randomisation(parser)
     args = parser.parse_args(argv)
     style = args.style or ("textured" if args.train else "flat")
@@ -107,6 +114,7 @@ def main(argv: list[str] | None = None) -> int:
             val_seed=args.val_seed,
             format=args.format,
             randomisation=rand,
+            camera_sweeps=args.camera_sweeps,
         )
     except ValueError as err:
         parser.error(str(err))

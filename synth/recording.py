@@ -35,6 +35,7 @@ def make_recording(
     val_seed: int | None = None,
     format: str = "nuscenes",
     randomisation: Randomisation | None = None,
+    camera_sweeps: bool = True,
 ) -> dict:
     """Writes a synthetic recording to `out_dir` (the DATAROOT); returns a summary.
 
@@ -52,6 +53,8 @@ def make_recording(
     fixed arrangement) or "random" (world.plan_scene: all classes, sizes, speeds, occlusion, scenery).
     randomisation: the domain randomisation knobs (randomise.Randomisation; default: the layout's preset,
     randomise.FULL for "random", randomise.SLOTS for "slots"); one seed gives the same bytes for any.
+    camera_sweeps=False writes camera images at the keyframes only (the 12 Hz sweeps between them are
+    about 5/6 of a scene's renders and no training or evaluation reads them).
     Raises RecordingArgumentError (a ValueError) for no scenes, fewer than one frame, an unknown format,
     a style, layout or faults scene the format does not have, or a val seed equal to the train seed.
     """
@@ -76,7 +79,7 @@ def make_recording(
     if faults:
         plans.append(plan_scene(seed, scenes, FAULT_SCENE, frames, layout, fmt, rand))
     with ThreadPoolExecutor(max_workers=2) as pool:
-        writer = RecordingWriter(root, seed, pool, style, fmt)
+        writer = RecordingWriter(root, seed, pool, style, fmt, camera_sweeps)
         for plan in plans:
             writer.add_scene(plan)
         writer.flush()
@@ -96,6 +99,7 @@ def make_recording(
         "format": fmt.name,
         "style": style,
         "layout": layout,
+        "camera_sweeps": camera_sweeps,
         "randomisation": dataclasses.asdict(rand),
         "seeds": {"train" if val_scenes else "main": seed, **({"val": val_seed} if val_scenes else {})},
         "version": version,

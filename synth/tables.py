@@ -106,12 +106,14 @@ class RecordingWriter:
         pool: ThreadPoolExecutor,
         style: str = "flat",
         fmt: RecordingFormat = NUSCENES,
+        camera_sweeps: bool = True,  # False: camera images at keyframes only (no 12 Hz sweeps)
     ) -> None:
         if style not in fmt.styles:
             raise RecordingArgumentError(
                 f"style {style!r}: the {fmt.name} format is drawn in {fmt.styles}; pick one of those"
             )
         self.root, self.seed, self.pool, self.style, self.fmt = root, seed, pool, style, fmt
+        self.camera_sweeps = camera_sweeps
         self.renderer: TexturedRenderer | FlatRenderer | None = None
         # (scene, sample index) -> per actor (visible px, silhouette px) over the keyframe images
         self.seen: dict[tuple[str, int], np.ndarray] = {}
@@ -179,7 +181,9 @@ class RecordingWriter:
             )
         radar_counts = np.zeros((plan.frames, len(plan.actors)), np.int64)
         for i, mount in enumerate(plan.fmt.cameras):  # the scene's (jittered) rig
-            self._add_chain(plan, mount, camera_captures(plan, i), sample_tokens, radar_counts)
+            self._add_chain(
+                plan, mount, camera_captures(plan, i, self.camera_sweeps), sample_tokens, radar_counts
+            )
         for i, mount in enumerate(plan.fmt.radars):
             self._add_chain(plan, mount, radar_captures(plan, i), sample_tokens, radar_counts)
         self._add_chain(plan, plan.fmt.lidar, lidar_captures(plan), sample_tokens, radar_counts)

@@ -407,11 +407,12 @@ class Capture:
     sample_index: int  # the keyframe's sample, or for a sweep the next keyframe's sample
 
 
-def camera_captures(plan: ScenePlan, cam_index: int) -> list[Capture]:
+def camera_captures(plan: ScenePlan, cam_index: int, sweeps: bool = True) -> list[Capture]:
     """At the format's camera rate (nuScenes 12 Hz: every keyframe followed by 5 sweeps, 6 periods = one
-    keyframe interval of 0.5 s; TruckScenes 10 Hz: 4 sweeps), keyframes offset per camera."""
+    keyframe interval of 0.5 s; TruckScenes 10 Hz: 4 sweeps), keyframes offset per camera. sweeps=False:
+    the keyframes only (training reads keyframe images only; the sweeps are most of a scene's renders)."""
     fmt = plan.fmt
-    per_key = int(round(fmt.camera_hz / KEYFRAME_HZ))
+    per_key = int(round(fmt.camera_hz / KEYFRAME_HZ)) if sweeps else 1
     offset = fmt.camera_offsets_ms[cam_index] * 1000.0
     channel = fmt.cameras[cam_index].channel
     caps = []

@@ -54,6 +54,13 @@ def test_every_sample_has_one_keyframe_per_sensor():
         assert all(a.timestamp < b.timestamp for a, b in zip(caps, caps[1:]))
 
 
+def test_without_camera_sweeps_a_camera_has_exactly_its_keyframes_at_the_same_times():
+    plan = plan_scene(seed=0, index=0, name="s", frames=4)
+    for i in range(len(CAMERAS)):
+        keys = [c for c in camera_captures(plan, i) if c.is_key_frame]
+        assert camera_captures(plan, i, sweeps=False) == keys
+
+
 @pytest.fixture(scope="module")
 def random_plans():
     return [plan_scene(seed=6, index=i, name=f"r{i}", frames=6, layout="random") for i in range(3)]
