@@ -8,7 +8,8 @@ backend once, with the precision ladder it runs:
 - `openvino`: the exported graphs compiled by OpenVINO for the CPU, ladder f32 / bf16 / int8 / best
   (`BACKEND_PRECISIONS["openvino"]`; fp32 is OpenVINO's f32 inference precision);
 - `torch-eager`: the checkpoint's torch modules in FP32 eager mode (what a research-code user runs);
-- `torch-bf16`: bfloat16 autocast + channels_last on the CPU (the strongest torch CPU configuration);
+- `torch-bf16`: bfloat16 autocast + channels_last on the CPU (the strongest torch CPU configuration
+  where bf16 is native; emulated elsewhere, and then left out like torch-compile-bf16);
 - `torch-fp16`: FP16 on CUDA with one stream per branch (`--device cuda` only);
 - `torch-compile`: torch.compile (inductor) FP32, the configuration a PyTorch user tries first;
 - `torch-compile-bf16`: torch.compile with bf16 autocast + channels_last; timed where the CPU has native
@@ -48,7 +49,7 @@ BACKEND_KINDS = {
     "ort": BackendKind("ort", "ort", BACKEND_PRECISIONS["ort"], ("cpu", "cuda")),
     "openvino": BackendKind("openvino", "openvino", BACKEND_PRECISIONS["openvino"], ("cpu",)),
     "torch-eager": BackendKind("torch", "eager", ("fp32",), ("cpu", "cuda")),
-    "torch-bf16": BackendKind("torch", "bf16", ("bf16",), ("cpu",)),
+    "torch-bf16": BackendKind("torch", "bf16", ("bf16",), ("cpu",), native="bf16"),
     "torch-fp16": BackendKind("torch", "cuda-fp16", ("fp16",), ("cuda",)),
     "torch-compile": BackendKind("torch", "compile", ("fp32",), ("cpu",)),
     "torch-compile-bf16": BackendKind("torch", "compile-bf16", ("bf16",), ("cpu",), native="bf16"),

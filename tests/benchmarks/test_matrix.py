@@ -60,3 +60,11 @@ def test_torch_compile_bf16_is_left_out_where_bf16_is_emulated_unless_asked():
     assert "emulated" in skipped["tiny torch-compile-bf16 bf16 sequential"]
     assert emulated(configs, native=("bf16", "int8"), asked=[]) == {}
     assert emulated(configs, native=(), asked=["torch-compile-bf16"]) == {}
+
+
+def test_torch_bf16_eager_is_left_out_where_bf16_is_emulated_unless_asked():
+    from sparc.benchmarks.matrix import emulated
+
+    configs = build_matrix(["tiny"], ["torch-eager", "torch-bf16"], ["fp32"], SCHEDULES)
+    assert list(emulated(configs, native=(), asked=[])) == ["tiny torch-bf16 bf16 sequential"]
+    assert emulated(configs, native=(), asked=["torch-bf16"]) == {}
