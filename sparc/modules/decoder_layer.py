@@ -14,7 +14,18 @@ from torch import nn
 from sparc.config import SpaRCConfig
 from sparc.modules.lsa import LocalSelfAttention
 from sparc.modules.perspective import PerspectiveAggregation
-from sparc.modules.rar import RangeAdaptiveRadarAttention
+from sparc.modules.rar import RadarKeys, RangeAdaptiveRadarAttention
+
+
+@dataclass
+class LayerTerms:
+    """One layer's per-frame terms, computed for all layers at once (FusionDecoder): its radar keys and
+    values (rar.radar_keys), the memory keys' projections (lsa.memory_keys) and the camera term of its
+    perspective weights [N*P, L*G] (PerspectiveAggregation.camera_term)."""
+
+    radar: RadarKeys
+    mem_kv: tuple[torch.Tensor, torch.Tensor]
+    cam_term: torch.Tensor
 
 
 @dataclass
@@ -24,7 +35,7 @@ class FrameContext:
     radar [P, C] tokens, radar_pos [P, C], radar_xyz [P, 3] metres, radar_valid [P];
     table: feature_table of both fused levels; ego2img [N, 4, 4];
     mem_key, mem_key_pos [K, C]: memory entries that are keys only; nbr_idx, nbr_valid [Q, k] into
-    (queries ++ memory keys)."""
+    (queries ++ memory keys); layers: each decoder layer's LayerTerms, in layer order."""
 
     radar: torch.Tensor
     radar_pos: torch.Tensor
@@ -36,6 +47,7 @@ class FrameContext:
     mem_key_pos: torch.Tensor
     nbr_idx: torch.Tensor
     nbr_valid: torch.Tensor
+    layers: list[LayerTerms]
 
 
 class DecoderLayer(nn.Module):
@@ -50,17 +62,18 @@ class DecoderLayer(nn.Module):
         self.norms = nn.ModuleList(nn.LayerNorm(c) for _ in range(4))
 
     def forward(
-        self, query: torch.Tensor, query_pos: torch.Tensor, ref_xyz: torch.Tensor, ctx: FrameContext
+        self,
+        query: torch.Tensor,
+        query_pos: torch.Tensor,
+        ref_xyz: torch.Tensor,
+        ctx: FrameContext,
+        terms: LayerTerms,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """query, query_pos [Q, C]; ref_xyz [Q, 3] metres (float32). Returns the updated query [Q, C]
-        and, per query, its sampling points that lost a visible view [Q] int64 (PerspectiveAggregation)."""
-        x = self.norms[0](
-            query
-            + self.rar(query, query_pos, ref_xyz, ctx.radar, ctx.radar_pos, ctx.radar_xyz, ctx.radar_valid)
-        )
-        sampled, lost = self.perspective(x, query_pos, ref_xyz, ctx.table, ctx.ego2img)
+        """query, query_pos [Q, C]; ref_xyz [Q, 3] metres (float32); terms: this layer's entry of
+        ctx.layers. Returns the updated query [Q, C] and, per query, its sampling points that lost a
+        visible view [Q] int64 (PerspectiveAggregation)."""
+        x = self.norms[0](query + self.rar.attend(query, query_pos, ref_xyz, terms.radar))
+        sampled, lost = self.perspective(x, query_pos, ref_xyz, ctx.table, ctx.ego2img, terms.cam_term)
         x = self.norms[1](x + sampled)
-        key = torch.cat([x, ctx.mem_key], dim=0)  # (Q + K, C)
-        key_pos = torch.cat([query_pos, ctx.mem_key_pos], dim=0)  # (Q + K, C)
-        x = self.norms[2](x + self.lsa(x, query_pos, key, key_pos, ctx.nbr_idx, ctx.nbr_valid))
+        x = self.norms[2](x + self.lsa.attend(x, query_pos, terms.mem_kv, ctx.nbr_idx, ctx.nbr_valid))
         return self.norms[3](x + self.ffn(x)), lost

@@ -15,13 +15,13 @@ import torch
 from torch import nn
 
 from sparc.config import SpaRCConfig
-from sparc.modules.decoder_layer import DecoderLayer, FrameContext
+from sparc.modules.decoder_layer import DecoderLayer, FrameContext, LayerTerms
 from sparc.modules.embeddings import QueryPositionEmbedding
 from sparc.modules.head import DetectionHead, decode_detections
-from sparc.modules.lsa import find_neighbours, grouped_neighbours
+from sparc.modules.lsa import find_neighbours, grouped_neighbours, memory_keys
 from sparc.modules.memory import MemoryState, TemporalEncoding, memory_valid, propagate, push
 from sparc.modules.perspective import feature_table
-from sparc.modules.rar import RadarTokens
+from sparc.modules.rar import RadarTokens, radar_keys
 from sparc.modules.sff import SparseFrustumFusion
 
 
@@ -82,8 +82,10 @@ class FusionDecoder(nn.Module):
             feats, radar_feats, radar_points, radar_valid, ego2img, mem
         )
         lost = []
-        for layer, reg in zip(self.layers, self.head.reg_branches):
-            query, layer_lost = layer(query, self._position(ref, pos_cond), coder.denormalise(ref), ctx)
+        for layer, reg, terms in zip(self.layers, self.head.reg_branches, ctx.layers):
+            query, layer_lost = layer(
+                query, self._position(ref, pos_cond), coder.denormalise(ref), ctx, terms
+            )
             lost.append(layer_lost)  # (Q,)
             code = reg(query)  # (Q, 10)
             ref = coder.refine(code, ref)  # (Q, 3): this layer's centre, the next layer's reference
@@ -132,8 +134,9 @@ class FusionDecoder(nn.Module):
             feats, radar_feats, radar_points, radar_valid, ego2img, mem, dn
         )
         logits, codes = [], []
-        for layer, reg, cls in zip(self.layers, self.head.reg_branches, self.head.cls_branches):
-            query, _ = layer(query, self._position(ref, pos_cond), coder.denormalise(ref), ctx)
+        heads = zip(self.head.reg_branches, self.head.cls_branches)
+        for layer, (reg, cls), terms in zip(self.layers, heads, ctx.layers):
+            query, _ = layer(query, self._position(ref, pos_cond), coder.denormalise(ref), ctx, terms)
             code = reg(query)  # (Q, 10)
             new_ref = coder.refine(code, ref)  # (Q, 3) normalised
             logits.append(cls(query).float())  # (Q, K)
@@ -173,19 +176,36 @@ class FusionDecoder(nn.Module):
                 query, ref, pos_cond, valid, nbr, xyz_all, valid_all, *dn
             )
         radar_xyz = radar_points[:, :3].float()  # (P, 3)
+        radar, radar_pos = (
+            self.radar_tokens(radar_feats, radar_points),
+            self.pos_embed(coder.normalise(radar_xyz)),
+        )
+        mem_key, mem_key_pos = (
+            content[q_total:],
+            self._position(ref_all[q_total:], [c[q_total:] for c in cond]),
+        )
         ctx = FrameContext(
-            radar=self.radar_tokens(radar_feats, radar_points),
-            radar_pos=self.pos_embed(coder.normalise(radar_xyz)),
+            radar=radar,
+            radar_pos=radar_pos,
             radar_xyz=radar_xyz,
             radar_valid=radar_valid,
             table=feature_table(feats),
             ego2img=ego2img.float(),
-            mem_key=content[q_total:],
-            mem_key_pos=self._position(ref_all[q_total:], [c[q_total:] for c in cond]),
+            mem_key=mem_key,
+            mem_key_pos=mem_key_pos,
             nbr_idx=nbr[0],
             nbr_valid=nbr[1],
+            layers=self._layer_terms(radar, radar_pos, radar_xyz, radar_valid, mem_key, mem_key_pos, ego2img),
         )
         return query, ref, pos_cond, valid, ctx
+
+    def _layer_terms(self, radar, radar_pos, radar_xyz, radar_valid, mem_key, mem_key_pos, ego2img):
+        """Every layer's per-frame terms (LayerTerms), hoisted out of the layer loop: the radar keys and
+        values of all layers in one GEMM each, the memory keys' projections likewise, the camera terms."""
+        radar_kv = radar_keys([layer.rar for layer in self.layers], radar, radar_pos, radar_xyz, radar_valid)
+        mem_kv = memory_keys([layer.lsa for layer in self.layers], mem_key, mem_key_pos)
+        cams = [layer.perspective.camera_term(ego2img.float()) for layer in self.layers]
+        return [LayerTerms(*t) for t in zip(radar_kv, mem_kv, cams)]
 
     def _with_denoising(self, query, ref, pos_cond, valid, nbr, xyz_all, valid_all, dn_ref, dn_group):
         """Appends D denoising queries (the learned queries' content and motion code at the noisy
@@ -213,16 +233,24 @@ class FusionDecoder(nn.Module):
         """Rows [learned queries; memory queue]: content [R, C] (after the MLN), normalised reference
         [R, 3], metres [R, 3], validity [R] bool, and (gamma, beta, time) [R, C] for positions."""
         nq, coder, device = self.cfg.num_queries, self.head.coder, mem.ref.device
-        code = self.temporal.codes(mem, nq)  # (Nq + M, 180)
-        zeros = torch.zeros(nq, self.cfg.embed_dims, dtype=self.reference_points.weight.dtype, device=device)
-        content = self.temporal.content(zeros, mem, code)  # (Nq + M, C): learned content starts at zero
+        # The learned queries share one content (zero) and one motion code (a fresh entry's), so their
+        # rows of the content and of the position condition are computed once and repeated.
+        code = self.temporal.codes(mem, 1)  # (1 + M, 180)
+        zeros = torch.zeros(1, self.cfg.embed_dims, dtype=self.reference_points.weight.dtype, device=device)
+        content = _repeat_first(self.temporal.content(zeros, mem, code), nq)  # (Nq + M, C)
+        cond = [_repeat_first(c, nq) for c in self.temporal.pos_condition(mem, 1, code)]  # (Nq + M, C) each
         learned = self.reference_points.weight  # (Nq, 3) normalised
         ref_all = torch.cat([learned.float(), coder.normalise(mem.ref)], dim=0)
         xyz_all = torch.cat([coder.denormalise(learned), mem.ref.float()], dim=0)
         valid_all = torch.cat([torch.ones(nq, dtype=torch.bool, device=device), memory_valid(mem)], dim=0)
-        return content, ref_all, xyz_all, valid_all, self.temporal.pos_condition(mem, nq, code)
+        return content, ref_all, xyz_all, valid_all, cond
 
     def _position(self, ref: torch.Tensor, cond) -> torch.Tensor:
         """Positional embedding [R, C] of normalised points: MLN(pos_embed(ref)) + time embedding."""
         gamma, beta, time_emb = cond
         return self.temporal.pos_mln.modulate(self.pos_embed(ref), gamma, beta) + time_emb
+
+
+def _repeat_first(x: torch.Tensor, n: int) -> torch.Tensor:
+    """[1 + M, C] -> [n + M, C]: row 0 repeated n times, then the rest."""
+    return torch.cat([x[:1].expand(n, -1), x[1:]], dim=0)

@@ -44,6 +44,25 @@ def grouped_neighbours(
     return idx, torch.isfinite(top)
 
 
+def memory_keys(
+    lsas, mem_key: torch.Tensor, mem_key_pos: torch.Tensor
+) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """The per-frame projections of the memory keys for every layer's LSA (`lsas`, in layer order):
+    (keys, values) [K, C] each, from one GEMM over the stacked k_proj and one over the stacked v_proj
+    weights. mem_key, mem_key_pos [K, C] (memory entries that are keys only)."""
+    n, (m, c) = len(lsas), mem_key.shape
+    k = nn.functional.linear(
+        mem_key + mem_key_pos,
+        torch.cat([a.k_proj.weight for a in lsas]),
+        torch.cat([a.k_proj.bias for a in lsas]),
+    )  # (K, L*C)
+    v = nn.functional.linear(
+        mem_key, torch.cat([a.v_proj.weight for a in lsas]), torch.cat([a.v_proj.bias for a in lsas])
+    )  # (K, L*C)
+    k, v = k.reshape(m, n, c), v.reshape(m, n, c)  # (K, L, C) each
+    return [(k[:, i], v[:, i]) for i in range(n)]
+
+
 class LocalSelfAttention(nn.Module):
     """Multi-head attention over gathered neighbours; parameters mirror nn.MultiheadAttention's split
     q/k/v/out projections (value = key content without position, as in StreamPETR)."""
@@ -60,17 +79,34 @@ class LocalSelfAttention(nn.Module):
 
     def forward(self, query, query_pos, key, key_pos, nbr_idx, nbr_valid):
         """query, query_pos [Q, C]; key, key_pos [K, C]; nbr_idx [Q, k] into K; nbr_valid [Q, k].
-        Returns [Q, C] (before the residual).
+        Returns [Q, C] (before the residual). Every key is projected here (the decoder's keys are the
+        queries and the memory, whose projections `attend` takes per frame)."""
+        q_len, c = query.shape
+        dh = c // self.heads
+        q = self.q_proj(query + query_pos) * (dh**-0.5)  # (Q, C)
+        return self._attend(q, self.k_proj(key + key_pos), self.v_proj(key), nbr_idx, nbr_valid)
+
+    def attend(self, query, query_pos, mem_kv, nbr_idx, nbr_valid):
+        """The decoder's LSA: keys are [queries; memory keys], mem_kv = this layer's (keys, values) [K, C]
+        of the memory keys (`memory_keys`). The queries' q and k share their input and come from one
+        GEMM over the stacked q_proj and k_proj weights. Returns [Q, C] (before the residual)."""
+        q_len, c = query.shape
+        w_qk = torch.cat([self.q_proj.weight, self.k_proj.weight])  # (2C, C)
+        qk = nn.functional.linear(query + query_pos, w_qk, torch.cat([self.q_proj.bias, self.k_proj.bias]))
+        keys = torch.cat([qk[:, c:], mem_kv[0]], dim=0)  # (Q + K, C)
+        vals = torch.cat([self.v_proj(query), mem_kv[1]], dim=0)  # (Q + K, C)
+        q = qk[:, :c] * (c // self.heads) ** -0.5  # (Q, C)
+        return self._attend(q, keys, vals, nbr_idx, nbr_valid)
+
+    def _attend(self, q, keys, vals, nbr_idx, nbr_valid):
+        """q [Q, C] (scaled), keys/vals [K, C] projected; the attention over each query's neighbours.
 
         Heads without transposing the gathered [Q, k, C] tensors: q is spread into a block matrix
         [Q, C, H] (head h's channels in column h), so one batched matmul gives all head logits, and the
         weighted values' per-head blocks are picked from [Q, H, C] by a one-hot head mask."""
-        q_len, c = query.shape
-        dh = c // self.heads
-        mask = self.head_mask.to(query.dtype)  # (C, H)
-        q = self.q_proj(query + query_pos) * (dh**-0.5)  # (Q, C)
-        keys = gather_rows(self.k_proj(key + key_pos), nbr_idx)  # (Q, k, C)
-        vals = gather_rows(self.v_proj(key), nbr_idx)  # (Q, k, C)
+        mask = self.head_mask.to(q.dtype)  # (C, H)
+        keys = gather_rows(keys, nbr_idx)  # (Q, k, C)
+        vals = gather_rows(vals, nbr_idx)  # (Q, k, C)
         logits = torch.matmul(keys, q[:, :, None] * mask).float()  # (Q, k, H)
         w = masked_softmax(logits, nbr_valid[:, :, None], dim=1)  # (Q, k, H)
         out = torch.matmul(w.transpose(1, 2).to(vals.dtype), vals)  # (Q, H, C)

@@ -108,17 +108,25 @@ class PerspectiveAggregation(nn.Module):
         dropped = inside.sum(1) > self.views  # (S,)
         return view, gather_rows(uv.reshape(s * n, 2), flat), best > 0, dropped
 
-    def view_weights(self, q: torch.Tensor, cam: torch.Tensor, view: torch.Tensor, visible: torch.Tensor):
+    def camera_term(self, ego2img: torch.Tensor) -> torch.Tensor:
+        """The weight head's per-frame camera term [N*P, L*G] (Linear of the camera embedding, no bias),
+        rows (view, point), columns (level, group). ego2img [N, 4, 4]."""
+        lv, g, npt = len(self.sizes), self.groups, self.points
+        cam = self.cam_embed(ego2img[:, :3, :].reshape(-1, 12).to(self.weight.weight.dtype))  # (N, C)
+        wc = nn.functional.linear(cam, self.weight.weight)  # (N, G*L*P)
+        return wc.reshape(-1, g, lv, npt).permute(0, 3, 2, 1).reshape(-1, lv * g)  # (N*P, L*G)
+
+    def view_weights(
+        self, q: torch.Tensor, cam_term: torch.Tensor, view: torch.Tensor, visible: torch.Tensor
+    ):
         """Softmax weights [Q, G, P*V*L] over (point, view, level) per group; invisible views weigh 0.
 
-        q [Q, C] = query + query_pos, cam [N, C] camera embedding, view/visible [Q, P, V]."""
+        q [Q, C] = query + query_pos, cam_term [N*P, L*G] (`camera_term`), view/visible [Q, P, V]."""
         nq, npt, nv = view.shape
         lv, g = len(self.sizes), self.groups
         wq = self.weight(q).reshape(nq, g, lv, npt).permute(0, 3, 2, 1)  # (Q, P, L, G)
-        wc = nn.functional.linear(cam, self.weight.weight)  # (N, G*L*P): the camera term, no bias
-        wc = wc.reshape(-1, g, lv, npt).permute(0, 3, 2, 1).reshape(-1, lv * g)  # (N*P, L*G)
         rows = view * npt + torch.arange(npt, device=view.device)[None, :, None]  # (Q, P, V)
-        logits = wq[:, :, None] + gather_rows(wc, rows).reshape(nq, npt, nv, lv, g)  # (Q, P, V, L, G)
+        logits = wq[:, :, None] + gather_rows(cam_term, rows).reshape(nq, npt, nv, lv, g)  # (Q, P, V, L, G)
         logits = logits.permute(0, 4, 1, 2, 3).reshape(nq, g, -1)  # (Q, G, P*V*L)
         mask = visible[:, None, :, :, None].expand(nq, 1, npt, nv, lv).reshape(nq, 1, -1)  # (Q, 1, P*V*L)
         return masked_softmax(logits, mask, dim=-1)
@@ -130,10 +138,11 @@ class PerspectiveAggregation(nn.Module):
         w = torch.stack([w for _, w in per_level], dim=3)  # (Q, P, V, L, 4)
         return idx, w
 
-    def forward(self, query, query_pos, ref_xyz, table, ego2img):
+    def forward(self, query, query_pos, ref_xyz, table, ego2img, cam_term=None):
         """query, query_pos [Q, C]; ref_xyz [Q, 3] metres; table = feature_table(feats); ego2img
-        [N, 4, 4]. Returns ([Q, C] before the residual, [Q] int64: the query's sampling points that
-        were visible in more than `max_views_per_point` views)."""
+        [N, 4, 4]; cam_term: `camera_term(ego2img)` when the caller computed it once per frame.
+        Returns ([Q, C] before the residual, [Q] int64: the query's sampling points that were visible in
+        more than `max_views_per_point` views)."""
         nq = query.shape[0]
         q = query + query_pos
         pts = ref_xyz.float()[:, None, :] + self.offset(q).float().reshape(nq, self.points, 3)  # (Q, P, 3)
@@ -141,8 +150,8 @@ class PerspectiveAggregation(nn.Module):
         view = view.reshape(nq, self.points, self.views)  # (Q, P, V)
         uv = uv.reshape(nq, self.points, self.views, 2)  # (Q, P, V, 2)
         visible = visible.reshape(nq, self.points, self.views)  # (Q, P, V)
-        cam = self.cam_embed(ego2img[:, :3, :].reshape(-1, 12).to(q.dtype))  # (N, C)
-        attn = self.view_weights(q, cam, view, visible)  # (Q, G, P*V*L)
+        cam_term = self.camera_term(ego2img) if cam_term is None else cam_term  # (N*P, L*G)
+        attn = self.view_weights(q, cam_term, view, visible)  # (Q, G, P*V*L)
         idx, bil = self.corners(view, uv)  # (Q, P, V, L, 4) each
         w = attn[..., None] * bil.reshape(nq, 1, -1, 4)  # (Q, G, P*V*L, 4)
         # (Q, C): per group, the weighted sum of its channels of the S = P*V*L*4 sampled rows

@@ -8,11 +8,13 @@ Training gives alpha its own optimizer group at a higher lr without weight decay
 (sparc.train.config.TrainConfig.rar_alpha_lr_mult); the parameter, its name and this graph are as before. Padded
 radar slots get zero weight (and a frame without radar yields a zero update). Radar keys carry their
 Doppler velocity through a motion-aware layer norm (`RadarTokens`), computed once per frame and shared
-by all layers.
-Distances and the bias are float32.
+by all layers. Each layer's projections of those tokens, their |k|^2 and the padding bias are per-frame
+too (`radar_keys`, computed for all layers before the layer loop). Distances and the bias are float32.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import torch
 from torch import nn
@@ -36,6 +38,17 @@ class RadarTokens(nn.Module):
         return self.mln(x, doppler)
 
 
+class RadarKeys(NamedTuple):
+    """One layer's per-frame radar terms (`radar_keys`): k, v [H, P, dh] (values of padded slots zeroed),
+    xyz [P, 3] metres float32, k2 [P] = |xyz|^2 and pad [P] (0 for valid slots, MASKED_LOGIT for padded)."""
+
+    k: torch.Tensor
+    v: torch.Tensor
+    xyz: torch.Tensor
+    k2: torch.Tensor
+    pad: torch.Tensor
+
+
 def range_bias(query_xyz: torch.Tensor, key_xyz: torch.Tensor, alpha: torch.Tensor, r_max: float):
     """-alpha * ||p_q - p_k|| / r_max, [Q, P] float32 (query_xyz [Q, 3], key_xyz [P, 3] metres).
 
@@ -45,9 +58,41 @@ def range_bias(query_xyz: torch.Tensor, key_xyz: torch.Tensor, alpha: torch.Tens
     Torch and ONNX Runtime round it alike (their biases within 1 ulp), so it costs no export parity;
     per-axis differences would be ~100x more exact at ~2x the bias's ONNX Runtime time.
     """
-    q, k = query_xyz.float(), key_xyz.float()
-    d2 = (q * q).sum(-1, keepdim=True) + (k * k).sum(-1)[None, :] - 2.0 * (q @ k.T)  # (Q, P)
+    k = key_xyz.float()
+    return _range_bias(query_xyz, k, (k * k).sum(-1), alpha, r_max)
+
+
+def _range_bias(query_xyz, key_xyz, key_sq, alpha, r_max: float) -> torch.Tensor:
+    """range_bias with the keys' per-frame |k|^2 [P] given."""
+    q = query_xyz.float()
+    d2 = (q * q).sum(-1, keepdim=True) + key_sq[None, :] - 2.0 * (q @ key_xyz.T)  # (Q, P)
     return -alpha.float() * torch.sqrt(d2.clamp_min(1e-12)) / r_max
+
+
+def _split_heads(x: torch.Tensor, heads: int) -> torch.Tensor:
+    """[..., R, C] -> [..., H, R, C / H]."""
+    *lead, r, c = x.shape
+    return x.reshape(*lead, r, heads, c // heads).transpose(-3, -2)  # (..., H, R, dh)
+
+
+def radar_keys(rars, radar, radar_pos, radar_xyz, radar_valid) -> list[RadarKeys]:
+    """The per-frame radar terms of every layer's RAR (`rars`, in layer order): the keys of all layers in
+    one GEMM over the stacked k_proj weights, the values in one over the stacked v_proj weights.
+
+    radar, radar_pos [P, C]; radar_xyz [P, 3] metres; radar_valid [P] bool."""
+    n, heads = len(rars), rars[0].heads
+    p, c = radar.shape
+    w_k = torch.cat([r.k_proj.weight for r in rars])  # (L*C, C)
+    w_v = torch.cat([r.v_proj.weight for r in rars])  # (L*C, C)
+    k = nn.functional.linear(radar + radar_pos, w_k, torch.cat([r.k_proj.bias for r in rars]))  # (P, L*C)
+    v = nn.functional.linear(radar, w_v, torch.cat([r.v_proj.bias for r in rars]))  # (P, L*C)
+    v = v * radar_valid[:, None].to(v.dtype)  # (P, L*C): padded values zeroed
+    k = _split_heads(k.reshape(p, n, c).transpose(0, 1), heads)  # (L, H, P, dh)
+    v = _split_heads(v.reshape(p, n, c).transpose(0, 1), heads)  # (L, H, P, dh)
+    xyz = radar_xyz.float()
+    k2 = (xyz * xyz).sum(-1)  # (P,)
+    pad = torch.where(radar_valid, torch.zeros_like(k2), torch.full_like(k2, MASKED_LOGIT))  # (P,)
+    return [RadarKeys(k[i], v[i], xyz, k2, pad) for i in range(n)]
 
 
 class RangeAdaptiveRadarAttention(nn.Module):
@@ -64,30 +109,33 @@ class RangeAdaptiveRadarAttention(nn.Module):
         self.v_proj = nn.Linear(c, c)
         self.out_proj = nn.Linear(c, c)
 
+    def logits(self, query, query_pos, query_xyz, keys: RadarKeys) -> torch.Tensor:
+        """Attention logits [H, Q, P] float32: q k^T / sqrt(dh) plus the range bias, padded slots at
+        about MASKED_LOGIT (their softmax weight is 0 in float32)."""
+        dh = query.shape[-1] // self.heads
+        q = _split_heads(self.q_proj(query + query_pos) * (dh**-0.5), self.heads)  # (H, Q, dh): scale in q
+        bias = _range_bias(query_xyz, keys.xyz, keys.k2, self.alpha, self.r_max) + keys.pad  # (Q, P)
+        return torch.matmul(q, keys.k.transpose(-1, -2)).float() + bias[None]  # (H, Q, P)
+
+    def attend(self, query, query_pos, query_xyz, keys: RadarKeys) -> torch.Tensor:
+        """The attention output [Q, C] (before the residual) on this layer's per-frame `keys`; padded
+        points contribute exactly zero (their values are zeroed), so a frame without radar gives
+        out_proj's bias."""
+        q_len, c = query.shape
+        w = floored_softmax(self.logits(query, query_pos, query_xyz, keys), dim=-1)  # (H, Q, P)
+        out = torch.matmul(w.to(keys.v.dtype), keys.v)  # (H, Q, dh)
+        return self.out_proj(out.transpose(0, 1).reshape(q_len, c))  # (Q, C)
+
     def attention_weights(self, query, query_pos, query_xyz, radar, radar_pos, radar_xyz, radar_valid):
-        """Softmax weights [heads, Q, P]; padded points weigh < e^-60 (see embeddings.SOFTMAX_RANGE).
+        """Softmax weights [heads, Q, P]; padded points weigh 0 (see `logits`).
 
         query, query_pos [Q, C]; query_xyz [Q, 3] metres; radar, radar_pos [P, C]; radar_xyz [P, 3];
         radar_valid [P] bool."""
-        q_len, c = query.shape
-        dh = c // self.heads
-        q = self.q_proj(query + query_pos) * (dh**-0.5)  # (Q, C): scale folded into q
-        q = q.reshape(q_len, self.heads, dh).transpose(0, 1)  # (H, Q, dh)
-        k = self.k_proj(radar + radar_pos).reshape(-1, self.heads, dh).transpose(0, 1)  # (H, P, dh)
-        bias = range_bias(query_xyz, radar_xyz, self.alpha, self.r_max)  # (Q, P)
-        bias = torch.where(radar_valid[None, :], bias, torch.full_like(bias, MASKED_LOGIT))  # (Q, P)
-        logits = torch.matmul(q, k.transpose(1, 2)).float() + bias[None]  # (H, Q, P)
-        # Masking is folded into the [Q, P] bias; padded values are zeroed in forward, so padded keys
-        # contribute exactly 0 without a post-softmax pass over [H, Q, P].
-        return floored_softmax(logits, dim=-1)
+        keys = radar_keys([self], radar, radar_pos, radar_xyz, radar_valid)[0]
+        return floored_softmax(self.logits(query, query_pos, query_xyz, keys), dim=-1)
 
     def forward(self, query, query_pos, query_xyz, radar, radar_pos, radar_xyz, radar_valid):
-        """Returns the attention output [Q, C] (before the residual); padded points contribute exactly
-        zero (so a frame without radar gives a zero update)."""
-        q_len, c = query.shape
-        dh = c // self.heads
-        w = self.attention_weights(query, query_pos, query_xyz, radar, radar_pos, radar_xyz, radar_valid)
-        v = self.v_proj(radar) * radar_valid[:, None].to(radar.dtype)  # (P, C): padded values zeroed
-        v = v.reshape(-1, self.heads, dh).transpose(0, 1)  # (H, P, dh)
-        out = torch.matmul(w.to(v.dtype), v)  # (H, Q, dh)
-        return self.out_proj(out.transpose(0, 1).reshape(q_len, c))  # (Q, C)
+        """`attend` with this layer's radar terms computed here (the decoder computes them once per frame
+        for all layers, `radar_keys`). Returns [Q, C]."""
+        keys = radar_keys([self], radar, radar_pos, radar_xyz, radar_valid)[0]
+        return self.attend(query, query_pos, query_xyz, keys)

@@ -9,9 +9,12 @@ import torch
 
 from sparc.config import PRESETS, reduced_config
 from sparc.modules.fusion_decoder import FusionDecoder
+from sparc.modules.memory import MemoryState, propagate
 from sparc.spec import fusion_decoder_spec, initial_state
 
 torch.set_num_threads(2)
+
+MEMORY_INPUTS = ("mem_embed", "mem_ref", "mem_vel", "mem_age", "mem_pose")  # MemoryState's fields, in order
 
 
 def ring_cameras(n: int, image_size) -> torch.Tensor:
@@ -153,3 +156,64 @@ def test_views_dropped_is_zero_on_the_nuscenes_like_generated_rig():
     x = frame_inputs(cfg)
     x.update({k: torch.from_numpy(frames[0][k]) for k in ("ego2img", "radar_points", "radar_valid")})
     assert cfg.num_cams == 6 and int(run(model, spec, x)["views_dropped"].item()) == 0
+
+
+def _reference_layer(layer, query, query_pos, ref_xyz, ctx):
+    """One decoder layer recomputing every per-frame term itself (the layer before they were hoisted)."""
+    rar = layer.rar(query, query_pos, ref_xyz, ctx.radar, ctx.radar_pos, ctx.radar_xyz, ctx.radar_valid)
+    x = layer.norms[0](query + rar)
+    sampled, lost = layer.perspective(x, query_pos, ref_xyz, ctx.table, ctx.ego2img)
+    x = layer.norms[1](x + sampled)
+    key, key_pos = torch.cat([x, ctx.mem_key]), torch.cat([query_pos, ctx.mem_key_pos])  # (Q + K, C)
+    x = layer.norms[2](x + layer.lsa(x, query_pos, key, key_pos, ctx.nbr_idx, ctx.nbr_valid))
+    return layer.norms[3](x + layer.ffn(x)), lost
+
+
+def _perturbed_decoder(cfg, seed: int = 0) -> FusionDecoder:
+    """A decoder whose zero-initialised weights (MLN gamma/beta, perspective heads) are not zero."""
+    torch.manual_seed(seed)
+    model = FusionDecoder(cfg).eval()
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(torch.randn_like(p) * 0.05)
+    return model
+
+
+def _prepared(model, x):
+    """(query, ref, pos_cond, valid, ctx) of `x` as FusionDecoder.forward prepares them."""
+    feats = model.sff(
+        [x["img_feats_s16"], x["img_feats_s32"]],
+        x["radar_feats"],
+        x["radar_points"],
+        x["radar_valid"],
+        x["ego2img"],
+    )
+    mem = propagate(MemoryState(*(x[n] for n in MEMORY_INPUTS)), x["ego_delta"], x["dt"], x["prev_exists"])
+    return model._prepare(feats, x["radar_feats"], x["radar_points"], x["radar_valid"], x["ego2img"], mem)
+
+
+def test_each_layer_on_its_hoisted_terms_equals_the_layer_recomputing_them():
+    cfg = reduced_config("tiny", num_decoder_layers=2)
+    model, x = _perturbed_decoder(cfg), frame_inputs(cfg)
+    with torch.no_grad():
+        query, ref, pos_cond, _, ctx = _prepared(model, x)
+        for layer, terms in zip(model.layers, ctx.layers):
+            pos, xyz = model._position(ref, pos_cond), model.head.coder.denormalise(ref)
+            got, want = layer(query, pos, xyz, ctx, terms), _reference_layer(layer, query, pos, xyz, ctx)
+            torch.testing.assert_close(got[0], want[0], atol=2e-5, rtol=1e-5)
+            assert torch.equal(got[1], want[1])
+            query = got[0]
+
+
+def test_learned_queries_rows_equal_their_row_by_row_conditioning():
+    cfg = reduced_config("tiny")
+    model, x = _perturbed_decoder(cfg), frame_inputs(cfg)
+    mem = MemoryState(*(x[n] + torch.randn_like(x[n]) for n in MEMORY_INPUTS))
+    nq, t = cfg.num_queries, model.temporal
+    with torch.no_grad():
+        content, _, _, _, cond = model._queries_and_memory(mem)
+        code = t.codes(mem, nq)  # (Nq + M, 180): every learned query's code spelled out
+        want = t.content(torch.zeros(nq, cfg.embed_dims), mem, code)
+        torch.testing.assert_close(content, want, atol=1e-6, rtol=1e-5)
+        for got_c, want_c in zip(cond, t.pos_condition(mem, nq, code)):
+            torch.testing.assert_close(got_c, want_c, atol=1e-6, rtol=1e-5)

@@ -62,3 +62,44 @@ def test_lsa_attends_only_to_the_k_nearest_keys():
     with torch.no_grad():
         out, out_changed = (lsa(**d, nbr_idx=idx, nbr_valid=ok) for d in (x, changed))
     torch.testing.assert_close(out, out_changed)
+
+
+def _reference_lsa(lsa, query, query_pos, key, key_pos, nbr_idx, nbr_valid):
+    """The straightforward LSA: every key projected, gathered per query, per-head softmax over the
+    neighbours with the invalid ones at weight 0 (an all-invalid row gives out_proj's bias)."""
+    q_len, c = query.shape
+    dh = c // lsa.heads
+    q = (lsa.q_proj(query + query_pos) * dh**-0.5).reshape(q_len, lsa.heads, 1, dh)  # (Q, H, 1, dh)
+    k = lsa.k_proj(key + key_pos)[nbr_idx].reshape(q_len, -1, lsa.heads, dh).transpose(1, 2)  # (Q, H, k, dh)
+    v = lsa.v_proj(key)[nbr_idx].reshape(q_len, -1, lsa.heads, dh).transpose(1, 2)  # (Q, H, k, dh)
+    logits = (q @ k.transpose(-1, -2)).masked_fill(~nbr_valid[:, None, None], float("-inf"))  # (Q, H, 1, k)
+    w = torch.nan_to_num(torch.softmax(logits, -1))  # (Q, H, 1, k): an all-invalid row is 0
+    return lsa.out_proj((w @ v).reshape(q_len, c))
+
+
+def test_lsa_equals_the_straightforward_reference_with_invalid_neighbours():
+    lsa, _, x, xyz = _setup(num_q=6, num_k=15)
+    g = torch.Generator().manual_seed(1)
+    idx = torch.randint(0, 15, (6, 5), generator=g)
+    ok = torch.rand(6, 5, generator=g) > 0.4
+    ok[2] = False  # a query without any valid neighbour
+    with torch.no_grad():
+        out, ref = lsa(**x, nbr_idx=idx, nbr_valid=ok), _reference_lsa(lsa, **x, nbr_idx=idx, nbr_valid=ok)
+    torch.testing.assert_close(out, ref, atol=1e-5, rtol=1e-5)
+
+
+def test_attend_on_per_frame_memory_keys_equals_attention_over_the_concatenated_keys():
+    from sparc.modules.lsa import memory_keys
+
+    lsas = [LocalSelfAttention(C, HEADS).eval() for _ in range(3)]
+    g = torch.Generator().manual_seed(2)
+    query, query_pos = torch.randn(6, C, generator=g), torch.randn(6, C, generator=g)
+    mem, mem_pos = torch.randn(9, C, generator=g), torch.randn(9, C, generator=g)
+    idx, ok = torch.randint(0, 15, (6, 5), generator=g), torch.rand(6, 5, generator=g) > 0.3
+    key, key_pos = torch.cat([query, mem]), torch.cat([query_pos, mem_pos])  # (Q + K, C)
+    with torch.no_grad():
+        for lsa, kv in zip(lsas, memory_keys(lsas, mem, mem_pos)):
+            out = lsa.attend(query, query_pos, kv, idx, ok)
+            torch.testing.assert_close(
+                out, lsa(query, query_pos, key, key_pos, idx, ok), atol=1e-6, rtol=1e-5
+            )

@@ -168,3 +168,28 @@ def test_points_visible_in_three_cameras_count_zero_with_three_views():
     with torch.no_grad():
         _, lost = pa(*args)
     assert lost.tolist() == [0] * len(lost)
+
+
+def test_view_weights_on_the_per_frame_camera_term_equal_the_weight_head_of_query_plus_camera():
+    """The weight head is Linear(query + pos + camera embedding): its camera term is computed once per
+    frame and gathered per view, which must equal the Linear of each sample's own sum."""
+    cfg = reduced_config("tiny")
+    pa = PerspectiveAggregation(cfg).eval()
+    g = torch.Generator().manual_seed(0)
+    with torch.no_grad():
+        for p in pa.parameters():
+            p.copy_(torch.randn(p.shape, generator=g) * 0.1)
+    nq, npt, nv, lv = 5, pa.points, pa.views, len(pa.sizes)
+    q = torch.randn(nq, cfg.embed_dims, generator=g)
+    ego2img = torch.randn(cfg.num_cams, 4, 4, generator=g)
+    view = torch.randint(0, cfg.num_cams, (nq, npt, nv), generator=g)
+    visible = torch.rand(nq, npt, nv, generator=g) > 0.3
+    with torch.no_grad():
+        got = pa.view_weights(q, pa.camera_term(ego2img), view, visible)  # (Q, G, P*V*L)
+        cam = pa.cam_embed(ego2img[:, :3, :].reshape(-1, 12))  # (N, C)
+        full = pa.weight(q[:, None, None] + cam[view])  # (Q, P, V, G*L*P)
+        full = full.reshape(nq, npt, nv, pa.groups, lv, npt).diagonal(dim1=1, dim2=5)  # (Q, V, G, L, P)
+        logits = full.permute(0, 2, 4, 1, 3).reshape(nq, pa.groups, -1)  # (Q, G, P*V*L)
+        mask = visible[:, None, :, :, None].expand(nq, 1, npt, nv, lv).reshape(nq, 1, -1)
+        want = torch.nan_to_num(torch.softmax(logits.masked_fill(~mask, float("-inf")), -1))
+    torch.testing.assert_close(got, want, atol=1e-6, rtol=1e-5)

@@ -1,10 +1,11 @@
 """Range-adaptive radar attention: softmax(q k^T / sqrt(d) - alpha * ||p_q - p_k|| / r_max) v."""
 
+import pytest
 import torch
 from torch import nn
 
 from sparc.config import reduced_config
-from sparc.modules.rar import RangeAdaptiveRadarAttention
+from sparc.modules.rar import RangeAdaptiveRadarAttention, range_bias
 
 torch.set_num_threads(2)
 
@@ -82,9 +83,46 @@ def test_default_alpha_is_half_the_range_a_logit_per_two_metres():
     cfg = get_config("tiny")
     rar = RangeAdaptiveRadarAttention(cfg)
     assert cfg.rar_alpha_init is None and abs(float(rar.alpha) - cfg.r_max / 2) < 1e-5
-    from sparc.modules.rar import range_bias
-
     bias = range_bias(
         torch.zeros(1, 3), torch.tensor([[0.0, 0, 0], [2.0, 0, 0]]), rar.alpha.detach(), cfg.r_max
     )
     assert abs(float(bias[0, 0] - bias[0, 1]) - 1.0) < 1e-4
+
+
+def _reference_rar(rar, query, query_pos, query_xyz, radar, radar_pos, radar_xyz, radar_valid):
+    """The straightforward RAR (the layer-by-layer code before the per-frame terms were hoisted): per
+    layer projections, the bias masked by a Where, a softmax floored 60 below the row maximum."""
+    q_len, c = query.shape
+    dh = c // rar.heads
+    q = (rar.q_proj(query + query_pos) * dh**-0.5).reshape(q_len, rar.heads, dh).transpose(0, 1)
+    k = rar.k_proj(radar + radar_pos).reshape(-1, rar.heads, dh).transpose(0, 1)  # (H, P, dh)
+    bias = range_bias(query_xyz, radar_xyz, rar.alpha, rar.r_max)  # (Q, P)
+    bias = torch.where(radar_valid[None], bias, torch.tensor(-1e4))  # (Q, P)
+    logits = q @ k.transpose(1, 2) + bias[None]  # (H, Q, P)
+    w = torch.softmax(torch.maximum(logits, logits.amax(-1, keepdim=True) - 60.0), -1)
+    v = (rar.v_proj(radar) * radar_valid[:, None]).reshape(-1, rar.heads, dh).transpose(0, 1)
+    return rar.out_proj((w @ v).transpose(0, 1).reshape(q_len, c))  # (Q, C)
+
+
+@pytest.mark.parametrize("valid_fraction", [0.7, 0.0])  # padded slots; a frame without radar
+def test_rar_equals_the_straightforward_reference_with_padding(valid_fraction):
+    cfg, rar, a = _setup(alpha=3.0)
+    a["radar_valid"] = (
+        torch.rand(a["radar_valid"].shape, generator=torch.Generator().manual_seed(5)) < valid_fraction
+    )
+    with torch.no_grad():
+        torch.testing.assert_close(rar(**a), _reference_rar(rar, **a), atol=2e-5, rtol=1e-5)
+
+
+def test_radar_keys_of_all_layers_equal_each_layers_own_projections():
+    from sparc.modules.rar import radar_keys
+
+    cfg, _, a = _setup(alpha=1.0)
+    rars = [RangeAdaptiveRadarAttention(cfg).eval() for _ in range(3)]
+    with torch.no_grad():
+        terms = radar_keys(rars, a["radar"], a["radar_pos"], a["radar_xyz"], a["radar_valid"])
+        for rar, t in zip(rars, terms):
+            k = rar.k_proj(a["radar"] + a["radar_pos"])  # (P, C)
+            v = rar.v_proj(a["radar"]) * a["radar_valid"][:, None]  # (P, C)
+            torch.testing.assert_close(t.k.transpose(-3, -2).reshape(k.shape), k)
+            torch.testing.assert_close(t.v.transpose(-3, -2).reshape(v.shape), v)
