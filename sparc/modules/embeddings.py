@@ -6,7 +6,7 @@ Formulas follow StreamPETR (notes/model_facts.md, "Temporal memory"):
 - `sine_embed_1d`: the same for one value (the memory age).
 - `nerf_encoding`: sin and cos of x * 2^f for f = 0..5 (the MLN condition).
 - `MotionLayerNorm` (MLN): gamma(c) * LN(x) + beta(c), LN without affine, gamma/beta start at 1/0.
-- `floored_softmax` / `masked_softmax`: softmax without subnormal weights (see SOFTMAX_RANGE).
+- `masked_softmax`: softmax where masked entries weigh exactly 0.
 All encodings are computed in float32 (geometry), whatever the feature precision.
 """
 
@@ -21,29 +21,15 @@ SINE_TEMPERATURE = 10000.0
 NERF_FREQUENCIES = 6
 # Logit given to masked entries (finite: an all-masked row stays NaN-free; representable in float16).
 MASKED_LOGIT = -1.0e4
-# Logits are floored at (row max - SOFTMAX_RANGE) before a softmax. Masked or far-below-max entries
-# otherwise produce subnormal weights, on which ONNX Runtime's CPU softmax (and every op reading its
-# output) runs ~10x slower (measured: 80 ms instead of 8 ms for [8, 556, 2048]). A weight below
-# e^-60 is 0 to float32 precision, so the floor changes nothing else.
-SOFTMAX_RANGE = 60.0
-
-
-def floored_softmax(logits: torch.Tensor, dim: int) -> torch.Tensor:
-    """softmax(max(logits, rowmax - SOFTMAX_RANGE)) over `dim`, float32.
-
-    The floor is a constant to autograd: what flowed through it is the gradient of weights below e^-60,
-    0 to float32 precision, and amax's backward (a tie mask and a division per row) with maximum's second
-    branch cost 18% of a training step (full-size tiny, bf16, torch profiler; step 3.5 -> 2.75 s median of
-    9, the same frames alternated in one process). The forward, and so the exported graph, is unchanged."""
-    x = logits.float()
-    floor = x.detach().amax(dim=dim, keepdim=True) - SOFTMAX_RANGE
-    return torch.softmax(torch.maximum(x, floor), dim=dim)
 
 
 def masked_softmax(logits: torch.Tensor, valid: torch.Tensor, dim: int) -> torch.Tensor:
-    """Softmax over `dim` where entries with valid == False weigh exactly 0 (an all-masked row is 0)."""
+    """Softmax over `dim` where entries with valid == False weigh exactly 0 (an all-masked row is 0).
+
+    No floor under the logits: weights far below a row's maximum are subnormal, which the inference
+    sessions flush to zero (runtime ort_sessions.DENORMAL_AS_ZERO, OpenVINO's denormals optimisation)."""
     x = torch.where(valid, logits.float(), torch.full_like(logits.float(), MASKED_LOGIT))
-    return floored_softmax(x, dim) * valid.float()
+    return torch.softmax(x, dim) * valid.float()
 
 
 def _sine(x: torch.Tensor, num_feats: int, temperature: float) -> torch.Tensor:

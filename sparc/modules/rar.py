@@ -20,7 +20,7 @@ import torch
 from torch import nn
 
 from sparc.config import SpaRCConfig
-from sparc.modules.embeddings import MASKED_LOGIT, MotionLayerNorm, floored_softmax, nerf_encoding
+from sparc.modules.embeddings import MASKED_LOGIT, MotionLayerNorm, nerf_encoding
 
 
 class RadarTokens(nn.Module):
@@ -39,7 +39,7 @@ class RadarTokens(nn.Module):
 
 
 class RadarKeys(NamedTuple):
-    """One layer's per-frame radar terms (`radar_keys`): k, v [H, P, dh] (values of padded slots zeroed),
+    """One layer's per-frame radar terms (`radar_keys`): k, v [1, H, P, dh] (values of padded slots zeroed),
     xyz [P, 3] metres float32, k2 [P] = |xyz|^2 and pad [P] (0 for valid slots, MASKED_LOGIT for padded)."""
 
     k: torch.Tensor
@@ -87,8 +87,8 @@ def radar_keys(rars, radar, radar_pos, radar_xyz, radar_valid) -> list[RadarKeys
     k = nn.functional.linear(radar + radar_pos, w_k, torch.cat([r.k_proj.bias for r in rars]))  # (P, L*C)
     v = nn.functional.linear(radar, w_v, torch.cat([r.v_proj.bias for r in rars]))  # (P, L*C)
     v = v * radar_valid[:, None].to(v.dtype)  # (P, L*C): padded values zeroed
-    k = _split_heads(k.reshape(p, n, c).transpose(0, 1), heads)  # (L, H, P, dh)
-    v = _split_heads(v.reshape(p, n, c).transpose(0, 1), heads)  # (L, H, P, dh)
+    k = _split_heads(k.reshape(p, n, c).transpose(0, 1), heads)[:, None]  # (L, 1, H, P, dh)
+    v = _split_heads(v.reshape(p, n, c).transpose(0, 1), heads)[:, None]  # (L, 1, H, P, dh)
     xyz = radar_xyz.float()
     k2 = (xyz * xyz).sum(-1)  # (P,)
     pad = torch.where(radar_valid, torch.zeros_like(k2), torch.full_like(k2, MASKED_LOGIT))  # (P,)
@@ -110,21 +110,23 @@ class RangeAdaptiveRadarAttention(nn.Module):
         self.out_proj = nn.Linear(c, c)
 
     def logits(self, query, query_pos, query_xyz, keys: RadarKeys) -> torch.Tensor:
-        """Attention logits [H, Q, P] float32: q k^T / sqrt(dh) plus the range bias, padded slots at
-        about MASKED_LOGIT (their softmax weight is 0 in float32)."""
+        """Attention logits [1, H, Q, P] float32: q k^T / sqrt(dh) plus one additive bias [1, 1, Q, P]
+        (the range bias; padded slots at about MASKED_LOGIT, whose softmax weight is 0 in float32).
+        Rank-4 Q/K/V, MatMul + Add + Softmax + MatMul: the form ONNX Runtime's and OpenVINO's attention
+        fusions match."""
         dh = query.shape[-1] // self.heads
-        q = _split_heads(self.q_proj(query + query_pos) * (dh**-0.5), self.heads)  # (H, Q, dh): scale in q
+        q = _split_heads(self.q_proj(query + query_pos) * (dh**-0.5), self.heads)[None]  # (1, H, Q, dh)
         bias = _range_bias(query_xyz, keys.xyz, keys.k2, self.alpha, self.r_max) + keys.pad  # (Q, P)
-        return torch.matmul(q, keys.k.transpose(-1, -2)).float() + bias[None]  # (H, Q, P)
+        return torch.matmul(q, keys.k.transpose(-1, -2)).float() + bias[None, None]  # (1, H, Q, P)
 
     def attend(self, query, query_pos, query_xyz, keys: RadarKeys) -> torch.Tensor:
         """The attention output [Q, C] (before the residual) on this layer's per-frame `keys`; padded
         points contribute exactly zero (their values are zeroed), so a frame without radar gives
-        out_proj's bias."""
+        out_proj's bias. A plain softmax: the sessions flush subnormal weights to zero."""
         q_len, c = query.shape
-        w = floored_softmax(self.logits(query, query_pos, query_xyz, keys), dim=-1)  # (H, Q, P)
-        out = torch.matmul(w.to(keys.v.dtype), keys.v)  # (H, Q, dh)
-        return self.out_proj(out.transpose(0, 1).reshape(q_len, c))  # (Q, C)
+        w = torch.softmax(self.logits(query, query_pos, query_xyz, keys), dim=-1)  # (1, H, Q, P)
+        out = torch.matmul(w.to(keys.v.dtype), keys.v)  # (1, H, Q, dh)
+        return self.out_proj(out.transpose(1, 2).reshape(q_len, c))  # (Q, C)
 
     def attention_weights(self, query, query_pos, query_xyz, radar, radar_pos, radar_xyz, radar_valid):
         """Softmax weights [heads, Q, P]; padded points weigh 0 (see `logits`).
@@ -132,7 +134,7 @@ class RangeAdaptiveRadarAttention(nn.Module):
         query, query_pos [Q, C]; query_xyz [Q, 3] metres; radar, radar_pos [P, C]; radar_xyz [P, 3];
         radar_valid [P] bool."""
         keys = radar_keys([self], radar, radar_pos, radar_xyz, radar_valid)[0]
-        return floored_softmax(self.logits(query, query_pos, query_xyz, keys), dim=-1)
+        return torch.softmax(self.logits(query, query_pos, query_xyz, keys), dim=-1)[0]  # (H, Q, P)
 
     def forward(self, query, query_pos, query_xyz, radar, radar_pos, radar_xyz, radar_valid):
         """`attend` with this layer's radar terms computed here (the decoder computes them once per frame

@@ -54,6 +54,8 @@ RUN_PRECISIONS = (*OV_PRECISIONS, "best")
 INFERENCE_PRECISION = {"fp32": "f32", "bf16": "bf16", "int8": "f32"}
 GRAPH_PRECISION = {"int8": "int8"}  # which exported graph an OpenVINO precision reads (else fp32)
 BACKEND_KEY = "openvino"  # the manifest's backend_validation key
+# Subnormal floats are flushed to zero (as in ONNX Runtime's sessions, ort_sessions.DENORMAL_AS_ZERO).
+DENORMALS_OPTIMIZATION = "CPU_DENORMALS_OPTIMIZATION"
 UNCHECKED = "not checked on this CPU: the export stores no check frame (re-export to have it checked)"
 
 
@@ -126,6 +128,7 @@ def compile_config(precision: str, threads: int) -> dict:
         "NUM_STREAMS": 1,
         "PERFORMANCE_HINT": "LATENCY",
         "INFERENCE_PRECISION_HINT": INFERENCE_PRECISION[precision],
+        DENORMALS_OPTIMIZATION: True,
     }
 
 

@@ -35,6 +35,9 @@ if TYPE_CHECKING:
 # about a third of the peak RSS (benchmarks/measurements.md, "ORT memory"). With an accelerator provider
 # ORT's default stays.
 MEMORY_PATTERN = False
+# Subnormal floats are flushed to zero in every session: softmax weights far below a row's maximum are
+# subnormal, and ORT's CPU kernels run ~10x slower on them. A subnormal weight is 0 to float32 precision.
+DENORMAL_AS_ZERO = True
 
 
 log = logging.getLogger(__name__)
@@ -95,6 +98,8 @@ def session_options(
         so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     if log_severity is not None:
         so.log_severity_level = int(log_severity)
+    if DENORMAL_AS_ZERO:
+        so.add_session_config_entry("session.set_denormal_as_zero", "1")
     custom_ops.register_libraries(so, chosen)
     return so
 

@@ -250,3 +250,19 @@ def test_grouped_bag_sum_runs_as_an_openvino_operation_equal_to_its_onnx_body(tm
     got = core.compile_model(ov_model, "CPU", compile_config("fp32", 1))(feeds)[0]
     want = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"]).run(None, feeds)[0]
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+
+
+def test_compiled_graphs_flush_subnormals_to_zero():
+    from onnx import TensorProto, helper
+
+    from sparc.runtime.engine.backends.openvino import DENORMALS_OPTIMIZATION, compile_config
+
+    x = helper.make_tensor_value_info("x", TensorProto.FLOAT, [4])
+    y = helper.make_tensor_value_info("y", TensorProto.FLOAT, [4])
+    graph = helper.make_graph([helper.make_node("Relu", ["x"], ["y"])], "relu", [x], [y])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)])
+    core = openvino.Core()
+    compiled = core.compile_model(
+        core.read_model(model.SerializeToString()), "CPU", compile_config("fp32", 1)
+    )
+    assert compiled.get_property(DENORMALS_OPTIMIZATION) is True

@@ -19,3 +19,8 @@ def test_cpu_graph_sessions_run_with_the_declared_memory_pattern(dummy_export):
 def test_cpu_graph_sessions_share_the_environment_arena(dummy_export):
     options = _session(dummy_export).session.get_session_options()
     assert options.get_session_config_entry("session.use_env_allocators") == "1"
+
+
+def test_cpu_graph_sessions_flush_subnormals_to_zero(dummy_export):
+    options = _session(dummy_export).session.get_session_options()
+    assert options.get_session_config_entry("session.set_denormal_as_zero") == "1"
