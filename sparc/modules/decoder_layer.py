@@ -72,8 +72,10 @@ class DecoderLayer(nn.Module):
         """query, query_pos [Q, C]; ref_xyz [Q, 3] metres (float32); terms: this layer's entry of
         ctx.layers. Returns the updated query [Q, C] and, per query, its sampling points that lost a
         visible view [Q] int64 (PerspectiveAggregation)."""
-        x = self.norms[0](query + self.rar.attend(query, query_pos, ref_xyz, terms.radar))
-        sampled, lost = self.perspective(x, query_pos, ref_xyz, ctx.table, ctx.ego2img, terms.cam_term)
-        x = self.norms[1](x + sampled)
-        x = self.norms[2](x + self.lsa.attend(x, query_pos, terms.mem_kv, ctx.nbr_idx, ctx.nbr_valid))
-        return self.norms[3](x + self.ffn(x)), lost
+        # The residual stream is rank 3, (1, Q, C): the form of ORT's SkipLayerNormalization fusion
+        x = self.norms[0](query[None] + self.rar.attend(query, query_pos, ref_xyz, terms.radar)[None])
+        sampled, lost = self.perspective(x[0], query_pos, ref_xyz, ctx.table, ctx.ego2img, terms.cam_term)
+        x = self.norms[1](x + sampled[None])  # (1, Q, C)
+        lsa = self.lsa.attend(x[0], query_pos, terms.mem_kv, ctx.nbr_idx, ctx.nbr_valid)  # (Q, C)
+        x = self.norms[2](x + lsa[None])  # (1, Q, C)
+        return self.norms[3](x + self.ffn(x))[0], lost

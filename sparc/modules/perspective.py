@@ -8,7 +8,8 @@ frame's total as `views_dropped`), so a cap too small for the rig never goes uns
 sampled bilinearly on both FPN levels and summed with weights from a softmax over views x levels x
 points per group (`num_groups` groups of C / G channels). The weight head sees query + query_pos + a
 camera embedding (MLP + LN of the flattened top 3x4 of ego2img); it is linear, so the camera term is
-computed once per camera and added (exactly Linear(query + pos + cam)).
+computed once per camera and added (exactly Linear(query + pos + cam)). The offset and weight heads
+read the same input and run as one GEMM over their stacked weights.
 
 Sampling reads rows of the NHWC features (`feature_table`) at the four bilinear corners, with zero
 padding and `grid_sample(align_corners=False)` semantics, and sums them with the group weights in one
@@ -117,14 +118,15 @@ class PerspectiveAggregation(nn.Module):
         return wc.reshape(-1, g, lv, npt).permute(0, 3, 2, 1).reshape(-1, lv * g)  # (N*P, L*G)
 
     def view_weights(
-        self, q: torch.Tensor, cam_term: torch.Tensor, view: torch.Tensor, visible: torch.Tensor
+        self, wq: torch.Tensor, cam_term: torch.Tensor, view: torch.Tensor, visible: torch.Tensor
     ):
         """Softmax weights [Q, G, P*V*L] over (point, view, level) per group; invisible views weigh 0.
 
-        q [Q, C] = query + query_pos, cam_term [N*P, L*G] (`camera_term`), view/visible [Q, P, V]."""
+        wq [Q, G*L*P] = self.weight(query + query_pos), cam_term [N*P, L*G] (`camera_term`),
+        view/visible [Q, P, V]."""
         nq, npt, nv = view.shape
         lv, g = len(self.sizes), self.groups
-        wq = self.weight(q).reshape(nq, g, lv, npt).permute(0, 3, 2, 1)  # (Q, P, L, G)
+        wq = wq.reshape(nq, g, lv, npt).permute(0, 3, 2, 1)  # (Q, P, L, G)
         rows = view * npt + torch.arange(npt, device=view.device)[None, :, None]  # (Q, P, V)
         logits = wq[:, :, None] + gather_rows(cam_term, rows).reshape(nq, npt, nv, lv, g)  # (Q, P, V, L, G)
         logits = logits.permute(0, 4, 1, 2, 3).reshape(nq, g, -1)  # (Q, G, P*V*L)
@@ -143,15 +145,17 @@ class PerspectiveAggregation(nn.Module):
         [N, 4, 4]; cam_term: `camera_term(ego2img)` when the caller computed it once per frame.
         Returns ([Q, C] before the residual, [Q] int64: the query's sampling points that were visible in
         more than `max_views_per_point` views)."""
-        nq = query.shape[0]
-        q = query + query_pos
-        pts = ref_xyz.float()[:, None, :] + self.offset(q).float().reshape(nq, self.points, 3)  # (Q, P, 3)
+        nq, n_off = query.shape[0], self.points * 3
+        w = torch.cat([self.offset.weight, self.weight.weight])  # (P*3 + G*L*P, C): both heads, one GEMM
+        heads = nn.functional.linear(query + query_pos, w, torch.cat([self.offset.bias, self.weight.bias]))
+        offsets = heads[:, :n_off].float().reshape(nq, self.points, 3)  # (Q, P, 3) metres
+        pts = ref_xyz.float()[:, None, :] + offsets  # (Q, P, 3)
         view, uv, visible, dropped = self.select_views(pts.reshape(-1, 3), ego2img)  # (Q*P, V), ...
         view = view.reshape(nq, self.points, self.views)  # (Q, P, V)
         uv = uv.reshape(nq, self.points, self.views, 2)  # (Q, P, V, 2)
         visible = visible.reshape(nq, self.points, self.views)  # (Q, P, V)
         cam_term = self.camera_term(ego2img) if cam_term is None else cam_term  # (N*P, L*G)
-        attn = self.view_weights(q, cam_term, view, visible)  # (Q, G, P*V*L)
+        attn = self.view_weights(heads[:, n_off:], cam_term, view, visible)  # (Q, G, P*V*L)
         idx, bil = self.corners(view, uv)  # (Q, P, V, L, 4) each
         w = attn[..., None] * bil.reshape(nq, 1, -1, 4)  # (Q, G, P*V*L, 4)
         # (Q, C): per group, the weighted sum of its channels of the S = P*V*L*4 sampled rows

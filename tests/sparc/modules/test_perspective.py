@@ -185,7 +185,7 @@ def test_view_weights_on_the_per_frame_camera_term_equal_the_weight_head_of_quer
     view = torch.randint(0, cfg.num_cams, (nq, npt, nv), generator=g)
     visible = torch.rand(nq, npt, nv, generator=g) > 0.3
     with torch.no_grad():
-        got = pa.view_weights(q, pa.camera_term(ego2img), view, visible)  # (Q, G, P*V*L)
+        got = pa.view_weights(pa.weight(q), pa.camera_term(ego2img), view, visible)  # (Q, G, P*V*L)
         cam = pa.cam_embed(ego2img[:, :3, :].reshape(-1, 12))  # (N, C)
         full = pa.weight(q[:, None, None] + cam[view])  # (Q, P, V, G*L*P)
         full = full.reshape(nq, npt, nv, pa.groups, lv, npt).diagonal(dim1=1, dim2=5)  # (Q, V, G, L, P)
