@@ -6,7 +6,9 @@
   standard` writes) and handed over as bytes. `sparc::GroupedBagSum` (perspective aggregation's
   sample-and-sum) is not inlined: a frontend conversion extension maps it to OpenVINO's
   EmbeddingBagPackedSum (measured at tiny's shapes: 10 ms per decoder layer, vs 42 ms for its
-  Gather + MatMul body). Inlining at load rather than writing standard-op copies:
+  Gather + MatMul body), or, when the native kernels are built for this machine (`native/`: a C++
+  extension library, built on first use), as that library's own operation; `describe()` and the
+  latency report's title say which ran and why. Inlining at load rather than writing standard-op copies:
   onnx is already a runtime dependency, every existing export works unchanged, and the export keeps
   one file (and one hash) per graph.
 - Precision per graph: "fp32" (`INFERENCE_PRECISION_HINT` f32) or "bf16" (the bf16 hint: real bf16
@@ -42,6 +44,7 @@ from sparc.runtime.engine.backends.base import (
     bucket_slots,
     fastest_passed,
 )
+from sparc.runtime.engine.backends.custom_ops import manifest_ops
 from sparc.runtime.engine.backends.openvino_check import Verdict, VerdictCache, cpu_id, run_check
 from sparc.runtime.engine.backends.ort_sessions import GraphSession, shared_buckets
 from sparc.runtime.engine.execution import CPU, ThreadBudget, cpu_cores
@@ -92,26 +95,39 @@ def _grouped_bag_sum(context):
     return [ops.reshape(sums, [b, c], False).output(0)]  # (B, C)
 
 
-def add_sparc_ops(core) -> None:
-    """Registers the NATIVE_OPS conversions on `core` (once per Core)."""
+def add_sparc_ops(core, native: bool = True) -> str:
+    """Registers the NATIVE_OPS on `core` (once per Core): the native extension library when `native`
+    and it is built for this machine, else the EmbeddingBagPackedSum conversion. Returns which, and why."""
     from openvino.frontend.onnx import ConversionExtension
 
-    if getattr(core, "_sparc_ops", False):
-        return
-    core.add_extension(ConversionExtension("GroupedBagSum", "sparc", _grouped_bag_sum))
-    core._sparc_ops = True
+    from sparc.runtime.engine.backends.native import NativeStatus, openvino_kernels
+
+    if getattr(core, "_sparc_ops", None):
+        return core._sparc_ops
+    status = openvino_kernels() if native else NativeStatus(None, "native kernels not asked for")
+    if status.ok:
+        try:
+            core.add_extension(str(status.library))
+        except Exception as e:  # a library OpenVINO cannot load (another build of OpenVINO): the fallback
+            status = NativeStatus(None, f"OpenVINO could not load {status.library}: {e}")
+    if not status.ok:
+        core.add_extension(ConversionExtension("GroupedBagSum", "sparc", _grouped_bag_sum))
+    core._sparc_ops_build = status.library.parent.name if status.ok else ""  # the build's cache key
+    core._sparc_ops = status.describe() if status.ok else f"EmbeddingBagPackedSum ({status.describe()})"
+    return core._sparc_ops
 
 
-def read_graph(core, path):
-    """An ov.Model of an ONNX file: NATIVE_OPS nodes become OpenVINO operations (`add_sparc_ops`), the
-    other sparc-domain nodes are inlined to their standard-op bodies first."""
+def read_graph(core, path, native: bool = True):
+    """An ov.Model of an ONNX file: NATIVE_OPS nodes become OpenVINO operations (`add_sparc_ops`, the
+    native kernels unless `native` is False), the other sparc-domain nodes are inlined to their
+    standard-op bodies first."""
     import onnx
     import onnx.inliner
 
     proto = onnx.load(str(path))
     if not proto.functions and all(n.domain in ("", "ai.onnx") for n in proto.graph.node):
         return core.read_model(str(path))
-    add_sparc_ops(core)
+    add_sparc_ops(core, native)
     inline = [(f.domain, f.name) for f in proto.functions if f.name not in NATIVE_OPS]
     proto = onnx.inliner.inline_selected_functions(proto, inline, exclude=False)
     left = {n.domain for n in proto.graph.node} - {"", "ai.onnx"}
@@ -210,6 +226,8 @@ class OpenVinoBackend(Backend):
         self.buckets = {p: {g: self._open(manifest, core, g, p) for g in BUCKET_GRAPHS} for p in sizes}
         self.radar_buckets = tuple(self.buckets)
         self.specs = {g: s.spec for g, s in self.graphs.items()}
+        ran = getattr(core, "_sparc_ops", None) or "not compiled on OpenVINO (the graph runs in ONNX Runtime)"
+        self.native_ops = {op: ran for op in NATIVE_OPS if op in manifest_ops(manifest)}
 
     def _source(self, graph: str) -> str:
         """The exported precision whose graph file `graph` reads under the plan."""
@@ -233,7 +251,7 @@ class OpenVinoBackend(Backend):
         step = self.plan[graph]
         if step["runner"] != "openvino":
             return runner
-        verdict = self._verdict(manifest, graph, runner)
+        verdict = self._verdict(manifest, graph, runner, getattr(core, "_sparc_ops_build", ""))
         step["check"] = UNCHECKED if verdict is None else verdict.describe()
         if verdict is None or verdict.passed:
             return runner
@@ -246,15 +264,17 @@ class OpenVinoBackend(Backend):
         }
         return self._open(manifest, core, graph)
 
-    def _verdict(self, manifest, graph: str, runner) -> Verdict | None:
+    def _verdict(self, manifest, graph: str, runner, kernels: str = "") -> Verdict | None:
         """The check of a compiled graph on this CPU, from the cache or run now; None without a
-        stored check frame."""
+        stored check frame. `kernels`: the native kernels' build it ran with (part of the cache key)."""
         stored = manifest.check_data(graph)
         if stored is None:
             return None
         check_path, check_sha = stored
         graph_sha = cached_sha256(manifest.graph_path(graph, self._source(graph)))
-        key = VerdictCache.key(self.cpu, self.version, graph_sha, runner.precision, check_sha)
+        key = VerdictCache.key(
+            self.cpu, f"{self.version} {kernels}".strip(), graph_sha, runner.precision, check_sha
+        )
         verdict = self.cache.get(key)
         if verdict is None:
             verdict = run_check(runner.run, check_path, runner.precision)
@@ -269,10 +289,12 @@ class OpenVinoBackend(Backend):
         """camera_backbone=openvino/bf16 radar_encoder=ort/fp32 ... (the latency report's title); a
         graph moved to ONNX Runtime by its check on this CPU is marked so."""
         failed = " (OpenVINO failed its check on this CPU)"
-        return " ".join(
+        graphs = [
             f"{g}={s['runner']}/{s['precision']}{failed if s['runner'] == 'ort' and 'check' in s else ''}"
             for g, s in self.plan.items()
-        )
+        ]
+        ops = [f"{op}={ran.split(' ')[0]}" for op, ran in self.native_ops.items()]  # native / EmbeddingBag...
+        return " ".join(graphs + ops)
 
     def describe(self) -> dict:
         return {
@@ -284,6 +306,7 @@ class OpenVinoBackend(Backend):
             "graphs": {g: dict(s) for g, s in self.plan.items()},
             "threads": self.budget.to_dict(),
             "radar_buckets": list(self.radar_buckets),
+            "native_ops": dict(self.native_ops),  # which implementation ran each NATIVE_OPS op, and why
         }
 
     def close(self) -> None:

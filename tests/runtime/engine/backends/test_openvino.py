@@ -239,7 +239,7 @@ def test_grouped_bag_sum_runs_as_an_openvino_operation_equal_to_its_onnx_body(tm
     path = tmp_path / "bag_sum.onnx"
     onnx.save(model, str(path))
     core = openvino.Core()
-    ov_model = read_graph(core, path)
+    ov_model = read_graph(core, path, native=False)  # the conversion (the native kernel: test_native_bag_sum)
     assert "EmbeddingBagPackedSum" in {op.get_type_name() for op in ov_model.get_ops()}
     rng = np.random.default_rng(0)
     feeds = {
