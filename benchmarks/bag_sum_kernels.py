@@ -1,0 +1,127 @@
+"""GroupedBagSum per decoder layer at tiny's full shapes: the native OpenVINO kernel against OpenVINO's
+EmbeddingBagPackedSum conversion and ONNX Runtime's fallback (the op's ONNX function body).
+
+    python -m sparc.benchmarks.bag_sum_kernels --threads 2 --repeats 30
+
+Shapes: 556 queries (300 learned + 256 memory), 8 groups, 208 samples (13 points x 2 views x 2 levels x
+4 corners), C 256, 5,280 table rows (6 cameras, 256x704 at strides 16 and 32). ZERO_FRACTION of the
+samples weigh zero in every group (a view the point is not seen in, a corner off the map), about as many
+as the decoder's own inputs on a stored frame have (54-56% of the weights per layer); the native kernel
+is also timed with no zero weights, to show what skipping them gives.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+QUERIES, GROUPS, SAMPLES, CHANNELS = 556, 8, 208, 256
+ROWS = 6 * (16 * 44 + 8 * 22)  # (N_cam * sum of the levels' H * W) feature-table rows
+ZERO_FRACTION = 0.55  # of the (query, group, sample) weights, as measured on a stored frame
+
+
+def bag_sum_model():
+    """One sparc::GroupedBagSum node with its function body, at the shapes above."""
+    from onnx import TensorProto, helper
+
+    from sparc.export import ops as xo
+
+    node = helper.make_node("GroupedBagSum", ["table", "idx", "weights"], ["out"], domain=xo.DOMAIN)
+    graph = helper.make_graph(
+        [node],
+        "bag_sum",
+        [
+            helper.make_tensor_value_info("table", TensorProto.FLOAT, [ROWS, CHANNELS]),
+            helper.make_tensor_value_info("idx", TensorProto.INT64, [QUERIES, SAMPLES]),
+            helper.make_tensor_value_info("weights", TensorProto.FLOAT, [QUERIES, GROUPS, SAMPLES]),
+        ],
+        [helper.make_tensor_value_info("out", TensorProto.FLOAT, [QUERIES, CHANNELS])],
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)])
+    xo.attach_functions(model)
+    return model
+
+
+def feeds(zero_fraction: float, seed: int = 0) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    weights = rng.random((QUERIES, GROUPS, SAMPLES)).astype(np.float32)
+    dead = rng.random((QUERIES, 1, SAMPLES)) < zero_fraction  # (Q, 1, S): a sample weighs 0 in every group
+    weights[np.broadcast_to(dead, weights.shape)] = 0.0
+    return {
+        "table": rng.normal(size=(ROWS, CHANNELS)).astype(np.float32),
+        "idx": rng.integers(0, ROWS, (QUERIES, SAMPLES)),
+        "weights": weights,
+    }
+
+
+def openvino_runner(model, threads: int, native: bool) -> Callable:
+    import openvino
+
+    from sparc.runtime.engine.backends.openvino import add_sparc_ops, compile_config
+
+    core = openvino.Core()
+    ran = add_sparc_ops(core, native)
+    if native and not ran.startswith("native"):
+        raise SystemExit(f"the native kernels are not available: {ran}")
+    compiled = core.compile_model(
+        core.read_model(model.SerializeToString()), "CPU", compile_config("fp32", threads)
+    )
+    request = compiled.create_infer_request()
+    return lambda f: request.infer(f)
+
+
+def ort_runner(model, threads: int) -> Callable:
+    import onnxruntime
+
+    so = onnxruntime.SessionOptions()
+    so.intra_op_num_threads = threads
+    session = onnxruntime.InferenceSession(model.SerializeToString(), so, providers=["CPUExecutionProvider"])
+    return lambda f: session.run(None, f)
+
+
+def median_ms(run: Callable, f: dict, repeats: int, clock: Callable[[], float] = time.perf_counter) -> float:
+    """Median ms of `run(f)` by `clock`: wall time, or this process's CPU time (time.process_time: all
+    its threads' CPU seconds, which other processes on a shared machine barely change)."""
+    run(f)  # warm-up
+    times = []
+    for _ in range(repeats):
+        start = clock()
+        run(f)
+        times.append((clock() - start) * 1e3)
+    return statistics.median(times)
+
+
+def measure(threads: int, repeats: int, cpu_time: bool = False) -> dict[str, float]:
+    """Median ms per layer of each implementation (wall, or CPU time summed over threads)."""
+    model, typical, dense = bag_sum_model(), feeds(ZERO_FRACTION), feeds(0.0)
+    clock = time.process_time if cpu_time else time.perf_counter
+    native = openvino_runner(model, threads, native=True)
+    return {
+        f"native kernel ({ZERO_FRACTION:.0%} zero weights)": median_ms(native, typical, repeats, clock),
+        "native kernel (no zero weights)": median_ms(native, dense, repeats, clock),
+        "OpenVINO EmbeddingBagPackedSum": median_ms(
+            openvino_runner(model, threads, False), typical, repeats, clock
+        ),
+        "ONNX Runtime fallback (function body)": median_ms(
+            ort_runner(model, threads), typical, repeats, clock
+        ),
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--repeats", type=int, default=30)
+    parser.add_argument("--cpu-time", action="store_true", help="CPU ms (all threads) instead of wall ms")
+    args = parser.parse_args(argv)
+    unit = "CPU ms" if args.cpu_time else "ms"
+    for name, ms in measure(args.threads, args.repeats, args.cpu_time).items():
+        print(f"{name:45s} {ms:8.2f} {unit} per layer")
+
+
+if __name__ == "__main__":
+    main()
