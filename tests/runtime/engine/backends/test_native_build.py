@@ -4,12 +4,16 @@ OpenVINO's sparc ops report which implementation they got."""
 
 from __future__ import annotations
 
+import importlib
 import subprocess
 
 import pytest
 
 from sparc.runtime.engine.backends import native
-from sparc.runtime.engine.backends.native import build as nb
+
+nb = importlib.import_module(
+    "sparc.runtime.engine.backends.native.build"
+)  # the module (the package exports build())
 
 openvino = pytest.importorskip("openvino", reason="the openvino extra is not installed")
 
