@@ -4,21 +4,21 @@
 
 #include <cstdint>
 #include <string>
-#include <vector>
 
 namespace sparc {
 namespace {
 
 constexpr size_t TABLE = 0, IDX = 1, WEIGHTS = 2;  // input ports, in the ONNX node's order
 
-// One group of one bag over its live samples: acc[d] = sum_k w[live[k]] * rows[idx[live[k]] * stride + d].
-// `rows` points at the group's first channel; D fixed at compile time keeps the accumulator in registers.
+// One group of one bag: acc[d] = sum_s w[s] * rows[idx[s] * stride + d]. `rows` points at the group's
+// first channel; D fixed at compile time keeps the accumulator in registers.
 template <size_t D, typename I>
-inline void group_sum_fixed(const float* rows, size_t stride, const I* idx, const float* w,
-                            const std::vector<uint32_t>& live, float* out) {
+inline void group_sum_fixed(const float* rows, size_t stride, const I* idx, const float* w, size_t S, float* out) {
     float acc[D] = {};
-    for (const uint32_t s : live) {
+    for (size_t s = 0; s < S; ++s) {
         const float ws = w[s];
+        if (ws == 0.0f)
+            continue;  // a zero-weight sample: its row is never read
         const float* row = rows + static_cast<size_t>(idx[s]) * stride;
         for (size_t d = 0; d < D; ++d)
             acc[d] += ws * row[d];
@@ -29,31 +29,18 @@ inline void group_sum_fixed(const float* rows, size_t stride, const I* idx, cons
 
 // The same for any D (the accumulator is the output row itself, in L1).
 template <typename I>
-inline void group_sum_any(const float* rows, size_t stride, const I* idx, const float* w,
-                          const std::vector<uint32_t>& live, size_t D, float* out) {
+inline void group_sum_any(const float* rows, size_t stride, const I* idx, const float* w, size_t S, size_t D,
+                          float* out) {
     for (size_t d = 0; d < D; ++d)
         out[d] = 0.0f;
-    for (const uint32_t s : live) {
+    for (size_t s = 0; s < S; ++s) {
         const float ws = w[s];
+        if (ws == 0.0f)
+            continue;
         const float* row = rows + static_cast<size_t>(idx[s]) * stride;
         for (size_t d = 0; d < D; ++d)
             out[d] += ws * row[d];
     }
-}
-
-// The samples of one bag that weigh anything in some group (w: the bag's [G, S] weights). A sample
-// that weighs zero in every group (a view the point is not seen in, a corner off the feature map) is
-// never read; the group loops then run without a branch per sample.
-inline void live_samples(const float* w, size_t G, size_t S, std::vector<uint8_t>& any,
-                         std::vector<uint32_t>& live) {
-    any.assign(S, 0);
-    for (size_t g = 0; g < G; ++g)
-        for (size_t s = 0; s < S; ++s)
-            any[s] |= static_cast<uint8_t>(w[g * S + s] != 0.0f);
-    live.clear();
-    for (size_t s = 0; s < S; ++s)
-        if (any[s])
-            live.push_back(static_cast<uint32_t>(s));
 }
 
 template <typename I>
@@ -74,19 +61,16 @@ void bag_sum(const float* table, const I* idx, const float* w, float* out, size_
     check_indices(idx, B, S, R);
     const size_t D = C / G;
     ov::parallel_for(B, [&](size_t b) {
-        thread_local std::vector<uint8_t> any;  // (S,) per thread, reused across bags
-        thread_local std::vector<uint32_t> live;
         const I* bag = idx + b * S;  // (S,)
-        live_samples(w + b * G * S, G, S, any, live);
         for (size_t g = 0; g < G; ++g) {
             const float* wg = w + (b * G + g) * S;  // (S,)
             float* og = out + b * C + g * D;        // (D,)
             const float* rows = table + g * D;      // the group's channels of row 0
             switch (D) {
-            case 16: group_sum_fixed<16>(rows, C, bag, wg, live, og); break;
-            case 32: group_sum_fixed<32>(rows, C, bag, wg, live, og); break;
-            case 64: group_sum_fixed<64>(rows, C, bag, wg, live, og); break;
-            default: group_sum_any(rows, C, bag, wg, live, D, og);
+            case 16: group_sum_fixed<16>(rows, C, bag, wg, S, og); break;
+            case 32: group_sum_fixed<32>(rows, C, bag, wg, S, og); break;
+            case 64: group_sum_fixed<64>(rows, C, bag, wg, S, og); break;
+            default: group_sum_any(rows, C, bag, wg, S, D, og);
             }
         }
     });

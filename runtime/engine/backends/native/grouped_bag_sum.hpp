@@ -4,7 +4,7 @@
 //   table [R, C] f32, idx [B, S] i64 or i32, weights [B, G, S] f32, C % G == 0  ->  out [B, C] f32
 //   out[b, g*D + d] = sum_s weights[b, g, s] * table[idx[b, s], g*D + d],  D = C / G
 //
-// Samples that weigh zero in every group are skipped (never read); an index outside [0, R) is an error whatever
+// Samples whose weight is zero are skipped (never read); an index outside [0, R) is an error whatever
 // its weight, as in the reference (torch embedding_bag) and the ONNX body's Gather.
 #pragma once
 
