@@ -142,6 +142,18 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="backbone BatchNorm in train mode (from scratch, without ImageNet weights); default: frozen",
     )
+    p.add_argument(
+        "--qat",
+        action="store_true",
+        help="quantisation-aware fine-tune of --init: fake INT8 where the export quantises (camera "
+        "Convs); the checkpoint carries the activation scales the INT8 export then uses",
+    )
+    p.add_argument(
+        "--qat-freeze-observers-after",
+        type=int,
+        default=d.qat_freeze_observers_after,
+        help="with --qat: steps after which the activation scales stop moving (default %(default)s)",
+    )
     return p
 
 
@@ -200,6 +212,8 @@ def train_config(a: argparse.Namespace) -> TrainConfig:
         threads=a.threads,
         progress=not a.no_progress,
         freeze_bn=not a.train_bn,
+        qat=a.qat,
+        qat_freeze_observers_after=a.qat_freeze_observers_after,
     )
 
 

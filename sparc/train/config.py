@@ -92,6 +92,11 @@ class TrainConfig:
     # this many training frames drawn round-robin over recordings and scenes (both image styles), not
     # left at the last scenes trained (momentum 0.1 over one frame's views); 0 = keep the running stats
     bn_reestimate_frames: int = 64
+    # --- quantisation-aware fine-tuning (sparc.train.qat): fake quantisation where the export's INT8
+    # rung quantises (the camera backbone's Convs); needs `init` and frozen BatchNorm ---
+    qat: bool = False
+    qat_freeze_observers_after: int = 300  # steps; then the activation scales stop moving
+    qat_observer_momentum: float = 0.05  # EMA factor of the activation observers' min/max
     threads: int | None = None  # torch.set_num_threads; None = torch's default
     progress: bool = True  # tqdm bar on stderr
     plot: bool = True  # loss-curve PNG next to the log at every checkpoint
@@ -112,6 +117,7 @@ class TrainConfig:
                 f"dn_groups={self.dn_groups}, dn_noise_scale={self.dn_noise_scale}: both must be >= 0"
             )
         self._check_recipe()
+        self._check_qat()
         if len(self.code_weights) != 10:
             raise TrainError(f"code_weights has {len(self.code_weights)} entries; the box code has 10")
         self.code_weights = tuple(float(w) for w in self.code_weights)
@@ -140,6 +146,35 @@ class TrainConfig:
             )
         if self.rar_alpha_lr_mult is not None and not self.rar_alpha_lr_mult > 0:
             raise TrainError(f"rar_alpha_lr_mult={self.rar_alpha_lr_mult}: a positive factor, or None")
+
+    def _check_qat(self) -> None:
+        """QAT fine-tunes a trained checkpoint with BatchNorm frozen (its statistics are what the export
+        writes next to each quantised Conv)."""
+        from sparc.train.errors import TrainError
+
+        if not self.qat:
+            return
+        if not self.init or not self.freeze_bn:
+            raise TrainError(
+                f"qat needs init (a trained checkpoint; got {self.init!r}) and frozen BatchNorm "
+                f"(freeze_bn={self.freeze_bn}): pass --init CHECKPOINT and leave out --train-bn"
+            )
+        if self.qat_freeze_observers_after < 0 or not 0 < self.qat_observer_momentum <= 1:
+            raise TrainError(
+                f"qat_freeze_observers_after={self.qat_freeze_observers_after} must be >= 0 and "
+                f"qat_observer_momentum={self.qat_observer_momentum} in (0, 1]"
+            )
+
+    def qat_settings(self):
+        """The sparc.train.qat.QATSettings of this run (None without qat)."""
+        from sparc.train.qat import QATSettings
+
+        if not self.qat:
+            return None
+        return QATSettings(
+            freeze_observers_after=self.qat_freeze_observers_after,
+            observer_momentum=self.qat_observer_momentum,
+        )
 
     @property
     def roots(self) -> tuple[str, ...]:

@@ -41,6 +41,8 @@ from sparc.train.data import TrainFrames
 from sparc.train.denoising import make_denoising
 from sparc.train.errors import TrainError
 from sparc.train.losses import denoising_losses, detection_losses
+from sparc.train.qat import META_KEY as QAT_META_KEY
+from sparc.train.qat import attach as attach_qat
 from sparc.train.recipe import StreamFrame, stream_frame
 
 log = logging.getLogger(__name__)
@@ -154,6 +156,8 @@ class Trainer:
             except CheckpointError as err:
                 raise TrainError(f"--init {tc.init}: {err}") from err
         self.model.to(self.device)
+        # fake quantisation where the INT8 export quantises (sparc.train.qat), observers outside the model
+        self.qat = attach_qat(self.model, tc.qat_settings()) if tc.qat else None
         self.optimizer = torch.optim.AdamW(self._param_groups(), lr=tc.lr, weight_decay=tc.weight_decay)
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, lambda s: lr_factor(s, tc))
         spec = self.model.specs["fusion_decoder"]
@@ -297,6 +301,8 @@ class Trainer:
         for memory, (sf, _, _, new_mem, _) in zip(self.memories, done):
             memory.commit(sf.prepared.frame, new_mem)
         self.step = step1
+        if self.qat is not None:
+            self.qat.on_step(self.step)
         return StepRecord(
             step=step1,
             loss=float(loss),
@@ -330,6 +336,8 @@ class Trainer:
                 {k: torch.from_numpy(np.array(v)) for k, v in m.arrays.items()} for m in self.memories
             ],
         }
+        if self.qat is not None:
+            state["qat"] = self.qat.quantisers.state_dict()
         if torch.cuda.is_available() and self.device.type == "cuda":
             state["cuda_rng"] = torch.cuda.get_rng_state()
         with atomic_path(tc.state_path) as tmp:
@@ -341,6 +349,8 @@ class Trainer:
             "train_config": tc.to_dict(),
             "last_loss": self.records[-1].loss if self.records else None,
         }
+        if self.qat is not None:
+            meta[QAT_META_KEY] = self.qat.meta()
         save_checkpoint(tc.out, self.cfg, self.model.state_dict(), meta)
 
     def resume(self) -> None:
@@ -389,12 +399,21 @@ class Trainer:
         if "cuda_rng" in state and self.device.type == "cuda":
             torch.cuda.set_rng_state(state["cuda_rng"])
         self.step = int(state["step"])
+        if self.qat is not None:
+            self._resume_qat(state, path)
         for k, memory in enumerate(self.memories if self.step > 0 else []):
             # each stream's memory after its last trained frame, with that frame's pose and time
             prev = self.data.frames[self.data.locate(self.step - 1, k, self.tc.streams)[0]]
             memory.commit(prev, {o: memories[k][i].numpy() for i, o in memory.pairs})
         self.records = [r for r in read_log(self.tc.log_path) if r.step <= self.step]
         _write_log(self.tc.log_path, self.records)
+
+    def _resume_qat(self, state: dict, path: str) -> None:
+        """The fake quantisers' observers and scales as saved (a QAT run resumes as a QAT run)."""
+        if "qat" not in state:
+            raise TrainError(f"--resume --qat: {path} is not a QAT run's state; resume without --qat")
+        self.qat.quantisers.load_state_dict(state["qat"])
+        self.qat.on_step(self.step)
 
     def _apply_schedule(self) -> None:
         """This run's --lr, --backbone-lr-mult and --steps on a resumed optimizer: the saved scheduler
