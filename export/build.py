@@ -90,9 +90,12 @@ def export_fp16(models32, cfg, cases, tmp: Path, log=log_line, detail=None) -> d
     return {"kept": kept, "decisions": decisions}
 
 
-def export_int8(models32, cfg, cases, tmp: Path, log=log_line, detail=None) -> dict[str, list[dict]]:
-    """Static QDQ INT8 graphs (sparc.export.int8), calibrated on the validation frames; returns
-    {"kept": [...], "decisions": {...}} as export_fp16."""
+def export_int8(
+    models32, cfg, cases, tmp: Path, log=log_line, detail=None, qat: dict | None = None
+) -> dict[str, list[dict]]:
+    """Static QDQ INT8 graphs (sparc.export.int8), calibrated on the validation frames (with a QAT
+    checkpoint's meta["qat"], its activation scales where it has them); returns {"kept": [...],
+    "decisions": {...}} as export_fp16."""
     from sparc.export.int8 import choose_int8, upstream_int8
     from sparc.export.int8 import kept_nodes_report as int8_kept
     from sparc.export.int8 import measure as measure_int8
@@ -119,6 +122,7 @@ def export_int8(models32, cfg, cases, tmp: Path, log=log_line, detail=None) -> d
             detail or log,
             judged,
             None if graph == decoder else chain,
+            qat,
         )
         done[graph] = m8
         check_model(m8, s8[graph])

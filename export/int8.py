@@ -123,8 +123,10 @@ def quantize_graph(
     exclude: set[str],
     calibration: str = "MinMax",
     activation: str = "QUInt8",
+    overrides: dict[str, list[dict]] | None = None,
 ) -> onnx.ModelProto:
-    """Static QDQ INT8 of `model` (standard-op form), quantising only `op_types` nodes not in `exclude`."""
+    """Static QDQ INT8 of `model` (standard-op form), quantising only `op_types` nodes not in `exclude`;
+    `overrides`: fixed (scale, zero point) of some tensors (a QAT checkpoint's, sparc.export.qat)."""
     from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
 
     reader.rewind()
@@ -143,7 +145,11 @@ def quantize_graph(
             nodes_to_exclude=sorted(exclude),
             calibrate_method=getattr(CalibrationMethod, calibration),
             calibration_providers=["CPUExecutionProvider"],
-            extra_options={"ActivationSymmetric": False, "WeightSymmetric": True},
+            extra_options={
+                "ActivationSymmetric": False,
+                "WeightSymmetric": True,
+                "TensorQuantOverrides": overrides or {},
+            },
         )
         out = onnx.load(str(dst))
     _restore_interface(out, model)
@@ -182,12 +188,17 @@ def choose_int8(
     log: Callable[[str], None] = print,
     judged: list[Case] | None = None,
     chain: Callable[[onnx.ModelProto], Measurement] | None = None,
+    qat: dict | None = None,
 ) -> tuple[onnx.ModelProto, dict[str, str], list[dict], int]:
     """(INT8 graph, {node: reason} kept FP32, per-group decisions, calibration frames served).
     Calibrated on `cases`; measured on `judged` (default: `cases`) and, with `chain` (an upstream graph),
-    also at detection level through the FP32 decoder: a group is judged by the worse of the two."""
+    also at detection level through the FP32 decoder: a group is judged by the worse of the two.
+    `qat`: a QAT checkpoint's meta["qat"]; its activation scales replace calibration where it has them."""
+    from sparc.export.qat import qat_overrides
+
     judged = judged or cases
     model = standard_form(model32)
+    overrides = qat_overrides(qat, model, graph)
     fixed = fixed_fp32(model, spec)
     reader = FrameReader(calibration_feeds(spec, cases))
     groups = OP_GROUPS.get(graph, OP_GROUPS["fusion_decoder"])
@@ -199,6 +210,8 @@ def choose_int8(
     m_fp32 = trial(model)
     decisions = [{"group": "all FP32 (standard-op form)", "measured": m_fp32.describe()}]
     log(f"    int8 {graph}: all FP32 -> {m_fp32.describe()}")
+    if overrides:
+        log(f"    int8 {graph}: QAT scales for {len(overrides)} activation tensors (the checkpoint's)")
     chosen: list[str] = []
     calibration = None  # one calibration method per graph: the first accepted group's
     edges_fp32: set[str] = set()
@@ -216,7 +229,7 @@ def choose_int8(
             if (calibration and cal != calibration) or (keep_edges and len(nodes) <= len(edges)):
                 continue
             exclude = set(fixed) | edges_fp32 | (edges if keep_edges else set())
-            q = quantize_graph(model, spec, reader, tuple(chosen) + ops, exclude, cal)
+            q = quantize_graph(model, spec, reader, tuple(chosen) + ops, exclude, cal, overrides=overrides)
             served = max(served, reader.served)
             m = trial(q)
             growth = best_model is None or m.score <= max(

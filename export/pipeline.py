@@ -41,6 +41,7 @@ from sparc.export.frames import recording_frames
 from sparc.export.options import REPORT_NAME, ExportOptions, detail_logger, log_line
 from sparc.export.parity import validate, validate_bucket_graphs
 from sparc.export.publish import EXIT_FAILED, EXIT_OK, EXIT_PARTIAL, check_replaceable, discard, publish
+from sparc.export.qat import read_qat_meta
 from sparc.export.record import custom_ops_record, write_export_manifest
 from sparc.export.summary import failure_reason, format_outcome
 from sparc.reference import TorchReference
@@ -122,7 +123,13 @@ def _export_into(model, opts: ExportOptions, tmp: Path, start: float, log) -> di
             )
     if "int8" in opts.precisions:
         opts.int8 = export_int8(
-            models32, cfg, cases_from_chain(cfg, chain32, frames), tmp, log, detail_logger(opts, log)
+            models32,
+            cfg,
+            cases_from_chain(cfg, chain32, frames),
+            tmp,
+            log,
+            detail_logger(opts, log),
+            qat=read_qat_meta(opts.checkpoint),
         )
     custom_ops = custom_ops_record({"fp32": models32}) if opts.ops_mode == "custom" else []
     # validation reads the graph files: the in-memory graphs (tiny with buckets: ~300 MB) go first
