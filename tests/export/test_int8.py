@@ -11,10 +11,12 @@ from sparc.export import int8 as xi
 from sparc.export.frames import recording_frames
 from sparc.export.pipeline import ExportOptions, run
 from sparc.export.precision import candidate_groups
+from sparc.export.qat import conv_modules, qat_overrides, read_qat_meta
 from sparc.export.validate import judged_error, tolerance_for
 from sparc.model import build_model
 from sparc.runtime.engine.backends import ort_sessions
 from sparc.runtime.engine.manifest import Manifest
+from sparc.train import qat
 
 torch.set_num_threads(2)
 READERS: list = []  # every calibration reader the export built
@@ -124,3 +126,49 @@ def test_calibration_reads_the_recording_frames(export):
     assert len(cam[0].feeds) == len(frames)
     for feed, frame in zip(cam[0].feeds, frames):
         np.testing.assert_array_equal(feed["images"], frame["images"])
+
+
+def _camera32(export):
+    """(manifest, camera spec, FP32 camera graph in standard-op form) of the module's export."""
+    m = Manifest.load(export[1])
+    spec = m.graph_spec("camera_backbone", "fp32")
+    return m, spec, xi.standard_form(onnx.load(str(m.graph_path("camera_backbone", "fp32"))))
+
+
+def test_qat_fake_quantises_exactly_the_convs_the_int8_pass_may_quantise(export):
+    _, spec, model32 = _camera32(export)
+    fixed = xi.fixed_fp32(model32, spec)
+    convs = [n.name for n in model32.graph.node if n.op_type == "Conv" and n.name not in fixed]
+    mapped = {path for path, node in conv_modules(model32).items() if node.name not in fixed}
+    assert len(mapped) == len(convs) > 0  # every quantisable Conv is a module's
+    assert set(qat.quantised_modules(build_model(export[2]), "camera_backbone")) == mapped
+
+
+def test_qat_checkpoint_scales_round_trip_into_the_qdq_graph(export, tmp_path):
+    _, spec, model32 = _camera32(export)
+    images = recording_frames(export[2], None, 1)[0][0]["images"]
+    model = build_model(export[2])
+    sim = qat.attach(model)
+    with torch.no_grad():
+        model.camera(torch.from_numpy(images))  # the observers set every scale
+    ckpt = save_model(tmp_path / "qat.pt", model, meta={qat.META_KEY: sim.meta()})
+    meta = read_qat_meta(ckpt)
+    reader = xi.FrameReader([{"images": images}])
+    fixed = set(xi.fixed_fp32(model32, spec))
+    overrides = qat_overrides(meta, model32, "camera_backbone")
+    model8 = xi.quantize_graph(model32, spec, reader, ("Conv",), fixed, overrides=overrides)
+    inits = {i.name: onnx.numpy_helper.to_array(i) for i in model8.graph.initializer}
+    # a graph output's QuantizeLinear reads the renamed producer output "<output>_QuantizeLinear_Input"
+    quant = {
+        n.input[0].removesuffix("_QuantizeLinear_Input"): n
+        for n in model8.graph.node
+        if n.op_type == "QuantizeLinear"
+    }
+    nodes = conv_modules(model32)
+    for path, sides in sim.meta()["graphs"]["camera_backbone"].items():
+        for tensor, (scale, zero) in (
+            (nodes[path].input[0], sides["in"]),
+            (nodes[path].output[0], sides["out"]),
+        ):
+            q = quant[tensor]
+            assert inits[q.input[1]] == np.float32(scale) and inits[q.input[2]] == zero, (path, tensor)
