@@ -15,5 +15,6 @@ fi
 bash scripts/setup.sh
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
-# --durations: the 15 slowest tests, to keep the suite in its budget
-.venv/bin/python -m pytest -q --durations=15 "${select[@]}" tests "$@"
+# --durations: the 15 slowest tests, to keep the suite in its budget; --cpu-durations: the same in CPU
+# seconds, which a shared machine's load does not inflate (tests/conftest.py)
+.venv/bin/python -m pytest -q --durations=15 --cpu-durations=15 "${select[@]}" tests "$@"

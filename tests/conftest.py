@@ -10,11 +10,17 @@ Every test gets exactly one kind marker (registered in pyproject.toml), chosen i
   milliseconds).
 `slow` (a minute or more) is set by hand on the individual tests. `bash scripts/test.sh --fast` runs
 the unit tests that are not slow.
+
+`--cpu-durations=N` lists the N test phases that took the most CPU seconds (this process and the
+subprocesses it waited for): on a shared machine these stay close to a quiet run's, where wall seconds
+(`--durations`) grow with the load.
 """
 
 from __future__ import annotations
 
+import resource
 import shutil
+import time
 from pathlib import Path
 
 import pytest
@@ -36,6 +42,7 @@ EXPORT_FIXTURES = frozenset(
     }
 )
 KINDS_KEY = pytest.StashKey[dict]()  # nodeid -> the kind markers of every collected test
+CPU_KEY = pytest.StashKey[list]()  # (cpu s, wall s, phase, nodeid) of every test phase run
 
 
 def _folder(item: pytest.Item) -> str:
@@ -86,3 +93,48 @@ def source_cache(request):
         return root / key
 
     return entry
+
+
+# --- CPU seconds per test phase (--cpu-durations) ---------------------------------------------------
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption(
+        "--cpu-durations",
+        type=int,
+        default=0,
+        metavar="N",
+        help="list the N test phases that took the most CPU seconds (0: none)",
+    )
+
+
+def _cpu_seconds() -> float:
+    """User + system seconds of this process and of its children that have been waited for."""
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def _timed(phase: str):
+    @pytest.hookimpl(hookwrapper=True)
+    def hook(item: pytest.Item):
+        cpu, wall = _cpu_seconds(), time.perf_counter()
+        yield
+        rows = item.config.stash.setdefault(CPU_KEY, [])
+        rows.append((_cpu_seconds() - cpu, time.perf_counter() - wall, phase, item.nodeid))
+
+    return hook
+
+
+pytest_runtest_setup = _timed("setup")
+pytest_runtest_call = _timed("call")
+pytest_runtest_teardown = _timed("teardown")
+
+
+def pytest_terminal_summary(terminalreporter, config: pytest.Config) -> None:
+    n, rows = config.getoption("--cpu-durations"), sorted(config.stash.get(CPU_KEY, []), reverse=True)
+    if n <= 0 or not rows:
+        return
+    total = sum(r[0] for r in rows)
+    terminalreporter.write_sep("=", f"slowest {n} CPU durations (all phases: {total:.1f} CPU s)")
+    for cpu, wall, phase, nodeid in rows[:n]:
+        terminalreporter.write_line(f"{cpu:7.2f}s cpu {wall:7.2f}s wall {phase:<8} {nodeid}")
