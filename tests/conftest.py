@@ -8,8 +8,10 @@ Every test gets exactly one kind marker (registered in pyproject.toml), chosen i
   exporter (EXPORT_FIXTURES);
 - `unit`: the rest (the stand-in graphs of tests/runtime/dummy.py count as unit: they build in
   milliseconds).
-`slow` (a minute or more) is set by hand on the individual tests. `bash scripts/test.sh --fast` runs
-the unit tests that are not slow.
+`slow` (a minute or more) is set by hand on the individual tests. `heavy` (seconds of CPU: a
+full-size model built and run, a real sparc-init, training steps) is set here on the tests of
+HEAVY_TESTS. `bash scripts/test.sh --fast` runs the unit tests that are neither; the full suite runs
+every test.
 
 `--cpu-durations=N` lists the N test phases that took the most CPU seconds (this process and the
 subprocesses it waited for): on a shared machine these stay close to a quiet run's, where wall seconds
@@ -41,6 +43,23 @@ EXPORT_FIXTURES = frozenset(
         "custom_model",  # the sparc custom-op graph
     }
 )
+# Unit tests that `--fast` leaves to the full suite (a test module, or a node id without parameters):
+# each takes seconds of CPU, where most unit tests take milliseconds.
+HEAVY_TESTS = frozenset(
+    {
+        "tests/sparc/train/test_trainer.py",  # training steps of a Trainer in nearly every test
+        "tests/sparc/train/test_data.py::test_trainer_steps_over_pooled_recordings",
+        "tests/sparc/train/test_data.py::test_step_records_name_the_recording_of_their_frame",
+        "tests/sparc/train/test_denoising.py::test_resume_applies_a_new_backbone_learning_rate_multiplier",
+        "tests/sparc/train/test_denoising.py::test_a_training_step_with_denoising_logs_its_terms",
+        "tests/sparc/train/test_overfit.py::test_a_training_step_moves_every_camera_backbone_weight",
+        "tests/sparc/test_checkpoint.py::test_full_model_round_trip_reproduces_outputs_bit_exactly",
+        "tests/sparc/test_checkpoint.py::test_wrong_variant_checkpoint_names_the_mismatched_keys",
+        "tests/sparc/test_cli_init.py::test_seeded_init_is_bit_identical_for_a_seed_and_differs_across_seeds",
+        "tests/sparc/test_cli_init.py::test_bn_calibration_keeps_random_resnet101_features_in_fp16_range",
+        "tests/sparc/test_cli_init.py::test_sparc_init_same_seed_writes_identical_state_tensors",
+    }
+)
 KINDS_KEY = pytest.StashKey[dict]()  # nodeid -> the kind markers of every collected test
 CPU_KEY = pytest.StashKey[list]()  # (cpu s, wall s, phase, nodeid) of every test phase run
 
@@ -70,6 +89,12 @@ def kinds_of(item: pytest.Item) -> tuple[str, ...]:
     return explicit or (derived_kind(item),)
 
 
+def is_heavy(item: pytest.Item) -> bool:
+    """Whether HEAVY_TESTS names the test or its module."""
+    test = item.nodeid.split("[")[0]  # (the node id without the parameters)
+    return test in HEAVY_TESTS or test.split("::")[0] in HEAVY_TESTS
+
+
 @pytest.hookimpl(tryfirst=True)  # before `-m` deselects by the markers set here
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     recorded = config.stash.setdefault(KINDS_KEY, {})
@@ -77,6 +102,8 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         kinds = kinds_of(item)
         if not item.get_closest_marker(kinds[0]):
             item.add_marker(kinds[0])
+        if is_heavy(item):
+            item.add_marker(pytest.mark.heavy)
         recorded[item.nodeid] = kinds
 
 
