@@ -1,6 +1,9 @@
 """Overfit: a reduced tiny trained on the 2 keyframes of a generated scene detects its objects.
 
-About 0.25 s a step on 2 free cores (about 4 min), 0.35-1.3 s on a loaded machine. Marked `slow` (deselect with `-m "not slow"`)."""
+The overfit run keeps the camera backbone at its initial weights: at the test's 64x160 images the
+ResNet-18's backward and its AdamW update are most of a step (its 11M weights, not the pixels), and
+what the run pins is the rest of the loop (targets, matching, losses, memory, optimizer, schedule). That
+the backbone trains is the cheap test beside it. Marked `slow` (deselect with `-m "not slow"`)."""
 
 import numpy as np
 import pytest
@@ -12,12 +15,18 @@ from sparc.train.trainer import Trainer
 
 from .conftest import fast_config
 
-# 500 steps left one traffic cone 1.06 m off (seed 1); 700 put every object within 0.13 m on an AVX-512 CPU
-# but on an AVX2-only one (other kernels, another trajectory) left one at 0.29 m with score 0.16; 1000 hit
-# every object there with scores >= 0.85, within 0.02 m. Without query denoising: with the default 5
-# groups the 64-wide test model left one box 0.73 m off after 700 steps (denoising is for convergence at
-# full size; this test pins the matching path).
-STEPS, LR = 1000, 2e-3
+
+def _backbone(trainer) -> dict[str, torch.Tensor]:
+    return {k: v.detach().clone() for k, v in trainer.model.camera.backbone.named_parameters()}
+
+
+# With the backbone fixed (seed 1, an AVX2-only CPU, 1 thread): at step 400 of 600 one object was still
+# 0.65 m off; at step 600 every object was within 0.17 m with scores >= 0.82. A step costs about 0.16 CPU
+# s there, against 0.44 with the backbone trained, which needed 1000 steps (500 left one traffic cone
+# 1.06 m off; 700 left one at 0.29 m with score 0.16 on this CPU). Without query denoising: with the
+# default 5 groups the 64-wide test model left one box 0.73 m off after 700 steps (denoising is for
+# convergence at full size; this test pins the matching path).
+STEPS, LR = 600, 2e-3
 # The recipe these numbers were measured with: no augmentation or sensor dropout (an overfit test of the
 # matching path, not of generalisation) and alpha in the main group.
 PINNED_RECIPE = dict(
@@ -60,10 +69,13 @@ def test_overfit_two_frames_detects_every_object(tmp_path):
         warmup_steps=20,
         backbone_lr_mult=1.0,
         dn_groups=0,
-        threads=2,  # 0.25 s a step on 2 free cores against 0.41 on one
+        threads=1,  # the thread count STEPS was measured with (another one takes another trajectory)
         **PINNED_RECIPE,
     )
     trainer = Trainer(tc)
+    frozen = _backbone(trainer)
+    for p in trainer.model.camera.backbone.parameters():
+        p.requires_grad_(False)  # no gradient: backward stops at the backbone, AdamW skips its weights
     result = trainer.run()
     losses = [r.loss for r in result.records]
     assert np.mean(losses[-20:]) < 0.2 * np.mean(losses[:20])
@@ -72,3 +84,13 @@ def test_overfit_two_frames_detects_every_object(tmp_path):
             dist = np.linalg.norm(boxes[:, :3] - code[:3], axis=1)
             hit = (labels == label) & (dist < 0.5) & (scores > 0.5)
             assert hit.any(), f"class {label} at {code[:3]}: nearest {dist[labels == label].min():.2f} m"
+    assert all(torch.equal(v, frozen[k]) for k, v in _backbone(trainer).items())
+
+
+def test_a_training_step_moves_every_camera_backbone_weight(recording, tmp_path):
+    """The backbone the overfit run keeps fixed does train: one step changes each of its tensors."""
+    trainer = Trainer(fast_config(recording, tmp_path / "b.pt", steps=1))
+    before = _backbone(trainer)
+    trainer.run()
+    unchanged = [k for k, v in _backbone(trainer).items() if torch.equal(v, before[k])]
+    assert not unchanged, f"backbone weights a step left unchanged: {unchanged}"
