@@ -10,10 +10,11 @@
   onnx is already a runtime dependency, every existing export works unchanged, and the export keeps
   one file (and one hash) per graph.
 - Precision per graph: "fp32" (`INFERENCE_PRECISION_HINT` f32) or "bf16" (the bf16 hint: real bf16
-  arithmetic on AMX, of the FP32 graph). "best" runs, per graph, the fastest precision that passed the
-  OpenVINO validation recorded in the manifest (`sparc-export --backends openvino`). A graph that failed
-  on OpenVINO in every precision runs in ONNX Runtime (FP32) within this backend; `describe()` and the
-  latency report's title say so. Never silent.
+  arithmetic on AMX, of the FP32 graph). "best" runs, per graph, the fastest (runner, precision) that
+  passed validation, OpenVINO's (`sparc-export --backends openvino`) and ONNX Runtime's alike
+  (`choice.py`): a graph ONNX Runtime runs faster runs there, within this backend. A graph that failed
+  on OpenVINO in every precision runs in ONNX Runtime (FP32) too; `describe()` and the latency
+  report's title say which graph ran where, and why. Never silent.
 - Checked on this CPU: the export's verdict was made on the export machine, and OpenVINO compiles for
   the CPU it loads on, so each full-size graph planned on OpenVINO runs the export's stored check frame
   at load and is compared column by column with its torch FP32 reference (`openvino_check.py`; the
@@ -42,6 +43,15 @@ from sparc.runtime.engine.backends.base import (
     bucket_slots,
     fastest_passed,
 )
+from sparc.runtime.engine.backends.choice import (
+    OPENVINO,
+    OPENVINO_SOURCE,
+    ORT,
+    RUNNERS,
+    Candidate,
+    best_plan,
+    choose,
+)
 from sparc.runtime.engine.backends.openvino_check import Verdict, VerdictCache, cpu_id, run_check
 from sparc.runtime.engine.backends.ort_sessions import GraphSession, shared_buckets
 from sparc.runtime.engine.execution import CPU, ThreadBudget, cpu_cores
@@ -52,8 +62,8 @@ from sparc.spec import BUCKET_GRAPHS, GRAPH_NAMES, GraphSpec
 OV_PRECISIONS = ("fp32", "bf16", "int8")
 RUN_PRECISIONS = (*OV_PRECISIONS, "best")
 INFERENCE_PRECISION = {"fp32": "f32", "bf16": "bf16", "int8": "f32"}
-GRAPH_PRECISION = {"int8": "int8"}  # which exported graph an OpenVINO precision reads (else fp32)
-BACKEND_KEY = "openvino"  # the manifest's backend_validation key
+GRAPH_PRECISION = OPENVINO_SOURCE  # which exported graph an OpenVINO precision reads (else fp32)
+BACKEND_KEY = OPENVINO  # the manifest's backend_validation key
 UNCHECKED = "not checked on this CPU: the export stores no check frame (re-export to have it checked)"
 
 
@@ -160,34 +170,75 @@ class OvGraph:
         }
 
 
-def plan(manifest, precision: str) -> dict[str, dict]:
+def plan(manifest, precision: str, budget: ThreadBudget | None = None) -> dict[str, dict]:
     """Per graph {"runner": "openvino"|"ort", "precision", "reason"} from the recorded validation.
 
-    "best": the fastest (recorded ms) OpenVINO precision that passed, fp32 unless another is more than
-    BEST_MARGIN faster; an explicit precision runs when it
-    passed or was not validated, else the fastest that passed. A graph that passed in no precision runs
-    in ONNX Runtime FP32."""
+    "best": `choice.best_plan` over OpenVINO's and ONNX Runtime's passing records (re-timed on this CPU
+    at `budget`'s threads where it is not the export's), so a graph runs in ONNX Runtime where that is
+    faster; a graph without records in OpenVINO fp32. An explicit precision runs when it passed or was
+    not validated, else the fastest OpenVINO precision that passed. A graph that passed in no OpenVINO
+    precision runs in ONNX Runtime FP32."""
     if precision not in RUN_PRECISIONS:
         raise BackendError(f"--backend openvino --precision {precision!r}: use one of {RUN_PRECISIONS}")
+    if precision == "best":
+        return _best_plan(manifest, budget)
     records = manifest.backend_validation(BACKEND_KEY)
     out = {}
     for g in GRAPH_NAMES:
         rec = records.get(g, {})
         if not rec:
-            p = "fp32" if precision == "best" else precision
-            out[g] = {"runner": "openvino", "precision": p, "reason": "not validated on OpenVINO"}
+            out[g] = {"runner": "openvino", "precision": precision, "reason": "not validated on OpenVINO"}
             continue
         fastest = fastest_passed(rec, best_candidates(manifest, g, rec, GRAPH_PRECISION))
-        if precision != "best" and rec.get(precision, {}).get("passed", True):
+        if rec.get(precision, {}).get("passed", True):
             out[g] = {"runner": "openvino", "precision": precision, "reason": "requested, validated"}
         elif fastest:
-            p = fastest
-            why = "fastest that passed" + ("" if precision == "best" else f" ({precision} failed)")
-            out[g] = {"runner": "openvino", "precision": p, "reason": f"{why}: {rec[p]['ms']:.1f} ms"}
+            why = f"fastest that passed ({precision} failed)"
+            out[g] = {
+                "runner": "openvino",
+                "precision": fastest,
+                "reason": f"{why}: {rec[fastest]['ms']:.1f} ms",
+            }
         else:
-            fails = "; ".join(f"{p}: {r.get('worst', 'failed')}" for p, r in rec.items())
-            out[g] = {"runner": "ort", "precision": "fp32", "reason": f"failed on OpenVINO ({fails})"}
+            out[g] = {"runner": "ort", "precision": "fp32", "reason": f"failed on OpenVINO ({_fails(rec)})"}
     return out
+
+
+def _fails(rec: dict) -> str:
+    return "; ".join(f"{p}: {r.get('worst', 'failed')}" for p, r in rec.items())
+
+
+def _best_plan(manifest, budget: ThreadBudget | None) -> dict[str, dict]:
+    """`plan` for "best": the fastest passing (runner, precision) per graph (`choice.best_plan`)."""
+    from sparc.runtime.engine.backends.warmup import best_measure
+
+    budget = budget or ThreadBudget(dict.fromkeys(GRAPH_NAMES, cpu_cores()))
+    records = manifest.backend_validation(BACKEND_KEY)
+    steps = best_plan(manifest, RUNNERS[BACKEND_KEY], best_measure(manifest, budget))
+    out = {}
+    for g, step in steps.items():
+        rec = records.get(g, {})
+        if step is None and not rec:
+            out[g] = {"runner": "openvino", "precision": "fp32", "reason": "not validated on OpenVINO"}
+        elif step is None:
+            out[g] = {"runner": "ort", "precision": "fp32", "reason": f"failed on OpenVINO ({_fails(rec)})"}
+        else:
+            out[g] = step
+            if step["runner"] == ORT and rec:
+                failed = (
+                    ""
+                    if any(r.get("passed") for r in rec.values())
+                    else f"; failed on OpenVINO ({_fails(rec)})"
+                )
+                step["reason"] = "ONNX Runtime " + step["reason"] + failed
+    return out
+
+
+def _ort_fallback(step: dict) -> str:
+    """The ONNX Runtime precision a graph falls back to: best's fastest ONNX Runtime candidate, else fp32."""
+    ort = [Candidate(**c) for c in step.get("candidates", []) if c["runner"] == ORT]
+    chosen = choose(ort)
+    return "fp32" if chosen is None else chosen.precision
 
 
 class OpenVinoBackend(Backend):
@@ -201,7 +252,7 @@ class OpenVinoBackend(Backend):
             raise BackendError(f"--backend openvino reads the fp32 graphs; {manifest.path} has none")
         self.precision = precision
         self.budget = budget or ThreadBudget({g: cpu_cores() for g in GRAPH_NAMES})
-        self.plan = plan(manifest, precision)
+        self.plan = plan(manifest, precision, self.budget)
         self.version = ov.__version__
         self.cpu, self.cache = cpu_id(), VerdictCache()
         core = ov.Core()
@@ -214,14 +265,14 @@ class OpenVinoBackend(Backend):
     def _source(self, graph: str) -> str:
         """The exported precision whose graph file `graph` reads under the plan."""
         step = self.plan[graph]
-        return "fp32" if step["runner"] == "ort" else GRAPH_PRECISION.get(step["precision"], "fp32")
+        return step["precision"] if step["runner"] == ORT else GRAPH_PRECISION.get(step["precision"], "fp32")
 
     def _open(self, manifest, core, graph: str, points: int | None = None):
         """The planned runner of one graph (points: of that radar bucket): OpenVINO or ORT FP32."""
         threads = self.budget.intra.get(graph, cpu_cores())
         step, src = self.plan[graph], self._source(graph)
-        if step["runner"] == "ort":
-            return GraphSession(manifest, graph, "fp32", [CPU], threads, self.budget.spinning, points)
+        if step["runner"] == ORT:
+            return GraphSession(manifest, graph, src, [CPU], threads, self.budget.spinning, points)
         spec = manifest.graph_spec(graph, src, points)
         path = manifest.verify_graph(graph, src, points)  # SHA-256 against the manifest before loading
         return OvGraph(core, path, graph, spec, step["precision"], threads)
@@ -239,7 +290,7 @@ class OpenVinoBackend(Backend):
             return runner
         self.plan[graph] = {
             "runner": "ort",
-            "precision": "fp32",
+            "precision": _ort_fallback(step),
             "reason": f"OpenVINO {step['precision']} disagrees with the export's reference on this CPU "
             f"({self.cpu}): {verdict.reason}",
             "check": step["check"],

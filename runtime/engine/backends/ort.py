@@ -1,43 +1,46 @@
 """`OrtBackend`: the export's ONNX graphs in ONNX Runtime sessions (the edge path; no torch), and its "best"
-plan: per graph the fastest precision that passed the export's ONNX Runtime validation."""
+plan: per graph the fastest precision that passed the export's ONNX Runtime validation, timed on this CPU
+(`choice.best_plan`; re-timed by the warm-up where the CPU is not the export's)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from sparc.runtime.engine.backends.base import Backend, best_candidates, bucket_slots, fastest_passed
+from sparc.runtime.engine.backends.base import Backend, bucket_slots
+from sparc.runtime.engine.backends.choice import ORT, RUNNERS, best_plan
 from sparc.runtime.engine.backends.custom_ops import kernel_plan
 from sparc.runtime.engine.backends.ort_sessions import GraphSession, open_bucket_sessions, open_sessions
 from sparc.runtime.engine.execution import CPU, ThreadBudget, cpu_cores, resolve_providers
-from sparc.spec import GRAPH_NAMES, feature_dtype
+from sparc.spec import GRAPH_NAMES
 
-ORT_KEY = "ort"  # the manifest's backend_validation key of ONNX Runtime CPU's per-graph timings
+ORT_KEY = ORT  # the manifest's backend_validation key of ONNX Runtime CPU's per-graph timings
 # The precisions this backend runs ("best": per graph the fastest that passed validation).
 PRECISIONS = ("fp32", "fp16", "int8", "best")
 
 
-def ort_plan(manifest, precision: str, providers: list[str]) -> dict[str, dict]:
+def ort_plan(
+    manifest, precision: str, providers: list[str], budget: ThreadBudget | None = None
+) -> dict[str, dict]:
     """Per graph {"precision", "reason"} for ONNX Runtime. An explicit precision runs every graph.
-    "best" on the CPU provider: per graph `fastest_passed` of the export's ONNX Runtime timings
-    (`backend_validation.ort`, recorded by sparc-export's validation), among the precisions whose graphs
-    hand on FP32 features (fp32, int8: ORT CPU computes the fp16 graphs in FP32, never faster, and they
-    hand on float16) and `best_candidates`; fp32 without records or on another provider (nothing timed
-    there)."""
+    "best" on the CPU provider: per graph `choice.best_plan` among ONNX Runtime's passing records
+    (`backend_validation.ort`, recorded by sparc-export's validation; precisions whose graphs hand on FP32
+    features), re-timed on this CPU at `budget`'s threads where it is not the export's; fp32 without
+    records or on another provider (nothing timed there)."""
     if precision != "best":
         return {g: {"precision": precision, "reason": "requested"} for g in GRAPH_NAMES}
-    records = manifest.backend_validation(ORT_KEY)
     if providers != [CPU]:
         why = f"best on {providers[0]}: fp32 (the export's timings are ONNX Runtime CPU's)"
         return {g: {"precision": "fp32", "reason": why} for g in GRAPH_NAMES}
-    fp32_features = [p for p in manifest.precisions if feature_dtype(p) == "float32"]
+    from sparc.runtime.engine.backends.warmup import best_measure
+
+    budget = budget or ThreadBudget(dict.fromkeys(GRAPH_NAMES, cpu_cores()))
+    steps = best_plan(manifest, RUNNERS[ORT], best_measure(manifest, budget))
     out = {}
-    for g in GRAPH_NAMES:
-        rec = records.get(g, {})
-        p = fastest_passed(rec, best_candidates(manifest, g, fp32_features))
-        if p is None:
+    for g, step in steps.items():
+        if step is None:
             out[g] = {"precision": "fp32", "reason": "no ONNX Runtime timings in the manifest: fp32"}
         else:
-            out[g] = {"precision": p, "reason": f"fastest that passed: {rec[p]['ms']:.1f} ms"}
+            out[g] = {k: v for k, v in step.items() if k != "runner"}
     return out
 
 
@@ -56,7 +59,7 @@ class OrtBackend(Backend):
         self.precision = precision
         self.providers = resolve_providers(providers)
         self.budget = budget or ThreadBudget({g: cpu_cores() for g in GRAPH_NAMES})
-        self.plan = ort_plan(manifest, precision, self.providers)
+        self.plan = ort_plan(manifest, precision, self.providers, self.budget)
         per_graph = {g: s["precision"] for g, s in self.plan.items()}
         self.sessions: dict[str, GraphSession] = open_sessions(
             manifest, per_graph, self.providers, self.budget
