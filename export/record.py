@@ -1,8 +1,10 @@
-"""The export's manifest: the graph files, the checkpoint, the validation record, the backends' verdicts,
-the custom ops the graphs use and the versions of the tools that built them."""
+"""The export's manifest: the graph files, the checkpoint, the validation record, the backends' verdicts
+and times with the CPU they were measured on, `--precision best`'s choice per graph on that CPU, the
+custom ops the graphs use and the versions of the tools that built them."""
 
 from __future__ import annotations
 
+import json
 import platform
 import shutil
 import sys
@@ -12,9 +14,12 @@ from pathlib import Path
 import numpy as np
 import onnx
 
+from sparc.atomic import atomic_write
 from sparc.export import ops as sparc_onnx
 from sparc.export.checks import Report
-from sparc.runtime.engine.manifest import write_manifest
+from sparc.runtime.engine.backends.choice import OPENVINO, ORT, best_plan
+from sparc.runtime.engine.backends.openvino_check import cpu_id
+from sparc.runtime.engine.manifest import MANIFEST_NAME, Manifest, write_manifest
 from sparc.runtime.procstats import peak_rss_mb
 from sparc.spec import GRAPH_NAMES
 
@@ -110,4 +115,22 @@ def write_export_manifest(
         radar_buckets={p: b for p, b in opts.buckets.items() if p in published},
         check_data=opts.check_data,
         failed_precisions=failed,
+        export_cpu=cpu_id(),
     )
+    record_best(tmp)
+
+
+def best_choice(manifest: Manifest) -> dict[str, dict]:
+    """{graph: choice} of `--precision best` on the export's CPU: the fastest passing (runner, precision)
+    of every backend validated (`choice.best_plan` on the recorded times, the runtime's own rule)."""
+    runners = (OPENVINO, ORT) if manifest.backend_validation(OPENVINO) else (ORT,)
+    return {g: step for g, step in best_plan(manifest, runners).items() if step is not None}
+
+
+def record_best(export_dir: Path) -> None:
+    """Adds `best` (`best_choice`) to the manifest in `export_dir`, beside its times and export_cpu."""
+    manifest = Manifest.load(export_dir)
+    data = dict(manifest.data)
+    created = data.pop("created")
+    data.update(best=best_choice(manifest), created=created)
+    atomic_write(Path(export_dir) / MANIFEST_NAME, json.dumps(data, indent=2, sort_keys=False) + "\n")

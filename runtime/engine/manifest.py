@@ -29,8 +29,16 @@ Schema (format "sparc-export", format_version 1)::
       "failed_precisions": {"fp16": "why it failed validation"},  # optional: requested, not written
       "tools": {"torch": "2.13.0", "onnx": ..., "onnxruntime": ..., ...},
       "check_data": {graph: {"file": "check/<graph>.npz", "sha256": str, "frame": int}},  # optional
+      "export_cpu": "AMD EPYC ... [isa 3f2a...]",  # optional: the CPU the backend timings were taken on
+      "best": {graph: {"runner", "precision", "ms", "reason", "candidates": [...]}},  # optional
       "created": ISO-8601 UTC timestamp
     }
+
+`export_cpu` (optional; older exports lack it) names the CPU the `backend_validation` times were measured
+on (`backends/openvino_check.cpu_id`: model name and ISA flags); `--precision best` trusts those times
+on that CPU and re-times the candidates on any other (`backends/warmup.py`). `best` (optional) is what
+`--precision best` chose per graph on the export's CPU among every backend validated
+(`backends/choice.py`), for the reader: the runtime decides again from the records.
 
 `check_data` (optional; older exports lack it): per full-size FP32 graph one validation frame's inputs
 and the torch FP32 reference outputs (an .npz of "in.<name>" and "out.<name>" arrays), which the
@@ -224,6 +232,18 @@ class Manifest:
         not written (empty for an export without failures, and for manifests older than this field)."""
         failed = self.data.get("failed_precisions", {})
         return {str(p): str(why) for p, why in failed.items()} if isinstance(failed, dict) else {}
+
+    @property
+    def export_cpu(self) -> str | None:
+        """The CPU the export timed its graphs on (None for exports older than this field)."""
+        cpu = self.data.get("export_cpu")
+        return cpu if isinstance(cpu, str) and cpu else None
+
+    @property
+    def best(self) -> dict:
+        """{graph: {"runner", "precision", "ms", ...}}: `--precision best`'s choice on the export's CPU."""
+        best = self.data.get("best", {})
+        return dict(best) if isinstance(best, dict) else {}
 
     @property
     def tools(self) -> dict:
@@ -453,6 +473,7 @@ def write_manifest(
     radar_buckets: dict[str, dict[int, dict[str, str]]] | None = None,
     check_data: dict[str, dict] | None = None,
     failed_precisions: dict[str, str] | None = None,
+    export_cpu: str | None = None,
 ) -> Path:
     """Writes EXPORT_DIR/manifest.json atomically and returns its path.
 
@@ -464,6 +485,8 @@ def write_manifest(
     slots; their interfaces are sparc.spec's for `cfg` with max_radar_points = slots.
     check_data: {graph: {"file", "sha256", "frame"}} of the stored check frames (Manifest.check_data).
     failed_precisions: {precision: why} of requested precisions that failed validation (no graphs).
+    export_cpu: the CPU the backend_validation times were taken on (`best` is added by sparc-export's
+    record step, from the manifest written here).
     """
     if ops_mode not in OPS_MODES:
         raise ManifestError(f"ops_mode={ops_mode!r}: use one of {OPS_MODES}")
@@ -497,6 +520,7 @@ def write_manifest(
         "failed_precisions": dict(failed_precisions or {}),
         "tools": tools or {},
         **({"check_data": check_data} if check_data else {}),
+        **({"export_cpu": export_cpu} if export_cpu else {}),
         "created": created or _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
     }
     path = Path(export_dir) / MANIFEST_NAME

@@ -1,0 +1,224 @@
+"""The warm-up at run start: graphs timed on this CPU, for `--precision best` and `--schedule auto`.
+
+- `best` on another CPU than the export's (`Manifest.export_cpu`, model name and ISA flags as
+  `openvino_check.cpu_id` sees them; or an export that does not record its CPU): each passing
+  candidate of a graph with more than one is timed on the export's stored check frame (`best_measure`),
+  so the choice is this CPU's (`choice.best_plan`).
+- `auto`: each planned graph timed at 1 thread and at every core (`auto_schedule`), the schedule chosen
+  from that thread scaling for the run's objective (`schedules.choose_schedule`).
+
+A time is one untimed run and the median of WARMUP_RUNS timed ones, cached per CPU, runner version,
+graph file, precision and thread count in a small JSON file (`TimingCache`: TIMING_CACHE_ENV, else the
+user's cache folder), so only the first run of an export on a machine pays (tiny on a 2-core EPYC: some
+seconds per graph). An export without check frames (older ones) cannot be timed: `best` keeps the export's
+times and `auto` the default schedule, and describe() says so.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from sparc.atomic import atomic_write
+from sparc.runtime.engine.backends.choice import OPENVINO, OPENVINO_SOURCE, ORT, Candidate
+from sparc.runtime.engine.backends.openvino_check import cpu_id, load_check_frame
+from sparc.runtime.engine.execution import CPU, ThreadBudget, cpu_cores, default_budget, default_schedule
+from sparc.runtime.engine.manifest import ManifestError, cached_sha256
+from sparc.runtime.engine.schedules import Scaling, Schedule, ScheduleChoice, choose_schedule, objective_of
+from sparc.spec import GRAPH_NAMES
+
+TIMING_CACHE_ENV = "SPARC_TIMING_CACHE"  # path of the timing cache file (overrides the default)
+TIMING_CACHE_FILE = Path("sparc") / "timings.json"  # under $XDG_CACHE_HOME or ~/.cache
+WARMUP_RUNS = 2  # timed runs per configuration, after one untimed run
+
+
+def timing_cache_path() -> Path:
+    if os.environ.get(TIMING_CACHE_ENV):
+        return Path(os.environ[TIMING_CACHE_ENV])
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / TIMING_CACHE_FILE
+
+
+class TimingCache:
+    """{key: {"ms", "measured"}} in one JSON file; unreadable or unwritable: kept in this process only."""
+
+    def __init__(self, path: Path | None = None):
+        self.path = path or timing_cache_path()
+        try:
+            data = json.loads(self.path.read_text())
+            self.entries = data if isinstance(data, dict) else {}
+        except (OSError, ValueError):
+            self.entries = {}
+
+    def get(self, key: str) -> float | None:
+        e = self.entries.get(key)
+        ms = e.get("ms") if isinstance(e, dict) else None
+        return float(ms) if isinstance(ms, (int, float)) and ms > 0 else None
+
+    def put(self, key: str, ms: float) -> None:
+        now = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+        self.entries[key] = {"ms": round(float(ms), 3), "measured": now}
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write(self.path, json.dumps(self.entries, indent=1, sort_keys=True) + "\n")
+        except OSError:
+            pass  # a read-only cache costs the warm-up again next time, nothing else
+
+
+def time_call(run, feeds: dict[str, np.ndarray], runs: int = WARMUP_RUNS) -> float:
+    """ms of `run(feeds)`: one untimed run, then the median of `runs` timed ones."""
+    run(feeds)
+    times = []
+    for _ in range(max(1, runs)):
+        start = time.perf_counter()
+        run(feeds)
+        times.append((time.perf_counter() - start) * 1e3)
+    return float(np.median(times))
+
+
+def cpu_differs(manifest) -> bool:
+    """True when this CPU is not the one the export timed its graphs on (or the export does not say)."""
+    return manifest.export_cpu != cpu_id()
+
+
+def _versions(runner: str) -> str:
+    if runner == OPENVINO:
+        import openvino
+
+        return f"openvino {openvino.__version__}"
+    import onnxruntime
+
+    return f"onnxruntime {onnxruntime.__version__}"
+
+
+def _source(runner: str, precision: str) -> str:
+    """The exported precision whose graph file a (runner, precision) reads."""
+    return OPENVINO_SOURCE.get(precision, "fp32") if runner == OPENVINO else precision
+
+
+def open_runner(manifest, graph: str, runner: str, precision: str, threads: int, core=None):
+    """A full-size `graph` in `runner` at `precision` with `threads` intra-op threads (.run(feeds))."""
+    if runner == ORT:
+        from sparc.runtime.engine.backends.ort_sessions import GraphSession
+
+        return GraphSession(manifest, graph, precision, [CPU], threads, spinning=False)
+    from sparc.runtime.engine.backends.openvino import OvGraph, import_openvino
+
+    core = core or import_openvino().Core()
+    src = _source(runner, precision)
+    path = manifest.verify_graph(graph, src)
+    return OvGraph(core, path, graph, manifest.graph_spec(graph, src), precision, threads)
+
+
+class Warmup:
+    """Times (runner, precision, threads) of an export's graphs on their check frames, cached."""
+
+    def __init__(self, manifest, cache: TimingCache | None = None, runs: int = WARMUP_RUNS):
+        self.manifest, self.runs = manifest, runs
+        self.cpu, self.cache = cpu_id(), cache or TimingCache()
+
+    def key(self, graph: str, runner: str, precision: str, threads: int) -> str:
+        """The cache key of one time: this CPU, the runner's version, the graph file, precision, threads."""
+        sha = cached_sha256(self.manifest.graph_path(graph, _source(runner, precision)))
+        return (
+            f"{self.cpu} | {_versions(runner)} | graph {sha[:16]} | {runner} {precision} | {threads} threads"
+        )
+
+    def ms(self, graph: str, runner: str, precision: str, threads: int) -> float | None:
+        """ms of one call on this CPU; None when the export stores no check frame for `graph`."""
+        stored = self.manifest.check_data(graph)
+        if stored is None:
+            return None
+        key = self.key(graph, runner, precision, threads)
+        ms = self.cache.get(key)
+        if ms is None:
+            feeds, _ = load_check_frame(stored[0])
+            ms = time_call(
+                open_runner(self.manifest, graph, runner, precision, threads).run, feeds, self.runs
+            )
+            self.cache.put(key, ms)
+        return ms
+
+
+def best_measure(manifest, budget: ThreadBudget, warmup: Warmup | None = None):
+    """The `measure(graph, candidate)` of `choice.best_plan` for this run, or None where the export's
+    times stand (the export's CPU). Graphs with a single candidate are not timed (nothing to choose)."""
+    if not cpu_differs(manifest):
+        return None
+    warm = warmup or Warmup(manifest)
+    from sparc.runtime.engine.backends.choice import candidates
+
+    def measure(graph: str, c: Candidate) -> float | None:
+        if len(candidates(manifest, graph, (ORT, OPENVINO))) < 2:
+            return None
+        return warm.ms(graph, c.runner, c.precision, budget.intra.get(graph, cpu_cores()))
+
+    return measure
+
+
+def planned(manifest, backend: str, precision: str, providers: list[str]) -> dict[str, tuple[str, str]]:
+    """{graph: (runner, precision)} the backend would run (before OpenVINO's check on this CPU)."""
+    budget = ThreadBudget(dict.fromkeys(GRAPH_NAMES, cpu_cores()))
+    if backend == OPENVINO:
+        from sparc.runtime.engine.backends.openvino import plan
+
+        steps = plan(manifest, precision, budget)
+        return {g: (s["runner"], s["precision"]) for g, s in steps.items()}
+    from sparc.runtime.engine.backends.ort import ort_plan
+
+    return {g: (ORT, s["precision"]) for g, s in ort_plan(manifest, precision, providers, budget).items()}
+
+
+def auto_schedule(manifest, execution, providers: list[str], cores: int | None = None) -> ScheduleChoice:
+    """What `--schedule auto` runs: `choose_schedule` from each planned graph's times at 1 and all cores
+    for execution.objective; the default schedule, with the reason, where nothing can be timed (an
+    accelerator, --backend torch, an export without check frames)."""
+    cores = cores or cpu_cores()
+    objective = objective_of(execution.objective)
+    why = _untimeable(manifest, execution.backend, providers)
+    if why is None:
+        warm = Warmup(manifest)
+        steps = planned(manifest, execution.backend, execution.precision, providers)
+        scaling = {}
+        for g, (runner, prec) in steps.items():
+            one = warm.ms(g, runner, prec, 1)
+            many = one if cores == 1 else warm.ms(g, runner, prec, cores)
+            scaling[g] = Scaling(one, many, cores)
+        return choose_schedule(scaling, cores, objective)
+    schedule = default_schedule(providers, cores)
+    intra = default_budget(schedule.value, cores).intra
+    return ScheduleChoice(schedule, intra, objective, {}, f"{schedule.value}: the default ({why})")
+
+
+def _untimeable(manifest, backend: str, providers: list[str]) -> str | None:
+    """Why `auto` cannot time this run's graphs, None when it can."""
+    if any(p != CPU for p in providers):
+        return f"not timed on {providers[0]}"
+    if backend not in (ORT, OPENVINO):
+        return f"--backend {backend} is not timed"
+    if backend == OPENVINO:
+        from sparc.runtime.engine.backends.openvino import import_openvino
+
+        import_openvino()  # BackendError naming the extra when it is missing
+    try:
+        stored = [manifest.check_data(g) for g in GRAPH_NAMES]
+    except ManifestError as e:
+        return f"its check frames cannot be read: {e}"
+    if any(s is None for s in stored):
+        return "the export stores no check frames to time; re-export to have auto measured"
+    return None
+
+
+def auto_budget(choice: ScheduleChoice, threads: str | None, cores: int | None = None) -> ThreadBudget:
+    """The thread budget of an `auto` choice: its threads per graph, unless --threads names them."""
+    from sparc.runtime.engine.execution import parse_threads
+
+    budget = parse_threads(threads, choice.schedule.value, cores)
+    if threads:
+        return budget
+    return ThreadBudget(dict(choice.intra), spinning=choice.schedule == Schedule.SEQUENTIAL)
