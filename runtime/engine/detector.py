@@ -28,8 +28,9 @@ from pathlib import Path
 from sparc.config import SpaRCConfig
 from sparc.runtime.engine.backends import make_backend
 from sparc.runtime.engine.backends.base import Backend
+from sparc.runtime.engine.backends.warmup import auto_budget, auto_schedule
 from sparc.runtime.engine.detections import Detections
-from sparc.runtime.engine.execution import default_schedule, parse_threads, resolve_providers
+from sparc.runtime.engine.execution import parse_threads, resolve_providers
 from sparc.runtime.engine.manifest import Manifest
 from sparc.runtime.engine.options import DetectorConfig
 from sparc.runtime.engine.scheduler import FrameStatus, Runner
@@ -107,14 +108,17 @@ class Detector:
         manifest = Manifest.load(export_dir)
         ex = options.execution
         resolved = resolve_providers(list(ex.providers))
-        if ex.schedule == Schedule.AUTO:
-            ex = replace(ex, schedule=default_schedule(resolved))
+        auto = auto_schedule(manifest, ex, resolved) if ex.schedule == Schedule.AUTO else None
+        if auto is not None:  # measured: the schedule and its threads, with the reason for describe()
+            ex = replace(ex, schedule=auto.schedule)
             options = replace(options, execution=ex)
-        budget = parse_threads(ex.threads, ex.schedule)
+        budget = auto_budget(auto, ex.threads) if auto else parse_threads(ex.threads, ex.schedule)
         model = make_backend(
             ex.backend, manifest, ex.precision, providers=resolved, budget=budget, checkpoint=ex.checkpoint
         )
-        return cls(manifest, model, options)
+        det = cls(manifest, model, options)
+        det.schedule_choice = auto
+        return det
 
     # --- running --------------------------------------------------------------------------------
     @property
@@ -189,8 +193,10 @@ class Detector:
             self._loop.state.reset()
 
     def describe(self) -> dict:
-        """What runs, for a report: backend, precision, providers, threads, custom-op kernels."""
-        return self.backend.describe()
+        """What runs, for a report: backend, precision, providers, threads, custom-op kernels, and what
+        `auto` chose for the schedule and why (schedule_choice)."""
+        auto = self.schedule_choice
+        return {**self.backend.describe(), **({"schedule_choice": auto.to_dict()} if auto else {})}
 
     def close(self) -> None:
         """Releases the sessions (the Detector cannot run afterwards)."""
@@ -206,6 +212,7 @@ class Detector:
 
     # --- internals ------------------------------------------------------------------------------
     _last: Runner | None = None
+    schedule_choice = None  # the ScheduleChoice of schedule="auto" (from_export), None otherwise
 
     def _new_loop(self) -> _Loop:
         bound = self.options.telemetry.history_frames

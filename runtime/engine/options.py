@@ -16,7 +16,14 @@ from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 from sparc.runtime.engine.backends import BACKEND_PRECISIONS, BACKENDS
-from sparc.runtime.engine.schedules import SCHEDULES, Schedule, schedule_of
+from sparc.runtime.engine.schedules import (
+    OBJECTIVES,
+    SCHEDULES,
+    Objective,
+    Schedule,
+    objective_of,
+    schedule_of,
+)
 from sparc.runtime.engine.tracker import TrackerConfig
 from sparc.runtime.errors import RunError
 from sparc.runtime.io.errors import POLICIES
@@ -27,6 +34,7 @@ from sparc.runtime.preprocess.memory import DEFAULT_MAX_GAP_S
 # Every precision some backend runs, in ladder order (the --precision choices).
 PRECISIONS = tuple(dict.fromkeys(p for b in BACKENDS for p in BACKEND_PRECISIONS[b]))
 SCHEDULE_CHOICES = (Schedule.AUTO.value, *(s.value for s in SCHEDULES))
+OBJECTIVE_CHOICES = tuple(o.value for o in OBJECTIVES)
 
 
 def option(default: Any, help: str, *, flag: str | None = None, choices=None, metavar: str | None = None):
@@ -43,23 +51,35 @@ class ExecutionOptions:
     backend: str = option(
         "ort",
         "ort: the ONNX graphs in ONNX Runtime; openvino: the FP32 or INT8 graphs in OpenVINO on the CPU "
-        "(pip install 'sparc-deploy[openvino]'); torch: the checkpoint's torch modules on the same "
-        "preprocessed frames (reference detections and timings)",
+        "(pip install 'sparc-deploy[openvino]'), a graph OpenVINO cannot run (or, with --precision best, "
+        "runs slower) in ONNX Runtime; torch: the checkpoint's torch modules on the same preprocessed "
+        "frames (reference detections and timings)",
         choices=BACKENDS,
     )
     precision: str = option(
         "fp32",
         "ort: which exported graphs (fp32, fp16, int8); torch: fp32, fp16; openvino: fp32 or bf16 execution "
-        "of the fp32 graphs, or the int8 graphs; best: per graph the fastest precision that passed "
-        "validation on this backend",
+        "of the fp32 graphs, or the int8 graphs; best: per graph the fastest configuration that passed "
+        "validation, timed on this CPU (the export's times; re-timed at start on another CPU): --backend "
+        "restricts the engines, ort to ONNX Runtime's precisions, openvino to OpenVINO's and ONNX "
+        "Runtime's (the report says which graph ran where)",
         choices=PRECISIONS,
     )
     schedule: str = option(
         Schedule.AUTO.value,
         "sequential: one stage at a time; concurrent: camera and radar branches at once; pipelined: also "
-        "reads/preprocesses the next frame during inference; auto: the fastest for this machine "
-        "(pipelined on 2+ cores or a GPU)",
+        "reads/preprocesses the next frame during inference; auto: the one measured fastest for "
+        "--objective (each graph timed at 1 thread and every core, once per CPU; the report says why)",
         choices=SCHEDULE_CHOICES,
+    )
+    # latency by default for every run: boxes are used as soon as they come (a live run); pipelined only
+    # hides preprocessing in idle cores and makes each frame wait for the one ahead.
+    objective: str = option(
+        Objective.LATENCY.value,
+        "what --schedule auto makes fast: latency (each frame's boxes soonest: sequential or concurrent; "
+        "the default, for live and recorded runs alike) or throughput (frames per second over a recorded "
+        "run: pipelined where it hides preprocessing in idle cores)",
+        choices=OBJECTIVE_CHOICES,
     )
     threads: str | None = option(
         None,
@@ -192,6 +212,10 @@ def _check_execution(ex: ExecutionOptions) -> None:
             f"precision={ex.precision!r} with backend {ex.backend}: use one of "
             f"{list(BACKEND_PRECISIONS[ex.backend])}"
         )
+    try:
+        objective_of(ex.objective)
+    except ValueError as e:
+        raise RunError(str(e)) from e
     if ex.threads is not None and not isinstance(ex.threads, str):
         raise RunError(f"threads={ex.threads!r}: give a string, e.g. '2' or 'camera=1,radar=1,decoder=2'")
     if isinstance(ex.providers, str) or not all(isinstance(p, str) for p in ex.providers):

@@ -1,12 +1,21 @@
-"""The backends' tests keep the OpenVINO check's verdict cache in a temporary file, never the user's."""
+"""The backends' tests keep the OpenVINO check's verdict cache and the warm-up's timing cache in
+temporary files, never the user's."""
 
 import pytest
 
 from sparc.runtime.engine.backends.openvino_check import CACHE_ENV
+from sparc.runtime.engine.backends.warmup import TIMING_CACHE_ENV
 
 
 @pytest.fixture(autouse=True)
 def check_cache(tmp_path, monkeypatch):
     path = tmp_path / "openvino_checks.json"
     monkeypatch.setenv(CACHE_ENV, str(path))
+    return path
+
+
+@pytest.fixture(autouse=True)
+def timing_cache(tmp_path, monkeypatch):
+    path = tmp_path / "timings.json"
+    monkeypatch.setenv(TIMING_CACHE_ENV, str(path))
     return path
