@@ -67,8 +67,11 @@ RUN_PRECISIONS = (*OV_PRECISIONS, "best")
 INFERENCE_PRECISION = {"fp32": "f32", "bf16": "bf16", "int8": "f32"}
 GRAPH_PRECISION = OPENVINO_SOURCE  # which exported graph an OpenVINO precision reads (else fp32)
 BACKEND_KEY = OPENVINO  # the manifest's backend_validation key
-# Subnormal floats are flushed to zero (as in ONNX Runtime's sessions, ort_sessions.DENORMAL_AS_ZERO).
+# Subnormal floats are flushed to zero in these graphs (the decoder's softmaxes; as ONNX Runtime's
+# sessions do, ort_sessions.DENORMAL_AS_ZERO). Not in the radar encoder: OpenVINO 2026.5's CPU plugin
+# with the flush on gives radar_feats up to 3.6 off the ONNX reference there (ORT's flush does not).
 DENORMALS_OPTIMIZATION = "CPU_DENORMALS_OPTIMIZATION"
+FLUSH_DENORMAL_GRAPHS = ("fusion_decoder",)
 UNCHECKED = "not checked on this CPU: the export stores no check frame (re-export to have it checked)"
 
 
@@ -148,13 +151,15 @@ def read_graph(core, path, native: bool = True):
     return core.read_model(proto.SerializeToString())
 
 
-def compile_config(precision: str, threads: int) -> dict:
+def compile_config(precision: str, threads: int, graph: str = "") -> dict:
+    """The CPU plugin's settings for one graph (`graph`: its name; subnormals are flushed only in
+    FLUSH_DENORMAL_GRAPHS)."""
     return {
         "INFERENCE_NUM_THREADS": int(threads),
         "NUM_STREAMS": 1,
         "PERFORMANCE_HINT": "LATENCY",
         "INFERENCE_PRECISION_HINT": INFERENCE_PRECISION[precision],
-        DENORMALS_OPTIMIZATION: True,
+        DENORMALS_OPTIMIZATION: graph in FLUSH_DENORMAL_GRAPHS,
     }
 
 
@@ -167,7 +172,7 @@ class OvGraph:
         self.graph, self.spec, self.precision, self.threads = graph, spec, precision, threads
         try:
             self.compiled = core.compile_model(
-                read_graph(core, path), "CPU", compile_config(precision, threads)
+                read_graph(core, path), "CPU", compile_config(precision, threads, graph)
             )
         except BackendError:
             raise
@@ -373,7 +378,7 @@ def validation_runner(paths: dict[str, str], precision: str, threads: int = 2, t
     ov = import_openvino()
     core = ov.Core()
     compiled = {
-        g: core.compile_model(read_graph(core, p), "CPU", compile_config(precision, threads))
+        g: core.compile_model(read_graph(core, p), "CPU", compile_config(precision, threads, g))
         for g, p in paths.items()
     }
     requests = {g: c.create_infer_request() for g, c in compiled.items()}

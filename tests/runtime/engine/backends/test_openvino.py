@@ -252,7 +252,7 @@ def test_grouped_bag_sum_runs_as_an_openvino_operation_equal_to_its_onnx_body(tm
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
 
 
-def test_compiled_graphs_flush_subnormals_to_zero():
+def test_the_decoder_flushes_subnormals_to_zero_and_the_radar_encoder_does_not():
     from onnx import TensorProto, helper
 
     from sparc.runtime.engine.backends.openvino import DENORMALS_OPTIMIZATION, compile_config
@@ -262,7 +262,10 @@ def test_compiled_graphs_flush_subnormals_to_zero():
     graph = helper.make_graph([helper.make_node("Relu", ["x"], ["y"])], "relu", [x], [y])
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)])
     core = openvino.Core()
-    compiled = core.compile_model(
-        core.read_model(model.SerializeToString()), "CPU", compile_config("fp32", 1)
-    )
-    assert compiled.get_property(DENORMALS_OPTIMIZATION) is True
+    flags = {
+        g: core.compile_model(
+            core.read_model(model.SerializeToString()), "CPU", compile_config("fp32", 1, g)
+        ).get_property(DENORMALS_OPTIMIZATION)
+        for g in ("fusion_decoder", "radar_encoder")
+    }
+    assert flags == {"fusion_decoder": True, "radar_encoder": False}
