@@ -20,6 +20,8 @@ from sparc.runtime.engine.realtime import format_summary as realtime_line
 from sparc.runtime.engine.scheduler import views_dropped_summary
 from sparc.runtime.engine.status import Status
 from sparc.runtime.engine.timing import format_table
+from sparc.runtime.io.recording import TABLE_FORMATS
+from sparc.runtime.preprocess.memory import memory_events
 
 EXIT_OK, EXIT_SETUP, EXIT_ALL_FAILED, EXIT_STOPPED, EXIT_INTERRUPTED = 0, 2, 3, 4, 130
 
@@ -84,7 +86,7 @@ def report(args, s: RunSummary) -> dict:
         "machine": machine(),
         "data": {
             "dataroot": args.data,
-            "version": args.version,
+            "version": args.version if args.format in TABLE_FORMATS else None,  # a bag has no table folder
             "format": args.format,
             "split": args.split,
             "scenes": list(s.scenes),
@@ -99,6 +101,8 @@ def report(args, s: RunSummary) -> dict:
         "frames_total": s.total,
         "counts": s.counts(),
         "views_dropped": views_dropped_summary(s.frames),
+        # what the temporal memory did: frames carried, resets by kind (time and pose faults included)
+        "memory": memory_events(f.get("memory", "") for f in s.frames),
         "results": str(args.out),
         "latency": s.latency,
         "frames": s.frames,

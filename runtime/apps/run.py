@@ -239,13 +239,14 @@ def _sinks(args, stack: contextlib.ExitStack) -> list:
     return sinks
 
 
-def _pace(args, frames):
+def _pace(args, frames, det):
     """--realtime: the frames paced at the sensor rate (a RealtimeReplay); None without it."""
     if args.realtime is None:
         return None
     from sparc.runtime.engine.realtime import RealtimeConfig, RealtimeReplay
 
-    return RealtimeReplay(frames, RealtimeConfig(speed=args.realtime, deadline_ms=args.deadline_ms))
+    config = RealtimeConfig(speed=args.realtime, deadline_ms=args.deadline_ms, memory=det.memory_policy)
+    return RealtimeReplay(frames, config)
 
 
 def _live_sinks(args, stack: contextlib.ExitStack, det, replay) -> list:
@@ -312,7 +313,7 @@ def run(args) -> int:
     from sparc.runtime.engine.detector import Detector
     from sparc.runtime.engine.manifest import hash_seconds as manifest_hash_seconds
     from sparc.runtime.engine.trace import write_trace
-    from sparc.runtime.io.recording import TABLE_FORMATS, open_recording
+    from sparc.runtime.io.recording import open_recording
 
     check_outputs(args.out, args.latency, args.trace, args.tracks)  # never overwrite a foreign file
     det = Detector.from_export(args.export_dir, detector_config(args))
@@ -329,7 +330,7 @@ def run(args) -> int:
     )
     total = len(source) if args.max_frames is None else min(len(source), args.max_frames)
     frames = (f for i, f in zip(range(total), source))
-    replay = _pace(args, frames)
+    replay = _pace(args, frames, det)
     bar = tqdm(total=total, unit="frame", disable=True if args.no_progress else None, file=sys.stderr)
     with contextlib.ExitStack() as stack:
         stack.callback(det.close)
@@ -357,8 +358,6 @@ def run(args) -> int:
         summary.tracking, summary.tracking_line = det.tracker.stats.to_dict(), det.tracker.stats.summary()
     if args.trace:
         write_trace(args.trace, det.timings, {s.index: s.sample_token for s in statuses})
-    if args.format not in TABLE_FORMATS:
-        args.version = None  # a bag has no table folder: the report records no version
     return finish(args, summary)
 
 

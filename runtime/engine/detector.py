@@ -39,7 +39,7 @@ from sparc.runtime.engine.timing import Timings
 from sparc.runtime.engine.tracker import Tracker
 from sparc.runtime.errors import RunError
 from sparc.runtime.preprocess.camera import CameraPreprocessor
-from sparc.runtime.preprocess.memory import MemoryState
+from sparc.runtime.preprocess.memory import MemoryPolicy, MemoryState
 from sparc.runtime.preprocess.radar import RadarPreprocessor
 
 log = logging.getLogger(__name__)
@@ -126,6 +126,12 @@ class Detector:
         return self.manifest.export_dir
 
     @property
+    def memory_policy(self) -> MemoryPolicy:
+        """When the temporal memory is carried or reset (options.inputs: max_gap, max_speed,
+        max_yaw_rate); every frame of step() and run(), from any source, goes through it."""
+        return self.options.inputs.memory_policy()
+
+    @property
     def timings(self) -> Timings:
         """Per-stage spans of every frame run so far; `.summary()` is the table sparc-run prints."""
         return self._loop.timings
@@ -139,7 +145,8 @@ class Detector:
 
     def step(self, frame) -> Detections:
         """One frame in (from a recording or `Frame.from_arrays`), its detections out; the temporal
-        memory is carried from the previous step (reset at a scene start, a new scene or a gap).
+        memory is carried from the previous step (reset at a scene start, a new scene, and on a time or pose
+        fault of `memory_policy`, which is then reported on the frame).
         Runs every stage on the calling thread. Not reentrant (see the class docstring)."""
         with self._use():
             runner = self._runner((), Schedule.SEQUENTIAL)
@@ -210,7 +217,7 @@ class Detector:
     def _new_loop(self) -> _Loop:
         bound = self.options.telemetry.history_frames
         return _Loop(
-            MemoryState(self.backend.specs["fusion_decoder"], self.options.inputs.max_gap),
+            MemoryState(self.backend.specs["fusion_decoder"], policy=self.memory_policy),
             Timings(self.options.telemetry.warmup, history=bound),
             [] if bound is None else deque(maxlen=bound),
         )

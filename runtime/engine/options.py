@@ -22,7 +22,13 @@ from sparc.runtime.errors import RunError
 from sparc.runtime.io.errors import POLICIES
 from sparc.runtime.postprocess.submission import MAX_BOXES_PER_SAMPLE
 from sparc.runtime.preprocess.camera import DECODE_SCALES
-from sparc.runtime.preprocess.memory import DEFAULT_MAX_GAP_S
+from sparc.runtime.preprocess.memory import (
+    DEFAULT_MAX_GAP_S,
+    DEFAULT_MAX_SPEED_MPS,
+    DEFAULT_MAX_YAW_RATE_DPS,
+    MemoryPolicy,
+    StateError,
+)
 
 # Every precision some backend runs, in ladder order (the --precision choices).
 PRECISIONS = tuple(dict.fromkeys(p for b in BACKENDS for p in BACKEND_PRECISIONS[b]))
@@ -109,6 +115,21 @@ class InputOptions:
     max_gap: float = option(
         DEFAULT_MAX_GAP_S, "seconds between frames above which the temporal memory (and tracking) resets"
     )
+    max_speed: float = option(
+        DEFAULT_MAX_SPEED_MPS,
+        "m/s: an ego pose that moved faster than this since the previous frame is a pose jump (a "
+        "relocalisation, a broken pose): the memory resets and the frame is reported degraded",
+        metavar="M_PER_S",
+    )
+    max_yaw_rate: float = option(
+        DEFAULT_MAX_YAW_RATE_DPS,
+        "deg/s: an ego rotation faster than this since the previous frame is a pose jump (memory reset)",
+        metavar="DEG_PER_S",
+    )
+
+    def memory_policy(self) -> MemoryPolicy:
+        """The temporal memory's carry/reset policy these options give."""
+        return MemoryPolicy(self.max_gap, self.max_speed, self.max_yaw_rate)
 
 
 @dataclass(frozen=True)
@@ -205,6 +226,10 @@ def _check_inputs(inp: InputOptions) -> None:
         raise RunError(f"decode={inp.decode!r}: use one of {list(DECODE_SCALES)}")
     if not inp.max_gap > 0:
         raise RunError(f"max_gap={inp.max_gap}: use a positive number of seconds")
+    try:
+        inp.memory_policy().check()
+    except StateError as e:
+        raise RunError(f"max_speed={inp.max_speed}, max_yaw_rate={inp.max_yaw_rate}: {e}") from e
     if not inp.intrinsic_scale > 0:
         raise RunError(f"intrinsic_scale={inp.intrinsic_scale}: use a positive factor")
 

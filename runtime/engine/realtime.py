@@ -11,15 +11,16 @@ sweep and the keyframe itself) has been "recorded": at `base_wall + (stamp - bas
 `next()` waits until the next frame is available; when the run is behind, it takes the latest available
 frame and skips (counts) the older ones, which the detector never sees. The temporal memory needs
 nothing more: it takes dt and the ego motion from the timestamps and poses of the frames it does run, so
-a skipped frame lengthens dt (and a skip longer than the memory's max gap resets it, as a gap does).
+a skipped frame lengthens dt (and a skip longer than the memory's max gap resets it, as a gap does, and
+is reported on the frame; the same `MemoryPolicy` judges the replayed and the recorded time steps).
 
 End-to-end latency of a frame: `ready()` (its detections handed on, after the sinks) minus the time it
 became available, on the replay clock; a deadline miss when it exceeds the deadline (by default the
 recording's frame period at SPEED, the median interval between consecutive frames of a scene).
 
 The replay clock restarts (the frame is due one frame period after the previous one instead of at its
-recorded stamp) at a new scene, when time goes backwards and when the stamp jumps further ahead than
-`max_gap_s`: scenes recorded hours apart replay back to back. The clock is injectable (`Clock`):
+recorded stamp) at a new scene and at a step the memory policy calls a time fault (time going back, a
+repeated stamp, a jump further ahead than its `max_gap_s`): scenes recorded hours apart replay back to back. The clock is injectable (`Clock`):
 `WallClock` for a real replay, `SimulatedClock` for tests, where a fake backend advances the time.
 Under the pipelined schedule the prefetch thread picks the next frame while the current one is
 inferred, and the read stage of a frame holds its wait for the sensor data (`sensor_wait`).
@@ -37,7 +38,7 @@ from typing import Protocol
 
 from sparc.runtime.engine.timing import stats_ms
 from sparc.runtime.errors import RunError
-from sparc.runtime.preprocess.memory import DEFAULT_MAX_GAP_S
+from sparc.runtime.preprocess.memory import MemoryPolicy
 
 
 class Clock(Protocol):
@@ -86,8 +87,9 @@ class RealtimeConfig:
     speed: float = 1.0  # replay rate: 1 = as recorded, 2 = twice as fast
     # end-to-end latency above this is a deadline miss; None: the recording's frame period / speed
     deadline_ms: float | None = None
-    # a sensor-time jump ahead larger than this restarts the replay clock instead of waiting it out
-    max_gap_s: float = DEFAULT_MAX_GAP_S
+    # the detector's memory policy (Detector.memory_policy): a step it calls a time fault (time going
+    # back, a repeated stamp, a gap above its max_gap_s) restarts the replay clock instead of waiting it out
+    memory: MemoryPolicy = MemoryPolicy()
 
     def check(self) -> RealtimeConfig:
         if not self.speed > 0:
@@ -236,7 +238,7 @@ class RealtimeReplay:
             s.base_wall, s.base_stamp_us = self.clock.now(), stamp
         else:
             step_s = (stamp - s.last.stamp_us) * 1e-6
-            if scene != s.last_scene or step_s <= 0 or step_s > self.config.max_gap_s:
+            if scene != s.last_scene or self.config.memory.time_fault(step_s) is not None:
                 s.base_wall = s.last.due_s + (s.period_s() or 0.0) / self.config.speed
                 s.base_stamp_us = stamp
             else:

@@ -254,10 +254,8 @@ class Runner:
                 return []
         status.memory = info.to_dict()["memory"]
         status.views_dropped = views_dropped
-        if info.reset_reason and info.reset_reason.startswith("timestamp"):
-            work.issues["decode"].append(
-                StageIssue("memory_reset", f"memory {status.memory}", "memory reset")
-            )
+        if info.fault is not None:  # a time or pose fault (MemoryPolicy) reset the memory
+            work.issues["decode"].append(info.fault)
         if poisoned:
             work.issues["decode"].append(StageIssue("memory_nan", poisoned, "memory reset"))
         work.arrays.update(outs)

@@ -26,6 +26,7 @@ class WorkerSpec:
     version: str
     format: str = "nuscenes"
     on_error: str = "degrade"
+    topics: str | None = None  # --format rosbag2 / mcap-foxglove: the topic mapping YAML (None: the default)
 
 
 @dataclass(frozen=True)

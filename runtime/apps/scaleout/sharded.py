@@ -278,11 +278,14 @@ def run_sharded(args) -> int:
         scenes=args.scenes,
         format=args.format,
         on_error=args.on_error,
+        topics=args.topics,
     )
     tasks = plan(source, args.max_frames)
     total = sum(t.frames for t in tasks)
     config = detector_config(args).with_overrides(threads=threads)
-    spec = WorkerSpec(str(args.export_dir), config, str(args.data), args.version, args.format, args.on_error)
+    spec = WorkerSpec(
+        str(args.export_dir), config, str(args.data), args.version, args.format, args.on_error, args.topics
+    )
     pool = _pool(args, spec, threads)
     bar = tqdm(total=total, unit="frame", disable=True if args.no_progress else None, file=sys.stderr)
     t0 = time.perf_counter()
@@ -325,6 +328,7 @@ def _summary(args, sharded: Sharded, manifest, source, ended: str, wall: float, 
     if args.tracks is not None:
         stats = sharded.tracking()
         summary.tracking, summary.tracking_line = stats.to_dict(), stats.summary()
+    summary.extra["repeat"] = 1  # as a single run's report: workers run each scene once
     summary.extra["scaleout"] = {
         "mode": sharded.pool.kind,
         "ray": args.ray,

@@ -44,7 +44,13 @@ def run_scene(det, spec: WorkerSpec, task: SceneTask, progress=None) -> SceneRes
     if det.tracker is not None:  # the scene's own tracker: ids from 1 (renamed at the merge), its stats
         det.tracker = Tracker(det.tracker.config)
     source = open_recording(
-        spec.data, spec.version, config=det, scenes=[task.name], format=spec.format, on_error=spec.on_error
+        spec.data,
+        spec.version,
+        config=det,
+        scenes=[task.name],
+        format=spec.format,
+        on_error=spec.on_error,
+        topics=spec.topics,
     )
     sink, first, stopped = _Collect(), len(det.statuses), None
     frames = itertools.islice(iter(source), task.frames)

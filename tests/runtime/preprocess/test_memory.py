@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from sparc.config import reduced_config
-from sparc.runtime.preprocess.memory import MemoryState, StateError
+from sparc.runtime.preprocess.memory import MemoryPolicy, MemoryState, StateError, memory_events
 from sparc.spec import fusion_decoder_spec
 
 
@@ -113,3 +113,91 @@ def test_memory_with_nan_is_not_carried(dummy, spec):
     feeds, info = state.feeds(f1)
     assert feeds["prev_exists"].tolist() == [0.0] and not np.any(feeds["mem_embed"])
     assert "NaN" in info.reset_reason
+
+
+# --- MemoryPolicy on synthetic stamps and poses -------------------------------------------------
+def _pose(x: float = 0.0, yaw_deg: float = 0.0) -> np.ndarray:
+    pose = np.eye(4)
+    c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
+    pose[:2, :2] = [[c, -s], [s, c]]
+    pose[0, 3] = x
+    return pose
+
+
+@pytest.mark.parametrize(
+    ("dt_s", "kind", "text"),
+    [
+        (-0.5, "time_back", "time went back 0.500 s"),
+        (0.0, "time_repeat", "timestamp repeated"),
+        (2.5, "time_gap", "time gap 2.500 s > 2 s"),
+    ],
+)
+def test_policy_names_each_time_fault(dt_s, kind, text):
+    got_kind, reason = MemoryPolicy().time_fault(dt_s)
+    assert got_kind == kind and reason.startswith(text)
+
+
+def test_policy_accepts_a_normal_step_and_motion():
+    policy = MemoryPolicy()
+    assert policy.time_fault(0.5) is None
+    assert policy.pose_fault(_pose(), _pose(x=15.0, yaw_deg=20.0), 0.5) is None  # 30 m/s, 40 deg/s
+
+
+def test_policy_calls_a_translation_beyond_max_speed_a_pose_jump():
+    policy = MemoryPolicy(max_speed_mps=40.0, slack_m=0.5)
+    assert policy.pose_fault(_pose(), _pose(x=20.4), 0.5) is None
+    kind, text = policy.pose_fault(_pose(), _pose(x=20.6), 0.5)
+    assert kind == "pose_jump" and "20.6 m in 0.500 s (limit 20.5 m)" in text
+
+
+def test_policy_calls_a_rotation_beyond_max_yaw_rate_a_pose_jump():
+    policy = MemoryPolicy(max_yaw_rate_dps=60.0, slack_deg=2.0)
+    assert policy.pose_fault(_pose(), _pose(yaw_deg=31.0), 0.5) is None
+    assert policy.pose_fault(_pose(), _pose(yaw_deg=33.0), 0.5)[0] == "pose_jump"
+
+
+def test_policy_with_a_non_positive_limit_is_a_state_error():
+    with pytest.raises(StateError, match="max_speed_mps"):
+        MemoryPolicy(max_speed_mps=0.0).check()
+
+
+@pytest.mark.parametrize(
+    ("shift_us", "move_m", "kind"),
+    [
+        (-1_000_000, 0.0, "memory_time_back"),
+        (-500_000, 0.0, "memory_time_repeat"),
+        (0, 500.0, "memory_pose_jump"),
+    ],
+)
+def test_a_fault_resets_the_memory_and_is_reported(dummy, spec, shift_us, move_m, kind):
+    state = MemoryState(spec)
+    f0, f1 = _frames(dummy, 2)
+    f1.timestamp_us += shift_us
+    f1.ego2global[0, 3] += move_m
+    state.commit(f0, _new_outputs(spec, 1.0))
+    feeds, info = state.feeds(f1)
+    assert feeds["prev_exists"].tolist() == [0.0] and not np.any(feeds["mem_embed"])
+    assert info.fault.kind == kind and str(info.fault).startswith("memory reset: ")
+    assert info.to_dict()["memory"] == f"reset ({info.reset_reason})"
+
+
+def test_a_scene_start_is_a_reset_but_not_a_fault(dummy, spec):
+    state = MemoryState(spec)
+    f0, f1 = _frames(dummy, 2)
+    f1.scene_start = True
+    f1.ego2global[0, 3] += 500.0  # a new drive starts anywhere
+    state.commit(f0, _new_outputs(spec, 1.0))
+    info = state.feeds(f1)[1]
+    assert not info.prev_exists and info.fault is None
+
+
+def test_memory_events_count_carried_frames_and_resets_by_kind():
+    texts = ["reset (scene start)", "carried", "carried", "reset (time went back 0.500 s)", "not run"]
+    texts += ["reset (ego pose jumped 50.0 m in 0.500 s (limit 35.5 m))", "reset (time gap 3.000 s > 2 s)"]
+    assert memory_events(texts) == {
+        "carried": 2,
+        "scene_start": 1,
+        "time_back": 1,
+        "time_gap": 1,
+        "pose_jump": 1,
+    }
