@@ -152,22 +152,6 @@ def _runner_outputs(export, rec, frames_filter, max_gap=2.0, keep=DECODER_OUTS, 
     return outs, runner.statuses, det.manifest
 
 
-def test_long_time_gap_resets_the_memory(tiny_export, small_recording):
-    first_scene = lambda frames: [f for f in frames if f.scene_name == "scene-0001"]  # noqa: E731
-    gapped, statuses, _ = _runner_outputs(tiny_export, small_recording, first_scene, max_gap=0.1)
-    assert all(s.memory.startswith("reset") for s in statuses)
-
-    def third_alone(frames):
-        f = first_scene(frames)[2]
-        f.scene_start = True
-        return [f]
-
-    alone, _, _ = _runner_outputs(tiny_export, small_recording, third_alone)
-    (token,) = alone
-    for name in DECODER_OUTS:
-        np.testing.assert_array_equal(gapped[token][name], alone[token][name])
-
-
 def test_ort_and_torch_backends_agree_frame_by_frame(tiny_export, small_recording):
     """Same frames, same preprocessing, each backend with its own memory: every graph output of every
     frame within the exporter's FP32 tolerance (top-k rows matched as the export validation does)."""

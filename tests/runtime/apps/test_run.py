@@ -215,6 +215,12 @@ def test_repeat_writes_one_submission_entry_per_sample(repeat_run):
     assert list(results["results"]) == [f["sample_token"] for f in report["frames"] if f["loop"] == 0]
 
 
+def test_report_counts_what_the_memory_did_over_the_frames(repeat_run):
+    report, _ = repeat_run
+    starts = len({(f["loop"], f["scene"]) for f in report["frames"]})  # every scene of every pass
+    assert report["memory"] == {"carried": len(report["frames"]) - starts, "scene_start": starts}
+
+
 def test_frame_report_records_the_process_rss_mb(repeat_run):
     report, _ = repeat_run
     assert all(f["rss_mb"] > 0 for f in report["frames"])

@@ -3,6 +3,7 @@ frames; errors are typed; bad input degrades a frame and names the sensor."""
 
 from __future__ import annotations
 
+import copy
 import json
 import logging
 
@@ -230,3 +231,66 @@ def test_detector_warns_once_when_visible_views_are_dropped(
     warned = [r.getMessage() for r in caplog.records if r.name == "sparc.runtime.engine.detector"]
     assert len(warned) == 1 and "frame 1" in warned[0] and "3 perspective-aggregation" in warned[0]
     assert "max_views_per_point=2" in warned[0]
+
+
+# --- the temporal memory under time and pose faults on a recording --------------------------------
+def _moved(frame, dt_us: int = 0, dx_m: float = 0.0, scene: str = "", start: bool | None = None):
+    """A copy of `frame` with every stamp shifted by dt_us and every global pose moved dx_m along x, so
+    its inputs in the reference frame are the same; scene: a new scene name/token (a test segment)."""
+    f = copy.deepcopy(frame)
+    move = np.eye(4)
+    move[0, 3] = dx_m
+    f.timestamp_us += dt_us
+    f.ego2global = move @ f.ego2global
+    for record in [c for c in f.cameras if c is not None] + list(f.radars):
+        record.timestamp_us += dt_us
+        record.ego2global = move @ record.ego2global
+    if scene:
+        f.scene_name = f.scene_token = scene
+        f.sample_token = f"{scene}-{f.sample_token}"
+    if start is not None:
+        f.scene_start = start
+    return f
+
+
+def _faulted(f0, f1, f2, fault: str) -> list:
+    """Three frames of one scene with `fault` at the second; the third keeps its step from the second."""
+    shift = {
+        "time_back": f0.timestamp_us - 500_000 - f1.timestamp_us,  # 0.5 s before the first
+        "time_repeat": f0.timestamp_us - f1.timestamp_us,
+        "time_gap": 5_000_000,
+        "pose_jump": 0,
+    }[fault]
+    dx = 200.0 if fault == "pose_jump" else 0.0  # 200 m in 0.5 s: a relocalisation, not driving
+    return [_moved(f0, scene=fault)] + [_moved(f, shift, dx, scene=fault) for f in (f1, f2)]
+
+
+MEMORY_FAULTS = {
+    "time_back": "memory reset: time went back 0.500 s",
+    "time_repeat": "memory reset: timestamp repeated",
+    "time_gap": "memory reset: time gap 5.",
+    "pose_jump": "memory reset: ego pose jumped 20",  # 200 m and the drive's own step
+}
+
+
+def test_time_and_pose_faults_are_reported_and_the_frames_after_equal_a_fresh_start(
+    dummy_det, small_recording
+):
+    """A time gap, time going back, a repeated stamp and a pose jump, each at the second frame of a
+    segment: reported on that frame (degraded, memory reset), the next frame carried, and both equal to
+    a run that starts fresh at the faulted frame."""
+    frames = [f for f in _recording(dummy_det, small_recording) if f.scene_name == "scene-0001"]
+    segments = [_faulted(*frames[:3], fault) for fault in MEMORY_FAULTS]
+    faulted = list(dummy_det.run([f for seg in segments for f in seg]))
+    dummy_det.reset()
+    fresh = list(dummy_det.run([_moved(f, start=i == 0) for seg in segments for i, f in enumerate(seg[1:])]))
+    for k, (fault, text) in enumerate(MEMORY_FAULTS.items()):
+        hit, after = faulted[3 * k + 1], faulted[3 * k + 2]
+        assert hit.status == Status.DEGRADED and hit.memory.startswith("reset (")
+        assert [i.kind for i in hit.issues if i.kind.startswith("memory_")] == [f"memory_{fault}"]
+        assert any(r.startswith(text) for r in hit.reasons), hit.reasons
+        assert after.memory == "carried"
+        for got, want in zip((hit, after), fresh[2 * k : 2 * k + 2]):
+            np.testing.assert_allclose(got.scores, want.scores, atol=1e-6)
+            np.testing.assert_allclose(got.boxes, want.boxes, atol=1e-5)
+            np.testing.assert_array_equal(got.labels, want.labels)
