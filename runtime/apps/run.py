@@ -67,17 +67,21 @@ def build_parser() -> argparse.ArgumentParser:
 def _recording_arguments(data) -> None:
     add_recording_arguments(
         data,
-        data_help="dataset root (holds VERSION/ and samples/, sweeps/), or a ROS 2 bag with --format rosbag2",
+        data_help="dataset root (holds VERSION/ and samples/, sweeps/), a ROS 2 bag with --format rosbag2, or "
+        "a Foxglove MCAP file with --format mcap-foxglove",
         formats=FORMATS,
         format_help="recording format (tables, channels, radar files); rosbag2: --data is a ROS 2 bag (MCAP or "
-        "sqlite3; pip install 'sparc-deploy[ros]')",
+        "sqlite3; pip install 'sparc-deploy[ros]'), a Foxglove protobuf MCAP file is detected and read too; "
+        "mcap-foxglove: --data must be a Foxglove protobuf MCAP file (foxglove.CompressedImage/RawImage, "
+        "PointCloud, CameraCalibration, FrameTransform(s); pip install 'sparc-deploy[foxglove]'), else an "
+        "error says why",
     )
     data.add_argument(
         "--topics",
         default=None,
         metavar="TOPICS.yaml",
-        help="--format rosbag2: the topic mapping of the rig (default: the nuScenes rig as sparc-convert "
-        "writes it)",
+        help="--format rosbag2 / mcap-foxglove: the topic mapping of the rig (default: the nuScenes rig as "
+        "sparc-convert writes it)",
     )
     data.add_argument(
         "--max-frames", type=int, default=None, help="stop after this many frames (of all --repeat passes)"

@@ -5,8 +5,10 @@
         det.step(frame)
 
 Formats: "nuscenes" (sources/nuscenes.py: the 13 JSON tables, 18-field radar PCDs), "truckscenes"
-(sources/truckscenes.py) and "rosbag2" (sources/rosbag.py: a ROS 2 bag, DATAROOT the bag, `topics` a
-topic-mapping YAML or None for the nuScenes rig; VERSION unused). The result is the source itself:
+(sources/truckscenes.py), "rosbag2" (io/rosbag: a ROS 2 bag, DATAROOT the bag, `topics` a
+topic-mapping YAML or None for the nuScenes rig; VERSION unused; a Foxglove protobuf MCAP file is
+detected and read too) and "mcap-foxglove" (the same reader, DATAROOT must be a Foxglove protobuf
+MCAP file). The result is the source itself:
 iterable (frames in time order, scene by scene), `len()` frames, `scene_names`, and `RADAR_LAYOUT` (the
 sweep layout the radar preprocessor reads). A recording that cannot be opened raises `RecordingError` naming it and the reason.
 
@@ -25,8 +27,9 @@ from sparc.config import SpaRCConfig
 from sparc.runtime.errors import RecordingError
 from sparc.runtime.io.errors import InputError, SelectionError
 
-FORMATS = ("nuscenes", "truckscenes", "rosbag2")
+FORMATS = ("nuscenes", "truckscenes", "rosbag2", "mcap-foxglove")
 TABLE_FORMATS = ("nuscenes", "truckscenes")  # the formats read from a table folder DATAROOT/VERSION
+BAG_FORMATS = ("rosbag2", "mcap-foxglove")  # DATAROOT is one file or bag, read with a topic mapping
 
 
 def open_recording(
@@ -56,11 +59,14 @@ def open_recording(
 
 def source_class(format: str) -> type:
     """The reader class of a recording format (one of FORMATS): NuScenesSource, TruckScenesSource or
-    RosbagSource. The table formats take (dataroot, version, ...), a bag (path, topic mapping, ...)."""
+    RosbagSource (FoxgloveSource for mcap-foxglove). The table formats take (dataroot, version, ...), a
+    bag (path, topic mapping, ...)."""
     if format not in FORMATS:
         raise RecordingError(f"format={format!r}: use one of {list(FORMATS)}")
     if format == "rosbag2":
         from sparc.runtime.io.rosbag.source import RosbagSource as Source
+    elif format == "mcap-foxglove":
+        from sparc.runtime.io.rosbag.source import FoxgloveSource as Source
     elif format == "truckscenes":
         from sparc.runtime.io.truckscenes import TruckScenesSource as Source
     else:
@@ -74,11 +80,13 @@ def _open(dataroot, version, config, split, scenes, format, on_error, topics):
     if not isinstance(cfg, SpaRCConfig):
         raise RecordingError(f"config={type(config).__name__}: pass the model's SpaRCConfig or a Detector")
     Source = source_class(format)
-    if format == "rosbag2":
-        where, what = topics, f"the ROS 2 bag {dataroot}"  # a bag: its topic mapping, not a table version
+    if format in BAG_FORMATS:
+        where, what = topics, f"the {format} recording {dataroot}"  # its topic mapping, not a table version
     else:
         if topics is not None:
-            raise RecordingError(f"topics={topics!r}: a topic mapping is for format='rosbag2'")
+            raise RecordingError(
+                f"topics={topics!r}: a topic mapping is for format {' or '.join(BAG_FORMATS)}"
+            )
         where, what = version, f"the recording at {dataroot} ({version})"
     try:
         return Source(

@@ -4,6 +4,9 @@ Channels (protobuf Foxglove schemas unless said otherwise), each message at its 
 
 - /sparc/camera/<CHANNEL>/image (foxglove.CompressedImage, frame_id <CHANNEL>): the recorded JPEG/PNG bytes
   as they are (a live array image is JPEG-encoded once);
+- /sparc/camera/<CHANNEL>/calibration (foxglove.CameraCalibration, frame_id <CHANNEL>): the image's
+  intrinsics K (and P = [K | 0]), width and height, so the 3D panel draws the camera's frustum and an
+  image panel projects the 3D scene onto it;
 - /sparc/camera/<CHANNEL>/annotations (foxglove.ImageAnnotations): per shown box its 12 projected edges (a
   LINE_LIST in its class colour, clipped in front of the camera as in the PNG renders) and a label;
 - /sparc/radar (foxglove.PointCloud, frame_id map): every radar point the model gets (all sweeps), fields
@@ -44,6 +47,7 @@ import numpy as np
 
 from sparc.calib import matrix_to_quat
 from sparc.runtime.errors import SparcRuntimeError
+from sparc.runtime.preprocess.camera import jpeg_size
 from sparc.runtime.viz.render import (
     CLASS_BGR,
     MIN_SCORE,
@@ -294,6 +298,41 @@ def compressed_image(m, cam):
     )
 
 
+def camera_calibration(m, cam):
+    """The camera's CameraCalibration (K, P = [K | 0], no distortion: the model reads rectified images)
+    at the size of the image published with it; None when that size is unknown or is not the recorded
+    one (the recorded intrinsics do not fit that image: the frame report names the camera)."""
+    size = image_size_of(cam.data)
+    if size is None or (cam.image_size is not None and tuple(cam.image_size) != size):
+        return None
+    k = np.asarray(cam.intrinsic, dtype=np.float64)  # (3, 3)
+    p = np.concatenate([k, np.zeros((3, 1))], axis=1)  # (3, 4)
+    return m.CameraCalibration(
+        timestamp=_stamp(m, cam.timestamp_us),
+        frame_id=cam.channel,
+        width=size[0],
+        height=size[1],
+        distortion_model="",
+        D=[],
+        K=[float(v) for v in k.ravel()],
+        R=[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        P=[float(v) for v in p.ravel()],
+    )
+
+
+def image_size_of(data) -> tuple[int, int] | None:
+    """(w, h) of a camera record's image: a BGR array's shape, a JPEG's header, or a PNG decoded."""
+    if isinstance(data, np.ndarray):
+        return (int(data.shape[1]), int(data.shape[0])) if data.ndim >= 2 else None  # (h, w[, 3])
+    if not isinstance(data, (bytes, bytearray)):
+        return None
+    size = jpeg_size(bytes(data))
+    if size is None:
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+        size = None if img is None else (int(img.shape[1]), int(img.shape[0]))
+    return size
+
+
 def radar_points(frame) -> np.ndarray:
     """(n, 5) float32 x y z (global) rcs radial_velocity of every radar point the model gets."""
     from sparc.runtime.preprocess.radar import RadarPreprocessor
@@ -396,6 +435,7 @@ class FoxgloveSink:
         }
         for cam in self.camera_names:
             ch[image_topic(cam)] = C.CompressedImageChannel(image_topic(cam), context=ctx)
+            ch[calibration_topic(cam)] = C.CameraCalibrationChannel(calibration_topic(cam), context=ctx)
             ch[annotations_topic(cam)] = C.ImageAnnotationsChannel(
                 annotations_topic(cam), metadata=meta, context=ctx
             )
@@ -443,6 +483,11 @@ class FoxgloveSink:
             image = compressed_image(m, cam)
             if image is not None:
                 self._ch[image_topic(cam.channel)].log(image, log_time=int(cam.timestamp_us) * 1000)
+            calibration = camera_calibration(m, cam)
+            if calibration is not None:
+                self._ch[calibration_topic(cam.channel)].log(
+                    calibration, log_time=int(cam.timestamp_us) * 1000
+                )
             self._ch[annotations_topic(cam.channel)].log(
                 image_annotations(m, cam, shown), log_time=int(cam.timestamp_us) * 1000
             )
@@ -510,3 +555,7 @@ def image_topic(channel: str) -> str:
 
 def annotations_topic(channel: str) -> str:
     return f"/sparc/camera/{channel}/annotations"
+
+
+def calibration_topic(channel: str) -> str:
+    return f"/sparc/camera/{channel}/calibration"

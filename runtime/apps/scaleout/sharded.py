@@ -227,7 +227,7 @@ class Sharded:
 
 
 # sparc-run options a sharded run cannot honour yet; refused rather than silently ignored.
-SINGLE_PROCESS_OPTIONS = ("trace", "bag_out", "render", "topics")
+SINGLE_PROCESS_OPTIONS = ("trace", "bag_out", "render")
 
 
 def _refuse_single_process_options(args) -> None:

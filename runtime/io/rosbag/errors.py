@@ -22,3 +22,11 @@ class MissingTransformError(InputError):
 class UnsupportedEncodingError(InputError):
     kind = "image_encoding"
     action = "record the camera as bgr8, rgb8, mono8 or a bayer_*8 Image, or as a CompressedImage"
+
+
+class NotFoxgloveMcapError(InputError):
+    kind = "not_foxglove_mcap"
+    action = (
+        "give a Foxglove protobuf MCAP file (one .mcap file of foxglove.* schemas), or read a ROS 2 bag "
+        "with --format rosbag2"
+    )

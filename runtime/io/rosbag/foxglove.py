@@ -7,7 +7,7 @@ Foxglove schemas: each schema stands in for the ROS type of the same content (FO
 each decoded message is handed on as a view with the fields of that ROS type, so the topic mapping,
 the tf tree, image and cloud decoding and frame assembly are the bag's. A file is taken for one when
 `is_foxglove_mcap` says so (an .mcap file of another profile than ROS 2's): `--format rosbag2` reads
-either.
+either, `--format mcap-foxglove` only a Foxglove file (`NotFoxgloveMcapError` otherwise, saying why).
 Static transforms are those on the mapping's tf_static_topic (default /tf_static), as in a ROS bag;
 a Foxglove file has no frame topic, so the first camera's images trigger the frames. A PointCloud
 with a pose other than the identity is a CorruptFileError (its points are read in frame_id).
@@ -23,6 +23,7 @@ from types import SimpleNamespace as View
 import numpy as np
 
 from sparc.runtime.io.errors import CorruptFileError
+from sparc.runtime.io.rosbag.errors import NotFoxgloveMcapError
 from sparc.runtime.io.rosbag.index import BagIndex
 from sparc.runtime.io.rosbag.msgs import RosUnavailableError
 
@@ -42,18 +43,33 @@ NUMERIC_POINTFIELDS = {1: 2, 2: 1, 3: 4, 4: 3, 5: 6, 6: 5, 7: 7, 8: 8}
 def is_foxglove_mcap(path: str) -> bool:
     """Whether `path` is one .mcap file (no rosbag2 metadata.yaml beside it) of another profile than
     ROS 2's (a Foxglove file: profile "" or "protobuf")."""
+    return not_foxglove_reason(path) is None
+
+
+def not_foxglove_reason(path: str) -> str | None:
+    """Why `path` is not a Foxglove protobuf MCAP file (see is_foxglove_mcap), None when it is one."""
     p = Path(path)
-    if not (p.is_file() and p.suffix == ".mcap") or (p.parent / "metadata.yaml").exists():
-        return False
+    if not p.is_file() or p.suffix != ".mcap":
+        return "it is not one .mcap file"
+    if (p.parent / "metadata.yaml").exists():
+        return "a rosbag2 metadata.yaml lies beside it (a ROS 2 bag)"
     try:
         from mcap.reader import make_reader
     except ImportError:
-        return False
+        return "the mcap package is not installed (pip install 'sparc-deploy[foxglove]')"
     try:
         with open(p, "rb") as f:
-            return make_reader(f).get_header().profile != "ros2"
-    except Exception:  # not readable as MCAP: the ROS reader says why
-        return False
+            profile = make_reader(f).get_header().profile
+    except Exception as e:  # mcap's errors for a file that is not MCAP
+        return f"it is not readable as MCAP ({type(e).__name__}: {e})"
+    return "its MCAP profile is ros2 (a ROS 2 bag)" if profile == "ros2" else None
+
+
+def require_foxglove_mcap(path: str) -> None:
+    """NotFoxgloveMcapError naming the file and why, unless `path` is a Foxglove protobuf MCAP file."""
+    reason = not_foxglove_reason(path)
+    if reason is not None:
+        raise NotFoxgloveMcapError(f"not a Foxglove protobuf MCAP file: {reason}", file=str(path))
 
 
 @dataclass
@@ -86,6 +102,14 @@ class FoxgloveReader:
             name = schemas[ch.schema_id].name if ch.schema_id in schemas else ""
             if name in FOXGLOVE_TYPES:
                 self.connections.append(Connection(ch.topic, FOXGLOVE_TYPES[name], name))
+        if not self.connections:
+            names = sorted({s.name for s in schemas.values()})
+            self._file.close()
+            raise NotFoxgloveMcapError(
+                f"not a Foxglove protobuf MCAP file: no channel has a schema of {sorted(FOXGLOVE_TYPES)} "
+                f"(its schemas: {names})",
+                file=str(path),
+            )
 
     def messages(self, connections=None, start: int | None = None, stop: int | None = None):
         """(connection, log time ns, raw bytes) in log-time order, `stop` exclusive as in rosbags."""
@@ -116,6 +140,8 @@ class FoxgloveIndex(BagIndex):
             ) from e
         try:
             return FoxgloveReader(Path(self.path))
+        except NotFoxgloveMcapError:
+            raise
         except Exception as e:  # mcap's own errors for a file cut short or corrupt
             raise CorruptFileError(
                 f"the Foxglove MCAP file cannot be opened ({e}): it is cut short (an interrupted recording "

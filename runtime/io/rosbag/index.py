@@ -2,7 +2,8 @@
 
 `BagIndex` keeps of each mapped image and cloud topic only the stamp, log time and frame_id of its
 messages (the payloads are re-read per frame), and keeps whole what every frame needs: the transforms,
-the CameraInfo messages and the frame triggers. The frame triggers are the messages of the mapping's
+the CameraInfo messages (of every CameraInfo topic: a camera whose mapped info topic has none takes the
+one whose frame_id is its images', as a Foxglove file's CameraCalibration) and the frame triggers. The frame triggers are the messages of the mapping's
 `frame_topic` (std_msgs String, JSON {"timestamp", "scene", "sample_token"}, optional "scene_token" and
 "keyframes" {channel: stamp}: what `sparc-convert` writes) when the bag has it, else the first camera's
 images (one scene named after the bag). A sensor message whose stamp is not after the one logged before
@@ -91,8 +92,9 @@ class BagIndex:
 
     @property
     def notes(self) -> list[str]:
-        """Transforms and CameraInfo logged out of stamp order, which are used in stamp order."""
-        out = self.transforms.notes(self.path)
+        """Transforms and CameraInfo logged out of stamp order, which are used in stamp order, and the
+        CameraInfo topics found by frame_id."""
+        out = self.transforms.notes(self.path) + list(self.info_notes)
         for topic, n in sorted(self.infos_reordered.items()):
             out.append(
                 f"{self.path}: {n} CameraInfo message(s) on {topic} logged out of stamp order; used in stamp order"
@@ -153,6 +155,7 @@ class BagIndex:
         self.good_cloud: dict[str, object] = {}  # cloud topic -> its first cloud with every model field
         self.bad: dict[str, list[tuple[int, type, str]]] = {}  # topic -> (log us, error type, reason)
         self.triggers_read: list[Trigger] = []  # the frame topic's triggers, as logged
+        extra += [t for t, ty in self.bag_topics.items() if ty == INFO_TYPE and t not in want]  # by frame_id
         self._read_all([c for t in (*want, *extra) for c in by_topic.get(t, [])])
         self.transforms.freeze()
         for tp in self.topics.values():
@@ -160,7 +163,27 @@ class BagIndex:
             tp.times = [x.us for x in tp.msgs]
         for lst in self.infos.values():
             lst.sort(key=lambda x: x[0])
+        self.info_notes: list[str] = []  # cameras whose CameraInfo was found by frame_id
+        self.info_topics = self._camera_info_topics()
         self.all_triggers = self.triggers_read if has_frames else self._camera_triggers()
+
+    def _camera_info_topics(self) -> dict[str, str]:
+        """Per mapped camera, its CameraInfo topic: the mapping's, or where that has none, the one topic
+        whose CameraInfo (a Foxglove file's CameraCalibration) carries the images' frame_id."""
+        out = {}
+        for ch, spec in self.mapping.cameras.items():
+            out[ch], images = spec["info"], self.topics[spec["image"]].msgs
+            if self.infos.get(spec["info"]) or not images:
+                continue
+            frame_id = images[0].frame_id
+            found = [t for t, lst in self.infos.items() if lst and str(lst[0][1].header.frame_id) == frame_id]
+            if len(found) == 1:
+                out[ch] = found[0]
+                self.info_notes.append(
+                    f"{self.path}: camera {ch}: no CameraInfo on {spec['info']}; the calibration on {found[0]} "
+                    f"(frame_id {frame_id!r}, as its images) used"
+                )
+        return out
 
     def _wanted_topics(self, by_topic: dict[str, list]) -> dict[str, tuple[str, ...]]:
         """The mapping's topics and their accepted types; raises for a topic absent or of the wrong type

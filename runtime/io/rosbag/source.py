@@ -44,7 +44,7 @@ from sparc.runtime.io.frame import CameraRecord, Frame, RadarSweepRecord
 from sparc.runtime.io.nuscenes import KEYFRAME_FALLBACK_ACTION, MISSING_KEYFRAME_WINDOW_US
 from sparc.runtime.io.rosbag.clouds import fields_dtype, radar_points
 from sparc.runtime.io.rosbag.errors import MissingTransformError, TopicMappingError
-from sparc.runtime.io.rosbag.foxglove import FoxgloveIndex, is_foxglove_mcap
+from sparc.runtime.io.rosbag.foxglove import FoxgloveIndex, is_foxglove_mcap, require_foxglove_mcap
 from sparc.runtime.io.rosbag.images import image_data
 from sparc.runtime.io.rosbag.index import BagIndex, MsgRef, Trigger, nearest
 from sparc.runtime.io.rosbag.mapping import TopicMapping
@@ -71,6 +71,7 @@ class RosbagSource:
         sweeps: int = 6,
         reference_frame: str = "ego",
         on_error: str = "degrade",
+        foxglove: bool = False,  # True: `path` must be a Foxglove protobuf MCAP file (mcap-foxglove)
     ) -> None:
         self.path = str(path)
         self.on_error = check_policy(on_error)
@@ -85,7 +86,9 @@ class RosbagSource:
         self.mapping, self.sweeps, self.reference_frame = mapping, int(sweeps), reference_frame
         self.cameras = tuple(NUSCENES_CAMERAS if cameras is None else cameras)
         self.radars = tuple(mapping.radars)
-        index = FoxgloveIndex if is_foxglove_mcap(self.path) else BagIndex
+        if foxglove:
+            require_foxglove_mcap(self.path)
+        index = FoxgloveIndex if foxglove or is_foxglove_mcap(self.path) else BagIndex
         self._bag = index(self.path, mapping, self.cameras)
         self._check()
         self._select(scenes)
@@ -103,6 +106,12 @@ class RosbagSource:
             index_in_scene[trig.scene] = i + 1
             yield self.frame(trig, i, prev_us.get(trig.scene))
             prev_us[trig.scene] = trig.us
+
+    def scene_samples(self, name: str) -> tuple[str, ...]:
+        """The sample tokens of the selected scene `name` in time order (the frames __iter__ yields)."""
+        if name not in self.scene_names:
+            raise SelectionError(f"scene {name!r} is not selected here; selected: {list(self.scene_names)}")
+        return tuple(t.sample_token for t in self._triggers if t.scene == name)
 
     def close(self) -> None:
         self._bag.close()
@@ -145,13 +154,15 @@ class RosbagSource:
         img = self._bag.topics[spec["image"]]
         if not img.msgs:
             raise MissingRecordError(f"topic {spec['image']} has no messages", sensor=ch, file=self.path)
-        if not self._bag.infos.get(spec["info"]):
+        if not self._bag.infos.get(self._bag.info_topics[ch]):
             raise MissingRecordError(
                 f"camera topic {spec['image']} (first image at {img.msgs[0].us / 1e6:.6f} s) has no "
-                f"CameraInfo on {spec['info']}",
+                f"CameraInfo on {spec['info']}, nor on a topic with the images' frame_id "
+                f"{img.msgs[0].frame_id!r}",
                 sensor=ch,
                 file=self.path,
-                action="record the camera's CameraInfo, or name its topic in the topic mapping (info:)",
+                action="record the camera's CameraInfo (CameraCalibration), or name its topic in the topic "
+                "mapping (info:)",
             )
         self._check_extrinsic(ch, spec["image"], img.msgs[0])
 
@@ -330,7 +341,7 @@ class RosbagSource:
         m = picks[ch][0]
         try:
             msg = self._payload(payload, ch, m, spec["image"], "image")
-            info = self._info(spec["info"], m, frame, ch)
+            info = self._info(self._bag.info_topics[ch], m, frame, ch)
             intrinsic = check_intrinsic(np.asarray(info.k, dtype=np.float64).reshape(3, 3), sensor=ch)
             sensor2ego = self._extrinsic(ch, m.frame_id, m.us, frame)
             pose = self._ego_pose(m.us, frame, ch)
@@ -413,3 +424,9 @@ class RosbagSource:
             except (InputError, CalibrationError) as err:
                 handle(self._located(err, ch, frame), self.on_error, frame.issues, "sweep skipped")
         return out
+
+
+def FoxgloveSource(path: str | os.PathLike, mapping=None, **kwargs) -> RosbagSource:  # noqa: N802 - a reader class
+    """The reader of `--format mcap-foxglove`: a RosbagSource that accepts only a Foxglove protobuf MCAP
+    file (`NotFoxgloveMcapError` saying why, for anything else)."""
+    return RosbagSource(path, mapping, foxglove=True, **kwargs)

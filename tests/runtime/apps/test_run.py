@@ -64,6 +64,17 @@ def test_help_explains_every_option(capsys):
     assert "pipelined" in text and "torch" in text and "Perfetto" in text
 
 
+def test_mcap_foxglove_is_a_documented_recording_format():
+    parser = build_parser()
+    assert (
+        parser.parse_args(["EXPORT", "--data", "x.mcap", "--format", "mcap-foxglove"]).format
+        == "mcap-foxglove"
+    )
+    assert "mcap-foxglove: --data must be a Foxglove protobuf MCAP file" in " ".join(
+        parser.format_help().split()
+    )
+
+
 def test_run_writes_results_report_and_trace(dummy_export, small_recording, tmp_path, capsys):
     code = main(
         _args(

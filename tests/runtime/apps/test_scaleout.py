@@ -313,3 +313,36 @@ def test_sharded_run_warns_of_dropped_views_as_one_process_does(
     report = json.loads((sharded / "results.latency.json").read_text())
     assert report["views_dropped"]["total"] > 0 and report["scaleout"]["mode"] == "in-process"
     assert len(_warning(sharded_err)) == 1 and _warning(sharded_err) == _warning(single_err)
+
+
+@pytest.fixture(scope="module")
+def bag_runs(dummy_export, small_recording, tmp_path_factory):
+    """One scene converted to a bag (the least that shows what a sharded bag run reports), read with a
+    topic YAML: one process, and --workers 2 on in-process workers; (single, sharded) as (results
+    bytes, report)."""
+    pytest.importorskip("rosbags")
+    from sparc.runtime.apps.convert import convert
+    from sparc.runtime.apps.scaleout import sharded as scaleout
+    from sparc.runtime.engine.manifest import Manifest
+    from sparc.runtime.io.nuscenes import NUSCENES_RADARS
+
+    root = tmp_path_factory.mktemp("bag_runs")
+    convert(small_recording, "v1.0-mini", root / "bag", scenes=["scene-0001"])  # 3 frames
+    cams = Manifest.load(dummy_export).config.camera_names
+    lines = ["cameras:", *(f"  {c}: /{c}/image_rect_compressed" for c in cams), "radars:"]
+    lines += [f"  {r}: /{r}/points" for r in NUSCENES_RADARS]
+    (root / "topics.yaml").write_text("\n".join(lines) + "\n")
+    bag = ["--format", "rosbag2", "--topics", str(root / "topics.yaml")]
+    single = _run(dummy_export, root / "bag", root / "single", *bag)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(scaleout, "LocalPool", _InProcessPool)
+        sharded = _run(dummy_export, root / "bag", root / "sharded", *bag, "--workers", "2")
+    return single, sharded
+
+
+def test_sharded_bag_run_reads_the_topic_mapping_and_reports_as_one_process(bag_runs):
+    (res1, rep1), (res2, rep2) = bag_runs
+    assert res2 == res1 and _frames(rep2) == _frames(rep1) and len(rep1["frames"]) == 3
+    assert rep1["data"] == rep2["data"] and rep2["data"]["version"] is None
+    assert rep2["memory"] == rep1["memory"] and rep2["repeat"] == rep1["repeat"]
+    assert set(rep1) - {"load"} <= set(rep2)  # every field of a single run's report (load: its own)

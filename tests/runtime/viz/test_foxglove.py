@@ -35,9 +35,11 @@ from sparc.runtime.viz.foxglove import (  # noqa: E402
     FoxgloveError,
     FoxgloveSink,
     annotations_topic,
+    calibration_topic,
     image_topic,
     parse_address,
 )
+from sparc.synth.rig import IMAGE_H, IMAGE_W  # noqa: E402
 
 MIN_SCORE = 0.3
 SUBPROTOCOL = "foxglove.sdk.v1"
@@ -185,6 +187,30 @@ def test_every_camera_of_the_model_has_an_image_channel_whose_images_decode(live
             assert msg.frame_id == topic.split("/")[3]
 
 
+def test_each_camera_publishes_its_calibration_with_the_recorded_intrinsics(live, small_recording):
+    client = live["client"]
+    sensors = json.loads((small_recording / "v1.0-mini" / "calibrated_sensor.json").read_text())
+    recorded = {
+        tuple(np.round(np.asarray(c["camera_intrinsic"]).ravel(), 6))
+        for c in sensors
+        if c["camera_intrinsic"]
+    }
+    for topic in [ch["topic"] for ch in client.channels.values() if ch["topic"].endswith("/image")]:
+        channel, calibrations = topic.split("/")[3], client.messages[calibration_topic(topic.split("/")[3])]
+        # one per image of the recorded size (the faults scene has one CAM_BACK image of another size)
+        sizes = [
+            cv2.imdecode(np.frombuffer(i.data, np.uint8), cv2.IMREAD_COLOR).shape[:2]
+            for i in client.messages[topic]
+        ]
+        assert len(calibrations) == sum(hw == (IMAGE_H, IMAGE_W) for hw in sizes) > 0
+        for cal in calibrations:
+            assert (cal.frame_id, cal.width, cal.height) == (channel, IMAGE_W, IMAGE_H)
+            assert tuple(np.round(np.asarray(cal.K), 6)) in recorded
+            np.testing.assert_array_equal(
+                np.asarray(cal.P).reshape(3, 4)[:, :3], np.asarray(cal.K).reshape(3, 3)
+            )
+
+
 def test_image_annotations_project_the_shown_boxes(live):
     client = live["client"]
     per_frame = defaultdict(int)
@@ -245,6 +271,7 @@ def test_the_layout_file_shows_only_topics_the_live_view_publishes():
     published = {DETECTIONS_TOPIC, TRACKS_TOPIC, RADAR_TOPIC, TF_TOPIC, STATUS_TOPIC}
     published |= {image_topic(c) for c in ("CAM_FRONT", "CAM_FRONT_LEFT", "CAM_FRONT_RIGHT")}
     published |= {annotations_topic(c) for c in ("CAM_FRONT", "CAM_FRONT_LEFT", "CAM_FRONT_RIGHT")}
+    published |= {calibration_topic(c) for c in ("CAM_FRONT", "CAM_FRONT_LEFT", "CAM_FRONT_RIGHT")}
     named = {t.split(".")[0] for t in _topics_in(text)}
     assert named and named <= published
 

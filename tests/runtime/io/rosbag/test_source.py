@@ -985,3 +985,26 @@ def test_foxglove_mcap_cut_short_is_a_typed_error(foxglove, tmp_path):
     cut.write_bytes(fox.read_bytes()[: fox.stat().st_size // 2])
     with pytest.raises(RecordingError, match="cut short"):
         open_recording(cut, config=SpaRCConfig(), format="rosbag2", topics=text)
+
+
+def test_foxglove_mcap_calibration_is_found_by_the_images_frame_id(robot, foxglove, tmp_path):
+    """A YAML whose info topics are not in the file: each camera takes the CameraCalibration whose
+    frame_id is its images', as the ROS bag's CameraInfo, and the source notes it."""
+    fox, text = foxglove
+    text = text.read_text().replace("/camera_info}", "/calibration}")  # topics the file does not have
+    source = open_recording(fox, config=SpaRCConfig(), format="mcap-foxglove", topics=_yaml(tmp_path, text))
+    first = next(iter(source))
+    notes = source.notes
+    source.close()
+    assert any("no CameraInfo on /sensing/camera/camera0/calibration" in n for n in notes), notes
+    for ca, cb in zip(robot[1][0].cameras, first.cameras):
+        assert np.array_equal(ca.intrinsic, cb.intrinsic) and ca.image_size == cb.image_size
+
+
+def test_format_mcap_foxglove_refuses_a_ros_bag_saying_why(robot, foxglove):
+    _, text = foxglove
+    with pytest.raises(RecordingError, match="not a Foxglove protobuf MCAP file: it is not one .mcap file"):
+        open_recording(robot[2], config=SpaRCConfig(), format="mcap-foxglove", topics=text)
+    (storage,) = robot[2].glob("*.mcap")
+    with pytest.raises(RecordingError, match="metadata.yaml lies beside it"):
+        open_recording(storage, config=SpaRCConfig(), format="mcap-foxglove", topics=text)
