@@ -21,7 +21,7 @@ from sparc.runtime.engine.scheduler import views_dropped_summary
 from sparc.runtime.engine.status import Status
 from sparc.runtime.engine.timing import format_table
 from sparc.runtime.io.recording import TABLE_FORMATS
-from sparc.runtime.preprocess.memory import memory_events
+from sparc.runtime.preprocess.memory import FAULTS, memory_events
 
 EXIT_OK, EXIT_SETUP, EXIT_ALL_FAILED, EXIT_STOPPED, EXIT_INTERRUPTED = 0, 2, 3, 4, 130
 
@@ -123,6 +123,7 @@ def finish(args, s: RunSummary) -> int:
         print(f"note: {note}", file=sys.stderr)
     rep = report(args, s)
     _print_views_dropped(rep, s.max_views)
+    _print_memory_faults(rep["memory"])
     atomic_write(args.latency, json.dumps(rep, indent=1, default=str))
     print(
         f"results: {args.out}  report: {args.latency}"
@@ -149,5 +150,17 @@ def _print_views_dropped(rep: dict, max_views: int) -> None:
             f"warning: {lost['total']} perspective-aggregation sampling points in {lost['frames_affected']} "
             f"of {len(rep['frames'])} frames were visible in more cameras than the model samples "
             f"(max_views_per_point={max_views}) and lost a view (per frame: views_dropped in the report)",
+            file=sys.stderr,
+        )
+
+
+def _print_memory_faults(memory: dict[str, int]) -> None:
+    """One line on stderr when time or pose faults reset the temporal memory (per frame: its reasons)."""
+    faults = {k: n for k, n in memory.items() if k in FAULTS}
+    if faults:
+        kinds = ", ".join(f"{k} {n}" for k, n in faults.items())
+        print(
+            f"warning: the temporal memory was reset on {sum(faults.values())} time or pose faults ({kinds}); "
+            "each frame's reasons say what happened",
             file=sys.stderr,
         )

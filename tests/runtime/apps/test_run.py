@@ -232,6 +232,17 @@ def test_report_counts_what_the_memory_did_over_the_frames(repeat_run):
     assert report["memory"] == {"carried": len(report["frames"]) - starts, "scene_start": starts}
 
 
+def test_time_gaps_are_counted_in_the_report_and_named_on_stderr(
+    dummy_export, small_recording, tmp_path, capsys
+):
+    argv = _args(dummy_export, small_recording, tmp_path, "--scenes", "scene-0001", "--max-gap", "0.1")
+    assert main(argv) == EXIT_OK
+    report = json.loads((tmp_path / "results.latency.json").read_text())
+    assert report["memory"] == {"scene_start": 1, "time_gap": 2}
+    assert [f["status"] for f in report["frames"]][1:] == ["degraded", "degraded"]
+    assert "memory was reset on 2 time or pose faults (time_gap 2)" in capsys.readouterr().err
+
+
 def test_frame_report_records_the_process_rss_mb(repeat_run):
     report, _ = repeat_run
     assert all(f["rss_mb"] > 0 for f in report["frames"])

@@ -14,6 +14,7 @@ from sparc.runtime.engine.backends.ort import OrtBackend
 from sparc.runtime.engine.manifest import Manifest
 from sparc.runtime.engine.realtime import RealtimeConfig, RealtimeReplay, SimulatedClock, latest_stamp_us
 from sparc.runtime.engine.scheduler import Runner
+from sparc.runtime.engine.status import Status
 from sparc.runtime.engine.timing import Timings
 from sparc.runtime.errors import RunError
 from sparc.runtime.preprocess.memory import MemoryState
@@ -186,3 +187,16 @@ def test_sparc_run_realtime_adds_latency_rows_and_a_report_block(
     assert rt["speed"] == 4 and rt["frames_run"] + rt["skipped"] == rt["frames_offered"] == 9, rt
     assert len(report["frames"]) == rt["frames_run"] and rt["end_to_end"]["n"] >= 1
     assert all(f["realtime"]["end_to_end_ms"] > 0 for f in report["frames"])
+
+
+def test_time_going_back_restarts_the_replay_clock_and_resets_the_memory_on_that_frame(
+    ort, dummy_export, dummy
+):
+    frames = dummy.make_frames("A", 5)
+    for f in frames[3:]:
+        f.timestamp_us -= 2_000_000  # frame 3 is stamped 1.5 s before frame 2
+    replay, backend, dets, clock = _replay(ort, dummy_export, dummy, frames, cost_s=0.1)
+    assert [d.sample_token for d in dets] == [f.sample_token for f in frames] and not replay.skipped
+    assert [r.available_s for r in replay.frames] == pytest.approx([i * STEP_S for i in range(5)])
+    assert dets[3].memory == "reset (time went back 1.500 s)" and dets[3].status == Status.DEGRADED
+    assert backend.carried == [False, True, True, False, True]

@@ -1008,3 +1008,32 @@ def test_format_mcap_foxglove_refuses_a_ros_bag_saying_why(robot, foxglove):
     (storage,) = robot[2].glob("*.mcap")
     with pytest.raises(RecordingError, match="metadata.yaml lies beside it"):
         open_recording(storage, config=SpaRCConfig(), format="mcap-foxglove", topics=text)
+
+
+def test_robot_bag_and_its_foxglove_mcap_detect_as_the_folder(robot, foxglove, dummy_export):
+    """Detections (stand-in graphs) of the folder and of the robot bag with the user's YAML: equal to
+    float32 rounding of the tf tree's products (inputs to ~1e-5, which the stand-in decoder's feature
+    means amplify to ~1e-4 in scores). The same drive as a Foxglove MCAP (no frame topic: the first
+    camera's images trigger the frames) detects exactly as the bag read without its frame topic."""
+    from sparc.runtime import Detector
+
+    bag, topics = robot[2], robot[3]
+    fox, fox_topics = foxglove
+    with Detector.from_export(dummy_export, schedule="sequential", providers=("cpu",)) as det:
+        runs = []
+        for path, kw in (
+            (bag.parent / "rec", {}),
+            (bag, {"format": "rosbag2", "topics": topics}),
+            (bag, {"format": "rosbag2", "topics": fox_topics}),
+            (fox, {"format": "mcap-foxglove", "topics": fox_topics}),
+        ):
+            det.reset()
+            runs.append(list(det.run(open_recording(path, config=det, **kw))))
+    folder, rosbag, triggered, mcap = runs
+    assert len(folder) == len(mcap) == 2 and sum(len(d.scores) for d in folder) > 0
+    for a, b in zip(folder, rosbag):
+        assert a.status == b.status and np.array_equal(a.labels, b.labels)
+        np.testing.assert_allclose(b.scores, a.scores, rtol=0, atol=1e-3)
+        np.testing.assert_allclose(b.boxes, a.boxes, rtol=0, atol=1e-3)
+    for b, c in zip(triggered, mcap):
+        assert np.array_equal(b.scores, c.scores) and np.array_equal(b.boxes, c.boxes)
