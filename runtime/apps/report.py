@@ -20,6 +20,8 @@ from sparc.runtime.engine.realtime import format_summary as realtime_line
 from sparc.runtime.engine.scheduler import views_dropped_summary
 from sparc.runtime.engine.status import Status
 from sparc.runtime.engine.timing import format_table
+from sparc.runtime.io.recording import TABLE_FORMATS
+from sparc.runtime.preprocess.memory import FAULTS, memory_events
 
 EXIT_OK, EXIT_SETUP, EXIT_ALL_FAILED, EXIT_STOPPED, EXIT_INTERRUPTED = 0, 2, 3, 4, 130
 
@@ -84,7 +86,7 @@ def report(args, s: RunSummary) -> dict:
         "machine": machine(),
         "data": {
             "dataroot": args.data,
-            "version": args.version,
+            "version": args.version if args.format in TABLE_FORMATS else None,  # a bag has no table folder
             "format": args.format,
             "split": args.split,
             "scenes": list(s.scenes),
@@ -99,6 +101,8 @@ def report(args, s: RunSummary) -> dict:
         "frames_total": s.total,
         "counts": s.counts(),
         "views_dropped": views_dropped_summary(s.frames),
+        # what the temporal memory did: frames carried, resets by kind (time and pose faults included)
+        "memory": memory_events(f.get("memory", "") for f in s.frames),
         "results": str(args.out),
         "latency": s.latency,
         "frames": s.frames,
@@ -119,6 +123,7 @@ def finish(args, s: RunSummary) -> int:
         print(f"note: {note}", file=sys.stderr)
     rep = report(args, s)
     _print_views_dropped(rep, s.max_views)
+    _print_memory_faults(rep["memory"])
     atomic_write(args.latency, json.dumps(rep, indent=1, default=str))
     print(
         f"results: {args.out}  report: {args.latency}"
@@ -145,5 +150,17 @@ def _print_views_dropped(rep: dict, max_views: int) -> None:
             f"warning: {lost['total']} perspective-aggregation sampling points in {lost['frames_affected']} "
             f"of {len(rep['frames'])} frames were visible in more cameras than the model samples "
             f"(max_views_per_point={max_views}) and lost a view (per frame: views_dropped in the report)",
+            file=sys.stderr,
+        )
+
+
+def _print_memory_faults(memory: dict[str, int]) -> None:
+    """One line on stderr when time or pose faults reset the temporal memory (per frame: its reasons)."""
+    faults = {k: n for k, n in memory.items() if k in FAULTS}
+    if faults:
+        kinds = ", ".join(f"{k} {n}" for k, n in faults.items())
+        print(
+            f"warning: the temporal memory was reset on {sum(faults.values())} time or pose faults ({kinds}); "
+            "each frame's reasons say what happened",
             file=sys.stderr,
         )

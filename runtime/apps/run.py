@@ -67,17 +67,21 @@ def build_parser() -> argparse.ArgumentParser:
 def _recording_arguments(data) -> None:
     add_recording_arguments(
         data,
-        data_help="dataset root (holds VERSION/ and samples/, sweeps/), or a ROS 2 bag with --format rosbag2",
+        data_help="dataset root (holds VERSION/ and samples/, sweeps/), a ROS 2 bag with --format rosbag2, or "
+        "a Foxglove MCAP file with --format mcap-foxglove",
         formats=FORMATS,
         format_help="recording format (tables, channels, radar files); rosbag2: --data is a ROS 2 bag (MCAP or "
-        "sqlite3; pip install 'sparc-deploy[ros]')",
+        "sqlite3; pip install 'sparc-deploy[ros]'), a Foxglove protobuf MCAP file is detected and read too; "
+        "mcap-foxglove: --data must be a Foxglove protobuf MCAP file (foxglove.CompressedImage/RawImage, "
+        "PointCloud, CameraCalibration, FrameTransform(s); pip install 'sparc-deploy[foxglove]'), else an "
+        "error says why",
     )
     data.add_argument(
         "--topics",
         default=None,
         metavar="TOPICS.yaml",
-        help="--format rosbag2: the topic mapping of the rig (default: the nuScenes rig as sparc-convert "
-        "writes it)",
+        help="--format rosbag2 / mcap-foxglove: the topic mapping of the rig (default: the nuScenes rig as "
+        "sparc-convert writes it)",
     )
     data.add_argument(
         "--max-frames", type=int, default=None, help="stop after this many frames (of all --repeat passes)"
@@ -239,13 +243,14 @@ def _sinks(args, stack: contextlib.ExitStack) -> list:
     return sinks
 
 
-def _pace(args, frames):
+def _pace(args, frames, det):
     """--realtime: the frames paced at the sensor rate (a RealtimeReplay); None without it."""
     if args.realtime is None:
         return None
     from sparc.runtime.engine.realtime import RealtimeConfig, RealtimeReplay
 
-    return RealtimeReplay(frames, RealtimeConfig(speed=args.realtime, deadline_ms=args.deadline_ms))
+    config = RealtimeConfig(speed=args.realtime, deadline_ms=args.deadline_ms, memory=det.memory_policy)
+    return RealtimeReplay(frames, config)
 
 
 def _live_sinks(args, stack: contextlib.ExitStack, det, replay) -> list:
@@ -312,7 +317,7 @@ def run(args) -> int:
     from sparc.runtime.engine.detector import Detector
     from sparc.runtime.engine.manifest import hash_seconds as manifest_hash_seconds
     from sparc.runtime.engine.trace import write_trace
-    from sparc.runtime.io.recording import TABLE_FORMATS, open_recording
+    from sparc.runtime.io.recording import open_recording
 
     check_outputs(args.out, args.latency, args.trace, args.tracks)  # never overwrite a foreign file
     det = Detector.from_export(args.export_dir, detector_config(args))
@@ -329,7 +334,7 @@ def run(args) -> int:
     )
     total = len(source) if args.max_frames is None else min(len(source), args.max_frames)
     frames = (f for i, f in zip(range(total), source))
-    replay = _pace(args, frames)
+    replay = _pace(args, frames, det)
     bar = tqdm(total=total, unit="frame", disable=True if args.no_progress else None, file=sys.stderr)
     with contextlib.ExitStack() as stack:
         stack.callback(det.close)
@@ -357,8 +362,6 @@ def run(args) -> int:
         summary.tracking, summary.tracking_line = det.tracker.stats.to_dict(), det.tracker.stats.summary()
     if args.trace:
         write_trace(args.trace, det.timings, {s.index: s.sample_token for s in statuses})
-    if args.format not in TABLE_FORMATS:
-        args.version = None  # a bag has no table folder: the report records no version
     return finish(args, summary)
 
 

@@ -64,6 +64,17 @@ def test_help_explains_every_option(capsys):
     assert "pipelined" in text and "torch" in text and "Perfetto" in text
 
 
+def test_mcap_foxglove_is_a_documented_recording_format():
+    parser = build_parser()
+    assert (
+        parser.parse_args(["EXPORT", "--data", "x.mcap", "--format", "mcap-foxglove"]).format
+        == "mcap-foxglove"
+    )
+    assert "mcap-foxglove: --data must be a Foxglove protobuf MCAP file" in " ".join(
+        parser.format_help().split()
+    )
+
+
 def test_run_writes_results_report_and_trace(dummy_export, small_recording, tmp_path, capsys):
     code = main(
         _args(
@@ -213,6 +224,23 @@ def test_repeat_reports_every_frame_once_per_pass_with_its_loop(repeat_run, smal
 def test_repeat_writes_one_submission_entry_per_sample(repeat_run):
     report, results = repeat_run
     assert list(results["results"]) == [f["sample_token"] for f in report["frames"] if f["loop"] == 0]
+
+
+def test_report_counts_what_the_memory_did_over_the_frames(repeat_run):
+    report, _ = repeat_run
+    starts = len({(f["loop"], f["scene"]) for f in report["frames"]})  # every scene of every pass
+    assert report["memory"] == {"carried": len(report["frames"]) - starts, "scene_start": starts}
+
+
+def test_time_gaps_are_counted_in_the_report_and_named_on_stderr(
+    dummy_export, small_recording, tmp_path, capsys
+):
+    argv = _args(dummy_export, small_recording, tmp_path, "--scenes", "scene-0001", "--max-gap", "0.1")
+    assert main(argv) == EXIT_OK
+    report = json.loads((tmp_path / "results.latency.json").read_text())
+    assert report["memory"] == {"scene_start": 1, "time_gap": 2}
+    assert [f["status"] for f in report["frames"]][1:] == ["degraded", "degraded"]
+    assert "memory was reset on 2 time or pose faults (time_gap 2)" in capsys.readouterr().err
 
 
 def test_frame_report_records_the_process_rss_mb(repeat_run):
