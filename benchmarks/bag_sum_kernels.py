@@ -61,7 +61,7 @@ def feeds(zero_fraction: float, seed: int = 0) -> dict[str, np.ndarray]:
 def openvino_runner(model, threads: int, native: bool) -> Callable:
     import openvino
 
-    from sparc.runtime.engine.backends.openvino import add_sparc_ops, compile_config
+    from sparc.runtime.engine.backends.openvino_graph import add_sparc_ops, compile_config
 
     core = openvino.Core()
     ran = add_sparc_ops(core, native)

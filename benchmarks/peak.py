@@ -88,7 +88,7 @@ def openvino_matmul_peak(
 ) -> float:
     """GFLOP/s of an n x n x n MatMul compiled by OpenVINO for the CPU as the runtime compiles its graphs
     (`runtime.openvino.compile_config`: fp32 = f32, bf16 = the bf16 hint, int8 = the QDQ graph)."""
-    from sparc.runtime.engine.backends.openvino import compile_config, import_openvino
+    from sparc.runtime.engine.backends.openvino_graph import compile_config, import_openvino
 
     ov = import_openvino()
     model = matmul_model(n, "fp32" if precision == "bf16" else precision)

@@ -27,8 +27,8 @@ from pathlib import Path
 
 from sparc.config import SpaRCConfig
 from sparc.runtime.engine.backends import make_backend
+from sparc.runtime.engine.backends.autoschedule import auto_budget, auto_schedule
 from sparc.runtime.engine.backends.base import Backend
-from sparc.runtime.engine.backends.warmup import auto_budget, auto_schedule
 from sparc.runtime.engine.detections import Detections
 from sparc.runtime.engine.execution import parse_threads, resolve_providers
 from sparc.runtime.engine.manifest import Manifest

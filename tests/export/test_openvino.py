@@ -42,7 +42,7 @@ def _exported(code: torch.Tensor):
 
 
 def test_exported_yaw_is_torch_atan2_on_openvino_on_this_cpu():
-    from sparc.runtime.engine.backends.openvino import compile_config
+    from sparc.runtime.engine.backends.openvino_graph import compile_config
 
     code = _codes()
     model = _exported(code)

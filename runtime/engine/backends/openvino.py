@@ -56,142 +56,24 @@ from sparc.runtime.engine.backends.choice import (
 )
 from sparc.runtime.engine.backends.custom_ops import manifest_ops
 from sparc.runtime.engine.backends.openvino_check import Verdict, VerdictCache, cpu_id, run_check
+from sparc.runtime.engine.backends.openvino_graph import (
+    NATIVE_OPS,
+    OV_PRECISIONS,
+    OvGraph,
+    compile_config,
+    import_openvino,
+    read_graph,
+)
 from sparc.runtime.engine.backends.ort_sessions import GraphSession, shared_buckets
 from sparc.runtime.engine.execution import CPU, ThreadBudget, cpu_cores
 from sparc.runtime.engine.manifest import cached_sha256
-from sparc.spec import BUCKET_GRAPHS, GRAPH_NAMES, GraphSpec
+from sparc.spec import BUCKET_GRAPHS, GRAPH_NAMES
 
-# "int8": the export's static QDQ INT8 graph (int8/), its non-quantised nodes in f32
-OV_PRECISIONS = ("fp32", "bf16", "int8")
 RUN_PRECISIONS = (*OV_PRECISIONS, "best")
-INFERENCE_PRECISION = {"fp32": "f32", "bf16": "bf16", "int8": "f32"}
 GRAPH_PRECISION = OPENVINO_SOURCE  # which exported graph an OpenVINO precision reads (else fp32)
 BACKEND_KEY = OPENVINO  # the manifest's backend_validation key
-# Subnormal floats are flushed to zero in these graphs (the decoder's softmaxes; as ONNX Runtime's
-# sessions do, ort_sessions.DENORMAL_AS_ZERO). Not in the radar encoder: OpenVINO 2026.5's CPU plugin
-# with the flush on gives radar_feats up to 3.6 off the ONNX reference there (ORT's flush does not).
-DENORMALS_OPTIMIZATION = "CPU_DENORMALS_OPTIMIZATION"
-FLUSH_DENORMAL_GRAPHS = ("fusion_decoder",)
+NOT_ON_OPENVINO = "not compiled on OpenVINO (the graph runs in ONNX Runtime)"
 UNCHECKED = "not checked on this CPU: the export stores no check frame (re-export to have it checked)"
-
-
-def import_openvino():
-    """The openvino module, or BackendError naming the extra to install."""
-    try:
-        import openvino
-    except ImportError as e:
-        raise BackendError(
-            f"--backend openvino needs the openvino package ({e}); install the openvino extra "
-            f"(pip install 'sparc-deploy[openvino]') or use --backend ort"
-        ) from e
-    return openvino
-
-
-# sparc ops OpenVINO runs as one of its own operations (frontend conversion extensions, `add_sparc_ops`);
-# the other sparc ops are inlined to their standard-op bodies.
-NATIVE_OPS = ("GroupedBagSum",)
-
-
-def _grouped_bag_sum(context):
-    """sparc::GroupedBagSum(table [R, C], idx [B, S], weights [B, G, S]) as EmbeddingBagPackedSum over
-    the group-major rows [G*R, C/G] (bags [B*G, S]): each sampled row is read where it lies, the
-    [B, S, C] gathered rows are never written. R, C, G must be static (they are in every export)."""
-    import openvino.opset13 as ops
-
-    table, idx, weights = (context.get_input(i) for i in range(3))
-    (r, c), (b, g, s) = table.get_partial_shape().to_shape(), weights.get_partial_shape().to_shape()
-    d = c // g
-    rows = ops.reshape(table, [r, g, d], False)  # (R, G, D)
-    rows = ops.reshape(ops.transpose(rows, [1, 0, 2]), [g * r, d], False)  # (G*R, D)
-    first = ops.constant(np.arange(g, dtype=np.int64).reshape(1, g, 1) * r)  # (1, G, 1)
-    bags = ops.add(ops.unsqueeze(idx, [1]), first)  # (B, G, S)
-    flat = ops.reshape(bags, [b * g, s], False)  # (B*G, S)
-    sums = ops.embedding_bag_packed_sum(rows, flat, ops.reshape(weights, [b * g, s], False))  # (B*G, D)
-    return [ops.reshape(sums, [b, c], False).output(0)]  # (B, C)
-
-
-def add_sparc_ops(core, native: bool = True) -> str:
-    """Registers the NATIVE_OPS on `core` (once per Core): the native extension library when `native`
-    and it is built for this machine, else the EmbeddingBagPackedSum conversion. Returns which, and why."""
-    from openvino.frontend.onnx import ConversionExtension
-
-    from sparc.runtime.engine.backends.native import NativeStatus, openvino_kernels
-
-    if getattr(core, "_sparc_ops", None):
-        return core._sparc_ops
-    status = openvino_kernels() if native else NativeStatus(None, "native kernels not asked for")
-    if status.ok:
-        try:
-            core.add_extension(str(status.library))
-        except Exception as e:  # a library OpenVINO cannot load (another build of OpenVINO): the fallback
-            status = NativeStatus(None, f"OpenVINO could not load {status.library}: {e}")
-    if not status.ok:
-        core.add_extension(ConversionExtension("GroupedBagSum", "sparc", _grouped_bag_sum))
-    core._sparc_ops_build = status.library.parent.name if status.ok else ""  # the build's cache key
-    core._sparc_ops = status.describe() if status.ok else f"EmbeddingBagPackedSum ({status.describe()})"
-    return core._sparc_ops
-
-
-def read_graph(core, path, native: bool = True):
-    """An ov.Model of an ONNX file: NATIVE_OPS nodes become OpenVINO operations (`add_sparc_ops`, the
-    native kernels unless `native` is False), the other sparc-domain nodes are inlined to their
-    standard-op bodies first."""
-    import onnx
-    import onnx.inliner
-
-    proto = onnx.load(str(path))
-    if not proto.functions and all(n.domain in ("", "ai.onnx") for n in proto.graph.node):
-        return core.read_model(str(path))
-    add_sparc_ops(core, native)
-    inline = [(f.domain, f.name) for f in proto.functions if f.name not in NATIVE_OPS]
-    proto = onnx.inliner.inline_selected_functions(proto, inline, exclude=False)
-    left = {n.domain for n in proto.graph.node} - {"", "ai.onnx"}
-    if left - {"sparc"} or {n.op_type for n in proto.graph.node if n.domain == "sparc"} - set(NATIVE_OPS):
-        raise BackendError(f"{path}: nodes of domains {sorted(left)} have no standard-op body for OpenVINO")
-    return core.read_model(proto.SerializeToString())
-
-
-def compile_config(precision: str, threads: int, graph: str = "") -> dict:
-    """The CPU plugin's settings for one graph (`graph`: its name; subnormals are flushed only in
-    FLUSH_DENORMAL_GRAPHS)."""
-    return {
-        "INFERENCE_NUM_THREADS": int(threads),
-        "NUM_STREAMS": 1,
-        "PERFORMANCE_HINT": "LATENCY",
-        "INFERENCE_PRECISION_HINT": INFERENCE_PRECISION[precision],
-        DENORMALS_OPTIMIZATION: graph in FLUSH_DENORMAL_GRAPHS,
-    }
-
-
-class OvGraph:
-    """One graph compiled for the CPU with its own infer request; spec-named, checked feeds/outputs."""
-
-    def __init__(self, core, path, graph: str, spec: GraphSpec, precision: str, threads: int):
-        if precision not in OV_PRECISIONS:
-            raise BackendError(f"{graph}: OpenVINO precision {precision!r}: use one of {OV_PRECISIONS}")
-        self.graph, self.spec, self.precision, self.threads = graph, spec, precision, threads
-        try:
-            self.compiled = core.compile_model(
-                read_graph(core, path), "CPU", compile_config(precision, threads, graph)
-            )
-        except BackendError:
-            raise
-        except Exception as e:  # OpenVINO raises RuntimeError subclasses of its own
-            raise BackendError(f"{graph} ({precision}): OpenVINO could not compile {path}: {e}") from e
-        names = {n for o in self.compiled.outputs for n in o.get_names()}
-        missing = [n for n in spec.output_names if n not in names]
-        if missing:
-            raise BackendError(f"{graph}: the compiled model lacks outputs {missing}; re-export")
-        self.request = self.compiled.create_infer_request()
-
-    check_feeds = GraphSession.check_feeds  # the same checks (and messages) as ONNX Runtime's sessions
-
-    def run(self, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        self.request.infer(self.check_feeds(feeds))
-        return {
-            t.name: np.array(self.request.get_tensor(t.name).data, dtype=t.dtype, copy=True)
-            for t in self.spec.outputs
-        }
 
 
 def plan(manifest, precision: str, budget: ThreadBudget | None = None) -> dict[str, dict]:
@@ -285,8 +167,22 @@ class OpenVinoBackend(Backend):
         self.buckets = {p: {g: self._open(manifest, core, g, p) for g in BUCKET_GRAPHS} for p in sizes}
         self.radar_buckets = tuple(self.buckets)
         self.specs = {g: s.spec for g, s in self.graphs.items()}
-        ran = getattr(core, "_sparc_ops", None) or "not compiled on OpenVINO (the graph runs in ONNX Runtime)"
-        self.native_ops = {op: ran for op in NATIVE_OPS if op in manifest_ops(manifest)}
+        self.native_ops = self._native_ops(manifest, getattr(core, "_sparc_ops", None))
+
+    def _native_ops(self, manifest, ran: str | None) -> dict[str, str]:
+        """Which implementation ran each NATIVE_OPS op of the export: `add_sparc_ops`'s answer where a
+        graph holding the op runs on OpenVINO, else that it ran in ONNX Runtime (its function body)."""
+        out = {}
+        for entry in manifest.custom_ops:
+            if entry["name"] not in NATIVE_OPS or entry["name"] not in manifest_ops(manifest):
+                continue
+            on_ov = any(
+                self.plan.get(g, {}).get("runner") == OPENVINO for g in entry.get("graphs", GRAPH_NAMES)
+            )
+            out[entry["name"]] = (
+                ran if on_ov and ran else "not compiled on OpenVINO (the graph runs in ONNX Runtime)"
+            )
+        return out
 
     def _source(self, graph: str) -> str:
         """The exported precision whose graph file `graph` reads under the plan."""
@@ -352,7 +248,9 @@ class OpenVinoBackend(Backend):
             f"{g}={s['runner']}/{s['precision']}{failed if s['runner'] == 'ort' and 'check' in s else ''}"
             for g, s in self.plan.items()
         ]
-        ops = [f"{op}={ran.split(' ')[0]}" for op, ran in self.native_ops.items()]  # native / EmbeddingBag...
+        ops = [  # native / EmbeddingBagPackedSum, for an op that ran in OpenVINO
+            f"{op}={ran.split(' ')[0]}" for op, ran in self.native_ops.items() if ran != NOT_ON_OPENVINO
+        ]
         return " ".join(graphs + ops)
 
     def describe(self) -> dict:

@@ -4,7 +4,7 @@
   `openvino_check.cpu_id` sees them; or an export that does not record its CPU): each passing
   candidate of a graph with more than one is timed on the export's stored check frame (`best_measure`),
   so the choice is this CPU's (`choice.best_plan`).
-- `auto`: each planned graph timed at 1 thread and at every core (`auto_schedule`), the schedule chosen
+- `auto` (autoschedule.py): each planned graph timed at 1 thread and at every core, the schedule chosen
   from that thread scaling for the run's objective (`schedules.choose_schedule`).
 
 A time is one untimed run and the median of WARMUP_RUNS timed ones, cached per CPU, runner version,
@@ -27,10 +27,8 @@ import numpy as np
 from sparc.atomic import atomic_write
 from sparc.runtime.engine.backends.choice import OPENVINO, OPENVINO_SOURCE, ORT, Candidate
 from sparc.runtime.engine.backends.openvino_check import cpu_id, load_check_frame
-from sparc.runtime.engine.execution import CPU, ThreadBudget, cpu_cores, default_budget, default_schedule
-from sparc.runtime.engine.manifest import ManifestError, cached_sha256
-from sparc.runtime.engine.schedules import Scaling, Schedule, ScheduleChoice, choose_schedule, objective_of
-from sparc.spec import GRAPH_NAMES
+from sparc.runtime.engine.execution import CPU, ThreadBudget, cpu_cores
+from sparc.runtime.engine.manifest import cached_sha256
 
 TIMING_CACHE_ENV = "SPARC_TIMING_CACHE"  # path of the timing cache file (overrides the default)
 TIMING_CACHE_FILE = Path("sparc") / "timings.json"  # under $XDG_CACHE_HOME or ~/.cache
@@ -107,7 +105,7 @@ def open_runner(manifest, graph: str, runner: str, precision: str, threads: int,
         from sparc.runtime.engine.backends.ort_sessions import GraphSession
 
         return GraphSession(manifest, graph, precision, [CPU], threads, spinning=False)
-    from sparc.runtime.engine.backends.openvino import OvGraph, import_openvino
+    from sparc.runtime.engine.backends.openvino_graph import OvGraph, import_openvino
 
     core = core or import_openvino().Core()
     src = _source(runner, precision)
@@ -159,66 +157,3 @@ def best_measure(manifest, budget: ThreadBudget, warmup: Warmup | None = None):
         return warm.ms(graph, c.runner, c.precision, budget.intra.get(graph, cpu_cores()))
 
     return measure
-
-
-def planned(manifest, backend: str, precision: str, providers: list[str]) -> dict[str, tuple[str, str]]:
-    """{graph: (runner, precision)} the backend would run (before OpenVINO's check on this CPU)."""
-    budget = ThreadBudget(dict.fromkeys(GRAPH_NAMES, cpu_cores()))
-    if backend == OPENVINO:
-        from sparc.runtime.engine.backends.openvino import plan
-
-        steps = plan(manifest, precision, budget)
-        return {g: (s["runner"], s["precision"]) for g, s in steps.items()}
-    from sparc.runtime.engine.backends.ort import ort_plan
-
-    return {g: (ORT, s["precision"]) for g, s in ort_plan(manifest, precision, providers, budget).items()}
-
-
-def auto_schedule(manifest, execution, providers: list[str], cores: int | None = None) -> ScheduleChoice:
-    """What `--schedule auto` runs: `choose_schedule` from each planned graph's times at 1 and all cores
-    for execution.objective; the default schedule, with the reason, where nothing can be timed (an
-    accelerator, --backend torch, an export without check frames)."""
-    cores = cores or cpu_cores()
-    objective = objective_of(execution.objective)
-    why = _untimeable(manifest, execution.backend, providers)
-    if why is None:
-        warm = Warmup(manifest)
-        steps = planned(manifest, execution.backend, execution.precision, providers)
-        scaling = {}
-        for g, (runner, prec) in steps.items():
-            one = warm.ms(g, runner, prec, 1)
-            many = one if cores == 1 else warm.ms(g, runner, prec, cores)
-            scaling[g] = Scaling(one, many, cores)
-        return choose_schedule(scaling, cores, objective)
-    schedule = default_schedule(providers, cores)
-    intra = default_budget(schedule.value, cores).intra
-    return ScheduleChoice(schedule, intra, objective, {}, f"{schedule.value}: the default ({why})")
-
-
-def _untimeable(manifest, backend: str, providers: list[str]) -> str | None:
-    """Why `auto` cannot time this run's graphs, None when it can."""
-    if any(p != CPU for p in providers):
-        return f"not timed on {providers[0]}"
-    if backend not in (ORT, OPENVINO):
-        return f"--backend {backend} is not timed"
-    if backend == OPENVINO:
-        from sparc.runtime.engine.backends.openvino import import_openvino
-
-        import_openvino()  # BackendError naming the extra when it is missing
-    try:
-        stored = [manifest.check_data(g) for g in GRAPH_NAMES]
-    except ManifestError as e:
-        return f"its check frames cannot be read: {e}"
-    if any(s is None for s in stored):
-        return "the export stores no check frames to time; re-export to have auto measured"
-    return None
-
-
-def auto_budget(choice: ScheduleChoice, threads: str | None, cores: int | None = None) -> ThreadBudget:
-    """The thread budget of an `auto` choice: its threads per graph, unless --threads names them."""
-    from sparc.runtime.engine.execution import parse_threads
-
-    budget = parse_threads(threads, choice.schedule.value, cores)
-    if threads:
-        return budget
-    return ThreadBudget(dict(choice.intra), spinning=choice.schedule == Schedule.SEQUENTIAL)

@@ -73,7 +73,7 @@ def test_load_mode_never_builds(cache, monkeypatch):
 
 
 def test_openvino_reports_the_fallback_and_why(cache, monkeypatch):
-    from sparc.runtime.engine.backends.openvino import add_sparc_ops
+    from sparc.runtime.engine.backends.openvino_graph import add_sparc_ops
 
     monkeypatch.setenv(native.MODE_ENV, "off")
     ran = add_sparc_ops(openvino.Core())
@@ -81,7 +81,7 @@ def test_openvino_reports_the_fallback_and_why(cache, monkeypatch):
 
 
 def test_openvino_reports_the_native_kernel_when_it_is_built(monkeypatch):
-    from sparc.runtime.engine.backends.openvino import add_sparc_ops
+    from sparc.runtime.engine.backends.openvino_graph import add_sparc_ops
 
     monkeypatch.delenv(native.MODE_ENV, raising=False)
     native.forget()

@@ -233,7 +233,7 @@ def test_grouped_bag_sum_runs_as_an_openvino_operation_equal_to_its_onnx_body(tm
     import onnx
     import onnxruntime
 
-    from sparc.runtime.engine.backends.openvino import compile_config, read_graph
+    from sparc.runtime.engine.backends.openvino_graph import compile_config, read_graph
 
     model = _bag_sum_graph()
     path = tmp_path / "bag_sum.onnx"
@@ -255,7 +255,7 @@ def test_grouped_bag_sum_runs_as_an_openvino_operation_equal_to_its_onnx_body(tm
 def test_the_decoder_flushes_subnormals_to_zero_and_the_radar_encoder_does_not():
     from onnx import TensorProto, helper
 
-    from sparc.runtime.engine.backends.openvino import DENORMALS_OPTIMIZATION, compile_config
+    from sparc.runtime.engine.backends.openvino_graph import DENORMALS_OPTIMIZATION, compile_config
 
     x = helper.make_tensor_value_info("x", TensorProto.FLOAT, [4])
     y = helper.make_tensor_value_info("y", TensorProto.FLOAT, [4])

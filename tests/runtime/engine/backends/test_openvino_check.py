@@ -137,7 +137,7 @@ def _exporter_atan2(n: int):
 @pytest.mark.parametrize("precision", ["fp32", "bf16"])
 def test_the_check_flags_the_exporter_atan2_exactly_when_openvino_gets_it_wrong(tmp_path, precision):
     ov = pytest.importorskip("openvino", reason="the openvino extra is not installed")
-    from sparc.runtime.engine.backends.openvino import compile_config
+    from sparc.runtime.engine.backends.openvino_graph import compile_config
 
     n = 300
     rng = np.random.default_rng(0)

@@ -10,15 +10,10 @@ import os
 import pytest
 
 from sparc.runtime.engine.backends import make_backend
+from sparc.runtime.engine.backends.autoschedule import auto_schedule
 from sparc.runtime.engine.backends.choice import OPENVINO, ORT, WARMUP
 from sparc.runtime.engine.backends.openvino_check import cpu_id
-from sparc.runtime.engine.backends.warmup import (
-    TimingCache,
-    Warmup,
-    auto_schedule,
-    cpu_differs,
-    time_call,
-)
+from sparc.runtime.engine.backends.warmup import TimingCache, Warmup, cpu_differs, time_call
 from sparc.runtime.engine.manifest import Manifest
 from sparc.runtime.engine.options import ExecutionOptions
 from sparc.runtime.engine.schedules import Schedule

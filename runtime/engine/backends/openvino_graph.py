@@ -1,0 +1,140 @@
+"""OpenVINO's side of one graph: the ONNX graph read (sparc ops inlined or converted), compiled for the
+CPU with the runtime's settings, and run with spec-named, checked feeds (`OvGraph`). The backend
+(openvino.py), the warm-up's timer (warmup.py) and validation use it; it knows nothing of plans.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sparc.runtime.engine.backends.base import BackendError
+from sparc.runtime.engine.backends.ort_sessions import GraphSession
+from sparc.spec import GraphSpec
+
+# "int8": the export's static QDQ INT8 graph (int8/), its non-quantised nodes in f32
+OV_PRECISIONS = ("fp32", "bf16", "int8")
+INFERENCE_PRECISION = {"fp32": "f32", "bf16": "bf16", "int8": "f32"}
+# Subnormal floats are flushed to zero in these graphs (the decoder's softmaxes; as ONNX Runtime's
+# sessions do, ort_sessions.DENORMAL_AS_ZERO). Not in the radar encoder: OpenVINO 2026.5's CPU plugin
+# with the flush on gives radar_feats up to 3.6 off the ONNX reference there (ORT's flush does not).
+DENORMALS_OPTIMIZATION = "CPU_DENORMALS_OPTIMIZATION"
+FLUSH_DENORMAL_GRAPHS = ("fusion_decoder",)
+
+
+def import_openvino():
+    """The openvino module, or BackendError naming the extra to install."""
+    try:
+        import openvino
+    except ImportError as e:
+        raise BackendError(
+            f"--backend openvino needs the openvino package ({e}); install the openvino extra "
+            f"(pip install 'sparc-deploy[openvino]') or use --backend ort"
+        ) from e
+    return openvino
+
+
+# sparc ops OpenVINO runs as one of its own operations (frontend conversion extensions, `add_sparc_ops`);
+# the other sparc ops are inlined to their standard-op bodies.
+NATIVE_OPS = ("GroupedBagSum",)
+
+
+def _grouped_bag_sum(context):
+    """sparc::GroupedBagSum(table [R, C], idx [B, S], weights [B, G, S]) as EmbeddingBagPackedSum over
+    the group-major rows [G*R, C/G] (bags [B*G, S]): each sampled row is read where it lies, the
+    [B, S, C] gathered rows are never written. R, C, G must be static (they are in every export)."""
+    import openvino.opset13 as ops
+
+    table, idx, weights = (context.get_input(i) for i in range(3))
+    (r, c), (b, g, s) = table.get_partial_shape().to_shape(), weights.get_partial_shape().to_shape()
+    d = c // g
+    rows = ops.reshape(table, [r, g, d], False)  # (R, G, D)
+    rows = ops.reshape(ops.transpose(rows, [1, 0, 2]), [g * r, d], False)  # (G*R, D)
+    first = ops.constant(np.arange(g, dtype=np.int64).reshape(1, g, 1) * r)  # (1, G, 1)
+    bags = ops.add(ops.unsqueeze(idx, [1]), first)  # (B, G, S)
+    flat = ops.reshape(bags, [b * g, s], False)  # (B*G, S)
+    sums = ops.embedding_bag_packed_sum(rows, flat, ops.reshape(weights, [b * g, s], False))  # (B*G, D)
+    return [ops.reshape(sums, [b, c], False).output(0)]  # (B, C)
+
+
+def add_sparc_ops(core, native: bool = True) -> str:
+    """Registers the NATIVE_OPS on `core` (once per Core): the native extension library when `native`
+    and it is built for this machine, else the EmbeddingBagPackedSum conversion. Returns which, and why."""
+    from openvino.frontend.onnx import ConversionExtension
+
+    from sparc.runtime.engine.backends.native import NativeStatus, openvino_kernels
+
+    if getattr(core, "_sparc_ops", None):
+        return core._sparc_ops
+    status = openvino_kernels() if native else NativeStatus(None, "native kernels not asked for")
+    if status.ok:
+        try:
+            core.add_extension(str(status.library))
+        except Exception as e:  # a library OpenVINO cannot load (another build of OpenVINO): the fallback
+            status = NativeStatus(None, f"OpenVINO could not load {status.library}: {e}")
+    if not status.ok:
+        core.add_extension(ConversionExtension("GroupedBagSum", "sparc", _grouped_bag_sum))
+    core._sparc_ops_build = status.library.parent.name if status.ok else ""  # the build's cache key
+    core._sparc_ops = status.describe() if status.ok else f"EmbeddingBagPackedSum ({status.describe()})"
+    return core._sparc_ops
+
+
+def read_graph(core, path, native: bool = True):
+    """An ov.Model of an ONNX file: NATIVE_OPS nodes become OpenVINO operations (`add_sparc_ops`, the
+    native kernels unless `native` is False), the other sparc-domain nodes are inlined to their
+    standard-op bodies first."""
+    import onnx
+    import onnx.inliner
+
+    proto = onnx.load(str(path))
+    if not proto.functions and all(n.domain in ("", "ai.onnx") for n in proto.graph.node):
+        return core.read_model(str(path))
+    add_sparc_ops(core, native)
+    inline = [(f.domain, f.name) for f in proto.functions if f.name not in NATIVE_OPS]
+    proto = onnx.inliner.inline_selected_functions(proto, inline, exclude=False)
+    left = {n.domain for n in proto.graph.node} - {"", "ai.onnx"}
+    if left - {"sparc"} or {n.op_type for n in proto.graph.node if n.domain == "sparc"} - set(NATIVE_OPS):
+        raise BackendError(f"{path}: nodes of domains {sorted(left)} have no standard-op body for OpenVINO")
+    return core.read_model(proto.SerializeToString())
+
+
+def compile_config(precision: str, threads: int, graph: str = "") -> dict:
+    """The CPU plugin's settings for one graph (`graph`: its name; subnormals are flushed only in
+    FLUSH_DENORMAL_GRAPHS)."""
+    return {
+        "INFERENCE_NUM_THREADS": int(threads),
+        "NUM_STREAMS": 1,
+        "PERFORMANCE_HINT": "LATENCY",
+        "INFERENCE_PRECISION_HINT": INFERENCE_PRECISION[precision],
+        DENORMALS_OPTIMIZATION: graph in FLUSH_DENORMAL_GRAPHS,
+    }
+
+
+class OvGraph:
+    """One graph compiled for the CPU with its own infer request; spec-named, checked feeds/outputs."""
+
+    def __init__(self, core, path, graph: str, spec: GraphSpec, precision: str, threads: int):
+        if precision not in OV_PRECISIONS:
+            raise BackendError(f"{graph}: OpenVINO precision {precision!r}: use one of {OV_PRECISIONS}")
+        self.graph, self.spec, self.precision, self.threads = graph, spec, precision, threads
+        try:
+            self.compiled = core.compile_model(
+                read_graph(core, path), "CPU", compile_config(precision, threads, graph)
+            )
+        except BackendError:
+            raise
+        except Exception as e:  # OpenVINO raises RuntimeError subclasses of its own
+            raise BackendError(f"{graph} ({precision}): OpenVINO could not compile {path}: {e}") from e
+        names = {n for o in self.compiled.outputs for n in o.get_names()}
+        missing = [n for n in spec.output_names if n not in names]
+        if missing:
+            raise BackendError(f"{graph}: the compiled model lacks outputs {missing}; re-export")
+        self.request = self.compiled.create_infer_request()
+
+    check_feeds = GraphSession.check_feeds  # the same checks (and messages) as ONNX Runtime's sessions
+
+    def run(self, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        self.request.infer(self.check_feeds(feeds))
+        return {
+            t.name: np.array(self.request.get_tensor(t.name).data, dtype=t.dtype, copy=True)
+            for t in self.spec.outputs
+        }
