@@ -276,9 +276,10 @@ def test_a_modified_check_frame_is_refused(export, tmp_path):
 
 
 def _decoder_layer_weight(model: onnx.ModelProto) -> onnx.TensorProto:
-    """The output projection of the feed-forward block of the decoder's second layer (its last matrix
-    initializer): what it adds reaches every query's features."""
-    return [i for i in model.graph.initializer if i.name.startswith("layers.1.ffn.") and len(i.dims) == 2][-1]
+    """The output projection of the decoder's second layer's local self-attention: what it adds to the
+    residual stream reaches every query's features. (The feed-forward weights reach the graph folded
+    into unnamed constants by the rank-3 residual stream, so a named projection is used.)"""
+    return next(i for i in model.graph.initializer if i.name == "layers.1.lsa.out_proj.weight")
 
 
 def test_fp32_gate_fails_a_decoder_with_one_weight_changed(export, checkpoint, tmp_path):
