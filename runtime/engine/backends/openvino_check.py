@@ -10,28 +10,27 @@ that column's own magnitude, so a wrong column cannot hide behind the others. Th
 group (detections, pushed memory) are matched first when the order differs (near-equal scores).
 
 Verdicts are cached per CPU (model name and ISA flags), OpenVINO version, graph, precision and check
-frame in a small JSON file (`VerdictCache`: CACHE_ENV, else the user's cache folder); a cache that
-cannot be read or written only costs the check again.
+frame in a small JSON file (`VerdictCache`: CACHE_ENV, else `openvino_checks.json` in the per-user
+cache folder, `sparc.runtime.user_cache`); a cache that cannot be read or written only costs the check
+again.
 """
 
 from __future__ import annotations
 
-import datetime as _dt
 import hashlib
-import json
-import os
 import platform
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from sparc.atomic import atomic_write
+from sparc.runtime.user_cache import JsonCache, user_cache_path
 from sparc.spec import COUNTER_OUTPUTS
 
 INPUT_PREFIX, OUTPUT_PREFIX = "in.", "out."  # array names in a check frame's .npz
 CACHE_ENV = "SPARC_OPENVINO_CHECK_CACHE"  # path of the verdict cache file (overrides the default)
-CACHE_FILE = Path("sparc") / "openvino_checks.json"  # under $XDG_CACHE_HOME or ~/.cache
+CACHE_FILE = "openvino_checks.json"  # in the per-user cache folder (sparc.runtime.user_cache)
+CACHE_VERSION = 1  # of the cache's keys and entries (JsonCache)
 
 
 @dataclass(frozen=True)
@@ -192,38 +191,26 @@ def cpu_id() -> str:
 
 
 def cache_path() -> Path:
-    if os.environ.get(CACHE_ENV):
-        return Path(os.environ[CACHE_ENV])
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / CACHE_FILE
+    return user_cache_path(CACHE_FILE, env=CACHE_ENV)
 
 
 class VerdictCache:
-    """{key: verdict} in one JSON file; unreadable or unwritable: empty, and nothing is kept."""
+    """{key: {"passed", "reason", "stored"}} in the per-user JSON cache; unreadable or unwritable:
+    kept in this process only."""
 
     def __init__(self, path: Path | None = None):
-        self.path = path or cache_path()
-        try:
-            data = json.loads(self.path.read_text())
-            self.entries = data if isinstance(data, dict) else {}
-        except (OSError, ValueError):
-            self.entries = {}
+        self.store = JsonCache(path or cache_path(), CACHE_VERSION)
+        self.path = self.store.path
 
     @staticmethod
     def key(cpu: str, openvino: str, graph_sha: str, precision: str, check_sha: str) -> str:
         return f"{cpu} | openvino {openvino} | graph {graph_sha[:16]} | {precision} | check {check_sha[:16]}"
 
     def get(self, key: str) -> Verdict | None:
-        e = self.entries.get(key)
-        if not isinstance(e, dict) or not isinstance(e.get("passed"), bool):
+        e = self.store.get(key)
+        if e is None or not isinstance(e.get("passed"), bool):
             return None
         return Verdict(e["passed"], str(e.get("reason", "")), cached=True)
 
     def put(self, key: str, verdict: Verdict) -> None:
-        now = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
-        self.entries[key] = {"passed": verdict.passed, "reason": verdict.reason, "checked": now}
-        try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write(self.path, json.dumps(self.entries, indent=1, sort_keys=True) + "\n")
-        except OSError:
-            pass  # a read-only cache costs the check again next time, nothing else
+        self.store.put(key, {"passed": verdict.passed, "reason": verdict.reason})

@@ -8,64 +8,49 @@
   from that thread scaling for the run's objective (`schedules.choose_schedule`).
 
 A time is one untimed run and the median of WARMUP_RUNS timed ones, cached per CPU, runner version,
-graph file, precision and thread count in a small JSON file (`TimingCache`: TIMING_CACHE_ENV, else the
-user's cache folder), so only the first run of an export on a machine pays (tiny on a 2-core EPYC: some
-seconds per graph). An export without check frames (older ones) cannot be timed: `best` keeps the export's
+graph file, precision and thread count in a small JSON file (`TimingCache`: TIMING_CACHE_ENV, else
+`timings.json` in the per-user cache folder, `sparc.runtime.user_cache`), so only the first run of an
+export on a machine pays (tiny on a 2-core EPYC: some seconds per graph). An export without check frames (older ones) cannot be timed: `best` keeps the export's
 times and `auto` the default schedule, and describe() says so.
 """
 
 from __future__ import annotations
 
-import datetime as _dt
-import json
-import os
 import time
 from pathlib import Path
 
 import numpy as np
 
-from sparc.atomic import atomic_write
 from sparc.runtime.engine.backends.choice import OPENVINO, OPENVINO_SOURCE, ORT, Candidate
 from sparc.runtime.engine.backends.openvino_check import cpu_id, load_check_frame
 from sparc.runtime.engine.execution import CPU, ThreadBudget, cpu_cores
 from sparc.runtime.engine.manifest import cached_sha256
+from sparc.runtime.user_cache import JsonCache, user_cache_path
 
 TIMING_CACHE_ENV = "SPARC_TIMING_CACHE"  # path of the timing cache file (overrides the default)
-TIMING_CACHE_FILE = Path("sparc") / "timings.json"  # under $XDG_CACHE_HOME or ~/.cache
+TIMING_CACHE_FILE = "timings.json"  # in the per-user cache folder (sparc.runtime.user_cache)
+TIMING_CACHE_VERSION = 1  # of the cache's keys and entries (JsonCache)
 WARMUP_RUNS = 2  # timed runs per configuration, after one untimed run
 
 
 def timing_cache_path() -> Path:
-    if os.environ.get(TIMING_CACHE_ENV):
-        return Path(os.environ[TIMING_CACHE_ENV])
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / TIMING_CACHE_FILE
+    return user_cache_path(TIMING_CACHE_FILE, env=TIMING_CACHE_ENV)
 
 
 class TimingCache:
-    """{key: {"ms", "measured"}} in one JSON file; unreadable or unwritable: kept in this process only."""
+    """{key: {"ms", "stored"}} in the per-user JSON cache; unreadable or unwritable: kept in this
+    process only."""
 
     def __init__(self, path: Path | None = None):
-        self.path = path or timing_cache_path()
-        try:
-            data = json.loads(self.path.read_text())
-            self.entries = data if isinstance(data, dict) else {}
-        except (OSError, ValueError):
-            self.entries = {}
+        self.store = JsonCache(path or timing_cache_path(), TIMING_CACHE_VERSION)
+        self.path = self.store.path
 
     def get(self, key: str) -> float | None:
-        e = self.entries.get(key)
-        ms = e.get("ms") if isinstance(e, dict) else None
+        ms = (self.store.get(key) or {}).get("ms")
         return float(ms) if isinstance(ms, (int, float)) and ms > 0 else None
 
     def put(self, key: str, ms: float) -> None:
-        now = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
-        self.entries[key] = {"ms": round(float(ms), 3), "measured": now}
-        try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write(self.path, json.dumps(self.entries, indent=1, sort_keys=True) + "\n")
-        except OSError:
-            pass  # a read-only cache costs the warm-up again next time, nothing else
+        self.store.put(key, {"ms": round(float(ms), 3)})
 
 
 def time_call(run, feeds: dict[str, np.ndarray], runs: int = WARMUP_RUNS) -> float:

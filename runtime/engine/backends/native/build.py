@@ -3,7 +3,8 @@
 The library is compiled against the installed `openvino` wheel's own headers and CMake config
 (`openvino.utils.get_cmake_path()`) with `-march=native`, so it is built per machine: into a per-user
 cache folder keyed by the OpenVINO version, the CPU's ISA flags and a hash of the sources
-(`$SPARC_KERNEL_CACHE`, else `$XDG_CACHE_HOME/sparc/kernels` or `~/.cache/sparc/kernels`). A build needs
+(`$SPARC_KERNEL_CACHE`, else `kernels/` in the per-user cache folder, `sparc.runtime.user_cache`:
+`$SPARC_CACHE_DIR/kernels`, `$XDG_CACHE_HOME/sparc/kernels` or `~/.cache/sparc/kernels`). A build needs
 cmake and a C++ compiler; without them, or when the build fails, the caller gets a `NativeStatus` with
 the reason (the failed build's log is kept beside it and the build is not retried until the sources,
 OpenVINO or the CPU change, or `sparc-build-kernels --force`). Nothing here raises for a missing tool:
@@ -24,11 +25,14 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+from sparc.runtime.user_cache import user_cache_path
+
 SOURCES = Path(__file__).resolve().parent  # CMakeLists.txt and the C++ sources
 SOURCE_GLOBS = ("CMakeLists.txt", "*.cpp", "*.hpp")
 LIBRARY = "libsparc_ov_kernels.so"  # the CMake target's file name
 FAILED = "failed.log"  # a failed build's log, in its key's folder: no retry without --force
 CACHE_ENV = "SPARC_KERNEL_CACHE"  # folder overriding the per-user kernel cache
+CACHE_FOLDER = "kernels"  # in the per-user cache folder (sparc.runtime.user_cache)
 # ISA flags the compiled code depends on (-march=native): the cache key's CPU part
 ISA_FLAGS = ("avx", "avx2", "fma", "f16c", "avx512f", "avx512bw", "avx512vl", "avx512_bf16", "amx_bf16")
 BUILD_TIMEOUT_S = 600  # configure + compile, each
@@ -52,10 +56,7 @@ class NativeStatus:
 
 
 def cache_root() -> Path:
-    if os.environ.get(CACHE_ENV):
-        return Path(os.environ[CACHE_ENV])
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "sparc" / "kernels"
+    return user_cache_path(CACHE_FOLDER, env=CACHE_ENV)
 
 
 def cpu_flags() -> tuple[str, ...]:

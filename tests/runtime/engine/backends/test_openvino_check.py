@@ -96,13 +96,6 @@ def test_cache_round_trip_and_env_override(tmp_path, monkeypatch):
     assert VerdictCache().get(VerdictCache.key(cpu_id(), "2026.6.0", "a" * 64, "fp32", "b" * 64)) is None
 
 
-def test_a_cache_path_under_a_file_is_not_an_error(tmp_path):
-    blocker = tmp_path / "file"
-    blocker.write_text("x")
-    VerdictCache(blocker / "verdicts.json").put("k", Verdict(True, "ok"))  # mkdir fails: ignored
-    assert VerdictCache(blocker / "verdicts.json").get("k") is None
-
-
 def test_cpu_id_names_the_isa_flags():
     assert "[isa " in cpu_id()
 

@@ -31,13 +31,6 @@ def test_the_timing_cache_keeps_a_time_across_instances(tmp_path):
     assert TimingCache(tmp_path / "t.json").get("k") == 12.5
 
 
-def test_an_unwritable_timing_cache_still_answers_in_this_process(tmp_path):
-    cache = TimingCache(tmp_path / "file" / "t.json")
-    (tmp_path / "file").write_text("not a folder")
-    cache.put("k", 3.0)
-    assert cache.get("k") == 3.0
-
-
 def test_time_call_runs_once_untimed_then_the_timed_runs():
     calls = []
     assert time_call(calls.append, {"x": 1}, runs=3) >= 0.0
