@@ -26,24 +26,9 @@ ZERO_FRACTION = 0.55  # of the (query, group, sample) weights, as measured on a 
 
 def bag_sum_model():
     """One sparc::GroupedBagSum node with its function body, at the shapes above."""
-    from onnx import TensorProto, helper
+    from sparc.export.ops import grouped_bag_sum_model
 
-    from sparc.export import ops as xo
-
-    node = helper.make_node("GroupedBagSum", ["table", "idx", "weights"], ["out"], domain=xo.DOMAIN)
-    graph = helper.make_graph(
-        [node],
-        "bag_sum",
-        [
-            helper.make_tensor_value_info("table", TensorProto.FLOAT, [ROWS, CHANNELS]),
-            helper.make_tensor_value_info("idx", TensorProto.INT64, [QUERIES, SAMPLES]),
-            helper.make_tensor_value_info("weights", TensorProto.FLOAT, [QUERIES, GROUPS, SAMPLES]),
-        ],
-        [helper.make_tensor_value_info("out", TensorProto.FLOAT, [QUERIES, CHANNELS])],
-    )
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)])
-    xo.attach_functions(model)
-    return model
+    return grouped_bag_sum_model(ROWS, CHANNELS, QUERIES, GROUPS, SAMPLES)
 
 
 def feeds(zero_fraction: float, seed: int = 0) -> dict[str, np.ndarray]:

@@ -19,10 +19,10 @@ import torch
 
 from sparc.export import ops as sparc_onnx
 from sparc.export.errors import ExportError
+from sparc.export.ops import DEFAULT_OPSET
 from sparc.ops.custom import custom_ops_enabled
 from sparc.spec import GraphSpec
 
-DEFAULT_OPSET = 18
 OPS_MODES = ("custom", "standard")
 _ONNX_DTYPES = {
     "float32": onnx.TensorProto.FLOAT,

@@ -25,6 +25,7 @@ from onnxscript import opset18 as op
 
 DOMAIN = "sparc"
 DOMAIN_VERSION = 1
+DEFAULT_OPSET = 18  # the standard ONNX opset graphs are exported at (sparc-export --opset)
 SPARC = values.Opset(DOMAIN, DOMAIN_VERSION)
 
 INVALID = 1e10  # sparc.ops.knn.INVALID_DISTANCE
@@ -233,6 +234,37 @@ def inline_sparc(model: onnx.ModelProto) -> onnx.ModelProto:
     del out.opset_import[:]
     out.opset_import.extend(opsets)
     return out
+
+
+def grouped_bag_sum_model(
+    rows: int,
+    channels: int,
+    bags: int,
+    groups: int,
+    samples: int,
+    idx_type: int = onnx.TensorProto.INT64,
+    opset: int = DEFAULT_OPSET,
+) -> onnx.ModelProto:
+    """One sparc::GroupedBagSum node with its model-local function body, as the export writes it (for
+    the kernels' tests and benchmark): table (rows, channels) FP32, idx (bags, samples) of `idx_type`,
+    weights (bags, groups, samples) FP32 -> out (bags, channels) FP32."""
+    from onnx import helper
+
+    node = helper.make_node("GroupedBagSum", ["table", "idx", "weights"], ["out"], domain=DOMAIN)
+    graph = helper.make_graph(
+        [node],
+        "bag_sum",
+        [
+            helper.make_tensor_value_info("table", onnx.TensorProto.FLOAT, [rows, channels]),
+            helper.make_tensor_value_info("idx", idx_type, [bags, samples]),
+            helper.make_tensor_value_info("weights", onnx.TensorProto.FLOAT, [bags, groups, samples]),
+        ],
+        [helper.make_tensor_value_info("out", onnx.TensorProto.FLOAT, [bags, channels])],
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", opset)])
+    attach_functions(model)
+    onnx.checker.check_model(model)
+    return model
 
 
 def domains(model: onnx.ModelProto) -> set[str]:

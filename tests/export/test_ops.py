@@ -200,3 +200,14 @@ def test_mode_switch_routes_to_torch_custom_ops_and_restores():
     assert any("sparc.knn" in str(n.target) for n in graph.graph.nodes)
     for x, y in zip(ref, eager):
         assert torch.equal(x, y)
+
+
+def test_the_one_node_bag_sum_model_gives_the_torch_reference():
+    rng = np.random.default_rng(0)
+    table = rng.normal(size=(9, 8)).astype(np.float32)  # 2 groups of 4 channels
+    idx, weights = rng.integers(0, 9, (3, 5)), rng.random((3, 2, 5)).astype(np.float32)
+    model = xo.grouped_bag_sum_model(rows=9, channels=8, bags=3, groups=2, samples=5)
+    got = _ort(model).run(None, {"table": table, "idx": idx, "weights": weights})[0]
+    with torch.no_grad():
+        want = sops.grouped_bag_sum(*(torch.from_numpy(a) for a in (table, idx, weights)))
+    np.testing.assert_allclose(got, want.numpy(), rtol=1e-5, atol=1e-6)

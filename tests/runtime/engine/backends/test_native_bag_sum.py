@@ -25,29 +25,12 @@ def library():
     return status.library
 
 
-def _graph(shape=(ROWS, CHANNELS, BAGS, GROUPS, SAMPLES), idx_type=None):
-    """One sparc::GroupedBagSum node with its model-local function body, as the export writes it."""
-    import onnx
-    from onnx import TensorProto, helper
+def _graph(shape=(ROWS, CHANNELS, BAGS, GROUPS, SAMPLES), **options):
+    """One sparc::GroupedBagSum node with its model-local function body (rows, channels, bags, groups,
+    samples), as the export writes it."""
+    from sparc.export.ops import grouped_bag_sum_model
 
-    from sparc.export import ops as xo
-
-    rows, channels, bags, groups, samples = shape
-    node = helper.make_node("GroupedBagSum", ["table", "idx", "weights"], ["out"], domain=xo.DOMAIN)
-    graph = helper.make_graph(
-        [node],
-        "bag_sum",
-        [
-            helper.make_tensor_value_info("table", TensorProto.FLOAT, [rows, channels]),
-            helper.make_tensor_value_info("idx", idx_type or TensorProto.INT64, [bags, samples]),
-            helper.make_tensor_value_info("weights", TensorProto.FLOAT, [bags, groups, samples]),
-        ],
-        [helper.make_tensor_value_info("out", TensorProto.FLOAT, [bags, channels])],
-    )
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)])
-    xo.attach_functions(model)
-    onnx.checker.check_model(model)
-    return model
+    return grouped_bag_sum_model(*shape, **options)
 
 
 def _native(library, model):

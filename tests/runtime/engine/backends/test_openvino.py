@@ -205,37 +205,14 @@ def test_feeds_are_checked_like_ort(manifest):
         be.run("radar_encoder", {"radar_points": np.zeros((3, 7), np.float32)})
 
 
-def _bag_sum_graph(rows=40, channels=16, bags=6, groups=4, samples=10):
-    """One sparc::GroupedBagSum node with its model-local function, as the export writes it."""
-    import onnx
-    from onnx import TensorProto, helper
-
-    from sparc.export import ops as xo
-
-    node = helper.make_node("GroupedBagSum", ["table", "idx", "weights"], ["out"], domain=xo.DOMAIN)
-    graph = helper.make_graph(
-        [node],
-        "bag_sum",
-        [
-            helper.make_tensor_value_info("table", TensorProto.FLOAT, [rows, channels]),
-            helper.make_tensor_value_info("idx", TensorProto.INT64, [bags, samples]),
-            helper.make_tensor_value_info("weights", TensorProto.FLOAT, [bags, groups, samples]),
-        ],
-        [helper.make_tensor_value_info("out", TensorProto.FLOAT, [bags, channels])],
-    )
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)])
-    xo.attach_functions(model)
-    onnx.checker.check_model(model)
-    return model
-
-
 def test_grouped_bag_sum_runs_as_an_openvino_operation_equal_to_its_onnx_body(tmp_path):
     import onnx
     import onnxruntime
 
+    from sparc.export.ops import grouped_bag_sum_model
     from sparc.runtime.engine.backends.openvino_graph import compile_config, read_graph
 
-    model = _bag_sum_graph()
+    model = grouped_bag_sum_model(rows=40, channels=16, bags=6, groups=4, samples=10)
     path = tmp_path / "bag_sum.onnx"
     onnx.save(model, str(path))
     core = openvino.Core()
