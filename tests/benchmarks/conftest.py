@@ -61,12 +61,23 @@ def bench(args, timeout: float = 1500) -> subprocess.CompletedProcess:
 
 
 @pytest.fixture(scope="session")
-def bench_run(source_cache, tmp_path_factory) -> dict:
-    """{"proc", "out", "doc"} of one reduced sparc-bench run."""
+def run_bench(source_cache, tmp_path_factory):
+    """`run(args, name)`: one sparc-bench run with ARGS into a fresh folder NAME, on the shared cache of
+    checkpoint, exports and recording; {"proc", "out", "doc"} (doc: results.json, None without one)."""
     from sparc.benchmarks.prepare import source_key
 
     cache = source_cache("sparc_bench", source_key())
-    out = tmp_path_factory.mktemp("bench")
-    proc = bench(["-o", str(out), "--cache", str(cache), *BENCH_ARGS])
-    doc = json.loads((out / "results.json").read_text()) if (out / "results.json").is_file() else None
-    return {"proc": proc, "out": out, "doc": doc}
+
+    def run(args, name: str) -> dict:
+        out = tmp_path_factory.mktemp(name)
+        proc = bench(["-o", str(out), "--cache", str(cache), *args])
+        doc = json.loads((out / "results.json").read_text()) if (out / "results.json").is_file() else None
+        return {"proc": proc, "out": out, "doc": doc}
+
+    return run
+
+
+@pytest.fixture(scope="session")
+def bench_run(run_bench) -> dict:
+    """{"proc", "out", "doc"} of one reduced sparc-bench run."""
+    return run_bench(BENCH_ARGS, "bench")

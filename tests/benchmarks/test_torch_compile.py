@@ -7,7 +7,6 @@ graphs under load did not finish in 13 minutes; dynamo's capture alone took 67 s
 
 from __future__ import annotations
 
-import json
 import math
 
 import numpy as np
@@ -20,8 +19,6 @@ from sparc.benchmarks.torch_compile import (
     compile_and_call,
     merge_checks,
 )
-
-from .conftest import bench
 
 
 def test_compare_gives_the_largest_difference_and_the_lowest_cosine_output():
@@ -101,16 +98,13 @@ COMPILE_ARGS = (
 
 
 @pytest.fixture(scope="module")
-def compile_run(source_cache, tmp_path_factory) -> dict:
+def compile_run(run_bench) -> dict:
     """A reduced sparc-bench run of torch eager and torch.compile (dynamo's eager backend; the shared
     run's cache)."""
-    from sparc.benchmarks.prepare import source_key
-
-    cache = source_cache("sparc_bench", source_key())
-    out = tmp_path_factory.mktemp("bench_compile")
-    proc = bench(["-o", str(out), "--cache", str(cache), *COMPILE_ARGS])
+    run = run_bench(COMPILE_ARGS, "bench_compile")
+    proc = run["proc"]
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    return {"doc": json.loads((out / "results.json").read_text()), "md": (out / "results.md").read_text()}
+    return {"doc": run["doc"], "md": (run["out"] / "results.md").read_text()}
 
 
 @pytest.mark.slow
