@@ -19,13 +19,10 @@ import pytest
 # OpenVINO's fp32 rung of the quick (unvalidated) export, when the extra is installed
 OPENVINO = importlib.util.find_spec("openvino") is not None
 BENCH_BACKENDS = ("ort", *(("openvino",) if OPENVINO else ()), "torch-eager")
+# the checkpoint and exports of the shared cache: every run on it names them, so it reuses them
+MODEL_ARGS = ("--variants", "tiny", "--reduced", "--quick-export", "--set", "max_radar_points=1024")
 BENCH_ARGS = (
-    "--variants",
-    "tiny",
-    "--reduced",
-    "--quick-export",
-    "--set",
-    "max_radar_points=1024",
+    *MODEL_ARGS,
     "--backends",
     *BENCH_BACKENDS,
     "--precisions",

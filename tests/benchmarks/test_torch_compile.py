@@ -20,6 +20,8 @@ from sparc.benchmarks.torch_compile import (
     merge_checks,
 )
 
+from .conftest import MODEL_ARGS
+
 
 def test_compare_gives_the_largest_difference_and_the_lowest_cosine_output():
     want = {"a": np.array([1.0, 0.0]), "b": np.array([1.0, 1.0])}
@@ -66,12 +68,7 @@ def test_a_compiled_module_returns_what_eager_returns_and_its_first_call_time():
 
 
 COMPILE_ARGS = (
-    "--variants",
-    "tiny",
-    "--reduced",
-    "--quick-export",
-    "--set",
-    "max_radar_points=1024",
+    *MODEL_ARGS,
     "--backends",
     "torch-eager",
     "torch-compile",
