@@ -19,13 +19,10 @@ import pytest
 # OpenVINO's fp32 rung of the quick (unvalidated) export, when the extra is installed
 OPENVINO = importlib.util.find_spec("openvino") is not None
 BENCH_BACKENDS = ("ort", *(("openvino",) if OPENVINO else ()), "torch-eager")
+# the checkpoint and exports of the shared cache: every run on it names them, so it reuses them
+MODEL_ARGS = ("--variants", "tiny", "--reduced", "--quick-export", "--set", "max_radar_points=1024")
 BENCH_ARGS = (
-    "--variants",
-    "tiny",
-    "--reduced",
-    "--quick-export",
-    "--set",
-    "max_radar_points=1024",
+    *MODEL_ARGS,
     "--backends",
     *BENCH_BACKENDS,
     "--precisions",
@@ -61,12 +58,23 @@ def bench(args, timeout: float = 1500) -> subprocess.CompletedProcess:
 
 
 @pytest.fixture(scope="session")
-def bench_run(source_cache, tmp_path_factory) -> dict:
-    """{"proc", "out", "doc"} of one reduced sparc-bench run."""
+def run_bench(source_cache, tmp_path_factory):
+    """`run(args, name)`: one sparc-bench run with ARGS into a fresh folder NAME, on the shared cache of
+    checkpoint, exports and recording; {"proc", "out", "doc"} (doc: results.json, None without one)."""
     from sparc.benchmarks.prepare import source_key
 
     cache = source_cache("sparc_bench", source_key())
-    out = tmp_path_factory.mktemp("bench")
-    proc = bench(["-o", str(out), "--cache", str(cache), *BENCH_ARGS])
-    doc = json.loads((out / "results.json").read_text()) if (out / "results.json").is_file() else None
-    return {"proc": proc, "out": out, "doc": doc}
+
+    def run(args, name: str) -> dict:
+        out = tmp_path_factory.mktemp(name)
+        proc = bench(["-o", str(out), "--cache", str(cache), *args])
+        doc = json.loads((out / "results.json").read_text()) if (out / "results.json").is_file() else None
+        return {"proc": proc, "out": out, "doc": doc}
+
+    return run
+
+
+@pytest.fixture(scope="session")
+def bench_run(run_bench) -> dict:
+    """{"proc", "out", "doc"} of one reduced sparc-bench run."""
+    return run_bench(BENCH_ARGS, "bench")

@@ -7,7 +7,6 @@ graphs under load did not finish in 13 minutes; dynamo's capture alone took 67 s
 
 from __future__ import annotations
 
-import json
 import math
 
 import numpy as np
@@ -21,7 +20,7 @@ from sparc.benchmarks.torch_compile import (
     merge_checks,
 )
 
-from .conftest import bench
+from .conftest import MODEL_ARGS
 
 
 def test_compare_gives_the_largest_difference_and_the_lowest_cosine_output():
@@ -69,12 +68,7 @@ def test_a_compiled_module_returns_what_eager_returns_and_its_first_call_time():
 
 
 COMPILE_ARGS = (
-    "--variants",
-    "tiny",
-    "--reduced",
-    "--quick-export",
-    "--set",
-    "max_radar_points=1024",
+    *MODEL_ARGS,
     "--backends",
     "torch-eager",
     "torch-compile",
@@ -101,16 +95,13 @@ COMPILE_ARGS = (
 
 
 @pytest.fixture(scope="module")
-def compile_run(source_cache, tmp_path_factory) -> dict:
+def compile_run(run_bench) -> dict:
     """A reduced sparc-bench run of torch eager and torch.compile (dynamo's eager backend; the shared
     run's cache)."""
-    from sparc.benchmarks.prepare import source_key
-
-    cache = source_cache("sparc_bench", source_key())
-    out = tmp_path_factory.mktemp("bench_compile")
-    proc = bench(["-o", str(out), "--cache", str(cache), *COMPILE_ARGS])
+    run = run_bench(COMPILE_ARGS, "bench_compile")
+    proc = run["proc"]
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    return {"doc": json.loads((out / "results.json").read_text()), "md": (out / "results.md").read_text()}
+    return {"doc": run["doc"], "md": (run["out"] / "results.md").read_text()}
 
 
 @pytest.mark.slow
