@@ -24,7 +24,10 @@
   Runtime FP32 (its radar buckets too), the reason in `describe()` and the latency report's title. An
   export without check frames (older ones) is run unchecked, and `describe()` says so.
 - Threads: `INFERENCE_NUM_THREADS` per compiled model from the runtime's ThreadBudget, one stream,
-  the latency hint, so the camera and radar branches still overlap under concurrent/pipelined.
+  the latency hint, so the camera and radar branches still overlap under concurrent/pipelined. Every
+  inference runs on its compiled model's stream thread (`openvino_graph.infer`), in that graph's own
+  subnormal mode: on the calling thread it would run in the mode the last compiled graph or ONNX
+  Runtime session set there (the radar encoder in the decoder's flush, which OpenVINO mis-evaluates).
 - Feeds are checked against the spec exactly as ONNX Runtime's (`GraphSession.check_feeds`); outputs
   come back by spec name in the spec's dtypes.
 - Radar shape buckets: the radar encoder and decoder of every radar bucket of the graphs they read are
@@ -62,6 +65,7 @@ from sparc.runtime.engine.backends.openvino_graph import (
     OvGraph,
     compile_config,
     import_openvino,
+    infer,
     read_graph,
 )
 from sparc.runtime.engine.backends.ort_sessions import GraphSession, shared_buckets
@@ -285,7 +289,7 @@ def validation_runner(paths: dict[str, str], precision: str, threads: int = 2, t
         req = requests[graph]
         names = [o.get_any_name() for o in compiled[graph].outputs]
         start = time.perf_counter()
-        req.infer({i.get_any_name(): feeds[i.get_any_name()] for i in compiled[graph].inputs})
+        infer(req, {i.get_any_name(): feeds[i.get_any_name()] for i in compiled[graph].inputs})
         if timings is not None:
             timings.setdefault(graph, []).append((time.perf_counter() - start) * 1e3)
         return {n: np.array(req.get_tensor(n).data, copy=True) for n in names}

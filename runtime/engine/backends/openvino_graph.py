@@ -15,8 +15,10 @@ from sparc.spec import GraphSpec
 OV_PRECISIONS = ("fp32", "bf16", "int8")
 INFERENCE_PRECISION = {"fp32": "f32", "bf16": "bf16", "int8": "f32"}
 # Subnormal floats are flushed to zero in these graphs (the decoder's softmaxes; as ONNX Runtime's
-# sessions do, ort_sessions.DENORMAL_AS_ZERO). Not in the radar encoder: OpenVINO 2026.5's CPU plugin
-# with the flush on gives radar_feats up to 3.6 off the ONNX reference there (ORT's flush does not).
+# sessions do, ort_sessions.DENORMAL_AS_ZERO). Not in the radar encoder: under denormals-as-zero,
+# OpenVINO 2026.5.1's CPU plugin (AVX2) reads the condition of an integer Select as false everywhere
+# (its boolean 1 is a subnormal float bit pattern), so the encoder's neighbour Where(found, index,
+# own index) keeps only each point's own index and radar_feats come out up to 4 off.
 DENORMALS_OPTIMIZATION = "CPU_DENORMALS_OPTIMIZATION"
 FLUSH_DENORMAL_GRAPHS = ("fusion_decoder",)
 
@@ -109,6 +111,20 @@ def compile_config(precision: str, threads: int, graph: str = "") -> dict:
     }
 
 
+def infer(request, feeds: dict[str, np.ndarray]) -> None:
+    """One inference of `request` on its compiled model's own stream thread (start_async + wait).
+
+    The CPU plugin sets a graph's flush-to-zero / denormals-as-zero mode (DENORMALS_OPTIMIZATION) on
+    the thread that compiles it and on the stream thread that builds its graph, and never at inference:
+    a synchronous `infer()` runs on the calling thread, in the mode that thread had at the compiled
+    model's first inference, i.e. whatever the last `compile_model` or ONNX Runtime session
+    (session.set_denormal_as_zero) left there. A load-time check, run right after its own compile,
+    passes; a graph first run after another's compile need not. On its stream thread every graph runs
+    in its own mode, whatever was compiled or opened since."""
+    request.start_async(feeds)
+    request.wait()
+
+
 class OvGraph:
     """One graph compiled for the CPU with its own infer request; spec-named, checked feeds/outputs."""
 
@@ -133,7 +149,7 @@ class OvGraph:
     check_feeds = GraphSession.check_feeds  # the same checks (and messages) as ONNX Runtime's sessions
 
     def run(self, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        self.request.infer(self.check_feeds(feeds))
+        infer(self.request, self.check_feeds(feeds))
         return {
             t.name: np.array(self.request.get_tensor(t.name).data, dtype=t.dtype, copy=True)
             for t in self.spec.outputs

@@ -1,0 +1,69 @@
+"""An OpenVINO graph runs in its own subnormal mode (its compile config), whatever the calling thread was
+left in by what was compiled or opened after it: a later flush-on compile or an ONNX Runtime session
+sets denormals-as-zero on the calling thread, where OpenVINO's CPU plugin reads an integer Where's
+condition as false everywhere."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sparc.spec import GraphSpec, TensorSpec
+
+openvino = pytest.importorskip("openvino", reason="the openvino extra is not installed")
+
+ROWS, K = 64, 4  # an encoder-like neighbour table: (ROWS, K) indices, a row's own index where none found
+
+
+def _integer_where(path):
+    """Where(found [ROWS, K], neighbours int32 [ROWS, K], own int32 [ROWS, 1]) as an ONNX file, and its
+    GraphSpec."""
+    import onnx
+    from onnx import TensorProto, helper
+
+    io = [
+        ("found", TensorProto.BOOL, "bool", (ROWS, K)),
+        ("neighbours", TensorProto.INT32, "int32", (ROWS, K)),
+    ]
+    io += [("own", TensorProto.INT32, "int32", (ROWS, 1)), ("picked", TensorProto.INT32, "int32", (ROWS, K))]
+    values = [helper.make_tensor_value_info(n, t, list(s)) for n, t, _, s in io]
+    node = helper.make_node("Where", ["found", "neighbours", "own"], ["picked"])
+    graph = helper.make_graph([node], "integer_where", values[:3], values[3:])
+    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)]), str(path))
+    specs = [TensorSpec(n, s, d) for n, _, d, s in io]
+    return GraphSpec("radar_encoder", tuple(specs[:3]), tuple(specs[3:]))
+
+
+def _feeds():
+    rng = np.random.default_rng(0)
+    return {
+        "found": rng.random((ROWS, K)) > 0.5,
+        "neighbours": rng.integers(0, ROWS, (ROWS, K)).astype(np.int32),
+        "own": np.arange(ROWS, dtype=np.int32).reshape(ROWS, 1),
+    }
+
+
+def _flush_on_compile(core, path, spec):
+    from sparc.runtime.engine.backends.openvino_graph import OvGraph
+
+    OvGraph(core, path, "fusion_decoder", spec, "fp32", 1)  # FLUSH_DENORMAL_GRAPHS: subnormals flushed
+
+
+def _ort_session(core, path, spec):
+    from sparc.runtime.engine.backends.ort_sessions import create_session
+
+    create_session(str(path))  # session.set_denormal_as_zero, as every runtime session
+
+
+@pytest.mark.parametrize("opened_after", [_flush_on_compile, _ort_session], ids=["openvino", "ort"])
+def test_a_graph_runs_in_its_own_subnormal_mode_whatever_was_opened_after_it(tmp_path, opened_after):
+    from sparc.runtime.engine.backends.openvino_graph import OvGraph
+
+    path = tmp_path / "where.onnx"
+    spec = _integer_where(path)
+    core = openvino.Core()
+    graph = OvGraph(core, path, "radar_encoder", spec, "fp32", 1)  # subnormals kept
+    opened_after(core, path, spec)
+    feeds = _feeds()
+    got = graph.run(feeds)["picked"]
+    np.testing.assert_array_equal(got, np.where(feeds["found"], feeds["neighbours"], feeds["own"]))
