@@ -29,11 +29,16 @@ def manifest(tiny_export):
 
 
 @pytest.fixture(scope="module")
-def chains(manifest):
+def backends(manifest):
+    """(ONNX Runtime fp32, OpenVINO fp32) backends of the tiny export, radar buckets included."""
+    return make_backend("ort", manifest, "fp32"), make_backend("openvino", manifest, "fp32")
+
+
+@pytest.fixture(scope="module")
+def chains(manifest, backends):
     """ONNX Runtime's fp32 chain and OpenVINO f32 graphs on ORT's inputs of each graph."""
     cfg = manifest.config
-    ort = make_backend("ort", manifest, "fp32")
-    ov = make_backend("openvino", manifest, "fp32")
+    ort, ov = backends
     frames = synthetic_frames(cfg, num_frames=2, seed=0)
     ref = run_chain(ort.run, cfg, "fp32", frames)
     test = []
@@ -73,6 +78,25 @@ def test_radar_encoder_f32_matches_ort_within_the_fp32_tolerance(chains):
     for r, t in zip(ref, test):
         score, worst = judged_error(r["radar_feats"], t["radar_feats"], tolerance_for("fp32", "radar_feats"))
         assert score <= 1.0, worst
+
+
+def test_a_radar_bucket_graph_first_run_after_every_compile_matches_ort(manifest, backends):
+    """The backend's last compile (a decoder, subnormals flushed) leaves the calling thread in
+    denormals-as-zero, where OpenVINO's integer Where goes wrong; the bucket's radar encoder, never run
+    before (no check frame at bucket size), still gives ONNX Runtime's features."""
+    from sparc.runtime.preprocess.radar_order import radar_indices
+    from sparc.spec import bucket_config
+
+    ort, ov = backends
+    slots = ov.radar_buckets[0]
+    frame = synthetic_frames(manifest.config, num_frames=1, seed=1)[0]
+    points, valid = frame["radar_points"][:slots], frame["radar_valid"][:slots]  # (slots, 7), (slots,)
+    assert 0 < valid.sum() < slots
+    feeds = {"radar_points": points, "radar_valid": valid}
+    feeds.update(radar_indices(bucket_config(manifest.config, slots), points, valid))
+    want, got = ort.run("radar_encoder", feeds)["radar_feats"], ov.run("radar_encoder", feeds)["radar_feats"]
+    score, worst = judged_error(want, got, tolerance_for("fp32", "radar_feats"))
+    assert score <= 1.0, worst
 
 
 def _with_records(tiny_export, tmp_path, records):
