@@ -82,7 +82,7 @@ def test_default_alpha_is_half_the_range_a_logit_per_two_metres():
 
     cfg = get_config("tiny")
     rar = RangeAdaptiveRadarAttention(cfg)
-    assert cfg.rar_alpha_init is None and abs(float(rar.alpha) - cfg.r_max / 2) < 1e-5
+    assert cfg.rar_alpha_init is None and abs(float(rar.alpha.detach()) - cfg.r_max / 2) < 1e-5
     bias = range_bias(
         torch.zeros(1, 3), torch.tensor([[0.0, 0, 0], [2.0, 0, 0]]), rar.alpha.detach(), cfg.r_max
     )
