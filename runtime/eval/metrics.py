@@ -379,10 +379,29 @@ def _cummean(x: np.ndarray) -> np.ndarray:
 def accumulate(gt: GroundTruth, pred: dict[str, Boxes], name: str, dist_th: float) -> dict | None:
     """Precision, confidence and TP error curves at the 101 recall points for one class and
     threshold; None when the class has no GT or no match (the devkit's no_predictions)."""
+    return curves(match_class(gt, pred, name, dist_th))
+
+
+@dataclass
+class ClassMatches:
+    """One class's predictions at one threshold in descending score order, matched within their sample:
+    the sample index (in gt.sample_tokens order), score and TP flag of each, the TP errors of the
+    matched ones (in the same order), and the GT count of every sample."""
+
+    sample: np.ndarray
+    scores: np.ndarray
+    tp: np.ndarray
+    errs: dict[str, np.ndarray]
+    npos: np.ndarray
+
+
+def match_class(gt: GroundTruth, pred: dict[str, Boxes], name: str, dist_th: float) -> ClassMatches | None:
+    """The devkit's greedy matching of one class (each prediction, by descending score, to the nearest
+    unmatched GT of its sample within dist_th); None when the class has no GT."""
     tokens = gt.sample_tokens
     gts = {t: gt.boxes[t].take(gt.boxes[t].names == name) for t in tokens}
-    npos = sum(len(b) for b in gts.values())
-    if npos == 0:
+    npos = np.array([len(gts[t]) for t in tokens], dtype=np.int64)
+    if npos.sum() == 0:
         return None
     preds = [(t, pred[t].take(pred[t].names == name)) for t in tokens]
     sample = np.concatenate([np.full(len(b), k) for k, (_, b) in enumerate(preds)] + [np.zeros(0, int)])
@@ -393,7 +412,6 @@ def accumulate(gt: GroundTruth, pred: dict[str, Boxes], name: str, dist_th: floa
     taken = {t: np.zeros(len(b), bool) for t, b in gts.items()}
     tp = np.zeros(len(order))
     errs = {m: [] for m in TP_METRICS}
-    match_conf = []
     period = np.pi if name == "barrier" else 2 * np.pi
     for k, i in enumerate(order):
         t, p = preds[sample[i]][0], preds[sample[i]][1]
@@ -407,24 +425,38 @@ def accumulate(gt: GroundTruth, pred: dict[str, Boxes], name: str, dist_th: floa
             continue
         taken[t][best] = True
         tp[k] = 1
-        match_conf.append(p.scores[j])
         errs["trans_err"].append(d[best])
         errs["vel_err"].append(np.linalg.norm(p.velocity[j] - g.velocity[best]))
         errs["scale_err"].append(1 - scale_iou(g.size[best], p.size[j]))
         errs["orient_err"].append(float(angle_diff(g.yaw[best], p.yaw[j], period)))
         a = g.attributes[best]
         errs["attr_err"].append(np.nan if a == "" else 1.0 - float(a == p.attributes[j]))
-    if not match_conf:
+    errs_arr = {m: np.asarray(v, np.float64) for m, v in errs.items()}
+    return ClassMatches(sample[order], scores[order], tp, errs_arr, npos)
+
+
+def curves(m: ClassMatches | None, weights: np.ndarray | None = None) -> dict | None:
+    """accumulate's curves from one class's matches; `weights` (per sample, integer) counts each
+    sample that many times, as if its predictions and GT were repeated (a bootstrap resample)."""
+    if m is None:
+        return None
+    tp, scores, errs, npos = m.tp, m.scores, m.errs, int(m.npos.sum())
+    if weights is not None:
+        rep = weights[m.sample]  # (predictions,): copies of each prediction
+        tp_rep = rep[tp == 1]  # (matches,)
+        tp, scores = np.repeat(tp, rep), np.repeat(scores, rep)
+        errs = {k: np.repeat(v, tp_rep) for k, v in errs.items()}
+        npos = int((m.npos * weights).sum())
+    if npos == 0 or not tp.any():
         return None
     ctp, cfp = np.cumsum(tp), np.cumsum(1 - tp)
-    conf = scores[order]
     rec_pts = np.linspace(0, 1, RECALL_POINTS)
     prec = np.interp(rec_pts, ctp / npos, ctp / (ctp + cfp), right=0)
-    conf = np.interp(rec_pts, ctp / npos, conf, right=0)
-    mconf = np.asarray(match_conf)[::-1]
+    conf = np.interp(rec_pts, ctp / npos, scores, right=0)
+    mconf = scores[tp == 1][::-1]
     out = {"precision": prec, "confidence": conf}
-    for m in TP_METRICS:
-        out[m] = np.interp(conf[::-1], mconf, _cummean(np.asarray(errs[m], np.float64))[::-1])[::-1]
+    for k in TP_METRICS:
+        out[k] = np.interp(conf[::-1], mconf, _cummean(errs[k])[::-1])[::-1]
     return out
 
 
@@ -452,17 +484,16 @@ def _no_tp(name: str, metric: str) -> bool:
     )
 
 
-def evaluate(results, gt: GroundTruth, config: DetectionConfig | None = None) -> DetectionMetrics:
-    """mAP, NDS and the rest for a submission (path, dict or {token: boxes}) against `gt`."""
-    cfg = config or DetectionConfig()
-    pred = load_predictions(results, gt, cfg)
+def _summarise(curve, cfg: DetectionConfig):
+    """(label_aps, class_tp, class_ap, mean_ap, tp_errors, tp_scores, nds) from `curve(name, th)`, the
+    accumulate curves of a class at a threshold."""
     label_aps, class_tp = {}, {}
     for name in cfg.class_names:
-        curves = {th: accumulate(gt, pred, name, th) for th in cfg.dist_ths}
-        label_aps[name] = {th: calc_ap(md, cfg.min_recall, cfg.min_precision) for th, md in curves.items()}
-        md = curves.get(cfg.dist_th_tp)
-        if md is None and cfg.dist_th_tp not in curves:
-            md = accumulate(gt, pred, name, cfg.dist_th_tp)
+        curves_ = {th: curve(name, th) for th in cfg.dist_ths}
+        label_aps[name] = {th: calc_ap(md, cfg.min_recall, cfg.min_precision) for th, md in curves_.items()}
+        md = curves_.get(cfg.dist_th_tp)
+        if md is None and cfg.dist_th_tp not in curves_:
+            md = curve(name, cfg.dist_th_tp)
         class_tp[name] = {
             m: np.nan if _no_tp(name, m) else calc_tp(md, cfg.min_recall, m) for m in TP_METRICS
         }
@@ -475,6 +506,31 @@ def evaluate(results, gt: GroundTruth, config: DetectionConfig | None = None) ->
     # 1 - error bounded below by 0; a NaN error scores 0 (the devkit's max(0.0, nan))
     tp_scores = {m: max(0.0, 1.0 - e) if np.isfinite(e) else 0.0 for m, e in tp_errors.items()}
     nds = (cfg.mean_ap_weight * mean_ap + sum(tp_scores.values())) / (cfg.mean_ap_weight + len(tp_scores))
+    return label_aps, class_tp, class_ap, mean_ap, tp_errors, tp_scores, float(nds)
+
+
+def class_matches(results, gt: GroundTruth, config: DetectionConfig | None = None) -> dict:
+    """{(class, threshold): ClassMatches | None} of a submission: the matching evaluate does, kept so
+    that resamples of the samples (`resampled_nds`) need not match again."""
+    cfg = config or DetectionConfig()
+    pred = load_predictions(results, gt, cfg)
+    ths = sorted({*cfg.dist_ths, cfg.dist_th_tp})
+    return {(n, th): match_class(gt, pred, n, th) for n in cfg.class_names for th in ths}
+
+
+def resampled_nds(matches: dict, weights: np.ndarray, config: DetectionConfig | None = None) -> float:
+    """NDS of `class_matches` with sample k counted weights[k] times (integer weights)."""
+    cfg = config or DetectionConfig()
+    return _summarise(lambda name, th: curves(matches[(name, th)], weights), cfg)[-1]
+
+
+def evaluate(results, gt: GroundTruth, config: DetectionConfig | None = None) -> DetectionMetrics:
+    """mAP, NDS and the rest for a submission (path, dict or {token: boxes}) against `gt`."""
+    cfg = config or DetectionConfig()
+    pred = load_predictions(results, gt, cfg)
+    label_aps, class_tp, class_ap, mean_ap, tp_errors, tp_scores, nds = _summarise(
+        lambda name, th: accumulate(gt, pred, name, th), cfg
+    )
     return DetectionMetrics(
         nds=float(nds),
         mean_ap=mean_ap,

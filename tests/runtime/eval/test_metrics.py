@@ -179,6 +179,47 @@ def test_hand_made_case():
     assert m.nds == pytest.approx(want)
 
 
+def _two_samples() -> tuple[M.GroundTruth, dict]:
+    rows = {
+        "a": [_box(10, 0, 0), _box(20, 0, 0, name="truck")],
+        "b": [_box(5, 5, 0), _box(-8, 3, 0)],
+    }
+    gt = M.GroundTruth(
+        ["a", "b"],
+        {t: M.Boxes.from_rows([{"velocity": [0.0, 0.0], **r} for r in v]) for t, v in rows.items()},
+        {t: np.zeros(2) for t in rows},
+        {t: [] for t in rows},
+        4,
+    )
+    res = {
+        "a": [_box(10.3, 0, 0.9), _box(30, 5, 0.8), _box(20, 0.4, 0.6, name="truck")],
+        "b": [_box(5, 5.2, 0.7), _box(-8, 4.5, 0.5), _box(1, 1, 0.95)],
+    }
+    return gt, res
+
+
+def test_resampled_nds_with_unit_weights_is_evaluate():
+    gt, res = _two_samples()
+    assert M.resampled_nds(M.class_matches(res, gt), np.ones(2, int)) == pytest.approx(
+        M.evaluate(res, gt).nds
+    )
+
+
+def test_resampled_nds_counts_a_sample_as_repeated():
+    gt, res = _two_samples()
+    tokens = ["a#0", "b#0", "b#1", "b#2"]  # weights (1, 3)
+    src = {t: t.split("#")[0] for t in tokens}
+    repeated = M.GroundTruth(
+        tokens,
+        {t: gt.boxes[src[t]] for t in tokens},
+        {t: np.zeros(2) for t in tokens},
+        {t: [] for t in tokens},
+        8,
+    )
+    want = M.evaluate({t: res[src[t]] for t in tokens}, repeated).nds
+    assert M.resampled_nds(M.class_matches(res, gt), np.array([1, 3])) == pytest.approx(want)
+
+
 def test_hand_made_errors_and_range():
     # a 1 m offset, a 2x size, a 90 degree yaw and 1 m/s velocity error; a box beyond the car range
     gt = _hand_gt([_box(10, 0, 0), _box(60, 0, 0)])
