@@ -91,12 +91,27 @@ def export_fp16(models32, cfg, cases, tmp: Path, log=log_line, detail=None) -> d
 
 
 def export_int8(
-    models32, cfg, cases, tmp: Path, log=log_line, detail=None, qat: dict | None = None
+    models32,
+    cfg,
+    cases,
+    calibration,
+    tmp: Path,
+    log=log_line,
+    detail=None,
+    methods=None,
+    qat: dict | None = None,
 ) -> dict[str, list[dict]]:
-    """Static QDQ INT8 graphs (sparc.export.int8), calibrated on the validation frames (with a QAT
-    checkpoint's meta["qat"], its activation scales where it has them); returns {"kept": [...],
-    "decisions": {...}} as export_fp16."""
-    from sparc.export.int8 import choose_int8, upstream_int8
+    """Static QDQ INT8 graphs (sparc.export.int8), calibrated on `calibration` (a
+    sparc.export.calibration.CalibrationSet; with a QAT checkpoint's meta["qat"], its activation
+    scales where it has them) and judged on the validation `cases`, trying the calibration `methods`
+    (None: every one); returns {"kept": [...], "decisions": {...}, "calibration": description} as
+    export_fp16."""
+    import tempfile
+    from dataclasses import asdict
+
+    from sparc.export.calibration import CALIBRATION_METHODS
+    from sparc.export.fp16 import Measurement, upstream_outputs
+    from sparc.export.int8 import SCHEME, choose_int8
     from sparc.export.int8 import kept_nodes_report as int8_kept
     from sparc.export.int8 import measure as measure_int8
 
@@ -105,35 +120,42 @@ def export_int8(
     kept, decisions, done = [], {}, {}
     for i, graph in enumerate(GRAPH_NAMES):
         start = time.perf_counter()
-        log(f"[{i + 1}/{len(GRAPH_NAMES)}] int8 {graph}: calibrating, measuring which op types go INT8 ...")
-        # the decoder is judged on the INT8 upstream features (calibrated on torch FP32 ones); an upstream
-        # graph also through the FP32 decoder at detection level, on top of the INT8 graphs chosen before it
-        judged = upstream_int8(cases, done, s32) if graph == decoder else None
+        log(f"[{i + 1}/{len(GRAPH_NAMES)}] int8 {graph}: calibrating, measuring what goes INT8 ...")
+        # judged as validation judges the INT8 chain, at detection level: the decoder on the INT8 upstream
+        # graphs' features, an upstream graph through the FP32 decoder on top of the INT8 graphs before it
+        chosen = upstream_outputs(cases, done, s32)
 
-        def chain(m8, graph=graph):
-            up = upstream_int8(cases, {**done, graph: m8}, s32)
-            return measure_int8(models32[decoder], decoder, s32[decoder], up)
+        def trial(m8, graph=graph, chosen=chosen):
+            if graph == decoder:
+                return measure_int8(m8, decoder, s32[decoder], chosen)
+            up = upstream_outputs(cases, {graph: m8}, s32, chosen)
+            m = measure_int8(models32[decoder], decoder, s32[decoder], up)
+            return Measurement(m.score, f"through the FP32 decoder: {m.worst}")
 
-        m8, keep, decisions[graph], served = choose_int8(
-            models32[graph],
-            graph,
-            s32[graph],
-            cases[graph],
-            detail or log,
-            judged,
-            None if graph == decoder else chain,
-            qat,
-        )
+        with tempfile.TemporaryDirectory(prefix="sparc-ranges-") as cache:
+            m8, keep, decisions[graph] = choose_int8(
+                models32[graph],
+                graph,
+                s32[graph],
+                lambda graph=graph: calibration.feeds(graph),
+                Path(cache),
+                trial,
+                detail or log,
+                tuple(methods) if methods else tuple(CALIBRATION_METHODS),
+                qat,
+            )
         done[graph] = m8
         check_model(m8, s8[graph])
         save_graph(m8, tmp / "int8" / f"{graph}.onnx")
         kept += [{**k, "graph": graph} for k in int8_kept(models32[graph], keep)]
         quantised = sum(n.op_type == "DequantizeLinear" for n in m8.graph.node)
         log(
-            f"      {quantised} DequantizeLinear, {len(keep)} nodes kept FP32, calibrated on {served} "
-            f"frame feeds, {time.perf_counter() - start:.1f} s; checker and shape inference passed"
+            f"      {quantised} DequantizeLinear, {len(keep)} nodes kept FP32, calibrated on "
+            f"{calibration.frames} frames, {time.perf_counter() - start:.1f} s; checker and shape "
+            f"inference passed"
         )
-    return {"kept": kept, "decisions": decisions}
+    scheme = {**asdict(SCHEME), "format": "QDQ", "selection": "sparc.export.int8.qdq_nodes"}
+    return {"kept": kept, "decisions": decisions, "calibration": calibration.description, "scheme": scheme}
 
 
 def export_buckets(model, opts: ExportOptions, tmp: Path, log=log_line) -> dict:

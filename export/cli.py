@@ -65,7 +65,24 @@ def parser() -> argparse.ArgumentParser:
         "(default: the recording's val split, else every scene)",
     )
     p.add_argument(
-        "--accuracy-frames", type=int, default=None, help="cap on the accuracy split's frames (default: all)"
+        "--accuracy-frames",
+        type=int,
+        default=100,
+        help="frames of the accuracy split the gate runs on (the first ones in time order); a reduced "
+        "precision judged on fewer (a shorter split) fails the gate (default: 100)",
+    )
+    p.add_argument(
+        "--calibration-frames",
+        type=int,
+        default=64,
+        help="int8: recorded frames the activation ranges are calibrated on, spread over the scenes of "
+        "--calibration-data (default: 64)",
+    )
+    p.add_argument(
+        "--calibration-data",
+        default=None,
+        help="int8: nuScenes-format DATAROOT to calibrate on (default: --validate-data, else a generated "
+        "recording)",
     )
     p.add_argument("--no-accuracy", action="store_true", help="skip the NDS/mAP accuracy gate")
     p.add_argument(
@@ -113,6 +130,8 @@ def main(argv: list[str] | None = None) -> int:
         frames=args.validate_frames,
         accuracy_split=args.accuracy_split,
         accuracy_frames=args.accuracy_frames,
+        calibration_frames=args.calibration_frames,
+        calibration_data=args.calibration_data,
         accuracy=not args.no_accuracy,
         variant=args.variant,
         force=args.force,

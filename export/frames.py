@@ -76,8 +76,10 @@ def recording_frames(
     num_frames: int = 3,
     version: str | None = None,
     seed: int = 0,
+    scene: int = 0,
 ) -> tuple[list[dict[str, np.ndarray]], str]:
-    """(frames, description): `num_frames` consecutive preprocessed frames of the first scene."""
+    """(frames, description): `num_frames` consecutive preprocessed frames of the recording's scene
+    number `scene` (in its scene table's order; default the first)."""
     if dataroot is None:
         with tempfile.TemporaryDirectory(prefix="sparc-validate-") as tmp:
             from sparc.synth import make_recording
@@ -86,10 +88,18 @@ def recording_frames(
             frames, desc = recording_frames(cfg, tmp, num_frames, None, seed)
             where = desc.split(", ", 1)[1]  # "scene ..., frames 0..n-1"
             return frames, f"a generated recording (make_recording seed={seed}), {where}"
-    return _read_frames(cfg, Path(dataroot), num_frames, version or find_version(dataroot))
+    return _read_frames(cfg, Path(dataroot), num_frames, version or find_version(dataroot), scene)
 
 
-def _read_frames(cfg: SpaRCConfig, root: Path, num_frames: int, version: str):
+def scene_count(dataroot: str | Path, version: str | None = None) -> int:
+    """The number of scenes of a recording (scene table rows)."""
+    import json
+
+    version = version or find_version(dataroot)
+    return len(json.loads((Path(dataroot) / version / "scene.json").read_text()))
+
+
+def _read_frames(cfg: SpaRCConfig, root: Path, num_frames: int, version: str, index: int = 0):
     from sparc.runtime.io.load import load_frame
     from sparc.runtime.io.recording import source_class
     from sparc.runtime.preprocess.camera import CameraPreprocessor
@@ -103,7 +113,9 @@ def _read_frames(cfg: SpaRCConfig, root: Path, num_frames: int, version: str):
         src = Source(root, version, **kw)
         if not src.scene_names:
             raise FramesError(f"{root}/{version}: the recording has no scenes")
-        scene = src.scene_names[0]
+        if index >= len(src.scene_names):
+            raise FramesError(f"{root}/{version}: no scene {index}, the recording has {len(src.scene_names)}")
+        scene = src.scene_names[index]
         src = Source(root, version, scenes=[scene], **kw)
         camera = CameraPreprocessor.from_config(cfg)
         radar = RadarPreprocessor.from_config(cfg)  # each sweep says its layout

@@ -2,28 +2,31 @@
 
 `quantize_graph` runs onnxruntime.quantization.quantize_static on a graph's standard-op form (sparc
 domain nodes inlined to their model-local function bodies first: the quantiser does not know them):
-QDQ format, per-channel INT8 weights, UINT8 activations (the x86 U8S8 path ORT's CPU provider and
-OpenVINO's low-precision transformations both run), MinMax calibration. The calibration feeds
-(`FrameReader`) are the validation frames through the runtime's own preprocessing
-(sparc.export.frames.recording_frames), and for the radar encoder and fusion decoder the upstream
-graphs' torch FP32 outputs on those frames (the same `Case`s the FP16 pass measures with).
+QDQ format and SCHEME (per-channel symmetric INT8 weights, per-tensor asymmetric UINT8 activations:
+the x86 U8S8 path ORT's CPU provider and OpenVINO's low-precision transformations both run) on the
+nodes `qdq_nodes` selects, with activation ranges read from a calibration cache
+(sparc.export.calibration: one pass over >= 64 recorded frames of several scenes gives every method's
+ranges).
 
-`choose_int8` decides per graph, like the FP16 pass: DESIGN's sensitive groups
-(sparc.export.precision.candidate_groups: geometry, box decoding, softmax, LayerNorm; plus the
-kNN / top-k inputs and the nodes a constant outside the FP16 range reaches) stay FP32 without trying;
-then each op-type group (MatMul/Gemm, Conv, Add/Mul) is tried in INT8 in turn (MinMax, then Percentile
-calibration, then with the group's first and output nodes left FP32: `VARIANTS`), and it is kept INT8
-when the graph still meets the INT8 tolerance (sparc.export.validate.TOLERANCES["int8"], per output)
-and the group adds little error of its own. The upstream graphs (camera backbone, radar encoder) are
-also judged at detection level through the FP32 decoder, as validation judges the INT8 chain; the
-decoder is judged at detection level on the INT8 upstream graphs' features.
+`choose_int8` decides per graph by the verdict `trial` gives (build.export_int8: the chain at
+detection level). DESIGN's sensitive groups (sparc.export.precision.candidate_groups: geometry, box
+decoding, softmax, LayerNorm; plus the kNN / top-k inputs and the nodes a constant outside the FP16
+range reaches) stay FP32 without trying. Each op-type group (OP_GROUPS) is tried in INT8 in turn; on
+the graph's first group every calibration method (calibration.CALIBRATION_METHODS: MinMax,
+Percentile 99.99 / 99.999, Entropy) is measured and the best kept for the graph. A group that misses
+the verdict gets a sensitivity sweep (`sweep`: one unit of it in INT8 at a time, the error through
+the chain) and its worst units are kept FP32, 1, 2, 4, ... of them, until it passes (`keep_worst`).
+The decoder's MatMuls whose inputs have outlier channels are smoothed first (sparc.export.smoothquant).
 Every excluded node is recorded with its reason (`kept_nodes_report`).
 """
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -31,9 +34,10 @@ import onnx
 import onnx.inliner
 
 from sparc.export import fp16
+from sparc.export.calibration import CALIBRATION_METHODS, activation_ranges
 from sparc.export.fp16 import GROWTH_LIMIT, GROWTH_SLACK, NOISE_MARGIN, Case, Measurement
 from sparc.export.precision import always_fp32, candidate_groups
-from sparc.spec import GraphSpec
+from sparc.spec import GRAPH_NAMES, GraphSpec
 
 # Op-type groups tried in INT8, in this order; every other op type stays FP32 (QDQ only around these).
 OP_GROUPS = {
@@ -50,36 +54,6 @@ _SELECTION_OPS = {"TopK", "ArgMax", "ArgMin", "KNN", "ColumnTopK", "TopKGather"}
 def measure(model: onnx.ModelProto, graph: str, spec: GraphSpec, cases: list[Case]) -> Measurement:
     """The FP16 pass's measurement (sparc.export.fp16.measure) against the "int8" tolerance set."""
     return fp16.measure(model, graph, spec, cases, precision="int8")
-
-
-def combined(own: Measurement, chain: Measurement | None) -> Measurement:
-    """The worse of a graph's own output error and the detection-level error it leads to."""
-    if chain is None or own.score >= chain.score:
-        return own
-    return Measurement(chain.score, f"through the FP32 decoder: {chain.worst}")
-
-
-class FrameReader:
-    """A CalibrationDataReader over a graph's feeds on the recording frames (one dict per frame)."""
-
-    def __init__(self, feeds: list[dict[str, np.ndarray]]):
-        self.feeds, self._it = feeds, iter(feeds)
-        self.served = 0
-
-    def get_next(self) -> dict[str, np.ndarray] | None:
-        item = next(self._it, None)
-        self.served += item is not None
-        return item
-
-    def rewind(self) -> None:
-        self._it = iter(self.feeds)
-
-
-def calibration_feeds(spec: GraphSpec, cases: list[Case]) -> list[dict[str, np.ndarray]]:
-    """Per frame, the graph's inputs in its spec dtypes (state: the torch chain's memory of that frame)."""
-    return [
-        {t.name: np.ascontiguousarray(c.inputs[t.name], dtype=t.dtype) for t in spec.inputs} for c in cases
-    ]
 
 
 def standard_form(model: onnx.ModelProto) -> onnx.ModelProto:
@@ -115,45 +89,80 @@ def fixed_fp32(model: onnx.ModelProto, spec: GraphSpec) -> dict[str, str]:
     return keep
 
 
+@dataclass(frozen=True)
+class QdqScheme:
+    """How the QDQ pass quantises a node it selects (quantisation-aware training fakes the same)."""
+
+    weights: str = "QInt8"  # per output channel, symmetric (zero point 0)
+    activations: str = "QUInt8"  # per tensor, asymmetric (the x86 U8S8 path of ORT and OpenVINO)
+    per_channel: bool = True
+    weight_symmetric: bool = True
+    activation_symmetric: bool = False
+
+
+SCHEME = QdqScheme()
+
+
+def qdq_nodes(model: onnx.ModelProto, op_types: tuple[str, ...], exclude: set[str]) -> list[str]:
+    """The names of the nodes the QDQ pass quantises in `model` (standard-op form), in graph order:
+    every node of `op_types` not in `exclude`. The one place the selection is made: quantize_graph
+    passes exactly these to the quantiser, and quantisation-aware training imports it with SCHEME."""
+    return [n.name for n in model.graph.node if n.op_type in op_types and n.name not in exclude]
+
+
 def quantize_graph(
     model: onnx.ModelProto,
-    spec: GraphSpec,
-    reader: FrameReader,
     op_types: tuple[str, ...],
     exclude: set[str],
-    calibration: str = "MinMax",
-    activation: str = "QUInt8",
+    ranges: Path,
+    method: str = "MinMax",
     overrides: dict[str, list[dict]] | None = None,
 ) -> onnx.ModelProto:
-    """Static QDQ INT8 of `model` (standard-op form), quantising only `op_types` nodes not in `exclude`;
-    `overrides`: fixed (scale, zero point) of some tensors (a QAT checkpoint's, sparc.export.qat)."""
+    """Static QDQ INT8 of `model` (standard-op form): the `qdq_nodes` of `op_types` not in `exclude`,
+    with SCHEME, activation ranges from the calibration cache `ranges` (calibration.activation_ranges;
+    `method` its CALIBRATION_METHODS label); `overrides`: fixed (scale, zero point) of some tensors
+    (a QAT checkpoint's, sparc.export.qat), in place of their calibrated ranges."""
     from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
 
-    reader.rewind()
-    with tempfile.TemporaryDirectory(prefix="sparc-int8-") as tmp:
+    nodes = qdq_nodes(model, op_types, exclude)
+    if not nodes:
+        return model
+    with tempfile.TemporaryDirectory(prefix="sparc-int8-") as tmp, _quiet_quantiser():
         src, dst = Path(tmp) / "fp32.onnx", Path(tmp) / "int8.onnx"
         onnx.save(model, str(src))
         quantize_static(
             str(src),
             str(dst),
-            reader,
+            None,
             quant_format=QuantFormat.QDQ,
             op_types_to_quantize=list(op_types),
-            per_channel=True,
-            activation_type=getattr(QuantType, activation),
-            weight_type=QuantType.QInt8,
-            nodes_to_exclude=sorted(exclude),
-            calibrate_method=getattr(CalibrationMethod, calibration),
-            calibration_providers=["CPUExecutionProvider"],
+            per_channel=SCHEME.per_channel,
+            activation_type=getattr(QuantType, SCHEME.activations),
+            weight_type=getattr(QuantType, SCHEME.weights),
+            nodes_to_quantize=nodes,
+            calibrate_method=getattr(CalibrationMethod, CALIBRATION_METHODS[method][0]),
+            calibration_cache_path=str(ranges),
             extra_options={
-                "ActivationSymmetric": False,
-                "WeightSymmetric": True,
+                "ActivationSymmetric": SCHEME.activation_symmetric,
+                "WeightSymmetric": SCHEME.weight_symmetric,
                 "TensorQuantOverrides": overrides or {},
             },
         )
         out = onnx.load(str(dst))
     _restore_interface(out, model)
     return out
+
+
+@contextlib.contextmanager
+def _quiet_quantiser():
+    """The quantiser warns on the root logger at every call that the graph was not pre-processed."""
+    root = logging.getLogger()
+    level = root.level
+    root.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        root.setLevel(level)
 
 
 def _restore_interface(out: onnx.ModelProto, model: onnx.ModelProto) -> None:
@@ -164,140 +173,182 @@ def _restore_interface(out: onnx.ModelProto, model: onnx.ModelProto) -> None:
     out.graph.output.extend(model.graph.output)
 
 
-# Tried in turn for an op-type group until one is accepted: MinMax calibration, then Percentile (clips
-# the activation outliers that stretch a MinMax range), then each with the group's edge nodes (its first
-# node in graph order and the nodes writing graph outputs) left FP32.
-VARIANTS = (("MinMax", False), ("Percentile", False), ("MinMax", True), ("Percentile", True))
-# ...only for a near miss: measured, the variants moved a group's error/tolerance by at most ~0.4
-# (reduced tiny camera Conv 1.40 -> 1.04-2.00; full-size tiny camera Conv 9.17 -> 9.37-9.63).
-NEAR_MISS = 2.0
+# The sensitivity sweep measures at most this many units of a group (one node each, or consecutive
+# nodes in graph order when the group has more), and keeps at most SWEEP_KEEP_FRACTION of the group's
+# nodes FP32 (the worst units first) before the group stays FP32 altogether.
+SWEEP_UNITS = 24
+SWEEP_KEEP_FRACTION = 0.25
 
 
-def edge_nodes(model: onnx.ModelProto, op_types: tuple[str, ...], fixed) -> set[str]:
-    """The first node of `op_types` in graph order and those writing a graph output."""
-    nodes = [n for n in model.graph.node if n.op_type in op_types and n.name not in fixed]
-    outputs = {o.name for o in model.graph.output}
-    return {nodes[0].name, *(n.name for n in nodes if set(n.output) & outputs)} if nodes else set()
+@dataclass
+class Trials:
+    """What choose_int8 measures with: the graph, its calibration caches, the trial function."""
+
+    model: onnx.ModelProto
+    ranges: dict[str, Path]
+    trial: Callable[[onnx.ModelProto], Measurement]
+    log: Callable[[str], None]
+    graph: str
+    methods: tuple[str, ...]  # the CALIBRATION_METHODS labels tried
+    # a QAT checkpoint's fixed activation scales (sparc.export.qat.qat_overrides); {}: all calibrated
+    overrides: dict[str, list[dict]] = field(default_factory=dict)
+
+    def quantize(self, ops: tuple[str, ...], exclude: set[str], method: str) -> onnx.ModelProto:
+        return quantize_graph(self.model, ops, exclude, self.ranges[method], method, self.overrides)
+
+    def run(self, ops: tuple[str, ...], exclude: set[str], method: str) -> Measurement:
+        return self.trial(self.quantize(ops, exclude, method))
+
+
+def accepted(m: Measurement, best: Measurement, m_fp32: Measurement, first: bool) -> bool:
+    """INT8 when the graph meets the INT8 verdict and the group adds little error of its own."""
+    growth = first or m.score <= max(best.score * GROWTH_LIMIT, best.score + GROWTH_SLACK)
+    return m.score <= 1.0 and (growth or m.score <= NOISE_MARGIN * m_fp32.score)
+
+
+def try_methods(t: Trials, ops, exclude: set[str], name: str, n: int) -> list[dict]:
+    """Every calibration method on one group: [{"calibration", "measured_in_int8", "score"}]."""
+    tried = []
+    for method in t.methods:
+        m = t.run(ops, exclude, method)
+        t.log(f"    int8 {t.graph}: + {name} ({n} nodes; {method}) in INT8 -> {m.describe()}")
+        tried.append({"calibration": method, "measured_in_int8": m.describe(), "score": m.score})
+    return tried
+
+
+def sensitivity_units(nodes: list[str]) -> list[list[str]]:
+    """The sweep's units: one node each, or SWEEP_UNITS runs of consecutive nodes."""
+    if len(nodes) <= SWEEP_UNITS:
+        return [[n] for n in nodes]
+    return [list(c) for c in np.array_split(np.array(nodes, dtype=object), SWEEP_UNITS)]
+
+
+def sweep(t: Trials, ops, base: set[str], nodes: list[str], method: str, chosen: tuple, name: str):
+    """Per unit of `nodes`: the verdict with only that unit of the group in INT8 (the groups chosen
+    before stay INT8). Returns [(score, unit, description)], worst first."""
+    out = []
+    for unit in sensitivity_units(nodes):
+        m = t.run(chosen + ops, base | (set(nodes) - set(unit)), method)
+        out.append((m.score, unit, m.describe()))
+    out.sort(key=lambda r: -r[0])
+    t.log(
+        f"    int8 {t.graph}: {name} sensitivity ({method}, {len(out)} units alone in INT8), worst: "
+        + "; ".join(f"{'+'.join(u)} {s:.2f}" for s, u, _ in out[:4])
+    )
+    return out
+
+
+def keep_worst(t: Trials, ops, base: set[str], ranked, method: str, nodes: list[str], best, m_fp32, first):
+    """The fewest worst units kept FP32 (1, 2, 4, ... up to SWEEP_KEEP_FRACTION of the nodes) with
+    which the group passes: (model, measurement, kept units, trials) or (None, ...) when none does."""
+    trials, k = [], 1
+    while k <= len(ranked):
+        kept = [u for _, u, _ in ranked[:k]]
+        flat = {n for u in kept for n in u}
+        if len(flat) > SWEEP_KEEP_FRACTION * len(nodes):
+            break
+        q = t.quantize(ops, base | flat, method)
+        m = t.trial(q)
+        ok = accepted(m, best, m_fp32, first)
+        t.log(f"    int8 {t.graph}: {len(flat)} worst nodes FP32 -> {m.describe()}: {'INT8' if ok else '-'}")
+        trials.append({"calibration": method, "nodes_fp32": sorted(flat), "measured_in_int8": m.describe()})
+        if ok:
+            return q, m, kept, trials
+        k *= 2
+    return None, None, [], trials
 
 
 def choose_int8(
     model32: onnx.ModelProto,
     graph: str,
     spec: GraphSpec,
-    cases: list[Case],
+    calibration: Callable[[], Iterable[dict[str, np.ndarray]]],
+    cache: Path,
+    trial: Callable[[onnx.ModelProto], Measurement],
     log: Callable[[str], None] = print,
-    judged: list[Case] | None = None,
-    chain: Callable[[onnx.ModelProto], Measurement] | None = None,
+    methods: tuple[str, ...] = tuple(CALIBRATION_METHODS),
     qat: dict | None = None,
-) -> tuple[onnx.ModelProto, dict[str, str], list[dict], int]:
-    """(INT8 graph, {node: reason} kept FP32, per-group decisions, calibration frames served).
-    Calibrated on `cases`; measured on `judged` (default: `cases`) and, with `chain` (an upstream graph),
-    also at detection level through the FP32 decoder: a group is judged by the worse of the two.
-    `qat`: a QAT checkpoint's meta["qat"]; its activation scales replace calibration where it has them."""
+) -> tuple[onnx.ModelProto, dict[str, str], list[dict]]:
+    """(INT8 graph, {node: reason} kept FP32, per-group decisions). `calibration()`: the graph's feeds
+    (a fresh calibration.CalibrationSet.feeds each call), ranges cached under `cache`; `trial` judges
+    a candidate graph (build.export_int8: through the chain at detection level). Per op-type group:
+    every calibration method tried, the best kept; when it misses the verdict, a sensitivity sweep and
+    the worst units kept FP32. The decoder's MatMuls with outlier input channels are smoothed first
+    (smoothquant). `qat`: a QAT checkpoint's meta["qat"]; its activation scales replace calibration
+    where it has them."""
     from sparc.export.qat import qat_overrides
+    from sparc.export.smoothquant import smooth_outliers
 
-    judged = judged or cases
     model = standard_form(model32)
     overrides = qat_overrides(qat, model, graph)
     fixed = fixed_fp32(model, spec)
-    reader = FrameReader(calibration_feeds(spec, cases))
     groups = OP_GROUPS.get(graph, OP_GROUPS["fusion_decoder"])
     present = {n.op_type for n in model.graph.node}
-
-    def trial(m: onnx.ModelProto) -> Measurement:
-        return combined(measure(m, graph, spec, judged), chain(m) if chain else None)
-
+    all_ops = tuple(sorted({o for _, ops in groups for o in ops if o in present}))
+    decisions: list[dict] = []
+    if graph == GRAPH_NAMES[-1]:
+        model, smoothed = smooth_outliers(model, fixed, calibration)
+        fixed.update({s["mul"]: "smoothquant: the activation scale of a migrated MatMul" for s in smoothed})
+        decisions.append({"group": "smoothquant", "matmuls": smoothed})
+        log(f"    int8 {graph}: {len(smoothed)} MatMuls smoothed (SmoothQuant)")
+    ranges = activation_ranges(model, calibration(), all_ops, cache)
+    t = Trials(model, ranges, trial, log, graph, methods, overrides)
     m_fp32 = trial(model)
-    decisions = [{"group": "all FP32 (standard-op form)", "measured": m_fp32.describe()}]
+    decisions.append({"group": "all FP32 (standard-op form)", "measured": m_fp32.describe()})
     log(f"    int8 {graph}: all FP32 -> {m_fp32.describe()}")
     if overrides:
         log(f"    int8 {graph}: QAT scales for {len(overrides)} activation tensors (the checkpoint's)")
-    chosen: list[str] = []
-    calibration = None  # one calibration method per graph: the first accepted group's
-    edges_fp32: set[str] = set()
-    group_reason: dict[str, str] = {}
+    return _choose_groups(t, groups, present, fixed, m_fp32, decisions)
+
+
+def _choose_groups(t: Trials, groups, present, fixed: dict[str, str], m_fp32, decisions):
+    chosen: tuple[str, ...] = ()
+    method = None  # one calibration method per graph: the best on its first INT8 group
     best_model, best = None, m_fp32
-    served = 0
+    kept_fp32: set[str] = set()
+    reasons: dict[str, str] = {}
     for name, ops in groups:
         ops = tuple(o for o in ops if o in present)
-        nodes = [n.name for n in model.graph.node if n.op_type in ops and n.name not in fixed]
+        nodes = qdq_nodes(t.model, ops, set(fixed))
         if not nodes or (set(ops) <= ELEMENTWISE and not chosen):
             continue
-        edges = edge_nodes(model, ops, fixed)
-        tried = []
-        for cal, keep_edges in VARIANTS:
-            if (calibration and cal != calibration) or (keep_edges and len(nodes) <= len(edges)):
-                continue
-            exclude = set(fixed) | edges_fp32 | (edges if keep_edges else set())
-            q = quantize_graph(model, spec, reader, tuple(chosen) + ops, exclude, cal, overrides=overrides)
-            served = max(served, reader.served)
-            m = trial(q)
-            growth = best_model is None or m.score <= max(
-                best.score * GROWTH_LIMIT, best.score + GROWTH_SLACK
-            )
-            to_int8 = m.score <= 1.0 and (growth or m.score <= NOISE_MARGIN * m_fp32.score)
-            what = f"{cal}" + (f", {len(edges)} edge nodes FP32" if keep_edges else "")
-            log(
-                f"    int8 {graph}: + {name} ({len(nodes)} nodes; {what}) in INT8 -> {m.describe()}: "
-                f"{'INT8' if to_int8 else 'stays FP32'}"
-            )
-            tried.append({"calibration": cal, "edges_fp32": keep_edges, "measured_in_int8": m.describe()})
-            if to_int8 or m.score > NEAR_MISS:
-                break
-        decisions.append(
-            {
-                "group": name,
-                "op_types": list(ops),
-                "nodes": len(nodes),
-                "trials": tried,
-                "decision": "int8" if to_int8 else "fp32",
-            }
-        )
-        if to_int8:
-            chosen += ops
-            calibration = cal
-            best_model, best = q, m
-            if keep_edges:
-                edges_fp32 |= edges
-                whole = next(t for t in tried if t["calibration"] == cal and not t["edges_fp32"])
-                for n in edges:
-                    group_reason[n] = f"{name}: edge node; with it in INT8 {whole['measured_in_int8']}"
+        base = set(fixed) | kept_fp32
+        if method is None:
+            tried = try_methods(t, chosen + ops, base, name, len(nodes))
+            pick = min(tried, key=lambda r: r["score"])
         else:
-            for n in nodes:
-                group_reason[n] = f"{name}: in INT8 {tried[-1]['measured_in_int8']}"
-    keep = dict(fixed)
-    for node in model.graph.node:
-        if node.name not in keep and node.name in group_reason:
-            keep[node.name] = group_reason[node.name]
-    if best_model is None:  # nothing passed: an all-FP32 graph in the int8 slot, and the manifest says why
-        best_model = model
+            m = t.run(chosen + ops, base, method)
+            pick = {"calibration": method, "measured_in_int8": m.describe(), "score": m.score}
+            tried = [pick]
+        cal, m = pick["calibration"], Measurement(pick["score"], pick["measured_in_int8"])
+        record = {"group": name, "op_types": list(ops), "nodes": len(nodes), "trials": tried}
+        first = best_model is None
+        q, units = None, []
+        if accepted(m, best, m_fp32, first):
+            q = t.quantize(chosen + ops, base, cal)
+        elif set(ops) - ELEMENTWISE:
+            ranked = sweep(t, ops, base, nodes, cal, chosen, name)
+            record["sensitivity"] = [{"nodes": u, "alone_in_int8": d} for _, u, d in ranked]
+            q, m2, units, more = keep_worst(t, chosen + ops, base, ranked, cal, nodes, best, m_fp32, first)
+            record["trials"] = tried + more
+            m = m2 or m
+        record["decision"] = "int8" if q is not None else "fp32"
+        t.log(f"    int8 {t.graph}: {name} -> {record['decision'].upper()} ({cal}: {m.describe()})")
+        decisions.append(record)
+        if q is None:
+            reasons.update({n: f"{name}: in INT8 {m.describe()}" for n in nodes})
+            continue
+        chosen, method, best_model, best = chosen + ops, cal, q, m
+        for u in units:
+            alone = next(d for _, uu, d in ranked if uu == u)
+            for n in u:
+                kept_fp32.add(n)
+                reasons[n] = f"{name}: sensitivity sweep, one of the worst alone in INT8 ({alone})"
+    keep = {**fixed, **{n: r for n, r in reasons.items() if n not in fixed}}
     decisions.append(
-        {
-            "group": "chosen",
-            "op_types": sorted(chosen),
-            "calibration": calibration,
-            "measured": best.describe(),
-        }
+        {"group": "chosen", "op_types": sorted(chosen), "calibration": method, "measured": best.describe()}
     )
-    return best_model, keep, decisions, served
-
-
-def upstream_int8(cases: dict[str, list[Case]], models8: dict[str, onnx.ModelProto], specs) -> list[Case]:
-    """The decoder's cases with its feature inputs from the INT8 upstream graphs (as the INT8 chain
-    runs): the decoder's INT8 error is measured on top of the upstream graphs' own."""
-    from sparc.export.fp16 import _session
-
-    sessions = {g: _session(m) for g, m in models8.items()}
-    out = []
-    for i, case in enumerate(cases["fusion_decoder"]):
-        inputs = dict(case.inputs)
-        for g, s in sessions.items():
-            up = cases[g][i].inputs
-            feeds = {t.name: np.ascontiguousarray(up[t.name], dtype=t.dtype) for t in specs[g].inputs}
-            names = [o.name for o in s.get_outputs()]
-            inputs.update({n: v for n, v in zip(names, s.run(names, feeds)) if n in inputs})
-        out.append(Case(inputs, case.outputs))
-    return out
+    return best_model or t.model, keep, decisions
 
 
 def kept_nodes_report(model32: onnx.ModelProto, keep: dict[str, str]) -> list[dict]:

@@ -32,8 +32,15 @@ class ExportOptions:
     # accuracy gate (sparc.export.accuracy) on a labelled --validate-data: split (None: its val split,
     # else every scene), frame cap (None: all), and whether to run it at all
     accuracy_split: str | None = None
-    accuracy_frames: int | None = None
+    accuracy_frames: int = 100  # frames the gate needs: a reduced precision judged on fewer fails
     accuracy: bool = True
+    # INT8 calibration set (sparc.export.calibration): frames spread over the scenes of
+    # calibration_data (None: --validate-data, else a generated recording)
+    calibration_frames: int = 64
+    calibration_data: str | None = None
+    # the calibration methods tried per graph (sparc.export.calibration.CALIBRATION_METHODS labels;
+    # None: every one)
+    calibration_methods: tuple[str, ...] | None = None
     timings: dict = field(default_factory=dict)
     int8: dict = field(default_factory=dict)  # export_int8's {"kept", "decisions"} for the manifest
     buckets: dict = field(default_factory=dict)  # {precision: {slots: {graph: file}}} for the manifest

@@ -122,15 +122,7 @@ def _export_into(model, opts: ExportOptions, tmp: Path, start: float, log) -> di
                 "fp16", radar_buckets.fp16_buckets(cfg, models32, buckets32, fp16["kept"], tmp, log)
             )
     if "int8" in opts.precisions:
-        opts.int8 = export_int8(
-            models32,
-            cfg,
-            cases_from_chain(cfg, chain32, frames),
-            tmp,
-            log,
-            detail_logger(opts, log),
-            qat=read_qat_meta(opts.checkpoint),
-        )
+        opts.int8 = _int8(model, models32, opts, cases_from_chain(cfg, chain32, frames), tmp, log)
     custom_ops = custom_ops_record({"fp32": models32}) if opts.ops_mode == "custom" else []
     # validation reads the graph files: the in-memory graphs (tiny with buckets: ~300 MB) go first
     del models32, buckets32
@@ -158,9 +150,9 @@ def _export_into(model, opts: ExportOptions, tmp: Path, start: float, log) -> di
     write_export_manifest(model, opts, tmp, custom_ops, fp16, report, start, backends, failed=failed)
     if opts.accuracy and opts.validate_data is not None:
         acc = _accuracy(opts, tmp, log, [p for p in opts.precisions if p not in failed])
-        for r in acc.failed:  # an ONNX Runtime precision outside its NDS tolerance of torch fp32
+        for r in acc.failed:  # an ONNX Runtime precision outside the accuracy gate
             failed[r["precision"]] = (
-                f"accuracy: NDS {r['NDS']:.4f}, d {r['dNDS']:+.4f} (max {r['tolerance']:g})"
+                f"accuracy: NDS {r['NDS']:.4f}, d {r['dNDS']:+.4f} (max {r['tolerance']:g}): {r['why']}"
             )
         if "fp32" in failed:
             (tmp / "manifest.json").unlink(missing_ok=True)
@@ -171,6 +163,27 @@ def _export_into(model, opts: ExportOptions, tmp: Path, start: float, log) -> di
                 model, opts, tmp, custom_ops, fp16, report, start, backends, acc.to_dict(), failed=failed
             )
     return failed
+
+
+def _int8(model, models32, opts: ExportOptions, cases, tmp: Path, log) -> dict:
+    """The INT8 graphs, calibrated on a calibration set streamed from a temporary folder (removed after)."""
+    import tempfile
+
+    from sparc.export.calibration import build_calibration_set
+
+    data = opts.calibration_data or opts.validate_data
+    with tempfile.TemporaryDirectory(prefix="sparc-calibration-") as folder:
+        calib = build_calibration_set(model, data, opts.calibration_frames, Path(folder), log)
+        detail = detail_logger(opts, log)
+        qat = read_qat_meta(opts.checkpoint)
+        methods = opts.calibration_methods
+        return export_int8(models32, model.cfg, cases, calib, tmp, log, detail, methods, qat)
+
+
+def _int8_camera_only(int8: dict) -> bool:
+    """Whether the INT8 pass put INT8 nodes in the camera backbone only (the tighter NDS tolerance)."""
+    chosen = {g: any(d.get("decision") == "int8" for d in ds) for g, ds in int8.get("decisions", {}).items()}
+    return chosen.get(GRAPH_NAMES[0], False) and not any(v for g, v in chosen.items() if g != GRAPH_NAMES[0])
 
 
 def _drop_failed(opts: ExportOptions, tmp: Path, failed: dict[str, str]) -> None:
@@ -199,7 +212,12 @@ def _backend_records(cfg, opts: ExportOptions, tmp: Path, frames, chain32, repor
 def _accuracy(opts: ExportOptions, tmp: Path, log, precisions: list[str] | None = None):
     """The accuracy gate of `precisions` (default: every requested one) over the provisional export in
     `tmp`; its tables go to stdout and the report."""
-    from sparc.export.accuracy import format_accuracy, format_accuracy_details, run_accuracy
+    from sparc.export.accuracy import (
+        INT8_CAMERA_TOLERANCE,
+        format_accuracy,
+        format_accuracy_details,
+        run_accuracy,
+    )
     from sparc.export.frames import find_version
 
     version = opts.validate_version or find_version(opts.validate_data)
@@ -213,6 +231,7 @@ def _accuracy(opts: ExportOptions, tmp: Path, log, precisions: list[str] | None 
         split=opts.accuracy_split,
         max_frames=opts.accuracy_frames,
         log=log,
+        tolerances={"int8": INT8_CAMERA_TOLERANCE} if _int8_camera_only(opts.int8) else None,
     )
     log(format_accuracy(acc))
     opts.details.append(format_accuracy_details(acc))

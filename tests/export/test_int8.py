@@ -8,6 +8,7 @@ import torch
 from sparc.checkpoint import save_model
 from sparc.config import reduced_config
 from sparc.export import int8 as xi
+from sparc.export.calibration import activation_ranges
 from sparc.export.frames import recording_frames
 from sparc.export.pipeline import ExportOptions, run
 from sparc.export.precision import candidate_groups
@@ -19,8 +20,9 @@ from sparc.runtime.engine.manifest import Manifest
 from sparc.train import qat
 
 torch.set_num_threads(2)
-READERS: list = []  # every calibration reader the export built
 LOG: list[str] = []  # what the export printed
+METHODS = ("MinMax", "Entropy")  # two of the four, to keep the fixture cheap
+WEIGHTED = ("Conv", "MatMul", "Gemm")
 
 
 @pytest.fixture(scope="module")
@@ -29,18 +31,14 @@ def export(tmp_path_factory):
     model = build_model(reduced_config("tiny", num_decoder_layers=2))
     ckpt = save_model(tmp_path_factory.mktemp("ckpt") / "tiny.pt", model)
     out = tmp_path_factory.mktemp("export") / "tiny"
-    init = xi.FrameReader.__init__
-
-    def recording(self, feeds):
-        init(self, feeds)
-        READERS.append(self)
-
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(xi.FrameReader, "__init__", recording)
-        code = run(
-            ExportOptions(checkpoint=str(ckpt), out_dir=str(out), precisions=("fp32", "int8")),
-            log=LOG.append,
-        )
+    opts = ExportOptions(
+        checkpoint=str(ckpt),
+        out_dir=str(out),
+        precisions=("fp32", "int8"),
+        calibration_frames=4,
+        calibration_methods=METHODS,
+    )
+    code = run(opts, log=LOG.append)
     return code, out, model.cfg
 
 
@@ -64,7 +62,7 @@ def test_int8_export_passes_detection_level_validation(export):
     assert det and all(d["passed"] for d in det)
 
 
-def test_quantised_camera_convs_within_int8_tolerance_of_fp32(export):
+def test_quantised_camera_convs_within_int8_tolerance_of_fp32(export, tmp_path):
     """The quantiser really quantises (per-channel Conv weights, calibrated on the frames), within the
     INT8 feature tolerance; whether the export keeps it is the detection-level decision below."""
     _, out, cfg = export
@@ -72,8 +70,8 @@ def test_quantised_camera_convs_within_int8_tolerance_of_fp32(export):
     spec = m.graph_spec("camera_backbone", "fp32")
     model32 = xi.standard_form(onnx.load(str(m.graph_path("camera_backbone", "fp32"))))
     frames = recording_frames(cfg, None, 3)[0]
-    reader = xi.FrameReader([{"images": f["images"]} for f in frames])
-    model8 = xi.quantize_graph(model32, spec, reader, ("Conv",), set(xi.fixed_fp32(model32, spec)))
+    ranges = activation_ranges(model32, ({"images": f["images"]} for f in frames), ("Conv",), tmp_path)
+    model8 = xi.quantize_graph(model32, ("Conv",), set(xi.fixed_fp32(model32, spec)), ranges["MinMax"])
     assert sum(n.op_type == "DequantizeLinear" for n in model8.graph.node) > 0
     ref = _run(m.graph_path("camera_backbone", "fp32"), frames[0])
     got = _run(model8, frames[0])
@@ -118,14 +116,85 @@ def test_decoder_geometry_gets_no_quantised_inputs(export):
     assert len(geometry) > 10 and fed == []
 
 
-def test_calibration_reads_the_recording_frames(export):
-    _, _, cfg = export
-    frames = recording_frames(cfg, None, 3)[0]
-    cam = [r for r in READERS if "images" in r.feeds[0]]
-    assert len(READERS) == 3 and cam and all(r.served >= len(frames) for r in READERS)
-    assert len(cam[0].feeds) == len(frames)
-    for feed, frame in zip(cam[0].feeds, frames):
-        np.testing.assert_array_equal(feed["images"], frame["images"])
+def test_calibration_set_spans_the_generated_scenes(export):
+    record = Manifest.load(export[1]).validation["int8_calibration"]
+    assert record["frames"].startswith("4 frames of ") and "each of its 4 scenes" in record["frames"]
+    assert record["scheme"]["selection"] == "sparc.export.int8.qdq_nodes"
+
+
+def test_every_calibration_method_is_tried_on_a_graphs_first_group(export):
+    for graph, decisions in Manifest.load(export[1]).validation["int8_decisions"].items():
+        first = next(d for d in decisions if d.get("trials"))
+        assert [t["calibration"] for t in first["trials"]][: len(METHODS)] == list(METHODS), graph
+
+
+def test_quantised_nodes_are_the_qdq_selection(export):
+    """The Conv/MatMul/Gemm nodes with quantised weights in each INT8 graph are exactly `qdq_nodes` of
+    the chosen op types minus the kept nodes: the selection quantisation-aware training imports."""
+    m = Manifest.load(export[1])
+    for graph, decisions in m.validation["int8_decisions"].items():
+        chosen = [
+            o for o in next(d for d in decisions if d["group"] == "chosen")["op_types"] if o in WEIGHTED
+        ]
+        kept = {k["node"] for k in m.kept_fp32("int8") if k["graph"] == graph}
+        model32 = xi.standard_form(onnx.load(str(m.graph_path(graph, "fp32"))))
+        weights = {i.name for i in model32.graph.initializer}
+        by_name = {n.name: n for n in model32.graph.node}
+        want = [n for n in xi.qdq_nodes(model32, tuple(chosen), kept) if by_name[n].input[1] in weights]
+        model8 = onnx.load(str(m.graph_path(graph, "int8")))
+        inits8 = {i.name for i in model8.graph.initializer}
+        dq = {
+            o
+            for n in model8.graph.node
+            if n.op_type == "DequantizeLinear" and n.input[0] in inits8
+            for o in n.output
+        }
+        got = [n.name for n in model8.graph.node if n.op_type in chosen and n.input[1] in dq]
+        assert got == want, graph
+
+
+def _chain_of_matmuls(names=("a", "b", "c", "d")) -> onnx.ModelProto:
+    from onnx import TensorProto, helper, numpy_helper
+
+    rng = np.random.default_rng(0)
+    nodes, inits, x = [], [], "x"
+    for n in names:
+        inits.append(numpy_helper.from_array(rng.normal(size=(8, 8)).astype(np.float32), f"w_{n}"))
+        nodes.append(helper.make_node("MatMul", [x, f"w_{n}"], [f"y_{n}"], name=n))
+        x = f"y_{n}"
+    graph = helper.make_graph(
+        nodes,
+        "g",
+        [helper.make_tensor_value_info("x", TensorProto.FLOAT, [4, 8])],
+        [helper.make_tensor_value_info(x, TensorProto.FLOAT, [4, 8])],
+        inits,
+    )
+    return onnx.shape_inference.infer_shapes(
+        helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    )
+
+
+def _weight_quantised(model: onnx.ModelProto, node: str) -> bool:
+    dq = {o for n in model.graph.node if n.op_type == "DequantizeLinear" for o in n.output}
+    return any(n.name == node and n.input[1] in dq for n in model.graph.node)
+
+
+def test_sweep_keeps_the_sensitive_node_fp32_and_the_rest_int8(tmp_path):
+    model = _chain_of_matmuls()
+    feeds = [{"x": np.random.default_rng(i).normal(size=(4, 8)).astype(np.float32)} for i in range(3)]
+    ranges = activation_ranges(model, iter(feeds), ("MatMul",), tmp_path)
+
+    def trial(m):  # node "b" in INT8 breaks the verdict, the others do not
+        return xi.Measurement(3.0 if _weight_quantised(m, "b") else 0.5, "fake")
+
+    t = xi.Trials(model, ranges, trial, lambda _: None, "g", ("MinMax",))
+    nodes = ["a", "b", "c", "d"]
+    ranked = xi.sweep(t, ("MatMul",), set(), nodes, "MinMax", (), "matmul")
+    assert ranked[0][1] == ["b"] and all(s < 1 for s, _, _ in ranked[1:])
+    base = trial(model)
+    q, m, kept, _ = xi.keep_worst(t, ("MatMul",), set(), ranked, "MinMax", nodes, base, base, True)
+    assert kept == [["b"]] and m.score <= 1.0
+    assert [n for n in nodes if _weight_quantised(q, n)] == ["a", "c", "d"]
 
 
 def _camera32(export):
@@ -153,10 +222,10 @@ def test_qat_checkpoint_scales_round_trip_into_the_qdq_graph(export, tmp_path):
         model.camera(torch.from_numpy(images))  # the observers set every scale
     ckpt = save_model(tmp_path / "qat.pt", model, meta={qat.META_KEY: sim.meta()})
     meta = read_qat_meta(ckpt)
-    reader = xi.FrameReader([{"images": images}])
+    ranges = activation_ranges(model32, iter([{"images": images}]), ("Conv",), tmp_path / "ranges")
     fixed = set(xi.fixed_fp32(model32, spec))
     overrides = qat_overrides(meta, model32, "camera_backbone")
-    model8 = xi.quantize_graph(model32, spec, reader, ("Conv",), fixed, overrides=overrides)
+    model8 = xi.quantize_graph(model32, ("Conv",), fixed, ranges["MinMax"], overrides=overrides)
     inits = {i.name: onnx.numpy_helper.to_array(i) for i in model8.graph.initializer}
     # a graph output's QuantizeLinear reads the renamed producer output "<output>_QuantizeLinear_Input"
     quant = {

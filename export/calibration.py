@@ -1,0 +1,201 @@
+"""INT8 calibration data: the calibration set on disk and every calibration method's ranges from one pass.
+
+`build_calibration_set` reads `frames` recorded frames spread over the scenes of a recording (the same
+number of consecutive frames from each, through the runtime's own preprocessing:
+sparc.export.frames.recording_frames), runs the torch FP32 chain over each scene (the decoder's memory
+carried within a scene, reset at the next) and writes each graph's inputs of every frame to one .npz
+file: the set is streamed from disk, one frame at a time, never held (64 tiny frames: 13 MB of camera
+images each).
+
+`activation_ranges` runs a graph once over its calibration feeds, with every tensor the quantiser may
+need as an extra output (ORT's HistogramCalibrater augmentation), and collects from that one pass the
+ranges of every method in CALIBRATION_METHODS: running min/max and an |x| histogram (both
+percentiles and the entropy search read it), each frame folded in and dropped (ORT's own calibrators keep every
+frame's intermediate tensors until the end). The ranges are written as ORT calibration cache files
+that quantize_static reads instead of calibrating again: a sweep quantises many times, calibrates once.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import math
+import tempfile
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import onnx
+
+from sparc.export.errors import ExportError
+from sparc.spec import GRAPH_NAMES
+
+# label -> (ORT CalibrationMethod name, percentile): every method tried per graph.
+CALIBRATION_METHODS = {
+    "MinMax": ("MinMax", None),
+    "Percentile 99.99": ("Percentile", 99.99),
+    "Percentile 99.999": ("Percentile", 99.999),
+    "Entropy": ("Entropy", None),
+}
+PERCENTILE_BINS = 2048  # |x| histogram bins (ORT's Percentile default), the entropy search's too
+ENTROPY_LEVELS = 128  # quantised levels the entropy search compares against (TensorRT's 128)
+ENTROPY_CANDIDATES = 256  # thresholds the entropy search tries, evenly over the histogram's bins
+DEFAULT_CALIBRATION_FRAMES = 64
+# Scenes of the recording generated for calibration when the export has no --validate-data.
+GENERATED_SCENES = 4
+GENERATED_SEED = 1  # not the validation recording's seed (0): calibration and validation frames differ
+
+
+class CalibrationError(ExportError):
+    """The calibration set cannot be built; the message names the recording and what it lacks."""
+
+
+@dataclass
+class CalibrationSet:
+    """Per graph, one .npz of the graph's torch FP32 inputs per calibration frame (in `folder`)."""
+
+    folder: Path
+    frames: int
+    description: str
+
+    def feeds(self, graph: str) -> Iterator[dict[str, np.ndarray]]:
+        """The graph's inputs frame by frame, read from disk as iterated."""
+        for i in range(self.frames):
+            with np.load(self.folder / graph / f"{i:05d}.npz") as z:
+                yield {k: z[k] for k in z.files}
+
+
+def build_calibration_set(
+    model, dataroot: str | Path | None, frames: int, folder: Path, log: Callable[[str], None] = print
+) -> CalibrationSet:
+    """`frames` frames (at least; rounded up to whole scenes' shares) of `dataroot` (None: a generated
+    recording of GENERATED_SCENES scenes), every graph's torch FP32 inputs written under `folder`."""
+    if dataroot is None:
+        from sparc.export.frames import generated_format
+        from sparc.synth import make_recording
+
+        dataroot = folder / "recording"
+        per = math.ceil(frames / GENERATED_SCENES)
+        fmt = generated_format(model.cfg)
+        make_recording(dataroot, scenes=GENERATED_SCENES, frames=per, seed=GENERATED_SEED, format=fmt)
+    return _write_set(model, Path(dataroot), frames, folder, log)
+
+
+def _write_set(model, root: Path, frames: int, folder: Path, log) -> CalibrationSet:
+    from sparc.export.build import cases_from_chain
+    from sparc.export.chains import run_chain
+    from sparc.export.frames import FramesError, recording_frames, scene_count
+    from sparc.reference import TorchReference
+
+    scenes = scene_count(root)
+    per = math.ceil(frames / scenes)
+    run, written = TorchReference(model).run_graph, 0
+    for scene in range(scenes):
+        try:
+            got, _ = recording_frames(model.cfg, root, per, scene=scene)
+        except FramesError as e:
+            raise CalibrationError(
+                f"calibration: {e}; pass --calibration-frames at most {per * scene} or a longer recording"
+            ) from e
+        cases = cases_from_chain(model.cfg, run_chain(run, model.cfg, "fp32", got), got)
+        for graph in GRAPH_NAMES:
+            (folder / graph).mkdir(parents=True, exist_ok=True)
+            for i, case in enumerate(cases[graph]):
+                np.savez(folder / graph / f"{written + i:05d}.npz", **case.inputs)
+        written += len(got)
+    desc = f"{written} frames of {root}: {per} consecutive frames from each of its {scenes} scenes"
+    log(f"int8 calibration set: {desc}")
+    return CalibrationSet(folder, written, desc)
+
+
+def activation_ranges(
+    model: onnx.ModelProto, feeds: Iterable[dict[str, np.ndarray]], op_types: tuple[str, ...], folder: Path
+) -> dict[str, Path]:
+    """{method label: ORT calibration cache file} of `model`'s (standard-op form) tensors next to
+    `op_types` nodes, from one pass over `feeds`."""
+    from onnxruntime.quantization.calibrate import HistogramCalibrater, HistogramCollector
+
+    folder.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="sparc-calib-") as tmp:
+        onnx.save(model, str(Path(tmp) / "model.onnx"))
+        cal = HistogramCalibrater(
+            str(Path(tmp) / "model.onnx"), list(op_types), augmented_model_path=str(Path(tmp) / "aug.onnx")
+        )
+        cal.augment_graph()
+        cal.create_inference_session()
+        names = [o.name for o in cal.infer_session.get_outputs()]
+        wanted = set(cal.tensors_to_calibrate)
+        absolute = HistogramCollector("percentile", True, PERCENTILE_BINS, PERCENTILE_BINS, 99.999, "same")
+        low: dict[str, np.ndarray] = {}
+        high: dict[str, np.ndarray] = {}
+        for feed in feeds:
+            outs = {n: [v] for n, v in zip(names, cal.infer_session.run(None, feed)) if n in wanted}
+            with contextlib.redirect_stdout(io.StringIO()):  # the collector prints every call
+                absolute.collect(outs)
+            for n, (v,) in outs.items():
+                low[n] = np.minimum(low.get(n, np.inf), v.min()).astype(np.float32)
+                high[n] = np.maximum(high.get(n, -np.inf), v.max()).astype(np.float32)
+            del outs
+        del cal
+    return _write_caches(folder, low, high, absolute.histogram_dict)
+
+
+def percentile_threshold(hist: np.ndarray, edges: np.ndarray, percentile: float) -> float:
+    """The |x| below which `percentile` % of the histogram's values lie (an upper bin edge)."""
+    cdf = np.cumsum(hist) / max(float(hist.sum()), 1.0)
+    return float(edges[min(int(np.searchsorted(cdf, percentile / 100.0)) + 1, len(edges) - 1)])
+
+
+def entropy_threshold(hist: np.ndarray, edges: np.ndarray, levels: int = ENTROPY_LEVELS) -> float:
+    """TensorRT-style entropy calibration on an |x| histogram: the threshold whose clipped
+    distribution P (values beyond it folded into the last bin) is closest in KL divergence to Q, P
+    quantised to `levels` levels and spread back over P's non-empty bins."""
+    hist = hist.astype(np.float64)
+    n = len(hist)
+    if n <= levels or hist.sum() == 0:
+        return float(edges[-1])
+    best, best_kl = float(edges[-1]), np.inf
+    for i in np.unique(np.linspace(levels, n, ENTROPY_CANDIDATES).astype(int)):
+        p = hist[:i].copy()  # (i,)
+        p[-1] += hist[i:].sum()
+        chunk = np.arange(i) * levels // i  # (i,): the quantised level of each bin
+        nz = hist[:i] > 0
+        mass = np.bincount(chunk, weights=hist[:i], minlength=levels)  # (levels,)
+        count = np.bincount(chunk, weights=nz, minlength=levels)
+        q = np.where(nz, mass[chunk] / np.maximum(count[chunk], 1), 0.0)  # (i,)
+        keep = p > 0
+        pn, qn = p[keep] / p.sum(), q[keep] / max(q.sum(), 1e-30)
+        kl = float(np.sum(pn * np.log(pn / np.maximum(qn, 1e-12))))
+        if kl < best_kl:
+            best, best_kl = float(edges[i]), kl
+    return best
+
+
+def _write_caches(folder: Path, low, high, hists: dict) -> dict[str, Path]:
+    """One ORT calibration cache per method; a clipping method's |x| threshold T gives the range
+    [max(min, -T), min(max, T)] (a non-negative tensor keeps its whole UINT8 range above zero)."""
+    from onnxruntime.quantization.calibrate import (
+        CalibrationMethod,
+        TensorData,
+        TensorsData,
+        save_tensors_data,
+    )
+
+    out = {}
+    for label, (method, percentile) in CALIBRATION_METHODS.items():
+        data = {}
+        for n in low:
+            hist, edges = hists[n][0], hists[n][1]
+            if method == "MinMax":
+                t = np.inf
+            elif method == "Percentile":
+                t = percentile_threshold(hist, edges, percentile)
+            else:
+                t = entropy_threshold(hist, edges)
+            lo, hi = np.maximum(low[n], -t), np.minimum(high[n], t)
+            data[n] = TensorData(lowest=lo.astype(np.float32), highest=hi.astype(np.float32))
+        path = folder / f"{label.replace(' ', '-')}.json"
+        save_tensors_data(TensorsData(getattr(CalibrationMethod, method), data), path)
+        out[label] = path
+    return out

@@ -1,0 +1,51 @@
+"""INT8 calibration (sparc.export.calibration): every method's activation ranges from one pass."""
+
+import numpy as np
+import onnx
+from onnx import TensorProto, helper, numpy_helper
+
+from sparc.export import calibration as C
+
+
+def _matmul_graph() -> onnx.ModelProto:
+    w = numpy_helper.from_array(np.random.default_rng(0).normal(size=(8, 4)).astype(np.float32), "w")
+    graph = helper.make_graph(
+        [helper.make_node("MatMul", ["x", "w"], ["y"], name="mm"), helper.make_node("Relu", ["y"], ["z"])],
+        "g",
+        [helper.make_tensor_value_info("x", TensorProto.FLOAT, [16, 8])],
+        [helper.make_tensor_value_info("z", TensorProto.FLOAT, [16, 4])],
+        [w],
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    return onnx.shape_inference.infer_shapes(model)
+
+
+def _feeds(n: int = 6) -> list[dict]:
+    rng = np.random.default_rng(1)
+    return [{"x": rng.normal(size=(16, 8)).astype(np.float32)} for _ in range(n)]
+
+
+def test_one_pass_writes_every_method(tmp_path):
+    from onnxruntime.quantization.calibrate import load_tensors_data
+
+    files = C.activation_ranges(_matmul_graph(), iter(_feeds()), ("MatMul",), tmp_path)
+    assert list(files) == list(C.CALIBRATION_METHODS)
+    assert all("x" in load_tensors_data(p).data for p in files.values())
+
+
+def test_minmax_is_the_range_over_every_frame(tmp_path):
+    from onnxruntime.quantization.calibrate import load_tensors_data
+
+    feeds = _feeds()
+    files = C.activation_ranges(_matmul_graph(), iter(feeds), ("MatMul",), tmp_path)
+    low, high = load_tensors_data(files["MinMax"]).data["x"].range_value
+    xs = np.stack([f["x"] for f in feeds])
+    assert (float(low), float(high)) == (float(xs.min()), float(xs.max()))
+
+
+def test_percentiles_clip_inside_the_minmax_range(tmp_path):
+    from onnxruntime.quantization.calibrate import load_tensors_data
+
+    files = C.activation_ranges(_matmul_graph(), iter(_feeds()), ("MatMul",), tmp_path)
+    high = {k: float(load_tensors_data(p).data["x"].range_value[1]) for k, p in files.items()}
+    assert high["Percentile 99.99"] <= high["Percentile 99.999"] <= high["MinMax"] * 1.001
