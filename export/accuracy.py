@@ -10,7 +10,12 @@ rows are scored with the torch-free `sparc.runtime.eval.metrics` (equal to nusce
 DetectionEval, tests/runtime/eval/test_metrics.py) on the same samples.
 
 The gate (`NDS_TOLERANCE`): |NDS - NDS(torch fp32)| within 0.01 for fp32 and fp16, 0.02 for bf16 and
-int8. A row outside fails the export; OpenVINO rows are reported, not gating (as its tensor
+whole-graph int8, 0.01 for int8 when only the camera backbone holds INT8 nodes (the pipeline passes
+INT8_CAMERA_TOLERANCE then). A reduced precision (fp16, bf16, int8) also needs the full
+`--accuracy-frames` (default 100: a shorter split fails it, and the verdict says so) and BOX_MATCH
+(>= 95% of torch's boxes scoring above 0.3 matched by a same-class box within 0.5 m). Every row
+prints a 95% interval on dNDS: a paired bootstrap over frames (`dnds_interval`), reported, not
+gating. A row outside fails its precision; OpenVINO rows are reported, not gating (as its tensor
 validation: the runtime then runs those graphs elsewhere). A recording without annotations skips
 the step with a one-line note.
 """
@@ -24,8 +29,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sparc.export.tolerance import BOX_MATCH
+
 NDS_TOLERANCE = {"fp32": 0.01, "fp16": 0.01, "bf16": 0.02, "int8": 0.02}
+INT8_CAMERA_TOLERANCE = 0.01  # int8 when only the camera backbone holds INT8 nodes (whole graph: 0.02)
 REFERENCE = ("torch", "fp32")
+# dNDS interval: a paired bootstrap over frames (the same resample for both runs). Frames, not scenes:
+# a 5-scene recording gives a scene bootstrap 5 units, too few for a 95% interval; consecutive frames
+# of a scene are correlated (memory carried), so the frame interval is the narrower of the two.
+BOOTSTRAP_RESAMPLES = 200
+BOOTSTRAP_SEED = 0
 
 
 @dataclass
@@ -39,6 +52,7 @@ class AccuracyReport:
     gt_boxes: int = 0
     skipped: str = ""
     seconds: float = 0.0
+    min_frames: int = 0  # frames a reduced precision needs to be judged on (the gate's --accuracy-frames)
 
     @property
     def passed(self) -> bool:
@@ -58,7 +72,10 @@ class AccuracyReport:
             "samples": self.samples,
             "gt_boxes": self.gt_boxes,
             "scorer": "sparc.runtime.eval.metrics (nuScenes detection_cvpr_2019, equal to DetectionEval)",
+            "min_frames": self.min_frames,
             "tolerance_nds": NDS_TOLERANCE,
+            "box_match": BOX_MATCH,
+            "dNDS_interval": f"paired bootstrap over frames, {BOOTSTRAP_RESAMPLES} resamples, 95%",
             "seconds": round(self.seconds, 1),
             "rows": self.rows,
         }
@@ -77,16 +94,27 @@ def default_split(dataroot, version: str) -> str | None:
     return next((s for s in sorted(splits) if s.endswith("val")), None)
 
 
-def judge(metrics: dict[tuple[str, str], dict], seconds: dict | None = None) -> list[dict]:
-    """Rows from {(backend, precision): metrics dict (sparc.runtime.eval.metrics to_dict())}: ΔNDS against
-    the torch FP32 entry and the verdict against NDS_TOLERANCE."""
+def judge(
+    metrics: dict[tuple[str, str], dict],
+    seconds: dict | None = None,
+    frames: int | None = None,
+    min_frames: int = 0,
+    tolerances: dict[str, float] | None = None,
+) -> list[dict]:
+    """Rows from {(backend, precision): metrics dict (sparc.runtime.eval.metrics to_dict(), with the
+    "dNDS_ci" and "box_match" measure adds)}: dNDS against the torch FP32 entry and the verdict. A
+    reduced precision passes within its NDS tolerance (`tolerances` over NDS_TOLERANCE) when at least
+    BOX_MATCH["matched"] of torch's boxes above its score are matched and `frames` >= `min_frames`."""
+    tol_of = {**NDS_TOLERANCE, **(tolerances or {})}
     ref = metrics[REFERENCE]
     rows = []
     for (backend, prec), m in metrics.items():
         is_ref = (backend, prec) == REFERENCE
-        tol = None if is_ref else NDS_TOLERANCE.get(prec, 0.02)
+        tol = None if is_ref else tol_of.get(prec, 0.02)
         d = m["NDS"] - ref["NDS"]
-        gating = not is_ref and backend == "ort"
+        why = [] if tol is None or abs(d) <= tol + 1e-12 else [f"dNDS {d:+.4f} beyond {tol:g}"]
+        if not is_ref and prec != "fp32":
+            why += _reduced_failures(m.get("box_match"), frames, min_frames)
         rows.append(
             {
                 "backend": backend,
@@ -94,10 +122,13 @@ def judge(metrics: dict[tuple[str, str], dict], seconds: dict | None = None) -> 
                 "NDS": m["NDS"],
                 "mAP": m["mAP"],
                 "dNDS": 0.0 if is_ref else d,
+                "dNDS_ci95": None if is_ref else m.get("dNDS_ci"),
+                "box_match": None if is_ref else m.get("box_match"),
                 "dmAP": 0.0 if is_ref else m["mAP"] - ref["mAP"],
                 "tolerance": tol,
-                "passed": True if tol is None else bool(abs(d) <= tol + 1e-12),
-                "gating": gating,
+                "passed": not why,
+                "why": "; ".join(why),
+                "gating": not is_ref and backend == "ort",
                 "per_class_AP": m["per_class_AP"],
                 "tp_errors": m["tp_errors"],
                 "pred_boxes": m.get("pred_boxes"),
@@ -107,11 +138,62 @@ def judge(metrics: dict[tuple[str, str], dict], seconds: dict | None = None) -> 
     return rows
 
 
+def _reduced_failures(box: dict | None, frames: int | None, min_frames: int) -> list[str]:
+    """What keeps a reduced precision within its NDS tolerance from passing: too few frames, too few
+    of torch's boxes matched."""
+    out = []
+    if frames is not None and frames < min_frames:
+        out.append(f"judged on {frames} frames, the gate needs {min_frames} (--accuracy-frames)")
+    need = BOX_MATCH["matched"]
+    if box is not None and box["matched"] < need:
+        out.append(
+            f"{box['matched']:.1%} of {box['boxes']} torch boxes scoring >{BOX_MATCH['min_score']:g} matched "
+            f"(min {need:.0%}, same class within {BOX_MATCH['radius_m']:g} m)"
+        )
+    return out
+
+
+def box_match(ref: dict[str, list[dict]], test: dict[str, list[dict]]) -> dict:
+    """{"matched", "boxes"}: of `ref`'s boxes scoring above BOX_MATCH["min_score"] (nuScenes rows per
+    sample), the fraction a same-class box of `test` matches with its centre within BOX_MATCH's radius
+    (greedy, by descending score, each test box used once)."""
+    total = hit = 0
+    for token, rows in ref.items():
+        cand = test.get(token, [])
+        used = np.zeros(len(cand), dtype=bool)
+        centres = np.array([c["translation"] for c in cand], np.float64).reshape(-1, 3)  # (M, 3)
+        names = np.array([c["detection_name"] for c in cand])
+        for r in sorted(rows, key=lambda r: -r["detection_score"]):
+            if r["detection_score"] <= BOX_MATCH["min_score"]:
+                continue
+            total += 1
+            ok = np.flatnonzero((names == r["detection_name"]) & ~used)
+            if not len(ok):
+                continue
+            d = np.linalg.norm(centres[ok] - np.asarray(r["translation"]), axis=1)
+            if d.min() <= BOX_MATCH["radius_m"]:
+                used[ok[int(np.argmin(d))]] = True
+                hit += 1
+    return {"matched": hit / total if total else 1.0, "boxes": total}
+
+
+def dnds_interval(ref_matches: dict, test_matches: dict, samples: int) -> list[float]:
+    """[low, high] 95% paired bootstrap interval of NDS(test) - NDS(ref) over resampled frames."""
+    from sparc.runtime.eval.metrics import resampled_nds
+
+    rng = np.random.default_rng(BOOTSTRAP_SEED)
+    deltas = []
+    for _ in range(BOOTSTRAP_RESAMPLES):
+        w = rng.multinomial(samples, np.full(samples, 1.0 / samples))  # (samples,) copies of each
+        deltas.append(resampled_nds(test_matches, w) - resampled_nds(ref_matches, w))
+    return [float(np.percentile(deltas, 2.5)), float(np.percentile(deltas, 97.5))]
+
+
 def measure(export_dir, checkpoint: str, dataroot, version: str, split: str | None, max_frames, runs, log):
     """{(backend, precision): metrics dict}, seconds per run, and the split facts: each run a fresh
     Detector (sequential schedule, its own memory) over the same frames."""
     from sparc.runtime import Detector, open_recording
-    from sparc.runtime.eval.metrics import GroundTruth, evaluate, load_ground_truth
+    from sparc.runtime.eval.metrics import GroundTruth, class_matches, evaluate, load_ground_truth
 
     gt = load_ground_truth(dataroot, version, split=split)
     results, seconds = {}, {}
@@ -141,6 +223,12 @@ def measure(export_dir, checkpoint: str, dataroot, version: str, split: str | No
         gt.num_annotations,
     )
     metrics = {k: evaluate(v, sub).to_dict() for k, v in results.items()}
+    ref = class_matches(results[REFERENCE], sub)
+    for k, v in results.items():
+        if k != REFERENCE:  # the interval and the box match, against torch fp32 on the same frames
+            n = len(sub.sample_tokens)
+            metrics[k]["dNDS_ci"] = dnds_interval(ref, class_matches(v, sub), n)
+            metrics[k]["box_match"] = box_match(results[REFERENCE], v)
     facts = {
         "split": split or "all scenes",
         "frames": len(tokens),
@@ -161,8 +249,11 @@ def run_accuracy(
     max_frames: int | None = None,
     log: Callable[[str], None] = print,
     measure_fn=measure,
+    tolerances: dict[str, float] | None = None,
 ) -> AccuracyReport:
-    """The accuracy step (module docstring). measure_fn: injectable for tests."""
+    """The accuracy step (module docstring) on the first `max_frames` frames of the split, which a
+    reduced precision needs all of to pass; `tolerances` overrides NDS_TOLERANCE per precision.
+    measure_fn: injectable for tests."""
     from sparc.runtime.eval.metrics import MetricsError, load_ground_truth
 
     split = split if split is not None else default_split(dataroot, version)
@@ -188,7 +279,8 @@ def run_accuracy(
         metrics, seconds, facts = measure_fn(
             export_dir, checkpoint, dataroot, version, split, max_frames, runs, log
         )
-    return AccuracyReport(rows=judge(metrics, seconds), seconds=time.perf_counter() - start, **facts)
+    rows = judge(metrics, seconds, facts["frames"], max_frames or 0, tolerances)
+    return AccuracyReport(rows=rows, seconds=time.perf_counter() - start, min_frames=max_frames or 0, **facts)
 
 
 def _tol(r: dict) -> str:
@@ -198,19 +290,27 @@ def _tol(r: dict) -> str:
 
 
 def format_accuracy(report: AccuracyReport) -> str:
-    """The table sparc-export prints: one row per backend and precision, then the verdict line."""
+    """The table sparc-export prints: one row per backend and precision (dNDS with its bootstrap 95%
+    interval, torch's boxes matched), then the verdict line."""
     if report.skipped:
         return report.skipped
     lines = [
         f"accuracy: nuScenes NDS/mAP on {report.frames} frames of {report.split} "
-        f"({report.gt_boxes} GT boxes), each next to torch fp32",
-        f"  {'backend':10}{'precision':11}{'NDS':>8}{'mAP':>8}{'dNDS':>9}  {'gate':22}result",
+        f"({report.gt_boxes} GT boxes), each next to torch fp32; dNDS 95% interval: paired bootstrap "
+        f"over frames ({BOOTSTRAP_RESAMPLES} resamples); boxes: torch's scoring >{BOX_MATCH['min_score']:g} "
+        f"matched (same class, centre within {BOX_MATCH['radius_m']:g} m)",
+        f"  {'backend':10}{'precision':11}{'NDS':>8}{'mAP':>8}{'dNDS':>9}  {'95% interval':20}"
+        f"{'boxes':>8}  {'gate':22}result",
     ]
     for r in report.rows:
         verdict = "-" if r["tolerance"] is None else ("PASS" if r["passed"] else "FAIL")
+        ci = r.get("dNDS_ci95")
+        ci_s = f"[{ci[0]:+.4f}, {ci[1]:+.4f}]" if ci else "-"
+        box = r.get("box_match")
+        box_s = f"{box['matched']:.1%}" if box else "-"
         lines.append(
             f"  {r['backend']:10}{r['precision']:11}{r['NDS']:8.4f}{r['mAP']:8.4f}{r['dNDS']:+9.4f}  "
-            f"{_tol(r):22}{verdict}"
+            f"{ci_s:20}{box_s:>8}  {_tol(r):22}{verdict}"
         )
     lines.append(format_accuracy_verdict(report))
     return "\n".join(lines)
@@ -219,11 +319,18 @@ def format_accuracy(report: AccuracyReport) -> str:
 def format_accuracy_verdict(report: AccuracyReport) -> str:
     if report.skipped:
         return report.skipped
+    short = report.frames < report.min_frames
     if report.passed:
-        return "accuracy gate PASSED: every exported precision is within its NDS tolerance of torch fp32"
+        return "accuracy gate PASSED: every exported precision is within its NDS tolerance of torch fp32" + (
+            f" (on {report.frames} frames, fewer than the {report.min_frames} a reduced precision needs: "
+            f"no reduced precision was exported)"
+            if short
+            else f" on {report.frames} frames"
+        )
     why = "; ".join(
         f"{r['backend']} {r['precision']} NDS {r['NDS']:.4f} vs torch fp32 "
-        f"{r['NDS'] - r['dNDS']:.4f} (d {r['dNDS']:+.4f}, tolerance {r['tolerance']:g})"
+        f"{r['NDS'] - r['dNDS']:.4f} (d {r['dNDS']:+.4f}, tolerance {r['tolerance']:g}): "
+        f"{r.get('why') or 'outside tolerance'}"
         for r in report.failed
     )
     return f"ACCURACY GATE FAILED: {why}"

@@ -92,6 +92,10 @@ def write_export_manifest(
     if opts.int8 and "int8" in published:
         kept["int8"] = opts.int8["kept"]
         validation["int8_decisions"] = opts.int8["decisions"]
+        validation["int8_calibration"] = {
+            "frames": opts.int8.get("calibration", ""),
+            "scheme": opts.int8.get("scheme", {}),
+        }
     validation["export"] = {
         "seconds": round(time.perf_counter() - start, 1),
         "graph_seconds": opts.timings,

@@ -54,9 +54,9 @@ def detection_failure(d: dict) -> str:
     tol, out = d.get("tolerance", DETECTION_TOLERANCE), []
     if d["matched"] < tol["matched"]:
         out.append(f"matched {d['matched']:.1%} (min {tol['matched']:.0%})")
-    if d["centre_m_p95"] > tol["centre_m_p95"]:
+    if d["centre_m_p95"] > tol.get("centre_m_p95", float("inf")):
         out.append(f"centre p95 {d['centre_m_p95']:.3g} m (max {tol['centre_m_p95']} m)")
-    if d["score_delta_p99"] > tol["score_p99"]:
+    if d["score_delta_p99"] > tol.get("score_p99", float("inf")):
         out.append(f"score delta p99 {d['score_delta_p99']:.3g} (max {tol['score_p99']})")
     return "; ".join(out) or "within tolerance"
 

@@ -68,7 +68,11 @@ DETECTION_TOLERANCE = {"matched": 0.9, "centre_m_p95": 0.2, "score_p99": 0.02}
 # queries stay matched (same label, nearby centre) and land in the percentiles' tail (large: centre
 # p95 5e-5 m, score delta p99 3e-6).
 FP32_DETECTION_TOLERANCE = {"matched": 0.99, "centre_m_p95": 1e-3, "score_p99": 1e-4}
-DETECTION_TOLERANCES = {"fp32": FP32_DETECTION_TOLERANCE}  # judge -> gate; DETECTION_TOLERANCE otherwise
+# The boxes users see: of the reference's boxes scoring above min_score, the fraction a same-class box
+# of the other run matches with its centre within radius_m. The INT8 chain's detection-level verdict
+# (the INT8 pass chooses by it) and, over the accuracy frames, part of the accuracy gate.
+BOX_MATCH = {"matched": 0.95, "min_score": 0.3, "radius_m": 0.5}
+DETECTION_TOLERANCES = {"fp32": FP32_DETECTION_TOLERANCE, "int8": BOX_MATCH}  # else DETECTION_TOLERANCE
 MATCH_RADIUS_M = 2.0  # a torch detection matches a same-label detection of the other run this close
 # Fraction of a top-k group's rows that must agree within tolerance after matching. FP16/INT8: entries
 # near the k-th score may change places with the first ones left out. FP32: a discrete choice (kNN

@@ -177,11 +177,11 @@ def detection_check(cfg, ref: list[dict], test: list[dict], source: str, judge: 
 def detection_score(d: dict) -> tuple[float, str]:
     """(error / allowed error, description) of a detection_match record: its worst criterion."""
     tol = d["tolerance"]
-    parts = {
-        "matched": (1.0 - d["matched"]) / max(1.0 - tol["matched"], 1e-12),
-        "centre": d["centre_m_p95"] / tol["centre_m_p95"],
-        "score": d["score_delta_p99"] / tol["score_p99"],
-    }
+    parts = {"matched": (1.0 - d["matched"]) / max(1.0 - tol["matched"], 1e-12)}
+    if "centre_m_p95" in tol:  # BOX_MATCH bounds the centre by its match radius instead
+        parts["centre"] = d["centre_m_p95"] / tol["centre_m_p95"]
+    if "score_p99" in tol:
+        parts["score"] = d["score_delta_p99"] / tol["score_p99"]
     what = (
         f"matched {d['matched']:.1%}, centre p95 {d['centre_m_p95']:.3g} m, "
         f"score delta p99 {d['score_delta_p99']:.3g}"
@@ -221,12 +221,15 @@ def _valid(outs: dict) -> tuple[np.ndarray, ...]:
     return outs["boxes"][keep], outs["labels"][keep], outs["scores"][keep]
 
 
-def _match_frame(r: dict, t: dict, band: float) -> dict:
-    """One frame's detections matched greedily (torch's by descending score; same label, nearest centre
-    within MATCH_RADIUS_M). Rows near the top-k cut (score within `band` of the list's k-th score) are
-    compared as a set: a torch row there left unmatched is excused by a row of `t` there left unmatched
-    (the two runs kept different near-ties); every other unmatched row counts against the match."""
+def _match_frame(r: dict, t: dict, band: float, min_score: float = 0.0, radius: float = MATCH_RADIUS_M):
+    """One frame's detections matched greedily (torch's scoring above `min_score` by descending score;
+    same label, nearest centre within `radius`). Rows near the top-k cut (score within `band` of the
+    list's k-th score) are compared as a set: a torch row there left unmatched is excused by a row of `t`
+    there left unmatched (the two runs kept different near-ties); every other unmatched row counts
+    against the match."""
     rb, rl, rs = _valid(r)
+    above = rs > min_score
+    rb, rl, rs = rb[above], rl[above], rs[above]
     tb, tl, ts = _valid(t)
     used, hit = np.zeros(len(tb), dtype=bool), np.zeros(len(rb), dtype=bool)
     dists, sdelta = [], []
@@ -236,7 +239,7 @@ def _match_frame(r: dict, t: dict, band: float) -> dict:
             continue
         d = np.linalg.norm(tb[cand, :3] - rb[i, :3], axis=1)
         j = cand[int(np.argmin(d))]
-        if d.min() <= MATCH_RADIUS_M:
+        if d.min() <= radius:
             used[j] = hit[i] = True
             dists.append(float(d.min()))
             sdelta.append(abs(float(ts[j] - rs[i])))
@@ -265,7 +268,9 @@ def detection_match(
     the detection gate of `judge` (detection_tolerance; default: the chain's, DETECTION_TOLERANCE).
     Rows near the top-k cut (within the judge's cut_band of the k-th score) are compared as a set."""
     judge = judge or (precision if precision in ("fp16", "int8") else "fp32-chain")
-    frames = [_match_frame(r, t, cut_band(judge)) for r, t in zip(ref, test)]
+    tol = detection_tolerance(judge)
+    where = (tol.get("min_score", 0.0), tol.get("radius_m", MATCH_RADIUS_M))
+    frames = [_match_frame(r, t, cut_band(judge), *where) for r, t in zip(ref, test)]
     total, matched = sum(f["total"] for f in frames), sum(f["matched"] for f in frames)
     dists = [x for f in frames for x in f["dists"]]
     sdelta = [x for f in frames for x in f["sdelta"]]
@@ -285,17 +290,26 @@ def detection_match(
         "precision": precision,
         "judge": judge,
     }
-    tol = detection_tolerance(judge)
     finite = all(np.isfinite(t[k]).all() for t in test for k in ("scores", "boxes"))
     out["passed"] = bool(
         finite
         and frac >= tol["matched"]
-        and out["centre_m_p95"] <= tol["centre_m_p95"]
-        and out["score_delta_p99"] <= tol["score_p99"]
+        and out["centre_m_p95"] <= tol.get("centre_m_p95", np.inf)
+        and out["score_delta_p99"] <= tol.get("score_p99", np.inf)
     )
     out["tolerance"] = dict(tol)
-    out["tol"] = (
+    out["tol"] = describe_detection_tolerance(tol)
+    return out
+
+
+def describe_detection_tolerance(tol: dict) -> str:
+    """ "matched>=90%, centre p95<=0.2 m, score delta p99<=0.02" (or the BOX_MATCH form)."""
+    if "min_score" in tol:
+        return (
+            f"boxes scoring >{tol['min_score']:g} matched>={tol['matched']:.0%} "
+            f"(same class, centre within {tol['radius_m']:g} m)"
+        )
+    return (
         f"matched>={tol['matched']:.0%}, centre p95<={tol['centre_m_p95']:g} m, "
         f"score delta p99<={tol['score_p99']:g}"
     )
-    return out

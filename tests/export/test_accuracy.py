@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from sparc.export import accuracy as A
@@ -104,3 +105,74 @@ def test_pipeline_fails_export_on_gate(tmp_path, rec, monkeypatch):
     assert not acc.passed
     assert any("ACCURACY GATE FAILED" in line for line in lines)
     assert "Accuracy per class" in (tmp / pipeline.REPORT_NAME).read_text()
+
+
+def _row(token: str, x: float, score: float, name: str = "car") -> dict:
+    return {
+        "sample_token": token,
+        "translation": [x, 0.0, 0.0],
+        "detection_name": name,
+        "detection_score": score,
+    }
+
+
+def test_box_match_counts_torch_boxes_above_the_score_only():
+    ref = {"s": [_row("s", 0, 0.9), _row("s", 10, 0.8), _row("s", 20, 0.2)]}
+    test = {"s": [_row("s", 0.3, 0.85), _row("s", 10, 0.7, "truck")]}
+    # the 0.2 box is not counted; the truck is another class: 1 of 2 matched
+    assert A.box_match(ref, test) == {"matched": 0.5, "boxes": 2}
+
+
+def test_box_match_needs_the_centre_within_the_radius():
+    ref = {"s": [_row("s", 0, 0.9)]}
+    assert A.box_match(ref, {"s": [_row("s", 0.6, 0.9)]})["matched"] == 0.0
+    assert A.box_match(ref, {"s": [_row("s", 0.4, 0.9)]})["matched"] == 1.0
+
+
+def test_reduced_precision_on_fewer_frames_fails_and_says_so():
+    metrics = {A.REFERENCE: _m(0.5), ("ort", "fp32"): _m(0.5), ("ort", "int8"): _m(0.5)}
+    rows = {r["precision"]: r for r in A.judge(metrics, frames=40, min_frames=100) if r["gating"]}
+    assert rows["fp32"]["passed"]  # FP32 is judged by its tolerance alone
+    assert not rows["int8"]["passed"] and "40 frames, the gate needs 100" in rows["int8"]["why"]
+
+
+def test_reduced_precision_with_too_few_boxes_matched_fails():
+    m = {**_m(0.5), "box_match": {"matched": 0.9, "boxes": 50}}
+    rows = A.judge({A.REFERENCE: _m(0.5), ("ort", "int8"): m}, frames=100, min_frames=100)
+    assert not rows[1]["passed"] and "90.0% of 50 torch boxes" in rows[1]["why"]
+
+
+def test_int8_tolerance_override_applies():
+    rows = A.judge({A.REFERENCE: _m(0.5), ("ort", "int8"): _m(0.485)}, tolerances={"int8": 0.01})
+    assert not rows[1]["passed"] and rows[1]["tolerance"] == 0.01
+
+
+def test_dnds_interval_of_identical_runs_is_zero_and_of_a_worse_run_below():
+    from sparc.runtime.eval import metrics as M
+
+    rows = [
+        {
+            "velocity": [0.0, 0.0],
+            "rotation": [1, 0, 0, 0],
+            "attribute_name": "",
+            "size": [2, 4, 1.5],
+            "detection_name": "car",
+            "detection_score": 0.0,
+            "translation": [x, 0.0, 0.0],
+        }
+        for x in (5, 15)
+    ]
+    tokens = [f"s{i}" for i in range(6)]
+    gt = M.GroundTruth(
+        tokens,
+        {t: M.Boxes.from_rows(rows) for t in tokens},
+        {t: np.zeros(2) for t in tokens},
+        {t: [] for t in tokens},
+        12,
+    )
+    good = {t: [{**r, "sample_token": t, "detection_score": 0.9} for r in rows] for t in tokens}
+    bad = {t: [{**good[t][0], "translation": [5.0 + 0.8 * (i % 2), 0.0, 0.0]}] for i, t in enumerate(tokens)}
+    ref = M.class_matches(good, gt)
+    assert A.dnds_interval(ref, ref, len(tokens)) == [0.0, 0.0]
+    low, high = A.dnds_interval(ref, M.class_matches(bad, gt), len(tokens))
+    assert low <= high < 0
