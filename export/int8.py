@@ -178,6 +178,10 @@ def _restore_interface(out: onnx.ModelProto, model: onnx.ModelProto) -> None:
 # nodes FP32 (the worst units first) before the group stays FP32 altogether.
 SWEEP_UNITS = 24
 SWEEP_KEEP_FRACTION = 0.25
+# Graphs whose groups get the sweep. Each unit costs one quantisation and one chain trial: on 2 shared
+# cores ~10-20 s for the camera backbone, several times that for the decoder (78 MatMuls inlined), so
+# the radar encoder and decoder keep the best calibration method's verdict.
+SWEEP_GRAPHS = ("camera_backbone",)
 
 
 @dataclass
@@ -272,10 +276,10 @@ def choose_int8(
     """(INT8 graph, {node: reason} kept FP32, per-group decisions). `calibration()`: the graph's feeds
     (a fresh calibration.CalibrationSet.feeds each call), ranges cached under `cache`; `trial` judges
     a candidate graph (build.export_int8: through the chain at detection level). Per op-type group:
-    every calibration method tried, the best kept; when it misses the verdict, a sensitivity sweep and
-    the worst units kept FP32. The decoder's MatMuls with outlier input channels are smoothed first
-    (smoothquant). `qat`: a QAT checkpoint's meta["qat"]; its activation scales replace calibration
-    where it has them."""
+    every calibration method tried, the best kept; when it misses the verdict (SWEEP_GRAPHS), a
+    sensitivity sweep and the worst units kept FP32. The decoder's MatMuls with outlier input
+    channels are smoothed first (smoothquant). `qat`: a QAT checkpoint's meta["qat"]; its activation
+    scales replace calibration where it has them."""
     from sparc.export.qat import qat_overrides
     from sparc.export.smoothquant import smooth_outliers
 
@@ -326,7 +330,7 @@ def _choose_groups(t: Trials, groups, present, fixed: dict[str, str], m_fp32, de
         q, units = None, []
         if accepted(m, best, m_fp32, first):
             q = t.quantize(chosen + ops, base, cal)
-        elif set(ops) - ELEMENTWISE:
+        elif set(ops) - ELEMENTWISE and t.graph in SWEEP_GRAPHS:
             ranked = sweep(t, ops, base, nodes, cal, chosen, name)
             record["sensitivity"] = [{"nodes": u, "alone_in_int8": d} for _, u, d in ranked]
             q, m2, units, more = keep_worst(t, chosen + ops, base, ranked, cal, nodes, best, m_fp32, first)
