@@ -29,7 +29,7 @@ import numpy as np
 import onnx
 
 from sparc.export.errors import ExportError
-from sparc.spec import GRAPH_NAMES
+from sparc.spec import GRAPH_NAMES, graph_specs
 
 # label -> (ORT CalibrationMethod name, percentile): every method tried per graph.
 CALIBRATION_METHODS = {
@@ -90,6 +90,7 @@ def _write_set(model, root: Path, frames: int, folder: Path, log) -> Calibration
 
     scenes = scene_count(root)
     per = math.ceil(frames / scenes)
+    specs = graph_specs(model.cfg, "fp32")
     run, written = TorchReference(model).run_graph, 0
     for scene in range(scenes):
         try:
@@ -102,7 +103,10 @@ def _write_set(model, root: Path, frames: int, folder: Path, log) -> Calibration
         for graph in GRAPH_NAMES:
             (folder / graph).mkdir(parents=True, exist_ok=True)
             for i, case in enumerate(cases[graph]):
-                np.savez(folder / graph / f"{written + i:05d}.npz", **case.inputs)
+                feeds = {
+                    t.name: np.ascontiguousarray(case.inputs[t.name], t.dtype) for t in specs[graph].inputs
+                }
+                np.savez(folder / graph / f"{written + i:05d}.npz", **feeds)
         written += len(got)
     desc = f"{written} frames of {root}: {per} consecutive frames from each of its {scenes} scenes"
     log(f"int8 calibration set: {desc}")
