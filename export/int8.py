@@ -9,7 +9,9 @@ nodes `qdq_nodes` selects, with activation ranges read from a calibration cache
 ranges).
 
 `choose_int8` decides per graph by the verdict `trial` gives (build.export_int8: the chain at
-detection level). DESIGN's sensitive groups (sparc.export.precision.candidate_groups: geometry, box
+detection level), on the standard-op form with every Conv -> BatchNormalization pair folded into one
+Conv first (sparc.export.batchnorm): the quantised Conv output is then the post-BN tensor the next
+layer reads. DESIGN's sensitive groups (sparc.export.precision.candidate_groups: geometry, box
 decoding, softmax, LayerNorm; plus the kNN / top-k inputs and the nodes a constant outside the FP16
 range reaches) stay FP32 without trying. Each op-type group (OP_GROUPS) is tried in INT8 in turn; on
 the graph's first group every calibration method (calibration.CALIBRATION_METHODS: MinMax,
@@ -25,6 +27,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import tempfile
+from collections import Counter
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,6 +37,7 @@ import onnx
 import onnx.inliner
 
 from sparc.export import fp16
+from sparc.export.batchnorm import Folded, fold_batchnorm
 from sparc.export.calibration import CALIBRATION_METHODS, activation_ranges
 from sparc.export.fp16 import GROWTH_LIMIT, GROWTH_SLACK, NOISE_MARGIN, Case, Measurement
 from sparc.export.precision import always_fp32, candidate_groups
@@ -45,6 +49,10 @@ OP_GROUPS = {
     "radar_encoder": (("matmul", ("MatMul", "Gemm")), ("conv", ("Conv",)), ("add_mul", ("Add", "Mul"))),
     "fusion_decoder": (("matmul", ("MatMul", "Gemm")), ("conv", ("Conv",)), ("add_mul", ("Add", "Mul"))),
 }
+# Activations quantised with the Conv before them (onnxruntime's QDQ "removable activation"): a ReLU
+# read only from a quantised Conv goes with it, the Conv's quantised output is the ReLU's (its zero
+# point 0 clamps as the ReLU does, with the whole UINT8 range above zero) and the ReLU node is gone.
+FUSED_ACTIVATIONS = ("Relu",)
 # Element-wise groups go INT8 only next to an INT8 Conv/MatMul group: alone they add Q/DQ pairs, no speed.
 ELEMENTWISE = {"Add", "Mul"}
 # The kNN / per-column top-k / top-k inputs (after inlining: TopK) and the index arithmetic feeding them.
@@ -103,11 +111,32 @@ class QdqScheme:
 SCHEME = QdqScheme()
 
 
-def qdq_nodes(model: onnx.ModelProto, op_types: tuple[str, ...], exclude: set[str]) -> list[str]:
+def qdq_nodes(
+    model: onnx.ModelProto, op_types: tuple[str, ...], exclude: set[str], fused: bool = True
+) -> list[str]:
     """The names of the nodes the QDQ pass quantises in `model` (standard-op form), in graph order:
-    every node of `op_types` not in `exclude`. The one place the selection is made: quantize_graph
-    passes exactly these to the quantiser, and quantisation-aware training imports it with SCHEME."""
-    return [n.name for n in model.graph.node if n.op_type in op_types and n.name not in exclude]
+    every node of `op_types` not in `exclude` and (`fused`) the activations fused into a selected
+    Conv (`fused_activations`). The one place the selection is made: quantize_graph passes exactly
+    these to the quantiser."""
+    picked = {n.name for n in model.graph.node if n.op_type in op_types and n.name not in exclude}
+    if fused:
+        picked |= fused_activations(model, picked, exclude)
+    return [n.name for n in model.graph.node if n.name in picked]
+
+
+def fused_activations(model: onnx.ModelProto, picked: set[str], exclude: set[str]) -> set[str]:
+    """The FUSED_ACTIVATIONS nodes (not in `exclude`) whose input is a `picked` Conv's output read by
+    nothing else."""
+    readers = Counter(i for n in model.graph.node for i in n.input)
+    convs = {o for n in model.graph.node if n.op_type == "Conv" and n.name in picked for o in n.output}
+    return {
+        n.name
+        for n in model.graph.node
+        if n.op_type in FUSED_ACTIVATIONS
+        and n.name not in exclude
+        and n.input[0] in convs
+        and readers[n.input[0]] == 1
+    }
 
 
 def quantize_graph(
@@ -117,14 +146,18 @@ def quantize_graph(
     ranges: Path,
     method: str = "MinMax",
     overrides: dict[str, list[dict]] | None = None,
+    float_reads: set[str] | None = None,
 ) -> onnx.ModelProto:
     """Static QDQ INT8 of `model` (standard-op form): the `qdq_nodes` of `op_types` not in `exclude`,
     with SCHEME, activation ranges from the calibration cache `ranges` (calibration.activation_ranges;
     `method` its CALIBRATION_METHODS label); `overrides`: fixed (scale, zero point) of some tensors
-    (a QAT checkpoint's, sparc.export.qat), in place of their calibrated ranges."""
+    (a QAT checkpoint's, sparc.export.qat), in place of their calibrated ranges. The nodes of
+    `float_reads` (choose_int8: the fixed_fp32 ones) read the unquantised tensors
+    (`unquantised_reads`)."""
     from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
 
     nodes = qdq_nodes(model, op_types, exclude)
+    by_name = {n.name: n for n in model.graph.node}
     if not nodes:
         return model
     with tempfile.TemporaryDirectory(prefix="sparc-int8-") as tmp, _quiet_quantiser():
@@ -135,7 +168,7 @@ def quantize_graph(
             str(dst),
             None,
             quant_format=QuantFormat.QDQ,
-            op_types_to_quantize=list(op_types),
+            op_types_to_quantize=sorted(set(op_types) | {by_name[n].op_type for n in nodes}),
             per_channel=SCHEME.per_channel,
             activation_type=getattr(QuantType, SCHEME.activations),
             weight_type=getattr(QuantType, SCHEME.weights),
@@ -150,7 +183,27 @@ def quantize_graph(
         )
         out = onnx.load(str(dst))
     _restore_interface(out, model)
+    unquantised_reads(out, float_reads or set())
     return out
+
+
+def unquantised_reads(model: onnx.ModelProto, nodes: set[str]) -> None:
+    """Rewires every input of `nodes` that reads an activation's QuantizeLinear -> DequantizeLinear
+    pair to the float tensor the pair quantises. The quantiser gives a tensor one Q/DQ pair for all
+    its readers, so a node kept FP32 (geometry, index arithmetic, top-k inputs) that shares an input
+    with a quantised node would otherwise compute on the INT8 grid."""
+    inits = {i.name for i in model.graph.initializer}
+    producer = {o: n for n in model.graph.node for o in n.output}
+    source = {}  # DequantizeLinear output -> the float tensor its QuantizeLinear reads
+    for n in model.graph.node:
+        q = producer.get(n.input[0]) if n.op_type == "DequantizeLinear" else None
+        if q is not None and q.op_type == "QuantizeLinear" and q.input[0] not in inits:
+            source[n.output[0]] = q.input[0]
+    for n in model.graph.node:
+        if n.name in nodes:
+            for slot, name in enumerate(n.input):
+                if name in source:
+                    n.input[slot] = source[name]
 
 
 @contextlib.contextmanager
@@ -197,8 +250,12 @@ class Trials:
     # a QAT checkpoint's fixed activation scales (sparc.export.qat.qat_overrides); {}: all calibrated
     overrides: dict[str, list[dict]] = field(default_factory=dict)
 
+    # the nodes kept FP32 without trying (fixed_fp32): they read unquantised tensors
+    float_reads: set[str] = field(default_factory=set)
+
     def quantize(self, ops: tuple[str, ...], exclude: set[str], method: str) -> onnx.ModelProto:
-        return quantize_graph(self.model, ops, exclude, self.ranges[method], method, self.overrides)
+        r = self.ranges[method]
+        return quantize_graph(self.model, ops, exclude, r, method, self.overrides, self.float_reads)
 
     def run(self, ops: tuple[str, ...], exclude: set[str], method: str) -> Measurement:
         return self.trial(self.quantize(ops, exclude, method))
@@ -283,26 +340,38 @@ def choose_int8(
     from sparc.export.qat import qat_overrides
     from sparc.export.smoothquant import smooth_outliers
 
-    model = standard_form(model32)
-    overrides = qat_overrides(qat, model, graph)
+    model, folded = fold_batchnorm(standard_form(model32))
+    overrides = _folded_overrides(qat_overrides(qat, standard_form(model32), graph), folded, log, graph)
     fixed = fixed_fp32(model, spec)
     groups = OP_GROUPS.get(graph, OP_GROUPS["fusion_decoder"])
     present = {n.op_type for n in model.graph.node}
     all_ops = tuple(sorted({o for _, ops in groups for o in ops if o in present}))
     decisions: list[dict] = []
+    if folded:
+        decisions.append({"group": "batchnorm folded", "convs": [f.conv for f in folded]})
+        log(f"    int8 {graph}: {len(folded)} BatchNormalization nodes folded into their Convs")
     if graph == GRAPH_NAMES[-1]:
         model, smoothed = smooth_outliers(model, fixed, calibration)
         fixed.update({s["mul"]: "smoothquant: the activation scale of a migrated MatMul" for s in smoothed})
         decisions.append({"group": "smoothquant", "matmuls": smoothed})
         log(f"    int8 {graph}: {len(smoothed)} MatMuls smoothed (SmoothQuant)")
     ranges = activation_ranges(model, calibration(), all_ops, cache)
-    t = Trials(model, ranges, trial, log, graph, methods, overrides)
+    t = Trials(model, ranges, trial, log, graph, methods, overrides, set(fixed))
     m_fp32 = trial(model)
     decisions.append({"group": "all FP32 (standard-op form)", "measured": m_fp32.describe()})
     log(f"    int8 {graph}: all FP32 -> {m_fp32.describe()}")
     if overrides:
         log(f"    int8 {graph}: QAT scales for {len(overrides)} activation tensors (the checkpoint's)")
     return _choose_groups(t, groups, present, fixed, m_fp32, decisions)
+
+
+def _folded_overrides(overrides: dict, folded: list[Folded], log, graph: str) -> dict:
+    """A QAT checkpoint's overrides without the pre-BatchNorm Conv outputs folding removed: the QAT
+    scale learnt there is not the folded Conv's output range, which is calibrated instead."""
+    gone = {f.pre_bn for f in folded} & set(overrides)
+    if gone:
+        log(f"    int8 {graph}: {len(gone)} QAT output scales of folded Convs left to calibration")
+    return {t: v for t, v in overrides.items() if t not in gone}
 
 
 def _choose_groups(t: Trials, groups, present, fixed: dict[str, str], m_fp32, decisions):
@@ -313,7 +382,7 @@ def _choose_groups(t: Trials, groups, present, fixed: dict[str, str], m_fp32, de
     reasons: dict[str, str] = {}
     for name, ops in groups:
         ops = tuple(o for o in ops if o in present)
-        nodes = qdq_nodes(t.model, ops, set(fixed))
+        nodes = qdq_nodes(t.model, ops, set(fixed), fused=False)
         if not nodes or (set(ops) <= ELEMENTWISE and not chosen):
             continue
         base = set(fixed) | kept_fp32

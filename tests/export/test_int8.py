@@ -241,3 +241,46 @@ def test_qat_checkpoint_scales_round_trip_into_the_qdq_graph(export, tmp_path):
         ):
             q = quant[tensor]
             assert inits[q.input[1]] == np.float32(scale) and inits[q.input[2]] == zero, (path, tensor)
+
+
+def _shared_input_graph() -> onnx.ModelProto:
+    """x -> MatMul "a" -> y; y read by MatMul "b" and by an Add "g" (a node that stays FP32)."""
+    from onnx import TensorProto, helper, numpy_helper
+
+    rng = np.random.default_rng(0)
+    inits = [numpy_helper.from_array(rng.normal(size=(8, 8)).astype(np.float32), n) for n in ("wa", "wb")]
+    nodes = [
+        helper.make_node("MatMul", ["x", "wa"], ["y"], name="a"),
+        helper.make_node("MatMul", ["y", "wb"], ["z"], name="b"),
+        helper.make_node("Add", ["y", "x"], ["g_out"], name="g"),
+    ]
+    io = lambda n: helper.make_tensor_value_info(n, TensorProto.FLOAT, [4, 8])  # noqa: E731
+    graph = helper.make_graph(nodes, "g", [io("x")], [io("z"), io("g_out")], inits)
+    return helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+
+
+def test_fixed_nodes_read_the_unquantised_tensors(tmp_path):
+    model = _shared_input_graph()
+    feeds = [{"x": np.random.default_rng(i).normal(size=(4, 8)).astype(np.float32)} for i in range(2)]
+    ranges = activation_ranges(model, iter(feeds), ("MatMul",), tmp_path)
+    q = xi.quantize_graph(model, ("MatMul",), {"g"}, ranges["MinMax"], float_reads={"g"})
+    dq = {o for n in q.graph.node if n.op_type == "DequantizeLinear" for o in n.output}
+    g = next(n for n in q.graph.node if n.name == "g")
+    b = next(n for n in q.graph.node if n.name == "b")
+    assert not set(g.input) & dq and b.input[0] in dq
+
+
+def test_a_conv_relu_is_quantised_as_one_node():
+    from onnx import TensorProto, helper, numpy_helper
+
+    w = numpy_helper.from_array(np.ones((2, 2, 1, 1), np.float32), "w")
+    nodes = [
+        helper.make_node("Conv", ["x", "w"], ["c"], name="conv"),
+        helper.make_node("Relu", ["c"], ["y"], name="relu"),
+        helper.make_node("Relu", ["x"], ["r"], name="input_relu"),  # no Conv before it: not fused
+    ]
+    io = lambda n: helper.make_tensor_value_info(n, TensorProto.FLOAT, [1, 2, 3, 3])  # noqa: E731
+    model = helper.make_model(helper.make_graph(nodes, "g", [io("x")], [io("y"), io("r")], [w]))
+    assert xi.qdq_nodes(model, ("Conv",), set()) == ["conv", "relu"]
+    assert xi.qdq_nodes(model, ("Conv",), {"conv"}) == []
+    assert xi.qdq_nodes(model, ("Conv",), set(), fused=False) == ["conv"]
