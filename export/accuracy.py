@@ -11,13 +11,16 @@ DetectionEval, tests/runtime/eval/test_metrics.py) on the same samples.
 
 The gate (`NDS_TOLERANCE`): |NDS - NDS(torch fp32)| within 0.01 for fp32 and fp16, 0.02 for bf16 and
 whole-graph int8, 0.01 for int8 when only the camera backbone holds INT8 nodes (the pipeline passes
-INT8_CAMERA_TOLERANCE then). A reduced precision (fp16, bf16, int8) also needs the full
-`--accuracy-frames` (default 100: a shorter split fails it, and the verdict says so) and BOX_MATCH
-(>= 95% of torch's boxes scoring above 0.3 matched by a same-class box within 0.5 m). Every row
-prints a 95% interval on dNDS: a paired bootstrap over frames (`dnds_interval`), reported, not
-gating. A row outside fails its precision; OpenVINO rows are reported, not gating (as its tensor
-validation: the runtime then runs those graphs elsewhere). A recording without annotations skips
-the step with a one-line note.
+INT8_CAMERA_TOLERANCE then). A reduced precision (fp16, bf16, int8) also needs BOX_MATCH (>= 95% of
+torch's boxes scoring above 0.3 matched by a same-class box within 0.5 m). The verdict's standard
+is `--accuracy-frames` held-out frames (at least GATE_FRAMES, 100): on a shorter split the gate still
+runs, on the frames there are, and every reduced-precision row, the verdict line and the manifest's
+accuracy section say on how many frames it was judged and that it is below the standard
+(`limited`): such a pass is a limited one, never reported as the standard's. Every row prints a 95%
+interval on dNDS: a paired bootstrap over frames (`dnds_interval`), reported, not gating. A row
+outside fails its precision; OpenVINO rows are reported, not gating (as its tensor validation: the
+runtime then runs those graphs elsewhere). A recording without annotations skips the step with a
+one-line note.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ from sparc.export.tolerance import BOX_MATCH
 NDS_TOLERANCE = {"fp32": 0.01, "fp16": 0.01, "bf16": 0.02, "int8": 0.02}
 INT8_CAMERA_TOLERANCE = 0.01  # int8 when only the camera backbone holds INT8 nodes (whole graph: 0.02)
 REFERENCE = ("torch", "fp32")
+GATE_FRAMES = 100  # held-out frames the verdict's standard asks for (the --accuracy-frames default)
 # dNDS interval: a paired bootstrap over frames (the same resample for both runs). Frames, not scenes:
 # a 5-scene recording gives a scene bootstrap 5 units, too few for a 95% interval; consecutive frames
 # of a scene are correlated (memory carried), so the frame interval is the narrower of the two.
@@ -52,7 +56,7 @@ class AccuracyReport:
     gt_boxes: int = 0
     skipped: str = ""
     seconds: float = 0.0
-    min_frames: int = 0  # frames a reduced precision needs to be judged on (the gate's --accuracy-frames)
+    min_frames: int = 0  # frames the verdict's standard asks for (the gate's --accuracy-frames)
 
     @property
     def passed(self) -> bool:
@@ -61,6 +65,13 @@ class AccuracyReport:
     @property
     def failed(self) -> list[dict]:
         return [r for r in self.rows if r["gating"] and not r["passed"]]
+
+    @property
+    def limited(self) -> str:
+        """Why the verdict is below the standard ("" when it is not): fewer frames than asked for."""
+        if self.frames >= self.min_frames:
+            return ""
+        return f"judged on {self.frames} frames, below the {self.min_frames} of the gate's standard"
 
     def to_dict(self) -> dict:
         if self.skipped:
@@ -73,6 +84,7 @@ class AccuracyReport:
             "gt_boxes": self.gt_boxes,
             "scorer": "sparc.runtime.eval.metrics (nuScenes detection_cvpr_2019, equal to DetectionEval)",
             "min_frames": self.min_frames,
+            "limited": self.limited,
             "tolerance_nds": NDS_TOLERANCE,
             "box_match": BOX_MATCH,
             "dNDS_interval": f"paired bootstrap over frames, {BOOTSTRAP_RESAMPLES} resamples, 95%",
@@ -104,7 +116,8 @@ def judge(
     """Rows from {(backend, precision): metrics dict (sparc.runtime.eval.metrics to_dict(), with the
     "dNDS_ci" and "box_match" measure adds)}: dNDS against the torch FP32 entry and the verdict. A
     reduced precision passes within its NDS tolerance (`tolerances` over NDS_TOLERANCE) when at least
-    BOX_MATCH["matched"] of torch's boxes above its score are matched and `frames` >= `min_frames`."""
+    BOX_MATCH["matched"] of torch's boxes above its score are matched; judged on `frames` <
+    `min_frames`, its row's "limited" says so (the verdict stands, as a limited one)."""
     tol_of = {**NDS_TOLERANCE, **(tolerances or {})}
     ref = metrics[REFERENCE]
     rows = []
@@ -113,8 +126,10 @@ def judge(
         tol = None if is_ref else tol_of.get(prec, 0.02)
         d = m["NDS"] - ref["NDS"]
         why = [] if tol is None or abs(d) <= tol + 1e-12 else [f"dNDS {d:+.4f} beyond {tol:g}"]
-        if not is_ref and prec != "fp32":
-            why += _reduced_failures(m.get("box_match"), frames, min_frames)
+        reduced = not is_ref and prec != "fp32"
+        if reduced:
+            why += _box_failures(m.get("box_match"))
+        short = reduced and frames is not None and frames < min_frames
         rows.append(
             {
                 "backend": backend,
@@ -128,6 +143,9 @@ def judge(
                 "tolerance": tol,
                 "passed": not why,
                 "why": "; ".join(why),
+                "limited": f"judged on {frames} frames, below the {min_frames} of the standard"
+                if short
+                else "",
                 "gating": not is_ref and backend == "ort",
                 "per_class_AP": m["per_class_AP"],
                 "tp_errors": m["tp_errors"],
@@ -138,12 +156,10 @@ def judge(
     return rows
 
 
-def _reduced_failures(box: dict | None, frames: int | None, min_frames: int) -> list[str]:
-    """What keeps a reduced precision within its NDS tolerance from passing: too few frames, too few
-    of torch's boxes matched."""
+def _box_failures(box: dict | None) -> list[str]:
+    """What keeps a reduced precision within its NDS tolerance from passing: too few of torch's boxes
+    matched."""
     out = []
-    if frames is not None and frames < min_frames:
-        out.append(f"judged on {frames} frames, the gate needs {min_frames} (--accuracy-frames)")
     need = BOX_MATCH["matched"]
     if box is not None and box["matched"] < need:
         out.append(
@@ -251,9 +267,9 @@ def run_accuracy(
     measure_fn=measure,
     tolerances: dict[str, float] | None = None,
 ) -> AccuracyReport:
-    """The accuracy step (module docstring) on the first `max_frames` frames of the split, which a
-    reduced precision needs all of to pass; `tolerances` overrides NDS_TOLERANCE per precision.
-    measure_fn: injectable for tests."""
+    """The accuracy step (module docstring) on the first `max_frames` frames of the split (the
+    verdict's standard: on fewer, it is a limited one); `tolerances` overrides NDS_TOLERANCE per
+    precision. measure_fn: injectable for tests."""
     from sparc.runtime.eval.metrics import MetricsError, load_ground_truth
 
     split = split if split is not None else default_split(dataroot, version)
@@ -279,8 +295,9 @@ def run_accuracy(
         metrics, seconds, facts = measure_fn(
             export_dir, checkpoint, dataroot, version, split, max_frames, runs, log
         )
-    rows = judge(metrics, seconds, facts["frames"], max_frames or 0, tolerances)
-    return AccuracyReport(rows=rows, seconds=time.perf_counter() - start, min_frames=max_frames or 0, **facts)
+    standard = max(max_frames or 0, GATE_FRAMES)
+    rows = judge(metrics, seconds, facts["frames"], standard, tolerances)
+    return AccuracyReport(rows=rows, seconds=time.perf_counter() - start, min_frames=standard, **facts)
 
 
 def _tol(r: dict) -> str:
@@ -304,6 +321,7 @@ def format_accuracy(report: AccuracyReport) -> str:
     ]
     for r in report.rows:
         verdict = "-" if r["tolerance"] is None else ("PASS" if r["passed"] else "FAIL")
+        verdict += " (limited)" if r.get("limited") else ""
         ci = r.get("dNDS_ci95")
         ci_s = f"[{ci[0]:+.4f}, {ci[1]:+.4f}]" if ci else "-"
         box = r.get("box_match")
@@ -319,13 +337,14 @@ def format_accuracy(report: AccuracyReport) -> str:
 def format_accuracy_verdict(report: AccuracyReport) -> str:
     if report.skipped:
         return report.skipped
-    short = report.frames < report.min_frames
+    limited = [f"{r['backend']} {r['precision']}" for r in report.rows if r.get("limited")]
     if report.passed:
-        return "accuracy gate PASSED: every exported precision is within its NDS tolerance of torch fp32" + (
-            f" (on {report.frames} frames, fewer than the {report.min_frames} a reduced precision needs: "
-            f"no reduced precision was exported)"
-            if short
-            else f" on {report.frames} frames"
+        verdict = "accuracy gate PASSED: every exported precision is within its NDS tolerance of torch fp32"
+        if not limited:
+            return f"{verdict} on {report.frames} frames"
+        return (
+            f"{verdict}, LIMITED: {report.limited}; {', '.join(limited)} passed on fewer frames than the "
+            f"gate's standard (a labelled split of {report.min_frames} frames gives the full verdict)"
         )
     why = "; ".join(
         f"{r['backend']} {r['precision']} NDS {r['NDS']:.4f} vs torch fp32 "
@@ -333,7 +352,7 @@ def format_accuracy_verdict(report: AccuracyReport) -> str:
         f"{r.get('why') or 'outside tolerance'}"
         for r in report.failed
     )
-    return f"ACCURACY GATE FAILED: {why}"
+    return f"ACCURACY GATE FAILED: {why}" + (f" ({report.limited})" if report.limited else "")
 
 
 def format_accuracy_details(report: AccuracyReport) -> str:

@@ -42,7 +42,7 @@ PERCENTILE_BINS = 2048  # |x| histogram bins (ORT's Percentile default), the ent
 ENTROPY_LEVELS = 128  # quantised levels the entropy search compares against (TensorRT's 128)
 ENTROPY_CANDIDATES = 256  # thresholds the entropy search tries, evenly over the histogram's bins
 DEFAULT_CALIBRATION_FRAMES = 64
-# Scenes of the recording generated for calibration when the export has no --validate-data.
+# Scenes of the recording generated for calibration when the export has no --calibration-data.
 GENERATED_SCENES = 4
 GENERATED_SEED = 1  # not the validation recording's seed (0): calibration and validation frames differ
 

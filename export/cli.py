@@ -69,7 +69,7 @@ def parser() -> argparse.ArgumentParser:
         type=int,
         default=100,
         help="frames of the accuracy split the gate runs on (the first ones in time order); a reduced "
-        "precision judged on fewer (a shorter split) fails the gate (default: 100)",
+        "precision judged on fewer than 100 (a shorter split) gets a verdict marked limited (default: 100)",
     )
     p.add_argument(
         "--calibration-frames",
@@ -81,8 +81,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--calibration-data",
         default=None,
-        help="int8: nuScenes-format DATAROOT to calibrate on (default: --validate-data, else a generated "
-        "recording)",
+        help="int8: nuScenes-format DATAROOT to calibrate on (default: a generated recording, so that "
+        "--validate-data's frames stay held out for the accuracy gate)",
     )
     p.add_argument("--no-accuracy", action="store_true", help="skip the NDS/mAP accuracy gate")
     p.add_argument(

@@ -32,10 +32,12 @@ class ExportOptions:
     # accuracy gate (sparc.export.accuracy) on a labelled --validate-data: split (None: its val split,
     # else every scene), frame cap (None: all), and whether to run it at all
     accuracy_split: str | None = None
-    accuracy_frames: int = 100  # frames the gate needs: a reduced precision judged on fewer fails
+    # frames the gate runs on (at least accuracy.GATE_FRAMES are its standard: on fewer, a reduced
+    # precision's verdict is reported as limited)
+    accuracy_frames: int = 100
     accuracy: bool = True
     # INT8 calibration set (sparc.export.calibration): frames spread over the scenes of
-    # calibration_data (None: --validate-data, else a generated recording)
+    # calibration_data (None: a generated recording; --validate-data's frames stay held out)
     calibration_frames: int = 64
     calibration_data: str | None = None
     # the calibration methods tried per graph (sparc.export.calibration.CALIBRATION_METHODS labels;

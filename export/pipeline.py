@@ -171,13 +171,20 @@ def _int8(model, models32, opts: ExportOptions, cases, tmp: Path, log) -> dict:
 
     from sparc.export.calibration import build_calibration_set
 
-    data = opts.calibration_data or opts.validate_data
+    data = opts.calibration_data
     with tempfile.TemporaryDirectory(prefix="sparc-calibration-") as folder:
         calib = build_calibration_set(model, data, opts.calibration_frames, Path(folder), log)
+        if data is not None and opts.validate_data is not None and _same_path(data, opts.validate_data):
+            calib.description += "; also the accuracy gate's frames (--validate-data): not held out"
+            log(f"int8 calibration: {calib.description}")
         detail = detail_logger(opts, log)
         qat = read_qat_meta(opts.checkpoint)
         methods = opts.calibration_methods
         return export_int8(models32, model.cfg, cases, calib, tmp, log, detail, methods, qat)
+
+
+def _same_path(a, b) -> bool:
+    return Path(a).resolve() == Path(b).resolve()
 
 
 def _int8_camera_only(int8: dict) -> bool:

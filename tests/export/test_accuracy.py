@@ -129,11 +129,19 @@ def test_box_match_needs_the_centre_within_the_radius():
     assert A.box_match(ref, {"s": [_row("s", 0.4, 0.9)]})["matched"] == 1.0
 
 
-def test_reduced_precision_on_fewer_frames_fails_and_says_so():
+def test_reduced_precision_on_fewer_frames_passes_marked_limited():
     metrics = {A.REFERENCE: _m(0.5), ("ort", "fp32"): _m(0.5), ("ort", "int8"): _m(0.5)}
     rows = {r["precision"]: r for r in A.judge(metrics, frames=40, min_frames=100) if r["gating"]}
-    assert rows["fp32"]["passed"]  # FP32 is judged by its tolerance alone
-    assert not rows["int8"]["passed"] and "40 frames, the gate needs 100" in rows["int8"]["why"]
+    assert rows["fp32"]["passed"] and not rows["fp32"]["limited"]  # FP32: its tolerance alone
+    assert rows["int8"]["passed"] and "judged on 40 frames, below the 100" in rows["int8"]["limited"]
+
+
+def test_short_split_verdict_and_manifest_say_the_frames_judged_on(rec):
+    rep = _run(rec, {"ref": 0.50, "fp32": 0.5, "fp16": 0.5})  # the fake measures 4 frames
+    assert rep.passed and rep.min_frames == A.GATE_FRAMES
+    verdict = A.format_accuracy_verdict(rep)
+    assert "LIMITED: judged on 4 frames, below the 100" in verdict and "ort fp16" in verdict
+    assert rep.to_dict()["limited"] == rep.limited != ""
 
 
 def test_reduced_precision_with_too_few_boxes_matched_fails():
