@@ -345,7 +345,9 @@ def choose_int8(
     fixed = fixed_fp32(model, spec)
     groups = OP_GROUPS.get(graph, OP_GROUPS["fusion_decoder"])
     present = {n.op_type for n in model.graph.node}
-    all_ops = tuple(sorted({o for _, ops in groups for o in ops if o in present}))
+    # the ranges of every tensor a group may quantise, a Conv's fused activation's output among them
+    fusable = set(FUSED_ACTIVATIONS) if "Conv" in present else set()
+    all_ops = tuple(sorted(({o for _, ops in groups for o in ops} | fusable) & present))
     decisions: list[dict] = []
     if folded:
         decisions.append({"group": "batchnorm folded", "convs": [f.conv for f in folded]})

@@ -6,6 +6,11 @@ Conv node is that module's when its weight initialiser is `<path>.weight` (the e
 initialisers after the stage's parameters). `qat_overrides` turns the meta into onnxruntime's
 `TensorQuantOverrides` for the node's input and output tensors; the weights' per-channel scales the
 quantiser computes from the weights themselves, as the fake quantisation did.
+
+The INT8 pass folds each BatchNorm into its Conv first (sparc.export.batchnorm). The folded weight is
+the original scaled per output channel, so its per-channel symmetric INT8 grid is the one QAT
+trained on; the folded Conv's output, though, is the post-BN tensor, not the pre-BN one whose scale
+QAT learnt: int8.choose_int8 drops those output scales and calibrates that range instead.
 """
 
 from __future__ import annotations

@@ -140,7 +140,11 @@ def test_quantised_nodes_are_the_qdq_selection(export):
         model32 = xi.standard_form(onnx.load(str(m.graph_path(graph, "fp32"))))
         weights = {i.name for i in model32.graph.initializer}
         by_name = {n.name: n for n in model32.graph.node}
-        want = [n for n in xi.qdq_nodes(model32, tuple(chosen), kept) if by_name[n].input[1] in weights]
+        want = [
+            n
+            for n in xi.qdq_nodes(model32, tuple(chosen), kept, fused=False)
+            if by_name[n].input[1] in weights
+        ]
         model8 = onnx.load(str(m.graph_path(graph, "int8")))
         inits8 = {i.name for i in model8.graph.initializer}
         dq = {
