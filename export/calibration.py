@@ -47,7 +47,7 @@ GENERATED_SCENES = 4
 GENERATED_SEED = 1  # not the validation recording's seed (0): calibration and validation frames differ
 
 
-class CalibrationError(ExportError):
+class CalibrationSetError(ExportError):
     """The calibration set cannot be built; the message names the recording and what it lacks."""
 
 
@@ -96,7 +96,7 @@ def _write_set(model, root: Path, frames: int, folder: Path, log) -> Calibration
         try:
             got, _ = recording_frames(model.cfg, root, per, scene=scene)
         except FramesError as e:
-            raise CalibrationError(
+            raise CalibrationSetError(
                 f"calibration: {e}; pass --calibration-frames at most {per * scene} or a longer recording"
             ) from e
         cases = cases_from_chain(model.cfg, run_chain(run, model.cfg, "fp32", got), got)
