@@ -57,6 +57,8 @@ FUSED_ACTIVATIONS = ("Relu",)
 ELEMENTWISE = {"Add", "Mul"}
 # The kNN / per-column top-k / top-k inputs (after inlining: TopK) and the index arithmetic feeding them.
 _SELECTION_OPS = {"TopK", "ArgMax", "ArgMin", "KNN", "ColumnTopK", "TopKGather"}
+# The name suffix of a kept-FP32 node's float copy of an initialiser the quantiser quantised.
+FLOAT_COPY_SUFFIX = "_float"
 
 
 def measure(model: onnx.ModelProto, graph: str, spec: GraphSpec, cases: list[Case]) -> Measurement:
@@ -183,27 +185,63 @@ def quantize_graph(
         )
         out = onnx.load(str(dst))
     _restore_interface(out, model)
-    unquantised_reads(out, float_reads or set())
+    unquantised_reads(out, float_reads or set(), model)
     return out
 
 
-def unquantised_reads(model: onnx.ModelProto, nodes: set[str]) -> None:
-    """Rewires every input of `nodes` that reads an activation's QuantizeLinear -> DequantizeLinear
-    pair to the float tensor the pair quantises. The quantiser gives a tensor one Q/DQ pair for all
-    its readers, so a node kept FP32 (geometry, index arithmetic, top-k inputs) that shares an input
-    with a quantised node would otherwise compute on the INT8 grid."""
-    inits = {i.name for i in model.graph.initializer}
+def unquantised_reads(model: onnx.ModelProto, nodes: set[str], original: onnx.ModelProto) -> None:
+    """Rewires every input of `nodes` that reads a DequantizeLinear to the float tensor it stands
+    for: an activation's QuantizeLinear -> DequantizeLinear pair to the tensor the pair quantises, a
+    quantised initialiser to a float copy of `original`'s (the graph given to the quantiser). The
+    quantiser gives a tensor one Q/DQ pair (a constant: one quantised initialiser) for all its
+    readers, so a node kept FP32 (geometry, LayerNorm, index arithmetic, top-k inputs) that shares
+    an input with a quantised node would otherwise compute on the INT8 grid. Q/DQ nodes left unread
+    are removed (`_drop_unread`)."""
     producer = {o: n for n in model.graph.node for o in n.output}
-    source = {}  # DequantizeLinear output -> the float tensor its QuantizeLinear reads
+    before = {n.name: n for n in original.graph.node}
+    constants = {i.name: i for i in original.graph.initializer}
+    restored: dict[str, str] = {}  # original initialiser -> its float copy's name in `model`
     for n in model.graph.node:
-        q = producer.get(n.input[0]) if n.op_type == "DequantizeLinear" else None
-        if q is not None and q.op_type == "QuantizeLinear" and q.input[0] not in inits:
-            source[n.output[0]] = q.input[0]
-    for n in model.graph.node:
-        if n.name in nodes:
-            for slot, name in enumerate(n.input):
-                if name in source:
-                    n.input[slot] = source[name]
+        if n.name not in nodes or n.name not in before:
+            continue
+        for slot, name in enumerate(n.input):
+            dq = producer.get(name)
+            if dq is None or dq.op_type != "DequantizeLinear":
+                continue
+            q = producer.get(dq.input[0])
+            if q is not None and q.op_type == "QuantizeLinear":
+                n.input[slot] = q.input[0]
+            elif before[n.name].input[slot] in constants:
+                n.input[slot] = _float_copy(model, constants[before[n.name].input[slot]], restored)
+    _drop_unread(model)
+
+
+def _float_copy(model: onnx.ModelProto, init: onnx.TensorProto, restored: dict[str, str]) -> str:
+    """The name of a float copy of `init` in `model` (added once; under a new name where the
+    quantiser gave the original name to a DequantizeLinear output)."""
+    if init.name not in restored:
+        taken = {o for n in model.graph.node for o in n.output} | {i.name for i in model.graph.initializer}
+        name = init.name if init.name not in taken else f"{init.name}{FLOAT_COPY_SUFFIX}"
+        copy = onnx.TensorProto()
+        copy.CopyFrom(init)
+        copy.name = name
+        model.graph.initializer.append(copy)
+        restored[init.name] = name
+    return restored[init.name]
+
+
+def _drop_unread(model: onnx.ModelProto) -> None:
+    """Removes the DequantizeLinear then QuantizeLinear nodes no node (nor the graph output) reads,
+    and the initialisers nothing reads any more."""
+    for op in ("DequantizeLinear", "QuantizeLinear"):
+        read = {i for n in model.graph.node for i in n.input} | {o.name for o in model.graph.output}
+        keep = [n for n in model.graph.node if n.op_type != op or any(o in read for o in n.output)]
+        del model.graph.node[:]
+        model.graph.node.extend(keep)
+    read = {i for n in model.graph.node for i in n.input} | {o.name for o in model.graph.output}
+    live = [i for i in model.graph.initializer if i.name in read]
+    del model.graph.initializer[:]
+    model.graph.initializer.extend(live)
 
 
 @contextlib.contextmanager

@@ -130,7 +130,8 @@ def test_every_calibration_method_is_tried_on_a_graphs_first_group(export):
 
 def test_quantised_nodes_are_the_qdq_selection(export):
     """The Conv/MatMul/Gemm nodes with quantised weights in each INT8 graph are exactly `qdq_nodes` of
-    the chosen op types minus the kept nodes: the selection quantisation-aware training imports."""
+    the chosen op types minus the kept nodes: the selection quantisation-aware training imports (as a
+    multiset: the quantiser writes its graph in its own topological order)."""
     m = Manifest.load(export[1])
     for graph, decisions in m.validation["int8_decisions"].items():
         chosen = [
@@ -154,7 +155,7 @@ def test_quantised_nodes_are_the_qdq_selection(export):
             for o in n.output
         }
         got = [n.name for n in model8.graph.node if n.op_type in chosen and n.input[1] in dq]
-        assert got == want, graph
+        assert sorted(got) == sorted(want), graph
 
 
 def _chain_of_matmuls(names=("a", "b", "c", "d")) -> onnx.ModelProto:
@@ -272,6 +273,29 @@ def test_fixed_nodes_read_the_unquantised_tensors(tmp_path):
     g = next(n for n in q.graph.node if n.name == "g")
     b = next(n for n in q.graph.node if n.name == "b")
     assert not set(g.input) & dq and b.input[0] in dq
+
+
+def test_fixed_nodes_read_float_copies_of_quantised_initialisers(tmp_path):
+    """A constant read by a quantised MatMul "b" (its weight) and by an Add "g" kept FP32: "g" reads
+    the constant's float values, not its INT8 weight's DequantizeLinear."""
+    from onnx import TensorProto, helper, numpy_helper
+
+    w = np.random.default_rng(0).normal(size=(8, 8)).astype(np.float32)
+    nodes = [
+        helper.make_node("MatMul", ["x", "w"], ["z"], name="b"),
+        helper.make_node("Add", ["w", "x"], ["g_out"], name="g"),
+    ]
+    io = lambda n: helper.make_tensor_value_info(n, TensorProto.FLOAT, [8, 8])  # noqa: E731
+    graph = helper.make_graph(
+        nodes, "g", [io("x")], [io("z"), io("g_out")], [numpy_helper.from_array(w, "w")]
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    feeds = [{"x": np.random.default_rng(i).normal(size=(8, 8)).astype(np.float32)} for i in range(2)]
+    ranges = activation_ranges(model, iter(feeds), ("MatMul",), tmp_path)
+    q = xi.quantize_graph(model, ("MatMul",), {"g"}, ranges["MinMax"], float_reads={"g"})
+    inits = {i.name: onnx.numpy_helper.to_array(i) for i in q.graph.initializer}
+    g = next(n for n in q.graph.node if n.name == "g")
+    assert g.input[0] in inits and np.array_equal(inits[g.input[0]], w)
 
 
 def test_a_conv_relu_is_quantised_as_one_node():
