@@ -23,23 +23,34 @@ torch.set_num_threads(2)
 LOG: list[str] = []  # what the export printed
 METHODS = ("MinMax", "Entropy")  # two of the four, to keep the fixture cheap
 WEIGHTED = ("Conv", "MatMul", "Gemm")
+# The fixture's one recording: validation frames (scene 0) and the calibration set (one frame per scene)
+SCENES, FRAMES = 2, 3
 
 
 @pytest.fixture(scope="module")
 def export(tmp_path_factory):
+    from sparc.export.frames import generated_format
+    from sparc.synth import make_recording
+
     torch.manual_seed(0)
     model = build_model(reduced_config("tiny", num_decoder_layers=2))
     ckpt = save_model(tmp_path_factory.mktemp("ckpt") / "tiny.pt", model)
     out = tmp_path_factory.mktemp("export") / "tiny"
+    rec = tmp_path_factory.mktemp("recording")
+    make_recording(rec, scenes=SCENES, frames=FRAMES, seed=0, format=generated_format(model.cfg))
     opts = ExportOptions(
         checkpoint=str(ckpt),
         out_dir=str(out),
         precisions=("fp32", "int8"),
-        calibration_frames=4,
+        validate_data=str(rec),
+        frames=FRAMES,
+        accuracy=False,  # the accuracy gate has its own tests (test_accuracy.py)
+        calibration_data=str(rec),
+        calibration_frames=SCENES,
         calibration_methods=METHODS,
     )
     code = run(opts, log=LOG.append)
-    return code, out, model.cfg
+    return code, out, model.cfg, rec
 
 
 def _run(path, feeds):
@@ -54,7 +65,7 @@ def _run(path, feeds):
 
 
 def test_int8_export_passes_detection_level_validation(export):
-    code, out, _ = export
+    code, out, _, _ = export
     assert code == 0, "\n".join(LOG)
     m = Manifest.load(out)
     assert m.precisions == ["fp32", "int8"]
@@ -65,11 +76,11 @@ def test_int8_export_passes_detection_level_validation(export):
 def test_quantised_camera_convs_within_int8_tolerance_of_fp32(export, tmp_path):
     """The quantiser really quantises (per-channel Conv weights, calibrated on the frames), within the
     INT8 feature tolerance; whether the export keeps it is the detection-level decision below."""
-    _, out, cfg = export
+    _, out, cfg, rec = export
     m = Manifest.load(out)
     spec = m.graph_spec("camera_backbone", "fp32")
     model32 = xi.standard_form(onnx.load(str(m.graph_path("camera_backbone", "fp32"))))
-    frames = recording_frames(cfg, None, 3)[0]
+    frames = recording_frames(cfg, rec, 3)[0]
     ranges = activation_ranges(model32, ({"images": f["images"]} for f in frames), ("Conv",), tmp_path)
     model8 = xi.quantize_graph(model32, ("Conv",), set(xi.fixed_fp32(model32, spec)), ranges["MinMax"])
     assert sum(n.op_type == "DequantizeLinear" for n in model8.graph.node) > 0
@@ -106,7 +117,7 @@ def test_excluded_nodes_are_recorded_with_reasons(export):
 
 
 def test_decoder_geometry_gets_no_quantised_inputs(export):
-    _, out, cfg = export
+    _, out, cfg, _ = export
     m = Manifest.load(out)
     model32 = xi.standard_form(onnx.load(str(m.graph_path("fusion_decoder", "fp32"))))
     geometry = candidate_groups(model32, m.graph_spec("fusion_decoder", "fp32"))["geometry"]
@@ -116,9 +127,10 @@ def test_decoder_geometry_gets_no_quantised_inputs(export):
     assert len(geometry) > 10 and fed == []
 
 
-def test_calibration_set_spans_the_generated_scenes(export):
+def test_calibration_set_spans_the_recordings_scenes(export):
     record = Manifest.load(export[1]).validation["int8_calibration"]
-    assert record["frames"].startswith("4 frames of ") and "each of its 4 scenes" in record["frames"]
+    frames = record["frames"]
+    assert frames.startswith(f"{SCENES} frames of ") and f"each of its {SCENES} scenes" in frames
     assert record["scheme"]["selection"] == "sparc.export.int8.qdq_nodes"
 
 
@@ -220,7 +232,7 @@ def test_qat_fake_quantises_exactly_the_convs_the_int8_pass_may_quantise(export)
 
 def test_qat_checkpoint_scales_round_trip_into_the_qdq_graph(export, tmp_path):
     _, spec, model32 = _camera32(export)
-    images = recording_frames(export[2], None, 1)[0][0]["images"]
+    images = recording_frames(export[2], export[3], 1)[0][0]["images"]
     model = build_model(export[2])
     sim = qat.attach(model)
     with torch.no_grad():
