@@ -8,6 +8,7 @@ import torch
 from sparc.checkpoint import save_model
 from sparc.config import reduced_config
 from sparc.export import int8 as xi
+from sparc.export.calibration import activation_ranges
 from sparc.export.frames import recording_frames
 from sparc.export.pipeline import ExportOptions, run
 from sparc.export.precision import candidate_groups
@@ -19,29 +20,37 @@ from sparc.runtime.engine.manifest import Manifest
 from sparc.train import qat
 
 torch.set_num_threads(2)
-READERS: list = []  # every calibration reader the export built
 LOG: list[str] = []  # what the export printed
+METHODS = ("MinMax", "Entropy")  # two of the four, to keep the fixture cheap
+WEIGHTED = ("Conv", "MatMul", "Gemm")
+# The fixture's one recording: validation frames (scene 0) and the calibration set (one frame per scene)
+SCENES, FRAMES = 2, 3
 
 
 @pytest.fixture(scope="module")
 def export(tmp_path_factory):
+    from sparc.export.frames import generated_format
+    from sparc.synth import make_recording
+
     torch.manual_seed(0)
     model = build_model(reduced_config("tiny", num_decoder_layers=2))
     ckpt = save_model(tmp_path_factory.mktemp("ckpt") / "tiny.pt", model)
     out = tmp_path_factory.mktemp("export") / "tiny"
-    init = xi.FrameReader.__init__
-
-    def recording(self, feeds):
-        init(self, feeds)
-        READERS.append(self)
-
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(xi.FrameReader, "__init__", recording)
-        code = run(
-            ExportOptions(checkpoint=str(ckpt), out_dir=str(out), precisions=("fp32", "int8")),
-            log=LOG.append,
-        )
-    return code, out, model.cfg
+    rec = tmp_path_factory.mktemp("recording")
+    make_recording(rec, scenes=SCENES, frames=FRAMES, seed=0, format=generated_format(model.cfg))
+    opts = ExportOptions(
+        checkpoint=str(ckpt),
+        out_dir=str(out),
+        precisions=("fp32", "int8"),
+        validate_data=str(rec),
+        frames=FRAMES,
+        accuracy=False,  # the accuracy gate has its own tests (test_accuracy.py)
+        calibration_data=str(rec),
+        calibration_frames=SCENES,
+        calibration_methods=METHODS,
+    )
+    code = run(opts, log=LOG.append)
+    return code, out, model.cfg, rec
 
 
 def _run(path, feeds):
@@ -56,7 +65,7 @@ def _run(path, feeds):
 
 
 def test_int8_export_passes_detection_level_validation(export):
-    code, out, _ = export
+    code, out, _, _ = export
     assert code == 0, "\n".join(LOG)
     m = Manifest.load(out)
     assert m.precisions == ["fp32", "int8"]
@@ -64,16 +73,16 @@ def test_int8_export_passes_detection_level_validation(export):
     assert det and all(d["passed"] for d in det)
 
 
-def test_quantised_camera_convs_within_int8_tolerance_of_fp32(export):
+def test_quantised_camera_convs_within_int8_tolerance_of_fp32(export, tmp_path):
     """The quantiser really quantises (per-channel Conv weights, calibrated on the frames), within the
     INT8 feature tolerance; whether the export keeps it is the detection-level decision below."""
-    _, out, cfg = export
+    _, out, cfg, rec = export
     m = Manifest.load(out)
     spec = m.graph_spec("camera_backbone", "fp32")
     model32 = xi.standard_form(onnx.load(str(m.graph_path("camera_backbone", "fp32"))))
-    frames = recording_frames(cfg, None, 3)[0]
-    reader = xi.FrameReader([{"images": f["images"]} for f in frames])
-    model8 = xi.quantize_graph(model32, spec, reader, ("Conv",), set(xi.fixed_fp32(model32, spec)))
+    frames = recording_frames(cfg, rec, 3)[0]
+    ranges = activation_ranges(model32, ({"images": f["images"]} for f in frames), ("Conv",), tmp_path)
+    model8 = xi.quantize_graph(model32, ("Conv",), set(xi.fixed_fp32(model32, spec)), ranges["MinMax"])
     assert sum(n.op_type == "DequantizeLinear" for n in model8.graph.node) > 0
     ref = _run(m.graph_path("camera_backbone", "fp32"), frames[0])
     got = _run(model8, frames[0])
@@ -108,7 +117,7 @@ def test_excluded_nodes_are_recorded_with_reasons(export):
 
 
 def test_decoder_geometry_gets_no_quantised_inputs(export):
-    _, out, cfg = export
+    _, out, cfg, _ = export
     m = Manifest.load(out)
     model32 = xi.standard_form(onnx.load(str(m.graph_path("fusion_decoder", "fp32"))))
     geometry = candidate_groups(model32, m.graph_spec("fusion_decoder", "fp32"))["geometry"]
@@ -118,14 +127,91 @@ def test_decoder_geometry_gets_no_quantised_inputs(export):
     assert len(geometry) > 10 and fed == []
 
 
-def test_calibration_reads_the_recording_frames(export):
-    _, _, cfg = export
-    frames = recording_frames(cfg, None, 3)[0]
-    cam = [r for r in READERS if "images" in r.feeds[0]]
-    assert len(READERS) == 3 and cam and all(r.served >= len(frames) for r in READERS)
-    assert len(cam[0].feeds) == len(frames)
-    for feed, frame in zip(cam[0].feeds, frames):
-        np.testing.assert_array_equal(feed["images"], frame["images"])
+def test_calibration_set_spans_the_recordings_scenes(export):
+    record = Manifest.load(export[1]).validation["int8_calibration"]
+    frames = record["frames"]
+    assert frames.startswith(f"{SCENES} frames of ") and f"each of its {SCENES} scenes" in frames
+    assert record["scheme"]["selection"] == "sparc.export.int8.qdq_nodes"
+
+
+def test_every_calibration_method_is_tried_on_a_graphs_first_group(export):
+    for graph, decisions in Manifest.load(export[1]).validation["int8_decisions"].items():
+        first = next(d for d in decisions if d.get("trials"))
+        assert [t["calibration"] for t in first["trials"]][: len(METHODS)] == list(METHODS), graph
+
+
+def test_quantised_nodes_are_the_qdq_selection(export):
+    """The Conv/MatMul/Gemm nodes with quantised weights in each INT8 graph are exactly `qdq_nodes` of
+    the chosen op types minus the kept nodes: the selection quantisation-aware training imports (as a
+    multiset: the quantiser writes its graph in its own topological order)."""
+    m = Manifest.load(export[1])
+    for graph, decisions in m.validation["int8_decisions"].items():
+        chosen = [
+            o for o in next(d for d in decisions if d["group"] == "chosen")["op_types"] if o in WEIGHTED
+        ]
+        kept = {k["node"] for k in m.kept_fp32("int8") if k["graph"] == graph}
+        model32 = xi.standard_form(onnx.load(str(m.graph_path(graph, "fp32"))))
+        weights = {i.name for i in model32.graph.initializer}
+        by_name = {n.name: n for n in model32.graph.node}
+        want = [
+            n
+            for n in xi.qdq_nodes(model32, tuple(chosen), kept, fused=False)
+            if by_name[n].input[1] in weights
+        ]
+        model8 = onnx.load(str(m.graph_path(graph, "int8")))
+        inits8 = {i.name for i in model8.graph.initializer}
+        dq = {
+            o
+            for n in model8.graph.node
+            if n.op_type == "DequantizeLinear" and n.input[0] in inits8
+            for o in n.output
+        }
+        got = [n.name for n in model8.graph.node if n.op_type in chosen and n.input[1] in dq]
+        assert sorted(got) == sorted(want), graph
+
+
+def _chain_of_matmuls(names=("a", "b", "c", "d")) -> onnx.ModelProto:
+    from onnx import TensorProto, helper, numpy_helper
+
+    rng = np.random.default_rng(0)
+    nodes, inits, x = [], [], "x"
+    for n in names:
+        inits.append(numpy_helper.from_array(rng.normal(size=(8, 8)).astype(np.float32), f"w_{n}"))
+        nodes.append(helper.make_node("MatMul", [x, f"w_{n}"], [f"y_{n}"], name=n))
+        x = f"y_{n}"
+    graph = helper.make_graph(
+        nodes,
+        "g",
+        [helper.make_tensor_value_info("x", TensorProto.FLOAT, [4, 8])],
+        [helper.make_tensor_value_info(x, TensorProto.FLOAT, [4, 8])],
+        inits,
+    )
+    return onnx.shape_inference.infer_shapes(
+        helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    )
+
+
+def _weight_quantised(model: onnx.ModelProto, node: str) -> bool:
+    dq = {o for n in model.graph.node if n.op_type == "DequantizeLinear" for o in n.output}
+    return any(n.name == node and n.input[1] in dq for n in model.graph.node)
+
+
+def test_sweep_keeps_the_sensitive_node_fp32_and_the_rest_int8(tmp_path):
+    model = _chain_of_matmuls()
+    feeds = [{"x": np.random.default_rng(i).normal(size=(4, 8)).astype(np.float32)} for i in range(3)]
+    ranges = activation_ranges(model, iter(feeds), ("MatMul",), tmp_path)
+
+    def trial(m):  # node "b" in INT8 breaks the verdict, the others do not
+        return xi.Measurement(3.0 if _weight_quantised(m, "b") else 0.5, "fake")
+
+    t = xi.Trials(model, ranges, trial, lambda _: None, "g", ("MinMax",))
+    nodes = ["a", "b", "c", "d"]
+    ranked = xi.sweep(t, ("MatMul",), set(), nodes, "MinMax", (), "matmul")
+    assert ranked[0][1] == ["b"] and all(s < 1 for s, _, _ in ranked[1:])
+    base = trial(model)
+    q, m, kept, _ = xi.keep_worst(t, ("MatMul",), set(), ranked, "MinMax", nodes, base, base, True)
+    assert kept == [["b"]] and m.score <= 1.0
+    assert [n for n in nodes if _weight_quantised(q, n)] == ["a", "c", "d"]
 
 
 def _camera32(export):
@@ -146,17 +232,17 @@ def test_qat_fake_quantises_exactly_the_convs_the_int8_pass_may_quantise(export)
 
 def test_qat_checkpoint_scales_round_trip_into_the_qdq_graph(export, tmp_path):
     _, spec, model32 = _camera32(export)
-    images = recording_frames(export[2], None, 1)[0][0]["images"]
+    images = recording_frames(export[2], export[3], 1)[0][0]["images"]
     model = build_model(export[2])
     sim = qat.attach(model)
     with torch.no_grad():
         model.camera(torch.from_numpy(images))  # the observers set every scale
     ckpt = save_model(tmp_path / "qat.pt", model, meta={qat.META_KEY: sim.meta()})
     meta = read_qat_meta(ckpt)
-    reader = xi.FrameReader([{"images": images}])
+    ranges = activation_ranges(model32, iter([{"images": images}]), ("Conv",), tmp_path / "ranges")
     fixed = set(xi.fixed_fp32(model32, spec))
     overrides = qat_overrides(meta, model32, "camera_backbone")
-    model8 = xi.quantize_graph(model32, spec, reader, ("Conv",), fixed, overrides=overrides)
+    model8 = xi.quantize_graph(model32, ("Conv",), fixed, ranges["MinMax"], overrides=overrides)
     inits = {i.name: onnx.numpy_helper.to_array(i) for i in model8.graph.initializer}
     # a graph output's QuantizeLinear reads the renamed producer output "<output>_QuantizeLinear_Input"
     quant = {
@@ -172,3 +258,69 @@ def test_qat_checkpoint_scales_round_trip_into_the_qdq_graph(export, tmp_path):
         ):
             q = quant[tensor]
             assert inits[q.input[1]] == np.float32(scale) and inits[q.input[2]] == zero, (path, tensor)
+
+
+def _shared_input_graph() -> onnx.ModelProto:
+    """x -> MatMul "a" -> y; y read by MatMul "b" and by an Add "g" (a node that stays FP32)."""
+    from onnx import TensorProto, helper, numpy_helper
+
+    rng = np.random.default_rng(0)
+    inits = [numpy_helper.from_array(rng.normal(size=(8, 8)).astype(np.float32), n) for n in ("wa", "wb")]
+    nodes = [
+        helper.make_node("MatMul", ["x", "wa"], ["y"], name="a"),
+        helper.make_node("MatMul", ["y", "wb"], ["z"], name="b"),
+        helper.make_node("Add", ["y", "x"], ["g_out"], name="g"),
+    ]
+    io = lambda n: helper.make_tensor_value_info(n, TensorProto.FLOAT, [4, 8])  # noqa: E731
+    graph = helper.make_graph(nodes, "g", [io("x")], [io("z"), io("g_out")], inits)
+    return helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+
+
+def test_fixed_nodes_read_the_unquantised_tensors(tmp_path):
+    model = _shared_input_graph()
+    feeds = [{"x": np.random.default_rng(i).normal(size=(4, 8)).astype(np.float32)} for i in range(2)]
+    ranges = activation_ranges(model, iter(feeds), ("MatMul",), tmp_path)
+    q = xi.quantize_graph(model, ("MatMul",), {"g"}, ranges["MinMax"], float_reads={"g"})
+    dq = {o for n in q.graph.node if n.op_type == "DequantizeLinear" for o in n.output}
+    g = next(n for n in q.graph.node if n.name == "g")
+    b = next(n for n in q.graph.node if n.name == "b")
+    assert not set(g.input) & dq and b.input[0] in dq
+
+
+def test_fixed_nodes_read_float_copies_of_quantised_initialisers(tmp_path):
+    """A constant read by a quantised MatMul "b" (its weight) and by an Add "g" kept FP32: "g" reads
+    the constant's float values, not its INT8 weight's DequantizeLinear."""
+    from onnx import TensorProto, helper, numpy_helper
+
+    w = np.random.default_rng(0).normal(size=(8, 8)).astype(np.float32)
+    nodes = [
+        helper.make_node("MatMul", ["x", "w"], ["z"], name="b"),
+        helper.make_node("Add", ["w", "x"], ["g_out"], name="g"),
+    ]
+    io = lambda n: helper.make_tensor_value_info(n, TensorProto.FLOAT, [8, 8])  # noqa: E731
+    graph = helper.make_graph(
+        nodes, "g", [io("x")], [io("z"), io("g_out")], [numpy_helper.from_array(w, "w")]
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    feeds = [{"x": np.random.default_rng(i).normal(size=(8, 8)).astype(np.float32)} for i in range(2)]
+    ranges = activation_ranges(model, iter(feeds), ("MatMul",), tmp_path)
+    q = xi.quantize_graph(model, ("MatMul",), {"g"}, ranges["MinMax"], float_reads={"g"})
+    inits = {i.name: onnx.numpy_helper.to_array(i) for i in q.graph.initializer}
+    g = next(n for n in q.graph.node if n.name == "g")
+    assert g.input[0] in inits and np.array_equal(inits[g.input[0]], w)
+
+
+def test_a_conv_relu_is_quantised_as_one_node():
+    from onnx import TensorProto, helper, numpy_helper
+
+    w = numpy_helper.from_array(np.ones((2, 2, 1, 1), np.float32), "w")
+    nodes = [
+        helper.make_node("Conv", ["x", "w"], ["c"], name="conv"),
+        helper.make_node("Relu", ["c"], ["y"], name="relu"),
+        helper.make_node("Relu", ["x"], ["r"], name="input_relu"),  # no Conv before it: not fused
+    ]
+    io = lambda n: helper.make_tensor_value_info(n, TensorProto.FLOAT, [1, 2, 3, 3])  # noqa: E731
+    model = helper.make_model(helper.make_graph(nodes, "g", [io("x")], [io("y"), io("r")], [w]))
+    assert xi.qdq_nodes(model, ("Conv",), set()) == ["conv", "relu"]
+    assert xi.qdq_nodes(model, ("Conv",), {"conv"}) == []
+    assert xi.qdq_nodes(model, ("Conv",), set(), fused=False) == ["conv"]
