@@ -2,9 +2,11 @@
 
 The export's INT8 rung (sparc.export.int8) runs onnxruntime's quantize_static in QDQ format: per-channel
 symmetric INT8 weights ([-127, 127], scale = max|w| / 127 per output channel) and per-tensor asymmetric
-UINT8 activations on the input and the output of every quantised node. Its camera graph keeps BatchNorm
-as its own node after each Conv (the export does not fold it), so a Conv's output is quantised before
-its BatchNorm, and that is what is emulated here.
+UINT8 activations on the input and the output of every quantised node. The export folds each camera
+BatchNorm into its Conv before quantising (sparc.export.batchnorm), while this fine-tune still fake-
+quantises a Conv's output before its BatchNorm: the weight grids agree (a per-channel BatchNorm scale does
+not move a symmetric per-channel INT8 grid), but the learnt output scales of folded Convs do not, so the
+export drops those and calibrates them instead. Emulating the fold here is not done yet.
 
 Placement, by module type with the export's rule: every Conv2d of the camera backbone stage (the Conv
 group; DESIGN's always-FP32 parts hold no camera Conv). `attach` makes each such Conv2d compute
