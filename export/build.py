@@ -6,12 +6,11 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-import numpy as np
 import onnx
 
 from sparc.export import buckets as radar_buckets
 from sparc.export import ops as sparc_onnx
-from sparc.export.fp16 import Case, chain_judge, choose_fp32_nodes
+from sparc.export.fp16 import chain_judge, choose_fp32_nodes
 from sparc.export.graphs import check_model, export_graph
 from sparc.export.options import ExportOptions, log_line
 from sparc.export.precision import convert_to_fp16, kept_nodes_report
@@ -45,25 +44,6 @@ def save_graph(model: onnx.ModelProto, path: Path) -> None:
     """Writes `model` to `path`, creating its folder."""
     path.parent.mkdir(parents=True, exist_ok=True)
     onnx.save(model, str(path))
-
-
-def cases_from_chain(cfg, chain: list[dict], frames: list[dict]) -> dict[str, list[Case]]:
-    """Per graph, per frame: the torch FP32 inputs and outputs of that graph."""
-    specs = graph_specs(cfg, "fp32")
-    dec = specs["fusion_decoder"]
-    out, state = {g: [] for g in GRAPH_NAMES}, None
-    for frame, outs in zip(frames, chain):
-        state = state or {t.name: np.zeros(t.shape, t.dtype) for t in dec.state_inputs}
-        available = {**frame, **state, **outs}
-        for g in GRAPH_NAMES:
-            out[g].append(
-                Case(
-                    {t.name: available[t.name] for t in specs[g].inputs},
-                    {t.name: outs[t.name] for t in specs[g].outputs},
-                )
-            )
-        state = {s_in: outs[s_out] for s_in, s_out in dec.state_pairs()}
-    return out
 
 
 def export_fp16(models32, cfg, cases, tmp: Path, log=log_line, detail=None) -> dict[str, list[dict]]:

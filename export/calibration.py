@@ -83,7 +83,7 @@ def build_calibration_set(
 
 
 def _write_set(model, root: Path, frames: int, folder: Path, log) -> CalibrationSet:
-    from sparc.export.build import cases_from_chain
+    from sparc.export.cases import cases_from_chain
     from sparc.export.chains import run_chain
     from sparc.export.frames import FramesError, recording_frames, scene_count
     from sparc.reference import TorchReference

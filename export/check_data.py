@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sparc.export.build import cases_from_chain
+from sparc.export.cases import cases_from_chain
 from sparc.runtime.engine.backends.openvino_check import INPUT_PREFIX, OUTPUT_PREFIX
 from sparc.runtime.engine.manifest import file_sha256
 from sparc.spec import GRAPH_NAMES

@@ -27,12 +27,12 @@ import torch
 from sparc.export import buckets as radar_buckets
 from sparc.export.build import (
     bucket_files,
-    cases_from_chain,
     export_buckets,
     export_fp16,
     export_fp32,
     export_int8,
 )
+from sparc.export.cases import cases_from_chain
 from sparc.export.chains import run_chain
 from sparc.export.check_data import write_check_data
 from sparc.export.checks import ort_records
