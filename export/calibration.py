@@ -154,7 +154,12 @@ def percentile_threshold(hist: np.ndarray, edges: np.ndarray, percentile: float)
 def entropy_threshold(hist: np.ndarray, edges: np.ndarray, levels: int = ENTROPY_LEVELS) -> float:
     """TensorRT-style entropy calibration on an |x| histogram: the threshold whose clipped
     distribution P (values beyond it folded into the last bin) is closest in KL divergence to Q, P
-    quantised to `levels` levels and spread back over P's non-empty bins."""
+    quantised to `levels` levels and spread back over P's non-empty bins.
+
+    The first bin (|x| under one bin width) is a level of its own in Q: zero is exact in the affine
+    scheme, and a ReLU's exact zeros (often most of its values) land there. Merged into the first
+    level with the bins beside it, that spike would be spread over them, and the search would clip to a
+    few bins to keep it whole (a ReLU output that is 93% zeros: clipped to 6% of its range)."""
     hist = hist.astype(np.float64)
     n = len(hist)
     if n <= levels or hist.sum() == 0:
@@ -163,17 +168,23 @@ def entropy_threshold(hist: np.ndarray, edges: np.ndarray, levels: int = ENTROPY
     for i in np.unique(np.linspace(levels, n, ENTROPY_CANDIDATES).astype(int)):
         p = hist[:i].copy()  # (i,)
         p[-1] += hist[i:].sum()
-        chunk = np.arange(i) * levels // i  # (i,): the quantised level of each bin
-        nz = hist[:i] > 0
-        mass = np.bincount(chunk, weights=hist[:i], minlength=levels)  # (levels,)
-        count = np.bincount(chunk, weights=nz, minlength=levels)
-        q = np.where(nz, mass[chunk] / np.maximum(count[chunk], 1), 0.0)  # (i,)
+        q = np.concatenate([hist[:1], _spread_levels(hist[1:i], levels - 1)])  # (i,)
         keep = p > 0
         pn, qn = p[keep] / p.sum(), q[keep] / max(q.sum(), 1e-30)
         kl = float(np.sum(pn * np.log(pn / np.maximum(qn, 1e-12))))
         if kl < best_kl:
             best, best_kl = float(edges[i]), kl
     return best
+
+
+def _spread_levels(bins: np.ndarray, levels: int) -> np.ndarray:
+    """`bins` quantised to `levels` equal runs of bins, each run's mass spread evenly over its non-empty
+    bins (empty bins stay empty)."""
+    level = np.arange(len(bins)) * levels // len(bins)  # (B,): the level of each bin
+    full = bins > 0
+    mass = np.bincount(level, weights=bins, minlength=levels)  # (levels,)
+    count = np.bincount(level, weights=full, minlength=levels)  # (levels,)
+    return np.where(full, mass[level] / np.maximum(count[level], 1), 0.0)
 
 
 def _write_caches(folder: Path, low, high, hists: dict) -> dict[str, Path]:

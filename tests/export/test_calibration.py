@@ -49,3 +49,21 @@ def test_percentiles_clip_inside_the_minmax_range(tmp_path):
     files = C.activation_ranges(_matmul_graph(), iter(_feeds()), ("MatMul",), tmp_path)
     high = {k: float(load_tensors_data(p).data["x"].range_value[1]) for k, p in files.items()}
     assert high["Percentile 99.99"] <= high["Percentile 99.999"] <= high["MinMax"] * 1.001
+
+
+def _abs_hist(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    a = np.abs(x)
+    return np.histogram(a, bins=C.PERCENTILE_BINS, range=(0.0, float(a.max())))
+
+
+def test_entropy_keeps_a_mostly_zero_relu_output_nearly_whole():
+    x = np.maximum(np.random.default_rng(0).normal(size=1_000_000) - 1.5, 0.0)  # 93% exact zeros
+    hist, edges = _abs_hist(x)
+    assert C.entropy_threshold(hist, edges) >= 0.5 * x.max()
+
+
+def test_entropy_clips_a_heavy_tail():
+    x = np.random.default_rng(0).standard_t(3, size=1_000_000)
+    hist, edges = _abs_hist(x)
+    t = C.entropy_threshold(hist, edges)
+    assert np.percentile(np.abs(x), 99.9) < t < 0.25 * np.abs(x).max()
