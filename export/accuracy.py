@@ -287,11 +287,11 @@ def run_accuracy(
         runs += [("openvino", "fp32"), ("openvino", "bf16")]
     if "openvino" in backends and "int8" in precisions:
         runs += [("openvino", "int8")]
-    from sparc.export.frames import _quiet_runtime_logs
+    from sparc.export.logs import quiet_logger
 
     log(f"accuracy: {len(runs)} runs over split {split or 'all scenes'} (Detector, memory carried)")
     start = time.perf_counter()
-    with _quiet_runtime_logs():  # the runtime reports every reduced radar cloud: noise here
+    with quiet_logger("sparc.runtime"):  # the runtime reports every reduced radar cloud: noise here
         metrics, seconds, facts = measure_fn(
             export_dir, checkpoint, dataroot, version, split, max_frames, runs, log
         )

@@ -23,6 +23,8 @@ import numpy as np
 import onnx
 from onnx import numpy_helper
 
+from sparc.export.prune import prune
+
 DEFAULT_EPSILON = 1e-5  # the ONNX BatchNormalization default
 
 
@@ -98,18 +100,5 @@ def fold_batchnorm(model: onnx.ModelProto) -> tuple[onnx.ModelProto, list[Folded
     keep = [n for n in out.graph.node if n.name not in gone]
     del out.graph.node[:]
     out.graph.node.extend(keep)
-    _drop_unused(out)
+    prune(out)  # the BN parameters, the replaced biases, the pre-BN tensors
     return out, folded
-
-
-def _drop_unused(model: onnx.ModelProto) -> None:
-    """Removes initialisers and value infos no node reads or writes any more (the BN parameters, the
-    replaced biases, the pre-BN tensors)."""
-    used = {i for n in model.graph.node for i in n.input} | {o.name for o in model.graph.output}
-    live = [i for i in model.graph.initializer if i.name in used]
-    del model.graph.initializer[:]
-    model.graph.initializer.extend(live)
-    written = {o for n in model.graph.node for o in n.output} | {i.name for i in model.graph.input}
-    infos = [v for v in model.graph.value_info if v.name in written]
-    del model.graph.value_info[:]
-    model.graph.value_info.extend(infos)

@@ -11,16 +11,14 @@ arrays) are `sparc.synth.frames.synthetic_frames` / `random_frame`.
 
 from __future__ import annotations
 
-import contextlib
-import logging
 import tempfile
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
 from sparc.config import SpaRCConfig
 from sparc.export.errors import ExportError
+from sparc.export.logs import quiet_logger
 from sparc.spec import fusion_decoder_spec
 
 
@@ -56,18 +54,6 @@ def find_version(dataroot: str | Path) -> str:
             f"(or leave --validate-data out to use a generated recording)"
         )
     return found[0]
-
-
-@contextlib.contextmanager
-def _quiet_runtime_logs() -> Iterator[None]:
-    """The runtime reports every reduced radar cloud; during validation that is noise."""
-    logger = logging.getLogger("sparc.runtime")
-    level = logger.level
-    logger.setLevel(logging.ERROR)
-    try:
-        yield
-    finally:
-        logger.setLevel(level)
 
 
 def recording_frames(
@@ -109,7 +95,7 @@ def _read_frames(cfg: SpaRCConfig, root: Path, num_frames: int, version: str, in
     Source = source_class(table_format(root / version))
     # the model's cameras, sweeps per radar and reference frame, as the runtime's open_recording reads them
     kw = dict(cameras=cfg.camera_names, sweeps=cfg.radar_sweeps, reference_frame=cfg.reference_frame)
-    with _quiet_runtime_logs():
+    with quiet_logger("sparc.runtime"):
         src = Source(root, version, **kw)
         if not src.scene_names:
             raise FramesError(f"{root}/{version}: the recording has no scenes")

@@ -24,8 +24,6 @@ Every excluded node is recorded with its reason (`kept_nodes_report`).
 
 from __future__ import annotations
 
-import contextlib
-import logging
 import tempfile
 from collections import Counter
 from collections.abc import Callable, Iterable
@@ -40,7 +38,9 @@ from sparc.export import fp16
 from sparc.export.batchnorm import Folded, fold_batchnorm
 from sparc.export.calibration import CALIBRATION_METHODS, activation_ranges
 from sparc.export.fp16 import GROWTH_LIMIT, GROWTH_SLACK, NOISE_MARGIN, Case, Measurement
+from sparc.export.logs import quiet_logger
 from sparc.export.precision import always_fp32, candidate_groups
+from sparc.export.prune import prune
 from sparc.spec import GRAPH_NAMES, GraphSpec
 
 # Op-type groups tried in INT8, in this order; every other op type stays FP32 (QDQ only around these).
@@ -162,7 +162,8 @@ def quantize_graph(
     by_name = {n.name: n for n in model.graph.node}
     if not nodes:
         return model
-    with tempfile.TemporaryDirectory(prefix="sparc-int8-") as tmp, _quiet_quantiser():
+    # the quantiser warns on the root logger at every call that the graph was not pre-processed
+    with tempfile.TemporaryDirectory(prefix="sparc-int8-") as tmp, quiet_logger():
         src, dst = Path(tmp) / "fp32.onnx", Path(tmp) / "int8.onnx"
         onnx.save(model, str(src))
         quantize_static(
@@ -196,7 +197,7 @@ def unquantised_reads(model: onnx.ModelProto, nodes: set[str], original: onnx.Mo
     quantiser gives a tensor one Q/DQ pair (a constant: one quantised initialiser) for all its
     readers, so a node kept FP32 (geometry, LayerNorm, index arithmetic, top-k inputs) that shares
     an input with a quantised node would otherwise compute on the INT8 grid. Q/DQ nodes left unread
-    are removed (`_drop_unread`)."""
+    are removed (`prune`)."""
     producer = {o: n for n in model.graph.node for o in n.output}
     before = {n.name: n for n in original.graph.node}
     constants = {i.name: i for i in original.graph.initializer}
@@ -213,7 +214,7 @@ def unquantised_reads(model: onnx.ModelProto, nodes: set[str], original: onnx.Mo
                 n.input[slot] = q.input[0]
             elif before[n.name].input[slot] in constants:
                 n.input[slot] = _float_copy(model, constants[before[n.name].input[slot]], restored)
-    _drop_unread(model)
+    prune(model, ("DequantizeLinear", "QuantizeLinear"))
 
 
 def _float_copy(model: onnx.ModelProto, init: onnx.TensorProto, restored: dict[str, str]) -> str:
@@ -228,32 +229,6 @@ def _float_copy(model: onnx.ModelProto, init: onnx.TensorProto, restored: dict[s
         model.graph.initializer.append(copy)
         restored[init.name] = name
     return restored[init.name]
-
-
-def _drop_unread(model: onnx.ModelProto) -> None:
-    """Removes the DequantizeLinear then QuantizeLinear nodes no node (nor the graph output) reads,
-    and the initialisers nothing reads any more."""
-    for op in ("DequantizeLinear", "QuantizeLinear"):
-        read = {i for n in model.graph.node for i in n.input} | {o.name for o in model.graph.output}
-        keep = [n for n in model.graph.node if n.op_type != op or any(o in read for o in n.output)]
-        del model.graph.node[:]
-        model.graph.node.extend(keep)
-    read = {i for n in model.graph.node for i in n.input} | {o.name for o in model.graph.output}
-    live = [i for i in model.graph.initializer if i.name in read]
-    del model.graph.initializer[:]
-    model.graph.initializer.extend(live)
-
-
-@contextlib.contextmanager
-def _quiet_quantiser():
-    """The quantiser warns on the root logger at every call that the graph was not pre-processed."""
-    root = logging.getLogger()
-    level = root.level
-    root.setLevel(logging.ERROR)
-    try:
-        yield
-    finally:
-        root.setLevel(level)
 
 
 def _restore_interface(out: onnx.ModelProto, model: onnx.ModelProto) -> None:
