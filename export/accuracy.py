@@ -12,7 +12,9 @@ DetectionEval, tests/runtime/eval/test_metrics.py) on the same samples.
 The gate (`NDS_TOLERANCE`): |NDS - NDS(torch fp32)| within 0.01 for fp32 and fp16, 0.02 for bf16 and
 whole-graph int8, 0.01 for int8 when only the camera backbone holds INT8 nodes (the pipeline passes
 INT8_CAMERA_TOLERANCE then). A reduced precision (fp16, bf16, int8) also needs BOX_MATCH (>= 95% of
-torch's boxes scoring above 0.3 matched by a same-class box within 0.5 m). The verdict's standard
+torch's boxes scoring above 0.3 matched by a same-class box within 0.5 m), judged on a second pass whose
+every frame runs on the torch run's memory before it (`forced_run`): the same inputs frame by frame, so
+what it measures is the precision and not how far two memories drift apart in a scene. The verdict's standard
 is `--accuracy-frames` held-out frames (at least GATE_FRAMES, 100): on a shorter split the gate still
 runs, on the frames there are, and every reduced-precision row, the verdict line and the manifest's
 accuracy section say on how many frames it was judged and that it is below the standard
@@ -207,29 +209,34 @@ def dnds_interval(ref_matches: dict, test_matches: dict, samples: int) -> list[f
 
 def measure(export_dir, checkpoint: str, dataroot, version: str, split: str | None, max_frames, runs, log):
     """{(backend, precision): metrics dict}, seconds per run, and the split facts: each run a fresh
-    Detector (sequential schedule, its own memory) over the same frames."""
-    from sparc.runtime import Detector, open_recording
+    Detector (sequential schedule, its own memory) over the same frames. A box-matched run (`box_matched`)
+    runs the frames a second time, each on the torch run's memory before it (`forced_run`): its boxes are
+    matched against torch's frame by frame on the same inputs. Run free, two correct implementations part
+    within a scene (a near tie in the memory's top-k goes the other way and a remembered object is another
+    query from then on): ORT FP32 against torch on the 5-scene demo recording matches every box on a
+    scene's first 5 frames and 73% on its 20th."""
     from sparc.runtime.eval.metrics import GroundTruth, class_matches, evaluate, load_ground_truth
 
     gt = load_ground_truth(dataroot, version, split=split)
-    results, seconds = {}, {}
-    tokens: list[str] = []
+    results, seconds, forced = {}, {}, {}
+    memory: dict[str, object] = {}  # sample token -> the torch run's MemorySnapshot before that frame
     for backend, prec in runs:
         start = time.perf_counter()
-        with Detector.from_export(
-            export_dir,
-            backend=backend,
-            precision=prec,
-            schedule="sequential",
-            threads="2",
-            checkpoint=checkpoint,
-        ) as det:
-            frames = open_recording(dataroot, version, config=det, split=split)
-            rows = {d.sample_token: d.to_nuscenes() for d in det.run(itertools.islice(frames, max_frames))}
-        tokens = tokens or list(rows)
-        results[(backend, prec)] = rows
+        keep = memory if (backend, prec) == REFERENCE else None
+        results[(backend, prec)] = free_run(
+            export_dir, backend, prec, checkpoint, dataroot, version, split, max_frames, keep
+        )
+        if box_matched(backend, prec):
+            forced[(backend, prec)] = forced_run(
+                export_dir, backend, prec, checkpoint, dataroot, version, split, memory
+            )
         seconds[(backend, prec)] = round(time.perf_counter() - start, 1)
-        log(f"      accuracy: {backend} {prec}: {len(rows)} frames in {seconds[(backend, prec)]:.1f} s")
+        log(
+            f"      accuracy: {backend} {prec}: {len(results[(backend, prec)])} frames"
+            f"{' (twice: free, then on torch memory)' if (backend, prec) in forced else ''}"
+            f" in {seconds[(backend, prec)]:.1f} s"
+        )
+    tokens = list(results[REFERENCE])
     keep = set(tokens)
     sub = GroundTruth(
         [t for t in gt.sample_tokens if t in keep],
@@ -241,10 +248,10 @@ def measure(export_dir, checkpoint: str, dataroot, version: str, split: str | No
     metrics = {k: evaluate(v, sub).to_dict() for k, v in results.items()}
     ref = class_matches(results[REFERENCE], sub)
     for k, v in results.items():
-        if k != REFERENCE:  # the interval and the box match, against torch fp32 on the same frames
-            n = len(sub.sample_tokens)
-            metrics[k]["dNDS_ci"] = dnds_interval(ref, class_matches(v, sub), n)
-            metrics[k]["box_match"] = box_match(results[REFERENCE], v)
+        if k != REFERENCE:  # the interval against torch fp32 on the same frames
+            metrics[k]["dNDS_ci"] = dnds_interval(ref, class_matches(v, sub), len(sub.sample_tokens))
+        if k in forced:
+            metrics[k]["box_match"] = box_match(results[REFERENCE], forced[k])
     facts = {
         "split": split or "all scenes",
         "frames": len(tokens),
@@ -252,6 +259,67 @@ def measure(export_dir, checkpoint: str, dataroot, version: str, split: str | No
         "gt_boxes": sum(len(b) for b in sub.boxes.values()),
     }
     return metrics, seconds, facts
+
+
+def box_matched(backend: str, precision: str) -> bool:
+    """Whether a run's boxes are matched against torch's (BOX_MATCH): the gating reduced precisions."""
+    return backend == "ort" and precision != "fp32"
+
+
+def _detector(export_dir, backend: str, precision: str, checkpoint: str):
+    from sparc.runtime import Detector
+
+    return Detector.from_export(
+        export_dir,
+        backend=backend,
+        precision=precision,
+        schedule="sequential",
+        threads="2",
+        checkpoint=checkpoint,
+    )
+
+
+def free_run(
+    export_dir,
+    backend,
+    precision,
+    checkpoint,
+    dataroot,
+    version,
+    split,
+    max_frames,
+    memory: dict | None = None,
+) -> dict[str, list[dict]]:
+    """{sample token: nuScenes rows} of one Detector over the first `max_frames` frames, its memory
+    carried; `memory`, when given, gets each frame's MemorySnapshot from before it."""
+    from sparc.runtime import open_recording
+
+    rows = {}
+    with _detector(export_dir, backend, precision, checkpoint) as det:
+        frames = open_recording(dataroot, version, config=det, split=split)
+        for frame in itertools.islice(frames, max_frames):
+            if memory is not None:
+                memory[frame.sample_token] = det.memory_snapshot()
+            d = det.step(frame)
+            rows[d.sample_token] = d.to_nuscenes()
+    return rows
+
+
+def forced_run(
+    export_dir, backend, precision, checkpoint, dataroot, version, split, memory: dict
+) -> dict[str, list[dict]]:
+    """{sample token: nuScenes rows} of one Detector over the frames of `memory`, each frame run on
+    the memory snapshot taken before it (the reference run's), not on its own."""
+    from sparc.runtime import open_recording
+
+    rows = {}
+    with _detector(export_dir, backend, precision, checkpoint) as det:
+        frames = open_recording(dataroot, version, config=det, split=split)
+        for frame in itertools.islice(frames, len(memory)):
+            det.restore_memory(memory[frame.sample_token])
+            d = det.step(frame)
+            rows[d.sample_token] = d.to_nuscenes()
+    return rows
 
 
 def run_accuracy(

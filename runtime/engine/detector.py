@@ -40,7 +40,7 @@ from sparc.runtime.engine.timing import Timings
 from sparc.runtime.engine.tracker import Tracker
 from sparc.runtime.errors import RunError
 from sparc.runtime.preprocess.camera import CameraPreprocessor
-from sparc.runtime.preprocess.memory import MemoryPolicy, MemoryState
+from sparc.runtime.preprocess.memory import MemoryPolicy, MemorySnapshot, MemoryState
 from sparc.runtime.preprocess.radar import RadarPreprocessor
 
 log = logging.getLogger(__name__)
@@ -198,6 +198,16 @@ class Detector:
             self._loop = self._new_loop()
         else:
             self._loop.state.reset()
+
+    def memory_snapshot(self) -> MemorySnapshot:
+        """A copy of the temporal memory between frames (what the next step() or run() frame is fed)."""
+        return self._loop.state.snapshot()
+
+    def restore_memory(self, snap: MemorySnapshot) -> None:
+        """Makes `snap` (a `memory_snapshot()` of a Detector of the same export, on any backend) the
+        temporal memory of the next frame: e.g. to run one frame on another Detector's memory, or to
+        go on with a drive after a restart."""
+        self._loop.state.restore(snap)
 
     def describe(self) -> dict:
         """What runs, for a report: backend, precision, providers, threads, custom-op kernels, and what

@@ -151,6 +151,17 @@ class _Prev:
     ref2global: np.ndarray  # (4, 4) float64
 
 
+@dataclass(frozen=True)
+class MemorySnapshot:
+    """A copy of a MemoryState between two frames (`MemoryState.snapshot`): what the next frame is fed
+    and what it is judged against. Restored into a Detector of the same export on any backend, it makes
+    that Detector's next frame see exactly the memory the snapshotted one would have."""
+
+    arrays: dict[str, np.ndarray]  # the decoder's state inputs, copies
+    prev: _Prev | None  # the remembered frame's scene, time and pose (None: nothing remembered)
+    discarded: str | None  # why the last frame's memory was not kept (None: it was)
+
+
 class MemoryState:
     """Memory tensors of the fusion decoder plus the previous frame's pose and time."""
 
@@ -178,6 +189,23 @@ class MemoryState:
         """Forget everything (as at the start of a run)."""
         self.arrays = {k: v.copy() for k, v in self._initial.items()}
         self._prev, self._discarded = None, None
+
+    def snapshot(self) -> MemorySnapshot:
+        """A copy of the state now (before the next frame)."""
+        arrays = {k: v.copy() for k, v in self.arrays.items()}
+        return MemorySnapshot(arrays, self._prev, self._discarded)
+
+    def restore(self, snap: MemorySnapshot) -> None:
+        """Makes `snap` the state (copied); its tensors must be this decoder's state inputs."""
+        want = {k: (v.shape, v.dtype) for k, v in self._initial.items()}
+        got = {k: (v.shape, v.dtype) for k, v in snap.arrays.items()}
+        if got != want:
+            raise StateError(
+                f"memory snapshot holds {sorted(got)} with other shapes or types than this decoder's state "
+                f"{sorted(want)}: restore a snapshot of a Detector of the same export"
+            )
+        self.arrays = {k: v.copy() for k, v in snap.arrays.items()}
+        self._prev, self._discarded = snap.prev, snap.discarded
 
     def _judge(self, frame) -> tuple[str | None, str | None, float]:
         """(fault kind or None, reset reason or None, dt) for `frame` after the remembered one."""

@@ -168,6 +168,22 @@ def test_reset_forgets_the_memory(dummy_det, small_recording):
     assert dummy_det.step(second).memory.startswith("reset")
 
 
+def test_a_frame_on_a_restored_memory_gives_the_boxes_of_the_snapshotted_detector(
+    dummy_export, small_recording
+):
+    with Detector.from_export(dummy_export, schedule="sequential", providers=("cpu",)) as a:
+        frames = list(_recording(a, small_recording))[:3]
+        a.step(frames[0])
+        a.step(frames[1])
+        snap = a.memory_snapshot()
+        want = a.step(frames[2])
+    with Detector.from_export(dummy_export, schedule="sequential", providers=("cpu",)) as b:
+        b.restore_memory(snap)
+        got = b.step(frames[2])
+    assert got.memory == "carried" and len(want.to_nuscenes()) > 0
+    assert json.dumps(got.to_nuscenes()) == json.dumps(want.to_nuscenes())
+
+
 def test_bad_export_dir_raises_the_typed_error(tmp_path):
     with pytest.raises(ManifestError, match="sparc-export") as e:
         Detector.from_export(tmp_path / "nope")

@@ -201,3 +201,31 @@ def test_memory_events_count_carried_frames_and_resets_by_kind():
         "time_gap": 1,
         "pose_jump": 1,
     }
+
+
+def test_a_restored_snapshot_feeds_the_next_frame_what_the_snapshotted_state_would(dummy, spec):
+    f0, f1 = _frames(dummy, 2)
+    state = MemoryState(spec)
+    state.commit(f0, _new_outputs(spec, 2.0))
+    other = MemoryState(spec)
+    other.restore(state.snapshot())
+    want, got = state.feeds(f1)[0], other.feeds(f1)[0]
+    assert sorted(got) == sorted(want)
+    assert all(np.array_equal(got[k], want[k]) for k in want)
+
+
+def test_a_snapshot_is_a_copy_later_frames_do_not_change(dummy, spec):
+    f0, f1 = _frames(dummy, 2)
+    state = MemoryState(spec)
+    state.commit(f0, _new_outputs(spec, 2.0))
+    snap = state.snapshot()
+    state.commit(f1, _new_outputs(spec, 5.0))
+    assert all((v == 2.0).all() for v in snap.arrays.values())
+
+
+def test_restoring_a_snapshot_of_another_decoders_state_is_an_error(dummy, spec):
+    state = MemoryState(spec)
+    snap = state.snapshot()
+    wrong = type(snap)({k: v[:1] for k, v in snap.arrays.items()}, snap.prev, snap.discarded)
+    with pytest.raises(StateError, match="same export"):
+        state.restore(wrong)
