@@ -7,9 +7,9 @@ carried within a scene, reset at the next) and writes each graph's inputs of eve
 file: the set is streamed from disk, one frame at a time, never held (64 tiny frames: 13 MB of camera
 images each).
 
-`activation_ranges` runs a graph once over its calibration feeds, with every tensor the quantiser may
-need as an extra output (ORT's HistogramCalibrater augmentation), and collects from that one pass the
-ranges of every method in CALIBRATION_METHODS: running min/max and an |x| histogram (both
+`activation_ranges` runs a graph over its calibration feeds with the tensors the quantiser may need as
+extra outputs (in passes of at most CALIBRATION_PASS_MB per frame), and collects from them the ranges of
+every method in CALIBRATION_METHODS: running min/max and an |x| histogram (both
 percentiles and the entropy search read it), each frame folded in and dropped (ORT's own calibrators keep every
 frame's intermediate tensors until the end). The ranges are written as ORT calibration cache files
 that quantize_static reads instead of calibrating again: a sweep quantises many times, calibrates once.
@@ -20,7 +20,6 @@ from __future__ import annotations
 import contextlib
 import io
 import math
-import tempfile
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,6 +40,9 @@ CALIBRATION_METHODS = {
 PERCENTILE_BINS = 2048  # |x| histogram bins (ORT's Percentile default), the entropy search's too
 ENTROPY_LEVELS = 128  # quantised levels the entropy search compares against (TensorRT's 128)
 ENTROPY_CANDIDATES = 256  # thresholds the entropy search tries, evenly over the histogram's bins
+# Extra outputs of one calibration pass, MB per frame: a graph's tensors are collected in passes of
+# at most this size, so the calibration session never holds every activation of a frame at once.
+CALIBRATION_PASS_MB = 512
 DEFAULT_CALIBRATION_FRAMES = 64
 # Scenes of the recording generated for calibration when the export has no --calibration-data.
 GENERATED_SCENES = 4
@@ -114,35 +116,104 @@ def _write_set(model, root: Path, frames: int, folder: Path, log) -> Calibration
 
 
 def activation_ranges(
-    model: onnx.ModelProto, feeds: Iterable[dict[str, np.ndarray]], op_types: tuple[str, ...], folder: Path
+    model: onnx.ModelProto,
+    feeds: Iterable[dict[str, np.ndarray]] | Callable[[], Iterable[dict[str, np.ndarray]]],
+    op_types: tuple[str, ...],
+    folder: Path,
+    pass_mb: float = CALIBRATION_PASS_MB,
 ) -> dict[str, Path]:
-    """{method label: ORT calibration cache file} of `model`'s (standard-op form) tensors next to
-    `op_types` nodes, from one pass over `feeds`."""
-    from onnxruntime.quantization.calibrate import HistogramCalibrater, HistogramCollector
+    """{method label: ORT calibration cache file} of `model`'s (standard-op form) float tensors next to
+    `op_types` nodes. The tensors are split into passes of at most `pass_mb` per frame (a tensor larger
+    than that gets a pass of its own); each pass runs the graph over the feeds with its tensors as extra
+    outputs. `feeds`: a callable giving a fresh iterable per pass (streamed), or an iterable (held in
+    memory when more than one pass needs it)."""
+    from onnxruntime.quantization.calibrate import HistogramCollector
 
-    folder.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix="sparc-calib-") as tmp:
-        onnx.save(model, str(Path(tmp) / "model.onnx"))
-        cal = HistogramCalibrater(
-            str(Path(tmp) / "model.onnx"), list(op_types), augmented_model_path=str(Path(tmp) / "aug.onnx")
-        )
-        cal.augment_graph()
-        cal.create_inference_session()
-        names = [o.name for o in cal.infer_session.get_outputs()]
-        wanted = set(cal.tensors_to_calibrate)
-        absolute = HistogramCollector("percentile", True, PERCENTILE_BINS, PERCENTILE_BINS, 99.999, "same")
-        low: dict[str, np.ndarray] = {}
-        high: dict[str, np.ndarray] = {}
-        for feed in feeds:
-            outs = {n: [v] for n, v in zip(names, cal.infer_session.run(None, feed)) if n in wanted}
+    inferred = onnx.shape_inference.infer_shapes(model)
+    passes = _calibration_passes(inferred, op_types, pass_mb * 2**20)
+    if callable(feeds):
+        source = feeds
+    else:
+        held = list(feeds)
+        source = lambda: iter(held)  # noqa: E731
+    absolute = HistogramCollector("percentile", True, PERCENTILE_BINS, PERCENTILE_BINS, 99.999, "same")
+    low: dict[str, np.ndarray] = {}
+    high: dict[str, np.ndarray] = {}
+    for names in passes:
+        session = _augmented_session(inferred, names)
+        for feed in source():
+            outs = dict(zip(names, session.run(names, feed)))
             with contextlib.redirect_stdout(io.StringIO()):  # the collector prints every call
-                absolute.collect(outs)
-            for n, (v,) in outs.items():
+                absolute.collect({n: [v] for n, v in outs.items()})
+            for n, v in outs.items():
                 low[n] = np.minimum(low.get(n, np.inf), v.min()).astype(np.float32)
                 high[n] = np.maximum(high.get(n, -np.inf), v.max()).astype(np.float32)
             del outs
-        del cal
+        del session
     return _write_caches(folder, low, high, absolute.histogram_dict)
+
+
+def _calibration_passes(model: onnx.ModelProto, op_types: tuple[str, ...], budget: float) -> list[list[str]]:
+    """The float tensors (not initialisers) that `op_types` nodes read or write, the quantiser's
+    selection (ORT's CalibraterBase.select_tensors_to_calibrate), in graph order, split into passes
+    of at most `budget` bytes per frame by their inferred shapes. A size shape inference leaves unknown
+    counts as a quarter of the budget (the decoder's: GroupedBagSum's gathered rows, 118 MB each on tiny)."""
+    infos = {v.name: v for v in (*model.graph.value_info, *model.graph.output, *model.graph.input)}
+    inits = {i.name for i in model.graph.initializer}
+    floats = (onnx.TensorProto.FLOAT, onnx.TensorProto.FLOAT16)
+    names: list[str] = []
+    for node in model.graph.node:
+        if node.op_type not in op_types:
+            continue
+        for t in (*node.input, *node.output):
+            info = infos.get(t)
+            if (
+                info is not None
+                and t not in inits
+                and t not in names
+                and info.type.tensor_type.elem_type in floats
+            ):
+                names.append(t)
+    passes: list[list[str]] = [[]]
+    used = 0.0
+    for t in names:
+        size = _tensor_bytes(infos[t], budget / 4)
+        if passes[-1] and used + size > budget:
+            passes.append([])
+            used = 0.0
+        passes[-1].append(t)
+        used += size
+    return [p for p in passes if p]
+
+
+def _tensor_bytes(info: onnx.ValueInfoProto, unknown: float) -> float:
+    """Bytes of one frame's tensor from its inferred shape; `unknown` when a dimension is not fixed."""
+    dims = info.type.tensor_type.shape.dim
+    if not dims and not info.type.tensor_type.HasField("shape"):
+        return unknown
+    if any(not d.HasField("dim_value") for d in dims):
+        return unknown
+    return 4.0 * math.prod(d.dim_value for d in dims)
+
+
+def _augmented_session(model: onnx.ModelProto, names: list[str]):
+    """An ORT session of `model` with `names` as extra graph outputs: graph optimisations off (the
+    tensors as the quantiser names them), no arena or memory pattern (a pass's memory freed after it)."""
+    import onnxruntime as ort
+
+    from sparc.export.chains import VALIDATION_THREADS
+
+    out = onnx.ModelProto()
+    out.CopyFrom(model)
+    have = {o.name for o in out.graph.output}
+    out.graph.output.extend(onnx.ValueInfoProto(name=n) for n in names if n not in have)
+    opts = ort.SessionOptions()
+    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL
+    opts.enable_cpu_mem_arena = False
+    opts.enable_mem_pattern = False
+    opts.intra_op_num_threads = VALIDATION_THREADS
+    opts.log_severity_level = 3
+    return ort.InferenceSession(out.SerializeToString(), opts, providers=["CPUExecutionProvider"])
 
 
 def percentile_threshold(hist: np.ndarray, edges: np.ndarray, percentile: float) -> float:

@@ -370,7 +370,7 @@ def choose_int8(
         fixed.update({s["mul"]: "smoothquant: the activation scale of a migrated MatMul" for s in smoothed})
         decisions.append({"group": "smoothquant", "matmuls": smoothed})
         log(f"    int8 {graph}: {len(smoothed)} MatMuls smoothed (SmoothQuant)")
-    ranges = activation_ranges(model, calibration(), all_ops, cache)
+    ranges = activation_ranges(model, calibration, all_ops, cache)
     t = Trials(model, ranges, trial, log, graph, methods, overrides, set(fixed))
     m_fp32 = trial(model)
     decisions.append({"group": "all FP32 (standard-op form)", "measured": m_fp32.describe()})

@@ -67,3 +67,22 @@ def test_entropy_clips_a_heavy_tail():
     hist, edges = _abs_hist(x)
     t = C.entropy_threshold(hist, edges)
     assert np.percentile(np.abs(x), 99.9) < t < 0.25 * np.abs(x).max()
+
+
+def test_ranges_are_the_same_whatever_the_pass_size(tmp_path):
+    from onnxruntime.quantization.calibrate import load_tensors_data
+
+    one = C.activation_ranges(_matmul_graph(), iter(_feeds()), ("MatMul", "Relu"), tmp_path / "one")
+    many = C.activation_ranges(
+        _matmul_graph(), lambda: iter(_feeds()), ("MatMul", "Relu"), tmp_path / "many", pass_mb=1e-6
+    )
+    for label in C.CALIBRATION_METHODS:
+        a, b = load_tensors_data(one[label]).data, load_tensors_data(many[label]).data
+        assert sorted(a) == sorted(b) == ["x", "y", "z"]
+        assert all(a[n].range_value == b[n].range_value for n in a)
+
+
+def test_a_pass_holds_at_most_its_budget_of_tensors():
+    model = onnx.shape_inference.infer_shapes(_matmul_graph())
+    passes = C._calibration_passes(model, ("MatMul", "Relu"), budget=16 * 8 * 4)  # one x per pass
+    assert passes == [["x"], ["y", "z"]]  # y and z: 16 x 4 floats each
