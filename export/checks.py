@@ -72,13 +72,13 @@ class Report:
 def ort_records(report: Report) -> dict[str, dict[str, dict]]:
     """{graph: {precision: {"passed", "ms", "worst"}}} of the ONNX Runtime chains, for the manifest's
     `backend_validation.ort` (where `--backend ort --precision best` reads them): a graph passed in a
-    precision when its gating ONNX Runtime checks and that chain's detections passed; ms is the median
-    call after the first (which pays the one-time allocations)."""
+    precision when its gating ONNX Runtime checks and that chain's detections passed. A graph whose
+    checks in that precision are all diagnostics (INT8's tensor errors: the chain's detections are its
+    verdict) passed when the chain did. ms is the median call after the first (which pays the one-time
+    allocations)."""
     out: dict[str, dict[str, dict]] = {g: {} for g in GRAPH_NAMES}
     for prec, times in report.timings.items():
-        ours = [
-            c for c in report.checks if c.precision == prec and c.gating and c.source.startswith(ORT_SOURCE)
-        ]
+        ours = [c for c in report.checks if c.precision == prec and c.source.startswith(ORT_SOURCE)]
         chain_ok = all(
             d["passed"]
             for d in report.detection
@@ -88,9 +88,10 @@ def ort_records(report: Report) -> dict[str, dict[str, dict]]:
             mine = [c for c in ours if c.graph == g]
             if g not in times or not mine:
                 continue
-            worst = max(mine, key=lambda c: c.score)
+            gating = [c for c in mine if c.gating]
+            worst = max(gating or mine, key=lambda c: c.score)
             out[g][prec] = {
-                "passed": chain_ok and all(c.passed for c in mine),
+                "passed": chain_ok and all(c.passed for c in gating),
                 "ms": float(np.median(times[g][1:] or times[g])),
                 "worst": f"{worst.output}: {worst.worst}",
             }

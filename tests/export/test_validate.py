@@ -404,3 +404,17 @@ def test_failure_reason_names_the_failed_output():
     )
     assert failure_reason(report, "fp16") == "camera_backbone img_feats_s16: cosine 0.99"
     assert failure_reason(report, "fp32") == ""
+
+
+def test_ort_records_judge_a_graph_with_only_diagnostic_rows_by_the_chain():
+    from dataclasses import replace
+
+    from sparc.export.validate import ort_records
+
+    report = _ort_report()
+    report.checks = [
+        replace(c, gating=False, passed=False) if c.graph == "camera_backbone" else c for c in report.checks
+    ]
+    assert ort_records(report)["camera_backbone"]["int8"]["passed"]
+    report.detection[0]["passed"] = False
+    assert not ort_records(report)["camera_backbone"]["int8"]["passed"]
