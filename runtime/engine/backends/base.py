@@ -68,11 +68,15 @@ def best_candidates(manifest, graph: str, precisions, graph_precision=None) -> l
     precision reads, default itself): not one whose graph is the FP32 graph again (an int8 slot in which
     the export quantised nothing: its timing differs from fp32's only by noise), and for the radar bucket
     graphs not one that lacks fp32's radar buckets (the validation times full-size graphs, so it cannot
-    show what the buckets save: measured, the decoder at full size 371 vs 279 ms bucketed)."""
+    show what the buckets save: measured, the decoder at full size 371 vs 279 ms bucketed), and not bf16
+    on a CPU without native bf16 (`native_bf16`): OpenVINO computes the bf16 hint in f32 there, the same
+    arithmetic as fp32 (AVX2 EPYC: equal detections), so the two timings differ only by noise."""
     source = graph_precision or {}
     out = []
     for p in precisions:
         src = source.get(p, p)
+        if p == "bf16" and not native_bf16():
+            continue
         if src == "int8" and not int8_quantised(manifest, graph):
             continue
         if graph in BUCKET_GRAPHS and "fp32" in manifest.precisions and src in manifest.precisions:
@@ -80,6 +84,13 @@ def best_candidates(manifest, graph: str, precisions, graph_precision=None) -> l
                 continue
         out.append(p)
     return out
+
+
+def native_bf16() -> bool:
+    """Whether this CPU has bf16 dot products (AVX512-BF16 or AMX-BF16, from /proc/cpuinfo)."""
+    from sparc.runtime.engine.backends.native.build import cpu_flags
+
+    return bool({"avx512_bf16", "amx_bf16"} & set(cpu_flags()))
 
 
 def int8_quantised(manifest, graph: str) -> bool:

@@ -4,6 +4,8 @@ left out, and times measured now replacing the export's."""
 
 from __future__ import annotations
 
+import pytest
+
 from sparc.runtime.engine.backends.base import BEST_MARGIN
 from sparc.runtime.engine.backends.choice import (
     OPENVINO,
@@ -16,6 +18,12 @@ from sparc.runtime.engine.backends.choice import (
     choose,
     retimed,
 )
+
+
+@pytest.fixture(autouse=True)
+def _native_bf16(monkeypatch):
+    """The planted records are judged as on a CPU with native bf16, whatever this one has."""
+    monkeypatch.setattr("sparc.runtime.engine.backends.base.native_bf16", lambda: True)
 
 
 def _rec(passed, ms):
@@ -106,3 +114,9 @@ def test_the_plan_says_what_was_timed():
 
 def test_a_graph_without_passing_records_has_no_plan():
     assert best_plan(_Manifest({}), RUNNERS[OPENVINO])["fusion_decoder"] is None
+
+
+def test_bf16_is_not_a_candidate_on_a_cpu_without_native_bf16(monkeypatch):
+    monkeypatch.setattr("sparc.runtime.engine.backends.base.native_bf16", lambda: False)
+    got = {c.precision for c in candidates(_Manifest(RECORDS), "camera_backbone", RUNNERS[OPENVINO])}
+    assert got == {"fp32", "int8"}

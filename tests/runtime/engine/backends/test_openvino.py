@@ -122,7 +122,8 @@ RECORDS = {
 }
 
 
-def test_best_picks_per_graph_and_falls_back_to_ort_reported(tiny_export, tmp_path):
+def test_best_picks_per_graph_and_falls_back_to_ort_reported(tiny_export, tmp_path, monkeypatch):
+    monkeypatch.setattr("sparc.runtime.engine.backends.base.native_bf16", lambda: True)
     m = _with_records(tiny_export, tmp_path, RECORDS)
     be = make_backend("openvino", m, "best")
     got = {g: (s["runner"], s["precision"]) for g, s in be.describe()["graphs"].items()}
@@ -138,6 +139,15 @@ def test_best_picks_per_graph_and_falls_back_to_ort_reported(tiny_export, tmp_pa
     np.testing.assert_array_equal(
         be.run("radar_encoder", frame)["radar_feats"], ort.run("radar_encoder", frame)["radar_feats"]
     )
+
+
+def test_best_never_picks_bf16_on_a_cpu_without_native_bf16(tiny_export, tmp_path, monkeypatch):
+    from sparc.runtime.engine.backends.openvino import plan
+
+    monkeypatch.setattr("sparc.runtime.engine.backends.base.native_bf16", lambda: False)
+    records = {g: {"fp32": _rec(True, 400.0), "bf16": _rec(True, 100.0)} for g in RECORDS}
+    got = {g: s["precision"] for g, s in plan(_with_records(tiny_export, tmp_path, records), "best").items()}
+    assert set(got.values()) == {"fp32"}
 
 
 def test_explicit_precision_that_failed_uses_the_one_that_passed(tiny_export, tmp_path):
