@@ -20,6 +20,10 @@ from onnx import TensorProto, helper
 
 TORCH_DTYPES = {"fp32": "float32", "bf16": "bfloat16", "fp16": "float16"}  # torch dtype of a precision
 _ONNX_DTYPES = {"fp32": (TensorProto.FLOAT, np.float32), "fp16": (TensorProto.FLOAT16, np.float16)}
+# (channels, height, width) of the Conv peak: a 3x3 layer of tiny's camera stride-16 stage, at tiny's
+# 256 x 704 input. A Conv runs at another rate than a MatMul (AVX2 EPYC, OpenVINO: INT8 Conv 326 GFLOP/s,
+# INT8 MatMul 163), so a graph's Conv FLOPs get this peak (`effective_peak`).
+CONV_SHAPE = (256, 64, 176)
 
 
 def _best_seconds(fn, repeats: int) -> float:
@@ -40,36 +44,66 @@ def matmul_model(n: int, precision: str) -> onnx.ModelProto:
         inputs = [helper.make_tensor_value_info(x, elem, [n, n]) for x in ("a", "b")]
         graph = helper.make_graph(nodes, "matmul", inputs, [helper.make_tensor_value_info("c", elem, [n, n])])
         return helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)])
-    rng = np.random.default_rng(1)
-    w = onnx.numpy_helper.from_array(rng.standard_normal((n, n)).astype(np.float32), "w")
-    consts = [
-        onnx.numpy_helper.from_array(np.array(v, dt), name)
-        for name, v, dt in (("s", 0.05, np.float32), ("za", 128, np.uint8), ("zw", 0, np.int8))
-    ]
-    nodes = [
-        helper.make_node("QuantizeLinear", ["a", "s", "za"], ["qa"]),
-        helper.make_node("DequantizeLinear", ["qa", "s", "za"], ["da"]),
-        helper.make_node("QuantizeLinear", ["w", "s", "zw"], ["qw"]),
-        helper.make_node("DequantizeLinear", ["qw", "s", "zw"], ["dw"]),
-        helper.make_node("MatMul", ["da", "dw"], ["c"]),
-    ]
+    w = np.random.default_rng(1).standard_normal((n, n)).astype(np.float32)
+    return _weighted_model("MatMul", {}, [n, n], [n, n], w, "int8")
+
+
+def conv_model(precision: str, shape: tuple[int, int, int] = CONV_SHAPE) -> onnx.ModelProto:
+    """A 3x3 Conv (stride 1, padded) of a (1, C, H, W) fp32 input with C output channels: fp32, or
+    "int8": QDQ as the export's INT8 camera holds it."""
+    c, h, w = shape
+    weight = (np.random.default_rng(1).standard_normal((c, c, 3, 3)) * 0.05).astype(np.float32)
+    return _weighted_model("Conv", {"pads": [1, 1, 1, 1]}, [1, c, h, w], [1, c, h, w], weight, precision)
+
+
+def conv_flops(shape: tuple[int, int, int] = CONV_SHAPE) -> int:
+    """FLOPs of one conv_model run (a multiply-add is 2)."""
+    c, h, w = shape
+    return 2 * c * c * 9 * h * w
+
+
+def _weighted_model(op: str, attrs: dict, in_shape, out_shape, weight: np.ndarray, precision: str):
+    """y = op(x, w) with w an initialiser; "int8": x and w each through a QuantizeLinear /
+    DequantizeLinear pair (uint8 activations, int8 weights)."""
+    consts = [onnx.numpy_helper.from_array(weight, "w")]
+    if precision == "int8":
+        consts += [
+            onnx.numpy_helper.from_array(np.array(v, dt), name)
+            for name, v, dt in (("s", 0.05, np.float32), ("za", 128, np.uint8), ("zw", 0, np.int8))
+        ]
+        nodes = [
+            helper.make_node("QuantizeLinear", ["x", "s", "za"], ["qx"]),
+            helper.make_node("DequantizeLinear", ["qx", "s", "za"], ["dx"]),
+            helper.make_node("QuantizeLinear", ["w", "s", "zw"], ["qw"]),
+            helper.make_node("DequantizeLinear", ["qw", "s", "zw"], ["dw"]),
+            helper.make_node(op, ["dx", "dw"], ["yf" if op == "Conv" else "y"], **attrs),
+        ]
+        if op == "Conv":  # a quantised output, as the export's INT8 Convs have: ORT fuses QLinearConv then
+            nodes += [
+                helper.make_node("QuantizeLinear", ["yf", "s", "za"], ["qy"]),
+                helper.make_node("DequantizeLinear", ["qy", "s", "za"], ["y"]),
+            ]
+    else:
+        nodes = [helper.make_node(op, ["x", "w"], ["y"], **attrs)]
     graph = helper.make_graph(
         nodes,
-        "matmul_qdq",
-        [helper.make_tensor_value_info("a", TensorProto.FLOAT, [n, n])],
-        [helper.make_tensor_value_info("c", TensorProto.FLOAT, [n, n])],
-        initializer=[w, *consts],
+        f"{op.lower()}_{precision}",
+        [helper.make_tensor_value_info("x", TensorProto.FLOAT, in_shape)],
+        [helper.make_tensor_value_info("y", TensorProto.FLOAT, out_shape)],
+        initializer=consts,
     )
     return helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)])
 
 
-def _feeds(model: onnx.ModelProto, n: int) -> dict[str, np.ndarray]:
+def _feeds(model: onnx.ModelProto) -> dict[str, np.ndarray]:
+    """Random inputs of the model's declared shapes (dtype from the graph)."""
     rng = np.random.default_rng(0)
     dtype = {TensorProto.FLOAT: np.float32, TensorProto.FLOAT16: np.float16}
-    return {
-        i.name: rng.standard_normal((n, n)).astype(dtype[i.type.tensor_type.elem_type])
-        for i in model.graph.input
-    }
+    out = {}
+    for i in model.graph.input:
+        shape = [d.dim_value for d in i.type.tensor_type.shape.dim]
+        out[i.name] = rng.standard_normal(shape).astype(dtype[i.type.tensor_type.elem_type])
+    return out
 
 
 def ort_matmul_peak(n: int = 1024, precision: str = "fp32", threads: int = 2, repeats: int = 10) -> float:
@@ -78,9 +112,37 @@ def ort_matmul_peak(n: int = 1024, precision: str = "fp32", threads: int = 2, re
 
     model = matmul_model(n, precision)
     sess = create_session(model, intra_op_threads=threads, inter_op_threads=1)
-    feeds = _feeds(model, n)
+    feeds = _feeds(model)
     sec = _best_seconds(lambda: sess.run(None, feeds), repeats)
     return 2 * n**3 / sec / 1e9
+
+
+def ort_conv_peak(precision: str = "fp32", threads: int = 2, repeats: int = 10) -> float:
+    """GFLOP/s of conv_model on ONNX Runtime's CPU provider."""
+    from sparc.runtime.engine.backends.ort_sessions import create_session
+
+    model = conv_model(precision)
+    sess = create_session(model, intra_op_threads=threads, inter_op_threads=1)
+    feeds = _feeds(model)
+    return conv_flops() / _best_seconds(lambda: sess.run(None, feeds), repeats) / 1e9
+
+
+def openvino_conv_peak(precision: str = "fp32", threads: int = 2, repeats: int = 10) -> float:
+    """GFLOP/s of conv_model compiled by OpenVINO as the runtime compiles its graphs."""
+    model = conv_model("fp32" if precision == "bf16" else precision)
+    request = _openvino_request(model, precision, threads)
+    feeds = _feeds(model)
+    return conv_flops() / _best_seconds(lambda: request.infer(feeds), repeats) / 1e9
+
+
+def effective_peak(matmul: float | None, conv: float | None, flops: int, conv_part: int) -> float | None:
+    """The peak of a graph whose FLOPs are `conv_part` Conv and the rest MatMul-like: FLOPs over the
+    time each part takes at its own peak (the MatMul peak alone where no Conv peak was measured)."""
+    if not matmul or not flops:
+        return matmul
+    if not conv or not conv_part:
+        return matmul
+    return flops / (conv_part / conv + (flops - conv_part) / matmul)
 
 
 def openvino_matmul_peak(
@@ -88,17 +150,22 @@ def openvino_matmul_peak(
 ) -> float:
     """GFLOP/s of an n x n x n MatMul compiled by OpenVINO for the CPU as the runtime compiles its graphs
     (`runtime.openvino.compile_config`: fp32 = f32, bf16 = the bf16 hint, int8 = the QDQ graph)."""
+    model = matmul_model(n, "fp32" if precision == "bf16" else precision)
+    request, feeds = _openvino_request(model, precision, threads), _feeds(model)
+    sec = _best_seconds(lambda: request.infer(feeds), repeats)
+    return 2 * n**3 / sec / 1e9
+
+
+def _openvino_request(model: onnx.ModelProto, precision: str, threads: int):
+    """An infer request of `model` compiled for the CPU with the runtime's config of `precision`."""
     from sparc.runtime.engine.backends.openvino_graph import compile_config, import_openvino
 
     ov = import_openvino()
-    model = matmul_model(n, "fp32" if precision == "bf16" else precision)
     core = ov.Core()
     compiled = core.compile_model(
         core.read_model(model.SerializeToString()), "CPU", compile_config(precision, threads)
     )
-    request, feeds = compiled.create_infer_request(), _feeds(model, n)
-    sec = _best_seconds(lambda: request.infer(feeds), repeats)
-    return 2 * n**3 / sec / 1e9
+    return compiled.create_infer_request()
 
 
 def engines_of(describe: dict) -> list[tuple[str, str]]:

@@ -265,7 +265,8 @@ def markdown(doc: dict) -> str:
     mach, s = m["machine"], doc["settings"]
     loads = [x for r in doc["rows"] for x in r.get("load_average_1min", [])]
     peaks = ", ".join(
-        f"{p['engine']} {p['precision']} {p['device']} {_f(p['gflops'])} GFLOP/s (n={p['n']})"
+        f"{p['engine']} {p['precision']} {p['device']} {p.get('op', 'MatMul')} {_f(p['gflops'])} GFLOP/s "
+        + (f"(n={p['n']})" if p.get("op", "MatMul") == "MatMul" else f"(3x3, {next(iter(p['by_size']), '')})")
         for p in doc["peaks"]
     )
     cpu, bw = mach["cpu"], doc["bandwidth"]
@@ -287,7 +288,7 @@ def markdown(doc: dict) -> str:
         f"- frames: {s['frames']} per repeat of scene-0001 of a generated recording, first {s['warmup']} "
         f"of each repeat not measured, {s['repeats']} interleaved repeats; each configuration in its own process",
         f"- CPU class: {cpu['class']} (native beyond fp32: {', '.join(cpu['native']) or 'none'})",
-        f"- matmul peak: {peaks}",
+        f"- peaks (MatMul; 3x3 Conv, for a graph's Conv FLOPs): {peaks}",
         f"- memory bandwidth: {_f(bw['gbytes_s'], 1)} GB/s ({bw['method']}; {bw['threads']} threads, "
         f"{_f(bw['array_mb'])} MB arrays against a {_f(bw['cache_mb'])} MB last-level cache, best of "
         f"{bw['repeats']} passes: {', '.join(_f(x, 1) for x in bw['by_repeat'])})",
@@ -343,7 +344,8 @@ def markdown(doc: dict) -> str:
         "",
         "FLOPs and bytes moved (unfused upper bound) are counted from the ONNX graphs (a multiply-add is 2 "
         "FLOPs); achieved GFLOP/s = FLOPs / p50; the peak is the best matrix multiply of the same engine and "
-        "precision on this machine. Floor = max(compute floor: FLOPs / peak, memory floor: MB min / the "
+        "precision on this machine, mixed with its 3x3 Conv's rate for the graph's Conv FLOPs (FLOPs over "
+        "the time each part takes at its own peak). Floor = max(compute floor: FLOPs / peak, memory floor: MB min / the "
         "triad bandwidth), where MB min is the graph's inputs, outputs and weights once (no implementation "
         "moves less); x floor = p50 / floor. Unfused traffic: MB moved (every node's inputs and outputs) at "
         "the triad bandwidth.",

@@ -4,34 +4,41 @@ that engine and precision, and the limit (achieved FLOP/s against that peak)."""
 from __future__ import annotations
 
 from sparc.benchmarks import ladder, matrix, prepare
-from sparc.benchmarks.peak import TORCH_DTYPES
+from sparc.benchmarks.peak import TORCH_DTYPES, effective_peak
 from sparc.benchmarks.stats import aggregate, limit
 
 
 def merge_peaks(peaks: list[dict]) -> list[dict]:
-    """The best measurement per (engine, precision, device)."""
+    """The best measurement per (engine, precision, device, op)."""
     best: dict[tuple, dict] = {}
     for p in peaks:
-        key = (p["engine"], p["precision"], p["device"])
+        key = (p["engine"], p["precision"], p["device"], p.get("op", "MatMul"))
         if key not in best or p["gflops"] > best[key]["gflops"]:
-            best[key] = {k: p[k] for k in ("engine", "precision", "device", "gflops", "n", "by_size")}
+            kept = {k: p[k] for k in ("engine", "precision", "device", "gflops", "n", "by_size")}
+            best[key] = {**kept, "op": key[3]}
     return list(best.values())
 
 
-def peak_of(engine: str, precision: str, device: str, peaks: list[dict]) -> float | None:
+def peak_of(engine: str, precision: str, device: str, peaks: list[dict], op: str = "MatMul") -> float | None:
+    """The measured peak of `op` (MatMul, or Conv) on that engine, precision and device; None if not
+    measured (results from before Conv peaks have MatMul peaks only, without an "op")."""
     return next(
         (
             p["gflops"]
             for p in peaks
-            if (p["engine"], p["precision"], p["device"]) == (engine, precision, device)
+            if (p["engine"], p["precision"], p["device"], p.get("op", "MatMul"))
+            == (engine, precision, device, op)
         ),
         None,
     )
 
 
-def graph_peaks(c: matrix.BenchConfig, ran_as: dict[str, str], peaks: list[dict]) -> dict[str, float | None]:
-    """{graph: the matmul peak of the engine and precision it ran in} (torch: its dtype; ORT on CUDA:
-    the GPU's peak, measured by torch on the same device)."""
+def graph_peaks(
+    c: matrix.BenchConfig, ran_as: dict[str, str], peaks: list[dict], costs: dict[str, dict] | None = None
+) -> dict[str, float | None]:
+    """{graph: the peak of the engine and precision it ran in}: its MatMul peak, mixed with the Conv peak
+    by the graph's Conv FLOPs (`peak.effective_peak`; costs: graph_costs_of) where both were measured
+    (torch: its dtype; ORT on CUDA: the GPU's peak, measured by torch on the same device)."""
     if c.is_torch:
         return {g: peak_of("torch", TORCH_DTYPES[c.precision], c.device, peaks) for g in ran_as}
     if c.device == "cuda":  # fp32/fp16 graphs; no GPU peak measured for int8
@@ -39,7 +46,14 @@ def graph_peaks(c: matrix.BenchConfig, ran_as: dict[str, str], peaks: list[dict]
     out = {}
     for g, how in ran_as.items():
         engine, _, prec = how.partition("/")
-        out[g] = peak_of("onnxruntime" if engine == "ort" else engine, prec, "cpu", peaks)
+        engine = "onnxruntime" if engine == "ort" else engine
+        cost = (costs or {}).get(g, {})
+        out[g] = effective_peak(
+            peak_of(engine, prec, "cpu", peaks),
+            peak_of(engine, prec, "cpu", peaks, "Conv"),
+            cost.get("flops", 0),
+            cost.get("conv_flops", 0),
+        )
     return out
 
 
@@ -68,7 +82,7 @@ def make_row(
     c: matrix.BenchConfig = res["config"]
     agg = aggregate(res["repeats"])
     ran = ladder.ran_as(res["setup"]["describe"])
-    gpeaks = graph_peaks(c, ran, peaks)
+    gpeaks = graph_peaks(c, ran, peaks, graph_costs_of(ran, costs))
     known = [p for p in gpeaks.values() if p]
     frames_run = sum(r["frames_run"] for r in res["repeats"])
     return {

@@ -88,7 +88,12 @@ def _graph_costs(point: SweepPoint) -> dict[str, dict]:
 
 
 def cost_dict(cost: flops.GraphCost) -> dict:
-    return {"flops": int(cost.flops), "bytes_moved": int(cost.bytes_moved), "bytes_min": int(cost.bytes_min)}
+    return {
+        "flops": int(cost.flops),
+        "conv_flops": int(cost.by_op.get("Conv", 0)),  # the part a Conv peak applies to
+        "bytes_moved": int(cost.bytes_moved),
+        "bytes_min": int(cost.bytes_min),
+    }
 
 
 def _run_axis(points: list[SweepPoint], rounds: int, logs: Path, log) -> dict[str, dict]:

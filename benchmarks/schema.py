@@ -1,7 +1,7 @@
 """The results JSON's schema (`SCHEMA_ID`) and its checker.
 
 One document with "meta" (machine, CPU flags and class, versions, git commit, date, command, load),
-"settings" (with "configurations": the planned list, timed or not), "peaks" (matrix multiply per engine
+"settings" (with "configurations": the planned list, timed or not), "peaks" (matrix multiply, and 3x3 Conv as "op", per engine
 and precision), "bandwidth" (the triad), "exports", "rows" (one per timed configuration; every statistic
 a number; its "validation" verdict, "ran_as" per graph, "limit" with each graph's floor and x floor,
 "frame_floor", "compile" for torch.compile rows, and "accuracy": NDS/mAP/AMOTA or null), "failed"

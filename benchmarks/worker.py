@@ -245,12 +245,33 @@ class Worker:
         if c["backend"] == "torch":
             dtype = pk.TORCH_DTYPES[c["precision"]]
             best = pk.best_peak(pk.torch_matmul_peak, dtype=dtype, threads=threads, device=c["device"])
-            return {"peaks": [{"engine": "torch", "precision": dtype, "device": c["device"], **best}]}
+            return {
+                "peaks": [
+                    {"engine": "torch", "precision": dtype, "device": c["device"], "op": "MatMul", **best}
+                ]
+            }
         out = []  # the CPU's peaks (in GPU mode the GPU's peak comes from the torch worker)
         for engine, precision in sorted(set(pk.engines_of(self.detector.describe()))):
-            fn = pk.ort_matmul_peak if engine == "onnxruntime" else pk.openvino_matmul_peak
-            best = pk.best_peak(fn, precision=precision, threads=threads)
-            out.append({"engine": engine, "precision": precision, "device": "cpu", **best})
+            ort = engine == "onnxruntime"
+            best = pk.best_peak(
+                pk.ort_matmul_peak if ort else pk.openvino_matmul_peak, precision=precision, threads=threads
+            )
+            out.append({"engine": engine, "precision": precision, "device": "cpu", "op": "MatMul", **best})
+            if precision in ("fp32", "int8", "bf16"):  # the precisions an exported Conv runs in
+                conv = (pk.ort_conv_peak if ort else pk.openvino_conv_peak)(
+                    precision=precision, threads=threads
+                )
+                shape = {"n": pk.CONV_SHAPE[0], "by_size": {"x".join(map(str, pk.CONV_SHAPE)): conv}}
+                out.append(
+                    {
+                        "engine": engine,
+                        "precision": precision,
+                        "device": "cpu",
+                        "op": "Conv",
+                        "gflops": conv,
+                        **shape,
+                    }
+                )
         return {"peaks": out}
 
     def handle(self, cmd: dict) -> dict:

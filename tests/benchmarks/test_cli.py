@@ -76,6 +76,14 @@ def test_repeats_are_interleaved_across_configurations(bench_run):
     assert all(a[1] <= b[0] for a, b in zip(windows, windows[1:]))  # one configuration at a time
 
 
+def test_every_engine_has_a_matmul_and_a_conv_peak(bench_run):
+    peaks = _ok(bench_run)["peaks"]
+    cpu = {(p["engine"], p["precision"]) for p in peaks if p["engine"] != "torch"}
+    assert cpu and {(p["engine"], p["precision"], p["op"]) for p in peaks if p["engine"] != "torch"} == {
+        (e, pr, op) for e, pr in cpu for op in ("MatMul", "Conv")
+    }
+
+
 def test_limit_has_flops_and_fraction_of_peak_for_every_graph(bench_run):
     for r in _ok(bench_run)["rows"]:
         assert set(r["limit"]) == {"camera_backbone", "radar_encoder", "fusion_decoder"}

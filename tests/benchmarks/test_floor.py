@@ -63,3 +63,31 @@ def test_frame_floor_sums_graph_floors_and_measured_preprocessing():
     assert ff["floor_ms"] == pytest.approx(320.0)
     assert ff["x_floor"] == pytest.approx(620.0 / 320.0)
     assert ff["x_floor_wall"] == pytest.approx(310.0 / 320.0)
+
+
+def test_a_graphs_peak_mixes_in_the_conv_peak_by_its_conv_flops():
+    from sparc.benchmarks.matrix import BenchConfig
+    from sparc.benchmarks.rows import graph_peaks
+
+    peaks = [
+        {"engine": "openvino", "precision": "int8", "device": "cpu", "op": "MatMul", "gflops": 160.0},
+        {"engine": "openvino", "precision": "int8", "device": "cpu", "op": "Conv", "gflops": 320.0},
+    ]
+    costs = {"camera_backbone": {"flops": 100, "conv_flops": 100}, "fusion_decoder": {"flops": 100}}
+    c = BenchConfig("tiny", "openvino", "int8", "sequential")
+    got = graph_peaks(
+        c, {"camera_backbone": "openvino/int8", "fusion_decoder": "openvino/int8"}, peaks, costs
+    )
+    assert got == {"camera_backbone": 320.0, "fusion_decoder": 160.0}
+
+
+def test_merged_peaks_keep_the_best_of_each_op_apart():
+    from sparc.benchmarks.rows import merge_peaks
+
+    def peak(op, gflops):
+        return {"engine": "onnxruntime", "precision": "int8", "device": "cpu", "op": op, "gflops": gflops}
+
+    got = merge_peaks(
+        [{**p, "n": 1, "by_size": {}} for p in (peak("MatMul", 1.0), peak("Conv", 3.0), peak("Conv", 2.0))]
+    )
+    assert sorted((p["op"], p["gflops"]) for p in got) == [("Conv", 3.0), ("MatMul", 1.0)]
