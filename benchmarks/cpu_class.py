@@ -17,10 +17,12 @@ from __future__ import annotations
 from collections.abc import Iterable
 from dataclasses import dataclass
 
+from sparc.runtime.engine.backends.base import NATIVE_BF16_FLAGS
+
 AMX_FLAGS = frozenset({"amx_bf16", "amx_int8"})
 # The precisions beyond fp32 that have native matrix kernels, and the flags that give them.
 NATIVE_FLAGS = {
-    "bf16": frozenset({"amx_bf16", "avx512_bf16"}),
+    "bf16": NATIVE_BF16_FLAGS,
     "int8": frozenset({"amx_int8", "avx512_vnni", "avx_vnni"}),
 }
 

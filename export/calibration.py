@@ -193,7 +193,8 @@ def _tensor_bytes(info: onnx.ValueInfoProto, unknown: float) -> float:
         return unknown
     if any(not d.HasField("dim_value") for d in dims):
         return unknown
-    return 4.0 * math.prod(d.dim_value for d in dims)
+    itemsize = 2 if info.type.tensor_type.elem_type == onnx.TensorProto.FLOAT16 else 4
+    return float(itemsize * math.prod(d.dim_value for d in dims))
 
 
 def _augmented_session(model: onnx.ModelProto, names: list[str]):

@@ -10,6 +10,7 @@ a frame uses.
 
 from __future__ import annotations
 
+import functools
 from abc import ABC, abstractmethod
 
 import numpy as np
@@ -86,11 +87,15 @@ def best_candidates(manifest, graph: str, precisions, graph_precision=None) -> l
     return out
 
 
+NATIVE_BF16_FLAGS = frozenset({"amx_bf16", "avx512_bf16"})  # CPU flags of bf16 dot products
+
+
+@functools.cache
 def native_bf16() -> bool:
-    """Whether this CPU has bf16 dot products (AVX512-BF16 or AMX-BF16, from /proc/cpuinfo)."""
+    """Whether this CPU has bf16 dot products (NATIVE_BF16_FLAGS, from /proc/cpuinfo; read once)."""
     from sparc.runtime.engine.backends.native.build import cpu_flags
 
-    return bool({"avx512_bf16", "amx_bf16"} & set(cpu_flags()))
+    return bool(NATIVE_BF16_FLAGS & set(cpu_flags()))
 
 
 def int8_quantised(manifest, graph: str) -> bool:
