@@ -196,13 +196,17 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--scaling-variant", default="small", choices=sorted(PRESETS))
     sc.add_argument(
         "--points",
-        nargs="+",
+        nargs="*",
         type=int,
         default=list(scaling.DEFAULT_POINTS),
-        help="radar slot counts P (every slot valid)",
+        help="radar slot counts P (every slot valid); the flag alone: no points axis",
     )
     sc.add_argument(
-        "--queries", nargs="+", type=int, default=list(scaling.DEFAULT_QUERIES), help="query counts"
+        "--queries",
+        nargs="*",
+        type=int,
+        default=list(scaling.DEFAULT_QUERIES),
+        help="query counts; the flag alone: no queries axis",
     )
     sc.add_argument(
         "--query-sweep-points", type=int, default=1200, help="valid radar points in the query sweep"

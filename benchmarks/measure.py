@@ -122,9 +122,10 @@ def run_variant(
         if args.accuracy:
             files, fails = accuracy_pass(alive, Path(args.out), args.track, log)
             failed += fails
-        for label, w in alive.items():
+        for label, w in alive.items():  # each peak once: a worker skips what an earlier one measured
+            have = [[p["engine"], p["precision"], p["device"], p["op"]] for p in peaks]
             try:
-                peaks += w.call({"op": "peak"})["peaks"]
+                peaks += w.call({"op": "peak", "have": have})["peaks"]
             except WorkerError as e:
                 log(f"  peak of {label} failed: {e}")
     finally:

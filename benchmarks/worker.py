@@ -20,8 +20,9 @@ and "error_type", the exception's class name). Commands:
 - `{"op": "accuracy", "results": PATH, "tracks": PATH | null}`: every frame of the recording split
   through `Detector.run` (a fresh memory, untimed), the detections written to PATH as a nuScenes
   submission (`ResultsWriter`, as sparc-run writes them) and, with tracking, the tracks to "tracks";
-- `{"op": "peak"}`: the matrix-multiply peaks of the engines and precisions this configuration's graphs
-  run in (GFLOP/s), as {"peaks": [...]};
+- `{"op": "peak", "have": [[engine, precision, device, op], ...]}`: the MatMul and 3x3 Conv peaks of the
+  engines and precisions this configuration's graphs run in (GFLOP/s), as {"peaks": [...]}, less those
+  in "have" (measured by an earlier worker of the run);
 - `{"op": "quit"}`.
 """
 
@@ -235,15 +236,19 @@ class Worker:
         frame["prev_exists"] = np.zeros(1, np.float32)
         return frame
 
-    def peak(self) -> dict:
-        """{"peaks": [{"engine", "precision", "device", "gflops", "n", "by_size"}]}: one per engine and
-        precision this configuration's graphs run in (OpenVINO `best` may mix several)."""
+    def peak(self, have: list[list[str]] = ()) -> dict:
+        """{"peaks": [{"engine", "precision", "device", "op", "gflops", "n", "by_size"}]}: one per engine,
+        precision and op (MatMul; Conv where an exported Conv runs in that precision) this
+        configuration's graphs run in (OpenVINO `best` may mix several), less the (engine, precision,
+        device, op) keys in `have` (another worker of the run measured them already)."""
         from sparc.benchmarks import peak as pk
         from sparc.runtime.engine.execution import cpu_cores
 
-        c, threads = self.config, cpu_cores()
+        c, threads, known = self.config, cpu_cores(), {tuple(k) for k in have}
         if c["backend"] == "torch":
             dtype = pk.TORCH_DTYPES[c["precision"]]
+            if ("torch", dtype, c["device"], "MatMul") in known:
+                return {"peaks": []}
             best = pk.best_peak(pk.torch_matmul_peak, dtype=dtype, threads=threads, device=c["device"])
             return {
                 "peaks": [
@@ -252,26 +257,7 @@ class Worker:
             }
         out = []  # the CPU's peaks (in GPU mode the GPU's peak comes from the torch worker)
         for engine, precision in sorted(set(pk.engines_of(self.detector.describe()))):
-            ort = engine == "onnxruntime"
-            best = pk.best_peak(
-                pk.ort_matmul_peak if ort else pk.openvino_matmul_peak, precision=precision, threads=threads
-            )
-            out.append({"engine": engine, "precision": precision, "device": "cpu", "op": "MatMul", **best})
-            if precision in ("fp32", "int8", "bf16"):  # the precisions an exported Conv runs in
-                conv = (pk.ort_conv_peak if ort else pk.openvino_conv_peak)(
-                    precision=precision, threads=threads
-                )
-                shape = {"n": pk.CONV_SHAPE[0], "by_size": {"x".join(map(str, pk.CONV_SHAPE)): conv}}
-                out.append(
-                    {
-                        "engine": engine,
-                        "precision": precision,
-                        "device": "cpu",
-                        "op": "Conv",
-                        "gflops": conv,
-                        **shape,
-                    }
-                )
+            out += [p for p in _cpu_peaks(engine, precision, threads, known) if p is not None]
         return {"peaks": out}
 
     def handle(self, cmd: dict) -> dict:
@@ -285,8 +271,26 @@ class Worker:
         if op == "accuracy":
             return self.accuracy(cmd["results"], cmd.get("tracks"))
         if op == "peak":
-            return self.peak()
+            return self.peak(cmd.get("have", []))
         raise ValueError(f"unknown op {op!r}")
+
+
+def _cpu_peaks(engine: str, precision: str, threads: int, known: set[tuple]) -> list[dict | None]:
+    """The MatMul and (for the precisions an exported Conv runs in) 3x3 Conv peaks of one CPU engine and
+    precision, None for a key in `known` or a Conv peak the precision has none of."""
+    from sparc.benchmarks import peak as pk
+
+    ort = engine == "onnxruntime"
+    base = {"engine": engine, "precision": precision, "device": "cpu"}
+    matmul = conv = None
+    if (engine, precision, "cpu", "MatMul") not in known:
+        fn = pk.ort_matmul_peak if ort else pk.openvino_matmul_peak
+        matmul = {**base, "op": "MatMul", **pk.best_peak(fn, precision=precision, threads=threads)}
+    if precision in ("fp32", "int8", "bf16") and (engine, precision, "cpu", "Conv") not in known:
+        gflops = (pk.ort_conv_peak if ort else pk.openvino_conv_peak)(precision=precision, threads=threads)
+        size = "x".join(map(str, pk.CONV_SHAPE))
+        conv = {**base, "op": "Conv", "gflops": gflops, "n": pk.CONV_SHAPE[0], "by_size": {size: gflops}}
+    return [matmul, conv]
 
 
 def reply(doc: dict) -> None:

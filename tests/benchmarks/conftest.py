@@ -3,8 +3,8 @@
 Checkpoint, quick (graph-only) exports, sweep exports and the recording are cached in pytest's cache under
 a key of the model/exporter sources (prepare.source_key), so a re-run with unchanged code only measures.
 The run itself is small: 3 configurations (4 with OpenVINO installed) x 2 repeats of 2 frames, an
-untimed accuracy pass of each over the 3-frame recording, and a sweep of 2 points per axis (one of each
-is the base export, so one extra export per axis).
+untimed accuracy pass of each over the 3-frame recording, and a sweep of 2 radar point counts (one is
+the base export, so one extra export; no queries axis).
 """
 
 from __future__ import annotations
@@ -43,9 +43,7 @@ BENCH_ARGS = (
     "--points",
     "256",
     "1024",
-    "--queries",
-    "20",
-    "40",
+    "--queries",  # no queries axis: its sweep export is the same path as the points axis's (20 s)
     "--scaling-rounds",
     "1",
 )

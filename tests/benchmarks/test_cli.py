@@ -118,12 +118,15 @@ def test_ratios_compare_ort_with_torch_and_schedules(bench_run):
     assert {"ORT vs torch eager", "best ORT vs best torch", "pipelined vs sequential"} <= names
 
 
-def test_scaling_sweeps_both_axes_with_exponents(bench_run):
+def test_scaling_sweeps_the_points_axis_with_exponents(bench_run):
     sc = _ok(bench_run)["scaling"]
     assert [row["size"] for row in sc["axes"]["points"]["rows"]] == [256, 1024]
-    assert [row["size"] for row in sc["axes"]["queries"]["rows"]] == [20, 40]
     assert set(sc["axes"]["points"]["exponents"]) == {"radar_encoder", "fusion_decoder"}
-    assert math.isfinite(sc["axes"]["queries"]["exponents"]["fusion_decoder"]["flops"])
+    assert math.isfinite(sc["axes"]["points"]["exponents"]["fusion_decoder"]["flops"])
+
+
+def test_an_axis_given_no_sizes_is_not_swept(bench_run):
+    assert list(_ok(bench_run)["scaling"]["axes"]) == ["points"]
 
 
 def test_metadata_names_machine_versions_commit_and_command(bench_run):

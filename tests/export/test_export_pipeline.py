@@ -8,7 +8,6 @@ import onnxruntime as ort
 import pytest
 import torch
 
-from sparc.checkpoint import save_model
 from sparc.config import reduced_config
 from sparc.export import ops as xo
 from sparc.export.chains import run_chain
@@ -23,22 +22,26 @@ from sparc.spec import COUNTER_OUTPUTS, GRAPH_NAMES, VIEWS_DROPPED, graph_specs
 from sparc.spec import DEFAULT_PRECISIONS as PRECISIONS
 from sparc.synth.frames import synthetic_frames
 
+from .conftest import reuse_fp32_graphs
+
 torch.set_num_threads(2)
-CONSOLE: list[str] = []  # what the module's export printed
 
 
 @pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    torch.manual_seed(0)
-    model = build_model(reduced_config("tiny", num_decoder_layers=2))
-    return save_model(tmp_path_factory.mktemp("ckpt") / "tiny.pt", model)
+def checkpoint(shared_checkpoint):
+    return shared_checkpoint
 
 
 @pytest.fixture(scope="module")
-def export(checkpoint, tmp_path_factory):
-    out = tmp_path_factory.mktemp("export") / "tiny"
-    code = run(ExportOptions(checkpoint=str(checkpoint), out_dir=str(out)), log=CONSOLE.append)
-    return code, out
+def export(shared_export):
+    """(exit code, export folder) of the shared default export (conftest.py)."""
+    return shared_export[:2]
+
+
+@pytest.fixture(scope="module")
+def console(shared_export) -> list[str]:
+    """What that export printed."""
+    return shared_export[2]
 
 
 def _session(path):
@@ -220,18 +223,18 @@ def test_existing_export_is_not_overwritten_without_force(export, checkpoint, ca
     json.loads(before)
 
 
-def test_console_shows_one_summary_row_per_graph_and_precision(export):
-    text = "\n".join(CONSOLE)
+def test_console_shows_one_summary_row_per_graph_and_precision(console):
+    text = "\n".join(console)
     for graph in GRAPH_NAMES:
         assert sum(line.lstrip().startswith(graph) for line in text.splitlines()) == len(PRECISIONS)
 
 
-def test_console_ends_validation_with_the_verdict_line(export):
-    assert any(line.startswith("validation PASSED") for line in CONSOLE)
+def test_console_ends_validation_with_the_verdict_line(console):
+    assert any(line.startswith("validation PASSED") for line in console)
 
 
-def test_console_has_no_per_output_rows_without_verbose(export):
-    text = "\n".join(CONSOLE)
+def test_console_has_no_per_output_rows_without_verbose(console):
+    text = "\n".join(console)
     assert "Validating" not in text and "(not gating)" not in text and "max rel" not in text
 
 
@@ -322,7 +325,7 @@ def test_a_manifest_without_failed_precisions_loads(export, tmp_path):
 
 
 @pytest.mark.slow
-def test_a_failed_fp16_rung_leaves_fp32_published_and_says_why(checkpoint, tmp_path, monkeypatch):
+def test_a_failed_fp16_rung_leaves_fp32_published_and_says_why(checkpoint, export, tmp_path, monkeypatch):
     import sparc.export.tolerance as tolerance
     from sparc.export.publish import EXIT_PARTIAL
 
@@ -331,7 +334,8 @@ def test_a_failed_fp16_rung_leaves_fp32_published_and_says_why(checkpoint, tmp_p
         tolerance.DETECTION_TOLERANCES, "fp16", {"matched": 1.0, "centre_m_p95": 1e-12, "score_p99": 1e-12}
     )
     out, console = tmp_path / "exp", []
-    code = run(ExportOptions(checkpoint=str(checkpoint), out_dir=str(out)), log=console.append)
+    with reuse_fp32_graphs(export[1]):
+        code = run(ExportOptions(checkpoint=str(checkpoint), out_dir=str(out)), log=console.append)
     assert code == EXIT_PARTIAL
     m = Manifest.load(out)
     m.verify_files()

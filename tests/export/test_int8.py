@@ -6,7 +6,6 @@ import pytest
 import torch
 
 from sparc.checkpoint import save_model
-from sparc.config import reduced_config
 from sparc.export import int8 as xi
 from sparc.export.calibration import activation_ranges
 from sparc.export.frames import recording_frames
@@ -19,6 +18,8 @@ from sparc.runtime.engine.backends import ort_sessions
 from sparc.runtime.engine.manifest import Manifest
 from sparc.train import qat
 
+from .conftest import reuse_fp32_graphs
+
 torch.set_num_threads(2)
 LOG: list[str] = []  # what the export printed
 METHODS = ("MinMax", "Entropy")  # two of the four, to keep the fixture cheap
@@ -28,13 +29,12 @@ SCENES, FRAMES = 2, 3
 
 
 @pytest.fixture(scope="module")
-def export(tmp_path_factory):
+def export(shared_checkpoint, shared_export, tmp_path_factory):
+    from sparc.checkpoint import load_model
     from sparc.export.frames import generated_format
     from sparc.synth import make_recording
 
-    torch.manual_seed(0)
-    model = build_model(reduced_config("tiny", num_decoder_layers=2))
-    ckpt = save_model(tmp_path_factory.mktemp("ckpt") / "tiny.pt", model)
+    model, ckpt = load_model(shared_checkpoint), shared_checkpoint
     out = tmp_path_factory.mktemp("export") / "tiny"
     rec = tmp_path_factory.mktemp("recording")
     make_recording(rec, scenes=SCENES, frames=FRAMES, seed=0, format=generated_format(model.cfg))
@@ -49,7 +49,8 @@ def export(tmp_path_factory):
         calibration_frames=SCENES,
         calibration_methods=METHODS,
     )
-    code = run(opts, log=LOG.append)
+    with reuse_fp32_graphs(shared_export[1]):  # the same checkpoint's FP32 graphs, not traced again
+        code = run(opts, log=LOG.append)
     return code, out, model.cfg, rec
 
 
