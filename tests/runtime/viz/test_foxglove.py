@@ -290,7 +290,9 @@ def test_a_client_that_stops_reading_does_not_stall_the_run(dummy_export, small_
         config = FoxgloveConfig(port=0, backlog=2, linger_s=0)
         with FoxgloveSink(config, det.config.camera_names) as sink:
             url = f"ws://127.0.0.1:{sink.port}"
-            with websockets_sync.connect(url, subprotocols=[SUBPROTOCOL], max_size=None) as ws:
+            # close_timeout: the client closes a socket it left unread; not the run's time to wait
+            stalled = websockets_sync.connect(url, subprotocols=[SUBPROTOCOL], max_size=None, close_timeout=1)
+            with stalled as ws:
                 ws.recv(timeout=10)  # serverInfo
                 advertise = json.loads(ws.recv(timeout=10))
                 subs = [{"id": i + 1, "channelId": ch["id"]} for i, ch in enumerate(advertise["channels"])]
