@@ -131,6 +131,9 @@ def _openvino(precision: str, export) -> Verdict:
         return Verdict(
             NOT_VALIDATED, f"not validated on OpenVINO {precision} (sparc-export --backends openvino)"
         )
+    unchecked = [f"{g}: {r['worst']}" for g, r in mine.items() if r["passed"] is None]
+    if unchecked:  # e.g. bf16 exported on a CPU without native bf16
+        return Verdict(NOT_VALIDATED, f"OpenVINO {precision}: " + "; ".join(unchecked[:1]))
     bad = [f"{g}: {r['worst']}" for g, r in mine.items() if not r["passed"]]
     if bad:
         return Verdict(FAILED, f"OpenVINO {precision} failed validation: " + "; ".join(bad))

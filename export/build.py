@@ -14,6 +14,7 @@ from sparc.export.fp16 import chain_judge, choose_fp32_nodes
 from sparc.export.graphs import check_model, export_graph
 from sparc.export.options import ExportOptions, log_line
 from sparc.export.precision import convert_to_fp16, kept_nodes_report
+from sparc.runtime.procstats import peak_rss_mb
 from sparc.spec import GRAPH_NAMES, check_radar_buckets, default_radar_buckets, graph_specs
 
 
@@ -131,8 +132,8 @@ def export_int8(
         quantised = sum(n.op_type == "DequantizeLinear" for n in m8.graph.node)
         log(
             f"      {quantised} DequantizeLinear, {len(keep)} nodes kept FP32, calibrated on "
-            f"{calibration.frames} frames, {time.perf_counter() - start:.1f} s; checker and shape "
-            f"inference passed"
+            f"{calibration.frames} frames, {time.perf_counter() - start:.1f} s, peak RSS so far "
+            f"{peak_rss_mb():.0f} MB; checker and shape inference passed"
         )
     scheme = {**asdict(SCHEME), "format": "QDQ", "selection": "sparc.export.int8.qdq_nodes"}
     return {"kept": kept, "decisions": decisions, "calibration": calibration.description, "scheme": scheme}

@@ -5,6 +5,10 @@ the export's own metrics and tolerances (`compare_chains`): fp32 against the "fp
 the reduced-precision ("fp16") set. The per-(graph, precision) verdict, the worst output and the
 median time per call go into the manifest (`backend_validation.openvino`), where `--precision best`
 reads them. A failure does not fail the export: the runtime runs that graph elsewhere and says so.
+
+On a CPU without native bf16 (`native_bf16`: no AVX512-BF16 or AMX) OpenVINO computes the bf16 hint in
+f32, so a bf16 run there would only repeat the f32 one: bf16 is recorded as not validated ("passed":
+None, the reason in "worst"), never as a pass, and `best` does not pick it from this export.
 """
 
 from __future__ import annotations
@@ -12,9 +16,25 @@ from __future__ import annotations
 import numpy as np
 
 from sparc.export.validate import compare_chains, run_isolated
+from sparc.runtime.engine.backends import base
 from sparc.spec import GRAPH_NAMES
 
 JUDGE = {"fp32": "fp32", "bf16": "fp16", "int8": "int8"}  # TOLERANCES set per OpenVINO precision
+EMULATED_BF16 = (
+    "this CPU has no native bf16 (AVX512-BF16 or AMX), so OpenVINO computes the bf16 hint in f32 and a "
+    "bf16 check would only repeat the f32 one; export on such a CPU to validate bf16"
+)
+
+
+def not_validated(why: str, tolerance: str) -> dict:
+    """The record of a (graph, precision) the export did not check: never a candidate for `best`."""
+    return {
+        "passed": None,
+        "ms": None,
+        "worst": f"not validated: {why}",
+        "tolerance": tolerance,
+        "checks": [],
+    }
 
 
 def validate_openvino(
@@ -27,6 +47,11 @@ def validate_openvino(
     records: dict[str, dict] = {g: {} for g in GRAPH_NAMES}
     for prec in OV_PRECISIONS:
         if prec == "int8" and not int8_paths:
+            continue
+        if prec == "bf16" and not base.native_bf16():
+            log(f"openvino bf16 not validated: {EMULATED_BF16}")
+            for g in GRAPH_NAMES:
+                records[g][prec] = not_validated(EMULATED_BF16, JUDGE[prec])
             continue
         timings: dict[str, list[float]] = {}
         runner = validation_runner(int8_paths if prec == "int8" else paths, prec, threads, timings)

@@ -21,8 +21,9 @@ Schema (format "sparc-export", format_version 1)::
                                            "fusion_decoder": {...}}, "512": {...}}}   # optional
       },
       "validation": {...},   # the exporter's parity report (free-form, see sparc.export.validate)
-      "backend_validation": {"openvino": {graph: {"fp32" | "bf16" | "int8": {"passed": bool, "ms": float,
-                             "worst": str, "checks": [...]}}},   # optional: sparc-export --backends
+      "backend_validation": {"openvino": {graph: {"fp32" | "bf16" | "int8": {"passed": bool | None, "ms":
+                             float | None, "worst": str, "checks": [...]}}},  # optional: --backends
+                             # openvino; passed None: not validated (bf16 on a CPU without native bf16)
                              "ort": {graph: {precision: {"passed", "ms", "worst"}}}},  # CPU, each chain
       "accuracy": {"passed": bool, "split": str, "frames": int, "rows": [{"backend", "precision", "NDS",
                    "mAP", "dNDS", "tolerance", "passed", "per_class_AP", ...}]},  # labelled --validate-data

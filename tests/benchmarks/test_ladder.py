@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from sparc.benchmarks.ladder import FAILED, NOT_EXPORTED, verdict
+from sparc.benchmarks.ladder import FAILED, NOT_EXPORTED, NOT_VALIDATED, verdict
 from sparc.benchmarks.matrix import LADDER, build_matrix
 from sparc.benchmarks.measure import not_timed
 from sparc.benchmarks.prepare import VALIDATED, ExportInfo, failed_precisions
@@ -99,3 +99,12 @@ def test_nds_column_equals_runtime_metrics_on_the_same_results(bench_run):
         acc = row["accuracy"]
         m = evaluate(acc["results"], gt)
         assert (acc["NDS"], acc["mAP"]) == pytest.approx((m.nds, m.mean_ap), abs=1e-12), row["label"]
+
+
+def test_a_rung_the_export_could_not_check_is_not_validated_not_failed():
+    ov = _ov({})
+    for g in GRAPH_NAMES:
+        ov[g]["bf16"] = {"passed": None, "worst": "not validated: no native bf16", "ms": None}
+    (c,) = [c for c in build_matrix(["tiny"], ["openvino"], ["bf16"], ["sequential"])]
+    v = verdict(c, _export(("fp32",), ov=ov))
+    assert v.status == NOT_VALIDATED and "no native bf16" in v.detail

@@ -54,3 +54,20 @@ def test_exported_yaw_is_torch_atan2_on_openvino_on_this_cpu():
     got = compiled({"code": code.numpy()})[compiled.outputs[0]]
     want = torch.atan2(code[:, 0:1], code[:, 1:2]).numpy()
     assert float(np.abs(got - want).max()) <= 4.8e-7
+
+
+def test_bf16_on_a_cpu_without_native_bf16_is_recorded_not_validated_and_not_run(monkeypatch):
+    import sparc.runtime.engine.backends.openvino as backend
+    from sparc.export.openvino import validate_openvino
+    from sparc.spec import GRAPH_NAMES
+
+    def never(*args, **kwargs):
+        raise AssertionError("a bf16 run on a CPU that computes it in f32")
+
+    monkeypatch.setattr("sparc.runtime.engine.backends.base.native_bf16", lambda: False)
+    monkeypatch.setattr(backend, "OV_PRECISIONS", ("bf16",))
+    monkeypatch.setattr(backend, "validation_runner", never)
+    printed = []
+    records = validate_openvino(None, {}, [], None, log=printed.append)
+    assert {g: r["bf16"]["passed"] for g, r in records.items()} == dict.fromkeys(GRAPH_NAMES, None)
+    assert "native bf16" in records["fusion_decoder"]["bf16"]["worst"] and len(printed) == 1

@@ -100,7 +100,11 @@ def plan(manifest, precision: str, budget: ThreadBudget | None = None) -> dict[s
             out[g] = {"runner": "openvino", "precision": precision, "reason": "not validated on OpenVINO"}
             continue
         fastest = fastest_passed(rec, best_candidates(manifest, g, rec, GRAPH_PRECISION))
-        if rec.get(precision, {}).get("passed", True):
+        mine = rec.get(precision, {})
+        if mine.get("passed") is None:  # no record, or a precision the export could not check
+            why = mine.get("worst", f"the export did not run OpenVINO {precision}")
+            out[g] = {"runner": "openvino", "precision": precision, "reason": f"requested; {why}"}
+        elif mine["passed"]:
             out[g] = {"runner": "openvino", "precision": precision, "reason": "requested, validated"}
         elif fastest:
             why = f"fastest that passed ({precision} failed)"

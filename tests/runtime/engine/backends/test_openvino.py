@@ -150,6 +150,18 @@ def test_best_never_picks_bf16_on_a_cpu_without_native_bf16(tiny_export, tmp_pat
     assert set(got.values()) == {"fp32"}
 
 
+def test_a_precision_the_export_could_not_check_runs_only_when_asked_for(tiny_export, tmp_path, monkeypatch):
+    from sparc.runtime.engine.backends.openvino import plan
+
+    monkeypatch.setattr("sparc.runtime.engine.backends.base.native_bf16", lambda: True)
+    unchecked = {"passed": None, "ms": None, "worst": "not validated: no native bf16 on the export's CPU"}
+    records = {g: {"fp32": _rec(True, 400.0), "bf16": dict(unchecked)} for g in RECORDS}
+    m = _with_records(tiny_export, tmp_path, records)
+    assert {s["precision"] for s in plan(m, "best").values()} == {"fp32"}
+    asked = plan(m, "bf16")["fusion_decoder"]
+    assert asked["precision"] == "bf16" and "no native bf16 on the export's CPU" in asked["reason"]
+
+
 def test_explicit_precision_that_failed_uses_the_one_that_passed(tiny_export, tmp_path):
     m = _with_records(tiny_export, tmp_path, RECORDS)
     plan = make_backend("openvino", m, "bf16").plan
