@@ -66,7 +66,7 @@ class ExecutionOptions:
         "fp32",
         "ort: which exported graphs (fp32, fp16, int8); torch: fp32, fp16; openvino: fp32 or bf16 execution "
         "of the fp32 graphs, or the int8 graphs; best: per graph the fastest configuration that passed "
-        "validation, timed on this CPU (the export's times; re-timed at start on another CPU): --backend "
+        "validation, timed on this CPU (a warm-up at the first run on a machine, cached): --backend "
         "restricts the engines, ort to ONNX Runtime's precisions, openvino to OpenVINO's and ONNX "
         "Runtime's (the report says which graph ran where)",
         choices=PRECISIONS,

@@ -5,9 +5,9 @@ The candidates of a graph are the export's passing records (`Manifest.backend_va
 CPU's from the validation chains, OpenVINO's from `sparc-export --backends openvino`), restricted to the
 runners the backend may use (`RUNNERS`): `--backend ort` runs ONNX Runtime only (the edge path needs
 no OpenVINO); `--backend openvino` runs OpenVINO and ONNX Runtime, whichever is faster per graph (the
-OpenVINO backend already ran a graph OpenVINO failed in ONNX Runtime). Their times are the export's,
-measured on the export machine (`Manifest.export_cpu`); on another CPU (or an export that does not
-name its CPU) the warm-up re-times every candidate on the stored check frame (`backends/warmup.py`).
+OpenVINO backend already ran a graph OpenVINO failed in ONNX Runtime). The warm-up times every
+candidate of a graph with more than one on the stored check frame, on this CPU, once (cached;
+`backends/warmup.py`); the export's times stand only where it cannot (an export without check frames).
 
 `choose` per runner keeps fp32 unless another precision is BEST_MARGIN faster (`fastest_passed`: one
 validation run's timing is noisy, and fp32 keeps what the time does not show), then takes the fastest

@@ -1,9 +1,11 @@
 """The warm-up at run start: graphs timed on this CPU, for `--precision best` and `--schedule auto`.
 
-- `best` on another CPU than the export's (`Manifest.export_cpu`, model name and ISA flags as
-  `openvino_check.cpu_id` sees them; or an export that does not record its CPU): each passing
-  candidate of a graph with more than one is timed on the export's stored check frame (`best_measure`),
-  so the choice is this CPU's (`choice.best_plan`).
+- `best`: each passing candidate of a graph with more than one is timed on the export's stored check
+  frame (`best_measure`), so the choice is this CPU's, from times taken one after another
+  (`choice.best_plan`). The export's own times are not enough even on the export's CPU: they are taken
+  minutes apart during validation, under whatever else the machine ran (measured on the AVX2 EPYC, an
+  export beside other jobs timed OpenVINO's decoder at 873 ms and ONNX Runtime's at 682, and `best`
+  took ONNX Runtime's; run alone they take 230 and 383 ms).
 - `auto` (autoschedule.py): each planned graph timed at 1 thread and at every core, the schedule chosen
   from that thread scaling for the run's objective (`schedules.choose_schedule`).
 
@@ -62,11 +64,6 @@ def time_call(run, feeds: dict[str, np.ndarray], runs: int = WARMUP_RUNS) -> flo
         run(feeds)
         times.append((time.perf_counter() - start) * 1e3)
     return float(np.median(times))
-
-
-def cpu_differs(manifest) -> bool:
-    """True when this CPU is not the one the export timed its graphs on (or the export does not say)."""
-    return manifest.export_cpu != cpu_id()
 
 
 def _versions(runner: str) -> str:
@@ -129,10 +126,9 @@ class Warmup:
 
 
 def best_measure(manifest, budget: ThreadBudget, warmup: Warmup | None = None):
-    """The `measure(graph, candidate)` of `choice.best_plan` for this run, or None where the export's
-    times stand (the export's CPU). Graphs with a single candidate are not timed (nothing to choose)."""
-    if not cpu_differs(manifest):
-        return None
+    """The `measure(graph, candidate)` of `choice.best_plan` for this run: this CPU's time (cached), or
+    None where it cannot be timed (no check frame: the export's time stands). Graphs with a single
+    candidate are not timed (nothing to choose)."""
     warm = warmup or Warmup(manifest)
     from sparc.runtime.engine.backends.choice import candidates
 

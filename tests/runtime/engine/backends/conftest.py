@@ -3,6 +3,7 @@ temporary files, never the user's."""
 
 import pytest
 
+from sparc.runtime.engine.backends import warmup
 from sparc.runtime.engine.backends.openvino_check import CACHE_ENV
 from sparc.runtime.engine.backends.warmup import TIMING_CACHE_ENV
 
@@ -19,3 +20,10 @@ def timing_cache(tmp_path, monkeypatch):
     path = tmp_path / "timings.json"
     monkeypatch.setenv(TIMING_CACHE_ENV, str(path))
     return path
+
+
+@pytest.fixture
+def export_times(monkeypatch):
+    """`best` chooses from the planted records' times, without timing the graphs on this machine (the
+    tests of the choice itself; the warm-up has its own in test_warmup.py)."""
+    monkeypatch.setattr(warmup, "best_measure", lambda manifest, budget, warm=None: None)

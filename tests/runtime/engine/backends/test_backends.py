@@ -7,12 +7,16 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from sparc.runtime.engine.backends import make_backend
 from sparc.runtime.engine.backends.base import BEST_MARGIN, fastest_passed
 from sparc.runtime.engine.backends.ort import ORT_KEY, ort_plan
 from sparc.runtime.engine.manifest import Manifest
 from sparc.synth.frames import synthetic_frames
+
+# `best` from the planted records' times (conftest.py: export_times)
+pytestmark = pytest.mark.usefixtures("export_times")
 
 
 def _rec(passed, ms):

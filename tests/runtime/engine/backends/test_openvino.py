@@ -21,6 +21,8 @@ from sparc.spec import initial_state
 from sparc.synth.frames import synthetic_frames
 
 openvino = pytest.importorskip("openvino", reason="the openvino extra is not installed")
+# `best` from the planted records' times (conftest.py: export_times)
+pytestmark = pytest.mark.usefixtures("export_times")
 
 
 @pytest.fixture(scope="module")

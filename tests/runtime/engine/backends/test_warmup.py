@@ -13,7 +13,7 @@ from sparc.runtime.engine.backends import make_backend
 from sparc.runtime.engine.backends.autoschedule import auto_schedule
 from sparc.runtime.engine.backends.choice import OPENVINO, ORT, WARMUP
 from sparc.runtime.engine.backends.openvino_check import cpu_id
-from sparc.runtime.engine.backends.warmup import TimingCache, Warmup, cpu_differs, time_call
+from sparc.runtime.engine.backends.warmup import TimingCache, Warmup, time_call
 from sparc.runtime.engine.manifest import Manifest
 from sparc.runtime.engine.options import ExecutionOptions
 from sparc.runtime.engine.schedules import Schedule
@@ -35,16 +35,6 @@ def test_time_call_runs_once_untimed_then_the_timed_runs():
     calls = []
     assert time_call(calls.append, {"x": 1}, runs=3) >= 0.0
     assert len(calls) == 4
-
-
-class _Cpu:
-    def __init__(self, cpu):
-        self.export_cpu = cpu
-
-
-def test_the_warm_up_runs_only_on_another_cpu_than_the_exports():
-    assert not cpu_differs(_Cpu(cpu_id()))
-    assert cpu_differs(_Cpu("Another CPU [isa 000000000000]")) and cpu_differs(_Cpu(None))
 
 
 def _planted(tiny_export, tmp_path, records=None, cpu=None, check=True):
@@ -75,6 +65,7 @@ PLANTED = {
 }
 
 
+@pytest.mark.usefixtures("export_times")
 def test_best_runs_each_graph_in_the_faster_planted_configuration(tiny_export, tmp_path):
     pytest.importorskip("openvino", reason="the openvino extra is not installed")
     be = make_backend("openvino", _planted(tiny_export, tmp_path, PLANTED), "best")
@@ -83,9 +74,12 @@ def test_best_runs_each_graph_in_the_faster_planted_configuration(tiny_export, t
     assert be.label() == "camera_backbone=ort/fp32 radar_encoder=openvino/fp32 fusion_decoder=ort/fp32"
 
 
-def test_best_on_another_cpu_follows_the_times_measured_there(tiny_export, tmp_path, timing_cache):
+@pytest.mark.parametrize("cpu", [None, "Another CPU [isa 000000000000]"], ids=["export's cpu", "another"])
+def test_best_follows_the_times_measured_on_this_cpu_not_the_exports(
+    tiny_export, tmp_path, timing_cache, cpu
+):
     pytest.importorskip("openvino", reason="the openvino extra is not installed")
-    m = _planted(tiny_export, tmp_path, PLANTED, cpu="Another CPU [isa 000000000000]")
+    m = _planted(tiny_export, tmp_path, PLANTED, cpu=cpu)
     warm, cache = Warmup(m), TimingCache(timing_cache)
     for g in GRAPH_NAMES:  # this CPU: OpenVINO faster for the camera, ORT for the radar
         cache.put(warm.key(g, ORT, "fp32", 2), 50.0 if g == CAM else 5.0)
