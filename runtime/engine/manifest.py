@@ -36,10 +36,10 @@ Schema (format "sparc-export", format_version 1)::
     }
 
 `export_cpu` (optional; older exports lack it) names the CPU the `backend_validation` times were measured
-on (`backends/openvino_check.cpu_id`: model name and ISA flags); `--precision best` trusts those times
-on that CPU and re-times the candidates on any other (`backends/warmup.py`). `best` (optional) is what
-`--precision best` chose per graph on the export's CPU among every backend validated
-(`backends/choice.py`), for the reader: the runtime decides again from the records.
+on (`backends/openvino_check.cpu_id`: model name and ISA flags), for the reader: `--precision best`
+times the candidates on the machine it runs on, that CPU included (`backends/warmup.py`). `best`
+(optional) is what `--precision best` chose per graph on the export's CPU among every backend validated
+(`backends/choice.py`), also for the reader: the runtime decides again from the records.
 
 `check_data` (optional; older exports lack it): per full-size FP32 graph one validation frame's inputs
 and the torch FP32 reference outputs (an .npz of "in.<name>" and "out.<name>" arrays), which the
