@@ -5,8 +5,8 @@ a provisional manifest in the temporary folder) runs through the runtime's `Dete
 of the accuracy split (`--accuracy-split`, default: the recording's val split, else every scene;
 `--accuracy-frames` caps them, taken in time order): once with the checkpoint's torch stage modules
 (backend "torch", FP32: the reference) and once per exported precision on ONNX Runtime (and OpenVINO
-f32, bf16 where this CPU has native bf16, and int8 when exported, with `--backends openvino`). Each run's `Detections.to_nuscenes()`
-rows are scored with the torch-free `sparc.runtime.eval.metrics` (equal to nuscenes-devkit's
+f32, bf16 where this CPU has native bf16, and int8 when exported, with `--backends openvino`). Each
+run's `Detections.to_nuscenes()` rows are scored with the torch-free `sparc.runtime.eval.metrics` (equal to nuscenes-devkit's
 DetectionEval, tests/runtime/eval/test_metrics.py) on the same samples.
 
 The gate (`NDS_TOLERANCE`): |NDS - NDS(torch fp32)| within 0.01 for fp32 and fp16, 0.02 for bf16 and
@@ -345,8 +345,8 @@ def run_accuracy(
         load_ground_truth(dataroot, version, split=split)
     except MetricsError as e:
         return AccuracyReport(skipped=f"accuracy: skipped, {dataroot} has no annotations to score ({e})")
-    from sparc.export.openvino import EMULATED_BF16
-    from sparc.runtime.engine.backends import BACKEND_PRECISIONS, base
+    from sparc.export.openvino import bf16_unchecked
+    from sparc.runtime.engine.backends import BACKEND_PRECISIONS
 
     runs = [REFERENCE] + [("ort", p) for p in precisions if p in BACKEND_PRECISIONS["ort"]]
     for p in precisions:
@@ -354,10 +354,10 @@ def run_accuracy(
             log(f"accuracy: {p} is not run by the runtime's ort backend yet; not measured")
     if "openvino" in backends and "fp32" in precisions:
         runs += [("openvino", "fp32")]
-        if base.native_bf16():
-            runs += [("openvino", "bf16")]
+        if bf16_unchecked():
+            log(f"accuracy: openvino bf16 not measured: {bf16_unchecked()}")
         else:
-            log(f"accuracy: openvino bf16 not measured: {EMULATED_BF16}")
+            runs += [("openvino", "bf16")]
     if "openvino" in backends and "int8" in precisions:
         runs += [("openvino", "int8")]
     from sparc.export.logs import quiet_logger

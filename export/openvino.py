@@ -26,6 +26,11 @@ EMULATED_BF16 = (
 )
 
 
+def bf16_unchecked() -> str | None:
+    """Why OpenVINO bf16 cannot be validated on this CPU (EMULATED_BF16), or None where it can."""
+    return None if base.native_bf16() else EMULATED_BF16
+
+
 def not_validated(why: str, tolerance: str) -> dict:
     """The record of a (graph, precision) the export did not check: never a candidate for `best`."""
     return {
@@ -48,10 +53,10 @@ def validate_openvino(
     for prec in OV_PRECISIONS:
         if prec == "int8" and not int8_paths:
             continue
-        if prec == "bf16" and not base.native_bf16():
-            log(f"openvino bf16 not validated: {EMULATED_BF16}")
+        if prec == "bf16" and bf16_unchecked():
+            log(f"openvino bf16 not validated: {bf16_unchecked()}")
             for g in GRAPH_NAMES:
-                records[g][prec] = not_validated(EMULATED_BF16, JUDGE[prec])
+                records[g][prec] = not_validated(bf16_unchecked(), JUDGE[prec])
             continue
         timings: dict[str, list[float]] = {}
         runner = validation_runner(int8_paths if prec == "int8" else paths, prec, threads, timings)
