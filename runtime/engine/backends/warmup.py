@@ -2,7 +2,10 @@
 
 - `best`: each passing candidate of a graph with more than one is timed on the export's stored check
   frame (`best_measure`), so the choice is this CPU's, from times taken one after another
-  (`choice.best_plan`). The export's own times are not enough even on the export's CPU: they are taken
+  (`choice.best_plan`). The radar encoder and decoder are timed in the radar bucket the check frame's
+  points run in (`bucket_feeds`), as recorded frames run them: the engines gain unequally from the
+  buckets (AVX2 EPYC, decoder full size -> 1024-slot bucket: OpenVINO 705 -> 231 ms, ONNX Runtime
+  654 -> 383), so a full-size time can rank them the wrong way round. The export's own times are not enough even on the export's CPU: they are taken
   minutes apart during validation, under whatever else the machine ran (measured on the AVX2 EPYC, an
   export beside other jobs timed OpenVINO's decoder at 873 ms and ONNX Runtime's at 682, and `best`
   took ONNX Runtime's; run alone they take 230 and 383 ms).
@@ -27,11 +30,13 @@ from sparc.runtime.engine.backends.choice import OPENVINO, OPENVINO_SOURCE, ORT,
 from sparc.runtime.engine.backends.openvino_check import cpu_id, load_check_frame
 from sparc.runtime.engine.execution import CPU, ThreadBudget, cpu_cores
 from sparc.runtime.engine.manifest import cached_sha256
+from sparc.runtime.preprocess.radar_order import RadarOrder
 from sparc.runtime.user_cache import JsonCache, user_cache_path
+from sparc.spec import BUCKET_GRAPHS, bucket_config, radar_bucket
 
 TIMING_CACHE_ENV = "SPARC_TIMING_CACHE"  # path of the timing cache file (overrides the default)
 TIMING_CACHE_FILE = "timings.json"  # in the per-user cache folder (sparc.runtime.user_cache)
-TIMING_CACHE_VERSION = 1  # of the cache's keys and entries (JsonCache)
+TIMING_CACHE_VERSION = 2  # of the cache's keys and entries (JsonCache); 2: radar bucket in the key
 WARMUP_RUNS = 2  # timed runs per configuration, after one untimed run
 
 
@@ -81,18 +86,52 @@ def _source(runner: str, precision: str) -> str:
     return OPENVINO_SOURCE.get(precision, "fp32") if runner == OPENVINO else precision
 
 
-def open_runner(manifest, graph: str, runner: str, precision: str, threads: int, core=None):
-    """A full-size `graph` in `runner` at `precision` with `threads` intra-op threads (.run(feeds))."""
+def open_runner(
+    manifest, graph: str, runner: str, precision: str, threads: int, core=None, points: int | None = None
+):
+    """`graph` (points: of that radar bucket, else full size) in `runner` at `precision` with `threads`
+    intra-op threads (.run(feeds))."""
     if runner == ORT:
         from sparc.runtime.engine.backends.ort_sessions import GraphSession
 
-        return GraphSession(manifest, graph, precision, [CPU], threads, spinning=False)
+        return GraphSession(manifest, graph, precision, [CPU], threads, spinning=False, points=points)
     from sparc.runtime.engine.backends.openvino_graph import OvGraph, import_openvino
 
     core = core or import_openvino().Core()
     src = _source(runner, precision)
-    path = manifest.verify_graph(graph, src)
-    return OvGraph(core, path, graph, manifest.graph_spec(graph, src), precision, threads)
+    path = manifest.verify_graph(graph, src, points)
+    return OvGraph(core, path, graph, manifest.graph_spec(graph, src, points), precision, threads)
+
+
+def check_slots(manifest, graph: str, feeds: dict[str, np.ndarray], source: str) -> int | None:
+    """The radar bucket (slot count) a frame with these full-size feeds runs `graph` in from the
+    `source` precision's graphs, as the radar preprocessing picks it (`radar_bucket`); None: full size
+    (not a bucket graph, no bucket holds the frame's points, or the export has none)."""
+    if graph not in BUCKET_GRAPHS:
+        return None
+    full = manifest.config.max_radar_points
+    slots = radar_bucket(int(np.count_nonzero(feeds["radar_valid"])), manifest.radar_buckets(source), full)
+    return None if slots == full else slots
+
+
+def bucket_feeds(
+    manifest, graph: str, feeds: dict[str, np.ndarray], source: str, slots: int
+) -> dict[str, np.ndarray]:
+    """Full-size feeds of a BUCKET_GRAPHS graph cut to the `source` precision's `slots`-slot bucket
+    graph: the preprocessing puts the kept points first, so the point arrays keep their first `slots`
+    rows, and the radar encoder's index inputs are computed again at that slot count."""
+    spec = manifest.graph_spec(graph, source, slots)
+    points, valid = feeds["radar_points"][:slots], feeds["radar_valid"][:slots]  # (slots, 7), (slots,)
+    indices = RadarOrder(bucket_config(manifest.config, slots))(points, valid)
+    out = {}
+    for t in spec.inputs:
+        if t.name in indices:
+            out[t.name] = indices[t.name]
+        elif feeds[t.name].shape == tuple(t.shape):
+            out[t.name] = feeds[t.name]
+        else:
+            out[t.name] = feeds[t.name][:slots]  # (slots, ...): a per-slot radar array
+    return out
 
 
 class Warmup:
@@ -101,26 +140,45 @@ class Warmup:
     def __init__(self, manifest, cache: TimingCache | None = None, runs: int = WARMUP_RUNS):
         self.manifest, self.runs = manifest, runs
         self.cpu, self.cache = cpu_id(), cache or TimingCache()
+        self._frames: dict[str, dict[str, np.ndarray] | None] = {}  # graph -> its check frame's feeds
+
+    def feeds(self, graph: str) -> dict[str, np.ndarray] | None:
+        """The full-size inputs of `graph`'s stored check frame (read once); None when there is none."""
+        if graph not in self._frames:
+            stored = self.manifest.check_data(graph)
+            self._frames[graph] = None if stored is None else load_check_frame(stored[0])[0]
+        return self._frames[graph]
+
+    def slots(self, graph: str, runner: str, precision: str) -> int | None:
+        """The radar bucket the check frame runs `graph` in for (runner, precision); None: full size."""
+        feeds = self.feeds(graph)
+        return None if feeds is None else check_slots(self.manifest, graph, feeds, _source(runner, precision))
 
     def key(self, graph: str, runner: str, precision: str, threads: int) -> str:
-        """The cache key of one time: this CPU, the runner's version, the graph file, precision, threads."""
-        sha = cached_sha256(self.manifest.graph_path(graph, _source(runner, precision)))
+        """The cache key of one time: this CPU, the runner's version, the graph file (of the radar
+        bucket timed), precision, threads."""
+        slots = self.slots(graph, runner, precision)
+        path = self.manifest.graph_path(graph, _source(runner, precision), slots)
+        where = f"{slots} radar slots" if slots else "full size"
         return (
-            f"{self.cpu} | {_versions(runner)} | graph {sha[:16]} | {runner} {precision} | {threads} threads"
+            f"{self.cpu} | {_versions(runner)} | graph {cached_sha256(path)[:16]} {where} | "
+            f"{runner} {precision} | {threads} threads"
         )
 
     def ms(self, graph: str, runner: str, precision: str, threads: int) -> float | None:
-        """ms of one call on this CPU; None when the export stores no check frame for `graph`."""
-        stored = self.manifest.check_data(graph)
-        if stored is None:
+        """ms of one call on this CPU, in the radar bucket its check frame runs in; None when the
+        export stores no check frame for `graph`."""
+        feeds = self.feeds(graph)
+        if feeds is None:
             return None
         key = self.key(graph, runner, precision, threads)
         ms = self.cache.get(key)
         if ms is None:
-            feeds, _ = load_check_frame(stored[0])
-            ms = time_call(
-                open_runner(self.manifest, graph, runner, precision, threads).run, feeds, self.runs
-            )
+            slots = self.slots(graph, runner, precision)
+            if slots:
+                feeds = bucket_feeds(self.manifest, graph, feeds, _source(runner, precision), slots)
+            run = open_runner(self.manifest, graph, runner, precision, threads, points=slots).run
+            ms = time_call(run, feeds, self.runs)
             self.cache.put(key, ms)
         return ms
 

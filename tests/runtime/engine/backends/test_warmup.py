@@ -13,7 +13,13 @@ from sparc.runtime.engine.backends import make_backend
 from sparc.runtime.engine.backends.autoschedule import auto_schedule
 from sparc.runtime.engine.backends.choice import OPENVINO, ORT, WARMUP
 from sparc.runtime.engine.backends.openvino_check import cpu_id
-from sparc.runtime.engine.backends.warmup import TimingCache, Warmup, time_call
+from sparc.runtime.engine.backends.warmup import (
+    TimingCache,
+    Warmup,
+    bucket_feeds,
+    open_runner,
+    time_call,
+)
 from sparc.runtime.engine.manifest import Manifest
 from sparc.runtime.engine.options import ExecutionOptions
 from sparc.runtime.engine.schedules import Schedule
@@ -87,6 +93,29 @@ def test_best_follows_the_times_measured_on_this_cpu_not_the_exports(
     plan = make_backend("openvino", m, "best", budget=_budget(2)).describe()["graphs"]
     assert (plan[CAM]["runner"], plan[RAD]["runner"]) == (OPENVINO, ORT)
     assert {c["measured"] for c in plan[CAM]["candidates"]} == {WARMUP}
+
+
+def test_the_warm_up_times_the_radar_bucket_the_check_frame_runs_in(tiny_export, tmp_path, timing_cache):
+    m = _planted(tiny_export, tmp_path)
+    warm = Warmup(m, TimingCache(timing_cache), runs=1)
+    assert m.radar_buckets("fp32") == (768,)  # the check frame holds ~600 points: the 768-slot graphs
+    assert {warm.slots(g, ORT, "fp32") for g in (RAD, DEC)} == {768}
+    assert warm.slots(CAM, ORT, "fp32") is None
+    assert "768 radar slots" in warm.key(DEC, ORT, "fp32", 1)
+    assert warm.ms(DEC, ORT, "fp32", 1) > 0  # the bucket graph's feed check takes the cut feeds
+
+
+def test_bucket_feeds_give_the_full_size_graphs_radar_features(tiny_export, tmp_path):
+    import numpy as np
+
+    from sparc.runtime.engine.backends.openvino_check import load_check_frame
+
+    m = _planted(tiny_export, tmp_path)
+    feeds, _ = load_check_frame(m.check_data(RAD)[0])
+    n = int(feeds["radar_valid"].sum())
+    full = open_runner(m, RAD, ORT, "fp32", 1).run(feeds)["radar_feats"]
+    cut = open_runner(m, RAD, ORT, "fp32", 1, points=768).run(bucket_feeds(m, RAD, feeds, "fp32", 768))
+    np.testing.assert_allclose(cut["radar_feats"][:n], full[:n], atol=1e-4)
 
 
 def _budget(n):
