@@ -276,6 +276,7 @@ def _detector(export_dir, backend: str, precision: str, checkpoint: str):
         schedule="sequential",
         threads="2",
         checkpoint=checkpoint,
+        buckets_ahead=False,  # only the buckets the frames use: the export's peak memory is here
     )
 
 

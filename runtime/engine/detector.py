@@ -42,6 +42,7 @@ from sparc.runtime.errors import RunError
 from sparc.runtime.preprocess.camera import CameraPreprocessor
 from sparc.runtime.preprocess.memory import MemoryPolicy, MemorySnapshot, MemoryState
 from sparc.runtime.preprocess.radar import RadarPreprocessor
+from sparc.runtime.procstats import release_free_heap
 
 log = logging.getLogger(__name__)
 
@@ -114,7 +115,13 @@ class Detector:
             options = replace(options, execution=ex)
         budget = auto_budget(auto, ex.threads) if auto else parse_threads(ex.threads, ex.schedule)
         model = make_backend(
-            ex.backend, manifest, ex.precision, providers=resolved, budget=budget, checkpoint=ex.checkpoint
+            ex.backend,
+            manifest,
+            ex.precision,
+            providers=resolved,
+            budget=budget,
+            checkpoint=ex.checkpoint,
+            buckets_ahead=ex.buckets_ahead,
         )
         det = cls(manifest, model, options)
         det.schedule_choice = auto
@@ -220,6 +227,7 @@ class Detector:
         if not self._closed:
             self.backend.close()
             self._closed = True
+            release_free_heap()  # the C heap the sessions freed, back to the system
 
     def __enter__(self) -> Detector:
         return self

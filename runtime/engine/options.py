@@ -108,6 +108,16 @@ class ExecutionOptions:
         "frame's points",
         flag="--no-radar-buckets",
     )
+    # Radar buckets opened when the Detector is built (a frame never waits for a compile), or each at
+    # the first frame that needs it: less memory where a recording uses few buckets (OpenVINO holds
+    # ~200 MB per compiled tiny decoder bucket), a compile inside that frame (~2 s OpenVINO, 0.5 s ONNX
+    # Runtime on a 2-core EPYC).
+    buckets_ahead: bool = option(
+        True,
+        "open each radar bucket's graphs at the first frame that needs it, not at load: less memory, "
+        "that frame waits for the compile",
+        flag="--buckets-on-first-use",
+    )
 
 
 @dataclass(frozen=True)

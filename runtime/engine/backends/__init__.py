@@ -38,17 +38,19 @@ def make_backend(
     providers: list[str] | None = None,
     budget: ThreadBudget | None = None,
     checkpoint: str | None = None,
+    buckets_ahead: bool = True,
 ) -> Backend:
     """--backend ort | openvino | torch. precision "best": per graph the fastest that passed validation
-    on this backend (ort: `ort_plan`; torch: fp32)."""
+    on this backend (ort: `ort_plan`; torch: fp32). buckets_ahead: open the radar buckets' graphs now,
+    else each at its first frame (ort, openvino)."""
     if kind == "openvino":
         from sparc.runtime.engine.backends.openvino import OpenVinoBackend
 
-        return OpenVinoBackend(manifest, precision, budget)
+        return OpenVinoBackend(manifest, precision, budget, buckets_ahead)
     if kind == "ort":
         from sparc.runtime.engine.backends.ort import OrtBackend
 
-        return OrtBackend(manifest, precision, providers, budget)
+        return OrtBackend(manifest, precision, providers, budget, buckets_ahead)
     precision = "fp32" if precision == "best" else precision
     if kind == "torch":
         threads = max(budget.intra.values()) if budget and budget.intra else None

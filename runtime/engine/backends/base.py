@@ -11,7 +11,9 @@ a frame uses.
 from __future__ import annotations
 
 import functools
+import threading
 from abc import ABC, abstractmethod
+from collections.abc import Callable, Iterator, Mapping
 
 import numpy as np
 
@@ -104,6 +106,49 @@ def int8_quantised(manifest, graph: str) -> bool:
     decisions = manifest.data.get("validation", {}).get("int8_decisions", {}).get(graph) or []
     chosen = next((d for d in decisions if d.get("group") == "chosen"), None)
     return chosen is None or bool(chosen.get("op_types"))
+
+
+class RadarBuckets(Mapping):
+    """{slots: {graph: runner}} of a backend's radar buckets, each opened by `open_bucket(slots)` when
+    the backend is built (`ahead`) or when the first frame that needs it runs. Ahead costs memory for
+    buckets a recording may never use (OpenVINO compiles ~200 MB per tiny decoder bucket); on first
+    use moves a compile into that frame (~2 s for a tiny decoder bucket on OpenVINO, 0.5 s on ONNX
+    Runtime), which a live run feels and a recorded one does not."""
+
+    def __init__(self, sizes, open_bucket: Callable[[int], dict], ahead: bool = True):
+        self.sizes = tuple(sorted(sizes))
+        self._open, self._opened = open_bucket, {}
+        self._lock = threading.Lock()  # the concurrent schedules run bucket graphs from two threads
+        if ahead:
+            for slots in self.sizes:
+                self[slots]
+
+    def __getitem__(self, slots: int) -> dict:
+        if slots not in self.sizes:
+            raise KeyError(slots)
+        with self._lock:
+            if slots not in self._opened:
+                self._opened[slots] = self._open(slots)
+            return self._opened[slots]
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(self.sizes)
+
+    def __len__(self) -> int:
+        return len(self.sizes)
+
+    def __contains__(self, slots) -> bool:
+        return slots in self.sizes
+
+    @property
+    def opened(self) -> tuple[int, ...]:
+        """The buckets opened so far, ascending."""
+        return tuple(sorted(self._opened))
+
+    def clear(self) -> None:
+        """Releases the opened buckets' runners."""
+        with self._lock:
+            self._opened.clear()
 
 
 def bucket_slots(graph: str, feeds: dict, buckets) -> int | None:

@@ -31,7 +31,8 @@
 - Feeds are checked against the spec exactly as ONNX Runtime's (`GraphSession.check_feeds`); outputs
   come back by spec name in the spec's dtypes.
 - Radar shape buckets: the radar encoder and decoder of every radar bucket of the graphs they read are
-  compiled too (same plan: precision and runner per graph); the INT8 graphs have no buckets, so a plan
+  compiled too (same plan: precision and runner per graph), when the backend is built or, with
+  `buckets_ahead=False`, at each bucket's first frame (`base.RadarBuckets`); the INT8 graphs have no buckets, so a plan
   with either in int8 runs both at full size.
 """
 
@@ -44,6 +45,7 @@ import numpy as np
 from sparc.runtime.engine.backends.base import (
     Backend,
     BackendError,
+    RadarBuckets,
     best_candidates,
     bucket_slots,
     fastest_passed,
@@ -160,7 +162,14 @@ class OpenVinoBackend(Backend):
 
     name = "openvino"
 
-    def __init__(self, manifest, precision: str = "best", budget: ThreadBudget | None = None):
+    def __init__(
+        self,
+        manifest,
+        precision: str = "best",
+        budget: ThreadBudget | None = None,
+        buckets_ahead: bool = True,
+    ):
+        """buckets_ahead: compile every radar bucket's graphs now, else each at its first frame."""
         ov = import_openvino()
         if "fp32" not in manifest.precisions:
             raise BackendError(f"--backend openvino reads the fp32 graphs; {manifest.path} has none")
@@ -172,7 +181,9 @@ class OpenVinoBackend(Backend):
         core = ov.Core()
         self.graphs: dict = {g: self._checked(manifest, core, g) for g in GRAPH_NAMES}
         sizes = shared_buckets(manifest, {g: self._source(g) for g in BUCKET_GRAPHS})
-        self.buckets = {p: {g: self._open(manifest, core, g, p) for g in BUCKET_GRAPHS} for p in sizes}
+        self.buckets = RadarBuckets(
+            sizes, lambda p: {g: self._open(manifest, core, g, p) for g in BUCKET_GRAPHS}, buckets_ahead
+        )
         self.radar_buckets = tuple(self.buckets)
         self.specs = {g: s.spec for g, s in self.graphs.items()}
         self.native_ops = self._native_ops(manifest, getattr(core, "_sparc_ops", None))
@@ -271,6 +282,7 @@ class OpenVinoBackend(Backend):
             "graphs": {g: dict(s) for g, s in self.plan.items()},
             "threads": self.budget.to_dict(),
             "radar_buckets": list(self.radar_buckets),
+            "radar_buckets_opened": list(self.buckets.opened),
             "native_ops": dict(self.native_ops),  # which implementation ran each NATIVE_OPS op, and why
         }
 

@@ -55,7 +55,9 @@ class OrtBackend(Backend):
         precision: str = "fp32",
         providers: list[str] | None = None,
         budget: ThreadBudget | None = None,
+        buckets_ahead: bool = True,
     ):
+        """buckets_ahead: open every radar bucket's sessions now, else each at its first frame."""
         self.precision = precision
         self.providers = resolve_providers(providers)
         self.budget = budget or ThreadBudget({g: cpu_cores() for g in GRAPH_NAMES})
@@ -64,7 +66,7 @@ class OrtBackend(Backend):
         self.sessions: dict[str, GraphSession] = open_sessions(
             manifest, per_graph, self.providers, self.budget
         )
-        self.buckets = open_bucket_sessions(manifest, per_graph, self.providers, self.budget)
+        self.buckets = open_bucket_sessions(manifest, per_graph, self.providers, self.budget, buckets_ahead)
         self.radar_buckets = tuple(self.buckets)
         self.specs = {g: s.spec for g, s in self.sessions.items()}
         self.kernel_plan = kernel_plan(manifest, self.providers)
@@ -83,6 +85,7 @@ class OrtBackend(Backend):
             "threads": self.budget.to_dict(),
             "custom_ops": self.kernel_plan,
             "radar_buckets": list(self.radar_buckets),
+            "radar_buckets_opened": list(self.buckets.opened),
         }
 
     def label(self) -> str:

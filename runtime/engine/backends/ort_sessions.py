@@ -6,7 +6,7 @@ pass and the benchmarks all call it), and the three graphs of an export as check
   the graph's model-local function (the standard-ONNX fallback), so every export runs.
 - Feeds and outputs are dicts keyed by spec name; feeds are checked against the spec (name, dtype,
   shape) with a message naming the graph and tensor, so a wrong array never reaches ORT.
-- Radar shape buckets: `open_bucket_sessions` opens the radar encoder and decoder of every radar
+- Radar shape buckets: `open_bucket_sessions` opens (ahead, or at each bucket's first frame) the radar encoder and decoder of every radar
   bucket the export has for a precision (one session per bucket and graph, same thread budget).
 - Memory: CPU sessions share one arena (sparc.runtime.engine.backends.custom_ops), run without ORT's memory pattern
   (MEMORY_PATTERN) and hand the heap that loading a graph freed back to the system.
@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from sparc.runtime.engine.backends import custom_ops
+from sparc.runtime.engine.backends.base import RadarBuckets
 from sparc.runtime.engine.execution import CPU, TENSORRT, SessionError, ThreadBudget, cpu_cores
 from sparc.runtime.procstats import release_free_heap
 from sparc.spec import BUCKET_GRAPHS, GRAPH_NAMES, GraphSpec
@@ -278,13 +279,19 @@ def open_sessions(
 
 
 def open_bucket_sessions(
-    manifest, precision: str | dict[str, str], providers: list[str], budget: ThreadBudget
-) -> dict[int, dict[str, GraphSession]]:
+    manifest,
+    precision: str | dict[str, str],
+    providers: list[str],
+    budget: ThreadBudget,
+    ahead: bool = True,
+) -> RadarBuckets:
     """{slots: {graph: session}} for every radar bucket of `shared_buckets` (precision: one for all, or
-    {graph: precision}); {} for an export without buckets."""
+    {graph: precision}), opened now (`ahead`) or at each bucket's first frame; empty for an export
+    without buckets."""
     per_graph = per_graph_precisions(precision)
-    return {
-        points: {
+
+    def open_bucket(points: int) -> dict[str, GraphSession]:
+        return {
             g: GraphSession(
                 manifest,
                 g,
@@ -296,5 +303,5 @@ def open_bucket_sessions(
             )
             for g in BUCKET_GRAPHS
         }
-        for points in shared_buckets(manifest, per_graph)
-    }
+
+    return RadarBuckets(shared_buckets(manifest, per_graph), open_bucket, ahead)

@@ -231,6 +231,17 @@ def test_closed_detector_refuses_to_run(dummy_export, small_recording):
         det.step(frame)
 
 
+def test_closing_a_detector_hands_the_freed_heap_back(dummy_export, monkeypatch):
+    import sparc.runtime.engine.detector as detector_module
+
+    calls = []
+    monkeypatch.setattr(detector_module, "release_free_heap", lambda: calls.append(1) or True)
+    det = Detector.from_export(dummy_export, schedule="sequential")
+    det.close()
+    det.close()
+    assert calls == [1]
+
+
 def test_detections_carry_the_frames_views_dropped(dummy_det, small_recording, monkeypatch, dummy):
     dummy.report_views_dropped(monkeypatch, [4, 0])
     frames = list(_recording(dummy_det, small_recording))[:2]

@@ -138,3 +138,38 @@ def test_the_backend_runs_the_graph_of_the_feeds_slot_count(dummy, tmp_path):
         assert backend.run("radar_encoder", _radar_feeds(cfg, slots))["radar_feats"].shape[0] == slots
     with pytest.raises(SessionError, match=r"radar_points.*\(1024, 7\)"):
         backend.run("radar_encoder", _radar_feeds(cfg, 300))  # no such bucket: the full-size check names it
+
+
+def test_buckets_opened_on_first_use_open_when_a_frame_needs_them(dummy, tmp_path):
+    cfg = _stand_in_export(dummy, tmp_path)
+    backend = make_backend("ort", Manifest.load(tmp_path), "fp32", buckets_ahead=False)
+    assert backend.radar_buckets == (256,) and backend.describe()["radar_buckets_opened"] == []
+    backend.run("radar_encoder", _radar_feeds(cfg, 1024))
+    assert backend.describe()["radar_buckets_opened"] == []  # the full-size graphs are not a bucket
+    backend.run("radar_encoder", _radar_feeds(cfg, 256))
+    assert backend.describe()["radar_buckets_opened"] == [256]
+
+
+def test_buckets_are_opened_ahead_by_default(dummy, tmp_path):
+    _stand_in_export(dummy, tmp_path)
+    assert make_backend("ort", Manifest.load(tmp_path), "fp32").describe()["radar_buckets_opened"] == [256]
+
+
+def test_each_bucket_is_opened_once_whatever_the_threads_asking():
+    from concurrent.futures import ThreadPoolExecutor
+
+    from sparc.runtime.engine.backends.base import RadarBuckets
+
+    opened = []
+    buckets = RadarBuckets((256, 512), lambda s: opened.append(s) or {"graph": s}, ahead=False)
+    with ThreadPoolExecutor(4) as pool:
+        got = list(pool.map(lambda s: buckets[s]["graph"], [512] * 8 + [256] * 8))
+    assert got == [512] * 8 + [256] * 8 and sorted(opened) == [256, 512]
+
+
+def test_opened_on_first_use_a_recording_gives_the_same_detections(tiny_export, small_recording, runs):
+    with Detector.from_export(tiny_export, schedule="sequential", buckets_ahead=False) as det:
+        dets = list(det.run(_frames(det, small_recording)))
+        assert det.backend.describe()["radar_buckets_opened"] == [768]
+    for a, b in zip(runs["buckets"][0], dets, strict=True):
+        np.testing.assert_array_equal(a.boxes, b.boxes)
