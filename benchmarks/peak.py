@@ -20,19 +20,26 @@ from onnx import TensorProto, helper
 
 TORCH_DTYPES = {"fp32": "float32", "bf16": "bfloat16", "fp16": "float16"}  # torch dtype of a precision
 _ONNX_DTYPES = {"fp32": (TensorProto.FLOAT, np.float32), "fp16": (TensorProto.FLOAT16, np.float16)}
-# (channels, height, width) of the Conv peak: a 3x3 layer of tiny's camera stride-16 stage, at tiny's
-# 256 x 704 input. A Conv runs at another rate than a MatMul (AVX2 EPYC, OpenVINO: INT8 Conv 326 GFLOP/s,
-# INT8 MatMul 163), so a graph's Conv FLOPs get this peak (`effective_peak`).
-CONV_SHAPE = (256, 64, 176)
+# (channels, height, width) of the Conv peak: 3x3 layers of tiny's camera at its 256 x 704 input (stride
+# 4 at 256 channels, stride 8 at 128 and 256, stride 16 at 512). A Conv runs at another rate than a MatMul
+# (AVX2 EPYC, OpenVINO: INT8 Conv 326 GFLOP/s, INT8 MatMul 163), so a graph's Conv FLOPs get this peak
+# (`effective_peak`), the best over the shapes: one shape timed 10 times gave an ORT INT8 Conv peak of
+# 199 GFLOP/s in one benchmark run and 282 in another on the same quiet machine.
+CONV_SHAPES = ((256, 64, 176), (128, 32, 88), (256, 32, 88), (512, 16, 44))
+CONV_SHAPE = CONV_SHAPES[0]  # the shape the FLOP counter's test model uses
+MIN_SECONDS = 0.5  # each peak is the best of at least `repeats` runs and of at least this long timing
 
 
-def _best_seconds(fn, repeats: int) -> float:
+def _best_seconds(fn, repeats: int, min_seconds: float = MIN_SECONDS) -> float:
+    """The fastest of `repeats` timed runs after one untimed one, timing on until `min_seconds` have
+    passed (a best-of on a shared machine needs enough runs to catch a quiet one)."""
     fn()  # warm-up
-    best = float("inf")
-    for _ in range(repeats):
+    best, spent, runs = float("inf"), 0.0, 0
+    while runs < repeats or spent < min_seconds:
         t0 = time.perf_counter()
         fn()
-        best = min(best, time.perf_counter() - t0)
+        took = time.perf_counter() - t0
+        best, spent, runs = min(best, took), spent + took, runs + 1
     return best
 
 
@@ -117,22 +124,38 @@ def ort_matmul_peak(n: int = 1024, precision: str = "fp32", threads: int = 2, re
     return 2 * n**3 / sec / 1e9
 
 
-def ort_conv_peak(precision: str = "fp32", threads: int = 2, repeats: int = 10) -> float:
-    """GFLOP/s of conv_model on ONNX Runtime's CPU provider."""
+def ort_conv_peak(
+    precision: str = "fp32", threads: int = 2, repeats: int = 10, shape: tuple[int, int, int] = CONV_SHAPE
+) -> float:
+    """GFLOP/s of conv_model at `shape` on ONNX Runtime's CPU provider."""
     from sparc.runtime.engine.backends.ort_sessions import create_session
 
-    model = conv_model(precision)
+    model = conv_model(precision, shape)
     sess = create_session(model, intra_op_threads=threads, inter_op_threads=1)
     feeds = _feeds(model)
-    return conv_flops() / _best_seconds(lambda: sess.run(None, feeds), repeats) / 1e9
+    return conv_flops(shape) / _best_seconds(lambda: sess.run(None, feeds), repeats) / 1e9
 
 
-def openvino_conv_peak(precision: str = "fp32", threads: int = 2, repeats: int = 10) -> float:
-    """GFLOP/s of conv_model compiled by OpenVINO as the runtime compiles its graphs."""
-    model = conv_model("fp32" if precision == "bf16" else precision)
+def openvino_conv_peak(
+    precision: str = "fp32", threads: int = 2, repeats: int = 10, shape: tuple[int, int, int] = CONV_SHAPE
+) -> float:
+    """GFLOP/s of conv_model at `shape` compiled by OpenVINO as the runtime compiles its graphs."""
+    model = conv_model("fp32" if precision == "bf16" else precision, shape)
     request = _openvino_request(model, precision, threads)
     feeds = _feeds(model)
-    return conv_flops() / _best_seconds(lambda: request.infer(feeds), repeats) / 1e9
+    return conv_flops(shape) / _best_seconds(lambda: request.infer(feeds), repeats) / 1e9
+
+
+def best_conv_peak(fn, shapes=CONV_SHAPES, **kwargs) -> dict:
+    """The best GFLOP/s of `fn(shape=..., **kwargs)` over Conv shapes: {"gflops", "n" (its channels),
+    "by_size" ({"CxHxW": GFLOP/s})}."""
+    by_shape = {tuple(sh): fn(shape=tuple(sh), **kwargs) for sh in shapes}
+    best = max(by_shape, key=by_shape.get)
+    return {
+        "gflops": by_shape[best],
+        "n": best[0],
+        "by_size": {"x".join(map(str, sh)): v for sh, v in by_shape.items()},
+    }
 
 
 def effective_peak(matmul: float | None, conv: float | None, flops: int, conv_part: int) -> float | None:

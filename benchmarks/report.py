@@ -266,7 +266,11 @@ def markdown(doc: dict) -> str:
     loads = [x for r in doc["rows"] for x in r.get("load_average_1min", [])]
     peaks = ", ".join(
         f"{p['engine']} {p['precision']} {p['device']} {p.get('op', 'MatMul')} {_f(p['gflops'])} GFLOP/s "
-        + (f"(n={p['n']})" if p.get("op", "MatMul") == "MatMul" else f"(3x3, {next(iter(p['by_size']), '')})")
+        + (
+            f"(n={p['n']})"
+            if p.get("op", "MatMul") == "MatMul"
+            else f"(3x3, {max(p['by_size'], key=p['by_size'].get, default='')})"
+        )
         for p in doc["peaks"]
     )
     cpu, bw = mach["cpu"], doc["bandwidth"]

@@ -287,9 +287,8 @@ def _cpu_peaks(engine: str, precision: str, threads: int, known: set[tuple]) -> 
         fn = pk.ort_matmul_peak if ort else pk.openvino_matmul_peak
         matmul = {**base, "op": "MatMul", **pk.best_peak(fn, precision=precision, threads=threads)}
     if precision in ("fp32", "int8", "bf16") and (engine, precision, "cpu", "Conv") not in known:
-        gflops = (pk.ort_conv_peak if ort else pk.openvino_conv_peak)(precision=precision, threads=threads)
-        size = "x".join(map(str, pk.CONV_SHAPE))
-        conv = {**base, "op": "Conv", "gflops": gflops, "n": pk.CONV_SHAPE[0], "by_size": {size: gflops}}
+        fn = pk.ort_conv_peak if ort else pk.openvino_conv_peak
+        conv = {**base, "op": "Conv", **pk.best_conv_peak(fn, precision=precision, threads=threads)}
     return [matmul, conv]
 
 
