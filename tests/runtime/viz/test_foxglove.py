@@ -26,7 +26,6 @@ from sparc.runtime.apps.run import main  # noqa: E402
 from sparc.runtime.viz.foxglove import (  # noqa: E402
     DETECTIONS_TOPIC,
     LAYOUT_PATH,
-    RADAR_FIELDS,
     RADAR_TOPIC,
     STATUS_TOPIC,
     TF_TOPIC,
@@ -39,6 +38,7 @@ from sparc.runtime.viz.foxglove import (  # noqa: E402
     image_topic,
     parse_address,
 )
+from sparc.runtime.viz.foxglove_messages import RADAR_FIELDS  # noqa: E402
 from sparc.synth.rig import IMAGE_H, IMAGE_W  # noqa: E402
 
 MIN_SCORE = 0.3
