@@ -303,7 +303,8 @@ def _graph_export_main(spec: dict) -> None:
     from sparc.checkpoint import checkpoint_sha256, load_model
     from sparc.export.graphs import export_graph
     from sparc.model import build_model
-    from sparc.runtime.engine.manifest import Manifest, write_manifest
+    from sparc.runtime.engine.manifest import Manifest
+    from sparc.runtime.engine.manifest_write import write_manifest
     from sparc.spec import graph_specs
 
     torch.set_grad_enabled(False)

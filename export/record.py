@@ -19,7 +19,8 @@ from sparc.export import ops as sparc_onnx
 from sparc.export.checks import Report
 from sparc.runtime.engine.backends.choice import OPENVINO, ORT, best_plan
 from sparc.runtime.engine.backends.openvino_check import cpu_id
-from sparc.runtime.engine.manifest import MANIFEST_NAME, Manifest, write_manifest
+from sparc.runtime.engine.manifest import MANIFEST_NAME, Manifest
+from sparc.runtime.engine.manifest_write import write_manifest
 from sparc.runtime.procstats import peak_rss_mb
 from sparc.spec import GRAPH_NAMES
 

@@ -20,7 +20,7 @@ import onnx
 from onnx import TensorProto, helper, numpy_helper
 
 from sparc.config import reduced_config
-from sparc.runtime.engine.manifest import write_manifest
+from sparc.runtime.engine.manifest_write import write_manifest
 from sparc.runtime.io.errors import FrameIssue
 from sparc.runtime.io.frame import Frame
 from sparc.runtime.preprocess.radar_order import radar_indices

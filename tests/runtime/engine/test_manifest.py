@@ -7,7 +7,8 @@ import sys
 import pytest
 
 from sparc.config import reduced_config
-from sparc.runtime.engine.manifest import MANIFEST_NAME, Manifest, ManifestError, write_manifest
+from sparc.runtime.engine.manifest import MANIFEST_NAME, Manifest, ManifestError
+from sparc.runtime.engine.manifest_write import write_manifest
 from sparc.spec import BUCKET_GRAPHS, GRAPH_NAMES, bucket_config, graph_specs
 
 

@@ -13,7 +13,8 @@ from sparc.export.validate import judged_error, tolerance_for
 from sparc.runtime import Detector, open_recording
 from sparc.runtime.engine.backends import make_backend
 from sparc.runtime.engine.execution import SessionError
-from sparc.runtime.engine.manifest import MANIFEST_NAME, Manifest, write_manifest
+from sparc.runtime.engine.manifest import MANIFEST_NAME, Manifest
+from sparc.runtime.engine.manifest_write import write_manifest
 from sparc.runtime.io.load import load_frame
 from sparc.runtime.preprocess.radar import RadarPreprocessor
 from sparc.runtime.preprocess.radar_order import radar_indices

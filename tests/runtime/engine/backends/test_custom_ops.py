@@ -10,7 +10,8 @@ from sparc.runtime.engine.backends import custom_ops as kernels
 from sparc.runtime.engine.backends import ort_sessions
 from sparc.runtime.engine.backends.custom_ops import Kernel, KernelError
 from sparc.runtime.engine.execution import SessionError
-from sparc.runtime.engine.manifest import Manifest, write_manifest
+from sparc.runtime.engine.manifest import Manifest
+from sparc.runtime.engine.manifest_write import write_manifest
 from sparc.spec import GRAPH_NAMES
 
 K, DIV = 4, 3
