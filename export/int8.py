@@ -24,6 +24,8 @@ Every excluded node is recorded with its reason (`kept_nodes_report`).
 
 from __future__ import annotations
 
+import ast
+import re
 import tempfile
 from collections import Counter
 from collections.abc import Callable, Iterable
@@ -239,15 +241,21 @@ def _restore_interface(out: onnx.ModelProto, model: onnx.ModelProto) -> None:
     out.graph.output.extend(model.graph.output)
 
 
-# The sensitivity sweep measures at most this many units of a group (one node each, or consecutive
-# nodes in graph order when the group has more), and keeps at most SWEEP_KEEP_FRACTION of the group's
-# nodes FP32 (the worst units first) before the group stays FP32 altogether.
+# The sensitivity sweep measures at most this many units of a group (one node each; for a larger group
+# one unit per module kind when it has at most this many, `module_units`, else runs of consecutive nodes
+# in graph order), and keeps at most SWEEP_KEEP_FRACTION of the group's nodes FP32 (the worst units
+# first) before the group stays FP32 altogether.
 SWEEP_UNITS = 24
 SWEEP_KEEP_FRACTION = 0.25
 # Graphs whose groups get the sweep. Each unit costs one quantisation and one chain trial: on 2 shared
-# cores ~10-20 s for the camera backbone, several times that for the decoder (78 MatMuls inlined), so
-# the radar encoder and decoder keep the best calibration method's verdict.
-SWEEP_GRAPHS = ("camera_backbone",)
+# cores 10-20 s for the camera backbone and 4-5 s for the decoder (19 module units of its 108 MatMuls:
+# ~90 s, against ~10 min for its calibration). The radar encoder keeps the best method's verdict.
+SWEEP_GRAPHS = ("camera_backbone", "fusion_decoder")
+# The torch exporter's record, per node, of the module scopes it was traced in (a list, the last entry
+# the op itself); a module kind is its innermost module with the layer indices folded, at most
+# MODULE_DEPTH dotted parts ("layers.0.rar.q_proj" -> "layers.#.rar").
+NAME_SCOPES_KEY = "pkg.torch.onnx.name_scopes"
+MODULE_DEPTH = 3
 
 
 @dataclass
@@ -290,24 +298,59 @@ def try_methods(t: Trials, ops, exclude: set[str], name: str, n: int) -> list[di
     return tried
 
 
-def sensitivity_units(nodes: list[str]) -> list[list[str]]:
-    """The sweep's units: one node each, or SWEEP_UNITS runs of consecutive nodes."""
+def module_of(node: onnx.NodeProto) -> str:
+    """The module kind a node was traced in ("layers.#.ffn"; NAME_SCOPES_KEY); "" for a node without
+    the record (an inlined function body, a node added after export) or at the top level."""
+    scopes = next((p.value for p in node.metadata_props if p.key == NAME_SCOPES_KEY), None)
+    try:
+        modules = [m for m in ast.literal_eval(scopes)[:-1] if m] if scopes else []
+    except (ValueError, SyntaxError):
+        return ""
+    if not modules:
+        return ""
+    return ".".join(re.sub(r"\.\d+(?=\.|$)", ".#", str(modules[-1])).split(".")[:MODULE_DEPTH])
+
+
+def module_units(model: onnx.ModelProto, nodes: list[str]) -> dict[str, list[str]]:
+    """{module kind: its nodes among `nodes`, in graph order}, kinds in order of first appearance."""
+    kind = {n.name: module_of(n) for n in model.graph.node}
+    out: dict[str, list[str]] = {}
+    for n in nodes:
+        out.setdefault(kind.get(n, ""), []).append(n)
+    return out
+
+
+def sensitivity_units(nodes: list[str], model: onnx.ModelProto | None = None) -> list[list[str]]:
+    """The sweep's units: one node each; for more than SWEEP_UNITS nodes one unit per module kind of
+    `model` (`module_units`) when there are at most SWEEP_UNITS kinds, else SWEEP_UNITS runs of
+    consecutive nodes."""
     if len(nodes) <= SWEEP_UNITS:
         return [[n] for n in nodes]
+    modules = module_units(model, nodes) if model is not None else {}
+    if 1 < len(modules) <= SWEEP_UNITS:
+        return list(modules.values())
     return [list(c) for c in np.array_split(np.array(nodes, dtype=object), SWEEP_UNITS)]
+
+
+def unit_label(model: onnx.ModelProto, unit: list[str]) -> str:
+    """How the log and the manifest name a unit: its module kind (or its first and last node) with its
+    node, or its node count."""
+    kinds = list(module_units(model, unit))
+    name = (kinds[0] or "top level") if len(kinds) == 1 else f"{unit[0]}..{unit[-1]}"
+    return f"{name} ({unit[0] if len(unit) == 1 else f'{len(unit)} nodes'})"
 
 
 def sweep(t: Trials, ops, base: set[str], nodes: list[str], method: str, chosen: tuple, name: str):
     """Per unit of `nodes`: the verdict with only that unit of the group in INT8 (the groups chosen
     before stay INT8). Returns [(score, unit, description)], worst first."""
     out = []
-    for unit in sensitivity_units(nodes):
+    for unit in sensitivity_units(nodes, t.model):
         m = t.run(chosen + ops, base | (set(nodes) - set(unit)), method)
         out.append((m.score, unit, m.describe()))
     out.sort(key=lambda r: -r[0])
     t.log(
         f"    int8 {t.graph}: {name} sensitivity ({method}, {len(out)} units alone in INT8), worst: "
-        + "; ".join(f"{'+'.join(u)} {s:.2f}" for s, u, _ in out[:4])
+        + "; ".join(f"{unit_label(t.model, u)} {s:.2f}" for s, u, _ in out[:4])
     )
     return out
 
@@ -324,7 +367,8 @@ def keep_worst(t: Trials, ops, base: set[str], ranked, method: str, nodes: list[
         q = t.quantize(ops, base | flat, method)
         m = t.trial(q)
         ok = accepted(m, best, m_fp32, first)
-        t.log(f"    int8 {t.graph}: {len(flat)} worst nodes FP32 -> {m.describe()}: {'INT8' if ok else '-'}")
+        names = ", ".join(unit_label(t.model, u) for u in kept)
+        t.log(f"    int8 {t.graph}: FP32 {names} -> {m.describe()}: {'INT8' if ok else '-'}")
         trials.append({"calibration": method, "nodes_fp32": sorted(flat), "measured_in_int8": m.describe()})
         if ok:
             return q, m, kept, trials
@@ -416,7 +460,9 @@ def _choose_groups(t: Trials, groups, present, fixed: dict[str, str], m_fp32, de
             q = t.quantize(chosen + ops, base, cal)
         elif set(ops) - ELEMENTWISE and t.graph in SWEEP_GRAPHS:
             ranked = sweep(t, ops, base, nodes, cal, chosen, name)
-            record["sensitivity"] = [{"nodes": u, "alone_in_int8": d} for _, u, d in ranked]
+            record["sensitivity"] = [
+                {"unit": unit_label(t.model, u), "nodes": u, "alone_in_int8": d} for _, u, d in ranked
+            ]
             q, m2, units, more = keep_worst(t, chosen + ops, base, ranked, cal, nodes, best, m_fp32, first)
             record["trials"] = tried + more
             m = m2 or m
@@ -431,7 +477,10 @@ def _choose_groups(t: Trials, groups, present, fixed: dict[str, str], m_fp32, de
             alone = next(d for _, uu, d in ranked if uu == u)
             for n in u:
                 kept_fp32.add(n)
-                reasons[n] = f"{name}: sensitivity sweep, one of the worst alone in INT8 ({alone})"
+                reasons[n] = (
+                    f"{name}: sensitivity sweep, {unit_label(t.model, u)} one of the worst alone in "
+                    f"INT8 ({alone})"
+                )
     keep = {**fixed, **{n: r for n, r in reasons.items() if n not in fixed}}
     decisions.append(
         {"group": "chosen", "op_types": sorted(chosen), "calibration": method, "measured": best.describe()}

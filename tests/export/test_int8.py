@@ -325,3 +325,35 @@ def test_a_conv_relu_is_quantised_as_one_node():
     assert xi.qdq_nodes(model, ("Conv",), set()) == ["conv", "relu"]
     assert xi.qdq_nodes(model, ("Conv",), {"conv"}) == []
     assert xi.qdq_nodes(model, ("Conv",), set(), fused=False) == ["conv"]
+
+
+def _scoped(model: onnx.ModelProto, scopes: dict[str, list[str]]) -> onnx.ModelProto:
+    """The model with the torch exporter's name scopes recorded on the named nodes."""
+    for node in model.graph.node:
+        if node.name in scopes:
+            entry = node.metadata_props.add()
+            entry.key, entry.value = xi.NAME_SCOPES_KEY, repr(["", *scopes[node.name], node.name])
+    return model
+
+
+def test_a_module_kind_folds_the_layer_index():
+    model = _scoped(_chain_of_matmuls(), {"a": ["layers.0", "layers.0.rar.q_proj"], "b": ["layers.3.ffn.2"]})
+    kinds = [xi.module_of(n) for n in model.graph.node]
+    assert kinds == ["layers.#.rar", "layers.#.ffn", "", ""]
+
+
+def test_a_large_group_is_swept_by_module_kind(monkeypatch):
+    monkeypatch.setattr(xi, "SWEEP_UNITS", 3)
+    names = [f"m{i}" for i in range(6)]
+    scopes = {n: [f"layers.{i % 2}.ffn" if i < 4 else "head"] for i, n in enumerate(names)}
+    model = _scoped(_chain_of_matmuls(names), scopes)
+    units = xi.sensitivity_units(names, model)
+    assert units == [["m0", "m1", "m2", "m3"], ["m4", "m5"]]
+    assert [xi.unit_label(model, u) for u in units] == ["layers.#.ffn (4 nodes)", "head (2 nodes)"]
+
+
+def test_without_module_records_a_large_group_is_swept_in_runs(monkeypatch):
+    monkeypatch.setattr(xi, "SWEEP_UNITS", 3)
+    names = [f"m{i}" for i in range(6)]
+    units = xi.sensitivity_units(names, _chain_of_matmuls(names))
+    assert units == [["m0", "m1"], ["m2", "m3"], ["m4", "m5"]]
