@@ -251,14 +251,14 @@ def test_qat_checkpoint_scales_round_trip_into_the_qdq_graph(export, tmp_path):
         for n in model8.graph.node
         if n.op_type == "QuantizeLinear"
     }
-    nodes = conv_modules(model32)
+    nodes, want = conv_modules(model32), {}
     for path, sides in sim.meta()["graphs"]["camera_backbone"].items():
-        for tensor, (scale, zero) in (
-            (nodes[path].input[0], sides["in"]),
-            (nodes[path].output[0], sides["out"]),
-        ):
-            q = quant[tensor]
-            assert inits[q.input[1]] == np.float32(scale) and inits[q.input[2]] == zero, (path, tensor)
+        # a tensor one Conv writes and another reads had two observers: the first one's scale is used
+        want.setdefault(nodes[path].input[0], sides["in"])
+        want.setdefault(nodes[path].output[0], sides["out"])
+    for tensor, (scale, zero) in want.items():
+        q = quant[tensor]
+        assert inits[q.input[1]] == np.float32(scale) and inits[q.input[2]] == zero, tensor
 
 
 def _shared_input_graph() -> onnx.ModelProto:
