@@ -221,30 +221,40 @@ def _valid(outs: dict) -> tuple[np.ndarray, ...]:
     return outs["boxes"][keep], outs["labels"][keep], outs["scores"][keep]
 
 
-def _match_frame(r: dict, t: dict, band: float, min_score: float = 0.0, radius: float = MATCH_RADIUS_M):
+def _match_frame(
+    r: dict,
+    t: dict,
+    band: float,
+    min_score: float = 0.0,
+    radius: float = MATCH_RADIUS_M,
+    near_radius: float = MATCH_RADIUS_M,
+):
     """One frame's detections matched greedily (torch's scoring above `min_score` by descending score;
     same label, nearest centre within `radius`). Rows near the top-k cut (score within `band` of the
     list's k-th score) are compared as a set: a torch row there left unmatched is excused by a row of `t`
     there left unmatched (the two runs kept different near-ties); every other unmatched row counts
-    against the match."""
+    against the match. A torch row near the cut matches only within `near_radius` (the gate's centre
+    limit): the other run may hold another query there, and a neighbour's box 0.6 m away is a near-tie
+    kept instead, not the same box moved (seeded random-init small, FP16: every score within 0.01 of the
+    cut, centre p95 0.61 m of such neighbours)."""
     rb, rl, rs = _valid(r)
     above = rs > min_score
     rb, rl, rs = rb[above], rl[above], rs[above]
     tb, tl, ts = _valid(t)
     used, hit = np.zeros(len(tb), dtype=bool), np.zeros(len(rb), dtype=bool)
     dists, sdelta = [], []
+    near_r = rs <= float(r["scores"].min()) + band  # (valid rows,): near the cut of torch's list
+    near_t = ts <= float(t["scores"].min()) + band
     for i in np.argsort(-rs, kind="stable"):
         cand = np.where((tl == rl[i]) & ~used)[0]
         if not len(cand):
             continue
         d = np.linalg.norm(tb[cand, :3] - rb[i, :3], axis=1)
         j = cand[int(np.argmin(d))]
-        if d.min() <= radius:
+        if d.min() <= (near_radius if near_r[i] else radius):
             used[j] = hit[i] = True
             dists.append(float(d.min()))
             sdelta.append(abs(float(ts[j] - rs[i])))
-    near_r = rs <= float(r["scores"].min()) + band  # (valid rows,): near the cut of torch's list
-    near_t = ts <= float(t["scores"].min()) + band
     excused = min(int((~hit & near_r).sum()), int((~used & near_t).sum()))
     return {
         "total": len(rb) - excused,
@@ -269,7 +279,8 @@ def detection_match(
     Rows near the top-k cut (within the judge's cut_band of the k-th score) are compared as a set."""
     judge = judge or (precision if precision in ("fp16", "int8") else "fp32-chain")
     tol = detection_tolerance(judge)
-    where = (tol.get("min_score", 0.0), tol.get("radius_m", MATCH_RADIUS_M))
+    radius = tol.get("radius_m", MATCH_RADIUS_M)
+    where = (tol.get("min_score", 0.0), radius, min(radius, tol.get("centre_m_p95", radius)))
     frames = [_match_frame(r, t, cut_band(judge), *where) for r, t in zip(ref, test)]
     total, matched = sum(f["total"] for f in frames), sum(f["matched"] for f in frames)
     dists = [x for f in frames for x in f["dists"]]

@@ -418,3 +418,26 @@ def test_ort_records_judge_a_graph_with_only_diagnostic_rows_by_the_chain():
     assert ort_records(report)["camera_backbone"]["int8"]["passed"]
     report.detection[0]["passed"] = False
     assert not ort_records(report)["camera_backbone"]["int8"]["passed"]
+
+
+def _near_tied(n=100) -> dict:
+    """Detections whose scores all lie within 0.005 of each other (a seeded random-init model's)."""
+    ref = _detections(n=n)
+    ref["scores"] = (0.02 + 0.005 * np.linspace(1, 0, n)).astype(np.float32)
+    return ref
+
+
+def test_near_ties_kept_instead_of_neighbours_are_not_moved_boxes():
+    ref = _near_tied()
+    test = {k: v.copy() for k, v in ref.items()}
+    test["boxes"][::10, 0] += 0.6  # 10 of 100 rows another query 0.6 m away, as near-tied
+    d = detection_match(None, [ref], [test], "near ties", precision="fp16")
+    assert d["passed"] and d["excused"] == 10 and d["centre_m_p95"] == 0.0
+
+
+def test_boxes_moved_away_from_the_cut_still_fail_the_gate():
+    ref = _detections(n=100)
+    test = {k: v.copy() for k, v in ref.items()}
+    test["boxes"][:10, 0] += 0.6  # the 10 best-scoring boxes moved
+    d = detection_match(None, [ref], [test], "moved", precision="fp16")
+    assert not d["passed"] and d["excused"] == 0 and d["centre_m_max"] > 0.5
