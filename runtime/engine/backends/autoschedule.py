@@ -39,8 +39,8 @@ def auto_schedule(manifest, execution, providers: list[str], cores: int | None =
         steps = planned(manifest, execution.backend, execution.precision, providers)
         scaling = {}
         for g, (runner, prec) in steps.items():
-            one = warm.ms(g, runner, prec, 1)
-            many = one if cores == 1 else warm.ms(g, runner, prec, cores)
+            times = warm.times(g, [(runner, prec, 1), (runner, prec, cores)])
+            one, many = times.get((runner, prec, 1)), times.get((runner, prec, cores))
             scaling[g] = Scaling(one, many, cores)
         return choose_schedule(scaling, cores, objective)
     schedule = default_schedule(providers, cores)

@@ -12,7 +12,11 @@
 - `auto` (autoschedule.py): each planned graph timed at 1 thread and at every core, the schedule chosen
   from that thread scaling for the run's objective (`schedules.choose_schedule`).
 
-A time is one untimed run and the median of WARMUP_RUNS timed ones, cached per CPU, runner version,
+The configurations of one graph are timed together (`Warmup.times`): one untimed run of each, then
+WARMUP_RUNS rounds in which each runs once, each configuration's fastest run its time, so a burst of
+other work on the machine hits all of them alike (measured on the AVX2 EPYC: timed one after another,
+a warm-up gave OpenVINO's INT8 camera 459 ms against 254-266 ms in steady state, and `best` ran the
+camera on ONNX Runtime's INT8 at 305). A time is cached per CPU, runner version,
 graph file, precision and thread count in a small JSON file (`TimingCache`: TIMING_CACHE_ENV, else
 `timings.json` in the per-user cache folder, `sparc.runtime.user_cache`), so only the first run of an
 export on a machine pays (tiny on a 2-core EPYC: some seconds per graph). An export without check frames (older ones) cannot be timed: `best` keeps the export's
@@ -36,8 +40,8 @@ from sparc.spec import BUCKET_GRAPHS, bucket_config, radar_bucket
 
 TIMING_CACHE_ENV = "SPARC_TIMING_CACHE"  # path of the timing cache file (overrides the default)
 TIMING_CACHE_FILE = "timings.json"  # in the per-user cache folder (sparc.runtime.user_cache)
-TIMING_CACHE_VERSION = 2  # of the cache's keys and entries (JsonCache); 2: radar bucket in the key
-WARMUP_RUNS = 2  # timed runs per configuration, after one untimed run
+TIMING_CACHE_VERSION = 3  # of the cache's keys and entries (JsonCache); 3: fastest of interleaved rounds
+WARMUP_RUNS = 3  # timed rounds over a graph's configurations, after one untimed run of each
 
 
 def timing_cache_path() -> Path:
@@ -60,15 +64,18 @@ class TimingCache:
         self.store.put(key, {"ms": round(float(ms), 3)})
 
 
-def time_call(run, feeds: dict[str, np.ndarray], runs: int = WARMUP_RUNS) -> float:
-    """ms of `run(feeds)`: one untimed run, then the median of `runs` timed ones."""
-    run(feeds)
-    times = []
-    for _ in range(max(1, runs)):
-        start = time.perf_counter()
-        run(feeds)
-        times.append((time.perf_counter() - start) * 1e3)
-    return float(np.median(times))
+def time_calls(runs: dict, feeds: dict, rounds: int = WARMUP_RUNS) -> dict:
+    """{key: ms} of each `runs[key](feeds[key])`: one untimed run of each, then `rounds` rounds in which
+    each runs once; a key's time is its fastest timed run."""
+    for key, run in runs.items():
+        run(feeds[key])
+    best = dict.fromkeys(runs, float("inf"))
+    for _ in range(max(1, rounds)):
+        for key, run in runs.items():
+            start = time.perf_counter()
+            run(feeds[key])
+            best[key] = min(best[key], (time.perf_counter() - start) * 1e3)
+    return best
 
 
 def _versions(runner: str) -> str:
@@ -166,21 +173,33 @@ class Warmup:
         )
 
     def ms(self, graph: str, runner: str, precision: str, threads: int) -> float | None:
-        """ms of one call on this CPU, in the radar bucket its check frame runs in; None when the
-        export stores no check frame for `graph`."""
+        """ms of one call on this CPU (`times` of this configuration alone)."""
+        return self.times(graph, [(runner, precision, threads)]).get((runner, precision, threads))
+
+    def times(self, graph: str, configs: list[tuple[str, str, int]]) -> dict[tuple, float]:
+        """{(runner, precision, threads): ms} of one call of `graph` on this CPU, in the radar bucket its
+        check frame runs in; the configurations not cached are timed together (`time_calls`). {} when
+        the export stores no check frame for `graph`."""
         feeds = self.feeds(graph)
         if feeds is None:
-            return None
-        key = self.key(graph, runner, precision, threads)
-        ms = self.cache.get(key)
-        if ms is None:
+            return {}
+        keys = {c: self.key(graph, *c) for c in dict.fromkeys(configs)}
+        out = {c: self.cache.get(k) for c, k in keys.items()}
+        todo = [c for c, ms in out.items() if ms is None]
+        runs, inputs = {}, {}
+        for runner, precision, threads in todo:
             slots = self.slots(graph, runner, precision)
-            if slots:
-                feeds = bucket_feeds(self.manifest, graph, feeds, _source(runner, precision), slots)
-            run = open_runner(self.manifest, graph, runner, precision, threads, points=slots).run
-            ms = time_call(run, feeds, self.runs)
-            self.cache.put(key, ms)
-        return ms
+            src = _source(runner, precision)
+            inputs[(runner, precision, threads)] = (
+                bucket_feeds(self.manifest, graph, feeds, src, slots) if slots else feeds
+            )
+            runs[(runner, precision, threads)] = open_runner(
+                self.manifest, graph, runner, precision, threads, points=slots
+            ).run
+        for c, ms in time_calls(runs, inputs, self.runs).items():
+            self.cache.put(keys[c], ms)
+            out[c] = ms
+        return out
 
 
 def best_measure(manifest, budget: ThreadBudget, warmup: Warmup | None = None):
@@ -191,8 +210,11 @@ def best_measure(manifest, budget: ThreadBudget, warmup: Warmup | None = None):
     from sparc.runtime.engine.backends.choice import candidates
 
     def measure(graph: str, c: Candidate) -> float | None:
-        if len(candidates(manifest, graph, (ORT, OPENVINO))) < 2:
+        cands = candidates(manifest, graph, (ORT, OPENVINO))
+        if len(cands) < 2:
             return None
-        return warm.ms(graph, c.runner, c.precision, budget.intra.get(graph, cpu_cores()))
+        threads = budget.intra.get(graph, cpu_cores())
+        times = warm.times(graph, [(x.runner, x.precision, threads) for x in cands])
+        return times.get((c.runner, c.precision, threads))
 
     return measure

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 
 import pytest
 
@@ -18,7 +19,7 @@ from sparc.runtime.engine.backends.warmup import (
     Warmup,
     bucket_feeds,
     open_runner,
-    time_call,
+    time_calls,
 )
 from sparc.runtime.engine.manifest import Manifest
 from sparc.runtime.engine.options import ExecutionOptions
@@ -37,10 +38,16 @@ def test_the_timing_cache_keeps_a_time_across_instances(tmp_path):
     assert TimingCache(tmp_path / "t.json").get("k") == 12.5
 
 
-def test_time_call_runs_once_untimed_then_the_timed_runs():
+def test_each_configuration_runs_once_untimed_then_once_per_round():
     calls = []
-    assert time_call(calls.append, {"x": 1}, runs=3) >= 0.0
-    assert len(calls) == 4
+    times = time_calls({"a": calls.append, "b": calls.append}, {"a": "a", "b": "b"}, rounds=3)
+    assert calls == ["a", "b"] + ["a", "b"] * 3 and set(times) == {"a", "b"}
+
+
+def test_a_configurations_time_is_its_fastest_round():
+    durations = iter([0.0, 0.03, 0.01, 0.02])  # the untimed run, then three rounds
+    times = time_calls({"a": lambda _: time.sleep(next(durations))}, {"a": None}, rounds=3)
+    assert 5 <= times["a"] < 20
 
 
 def _planted(tiny_export, tmp_path, records=None, cpu=None, check=True):
