@@ -231,7 +231,9 @@ class FoxgloveSink:
             if b["detection_score"] >= self.config.min_score
         ]
         if getattr(frame, "error", None) is None:
-            self._ch[TF_TOPIC].log(frame_transforms(m, frame, self.config), log_time=ns)
+            self._ch[TF_TOPIC].log(
+                frame_transforms(m, frame, self.config.map_frame, self.config.base_frame), log_time=ns
+            )
             self._sensors(m, frame, shown)
         mf = self.config.map_frame
         self._ch[DETECTIONS_TOPIC].log(

@@ -5,17 +5,12 @@ shows: the sink's module docstring)."""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import cv2
 import numpy as np
 
 from sparc.calib import matrix_to_quat
 from sparc.runtime.preprocess.camera import jpeg_size
 from sparc.runtime.viz.render import CLASS_BGR, box_corners, boxes_of, camera_segments
-
-if TYPE_CHECKING:
-    from sparc.runtime.viz.foxglove import FoxgloveConfig
 
 RADAR_FIELDS = ("x", "y", "z", "rcs", "radial_velocity")  # the point cloud's float32 fields, in order
 _GREY = (200, 200, 200)  # the colour of a class without one of its own
@@ -41,7 +36,7 @@ def _pose(m, xyz, wxyz):
     )
 
 
-def frame_transforms(m, frame, cfg: FoxgloveConfig):
+def frame_transforms(m, frame, map_frame: str, base_frame: str):
     """FrameTransforms: map -> base_link (the ego pose), base_link -> every sensor of the frame."""
 
     def tf(us, parent, child, mat):
@@ -54,9 +49,9 @@ def frame_transforms(m, frame, cfg: FoxgloveConfig):
         )
 
     us = frame.timestamp_us
-    out = [tf(us, cfg.map_frame, cfg.base_frame, frame.ego2global)]
+    out = [tf(us, map_frame, base_frame, frame.ego2global)]
     sensors = {r.channel: r.sensor2ego for r in [*frame.cameras, *frame.radars] if r is not None}
-    out += [tf(us, cfg.base_frame, ch, mat) for ch, mat in sorted(sensors.items())]
+    out += [tf(us, base_frame, ch, mat) for ch, mat in sorted(sensors.items())]
     return m.FrameTransforms(transforms=out)
 
 
