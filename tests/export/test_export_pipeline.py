@@ -329,9 +329,9 @@ def test_a_failed_fp16_rung_leaves_fp32_published_and_says_why(checkpoint, expor
     import sparc.export.tolerance as tolerance
     from sparc.export.publish import EXIT_PARTIAL
 
-    # an FP16 detection gate no FP16 chain meets
+    # an FP16 detection gate no FP16 chain meets: more than every detection matched
     monkeypatch.setitem(
-        tolerance.DETECTION_TOLERANCES, "fp16", {"matched": 1.0, "centre_m_p95": 1e-12, "score_p99": 1e-12}
+        tolerance.DETECTION_TOLERANCES, "fp16", {"matched": 1.01, "centre_m_p95": 0.2, "score_p99": 0.02}
     )
     out, console = tmp_path / "exp", []
     with reuse_fp32_graphs(export[1]):
