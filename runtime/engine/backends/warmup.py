@@ -1,12 +1,12 @@
 """The warm-up at run start: graphs timed on this CPU, for `--precision best` and `--schedule auto`.
 
-- `best`: each passing candidate of a graph with more than one is timed on the export's stored check
-  frame (`best_measure`), so the choice is this CPU's, from times taken one after another
+- `best`: the passing candidates of a graph with more than one are timed together on the export's
+  stored check frame (`best_measure`), so the choice is this CPU's, from times taken side by side
   (`choice.best_plan`). The radar encoder and decoder are timed in the radar bucket the check frame's
   points run in (`bucket_feeds`), as recorded frames run them: the engines gain unequally from the
   buckets (AVX2 EPYC, decoder full size -> 1024-slot bucket: OpenVINO 705 -> 231 ms, ONNX Runtime
-  654 -> 383), so a full-size time can rank them the wrong way round. The export's own times are not enough even on the export's CPU: they are taken
-  minutes apart during validation, under whatever else the machine ran (measured on the AVX2 EPYC, an
+  654 -> 383), so a full-size time can rank them the wrong way round. The export's own times are not
+  enough even on the export's CPU: they are taken minutes apart during validation, under whatever else the machine ran (measured on the AVX2 EPYC, an
   export beside other jobs timed OpenVINO's decoder at 873 ms and ONNX Runtime's at 682, and `best`
   took ONNX Runtime's; run alone they take 230 and 383 ms).
 - `auto` (autoschedule.py): each planned graph timed at 1 thread and at every core, the schedule chosen
