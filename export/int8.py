@@ -248,7 +248,7 @@ def _restore_interface(out: onnx.ModelProto, model: onnx.ModelProto) -> None:
 SWEEP_UNITS = 24
 SWEEP_KEEP_FRACTION = 0.25
 # Graphs whose groups get the sweep. Each unit costs one quantisation and one chain trial: on 2 shared
-# cores 10-20 s for the camera backbone and 4-5 s for the decoder (19 module units of its 108 MatMuls:
+# cores 10-20 s for the camera backbone and 4-5 s for the decoder (21 module units of its 108 MatMuls:
 # ~90 s, against ~10 min for its calibration). The radar encoder keeps the best method's verdict.
 SWEEP_GRAPHS = ("camera_backbone", "fusion_decoder")
 # The torch exporter's record, per node, of the module scopes it was traced in (a list, the last entry
