@@ -105,6 +105,10 @@ class RadarEncoderConfig:
 
 # Config fields that only set initial weights: two configs that differ only in them describe the same model.
 INIT_ONLY_FIELDS = ("rar_alpha_init",)
+# Switches whose True adds parameters initialised so the model computes what it did without them, each
+# with the name part of those parameters: a checkpoint trained without one can start (--init) a run
+# with it, the new parameters as initialised.
+ADDITIVE_FIELDS = {"rar_offsets": ".offset_proj."}
 
 
 @dataclass(frozen=True)
@@ -146,6 +150,11 @@ class SpaRCConfig:
     # Init only (INIT_ONLY_FIELDS): a trained checkpoint's alpha is in its weights.
     rar_alpha_init: float | None = None
     rar_heads: int = 8
+    # RAR also returns, per head, the attention-weighted offset of the radar points from the query's
+    # reference point (metres), through a zero-initialised Linear into its output: RAR's values carry no
+    # position, so without it a query cannot read where its returns lie relative to it, only what they
+    # are. Not in the paper (ADDITIVE_FIELDS: off, the model and its graphs are the paper's).
+    rar_offsets: bool = False
     # --- temporal memory (StreamPETR values; the paper does not give them) ---
     memory_len: int = 1024  # queue length L
     num_propagated: int = 256  # top-K pushed per frame; the first K memory entries also act as queries

@@ -10,6 +10,10 @@ radar slots get zero weight (and a frame without radar yields a zero update). Ra
 Doppler velocity through a motion-aware layer norm (`RadarTokens`), computed once per frame and shared
 by all layers. Each layer's projections of those tokens, their |k|^2 and the padding bias are per-frame
 too (`radar_keys`, computed for all layers before the layer loop). Distances and the bias are float32.
+
+With `cfg.rar_offsets` (not in the paper) each head also returns sum_k w_k (p_k - p_q) / OFFSET_SCALE, the
+attention-weighted offset of the radar points from the query's reference point, projected into the
+output by a zero-initialised Linear: the values say what the returns are, this says where they lie.
 """
 
 from __future__ import annotations
@@ -21,6 +25,10 @@ from torch import nn
 
 from sparc.config import SpaRCConfig
 from sparc.modules.embeddings import MASKED_LOGIT, MotionLayerNorm, nerf_encoding
+
+# Metres per unit of the offsets RAR returns with cfg.rar_offsets: a few metres, an object's half length,
+# is what a query's refinement moves by.
+OFFSET_SCALE = 4.0
 
 
 class RadarTokens(nn.Module):
@@ -40,13 +48,15 @@ class RadarTokens(nn.Module):
 
 class RadarKeys(NamedTuple):
     """One layer's per-frame radar terms (`radar_keys`): k, v [1, H, P, dh] (values of padded slots zeroed),
-    xyz [P, 3] metres float32, k2 [P] = |xyz|^2 and pad [P] (0 for valid slots, MASKED_LOGIT for padded)."""
+    xyz [P, 3] metres float32, k2 [P] = |xyz|^2, pad [P] (0 for valid slots, MASKED_LOGIT for padded) and
+    valid [P] float32 (1 for valid slots, 0 for padded)."""
 
     k: torch.Tensor
     v: torch.Tensor
     xyz: torch.Tensor
     k2: torch.Tensor
     pad: torch.Tensor
+    valid: torch.Tensor
 
 
 def range_bias(query_xyz: torch.Tensor, key_xyz: torch.Tensor, alpha: torch.Tensor, r_max: float):
@@ -92,7 +102,17 @@ def radar_keys(rars, radar, radar_pos, radar_xyz, radar_valid) -> list[RadarKeys
     xyz = radar_xyz.float()
     k2 = (xyz * xyz).sum(-1)  # (P,)
     pad = torch.where(radar_valid, torch.zeros_like(k2), torch.full_like(k2, MASKED_LOGIT))  # (P,)
-    return [RadarKeys(k[i], v[i], xyz, k2, pad) for i in range(n)]
+    valid = radar_valid.to(k2.dtype)  # (P,)
+    return [RadarKeys(k[i], v[i], xyz, k2, pad, valid) for i in range(n)]
+
+
+def weighted_offsets(w: torch.Tensor, query_xyz: torch.Tensor, keys: RadarKeys) -> torch.Tensor:
+    """sum_k w_k (p_k - p_q) / OFFSET_SCALE over the valid radar points, [Q, H * 3] float32 (heads
+    major); 0 for a frame without radar. w [1, H, Q, P] softmax weights; query_xyz [Q, 3] metres."""
+    wv = w[0].float() * keys.valid  # (H, Q, P): padded slots weigh 0
+    mean = torch.matmul(wv, keys.xyz)  # (H, Q, 3)
+    offsets = mean - wv.sum(-1, keepdim=True) * query_xyz.float()[None]  # (H, Q, 3)
+    return offsets.transpose(0, 1).reshape(query_xyz.shape[0], -1) / OFFSET_SCALE  # (Q, H * 3)
 
 
 class RangeAdaptiveRadarAttention(nn.Module):
@@ -108,6 +128,10 @@ class RangeAdaptiveRadarAttention(nn.Module):
         self.k_proj = nn.Linear(c, c)
         self.v_proj = nn.Linear(c, c)
         self.out_proj = nn.Linear(c, c)
+        self.offset_proj = nn.Linear(3 * self.heads, c) if cfg.rar_offsets else None
+        if self.offset_proj is not None:  # zero: a model with offsets starts as the one without
+            nn.init.zeros_(self.offset_proj.weight)
+            nn.init.zeros_(self.offset_proj.bias)
 
     def logits(self, query, query_pos, query_xyz, keys: RadarKeys) -> torch.Tensor:
         """Attention logits [1, H, Q, P] float32: q k^T / sqrt(dh) plus one additive bias [1, 1, Q, P]
@@ -122,11 +146,15 @@ class RangeAdaptiveRadarAttention(nn.Module):
     def attend(self, query, query_pos, query_xyz, keys: RadarKeys) -> torch.Tensor:
         """The attention output [Q, C] (before the residual) on this layer's per-frame `keys`; padded
         points contribute exactly zero (their values are zeroed), so a frame without radar gives
-        out_proj's bias. A plain softmax: the sessions flush subnormal weights to zero."""
+        out_proj's bias (offsets, with cfg.rar_offsets, are 0 there too). A plain softmax: the sessions flush subnormal weights to zero."""
         q_len, c = query.shape
         w = torch.softmax(self.logits(query, query_pos, query_xyz, keys), dim=-1)  # (1, H, Q, P)
         out = torch.matmul(w.to(keys.v.dtype), keys.v)  # (1, H, Q, dh)
-        return self.out_proj(out.transpose(1, 2).reshape(q_len, c))  # (Q, C)
+        out = self.out_proj(out.transpose(1, 2).reshape(q_len, c))  # (Q, C)
+        if self.offset_proj is None:
+            return out
+        offsets = weighted_offsets(w, query_xyz, keys).to(out.dtype)  # (Q, H * 3)
+        return out + self.offset_proj(offsets)
 
     def attention_weights(self, query, query_pos, query_xyz, radar, radar_pos, radar_xyz, radar_valid):
         """Softmax weights [heads, Q, P]; padded points weigh 0 (see `logits`).

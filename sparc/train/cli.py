@@ -135,6 +135,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--log", default=None, help="JSONL step log (default OUT.log.jsonl; PNG beside it)")
     p.add_argument("--reduced", action="store_true", help="the variant's reduced test config")
+    p.add_argument(
+        "--rar-offsets",
+        action="store_true",
+        help="RAR also returns where its radar points lie relative to each query (not in the paper; "
+        "sparc/modules/rar.py); --init may name a checkpoint trained without it",
+    )
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar")
     p.add_argument(
@@ -209,6 +215,7 @@ def train_config(a: argparse.Namespace) -> TrainConfig:
         checkpoint_every=a.checkpoint_every,
         log=a.log,
         reduced=a.reduced,
+        model_overrides={"rar_offsets": True} if a.rar_offsets else {},
         threads=a.threads,
         progress=not a.no_progress,
         freeze_bn=not a.train_bn,

@@ -30,7 +30,7 @@ import torch
 from torch import nn
 
 from sparc.atomic import atomic_path, atomic_write
-from sparc.checkpoint import CheckpointError, load_state_dict_checked, read_checkpoint, save_checkpoint
+from sparc.checkpoint import save_checkpoint
 from sparc.config import ConfigError, SpaRCConfig
 from sparc.model import SpaRC
 from sparc.modules.rar import RangeAdaptiveRadarAttention
@@ -40,6 +40,7 @@ from sparc.train.config import TrainConfig
 from sparc.train.data import TrainFrames
 from sparc.train.denoising import make_denoising
 from sparc.train.errors import TrainError
+from sparc.train.init import load_init, read_init
 from sparc.train.losses import denoising_losses, detection_losses
 from sparc.train.qat import META_KEY as QAT_META_KEY
 from sparc.train.qat import attach as attach_qat
@@ -136,7 +137,7 @@ class Trainer:
         warn_if_emulated_bf16(tc)
         seed_everything(tc.seed)
         self.cfg = tc.model_config()
-        init_state = self._read_init() if tc.init else None
+        init = read_init(tc.init, self.cfg) if tc.init else None
         if not all(tc.roots):
             raise TrainError("no recording given: pass the DATAROOT of a labelled nuScenes-format recording")
         self.data = TrainFrames(
@@ -150,11 +151,8 @@ class Trainer:
         )
         self.device = torch.device(tc.device)
         self.model = SpaRC(self.cfg)
-        if init_state is not None:
-            try:
-                load_state_dict_checked(self.model, init_state, strict=True, source=str(tc.init))
-            except CheckpointError as err:
-                raise TrainError(f"--init {tc.init}: {err}") from err
+        if init is not None:
+            load_init(self.model, init)
         self.model.to(self.device)
         # fake quantisation where the INT8 export quantises (sparc.train.qat), observers outside the model
         self.qat = attach_qat(self.model, tc.qat_settings()) if tc.qat else None
@@ -168,24 +166,6 @@ class Trainer:
         self.records: list[StepRecord] = []
 
     # ------------------------------------------------------------------ set-up
-
-    def _read_init(self) -> dict[str, torch.Tensor]:
-        try:
-            cfg, state_dict, _ = read_checkpoint(self.tc.init)
-        except CheckpointError as err:
-            raise TrainError(f"--init: {err}") from err
-        if cfg.name != self.cfg.name:
-            raise TrainError(
-                f"--init {self.tc.init} is a {cfg.name!r} checkpoint but this run trains "
-                f"{self.cfg.name!r}; pass a {self.cfg.name!r} checkpoint or --variant {cfg.name}"
-            )
-        if cfg.architecture() != self.cfg.architecture():
-            diff = sorted(k for k, v in self.cfg.architecture().items() if cfg.architecture().get(k) != v)
-            raise TrainError(
-                f"--init {self.tc.init}: its {cfg.name!r} config differs in {diff} from this run's "
-                "(--reduced or model overrides?); train with the checkpoint's config"
-            )
-        return state_dict
 
     def _alpha_params(self) -> list[nn.Parameter]:
         """RAR's distance penalties (one per decoder layer) when they train in their own group."""

@@ -5,7 +5,13 @@ import torch
 from torch import nn
 
 from sparc.config import reduced_config
-from sparc.modules.rar import RangeAdaptiveRadarAttention, range_bias
+from sparc.modules.rar import (
+    OFFSET_SCALE,
+    RangeAdaptiveRadarAttention,
+    radar_keys,
+    range_bias,
+    weighted_offsets,
+)
 
 torch.set_num_threads(2)
 
@@ -126,3 +132,38 @@ def test_radar_keys_of_all_layers_equal_each_layers_own_projections():
             v = rar.v_proj(a["radar"]) * a["radar_valid"][:, None]  # (P, C)
             torch.testing.assert_close(t.k.transpose(-3, -2).reshape(k.shape), k)
             torch.testing.assert_close(t.v.transpose(-3, -2).reshape(v.shape), v)
+
+
+def _with_offsets(rar: RangeAdaptiveRadarAttention) -> RangeAdaptiveRadarAttention:
+    """A copy of `rar` with cfg.rar_offsets on and the shared weights copied."""
+    cfg = reduced_config("tiny", rar_offsets=True)
+    out = RangeAdaptiveRadarAttention(cfg).eval()
+    out.load_state_dict(rar.state_dict(), strict=False)
+    return out
+
+
+def test_offsets_start_as_the_paper_rar():
+    _, rar, a = _setup(alpha=4.0)
+    with torch.no_grad():
+        torch.testing.assert_close(_with_offsets(rar)(**a), rar(**a), atol=0, rtol=0)
+
+
+def test_offsets_are_the_attention_weighted_offsets_of_valid_points():
+    _, rar, a = _setup(alpha=4.0)
+    keys = radar_keys([rar], a["radar"], a["radar_pos"], a["radar_xyz"], a["radar_valid"])[0]
+    with torch.no_grad():
+        w = rar.attention_weights(*a.values())  # (H, Q, P)
+        got = weighted_offsets(w[None], a["query_xyz"], keys)  # (Q, H * 3)
+    rel = a["radar_xyz"][None] - a["query_xyz"][:, None]  # (Q, P, 3)
+    wv = w * a["radar_valid"].float()  # (H, Q, P)
+    want = torch.einsum("hqp,qpd->qhd", wv, rel).reshape(len(rel), -1) / OFFSET_SCALE  # (Q, H * 3)
+    torch.testing.assert_close(got, want, atol=1e-4, rtol=1e-4)
+
+
+def test_offsets_are_zero_for_a_frame_without_radar():
+    _, rar, a = _setup(alpha=4.0)
+    a["radar_valid"] = torch.zeros_like(a["radar_valid"])
+    keys = radar_keys([rar], a["radar"], a["radar_pos"], a["radar_xyz"], a["radar_valid"])[0]
+    with torch.no_grad():
+        w = rar.attention_weights(*a.values())[None]  # (1, H, Q, P)
+        assert weighted_offsets(w, a["query_xyz"], keys).abs().max() == 0
