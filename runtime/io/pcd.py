@@ -15,6 +15,7 @@ import numpy as np
 
 from sparc.runtime.io.errors import CorruptFileError, FileTooLargeError
 from sparc.runtime.io.guard import MAX_PCD_BYTES, MAX_PCD_POINTS, check_file_size
+from sparc.runtime.io.lzf import LzfError, lzf_decompress
 
 NUSCENES_RADAR_FIELDS = (
     "x",
@@ -458,7 +459,10 @@ def _read_compressed(path, data: bytes, dtype: np.dtype, n: int) -> np.ndarray:
         raise PcdError(path, f"truncated: {csize} compressed bytes announced, {len(data) - 8} follow")
     if rsize != n * dtype.itemsize:
         raise PcdError(path, f"binary_compressed raw size {rsize} != {n} points x {dtype.itemsize} bytes")
-    raw = _lzf_decompress(path, data[8 : 8 + csize], rsize)
+    try:
+        raw = lzf_decompress(data[8 : 8 + csize], rsize)
+    except LzfError as err:
+        raise PcdError(path, f"binary_compressed data {err}") from err
     rec = np.zeros(n, dtype=dtype)
     offset = 0
     for name in dtype.names:
@@ -468,42 +472,3 @@ def _read_compressed(path, data: bytes, dtype: np.dtype, n: int) -> np.ndarray:
         rec[name] = np.frombuffer(raw, dtype=sub.base, count=count, offset=offset).reshape((n, *sub.shape))
         offset += nbytes
     return rec
-
-
-def _lzf_decompress(path, src: bytes, out_size: int) -> bytes:
-    """LZF (liblzf) decompression, as used by PCD binary_compressed."""
-    try:
-        out = _lzf_loop(path, src, out_size)
-    except IndexError as err:
-        raise PcdError(path, "binary_compressed data is corrupt (LZF stream ends inside a token)") from err
-    if len(out) != out_size:
-        raise PcdError(path, f"binary_compressed data decompresses to {len(out)} bytes, expected {out_size}")
-    return bytes(out)
-
-
-def _lzf_loop(path, src: bytes, out_size: int) -> bytearray:
-    out = bytearray()
-    i = 0
-    while i < len(src):
-        if len(out) > out_size:  # bounded: a back-reference stream may expand ~100x
-            raise PcdError(path, f"binary_compressed data decompresses past the {out_size} bytes announced")
-        ctrl = src[i]
-        i += 1
-        if ctrl < 32:  # literal run of ctrl + 1 bytes
-            if i + ctrl + 1 > len(src):
-                raise IndexError("literal run past the end")
-            out += src[i : i + ctrl + 1]
-            i += ctrl + 1
-            continue
-        length = ctrl >> 5
-        if length == 7:
-            length += src[i]
-            i += 1
-        ref = len(out) - ((ctrl & 0x1F) << 8) - src[i] - 1
-        i += 1
-        if ref < 0:
-            raise PcdError(path, "binary_compressed data is corrupt (LZF back-reference before start)")
-        for _ in range(length + 2):  # byte by byte: the copy may overlap its own output
-            out.append(out[ref])
-            ref += 1
-    return out
