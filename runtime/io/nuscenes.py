@@ -23,7 +23,7 @@ from collections.abc import Iterator, Sequence
 
 import numpy as np
 
-from sparc.calib import CalibrationError, check_intrinsic, make_transform, reference_to_ego
+from sparc.calib import CalibrationError, reference_to_ego
 from sparc.config import NUSCENES_CAMERAS
 from sparc.errors import SparcError
 from sparc.runtime.io.errors import (
@@ -41,6 +41,7 @@ from sparc.runtime.io.errors import (
 )
 from sparc.runtime.io.frame import CameraRecord, Frame, RadarSweepRecord
 from sparc.runtime.io.guard import inside_root
+from sparc.runtime.io.nuscenes_records import SampleDataRecords
 from sparc.runtime.io.tables import read_table_file, split_scenes
 
 log = logging.getLogger(__name__)
@@ -211,7 +212,7 @@ class NuScenesSource:
         for sd in t["sample_data"]:
             if sd.get("is_key_frame"):
                 self._key_sd.setdefault(sd["sample_token"], {})[self._channel_of(sd)] = sd
-        self._transform_cache: dict[tuple[str, str], np.ndarray] = {}
+        self._records = SampleDataRecords(self._calib, self._pose, self.table_path)
         self._by_channel: dict[tuple[str, str], list[tuple[int, dict]]] | None = None  # see _fallback
 
     def _channel_records(self, scene_token: str, channel: str) -> list[tuple[int, dict]]:
@@ -347,7 +348,7 @@ class NuScenesSource:
         last: InputError | None = None
         for ch in candidates:
             try:
-                return self._ego2global(keys[ch], ch, frame)
+                return self._records.ego2global(keys[ch], ch, frame)
             except CalibrationInputError as err:
                 last = err
                 handle(err, self.on_error, frame.issues, "next sensor's ego pose used as the keyframe pose")
@@ -372,7 +373,7 @@ class NuScenesSource:
                 frame=frame.label,
             )
         try:
-            return reference_to_ego(ch, {ch: self._sensor2ego(keys[ch], ch, frame)})
+            return reference_to_ego(ch, {ch: self._records.sensor2ego(keys[ch], ch, frame)})
         except CalibrationError as err:
             raise CalibrationInputError.from_calib(
                 err, file=self.table_path("calibrated_sensor"), frame=frame.label
@@ -393,11 +394,14 @@ class NuScenesSource:
             )
             return None
         try:
-            cs = self._calib_record(sd, channel, frame)
-            intrinsic = self._intrinsic(cs, channel, frame)
-            sensor2ego, pose = self._sensor2ego(sd, channel, frame), self._ego2global(sd, channel, frame)
+            cs = self._records.calib_record(sd, channel, frame)
+            intrinsic = self._records.intrinsic(cs, channel, frame)
+            sensor2ego, pose = (
+                self._records.sensor2ego(sd, channel, frame),
+                self._records.ego2global(sd, channel, frame),
+            )
             path = self._data_path(sd, channel, frame)
-            self._check_time(sd, channel, frame, MAX_KEYFRAME_OFFSET_US)
+            self._records.check_time(sd, channel, frame, MAX_KEYFRAME_OFFSET_US)
         except _SENSOR_ERRORS as err:
             handle(err, self.on_error, frame.issues, "camera zero-filled")
             return None
@@ -432,14 +436,14 @@ class NuScenesSource:
         while sd is not None and len(out) < self.sweeps:
             try:
                 bound = MAX_KEYFRAME_OFFSET_US if sd is first else MAX_SWEEP_AGE_US
-                self._check_time(sd, channel, frame, bound)
+                self._records.check_time(sd, channel, frame, bound)
                 out.append(
                     RadarSweepRecord(
                         channel=channel,
                         path=self._data_path(sd, channel, frame),
                         timestamp_us=int(sd["timestamp"]),
-                        sensor2ego=self._sensor2ego(sd, channel, frame),
-                        ego2global=self._ego2global(sd, channel, frame),
+                        sensor2ego=self._records.sensor2ego(sd, channel, frame),
+                        ego2global=self._records.ego2global(sd, channel, frame),
                         is_key_frame=bool(sd.get("is_key_frame")),
                         layout=self.RADAR_LAYOUT,
                     )
@@ -482,76 +486,3 @@ class NuScenesSource:
         return inside_root(
             self.dataroot, sd.get("filename"), sensor=channel, frame=None if frame is None else frame.label
         )
-
-    def _check_time(self, sd: dict, channel: str, frame: Frame, bound_us: int) -> None:
-        """SensorTimeError when the record's timestamp is more than bound_us from the frame's time
-        (a keyframe either way; an older sweep only older, and not after the frame)."""
-        try:
-            ts = int(sd["timestamp"])
-        except (KeyError, TypeError, ValueError):
-            ts = None
-        if ts is None:
-            raise SensorTimeError(
-                f"sample_data {sd.get('token')} has no integer timestamp ({sd.get('timestamp')!r})",
-                sensor=channel,
-                file=self.table_path("sample_data"),
-                frame=frame.label,
-            )
-        if any(i.kind == TimestampOrderError.kind for i in frame.issues):
-            return  # the frame's own time is already reported as wrong: no bound to check against
-        dt = ts - frame.timestamp_us
-        if abs(dt) > bound_us:
-            raise SensorTimeError(
-                f"{sd.get('filename')} at {ts} us is {dt / 1e6:+.3f} s from its frame's time "
-                f"{frame.timestamp_us} us (bound {bound_us / 1e6:.3f} s)",
-                sensor=channel,
-                file=self.table_path("sample_data"),
-                frame=frame.label,
-            )
-
-    def _calib_record(self, sd: dict, channel: str, frame: Frame) -> dict:
-        cs = self._calib.get(sd.get("calibrated_sensor_token", ""))
-        if cs is None:
-            raise CalibrationInputError(
-                f"calibrated_sensor {sd.get('calibrated_sensor_token')!r} of sample_data "
-                f"{sd['token']} is missing",
-                sensor=channel,
-                file=self.table_path("calibrated_sensor"),
-                frame=frame.label,
-            )
-        return cs
-
-    def _intrinsic(self, cs: dict, channel: str, frame: Frame) -> np.ndarray:
-        try:
-            return check_intrinsic(cs.get("camera_intrinsic"), sensor=channel)
-        except CalibrationError as err:
-            raise CalibrationInputError.from_calib(
-                err, file=self.table_path("calibrated_sensor"), frame=frame.label
-            ) from err
-
-    def _sensor2ego(self, sd: dict, channel: str, frame: Frame) -> np.ndarray:
-        cs = self._calib_record(sd, channel, frame)
-        return self._cached_transform("calibrated_sensor", cs, channel, frame)
-
-    def _ego2global(self, sd: dict, channel: str, frame: Frame) -> np.ndarray:
-        pose = self._pose.get(sd.get("ego_pose_token", ""))
-        if pose is None:
-            raise CalibrationInputError(
-                f"ego_pose {sd.get('ego_pose_token')!r} of sample_data {sd['token']} is missing",
-                sensor=channel,
-                file=self.table_path("ego_pose"),
-                frame=frame.label,
-            )
-        return self._cached_transform("ego_pose", pose, channel, frame)
-
-    def _cached_transform(self, table: str, rec: dict, channel: str, frame: Frame) -> np.ndarray:
-        key = (table, rec["token"])
-        if key not in self._transform_cache:
-            try:
-                self._transform_cache[key] = make_transform(
-                    rec.get("rotation"), rec.get("translation"), sensor=channel
-                )
-            except CalibrationError as err:
-                where = f"{self.table_path(table)} (token {rec['token']})"
-                raise CalibrationInputError.from_calib(err, file=where, frame=frame.label) from err
-        return self._transform_cache[key]
