@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sparc.runtime.errors import SparcRuntimeError
+from sparc.runtime.eval.curves import TP_METRICS, ClassMatches, calc_ap, calc_tp, curves
 
 # nuscenes-devkit's category_to_detection_name.
 DETECTION_MAPPING = {
@@ -53,8 +54,6 @@ DETECTION_MAPPING = {
     "vehicle.truck": "truck",
 }
 BIKE_RACK = "static_object.bicycle_rack"
-TP_METRICS = ("trans_err", "scale_err", "orient_err", "vel_err", "attr_err")
-RECALL_POINTS = 101
 MAX_VELOCITY_GAP_S = 1.5  # box_velocity's max_time_diff (doubled for the centred difference)
 
 
@@ -369,30 +368,10 @@ def load_predictions(results, gt: GroundTruth, config: DetectionConfig | None = 
 
 
 # --- the metric ---------------------------------------------------------------------------------
-def _cummean(x: np.ndarray) -> np.ndarray:
-    """Cumulative mean ignoring NaNs (0 where none is finite yet)."""
-    s = np.nancumsum(x)
-    n = np.cumsum(~np.isnan(x))
-    return np.divide(s, n, out=np.zeros_like(s), where=n != 0)
-
-
 def accumulate(gt: GroundTruth, pred: dict[str, Boxes], name: str, dist_th: float) -> dict | None:
     """Precision, confidence and TP error curves at the 101 recall points for one class and
     threshold; None when the class has no GT or no match (the devkit's no_predictions)."""
     return curves(match_class(gt, pred, name, dist_th))
-
-
-@dataclass
-class ClassMatches:
-    """One class's predictions at one threshold in descending score order, matched within their sample:
-    the sample index (in gt.sample_tokens order), score and TP flag of each, the TP errors of the
-    matched ones (in the same order), and the GT count of every sample."""
-
-    sample: np.ndarray
-    scores: np.ndarray
-    tp: np.ndarray
-    errs: dict[str, np.ndarray]
-    npos: np.ndarray
 
 
 def match_class(gt: GroundTruth, pred: dict[str, Boxes], name: str, dist_th: float) -> ClassMatches | None:
@@ -433,47 +412,6 @@ def match_class(gt: GroundTruth, pred: dict[str, Boxes], name: str, dist_th: flo
         errs["attr_err"].append(np.nan if a == "" else 1.0 - float(a == p.attributes[j]))
     errs_arr = {m: np.asarray(v, np.float64) for m, v in errs.items()}
     return ClassMatches(sample[order], scores[order], tp, errs_arr, npos)
-
-
-def curves(m: ClassMatches | None, weights: np.ndarray | None = None) -> dict | None:
-    """accumulate's curves from one class's matches; `weights` (per sample, integer) counts each
-    sample that many times, as if its predictions and GT were repeated (a bootstrap resample)."""
-    if m is None:
-        return None
-    tp, scores, errs, npos = m.tp, m.scores, m.errs, int(m.npos.sum())
-    if weights is not None:
-        rep = weights[m.sample]  # (predictions,): copies of each prediction
-        tp_rep = rep[tp == 1]  # (matches,)
-        tp, scores = np.repeat(tp, rep), np.repeat(scores, rep)
-        errs = {k: np.repeat(v, tp_rep) for k, v in errs.items()}
-        npos = int((m.npos * weights).sum())
-    if npos == 0 or not tp.any():
-        return None
-    ctp, cfp = np.cumsum(tp), np.cumsum(1 - tp)
-    rec_pts = np.linspace(0, 1, RECALL_POINTS)
-    prec = np.interp(rec_pts, ctp / npos, ctp / (ctp + cfp), right=0)
-    conf = np.interp(rec_pts, ctp / npos, scores, right=0)
-    mconf = scores[tp == 1][::-1]
-    out = {"precision": prec, "confidence": conf}
-    for k in TP_METRICS:
-        out[k] = np.interp(conf[::-1], mconf, _cummean(errs[k])[::-1])[::-1]
-    return out
-
-
-def calc_ap(md: dict | None, min_recall: float, min_precision: float) -> float:
-    if md is None:
-        return 0.0
-    prec = md["precision"][round(100 * min_recall) + 1 :] - min_precision
-    return float(np.mean(np.clip(prec, 0, None))) / (1.0 - min_precision)
-
-
-def calc_tp(md: dict | None, min_recall: float, metric: str) -> float:
-    if md is None:
-        return 1.0
-    first = round(100 * min_recall) + 1
-    nz = np.flatnonzero(md["confidence"])
-    last = int(nz[-1]) if len(nz) else 0
-    return 1.0 if last < first else float(np.mean(md[metric][first : last + 1]))
 
 
 def _no_tp(name: str, metric: str) -> bool:
