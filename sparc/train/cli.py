@@ -266,7 +266,7 @@ def _publish(tc: TrainConfig, dst: str, result, argv: list[str] | None) -> dict 
     from sparc.checkpoint import load_model
     from sparc.train.evaluate import evaluate
     from sparc.train.publish import publish
-    from sparc.train.trainer import read_log
+    from sparc.train.steplog import read_log
 
     command = "sparc-train " + " ".join(sys.argv[1:] if argv is None else argv)
     records = read_log(tc.log_path)

@@ -23,13 +23,12 @@ import math
 import os
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import torch
 from torch import nn
 
-from sparc.atomic import atomic_path, atomic_write
+from sparc.atomic import atomic_path
 from sparc.checkpoint import save_checkpoint
 from sparc.config import ConfigError, SpaRCConfig
 from sparc.model import SpaRC
@@ -45,6 +44,7 @@ from sparc.train.losses import denoising_losses, detection_losses
 from sparc.train.qat import META_KEY as QAT_META_KEY
 from sparc.train.qat import attach as attach_qat
 from sparc.train.recipe import StreamFrame, stream_frame
+from sparc.train.steplog import StepRecord, plot_losses, read_log, write_log
 
 log = logging.getLogger(__name__)
 
@@ -94,23 +94,6 @@ def seed_everything(seed: int) -> None:
         torch.utils.deterministic.fill_uninitialized_memory = False
     except RuntimeError:  # pragma: no cover - older torch
         pass
-
-
-@dataclass
-class StepRecord:
-    step: int  # 1-based: the number of optimizer steps taken after this one
-    loss: float
-    terms: dict[str, float]
-    lr: float
-    grad_norm: float
-    step_s: float
-    frame: str
-    num_gt: int
-    memory: str
-    recording: str = ""  # the frame's DATAROOT ("" in logs written before pooled recordings)
-
-    def to_dict(self) -> dict:
-        return dict(self.__dict__)
 
 
 @dataclass
@@ -386,7 +369,7 @@ class Trainer:
             prev = self.data.frames[self.data.locate(self.step - 1, k, self.tc.streams)[0]]
             memory.commit(prev, {o: memories[k][i].numpy() for i, o in memory.pairs})
         self.records = [r for r in read_log(self.tc.log_path) if r.step <= self.step]
-        _write_log(self.tc.log_path, self.records)
+        write_log(self.tc.log_path, self.records)
 
     def _resume_qat(self, state: dict, path: str) -> None:
         """The fake quantisers' observers and scales as saved (a QAT run resumes as a QAT run)."""
@@ -423,7 +406,7 @@ class Trainer:
         tc, start = self.tc, time.perf_counter()
         stop = tc.steps if until is None else min(until, tc.steps)
         if self.step == 0:
-            _write_log(tc.log_path, [])
+            write_log(tc.log_path, [])
         bar = tqdm(
             total=tc.steps, initial=self.step, disable=not tc.progress, unit="step", dynamic_ncols=True
         )
@@ -468,47 +451,3 @@ def train(tc: TrainConfig, resume: bool = False, evaluate: bool = True) -> Train
             trainer.model, tc.val_data, tc.version, tc.val_split, out_dir=f"{tc.out}.eval", device=tc.device
         )
     return result
-
-
-# ---------------------------------------------------------------------- log and plot
-
-
-def read_log(path: str) -> list[StepRecord]:
-    if not os.path.exists(path):
-        return []
-    with open(path, encoding="utf-8") as f:
-        return [StepRecord(**json.loads(line)) for line in f if line.strip()]
-
-
-def _write_log(path: str, records: list[StepRecord]) -> None:
-    atomic_write(path, "".join(json.dumps(r.to_dict()) + "\n" for r in records))
-
-
-def plot_losses(records: list[StepRecord], path: str) -> str | None:
-    """Loss curve (total and per term of the last layer) as a PNG; None when matplotlib is missing."""
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        log.info("matplotlib not installed: no loss plot")
-        return None
-    steps = [r.step for r in records]
-    fig, ax = plt.subplots(figsize=(7, 4))
-    ax.plot(steps, [r.loss for r in records], label="total", lw=1)
-    if records:
-        last = max(int(k[1:].split(".")[0]) for k in records[0].terms)
-        for term in (f"l{last}.cls", f"l{last}.box"):
-            ax.plot(steps, [r.terms[term] for r in records], label=term, lw=0.8)
-    ax.set_xlabel("step")
-    ax.set_ylabel("loss")
-    ax.set_yscale("log")
-    ax.legend()
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=100)
-    plt.close(fig)
-    return path

@@ -9,7 +9,7 @@ from sparc.model import build_model
 from sparc.train import TrainError
 from sparc.train.cli import main
 from sparc.train.publish import cast_state_dict, publish
-from sparc.train.trainer import StepRecord
+from sparc.train.steplog import StepRecord
 
 
 def _trained(tmp_path, scale: float = 1.0):
