@@ -17,8 +17,9 @@ PRECISION/p<slots>/<graph>.onnx and listed in the manifest (`precisions.<p>.rada
 - Graphs: the stage modules of the same weights at the bucket's slot count
   (`sparc.model.with_radar_points`), traced like the full-size ones. FP16 bucket graphs keep the
   full-size graph's measured FP32 nodes node for node (a trace at another P has the same nodes in the
-  same order; only the counters in their names shift), so the FP16 measurement is not repeated; a
-  bucket whose node sequence differed would get no FP16 graphs (logged). INT8 has no buckets (its
+  same order but for a few the exporter folds at one size only; only the counters in their names
+  shift), so the FP16 measurement is not repeated (`mapped_keep`); a bucket whose node sequence
+  differs more gets no FP16 graphs (logged). INT8 has no buckets (its
   calibration and exclusions are per graph): INT8 runs at full size.
 - Validation (`validate_buckets`): every validation frame cut to at most 3/4 of the bucket's slots
   (so the bucket's own padded tail is exercised), fed to the full-size pair and the bucket's pair with
@@ -29,6 +30,7 @@ PRECISION/p<slots>/<graph>.onnx and listed in the manifest (`precisions.<p>.rada
 
 from __future__ import annotations
 
+import difflib
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -44,6 +46,7 @@ from sparc.runtime.preprocess.radar_order import RadarOrder
 from sparc.spec import BUCKET_GRAPHS, bucket_config, graph_specs, initial_state
 
 FILL = 0.75  # validation feeds a bucket at most this fraction of its slots (its padded tail runs too)
+MAX_UNALIGNED = 0.02  # of a graph's nodes, without a counterpart at the other size, for FP16 buckets
 
 
 def bucket_file(precision: str, points: int, graph: str) -> str:
@@ -77,12 +80,36 @@ def export_fp32_buckets(
 
 
 def mapped_keep(full: onnx.ModelProto, bucket: onnx.ModelProto, keep: set[str]) -> set[str] | None:
-    """The bucket graph's nodes at the positions of the full-size graph's `keep` nodes; None when the
-    two graphs' node sequences (op types in order) differ."""
-    ops = [(n.op_type, n.domain) for n in full.graph.node]
-    if ops != [(n.op_type, n.domain) for n in bucket.graph.node]:
+    """The bucket graph's nodes at the positions of the full-size graph's `keep` nodes, the two node
+    sequences (op types in order) aligned. A trace at another slot count may lose or gain a node the
+    exporter folds at one size only (large's radar encoder at 256 slots: one Unsqueeze + Expand pair
+    fewer); bucket nodes without a counterpart are kept FP32 too (unmeasured), kept full-size nodes
+    without one have nothing to keep. None when more than MAX_UNALIGNED of the nodes do not align."""
+    a = [(n.op_type, n.domain) for n in full.graph.node]
+    b = [(n.op_type, n.domain) for n in bucket.graph.node]
+    pairs = _aligned(a, b)
+    if max(len(a), len(b)) - len(pairs) > MAX_UNALIGNED * max(len(a), len(b), 1):
         return None
-    return {b.name for f, b in zip(full.graph.node, bucket.graph.node) if f.name in keep}
+    aligned = {j for _, j in pairs}
+    mapped = {bucket.graph.node[j].name for i, j in pairs if full.graph.node[i].name in keep}
+    return mapped | {n.name for j, n in enumerate(bucket.graph.node) if j not in aligned}
+
+
+def _aligned(a: list, b: list) -> list[tuple[int, int]]:
+    """(i, j) index pairs of equal items of `a` and `b` in order: the common prefix and suffix, then
+    difflib's matching blocks in between (on the whole of two repetitive sequences its longest-block
+    rule may pair a shifted copy)."""
+    head = 0
+    while head < min(len(a), len(b)) and a[head] == b[head]:
+        head += 1
+    tail = 0
+    while tail < min(len(a), len(b)) - head and a[-1 - tail] == b[-1 - tail]:
+        tail += 1
+    mid_a, mid_b = a[head : len(a) - tail], b[head : len(b) - tail]
+    blocks = difflib.SequenceMatcher(None, mid_a, mid_b, autojunk=False).get_matching_blocks()
+    pairs = [(i, i) for i in range(head)]
+    pairs += [(head + i + k, head + j + k) for i, j, size in blocks for k in range(size)]
+    return pairs + [(len(a) - tail + k, len(b) - tail + k) for k in range(tail)]
 
 
 def fp16_buckets(

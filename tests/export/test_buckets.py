@@ -88,6 +88,19 @@ def test_fp16_buckets_keep_the_full_size_fp32_nodes_by_position():
     full = _chain(["a_1", "b_2", "c_3"], ["Relu", "Exp", "Sigmoid"])
     bucket = _chain(["a_7", "b_8", "c_9"], ["Relu", "Exp", "Sigmoid"])
     assert mapped_keep(full, bucket, {"b_2"}) == {"b_8"}
+
+
+def test_fp16_buckets_align_past_a_node_folded_at_one_size_and_keep_unaligned_nodes_fp32():
+    ops = ["Relu", "Exp", "Sigmoid", "Tanh"] * 15  # 60 nodes: one unaligned node is under 2%
+    full = _chain([f"f{i}" for i in range(60)], ops)
+    bucket = _chain([f"b{i}" for i in range(59)], ops[:10] + ops[11:])  # node 10 folded away
+    assert mapped_keep(full, bucket, {"f5", "f10", "f20"}) == {"b5", "b19"}
+    extra = _chain([f"b{i}" for i in range(61)], ops[:10] + ["Abs"] + ops[10:])  # one node more
+    assert mapped_keep(full, extra, {"f20"}) == {"b21", "b10"}
+
+
+def test_fp16_buckets_are_refused_when_the_graphs_do_not_line_up():
+    full = _chain(["a_1", "b_2", "c_3"], ["Relu", "Exp", "Sigmoid"])
     assert mapped_keep(full, _chain(["a", "b", "c"], ["Relu", "Sigmoid", "Exp"]), {"b_2"}) is None
 
 
