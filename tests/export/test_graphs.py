@@ -1,4 +1,5 @@
-"""One stage module as one ONNX graph: the exported fusion decoder counts what the torch module counts."""
+"""One stage module as one ONNX graph: the exported fusion decoder counts and computes what the torch
+module does."""
 
 import math
 
@@ -60,3 +61,29 @@ def test_exported_decoder_counts_the_views_dropped_that_torch_counts(overlapping
     (got,) = session.run([VIEWS_DROPPED], {i.name: feeds[i.name] for i in session.get_inputs()})
     assert got.dtype == np.int64 and got.shape == (1,)
     assert want[0] > 0 and got.tolist() == want.tolist()
+
+
+def test_exported_decoder_with_rar_offsets_computes_what_torch_computes(tmp_path):
+    from sparc.runtime.engine.backends import ort_sessions
+
+    cfg = reduced_config("tiny", num_decoder_layers=1, rar_offsets=True)
+    torch.manual_seed(0)
+    model = build_model(cfg)
+    with torch.no_grad():  # trained offsets: the zero-initialised projection would hide the path
+        model.decoder.layers[0].rar.offset_proj.weight.normal_(0, 0.5)
+    ref = TorchReference(model)
+    spec = graph_specs(cfg)["fusion_decoder"]
+    frame = synthetic_frames(cfg, 1)[0]
+    outs = {**ref.run_graph("camera_backbone", frame), **ref.run_graph("radar_encoder", frame)}
+    state = {t.name: np.zeros(t.shape, t.dtype) for t in spec.state_inputs}
+    feeds = {t.name: {**frame, **state, **outs}[t.name].astype(t.dtype) for t in spec.inputs}
+    path = tmp_path / "fusion_decoder.onnx"
+    path.write_bytes(export_graph(model.stage("fusion_decoder"), spec, arrays=feeds).SerializeToString())
+    session = ort_sessions.create_session(str(path), intra_op_threads=2, log_severity=3)
+    want = ref.run_graph("fusion_decoder", feeds)["scores"]  # (D,) descending: ties at the cut agree
+    (got,) = session.run(["scores"], {i.name: feeds[i.name] for i in session.get_inputs()})
+    zero = build_model(cfg.replace(rar_offsets=False))
+    zero.load_state_dict(model.state_dict(), strict=False)
+    without = TorchReference(zero).run_graph("fusion_decoder", feeds)["scores"]
+    np.testing.assert_allclose(got, want, atol=1e-5, rtol=1e-4)
+    assert np.abs(without - want).max() > 1e-3  # the offsets changed the detections
