@@ -71,6 +71,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="RAR's alpha trains at --lr x M without weight decay (default %(default)s); none: in the "
         "main group (the old recipe)",
     )
+    p.add_argument(
+        "--rar-offsets-lr-mult",
+        type=float,
+        default=d.rar_offsets_lr_mult,
+        metavar="M",
+        help="with --rar-offsets, their projections train at --lr x M (default %(default)s)",
+    )
     p.add_argument("--no-augment", action="store_true", help="no image or BEV augmentation")
     for name, help_ in (
         ("drop-radar", "per frame: every radar sweep removed"),
@@ -199,6 +206,7 @@ def train_config(a: argparse.Namespace) -> TrainConfig:
         dn_noise_scale=a.dn_noise_scale,
         streams=a.streams,
         rar_alpha_lr_mult=a.rar_alpha_lr_mult,
+        rar_offsets_lr_mult=a.rar_offsets_lr_mult,
         augment=not a.no_augment,
         drop_radar_prob=a.drop_radar_prob,
         drop_radar_sensor_prob=a.drop_radar_sensor_prob,

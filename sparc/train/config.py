@@ -65,6 +65,10 @@ class TrainConfig:
     # (alpha in the main group). Checkpoints are unchanged: the parameter and its name stay.
     rar_alpha_lr_mult: float | None = 50.0
     rar_alpha_min: float = 0.0  # alpha clamped to >= this after each step (< 0 favours far points)
+    # RAR's offset projections (the model's rar_offsets) train at lr x this: zero-initialised, at the
+    # shared lr (peak 1e-4) they grew to a mean |w| of 0.0015 in 600 steps, a 0.02 change to a unit-scale
+    # residual, so the queries never used where their returns lie. No effect without rar_offsets.
+    rar_offsets_lr_mult: float = 10.0
     # --- streams and gradient accumulation ---
     # Scene streams trained side by side, each with its own decoder memory (StreamPETR's batch of
     # streams): one optimizer step = one keyframe of each stream, the mean of their losses. 1 = one stream.
@@ -144,6 +148,8 @@ class TrainConfig:
                 f"streams={self.streams}, bn_reestimate_frames={self.bn_reestimate_frames}: "
                 "streams must be >= 1 and bn_reestimate_frames >= 0"
             )
+        if not self.rar_offsets_lr_mult > 0:
+            raise TrainError(f"rar_offsets_lr_mult={self.rar_offsets_lr_mult}: a positive factor")
         if self.rar_alpha_lr_mult is not None and not self.rar_alpha_lr_mult > 0:
             raise TrainError(f"rar_alpha_lr_mult={self.rar_alpha_lr_mult}: a positive factor, or None")
 

@@ -157,21 +157,20 @@ class Trainer:
         return [m.alpha for m in self.model.modules() if isinstance(m, RangeAdaptiveRadarAttention)]
 
     def _param_groups(self) -> list[dict]:
-        """rest, backbone (lr x backbone_lr_mult) and, with rar_alpha_lr_mult, RAR's alphas at lr x that
-        without weight decay: at the shared lr AdamW moves a scalar initialised at r_max / 2 by about
-        lr per step, i.e. not at all over a run."""
+        """rest, backbone (lr x backbone_lr_mult), with rar_alpha_lr_mult RAR's alphas at lr x that
+        without weight decay (at the shared lr AdamW moves a scalar initialised at r_max / 2 by about lr
+        per step, i.e. not at all over a run) and RAR's offset projections at lr x rar_offsets_lr_mult."""
+        tc = self.tc
         backbone = [p for p in self.model.camera.backbone.parameters() if p.requires_grad]
         alphas = self._alpha_params()
-        ids = {id(p) for p in backbone + alphas}
+        offsets = [p for n, p in self.model.named_parameters() if ".offset_proj." in n and p.requires_grad]
+        ids = {id(p) for p in backbone + alphas + offsets}
         rest = [p for p in self.model.parameters() if p.requires_grad and id(p) not in ids]
-        groups = [
-            {"params": rest, "lr": self.tc.lr},
-            {"params": backbone, "lr": self.tc.lr * self.tc.backbone_lr_mult},
-        ]
+        groups = [{"params": rest, "lr": tc.lr}, {"params": backbone, "lr": tc.lr * tc.backbone_lr_mult}]
         if alphas:
-            groups.append(
-                {"params": alphas, "lr": self.tc.lr * self.tc.rar_alpha_lr_mult, "weight_decay": 0.0}
-            )
+            groups.append({"params": alphas, "lr": tc.lr * tc.rar_alpha_lr_mult, "weight_decay": 0.0})
+        if offsets:
+            groups.append({"params": offsets, "lr": tc.lr * tc.rar_offsets_lr_mult})
         return groups
 
     def _train_mode(self) -> None:

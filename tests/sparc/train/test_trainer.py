@@ -237,3 +237,13 @@ def test_resume_refuses_another_stream_count(recording, tmp_path):
     other = Trainer(fast_config(recording, tmp_path / "s.pt", steps=2, checkpoint_every=1, streams=2))
     with pytest.raises(TrainError, match="stream"):
         other.resume()
+
+
+def test_rar_offset_projections_train_in_their_own_group(recording, tmp_path):
+    tc = fast_config(
+        recording, tmp_path / "o.pt", model_overrides={"rar_offsets": True}, rar_offsets_lr_mult=7.0
+    )
+    trainer = Trainer(tc)
+    offsets = {id(p) for n, p in trainer.model.named_parameters() if ".offset_proj." in n}
+    group = next(g for g in trainer.optimizer.param_groups if {id(p) for p in g["params"]} == offsets)
+    assert offsets and group["initial_lr"] == tc.lr * 7.0
