@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from sparc.errors import SparcError
 
-class LzfError(ValueError):
+
+class LzfError(SparcError, ValueError):
     """A corrupt or oversized LZF stream; the message completes "binary_compressed data ..."."""
 
 

@@ -35,14 +35,24 @@ def _forward_cameras(yaws_deg, image_size) -> np.ndarray:
 @pytest.fixture(scope="module")
 def overlapping_decoder(tmp_path_factory):
     """(ONNX Runtime session, torch reference, decoder feeds) of a reduced tiny model on three cameras
-    yawed -20, 0, 20 degrees (a forward cone seen by all three) that samples 2 views per point."""
+    yawed -20, 0, 20 degrees (a forward cone seen by all three) that samples 2 views per point, with
+    RAR offsets (randomly weighted)."""
     from sparc.runtime.engine.backends import ort_sessions
 
     cfg = reduced_config(
-        "tiny", num_cams=3, camera_names=("L", "F", "R"), num_decoder_layers=2, max_views_per_point=2
+        "tiny",
+        num_cams=3,
+        camera_names=("L", "F", "R"),
+        num_decoder_layers=2,
+        max_views_per_point=2,
+        rar_offsets=True,
     )
     torch.manual_seed(0)
-    ref = TorchReference(build_model(cfg))
+    model = build_model(cfg)
+    with torch.no_grad():  # trained offsets: the zero-initialised projections would hide the path
+        for layer in model.decoder.layers:
+            layer.rar.offset_proj.weight.normal_(0, 0.5)
+    ref = TorchReference(model)
     spec = graph_specs(cfg)["fusion_decoder"]
     frame = synthetic_frames(cfg, 1)[0]
     frame["ego2img"] = _forward_cameras((-20.0, 0.0, 20.0), cfg.image_size)
@@ -63,27 +73,12 @@ def test_exported_decoder_counts_the_views_dropped_that_torch_counts(overlapping
     assert want[0] > 0 and got.tolist() == want.tolist()
 
 
-def test_exported_decoder_with_rar_offsets_computes_what_torch_computes(tmp_path):
-    from sparc.runtime.engine.backends import ort_sessions
-
-    cfg = reduced_config("tiny", num_decoder_layers=1, rar_offsets=True)
-    torch.manual_seed(0)
-    model = build_model(cfg)
-    with torch.no_grad():  # trained offsets: the zero-initialised projection would hide the path
-        model.decoder.layers[0].rar.offset_proj.weight.normal_(0, 0.5)
-    ref = TorchReference(model)
-    spec = graph_specs(cfg)["fusion_decoder"]
-    frame = synthetic_frames(cfg, 1)[0]
-    outs = {**ref.run_graph("camera_backbone", frame), **ref.run_graph("radar_encoder", frame)}
-    state = {t.name: np.zeros(t.shape, t.dtype) for t in spec.state_inputs}
-    feeds = {t.name: {**frame, **state, **outs}[t.name].astype(t.dtype) for t in spec.inputs}
-    path = tmp_path / "fusion_decoder.onnx"
-    path.write_bytes(export_graph(model.stage("fusion_decoder"), spec, arrays=feeds).SerializeToString())
-    session = ort_sessions.create_session(str(path), intra_op_threads=2, log_severity=3)
+def test_exported_decoder_with_rar_offsets_computes_what_torch_computes(overlapping_decoder):
+    session, ref, feeds = overlapping_decoder
     want = ref.run_graph("fusion_decoder", feeds)["scores"]  # (D,) descending: ties at the cut agree
     (got,) = session.run(["scores"], {i.name: feeds[i.name] for i in session.get_inputs()})
-    zero = build_model(cfg.replace(rar_offsets=False))
-    zero.load_state_dict(model.state_dict(), strict=False)
-    without = TorchReference(zero).run_graph("fusion_decoder", feeds)["scores"]
     np.testing.assert_allclose(got, want, atol=1e-5, rtol=1e-4)
+    paper = build_model(ref.model.cfg.replace(rar_offsets=False))
+    paper.load_state_dict(ref.model.state_dict(), strict=False)
+    without = TorchReference(paper).run_graph("fusion_decoder", feeds)["scores"]
     assert np.abs(without - want).max() > 1e-3  # the offsets changed the detections
