@@ -146,7 +146,8 @@ class RangeAdaptiveRadarAttention(nn.Module):
     def attend(self, query, query_pos, query_xyz, keys: RadarKeys) -> torch.Tensor:
         """The attention output [Q, C] (before the residual) on this layer's per-frame `keys`; padded
         points contribute exactly zero (their values are zeroed), so a frame without radar gives
-        out_proj's bias (offsets, with cfg.rar_offsets, are 0 there too). A plain softmax: the sessions flush subnormal weights to zero."""
+        out_proj's bias (its offsets, with cfg.rar_offsets, are 0 too). A plain softmax: the sessions
+        flush subnormal weights to zero."""
         q_len, c = query.shape
         w = torch.softmax(self.logits(query, query_pos, query_xyz, keys), dim=-1)  # (1, H, Q, P)
         out = torch.matmul(w.to(keys.v.dtype), keys.v)  # (1, H, Q, dh)
