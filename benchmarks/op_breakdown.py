@@ -22,9 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
-from sparc.benchmarks.cpu_class import results_folder
+from sparc.benchmarks.cpu_class import classify, results_folder
 from sparc.benchmarks.meta import cpu_info
+from sparc.runtime.engine.execution import cpu_cores
 
+RESULTS = Path(__file__).parent / "results"
 TOP_OPS = 12  # operator types listed per precision in the report (the rest summed as "other")
 QDQ_OPS = ("QuantizeLinear", "DequantizeLinear", "DynamicQuantizeLinear")  # INT8's conversions, not compute
 
@@ -43,13 +45,13 @@ class OpTimes:
 
 def check_feeds(manifest, graph: str) -> dict[str, np.ndarray]:
     """The export's stored check inputs of `graph` (ManifestError when it stores none)."""
+    from sparc.runtime.engine.backends.openvino_check import load_check_frame
     from sparc.runtime.engine.manifest import ManifestError
 
     stored = manifest.check_data(graph)
     if stored is None:
         raise ManifestError(f"{manifest.path} stores no check frame for {graph}; re-export with sparc-export")
-    with np.load(stored[0], allow_pickle=False) as z:
-        return {k[3:]: z[k] for k in z.files if k.startswith("in.")}
+    return load_check_frame(stored[0])[0]
 
 
 def profile_ops(model_path: str, feeds: dict, runs: int, threads: int, ops=()) -> OpTimes:
@@ -145,12 +147,7 @@ def main(argv: list[str] | None = None) -> int:
     a = parser.parse_args(argv)
     result = breakdown(a.export_dir, a.graph, a.precisions, a.runs, a.threads)
     cpu = result["cpu"]
-    from sparc.benchmarks.cpu_class import classify
-
-    out = Path(
-        a.out
-        or Path(__file__).parent / "results" / results_folder(classify(cpu["flags"]), os.cpu_count() or 1)
-    )
+    out = Path(a.out or RESULTS / results_folder(classify(cpu["flags"]), cpu_cores()))
     out.mkdir(parents=True, exist_ok=True)
     result["cpu"] = {k: v for k, v in cpu.items() if k != "flags"}
     (out / f"op_breakdown_{a.graph}.json").write_text(json.dumps(result, indent=1) + "\n")
