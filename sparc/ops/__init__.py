@@ -3,7 +3,9 @@
 - `knn`: k nearest valid keys per query (LSA, the radar encoder's neighbourhoods).
 - `column_topk`: per image column the k projected points nearest to the column (SFF).
 - `topk_gather`: top-k of a score vector and the table rows they index (memory push, decoding).
-- `grouped_bag_sum`: per-group weighted sums of gathered rows (perspective aggregation's sampling).
+- `grouped_bag_sum`: per-group weighted sums of gathered rows.
+- `bilinear_bag_sum`: per-group weighted sums of bilinear samples of one feature level (perspective
+  aggregation's sampling; its reference is corner rows into `grouped_bag_sum`).
 - `gather_rows`: Gather on flattened indices (never Expand + GatherElements); a plain helper.
 
 The three selections (knn, column_topk, topk_gather) go through `sparc.ops.topk.ordered_topk`: ties go to
@@ -23,5 +25,6 @@ knn = dispatching("knn")
 column_topk = dispatching("column_topk")
 topk_gather = dispatching("topk_gather")
 grouped_bag_sum = dispatching("grouped_bag_sum")
+bilinear_bag_sum = dispatching("bilinear_bag_sum")
 
-__all__ = ["knn", "column_topk", "topk_gather", "grouped_bag_sum", "gather_rows"]
+__all__ = ["knn", "column_topk", "topk_gather", "grouped_bag_sum", "bilinear_bag_sum", "gather_rows"]
