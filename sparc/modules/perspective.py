@@ -1,4 +1,4 @@
-"""Perspective aggregation (Far3D / SparseBEV style) with a Gather-based bilinear sampler.
+"""Perspective aggregation (Far3D / SparseBEV style): deformable bilinear sampling of the chosen views.
 
 Each query predicts `num_points` metric offsets around its 3D reference point. Every sampling point is
 projected into all views; only its `cfg.max_views_per_point` best views are kept (visible first, then
@@ -11,10 +11,12 @@ camera embedding (MLP + LN of the flattened top 3x4 of ego2img); it is linear, s
 computed once per camera and added (exactly Linear(query + pos + cam)). The offset and weight heads
 read the same input and run as one GEMM over their stacked weights.
 
-Sampling reads rows of the NHWC features (`feature_table`) at the four bilinear corners, with zero
-padding and `grid_sample(align_corners=False)` semantics, and sums them with the group weights in one
-`sparc.ops.grouped_bag_sum` (a bag-sum kernel where the backend has one, Gather + MatMul otherwise);
-ONNX Runtime's GridSample is much slower on CPU and would sample every view. Geometry is float32.
+Sampling is one `sparc.ops.bilinear_bag_sum` per level: `grid_sample(align_corners=False)` semantics
+with zero padding, each sample read in its own view and summed with the group weights. Its reference
+reads the four bilinear corners as rows of the column-major features (`feature_table`); ONNX Runtime
+runs it as one GridSample over the level's views stacked into one image, OpenVINO as corner rows into
+its bag-sum kernel (sparc.export.ops). Geometry is float32; views a point is not visible in sample
+nothing.
 """
 
 from __future__ import annotations
@@ -25,15 +27,15 @@ from torch import nn
 from sparc.config import SpaRCConfig
 from sparc.modules.embeddings import masked_softmax, mlp2
 from sparc.modules.projection import project_points
-from sparc.ops import gather_rows, grouped_bag_sum
+from sparc.ops import bilinear_bag_sum, gather_rows
 
 OFFSET_INIT_RANGE = 2.0  # metres; offset bias ~ U(-2, 2) (Far3D)
 
 
-def feature_table(feats: list[torch.Tensor]) -> torch.Tensor:
-    """[N, C, H_l, W_l] per level -> one row table [sum_l N*H_l*W_l, C] (level-major, then view, y, x)."""
-    rows = [f.permute(0, 2, 3, 1).reshape(-1, f.shape[1]) for f in feats]  # (N*H*W, C) each
-    return torch.cat(rows, dim=0)
+def feature_table(maps: list[torch.Tensor]) -> torch.Tensor:
+    """Column-major maps [N, W_l, H_l, C] per level (SparseFrustumFusion's output) -> one row table
+    [sum_l N*W_l*H_l, C]: level-major, then view, x, y."""
+    return torch.cat([m.reshape(-1, m.shape[-1]) for m in maps], dim=0)  # (N*W*H, C) each
 
 
 def level_offsets(num_cams: int, sizes: list[tuple[int, int]]) -> list[int]:
@@ -43,34 +45,6 @@ def level_offsets(num_cams: int, sizes: list[tuple[int, int]]) -> list[int]:
         offs.append(start)
         start += num_cams * h * w
     return offs
-
-
-def bilinear_corners(uv: torch.Tensor, view: torch.Tensor, size: tuple[int, int], offset: int):
-    """Table rows and weights of the 4 bilinear corners, grid_sample(align_corners=False, zeros).
-
-    uv [...,2] in [0, 1] of the image (u along the width), view [...] int64, size (H, W) of the level,
-    offset its first table row. Returns idx [..., 4] int64 and w [..., 4] float32 (0 for corners off
-    the map; idx is then clamped to a valid row).
-    """
-    h, w = size
-    x = (uv[..., 0].float() * w - 0.5).clamp(-2.0, w + 1.0)  # (...,): clamped far outside, still zero
-    y = (uv[..., 1].float() * h - 0.5).clamp(-2.0, h + 1.0)
-    x0, y0 = torch.floor(x), torch.floor(y)
-    fx, fy = x - x0, y - y0
-    xs = torch.stack([x0, x0 + 1, x0, x0 + 1], dim=-1)  # (..., 4)
-    ys = torch.stack([y0, y0, y0 + 1, y0 + 1], dim=-1)
-    wts = torch.stack([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy], dim=-1)
-    inside = (xs >= 0) & (xs <= w - 1) & (ys >= 0) & (ys <= h - 1)
-    xi = xs.clamp(0, w - 1).to(torch.int64)
-    yi = ys.clamp(0, h - 1).to(torch.int64)
-    idx = offset + view[..., None] * (h * w) + yi * w + xi  # (..., 4)
-    return idx, torch.where(inside, wts, torch.zeros_like(wts))
-
-
-def bilinear_sample(table: torch.Tensor, idx: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
-    """table [R, C], idx/w [S, 4] -> [S, C] (the corners' weighted sum)."""
-    corners = gather_rows(table, idx)  # (S, 4, C)
-    return (corners * w[..., None].to(corners.dtype)).sum(1)
 
 
 class PerspectiveAggregation(nn.Module):
@@ -83,6 +57,7 @@ class PerspectiveAggregation(nn.Module):
         self.sizes = list(cfg.feature_sizes())
         self.offsets_row = level_offsets(cfg.num_cams, self.sizes)
         self.views = cfg.max_views_per_point  # views sampled per point (validated: 1..num_cams)
+        self.cams = cfg.num_cams
         self.image_size = tuple(cfg.image_size)
         self.offset = nn.Linear(c, self.points * 3)
         self.weight = nn.Linear(c, self.groups * len(self.sizes) * self.points)
@@ -133,12 +108,17 @@ class PerspectiveAggregation(nn.Module):
         mask = visible[:, None, :, :, None].expand(nq, 1, npt, nv, lv).reshape(nq, 1, -1)  # (Q, 1, P*V*L)
         return masked_softmax(logits, mask, dim=-1)
 
-    def corners(self, view: torch.Tensor, uv: torch.Tensor):
-        """Bilinear rows/weights of every (point, view, level): idx, w [Q, P, V, L, 4]."""
-        per_level = [bilinear_corners(uv, view, size, off) for size, off in zip(self.sizes, self.offsets_row)]
-        idx = torch.stack([i for i, _ in per_level], dim=3)  # (Q, P, V, L, 4)
-        w = torch.stack([w for _, w in per_level], dim=3)  # (Q, P, V, L, 4)
-        return idx, w
+    def sample(self, table: torch.Tensor, attn: torch.Tensor, view: torch.Tensor, uv: torch.Tensor):
+        """Both levels' weighted samples summed, [Q, C]. attn [Q, G, P*V*L] (`view_weights`), view
+        [Q, P, V] int64, uv [Q, P, V, 2] in [0, 1] (views the point is not visible in: outside)."""
+        nq, g, lv = attn.shape[0], self.groups, len(self.sizes)
+        attn = attn.reshape(nq, g, -1, lv)  # (Q, G, P*V, L)
+        uv, view = uv.reshape(nq, -1, 2), view.reshape(nq, -1)  # (Q, P*V, 2), (Q, P*V)
+        out = None
+        for level, ((h, w), first_row) in enumerate(zip(self.sizes, self.offsets_row)):
+            term = bilinear_bag_sum(table, uv, view, attn[..., level], first_row, h, w, self.cams)  # (Q, C)
+            out = term if out is None else out + term
+        return out
 
     def forward(self, query, query_pos, ref_xyz, table, ego2img, cam_term=None):
         """query, query_pos [Q, C]; ref_xyz [Q, 3] metres; table = feature_table(feats); ego2img
@@ -156,9 +136,7 @@ class PerspectiveAggregation(nn.Module):
         visible = visible.reshape(nq, self.points, self.views)  # (Q, P, V)
         cam_term = self.camera_term(ego2img) if cam_term is None else cam_term  # (N*P, L*G)
         attn = self.view_weights(heads[:, n_off:], cam_term, view, visible)  # (Q, G, P*V*L)
-        idx, bil = self.corners(view, uv)  # (Q, P, V, L, 4) each
-        w = attn[..., None] * bil.reshape(nq, 1, -1, 4)  # (Q, G, P*V*L, 4)
-        # (Q, C): per group, the weighted sum of its channels of the S = P*V*L*4 sampled rows
-        out = grouped_bag_sum(table, idx.reshape(nq, -1), w.reshape(nq, self.groups, -1))
+        uv = torch.where(visible[..., None], uv, torch.full_like(uv, -1.0))  # (Q, P, V, 2)
+        out = self.sample(table, attn, view, uv)  # (Q, C)
         lost = dropped.reshape(nq, self.points).sum(1)  # (Q,)
         return self.out_proj(out), lost

@@ -89,17 +89,18 @@ class SFFLevel(nn.Module):
 
     def forward(self, feat, radar_feats, geo, u, usable):
         """feat [N, C, H, W]; radar_feats [P, Cr] (zero at invalid points); geo [N*P, 2] (depth, u) per
-        view and point; u, usable [N, P]. Returns the fusion term [N, C, H, W] (zero in a view without
-        usable points)."""
+        view and point; u, usable [N, P]. Returns the fused maps feat + fusion term column-major,
+        [N, W, H, C] (the term is zero in a view without usable points)."""
         w = feat.shape[3]
         idx, sel_valid = column_neighbours(u, usable, w, self.stride, self.k)  # (N, W, K) each
         keys, values = self._keys(radar_feats.to(feat.dtype), geo, idx, sel_valid)  # (N, W, K, C) each
-        queries = self.query_norm(feat.permute(0, 3, 2, 1))  # (N, W, H, C)
-        queries = self.q_proj(queries + self.query_pos(self.pixel_xy.to(feat.dtype)))  # (N, W, H, C)
+        columns = feat.permute(0, 3, 2, 1)  # (N, W, H, C)
+        queries = self.q_proj(
+            self.query_norm(columns) + self.query_pos(self.pixel_xy.to(feat.dtype))
+        )  # (N, W, H, C)
         out = self._attend(queries, keys, values, sel_valid)  # (N, W, H, C)
         col_has_key = sel_valid[..., :1].to(out.dtype)  # (N, W, 1): nearest slot valid <=> any valid
-        out = self.out_proj(out) * col_has_key[..., None]  # (N, W, H, C)
-        return out.permute(0, 3, 2, 1)  # (N, C, H, W)
+        return columns + self.out_proj(out) * col_has_key[..., None]  # (N, W, H, C)
 
     def _keys(self, radar_feats, geo, idx, sel_valid):
         """Keys and values of the selected points, [N, W, K, C] each."""
@@ -136,7 +137,9 @@ class SFFLevel(nn.Module):
 
 
 class SparseFrustumFusion(nn.Module):
-    """Fuses radar point features into both FPN levels; returns feats + fusion, same shapes."""
+    """Fuses radar point features into both FPN levels; returns each level's feats + fusion
+    column-major, [N, W, H, C]: the layout SFF attends in and perspective aggregation's feature table
+    reads (a reshape, no transpose back to [N, C, H, W])."""
 
     def __init__(self, cfg: SpaRCConfig):
         super().__init__()
@@ -155,7 +158,7 @@ class SparseFrustumFusion(nn.Module):
         geo = torch.stack([depth, u], dim=-1).reshape(-1, 2)  # (N*P, 2): float32 geometry
         # Padded slots may hold anything; zero them so a masked key never multiplies a NaN or inf.
         radar_feats = torch.where(radar_valid[:, None], radar_feats, 0.0)  # (P, Cr)
-        return [feat + level(feat, radar_feats, geo, u, usable) for feat, level in zip(feats, self.levels)]
+        return [level(feat, radar_feats, geo, u, usable) for feat, level in zip(feats, self.levels)]
 
     def _check_shapes(self, feats, radar_feats, radar_points, radar_valid, ego2img) -> None:
         cfg = self.cfg

@@ -1,21 +1,19 @@
-"""Perspective aggregation: the Gather-based bilinear sampler and view masking."""
+"""Perspective aggregation: view selection, masking and the per-frame camera term."""
 
 import math
 
 import pytest
 import torch
-import torch.nn.functional as F
 
 from sparc.config import reduced_config
-from sparc.modules.perspective import (
-    PerspectiveAggregation,
-    bilinear_corners,
-    bilinear_sample,
-    feature_table,
-    level_offsets,
-)
+from sparc.modules.perspective import PerspectiveAggregation, feature_table
 
 torch.set_num_threads(2)
+
+
+def _table(feats):
+    """The feature table of [N, C, H, W] maps (feature_table reads them column-major, [N, W, H, C])."""
+    return feature_table([f.permute(0, 3, 2, 1) for f in feats])
 
 
 def yawed_cameras(yaws_deg, image_size):
@@ -31,23 +29,6 @@ def yawed_cameras(yaws_deg, image_size):
         m[:3, :3] = intr @ rot
         mats.append(m)
     return torch.stack(mats)
-
-
-def test_bilinear_gather_sampler_equals_grid_sample():
-    g = torch.Generator().manual_seed(0)
-    sizes = [(7, 9), (4, 5)]
-    feats = [torch.randn(3, 6, h, w, generator=g) for h, w in sizes]
-    table = feature_table(feats)
-    offs = level_offsets(3, sizes)
-    uv = torch.rand(200, 2, generator=g) * 1.2 - 0.1  # includes the zero-padded border
-    view = torch.randint(0, 3, (200,), generator=g)
-    for level, (h, w) in enumerate(sizes):
-        idx, wts = bilinear_corners(uv, view, (h, w), offs[level])
-        out = bilinear_sample(table, idx, wts)  # (200, 6)
-        grid = (2.0 * uv - 1.0)[None, :, None, :].expand(3, -1, -1, -1)  # (3, 200, 1, 2)
-        ref = F.grid_sample(feats[level], grid, mode="bilinear", padding_mode="zeros", align_corners=False)
-        ref = ref[view, :, torch.arange(200), 0]  # (200, 6): each point from its own view
-        torch.testing.assert_close(out, ref, atol=1e-5, rtol=1e-5)
 
 
 def _aggregation_setup():
@@ -80,8 +61,8 @@ def test_perspective_aggregation_ignores_views_where_samples_are_not_visible():
     for f in other:
         f[1:] = torch.randn_like(f[1:]) * 100.0  # only views 1 and 2 change
     with torch.no_grad():
-        out, _ = pa(*args, feature_table(feats), ego2img)
-        out_other, _ = pa(*args, feature_table(other), ego2img)
+        out, _ = pa(*args, _table(feats), ego2img)
+        out_other, _ = pa(*args, _table(other), ego2img)
     assert torch.equal(out, out_other)
 
 
@@ -91,8 +72,8 @@ def test_perspective_aggregation_reads_the_view_that_sees_the_samples():
     for f in other:
         f[0] = torch.randn_like(f[0])
     with torch.no_grad():
-        out, _ = pa(*args, feature_table(feats), ego2img)
-        out_other, _ = pa(*args, feature_table(other), ego2img)
+        out, _ = pa(*args, _table(feats), ego2img)
+        out_other, _ = pa(*args, _table(other), ego2img)
     assert not torch.allclose(out, out_other, atol=1e-3)
 
 
@@ -112,8 +93,8 @@ def test_perspective_aggregation_equals_the_rig_without_the_blind_cameras():
     pa1 = PerspectiveAggregation(cfg1).eval()
     pa1.load_state_dict(pa.state_dict())
     with torch.no_grad():
-        out, _ = pa(*args, feature_table(feats), ego2img)
-        out1, _ = pa1(*args, feature_table([f[:1] for f in feats]), ego2img[:1])
+        out, _ = pa(*args, _table(feats), ego2img)
+        out1, _ = pa1(*args, _table([f[:1] for f in feats]), ego2img[:1])
     torch.testing.assert_close(out, out1, atol=1e-5, rtol=1e-5)
 
 
@@ -141,7 +122,7 @@ def _overlapping_rig(max_views: int):
         torch.zeros(q, c),
         torch.zeros(q, c),
         ref,
-        feature_table(feats),
+        _table(feats),
         yawed_cameras((-20.0, 0.0, 20.0), cfg.image_size),
     )
     return pa, args

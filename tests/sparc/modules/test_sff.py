@@ -40,8 +40,9 @@ def sff_inputs(cfg, seed: int = 0, valid_frac: float = 0.7):
 
 
 def run_sff(model, inputs):
+    """The fused maps back in the inputs' [N, C, H, W] (SFF returns them column-major)."""
     with torch.no_grad():
-        return model(*inputs)
+        return [m.permute(0, 3, 2, 1) for m in model(*inputs)]
 
 
 @pytest.fixture(scope="module")
