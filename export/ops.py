@@ -100,7 +100,125 @@ def GroupedBagSum(table, idx, weights):
     return op.Reshape(out, op.Concat(op.Shape(idx, start=0, end=1), c, axis=0))  # (B, C)
 
 
-FUNCTIONS = {"KNN": KNN, "ColumnTopK": ColumnTopK, "TopKGather": TopKGather, "GroupedBagSum": GroupedBagSum}
+@onnxscript.script(opset=SPARC, default_opset=op)
+def BilinearBagSum(table, uv, view, weights, offset: int, height: int, width: int, cams: int):
+    """Per group of C/G channels, the weights' sum of bilinear samples of one level (sparc.ops.
+    bilinear_bag_sum): one GridSample over the level's `cams` column-major maps stacked into one image
+    whose rows are x and columns y, a zero row after each view, so a sample reads only its own view and
+    a corner off the map reads zero. Nothing of [B, 4S, C] is gathered (benchmarks/measurements.md)."""
+    n, h, w = op.Constant(value_int=cams), op.Constant(value_int=height), op.Constant(value_int=width)
+    first = op.Constant(value_int=offset)
+    one = op.Constant(value_ints=[1])
+    c = op.Shape(table, start=1, end=2)  # [C]
+    rows = op.Slice(
+        table, op.Reshape(first, one), op.Reshape(first + n * h * w, one), op.Constant(value_ints=[0])
+    )
+    sizes = op.Concat(op.Reshape(n, one), op.Reshape(w, one), op.Reshape(h, one), c, axis=0)
+    maps = op.Reshape(rows, sizes)  # (N, W, H, C): rows (view, x, y)
+    maps = op.Pad(maps, op.Constant(value_ints=[0, 0, 0, 0, 0, 1, 0, 0]))  # (N, W+1, H, C)
+    tall = op.Reshape(
+        n * (w + op.Constant(value_int=1)), one
+    )  # [N*(W+1)]; no literal: a CastLike ORT cannot fold
+    # channels first by moving one axis (ONNX Runtime's fast transpose), then the views stacked
+    maps = op.Reshape(
+        op.Transpose(maps, perm=[3, 0, 1, 2]), op.Concat(one, c, tall, op.Reshape(h, one), axis=0)
+    )
+    maps = op.Cast(maps, to=onnx.TensorProto.FLOAT)  # (1, C, N*(W+1), H)
+    uvf = op.Cast(uv, to=onnx.TensorProto.FLOAT)  # (B, S, 2)
+    hf, wf, nf = (
+        op.Cast(h, to=onnx.TensorProto.FLOAT),
+        op.Cast(w, to=onnx.TensorProto.FLOAT),
+        op.Cast(n, to=onnx.TensorProto.FLOAT),
+    )
+    half, unit, two = op.Constant(value_float=0.5), op.Constant(value_float=1.0), op.Constant(value_float=2.0)
+    # pixels of the view, clipped to one step outside it (still zero there; x stays in its own view)
+    x = op.Clip(op.Gather(uvf, 0, axis=2) * wf - half, op.Constant(value_float=-1.0), wf)  # (B, S)
+    y = op.Clip(op.Gather(uvf, 1, axis=2) * hf - half, op.Constant(value_float=-1.0), hf)  # (B, S)
+    x = op.Cast(view, to=onnx.TensorProto.FLOAT) * (wf + unit) + x  # the stacked image's row
+    g_col = (two * y + unit) / hf - unit  # align_corners=False: pixel p of n <-> (2p + 1) / n - 1
+    g_row = (two * x + unit) / (nf * (wf + unit)) - unit
+    last = op.Constant(value_ints=[-1])
+    grid = op.Concat(op.Unsqueeze(g_col, last), op.Unsqueeze(g_row, last), axis=-1)  # (B, S, 2)
+    grid = op.Reshape(grid, op.Constant(value_ints=[1, 1, -1, 2]))  # (1, 1, B*S, 2)
+    sampled = op.GridSample(
+        maps, grid, mode="bilinear", padding_mode="zeros", align_corners=0
+    )  # (1, C, 1, B*S)
+    b, g, s = (
+        op.Shape(weights, start=0, end=1),
+        op.Shape(weights, start=1, end=2),
+        op.Shape(weights, start=2, end=3),
+    )
+    sampled = op.Reshape(sampled, op.Concat(g, op.Div(c, g), b, s, axis=0))  # (G, D, B, S)
+    wt = op.Unsqueeze(op.Transpose(op.CastLike(weights, sampled), perm=[1, 0, 2]), one)  # (G, 1, B, S)
+    out = op.ReduceSum(sampled * wt, last, keepdims=0)  # (G, D, B)
+    return op.CastLike(op.Transpose(op.Reshape(out, op.Concat(c, b, axis=0)), perm=[1, 0]), table)  # (B, C)
+
+
+@onnxscript.script(opset=SPARC, default_opset=op)
+def BilinearBagSumCorners(table, uv, view, weights, offset: int, height: int, width: int, cams: int):
+    """BilinearBagSum as the reference computes it: the four corners' rows and weights
+    (sparc.ops.bilinear_bag_sum.bilinear_corners) into one GroupedBagSum. Not the node's own body: the
+    OpenVINO reader puts it in place of BilinearBagSum, so the corner rows reach its bag-sum kernel."""
+    h, w = op.Constant(value_int=height), op.Constant(value_int=width)
+    hf, wf = op.Cast(h, to=onnx.TensorProto.FLOAT), op.Cast(w, to=onnx.TensorProto.FLOAT)
+    uvf = op.Cast(uv, to=onnx.TensorProto.FLOAT)  # (B, S, 2)
+    half, unit, zero = (
+        op.Constant(value_float=0.5),
+        op.Constant(value_float=1.0),
+        op.Constant(value_float=0.0),
+    )
+    far = op.Constant(value_float=-2.0)
+    x = op.Clip(op.Gather(uvf, 0, axis=2) * wf - half, far, wf + unit)  # (B, S): far outside stays zero
+    y = op.Clip(op.Gather(uvf, 1, axis=2) * hf - half, far, hf + unit)
+    x0, y0 = op.Floor(x), op.Floor(y)
+    fx, fy = x - x0, y - y0
+    last = op.Constant(value_ints=[-1])
+    xs = op.Concat(
+        op.Unsqueeze(x0, last),
+        op.Unsqueeze(x0 + unit, last),
+        op.Unsqueeze(x0, last),
+        op.Unsqueeze(x0 + unit, last),
+        axis=-1,
+    )
+    ys = op.Concat(
+        op.Unsqueeze(y0, last),
+        op.Unsqueeze(y0, last),
+        op.Unsqueeze(y0 + unit, last),
+        op.Unsqueeze(y0 + unit, last),
+        axis=-1,
+    )
+    gx, gy = unit - fx, unit - fy
+    wts = op.Concat(
+        op.Unsqueeze(gx * gy, last),
+        op.Unsqueeze(fx * gy, last),
+        op.Unsqueeze(gx * fy, last),
+        op.Unsqueeze(fx * fy, last),
+        axis=-1,
+    )
+    inside = op.And(op.And(xs >= zero, xs <= wf - unit), op.And(ys >= zero, ys <= hf - unit))  # (B, S, 4)
+    xi = op.Cast(op.Clip(xs, zero, wf - unit), to=onnx.TensorProto.INT64)
+    yi = op.Cast(op.Clip(ys, zero, hf - unit), to=onnx.TensorProto.INT64)
+    idx = op.Constant(value_int=offset) + op.Unsqueeze(view, last) * (h * w) + xi * h + yi  # (B, S, 4)
+    bil = op.Where(inside, wts, zero)  # (B, S, 4)
+    wgt = op.Unsqueeze(op.Cast(weights, to=onnx.TensorProto.FLOAT), last) * op.Unsqueeze(
+        bil, op.Constant(value_ints=[1])
+    )
+    b, g = op.Shape(weights, start=0, end=1), op.Shape(weights, start=1, end=2)
+    idx = op.Reshape(idx, op.Concat(b, last, axis=0))  # (B, 4S)
+    wgt = op.Reshape(op.CastLike(wgt, table), op.Concat(b, g, last, axis=0))  # (B, G, 4S)
+    return GroupedBagSum(table, idx, wgt)
+
+
+FUNCTIONS = {
+    "KNN": KNN,
+    "ColumnTopK": ColumnTopK,
+    "TopKGather": TopKGather,
+    "GroupedBagSum": GroupedBagSum,
+    "BilinearBagSum": BilinearBagSum,
+    "BilinearBagSumCorners": BilinearBagSumCorners,
+}
+# Functions a graph carries beside an op's own body (BilinearBagSum: the corner form OpenVINO runs).
+COMPANIONS = {"BilinearBagSum": ("BilinearBagSumCorners", "GroupedBagSum")}
 OP_NAMES = tuple(FUNCTIONS)
 
 
@@ -150,6 +268,13 @@ SCHEMAS = {
         [("T", _FLOATS), ("I", ["tensor(int64)"])],
         [],
     ),
+    "BilinearBagSum": _schema(
+        "BilinearBagSum",
+        [("table", "T"), ("uv", "F"), ("view", "I"), ("weights", "W")],
+        [("out", "T")],
+        [("T", _FLOATS), ("F", _FLOATS), ("I", ["tensor(int64)"]), ("W", _FLOATS)],
+        ["offset", "height", "width", "cams"],
+    ),
 }
 _OPS = {name: values.Op(SPARC, name, op_schema=schema) for name, schema in SCHEMAS.items()}
 
@@ -171,6 +296,12 @@ def _grouped_bag_sum_translation(table, idx, weights):
     return _OPS["GroupedBagSum"](table, idx, weights)
 
 
+def _bilinear_bag_sum_translation(table, uv, view, weights, offset: int, height: int, width: int, cams: int):
+    return _OPS["BilinearBagSum"](
+        table, uv, view, weights, offset=offset, height=height, width=width, cams=cams
+    )
+
+
 def translation_table() -> dict:
     """custom_translation_table for torch.onnx.export: torch.ops.sparc.* -> one sparc-domain node."""
     import torch
@@ -182,6 +313,7 @@ def translation_table() -> dict:
         torch.ops.sparc.column_topk.default: _column_topk_translation,
         torch.ops.sparc.topk_gather.default: _topk_gather_translation,
         torch.ops.sparc.grouped_bag_sum.default: _grouped_bag_sum_translation,
+        torch.ops.sparc.bilinear_bag_sum.default: _bilinear_bag_sum_translation,
     }
 
 
@@ -204,6 +336,8 @@ def function_proto(name: str, opset: int) -> onnx.FunctionProto:
     fn = FUNCTIONS[name].to_function_proto()
     del fn.opset_import[:]
     fn.opset_import.add(domain="", version=opset)
+    if any(n.domain == DOMAIN for n in fn.node):  # a body that calls another sparc op
+        fn.opset_import.add(domain=DOMAIN, version=DOMAIN_VERSION)
     return fn
 
 
@@ -215,9 +349,10 @@ def attach_functions(model: onnx.ModelProto) -> list[str]:
     opset = _default_opset(model)
     have = {(f.domain, f.name) for f in model.functions}
     names = used_ops(model)
-    for name in names:
+    for name in [*names, *(c for n in names for c in COMPANIONS.get(n, ()))]:
         if (DOMAIN, name) not in have:
             model.functions.append(function_proto(name, opset))
+            have.add((DOMAIN, name))
     if names and not any(o.domain == DOMAIN for o in model.opset_import):
         model.opset_import.add(domain=DOMAIN, version=DOMAIN_VERSION)
     return names
@@ -262,6 +397,35 @@ def grouped_bag_sum_model(
         [helper.make_tensor_value_info("out", onnx.TensorProto.FLOAT, [bags, channels])],
     )
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", opset)])
+    attach_functions(model)
+    onnx.checker.check_model(model)
+    return model
+
+
+def bilinear_bag_sum_model(
+    cams: int, height: int, width: int, channels: int, bags: int, groups: int, samples: int, offset: int = 0
+) -> onnx.ModelProto:
+    """One sparc::BilinearBagSum node with its model-local functions, as the export writes it (for the
+    tests and benchmark): table (offset + cams*height*width, channels), uv (bags, samples, 2), view
+    (bags, samples) int64, weights (bags, groups, samples) -> out (bags, channels), FP32."""
+    from onnx import helper
+
+    attrs = dict(offset=offset, height=height, width=width, cams=cams)
+    node = helper.make_node(
+        "BilinearBagSum", ["table", "uv", "view", "weights"], ["out"], domain=DOMAIN, **attrs
+    )
+    f32, i64 = onnx.TensorProto.FLOAT, onnx.TensorProto.INT64
+    inputs = [
+        helper.make_tensor_value_info("table", f32, [offset + cams * height * width, channels]),
+        helper.make_tensor_value_info("uv", f32, [bags, samples, 2]),
+        helper.make_tensor_value_info("view", i64, [bags, samples]),
+        helper.make_tensor_value_info("weights", f32, [bags, groups, samples]),
+    ]
+    out = [helper.make_tensor_value_info("out", f32, [bags, channels])]
+    model = helper.make_model(
+        helper.make_graph([node], "bilinear_bag_sum", inputs, out),
+        opset_imports=[helper.make_opsetid("", DEFAULT_OPSET)],
+    )
     attach_functions(model)
     onnx.checker.check_model(model)
     return model

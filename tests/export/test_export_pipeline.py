@@ -116,7 +116,7 @@ def test_custom_ops_are_recorded_and_present(export):
     ops = {c["name"]: c["graphs"] for c in m.custom_ops}
     assert "fusion_decoder" in ops["TopKGather"] and "fusion_decoder" in ops["ColumnTopK"]
     decoder = onnx.load(str(m.graph_path("fusion_decoder", "fp32")))
-    assert set(xo.used_ops(decoder)) == {"KNN", "ColumnTopK", "TopKGather", "GroupedBagSum"}
+    assert set(xo.used_ops(decoder)) == {"KNN", "ColumnTopK", "TopKGather", "BilinearBagSum"}
 
 
 def _frame_feeds(cfg, graph, prec="fp32"):
@@ -144,6 +144,30 @@ def test_custom_and_standard_graphs_give_identical_outputs(export, graph):
         np.testing.assert_array_equal(a, b)
 
 
+def _grid_sample_op():
+    """onnx.reference's GridSample, vectorised for the case the decoder uses (4-D, bilinear, zero padding,
+    align_corners=0): the reference loops in Python per output element, hours on the decoder."""
+    from onnx.reference.op_run import OpRun
+
+    class GridSample(OpRun):
+        def _run(self, x, grid, align_corners=None, mode=None, padding_mode=None):
+            assert (align_corners or 0, mode, padding_mode) == (0, "bilinear", "zeros"), (mode, padding_mode)
+            n, _, h, w = x.shape
+            px, py = ((grid[..., 0] + 1) * w - 1) / 2, ((grid[..., 1] + 1) * h - 1) / 2  # (N, Ho, Wo) pixels
+            x0, y0 = np.floor(px), np.floor(py)
+            out = 0.0
+            for dx, dy in ((0, 0), (1, 0), (0, 1), (1, 1)):
+                xi, yi = x0 + dx, y0 + dy
+                weight = (1 - np.abs(px - xi)) * (1 - np.abs(py - yi))  # (N, Ho, Wo)
+                weight = weight * ((xi >= 0) & (xi < w) & (yi >= 0) & (yi < h))
+                xc, yc = np.clip(xi, 0, w - 1).astype(np.int64), np.clip(yi, 0, h - 1).astype(np.int64)
+                corner = x[np.arange(n)[:, None, None], :, yc, xc]  # (N, Ho, Wo, C)
+                out = out + np.moveaxis(corner, -1, 1) * weight[:, None]  # (N, C, Ho, Wo)
+            return (np.asarray(out, dtype=x.dtype),)
+
+    return GridSample
+
+
 @pytest.mark.parametrize("graph", GRAPH_NAMES)
 def test_standard_graphs_run_in_reference_evaluator(export, checkpoint, graph):
     """onnx.reference on the standard-mode graph reproduces torch on frame 1 (memory from frame 0)."""
@@ -163,7 +187,9 @@ def test_standard_graphs_run_in_reference_evaluator(export, checkpoint, graph):
     got = dict(
         zip(
             spec.output_names,
-            ReferenceEvaluator(standard).run(None, {t.name: available[t.name] for t in spec.inputs}),
+            ReferenceEvaluator(standard, new_ops=[_grid_sample_op()]).run(
+                None, {t.name: available[t.name] for t in spec.inputs}
+            ),
         )
     )
     want = {t.name: chain[1][t.name] for t in spec.outputs}

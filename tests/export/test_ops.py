@@ -18,14 +18,17 @@ torch.set_num_threads(2)
 
 class AllOps(torch.nn.Module):
     """Every sparc op once, as the model uses them (kNN on points, SFF columns, decoding top-k,
-    perspective sampling)."""
+    perspective sampling: the second level of a 2-camera table, 3 x 4 maps after 2 rows of level 0)."""
 
-    def forward(self, q, keys, valid, u, u_valid, centres, scores, table, rows_idx, bag_w):
+    def forward(
+        self, q, keys, valid, u, u_valid, centres, scores, table, rows_idx, bag_w, maps, uv, view, uv_w
+    ):
         idx, nbr_valid = sops.knn(q, keys, valid, 6)
         col_idx, col_valid = sops.column_topk(u, u_valid, centres, 4)
         top, top_idx, rows = sops.topk_gather(scores, table, 5, row_divisor=3)
         bags = sops.grouped_bag_sum(table, rows_idx, bag_w)
-        return idx, nbr_valid, col_idx, col_valid, top, top_idx, rows, bags
+        sampled = sops.bilinear_bag_sum(maps, uv, view, uv_w, 2, 3, 4, 2)
+        return idx, nbr_valid, col_idx, col_valid, top, top_idx, rows, bags, sampled
 
 
 SPEC = GraphSpec(
@@ -41,6 +44,10 @@ SPEC = GraphSpec(
         TensorSpec("table", (12, 4), "float32"),
         TensorSpec("rows_idx", (6, 10), "int64"),
         TensorSpec("bag_w", (6, 2, 10), "float32"),
+        TensorSpec("maps", (26, 4), "float32"),
+        TensorSpec("uv", (6, 7, 2), "float32"),
+        TensorSpec("view", (6, 7), "int64"),
+        TensorSpec("uv_w", (6, 2, 7), "float32"),
     ),
     outputs=(
         TensorSpec("idx", (20, 6), "int64"),
@@ -51,6 +58,7 @@ SPEC = GraphSpec(
         TensorSpec("top_idx", (5,), "int64"),
         TensorSpec("rows", (5, 4), "float32"),
         TensorSpec("bags", (6, 4), "float32"),
+        TensorSpec("sampled", (6, 4), "float32"),
     ),
 )
 
@@ -73,6 +81,10 @@ def _arrays(seed=0):
         "table": rng.normal(size=(12, 4)).astype(np.float32),
         "rows_idx": rng.integers(0, 12, (6, 10)),
         "bag_w": rng.random((6, 2, 10)).astype(np.float32),
+        "maps": rng.normal(size=(26, 4)).astype(np.float32),
+        "uv": rng.uniform(-0.2, 1.2, (6, 7, 2)).astype(np.float32),  # some corners off the map
+        "view": rng.integers(0, 2, (6, 7)),
+        "uv_w": rng.random((6, 2, 7)).astype(np.float32),
     }
 
 
@@ -92,8 +104,8 @@ def _reference_outputs(arrays):
 
 def _assert_same_semantics(got, want):
     """Indices only where the reference says the slot is valid (invalid slots point anywhere)."""
-    idx, nv, cidx, cv, top, tidx, rows, bags = want
-    g_idx, g_nv, g_cidx, g_cv, g_top, g_tidx, g_rows, g_bags = got
+    idx, nv, cidx, cv, top, tidx, rows, bags, sampled = want
+    g_idx, g_nv, g_cidx, g_cv, g_top, g_tidx, g_rows, g_bags, g_sampled = got
     np.testing.assert_array_equal(g_nv, nv)
     np.testing.assert_array_equal(g_idx[nv], idx[nv])
     np.testing.assert_array_equal(g_cv, cv)
@@ -102,16 +114,18 @@ def _assert_same_semantics(got, want):
     np.testing.assert_allclose(g_top, top, rtol=0, atol=0)
     np.testing.assert_allclose(g_rows, rows, rtol=0, atol=0)
     np.testing.assert_allclose(g_bags, bags, rtol=1e-5, atol=1e-5)  # sums in another order
+    np.testing.assert_allclose(g_sampled, sampled, rtol=1e-5, atol=1e-5)  # GridSample vs corner rows
 
 
 def test_custom_mode_emits_one_sparc_node_per_op_with_a_local_function(custom_model):
     sparc_nodes = [n.op_type for n in custom_model.graph.node if n.domain == xo.DOMAIN]
-    assert sorted(sparc_nodes) == ["ColumnTopK", "GroupedBagSum", "KNN", "TopKGather"]
+    assert sorted(sparc_nodes) == ["BilinearBagSum", "ColumnTopK", "GroupedBagSum", "KNN", "TopKGather"]
     assert {(f.domain, f.name) for f in custom_model.functions} == {(xo.DOMAIN, n) for n in xo.OP_NAMES}
     attrs = {
         n.op_type: {a.name: a.i for a in n.attribute} for n in custom_model.graph.node if n.domain == "sparc"
     }
     assert attrs["KNN"] == {"k": 6} and attrs["TopKGather"] == {"k": 5, "row_divisor": 3}
+    assert attrs["BilinearBagSum"] == {"offset": 2, "height": 3, "width": 4, "cams": 2}
 
 
 def test_custom_graph_runs_on_onnxruntime_without_a_kernel(custom_model):
