@@ -62,7 +62,7 @@ from sparc.runtime.engine.backends.choice import (
 from sparc.runtime.engine.backends.custom_ops import manifest_ops
 from sparc.runtime.engine.backends.openvino_check import Verdict, VerdictCache, cpu_id, run_check
 from sparc.runtime.engine.backends.openvino_graph import (
-    NATIVE_OPS,
+    NATIVE_THROUGH,
     OV_PRECISIONS,
     OvGraph,
     compile_config,
@@ -189,18 +189,21 @@ class OpenVinoBackend(Backend):
         self.native_ops = self._native_ops(manifest, getattr(core, "_sparc_ops", None))
 
     def _native_ops(self, manifest, ran: str | None) -> dict[str, str]:
-        """Which implementation ran each NATIVE_OPS op of the export: `add_sparc_ops`'s answer where a
-        graph holding the op runs on OpenVINO, else that it ran in ONNX Runtime (its function body)."""
+        """Which implementation ran each NATIVE_OPS op the export reaches (NATIVE_THROUGH: its own ops
+        or their OpenVINO bodies): `add_sparc_ops`'s answer where a graph holding it runs on OpenVINO,
+        else that it ran in ONNX Runtime (its function body)."""
         out = {}
         for entry in manifest.custom_ops:
-            if entry["name"] not in NATIVE_OPS or entry["name"] not in manifest_ops(manifest):
+            native = NATIVE_THROUGH.get(entry["name"])
+            if native is None or entry["name"] not in manifest_ops(manifest):
                 continue
             on_ov = any(
                 self.plan.get(g, {}).get("runner") == OPENVINO for g in entry.get("graphs", GRAPH_NAMES)
             )
-            out[entry["name"]] = (
-                ran if on_ov and ran else "not compiled on OpenVINO (the graph runs in ONNX Runtime)"
-            )
+            if on_ov and ran:
+                out[native] = ran
+            else:
+                out.setdefault(native, NOT_ON_OPENVINO)
         return out
 
     def _source(self, graph: str) -> str:

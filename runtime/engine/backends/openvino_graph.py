@@ -38,6 +38,11 @@ def import_openvino():
 # sparc ops OpenVINO runs as one of its own operations (frontend conversion extensions, `add_sparc_ops`);
 # the other sparc ops are inlined to their standard-op bodies.
 NATIVE_OPS = ("GroupedBagSum",)
+# sparc ops OpenVINO runs through another body the graph carries: BilinearBagSum as its corner rows into
+# GroupedBagSum (the bag-sum kernel: 10 ms a decoder layer on tiny where the GridSample body takes ~40).
+BODY_FOR_OPENVINO = {"BilinearBagSum": "BilinearBagSumCorners"}
+# The NATIVE_OPS op an export's op runs through on OpenVINO (its own, or the one its body there calls).
+NATIVE_THROUGH = {**{op: op for op in NATIVE_OPS}, "BilinearBagSum": "GroupedBagSum"}
 
 
 def _grouped_bag_sum(context):
@@ -91,12 +96,25 @@ def read_graph(core, path, native: bool = True):
     if not proto.functions and all(n.domain in ("", "ai.onnx") for n in proto.graph.node):
         return core.read_model(str(path))
     add_sparc_ops(core, native)
+    use_openvino_bodies(proto, path)
     inline = [(f.domain, f.name) for f in proto.functions if f.name not in NATIVE_OPS]
     proto = onnx.inliner.inline_selected_functions(proto, inline, exclude=False)
     left = {n.domain for n in proto.graph.node} - {"", "ai.onnx"}
     if left - {"sparc"} or {n.op_type for n in proto.graph.node if n.domain == "sparc"} - set(NATIVE_OPS):
         raise BackendError(f"{path}: nodes of domains {sorted(left)} have no standard-op body for OpenVINO")
     return core.read_model(proto.SerializeToString())
+
+
+def use_openvino_bodies(proto, path) -> None:
+    """Points every node of a BODY_FOR_OPENVINO op at the body OpenVINO runs (in place)."""
+    have = {f.name for f in proto.functions if f.domain == "sparc"}
+    for node in proto.graph.node:
+        body = BODY_FOR_OPENVINO.get(node.op_type) if node.domain == "sparc" else None
+        if body is None:
+            continue
+        if body not in have:
+            raise BackendError(f"{path}: node {node.name!r} ({node.op_type}) has no {body} body for OpenVINO")
+        node.op_type = body
 
 
 def compile_config(precision: str, threads: int, graph: str = "") -> dict:

@@ -97,11 +97,18 @@ def test_an_index_outside_the_table_raises_naming_it(library):
 
 
 def _bag_sum_inputs(decoder_path, check_path) -> list[dict[str, np.ndarray]]:
-    """Every GroupedBagSum node's inputs in the decoder on the stored check frame (ONNX Runtime)."""
+    """Every GroupedBagSum node's inputs in the decoder as OpenVINO reads it (BilinearBagSum as its corner
+    rows into GroupedBagSum) on the stored check frame (ONNX Runtime)."""
     import onnx
+    import onnx.inliner
     from onnx import TensorProto, helper
 
+    from sparc.runtime.engine.backends.openvino_graph import BODY_FOR_OPENVINO, use_openvino_bodies
+
     model = onnx.load(str(decoder_path))
+    use_openvino_bodies(model, decoder_path)
+    bodies = [("sparc", b) for b in BODY_FOR_OPENVINO.values()]
+    model = onnx.inliner.inline_selected_functions(model, bodies, exclude=False)
     nodes = [n for n in model.graph.node if n.op_type == "GroupedBagSum"]
     types = (TensorProto.FLOAT, TensorProto.INT64, TensorProto.FLOAT)
     for n in nodes:

@@ -67,3 +67,32 @@ def test_a_graph_runs_in_its_own_subnormal_mode_whatever_was_opened_after_it(tmp
     feeds = _feeds()
     got = graph.run(feeds)["picked"]
     np.testing.assert_array_equal(got, np.where(feeds["found"], feeds["neighbours"], feeds["own"]))
+
+
+def _bilinear_bag_sum_file(path):
+    """A one-node sparc::BilinearBagSum graph (2 views of 5 x 6 maps, 2 groups) and feeds for it."""
+    import onnx
+
+    from sparc.export.ops import bilinear_bag_sum_model
+
+    onnx.save(bilinear_bag_sum_model(2, 5, 6, 8, 30, 2, 7, offset=3), str(path))
+    rng = np.random.default_rng(0)
+    return {
+        "table": rng.normal(size=(63, 8)).astype(np.float32),
+        "uv": rng.uniform(-0.2, 1.2, (30, 7, 2)).astype(np.float32),
+        "view": rng.integers(0, 2, (30, 7)),
+        "weights": rng.random((30, 2, 7)).astype(np.float32),
+    }
+
+
+@pytest.mark.parametrize("native", [True, False], ids=["native", "embedding-bag"])
+def test_openvino_runs_bilinear_bag_sum_as_corner_rows_into_the_bag_sum(tmp_path, native):
+    from sparc.runtime.engine.backends.openvino_graph import read_graph
+    from sparc.runtime.engine.backends.ort_sessions import create_session
+
+    feeds = _bilinear_bag_sum_file(tmp_path / "b.onnx")
+    model = read_graph(openvino.Core(), tmp_path / "b.onnx", native=native)
+    assert "GridSample" not in {o.get_type_name() for o in model.get_ops()}
+    got = openvino.Core().compile_model(model, "CPU")(feeds)[0]
+    want = create_session(str(tmp_path / "b.onnx")).run(None, feeds)[0]  # the GridSample body
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
