@@ -1,5 +1,6 @@
-"""GroupedBagSum per decoder layer at tiny's full shapes: the native OpenVINO kernel against OpenVINO's
-EmbeddingBagPackedSum conversion and ONNX Runtime's fallback (the op's ONNX function body).
+"""Perspective aggregation's sample-and-sum per decoder layer at tiny's full shapes: GroupedBagSum on the
+native OpenVINO kernel, OpenVINO's EmbeddingBagPackedSum conversion and ONNX Runtime's fallback (the op's
+ONNX function body), against BilinearBagSum's GridSample body on ONNX Runtime (what ONNX Runtime runs).
 
     python -m sparc.benchmarks.bag_sum_kernels --threads 2 --repeats 30
 
@@ -7,7 +8,8 @@ Shapes: 556 queries (300 learned + 256 memory), 8 groups, 208 samples (13 points
 4 corners), C 256, 5,280 table rows (6 cameras, 256x704 at strides 16 and 32). ZERO_FRACTION of the
 samples weigh zero in every group (a view the point is not seen in, a corner off the map), about as many
 as the decoder's own inputs on a stored frame have (54-56% of the weights per layer); the native kernel
-is also timed with no zero weights, to show what skipping them gives.
+is also timed with no zero weights, to show what skipping them gives. BilinearBagSum: the same layer as
+one node per level, 26 (point, view) samples each, placed as the decoder's are (`bilinear_feeds`).
 """
 
 from __future__ import annotations
@@ -20,7 +22,10 @@ from collections.abc import Callable
 import numpy as np
 
 QUERIES, GROUPS, SAMPLES, CHANNELS = 556, 8, 208, 256
-ROWS = 6 * (16 * 44 + 8 * 22)  # (N_cam * sum of the levels' H * W) feature-table rows
+CAMS, LEVELS = 6, ((16, 44), (8, 22))  # cameras; (H, W) of the levels at strides 16 and 32
+ROWS = CAMS * sum(h * w for h, w in LEVELS)  # feature-table rows
+VIEW_SAMPLES = 26  # BilinearBagSum's samples per query and level: 13 points x 2 views
+SPREAD = (0.03, 0.07)  # std of a query's samples in u, v (the reference decoder's on a stored frame)
 ZERO_FRACTION = 0.55  # of the (query, group, sample) weights, as measured on a stored frame
 
 
@@ -68,6 +73,34 @@ def ort_runner(model, threads: int) -> Callable:
     return lambda f: session.run(None, f)
 
 
+def bilinear_runner(threads: int) -> Callable:
+    """Both levels' BilinearBagSum nodes on ONNX Runtime, one after the other (one layer's sampling)."""
+    from sparc.export.ops import bilinear_bag_sum_model
+
+    runs, first = [], 0
+    for h, w in LEVELS:
+        model = bilinear_bag_sum_model(CAMS, h, w, CHANNELS, QUERIES, GROUPS, VIEW_SAMPLES, offset=first)
+        first += CAMS * h * w
+        runs.append((ort_runner(model, threads), first))
+    return lambda f: [run({**f, "table": f["table"][:rows]}) for run, rows in runs]
+
+
+def bilinear_feeds(seed: int = 0) -> dict[str, np.ndarray]:
+    """Samples placed as the decoder's are on a stored frame: each query's around one point of one view
+    (per-query spread SPREAD of the image), the second view of a point seen in one (about half the
+    samples) outside the image, where the decoder puts them."""
+    rng = np.random.default_rng(seed)
+    centre = rng.uniform(0.05, 0.95, (QUERIES, 1, 2))  # (Q, 1, 2)
+    uv = centre + rng.normal(size=(QUERIES, VIEW_SAMPLES, 2)) * np.array(SPREAD)  # (Q, S, 2)
+    uv[:, 1::2] = -1.0  # (Q, S, 2): the second view of each point not visible
+    return {
+        "table": rng.normal(size=(ROWS, CHANNELS)).astype(np.float32),
+        "uv": uv.astype(np.float32),
+        "view": np.repeat(rng.integers(0, CAMS, (QUERIES, 1)), VIEW_SAMPLES, axis=1),
+        "weights": rng.random((QUERIES, GROUPS, VIEW_SAMPLES)).astype(np.float32),
+    }
+
+
 def median_ms(run: Callable, f: dict, repeats: int, clock: Callable[[], float] = time.perf_counter) -> float:
     """Median ms of `run(f)` by `clock`: wall time, or this process's CPU time (time.process_time: all
     its threads' CPU seconds, which other processes on a shared machine barely change)."""
@@ -93,6 +126,9 @@ def measure(threads: int, repeats: int, cpu_time: bool = False) -> dict[str, flo
         ),
         "ONNX Runtime fallback (function body)": median_ms(
             ort_runner(model, threads), typical, repeats, clock
+        ),
+        "ONNX Runtime BilinearBagSum (GridSample body)": median_ms(
+            bilinear_runner(threads), bilinear_feeds(), repeats, clock
         ),
     }
 
