@@ -1,4 +1,7 @@
-"""OpenVINO validation of the FP32 graphs, per graph and OpenVINO precision (f32, bf16 hint).
+"""OpenVINO validation of the FP32 graphs, per graph and OpenVINO precision (f32, bf16).
+
+bf16 is the bf16 hint for the camera backbone, and the weight GEMMs alone in bf16 for the radar encoder
+and the decoder, whose geometry stays f32 (`runtime.engine.backends.openvino_precision`).
 
 Each graph runs on the torch FP32 chain's inputs of that graph (`run_isolated`) and is judged with
 the export's own metrics and tolerances (`compare_chains`): fp32 against the "fp32" set, bf16 against

@@ -208,7 +208,7 @@ def _backend_records(cfg, opts: ExportOptions, tmp: Path, frames, chain32, repor
     if "openvino" in opts.backends and "fp32" in opts.precisions:
         from sparc.export.openvino import validate_openvino
 
-        log("openvino validation: each graph on the torch fp32 inputs of that graph (fp32, bf16 hint)")
+        log("openvino validation: each graph on the torch fp32 inputs of that graph (fp32, bf16, int8)")
         paths = {g: str(tmp / "fp32" / f"{g}.onnx") for g in GRAPH_NAMES}
         int8 = opts.int8 and "int8" not in failed
         int8_paths = {g: str(tmp / "int8" / f"{g}.onnx") for g in GRAPH_NAMES} if int8 else None

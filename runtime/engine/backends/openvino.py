@@ -11,10 +11,12 @@
   latency report's title say which ran and why. Inlining at load rather than writing standard-op copies:
   onnx is already a runtime dependency, every existing export works unchanged, and the export keeps
   one file (and one hash) per graph.
-- Precision per graph: "fp32" (`INFERENCE_PRECISION_HINT` f32) or "bf16" (the bf16 hint: real bf16
-  arithmetic on AMX, of the FP32 graph). "best" runs, per graph, the fastest (runner, precision) that
-  passed validation, OpenVINO's (`sparc-export --backends openvino`) and ONNX Runtime's alike
-  (`choice.py`): a graph ONNX Runtime runs faster runs there, within this backend. A graph that failed
+- Precision per graph: "fp32" (`INFERENCE_PRECISION_HINT` f32) or "bf16" (of the FP32 graph, real
+  bf16 arithmetic on AVX512-BF16 or AMX: the bf16 hint for the camera backbone; for the radar encoder
+  and decoder only their weight GEMMs, geometry and attention in f32, `openvino_precision.py`).
+  "best" runs, per graph, the fastest (runner, precision) that passed validation, OpenVINO's
+  (`sparc-export --backends openvino`) and ONNX Runtime's alike (`choice.py`): a graph ONNX Runtime
+  runs faster runs there, within this backend. A graph that failed
   on OpenVINO in every precision runs in ONNX Runtime (FP32) too; `describe()` and the latency
   report's title say which graph ran where, and why. Never silent.
 - Checked on this CPU: the export's verdict was made on the export machine, and OpenVINO compiles for
@@ -65,10 +67,9 @@ from sparc.runtime.engine.backends.openvino_graph import (
     NATIVE_THROUGH,
     OV_PRECISIONS,
     OvGraph,
-    compile_config,
+    compile_graph,
     import_openvino,
     infer,
-    read_graph,
 )
 from sparc.runtime.engine.backends.ort_sessions import GraphSession, shared_buckets
 from sparc.runtime.engine.execution import CPU, ThreadBudget, cpu_cores
@@ -298,10 +299,7 @@ def validation_runner(paths: dict[str, str], precision: str, threads: int = 2, t
     """A validation Runner (graph, feeds) -> outputs of OpenVINO graphs; `timings[graph]` collects ms."""
     ov = import_openvino()
     core = ov.Core()
-    compiled = {
-        g: core.compile_model(read_graph(core, p), "CPU", compile_config(precision, threads, g))
-        for g, p in paths.items()
-    }
+    compiled = {g: compile_graph(core, p, g, precision, threads) for g, p in paths.items()}
     requests = {g: c.create_infer_request() for g, c in compiled.items()}
 
     def run(graph: str, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

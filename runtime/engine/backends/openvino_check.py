@@ -30,7 +30,7 @@ from sparc.spec import COUNTER_OUTPUTS
 INPUT_PREFIX, OUTPUT_PREFIX = "in.", "out."  # array names in a check frame's .npz
 CACHE_ENV = "SPARC_OPENVINO_CHECK_CACHE"  # path of the verdict cache file (overrides the default)
 CACHE_FILE = "openvino_checks.json"  # in the per-user cache folder (sparc.runtime.user_cache)
-CACHE_VERSION = 1  # of the cache's keys and entries (JsonCache)
+CACHE_VERSION = 2  # of the cache's keys and entries (JsonCache)
 
 
 @dataclass(frozen=True)

@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from sparc.runtime.engine.backends.base import BackendError
+from sparc.runtime.engine.backends.openvino_precision import weight_gemms_in_bf16, weight_gemms_only
 from sparc.runtime.engine.backends.ort_sessions import GraphSession
 from sparc.spec import GraphSpec
 
@@ -119,14 +120,25 @@ def use_openvino_bodies(proto, path) -> None:
 
 def compile_config(precision: str, threads: int, graph: str = "") -> dict:
     """The CPU plugin's settings for one graph (`graph`: its name; subnormals are flushed only in
-    FLUSH_DENORMAL_GRAPHS)."""
+    FLUSH_DENORMAL_GRAPHS; a WEIGHT_GEMMS_ONLY graph's bf16 is in its model, so it takes the f32 hint)."""
+    hint = "f32" if weight_gemms_only(graph, precision) else INFERENCE_PRECISION[precision]
     return {
         "INFERENCE_NUM_THREADS": int(threads),
         "NUM_STREAMS": 1,
         "PERFORMANCE_HINT": "LATENCY",
-        "INFERENCE_PRECISION_HINT": INFERENCE_PRECISION[precision],
+        "INFERENCE_PRECISION_HINT": hint,
         DENORMALS_OPTIMIZATION: graph in FLUSH_DENORMAL_GRAPHS,
     }
+
+
+def compile_graph(core, path, graph: str, precision: str, threads: int):
+    """`graph`'s ONNX file read (`read_graph`) and compiled for the CPU at OpenVINO `precision`: at bf16
+    a WEIGHT_GEMMS_ONLY graph gets its weight GEMMs in bf16 and the rest in f32
+    (`openvino_precision`), any other graph the bf16 hint."""
+    model = read_graph(core, path)
+    if weight_gemms_only(graph, precision):
+        weight_gemms_in_bf16(model)
+    return core.compile_model(model, "CPU", compile_config(precision, threads, graph))
 
 
 def infer(request, feeds: dict[str, np.ndarray]) -> None:
@@ -151,9 +163,7 @@ class OvGraph:
             raise BackendError(f"{graph}: OpenVINO precision {precision!r}: use one of {OV_PRECISIONS}")
         self.graph, self.spec, self.precision, self.threads = graph, spec, precision, threads
         try:
-            self.compiled = core.compile_model(
-                read_graph(core, path), "CPU", compile_config(precision, threads, graph)
-            )
+            self.compiled = compile_graph(core, path, graph, precision, threads)
         except BackendError:
             raise
         except Exception as e:  # OpenVINO raises RuntimeError subclasses of its own
