@@ -25,7 +25,7 @@ from sparc.benchmarks.schema import READABLE
 from sparc.benchmarks.stats import GRAPH_STAGES
 
 RESULTS = Path(__file__).resolve().parent / "results"
-README_CPU_CLASS = "avx2-2core"  # the run the README shows
+README_CPU_CLASS = "avx512-bf16-vnni-2core"  # the run the README shows
 MARKERS = ("<!-- perf-table:start -->", "<!-- perf-table:end -->")
 BACKEND_NAMES = {
     "ort": "ORT",
