@@ -12,8 +12,8 @@ ranges).
 detection level), on the standard-op form with every Conv -> BatchNormalization pair folded into one
 Conv first (sparc.export.batchnorm): the quantised Conv output is then the post-BN tensor the next
 layer reads. DESIGN's sensitive groups (sparc.export.precision.candidate_groups: geometry, box
-decoding, softmax, LayerNorm; plus the kNN / top-k inputs and the nodes a constant outside the FP16
-range reaches) stay FP32 without trying. Each op-type group (OP_GROUPS) is tried in INT8 in turn; on
+decoding, softmax, LayerNorm; plus the kNN / top-k inputs, the nodes a constant outside the FP16 range
+reaches and attention's products of two activations, no faster in INT8) stay FP32 without trying. Each op-type group (OP_GROUPS) is tried in INT8 in turn; on
 the graph's first group every calibration method (calibration.CALIBRATION_METHODS: MinMax,
 Percentile 99.99 / 99.999, Entropy) is measured and the best kept for the graph. A group that misses
 the verdict gets a sensitivity sweep (`sweep`: one unit of it in INT8 at a time, the error through
@@ -41,7 +41,7 @@ from sparc.export.batchnorm import Folded, fold_batchnorm
 from sparc.export.calibration import CALIBRATION_METHODS, activation_ranges
 from sparc.export.fp16 import GROWTH_LIMIT, GROWTH_SLACK, NOISE_MARGIN, Case, Measurement
 from sparc.export.logs import quiet_logger
-from sparc.export.precision import always_fp32, candidate_groups
+from sparc.export.precision import activation_matmuls, always_fp32, candidate_groups
 from sparc.export.prune import prune
 from sparc.spec import GRAPH_NAMES, GraphSpec
 
@@ -96,6 +96,8 @@ def fixed_fp32(model: onnx.ModelProto, spec: GraphSpec) -> dict[str, str]:
             keep.setdefault(n, f"{group}: sensitive (DESIGN), not quantised")
     for n in selection_inputs(model):
         keep.setdefault(n, "selection: top-k / kNN input, not quantised")
+    for n in activation_matmuls(model):
+        keep.setdefault(n, "speed: a product of two activations (attention), no faster in INT8")
     for n, why in always_fp32(model).items():
         keep.setdefault(n, why)
     return keep
@@ -241,15 +243,13 @@ def _restore_interface(out: onnx.ModelProto, model: onnx.ModelProto) -> None:
     out.graph.output.extend(model.graph.output)
 
 
-# The sensitivity sweep measures at most this many units of a group (one node each; for a larger group
-# one unit per module kind when it has at most this many, `module_units`, else runs of consecutive nodes
-# in graph order), and keeps at most SWEEP_KEEP_FRACTION of the group's nodes FP32 (the worst units
-# first) before the group stays FP32 altogether.
+# The sensitivity sweep measures at most this many units of a group (one node each; for a larger group one
+# unit per module kind when it has at most this many, `module_units`, else runs of consecutive nodes in
+# graph order); it keeps at most SWEEP_KEEP_FRACTION of the group's nodes FP32 (worst units first).
 SWEEP_UNITS = 24
 SWEEP_KEEP_FRACTION = 0.25
-# Graphs whose groups get the sweep. Each unit costs one quantisation and one chain trial: on 2 shared
-# cores 10-20 s for the camera backbone and 4-5 s for the decoder (21 module units of its 108 MatMuls:
-# ~90 s, against ~10 min for its calibration). The radar encoder keeps the best method's verdict.
+# Graphs whose groups get the sweep. Each unit costs one quantisation and one chain trial: on 2 shared cores
+# 10-20 s for the camera and 4-5 s for the decoder (about 21 module units of its MatMuls: ~90 s).
 SWEEP_GRAPHS = ("camera_backbone", "fusion_decoder")
 # The torch exporter's record, per node, of the module scopes it was traced in (a list, the last entry
 # the op itself); a module kind is its innermost module with the layer indices folded, at most

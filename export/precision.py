@@ -162,6 +162,16 @@ def always_fp32(model: onnx.ModelProto) -> dict[str, str]:
     return {**{n: f"range: {why}" for n, why in range_guard(model).items()}, **fp16_unsupported(model)}
 
 
+def activation_matmuls(model: onnx.ModelProto) -> set[str]:
+    """MatMul nodes with no constant input (an initialiser or a Constant's output): attention's
+    products of two activations. In INT8 they run no faster on ONNX Runtime (QLinearMatMul or
+    MatMulIntegerToFloat plus a QuantizeLinear per input, on the AVX2 and the AVX-512 VNNI EPYC) and
+    move the decoder's detections most (benchmarks/measurements.md), so the INT8 pass keeps them FP32."""
+    consts = {i.name for i in model.graph.initializer}
+    consts |= {o for n in model.graph.node if n.op_type == "Constant" for o in n.output}
+    return {n.name for n in model.graph.node if n.op_type == "MatMul" and not set(n.input) & consts}
+
+
 def candidate_groups(model: onnx.ModelProto, spec: GraphSpec) -> dict[str, set[str]]:
     """DESIGN's FP32 starting list as node sets of this graph (a node may sit in several)."""
     geo_inputs = {t.name for t in spec.inputs} & GEOMETRY_INPUTS

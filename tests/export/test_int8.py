@@ -10,7 +10,7 @@ from sparc.export import int8 as xi
 from sparc.export.calibration import activation_ranges
 from sparc.export.frames import recording_frames
 from sparc.export.pipeline import ExportOptions, run
-from sparc.export.precision import candidate_groups
+from sparc.export.precision import activation_matmuls, candidate_groups
 from sparc.export.qat import conv_modules, qat_overrides, read_qat_meta
 from sparc.export.validate import judged_error, tolerance_for
 from sparc.model import build_model
@@ -126,6 +126,16 @@ def test_decoder_geometry_gets_no_quantised_inputs(export):
     dq = {o for n in model8.graph.node if n.op_type == "DequantizeLinear" for o in n.output}
     fed = [n.name for n in model8.graph.node if n.name in geometry and any(i in dq for i in n.input)]
     assert len(geometry) > 10 and fed == []
+
+
+def test_decoder_attention_matmuls_stay_fp32(export):
+    m = Manifest.load(export[1])
+    model32 = xi.standard_form(onnx.load(str(m.graph_path("fusion_decoder", "fp32"))))
+    attention = activation_matmuls(model32)
+    model8 = onnx.load(str(m.graph_path("fusion_decoder", "int8")))
+    dq = {o for n in model8.graph.node if n.op_type == "DequantizeLinear" for o in n.output}
+    fed = [n.name for n in model8.graph.node if n.name in attention and any(i in dq for i in n.input)]
+    assert attention and fed == []
 
 
 def test_calibration_set_spans_the_recordings_scenes(export):

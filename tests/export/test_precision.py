@@ -6,6 +6,7 @@ import onnxruntime as ort
 from onnx import TensorProto, helper, numpy_helper
 
 from sparc.export.precision import (
+    activation_matmuls,
     always_fp32,
     candidate_groups,
     convert_to_fp16,
@@ -153,3 +154,18 @@ def test_scatter_with_reduction_stays_fp32_and_runs():
     feeds = {"x": np.zeros((1, 3), np.float16), "upd": np.ones((1, 3), np.float16)}
     out = ort.InferenceSession(m.SerializeToString(), providers=["CPUExecutionProvider"]).run(None, feeds)[0]
     np.testing.assert_array_equal(out, np.array([[2, 1, 0]], np.float16))
+
+
+def test_activation_matmuls_are_the_matmuls_without_a_constant_input():
+    w = numpy_helper.from_array(np.ones((4, 4), np.float32), "w")
+    nodes = [
+        helper.make_node("MatMul", ["x", "w"], ["q"], name="weight"),
+        helper.make_node(
+            "Constant", [], ["c"], name="const", value=numpy_helper.from_array(np.eye(4, dtype=np.float32))
+        ),
+        helper.make_node("MatMul", ["q", "c"], ["k"], name="by_constant"),
+        helper.make_node("MatMul", ["q", "k"], ["y"], name="attention"),
+    ]
+    io = [helper.make_tensor_value_info(n, TensorProto.FLOAT, [4, 4]) for n in ("x", "y")]
+    model = helper.make_model(helper.make_graph(nodes, "g", io[:1], io[1:], [w]))
+    assert activation_matmuls(model) == {"attention"}
