@@ -18,6 +18,8 @@ import numpy as np
 import onnx
 from onnx import TensorProto, inliner
 
+from sparc.runtime.engine.backends.openvino_precision import MIN_WEIGHT
+
 ELEMENTWISE_FLOPS = {
     "Add": 1,
     "Sub": 1,
@@ -57,6 +59,9 @@ class GraphCost:
     bytes_moved: int = 0  # every node's inputs and outputs (unfused upper bound)
     bytes_min: int = 0  # graph inputs, outputs, initializers and constants, each once (lower bound)
     by_op: dict[str, int] = field(default_factory=dict)  # FLOPs per op type
+    # MatMul/Gemm FLOPs on a constant weight of >= openvino_precision.MIN_WEIGHT values: the part OpenVINO
+    # bf16 runs in bf16 in a WEIGHT_GEMMS_ONLY graph (the rest runs f32)
+    weight_gemm_flops: int = 0
 
     def add(self, op: str, flops: int, nbytes: int) -> None:
         self.flops += flops
@@ -130,7 +135,11 @@ def count(model: onnx.ModelProto | str) -> GraphCost:
     model = onnx.shape_inference.infer_shapes(model, data_prop=True)
     shp = _shapes(model)
     cost = GraphCost(bytes_min=compulsory_bytes(model, shp))
+    weights = {i.name: _numel(list(i.dims)) for i in model.graph.initializer}
     for node in model.graph.node:
         nbytes = sum(_numel(shp[n][0]) * shp[n][1] for n in list(node.input) + list(node.output) if n in shp)
-        cost.add(node.op_type, _node_flops(node, shp), nbytes)
+        node_flops = _node_flops(node, shp)
+        cost.add(node.op_type, node_flops, nbytes)
+        if node.op_type in ("MatMul", "Gemm") and weights.get(node.input[1], 0) >= MIN_WEIGHT:
+            cost.weight_gemm_flops += node_flops
     return cost

@@ -108,7 +108,7 @@ def graph_costs(cache: Path, export: prepare.ExportInfo) -> dict[str, dict[str, 
         for g in GRAPH_NAMES:
             path = m.graph_path(g, prec)
             key = file_sha256(path)
-            if "conv_flops" not in known.get(key, {}):  # new, or counted before conv_flops existed
+            if "weight_gemm_flops" not in known.get(key, {}):  # new, or counted before that field
                 known[key] = scaling.cost_dict(flops.count(str(path)))
             out[prec][g] = known[key]
     store.write_text(json.dumps(known, indent=1))

@@ -160,7 +160,8 @@ def best_conv_peak(fn, shapes=CONV_SHAPES, **kwargs) -> dict:
 
 def effective_peak(matmul: float | None, conv: float | None, flops: int, conv_part: int) -> float | None:
     """The peak of a graph whose FLOPs are `conv_part` Conv and the rest MatMul-like: FLOPs over the
-    time each part takes at its own peak (the MatMul peak alone where no Conv peak was measured)."""
+    time each part takes at its own peak (the MatMul peak alone where no Conv peak was measured). Any
+    two-part mix reads the same way (rows.graph_peaks: OpenVINO bf16's weight GEMMs as the part)."""
     if not matmul or not flops:
         return matmul
     if not conv or not conv_part:

@@ -6,6 +6,7 @@ from __future__ import annotations
 from sparc.benchmarks import ladder, matrix, prepare
 from sparc.benchmarks.peak import TORCH_DTYPES, effective_peak
 from sparc.benchmarks.stats import aggregate, limit
+from sparc.runtime.engine.backends.openvino_precision import weight_gemms_only
 
 
 def merge_peaks(peaks: list[dict]) -> list[dict]:
@@ -38,7 +39,8 @@ def graph_peaks(
 ) -> dict[str, float | None]:
     """{graph: the peak of the engine and precision it ran in}: its MatMul peak, mixed with the Conv peak
     by the graph's Conv FLOPs (`peak.effective_peak`; costs: graph_costs_of) where both were measured
-    (torch: its dtype; ORT on CUDA: the GPU's peak, measured by torch on the same device)."""
+    (torch: its dtype; ORT on CUDA: the GPU's peak, measured by torch on the same device). OpenVINO bf16
+    of a WEIGHT_GEMMS_ONLY graph: its weight-GEMM FLOPs at the bf16 MatMul peak, the rest at f32's."""
     if c.is_torch:
         return {g: peak_of("torch", TORCH_DTYPES[c.precision], c.device, peaks) for g in ran_as}
     if c.device == "cuda":  # fp32/fp16 graphs; no GPU peak measured for int8
@@ -48,6 +50,14 @@ def graph_peaks(
         engine, _, prec = how.partition("/")
         engine = "onnxruntime" if engine == "ort" else engine
         cost = (costs or {}).get(g, {})
+        if engine == "openvino" and weight_gemms_only(g, prec):  # bf16 weight GEMMs, the rest f32
+            out[g] = effective_peak(
+                peak_of(engine, "fp32", "cpu", peaks),
+                peak_of(engine, prec, "cpu", peaks),
+                cost.get("flops", 0),
+                cost.get("weight_gemm_flops", 0),
+            )
+            continue
         out[g] = effective_peak(
             peak_of(engine, prec, "cpu", peaks),
             peak_of(engine, prec, "cpu", peaks, "Conv"),

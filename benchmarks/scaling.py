@@ -91,6 +91,7 @@ def cost_dict(cost: flops.GraphCost) -> dict:
     return {
         "flops": int(cost.flops),
         "conv_flops": int(cost.by_op.get("Conv", 0)),  # the part a Conv peak applies to
+        "weight_gemm_flops": int(cost.weight_gemm_flops),  # the part OpenVINO bf16 runs in bf16 (decoder)
         "bytes_moved": int(cost.bytes_moved),
         "bytes_min": int(cost.bytes_min),
     }

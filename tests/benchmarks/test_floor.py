@@ -91,3 +91,26 @@ def test_merged_peaks_keep_the_best_of_each_op_apart():
         [{**p, "n": 1, "by_size": {}} for p in (peak("MatMul", 1.0), peak("Conv", 3.0), peak("Conv", 2.0))]
     )
     assert sorted((p["op"], p["gflops"]) for p in got) == [("Conv", 3.0), ("MatMul", 1.0)]
+
+
+def test_openvino_bf16_decoder_peak_mixes_its_weight_gemms_at_bf16_and_the_rest_at_f32():
+    from sparc.benchmarks.matrix import BenchConfig
+    from sparc.benchmarks.rows import graph_peaks
+
+    def peak(precision, gflops):
+        return {
+            "engine": "openvino",
+            "precision": precision,
+            "device": "cpu",
+            "op": "MatMul",
+            "gflops": gflops,
+        }
+
+    peaks = [peak("fp32", 100.0), peak("bf16", 200.0)]
+    costs = {"fusion_decoder": {"flops": 100, "weight_gemm_flops": 50}, "camera_backbone": {"flops": 100}}
+    c = BenchConfig("tiny", "openvino", "bf16", "sequential")
+    got = graph_peaks(
+        c, {"camera_backbone": "openvino/bf16", "fusion_decoder": "openvino/bf16"}, peaks, costs
+    )
+    assert got["fusion_decoder"] == pytest.approx(100 / (50 / 200 + 50 / 100))  # 133: between the two
+    assert got["camera_backbone"] == 200.0  # the whole-graph hint: every FLOP at the bf16 peak

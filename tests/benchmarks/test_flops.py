@@ -52,3 +52,21 @@ def test_compulsory_bytes_count_inputs_outputs_and_weights_once_not_intermediate
     cost = count(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)]))
     assert cost.bytes_min == 4 * (5 * 7 + 7 * 11 + 5 * 11)  # a, w, c; not the intermediate t
     assert cost.bytes_moved == 4 * (5 * 7 + 7 * 11 + 5 * 11 + 5 * 11 + 5 * 11)  # t written and read
+
+
+def test_weight_gemm_flops_are_the_matmuls_on_a_large_constant_weight():
+    w = numpy_helper.from_array(np.zeros((64, 128), np.float32), "w")  # 8192 >= MIN_WEIGHT values
+    nodes = [helper.make_node("MatMul", ["x", "w"], ["q"]), helper.make_node("MatMul", ["q", "k"], ["y"])]
+    graph = helper.make_graph(
+        nodes,
+        "g",
+        [
+            helper.make_tensor_value_info("x", TensorProto.FLOAT, [4, 64]),
+            helper.make_tensor_value_info("k", TensorProto.FLOAT, [128, 4]),
+        ],
+        [helper.make_tensor_value_info("y", TensorProto.FLOAT, None)],
+        initializer=[w],
+    )
+    cost = count(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)]))
+    assert cost.weight_gemm_flops == 2 * 4 * 64 * 128
+    assert cost.flops == cost.weight_gemm_flops + 2 * 4 * 128 * 4
