@@ -33,21 +33,19 @@ def masked_softmax(logits: torch.Tensor, valid: torch.Tensor, dim: int) -> torch
 
 
 def _sine(x: torch.Tensor, num_feats: int, temperature: float) -> torch.Tensor:
-    """x [...] -> [..., num_feats]: sin(x*2pi/t_i) at even i, cos at odd i, t_i = T^(2*(i//2)/F)."""
+    """x [...] -> [..., num_feats]: sin(x*2pi/t_i) at even i, cos at odd i, t_i = T^(2*(i//2)/F).
+
+    The cosines are sin(. + pi/2), so the graph holds one Sin and no slices or interleaving stack."""
     i = torch.arange(num_feats, dtype=torch.float32, device=x.device)
     dim_t = temperature ** (2.0 * torch.div(i, 2, rounding_mode="floor") / num_feats)  # (F,)
-    arg = x.float()[..., None] * (2.0 * math.pi) / dim_t  # (..., F)
-    even = torch.sin(arg[..., 0::2])  # (..., F/2)
-    odd = torch.cos(arg[..., 1::2])  # (..., F/2)
-    return torch.stack([even, odd], dim=-1).flatten(-2)  # (..., F) interleaved sin, cos
+    phase = torch.remainder(i, 2) * (math.pi / 2)  # (F,): 0 at even i, pi/2 at odd i
+    return torch.sin(x.float()[..., None] * (2.0 * math.pi) / dim_t + phase)  # (..., F)
 
 
 def sine_embed_3d(pos: torch.Tensor, num_feats: int = 128, temperature: float = SINE_TEMPERATURE):
     """pos [..., 3] normalised (x, y, z) -> [..., 3 * num_feats], axes in (y, x, z) order."""
-    ex = _sine(pos[..., 0], num_feats, temperature)
-    ey = _sine(pos[..., 1], num_feats, temperature)
-    ez = _sine(pos[..., 2], num_feats, temperature)
-    return torch.cat([ey, ex, ez], dim=-1)
+    yxz = pos[..., [1, 0, 2]]  # (..., 3)
+    return _sine(yxz, num_feats, temperature).flatten(-2)  # (..., 3, F) -> (..., 3F)
 
 
 def sine_embed_1d(x: torch.Tensor, num_feats: int = 256, temperature: float = SINE_TEMPERATURE):
