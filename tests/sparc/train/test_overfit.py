@@ -25,8 +25,10 @@ def _backbone(trainer) -> dict[str, torch.Tensor]:
 # s there, against 0.44 with the backbone trained, which needed 1000 steps (500 left one traffic cone
 # 1.06 m off; 700 left one at 0.29 m with score 0.16 on this CPU). Without query denoising: with the
 # default 5 groups the 64-wide test model left one box 0.73 m off after 700 steps (denoising is for
-# convergence at full size; this test pins the matching path).
-STEPS, LR = 600, 2e-3
+# convergence at full size; this test pins the matching path). With the sine embeddings' cosines as
+# sin(t + pi/2) (outputs within 5e-6) the trajectory moved: at step 600 one object scored 0.50 (the bar),
+# at step 700 every object scored >= 0.82 within 0.06 m (AVX-512 EPYC, 1 thread).
+STEPS, LR = 700, 2e-3
 # The recipe these numbers were measured with: no augmentation or sensor dropout (an overfit test of the
 # matching path, not of generalisation) and alpha in the main group.
 PINNED_RECIPE = dict(
