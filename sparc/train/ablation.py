@@ -141,9 +141,11 @@ def _bin_label(lo: int, hi: int) -> str:
 
 def ate_by_radar_points(results: dict[str, list[dict]], dataroot, version: str, split: str) -> list[dict]:
     """Per radar-point bin of the GT boxes: GT count, recall and mean centre error of the matches
-    (greedy by score, same class, centre within MATCH_DISTANCE, predictions scoring >= MATCH_SCORE)."""
+    (greedy by score, same class, centre within MATCH_DISTANCE, predictions scoring >= MATCH_SCORE),
+    and that error's mean absolute parts along and across the GT box's heading: a radar that sees the
+    sensor-facing surface misplaces a centre along the object, a camera's depth along the line of sight."""
     gt = load_ground_truth(dataroot, version, split)
-    errors = {b: [] for b in RADAR_POINT_BINS}
+    errors = {b: [] for b in RADAR_POINT_BINS}  # per match: (distance, |along|, |across|) metres
     counts = dict.fromkeys(RADAR_POINT_BINS, 0)
     for token in gt.sample_tokens:
         g = gt.boxes[token]
@@ -151,24 +153,40 @@ def ate_by_radar_points(results: dict[str, list[dict]], dataroot, version: str, 
         bins = [next(b for b in RADAR_POINT_BINS if b[0] <= p < b[1]) for p in points]
         for b in bins:
             counts[b] += 1
-        taken = np.zeros(len(g), bool)
-        preds = sorted(
-            (p for p in results.get(token, []) if p["detection_score"] >= MATCH_SCORE),
-            key=lambda p: -p["detection_score"],
-        )
-        for p in preds:
-            d = np.linalg.norm(g.translation[:, :2] - np.asarray(p["translation"][:2]), axis=1)  # (n_gt,)
-            d[taken | (g.names != p["detection_name"])] = np.inf
-            j = int(np.argmin(d)) if len(d) else -1
-            if j >= 0 and d[j] < MATCH_DISTANCE:
-                taken[j] = True
-                errors[bins[j]].append(float(d[j]))
-    return [
-        {
-            "radar_points": _bin_label(*b),
-            "gt_boxes": counts[b],
-            "recall": len(errors[b]) / counts[b] if counts[b] else float("nan"),
-            "ate_m": float(np.mean(errors[b])) if errors[b] else float("nan"),
-        }
-        for b in RADAR_POINT_BINS
-    ]
+        for j, offset in _matches(g, results.get(token, [])):
+            errors[bins[j]].append((float(np.hypot(*offset)), *_heading_parts(offset, float(g.yaw[j]))))
+    return [_bin_row(b, counts[b], errors[b]) for b in RADAR_POINT_BINS]
+
+
+def _matches(g, preds: list[dict]):
+    """(GT index, prediction - GT centre offset [2] metres) of each greedy match in one sample."""
+    taken = np.zeros(len(g), bool)
+    for p in sorted(
+        (p for p in preds if p["detection_score"] >= MATCH_SCORE), key=lambda p: -p["detection_score"]
+    ):
+        offset = np.asarray(p["translation"][:2]) - g.translation[:, :2]  # (n_gt, 2)
+        d = np.linalg.norm(offset, axis=1)  # (n_gt,)
+        d[taken | (g.names != p["detection_name"])] = np.inf
+        j = int(np.argmin(d)) if len(d) else -1
+        if j >= 0 and d[j] < MATCH_DISTANCE:
+            taken[j] = True
+            yield j, offset[j]
+
+
+def _heading_parts(offset: np.ndarray, yaw: float) -> tuple[float, float]:
+    """|along|, |across| the heading `yaw` of a centre offset [2] (metres)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return abs(offset[0] * c + offset[1] * s), abs(-offset[0] * s + offset[1] * c)
+
+
+def _bin_row(b: tuple[int, int], count: int, errors: list[tuple[float, float, float]]) -> dict:
+    e = np.asarray(errors, float).reshape(-1, 3)  # (matches, 3): distance, along, across
+    mean = e.mean(axis=0) if len(e) else np.full(3, np.nan)
+    return {
+        "radar_points": _bin_label(*b),
+        "gt_boxes": count,
+        "recall": len(e) / count if count else float("nan"),
+        "ate_m": float(mean[0]),
+        "along_m": float(mean[1]),
+        "across_m": float(mean[2]),
+    }

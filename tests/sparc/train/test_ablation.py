@@ -10,7 +10,13 @@ from sparc.config import reduced_config
 from sparc.model import build_model
 from sparc.runtime.eval.metrics import load_ground_truth
 from sparc.runtime.io.frame import CameraRecord, Frame, RadarSweepRecord
-from sparc.train.ablation import SensorAblation, ate_by_radar_points, edit_frame, predict_ablations
+from sparc.train.ablation import (
+    SensorAblation,
+    _heading_parts,
+    ate_by_radar_points,
+    edit_frame,
+    predict_ablations,
+)
 from sparc.train.data import TrainFrames
 from sparc.train.evaluate import predict
 
@@ -80,3 +86,23 @@ def test_ate_by_radar_points_counts_every_gt_box_once(plain, recording):
     gt = load_ground_truth(recording, "v1.0-mini", SPLIT)
     bins = ate_by_radar_points(plain, recording, "v1.0-mini", SPLIT)
     assert sum(b["gt_boxes"] for b in bins) == sum(len(b) for b in gt.boxes.values())
+
+
+def test_heading_parts_split_an_offset_along_and_across_the_box():
+    along, across = _heading_parts(np.array([1.0, 2.0]), np.pi / 2)  # heading +y
+    assert np.isclose(along, 2.0) and np.isclose(across, 1.0)
+
+
+def test_predictions_moved_along_their_boxes_show_as_along_heading_error(recording):
+    gt = load_ground_truth(recording, "v1.0-mini", SPLIT)
+    moved = {}  # every GT box predicted 0.5 m ahead of its centre and 0.2 m to its left
+    for token, g in gt.boxes.items():
+        c, s = np.cos(g.yaw), np.sin(g.yaw)  # (n,)
+        xy = g.translation[:, :2] + 0.5 * np.stack([c, s], 1) + 0.2 * np.stack([-s, c], 1)  # (n, 2)
+        moved[token] = [
+            {"translation": [*xy[j], 0.0], "detection_score": 0.9, "detection_name": str(g.names[j])}
+            for j in range(len(g))
+        ]
+    rows = [b for b in ate_by_radar_points(moved, recording, "v1.0-mini", SPLIT) if b["gt_boxes"]]
+    assert rows and all(b["recall"] == 1.0 for b in rows)
+    assert all(np.isclose(b["along_m"], 0.5) and np.isclose(b["across_m"], 0.2) for b in rows)
