@@ -215,7 +215,14 @@ def failed_buckets(record: dict) -> list[str]:
     return [f"{p} radar bucket {n}" for p, per in per_precision for n, e in per.items() if not e["passed"]]
 
 
+def _verdict(row: dict) -> str:
+    """PASS / FAIL, or "info, judged through the detections" for a graph with no gating output."""
+    if not row["gates"]:
+        return "info, judged through the detections"
+    return "PASS" if row["passed"] else "FAIL"
+
+
 def format_bucket(precision: str, points: int, rows: list[dict]) -> str:
     """One line per bucket: each graph's verdict and worst metric against its tolerance."""
-    parts = [f"{r['graph']} {'PASS' if r['passed'] else 'FAIL'} ({r['worst'][:60]})" for r in rows]
+    parts = [f"{r['graph']} {_verdict(r)} ({r['worst'][:60]})" for r in rows]
     return f"  radar bucket {points:>5} {precision}: " + ", ".join(parts)

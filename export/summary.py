@@ -5,7 +5,7 @@ report file (validation.txt in the export) and `sparc-export --verbose`."""
 
 from __future__ import annotations
 
-from sparc.export.checks import OutputCheck, Report
+from sparc.export.checks import ORT_SOURCE, OutputCheck, Report
 from sparc.export.tolerance import DETECTION_TOLERANCE
 from sparc.spec import GRAPH_NAMES
 
@@ -76,9 +76,12 @@ def summary_rows(report: Report, precision: str) -> list[dict]:
         checks = [c for c in report.checks if c.precision == precision and c.graph == graph]
         if not checks:
             continue
-        judged = [c for c in checks if c.gating] or checks
-        worst = max(judged, key=lambda c: c.score)
-        passed = all(c.passed for c in checks if c.gating)
+        judged = [c for c in checks if c.gating]
+        # Nothing of this graph gates (a reduced-precision graph judged through the decoder's detections):
+        # show ONNX Runtime's own worst row, never an informational torch autocast row.
+        shown = judged or [c for c in checks if c.source.startswith(ORT_SOURCE)] or checks
+        worst = max(shown, key=lambda c: c.score)
+        passed = all(c.passed for c in judged)
         det = _gating_detection(report, precision) if graph == GRAPH_NAMES[-1] else None
         what = f"{worst.output}: {worst.worst}"
         if det is not None:
@@ -93,6 +96,7 @@ def summary_rows(report: Report, precision: str) -> list[dict]:
                 "passed": passed,
                 "detection": det,
                 "informational_outside": sum(not c.passed for c in checks if not c.gating),
+                "gates": bool(judged) or det is not None,  # False: nothing of it gates (see `shown`)
             }
         )
     return rows
@@ -106,7 +110,7 @@ def format_summary(report: Report, precision: str, report_file: str = "the repor
         f"{'dets matched':>14}{'centre p95':>12}{'score Δ p99':>13}"
     )
     lines = [f"{precision}: onnxruntime {precision} vs torch fp32", head]
-    informational = 0
+    informational = ungated = 0
     for r in summary_rows(report, precision):
         d = r["detection"]
         det = (
@@ -117,7 +121,9 @@ def format_summary(report: Report, precision: str, report_file: str = "the repor
             if d
             else f"{'-':>14}{'-':>12}{'-':>13}"
         )
-        lines.append(f"  {r['graph']:17}{r['worst'][:51]:52}{'PASS' if r['passed'] else 'FAIL':8}{det}")
+        verdict = ("PASS" if r["passed"] else "FAIL") if r["gates"] else "info"
+        lines.append(f"  {r['graph']:17}{r['worst'][:51]:52}{verdict:8}{det}")
+        ungated += not r["gates"]
         informational += r["informational_outside"]
     for d in report.detection:
         if d.get("precision") == precision and not d.get("gating", True):
@@ -126,6 +132,11 @@ def format_summary(report: Report, precision: str, report_file: str = "the repor
                 f"{d['centre_m_p95']:.3g} m, score delta p99 {d['score_delta_p99']:.3g} "
                 f"(max {d['score_delta_max']:.3g})"
             )
+    if ungated:
+        lines.append(
+            "  info: a graph whose result reads info has no gating output at this precision; it is judged "
+            "through the decoder's detections"
+        )
     if informational:
         lines.append(
             f"  info, not gating: {informational} output rows outside their tolerance (memory state, "

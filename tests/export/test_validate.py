@@ -441,3 +441,30 @@ def test_boxes_moved_away_from_the_cut_still_fail_the_gate():
     test["boxes"][:10, 0] += 0.6  # the 10 best-scoring boxes moved
     d = detection_match(None, [ref], [test], "moved", precision="fp16")
     assert not d["passed"] and d["excused"] == 0 and d["centre_m_max"] > 0.5
+
+
+def test_a_graph_with_no_gating_output_reads_info_with_onnx_runtimes_worst_row():
+    from sparc.export.validate import OutputCheck, Report, format_summary
+
+    def check(source, max_abs, score):
+        return OutputCheck(
+            "radar_encoder",
+            "radar_feats",
+            source,
+            (2,),
+            max_abs,
+            precision="fp16",
+            gating=False,
+            score=score,
+            worst=f"max abs {max_abs:g}",
+            passed=score <= 1,
+        )
+
+    report = Report(
+        checks=[
+            check("onnxruntime fp16 chain vs torch fp32 chain", 0.007, 0.1),
+            check("torch fp16 autocast chain vs torch fp32 chain", 2.39, 34.0),
+        ]
+    )
+    row = next(line for line in format_summary(report, "fp16").splitlines() if "radar_encoder" in line)
+    assert "max abs 0.007" in row and "info" in row and "PASS" not in row
