@@ -114,15 +114,18 @@ def _aligned(a: list, b: list) -> list[tuple[int, int]]:
 
 def fp16_buckets(
     cfg, models32: dict, buckets32: dict, kept: list[dict], tmp: Path, log: Callable[[str], None]
-) -> dict[int, dict[str, onnx.ModelProto]]:
-    """{slots: {graph: FP16 model}} with the full-size FP16 graphs' kept FP32 nodes (export_fp16's
-    "kept" records), written under tmp; a bucket whose graphs do not line up is left out."""
-    out = {}
+) -> dict[int, list[str]]:
+    """{slots: [graph]} of the FP16 bucket graphs, made with the full-size FP16 graphs' kept FP32 nodes
+    (export_fp16's "kept" records) and written under tmp; a bucket whose graphs do not line up is left
+    out."""
+    out, full = {}, {}
     for points, graphs in buckets32.items():
         specs = graph_specs(bucket_config(cfg, points), "fp16")
         converted = {}
         for graph, m32 in graphs.items():
-            keep = mapped_keep(models32[graph], m32, {k["node"] for k in kept if k["graph"] == graph})
+            if graph not in full:  # one read of each full-size graph (models32 may load from files)
+                full[graph] = models32[graph]
+            keep = mapped_keep(full[graph], m32, {k["node"] for k in kept if k["graph"] == graph})
             if keep is None:
                 log(f"      radar bucket {points}: no fp16 graphs ({graph}'s nodes differ from full size)")
                 break
@@ -131,7 +134,7 @@ def fp16_buckets(
         else:
             for graph, m16 in converted.items():
                 _save(m16, tmp / bucket_file("fp16", points, graph))
-            out[points] = converted
+            out[points] = list(converted)
     return out
 
 
@@ -224,5 +227,5 @@ def _verdict(row: dict) -> str:
 
 def format_bucket(precision: str, points: int, rows: list[dict]) -> str:
     """One line per bucket: each graph's verdict and worst metric against its tolerance."""
-    parts = [f"{r['graph']} {_verdict(r)} ({r['worst'][:60]})" for r in rows]
+    parts = [f"{r['graph']} {_verdict(r)} ({r['worst'][:90]})" for r in rows]
     return f"  radar bucket {points:>5} {precision}: " + ", ".join(parts)

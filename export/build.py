@@ -14,6 +14,7 @@ from sparc.export.fp16 import chain_judge, choose_fp32_nodes
 from sparc.export.graphs import check_model, export_graph
 from sparc.export.options import ExportOptions, log_line
 from sparc.export.precision import convert_to_fp16, kept_nodes_report
+from sparc.export.saved_graphs import SavedGraphs
 from sparc.runtime.procstats import peak_rss_mb
 from sparc.spec import GRAPH_NAMES, check_radar_buckets, default_radar_buckets, graph_specs
 
@@ -51,21 +52,24 @@ def export_fp16(models32, cfg, cases, tmp: Path, log=log_line, detail=None) -> d
     """FP16 graphs with the measured FP32 nodes; returns {"kept": [...], "decisions": {...}}.
     `detail` gets each candidate group's measurement (default: `log`)."""
     s32, s16 = graph_specs(cfg, "fp32"), graph_specs(cfg, "fp16")
-    kept, decisions, done = [], {}, {}
+    kept, decisions, done = [], {}, {}  # done: {graph: its FP16 file}, the graphs chosen so far
     for i, graph in enumerate(GRAPH_NAMES):
         start = time.perf_counter()
         log(f"[{i + 1}/{len(GRAPH_NAMES)}] fp16 {graph}: measuring which nodes need FP32 ...")
         # judged as validation judges the FP16 chain: at detection level, on the FP16 graphs chosen before
-        judge = chain_judge(graph, cases, done, models32[GRAPH_NAMES[-1]], s32, s16)
+        model32 = models32[graph]  # one read per graph (models32 may load from the files: SavedGraphs)
+        decoder32 = model32 if graph == GRAPH_NAMES[-1] else models32[GRAPH_NAMES[-1]]
+        judge = chain_judge(graph, cases, SavedGraphs(done), decoder32, s32, s16)
         keep, decisions[graph] = choose_fp32_nodes(
-            models32[graph], graph, s32[graph], s16[graph], cases[graph], detail or log, judge
+            model32, graph, s32[graph], s16[graph], cases[graph], detail or log, judge
         )
-        m16 = done[graph] = convert_to_fp16(models32[graph], s16[graph], set(keep))
+        del judge, decoder32  # the chain judge's cases and the decoder, before the next graph's
+        m16 = convert_to_fp16(model32, s16[graph], set(keep))
         check_model(m16, s16[graph])
-        save_graph(m16, tmp / "fp16" / f"{graph}.onnx")
-        kept += [{**k, "graph": graph} for k in kept_nodes_report(models32[graph], keep)]
+        save_graph(m16, done.setdefault(graph, tmp / "fp16" / f"{graph}.onnx"))
+        kept += [{**k, "graph": graph} for k in kept_nodes_report(model32, keep)]
         log(
-            f"      {len(keep)} of {len(models32[graph].graph.node)} nodes kept FP32, "
+            f"      {len(keep)} of {len(model32.graph.node)} nodes kept FP32, "
             f"{time.perf_counter() - start:.1f} s; checker and shape inference passed"
         )
     return {"kept": kept, "decisions": decisions}
@@ -98,24 +102,26 @@ def export_int8(
 
     s32, s8 = graph_specs(cfg, "fp32"), graph_specs(cfg, "int8")
     decoder = GRAPH_NAMES[-1]
-    kept, decisions, done = [], {}, {}
+    decoder32 = models32[decoder]  # read once: every upstream trial runs it (models32 may load from files)
+    kept, decisions, done = [], {}, {}  # done: {graph: its INT8 file}, the graphs chosen so far
     for i, graph in enumerate(GRAPH_NAMES):
         start = time.perf_counter()
         log(f"[{i + 1}/{len(GRAPH_NAMES)}] int8 {graph}: calibrating, measuring what goes INT8 ...")
         # judged as validation judges the INT8 chain, at detection level: the decoder on the INT8 upstream
         # graphs' features, an upstream graph through the FP32 decoder on top of the INT8 graphs before it
-        chosen = upstream_outputs(cases, done, s32)
+        chosen = upstream_outputs(cases, SavedGraphs(done), s32)
 
         def trial(m8, graph=graph, chosen=chosen):
             if graph == decoder:
                 return measure_int8(m8, decoder, s32[decoder], chosen)
             up = upstream_outputs(cases, {graph: m8}, s32, chosen)
-            m = measure_int8(models32[decoder], decoder, s32[decoder], up)
+            m = measure_int8(decoder32, decoder, s32[decoder], up)
             return Measurement(m.score, f"through the FP32 decoder: {m.worst}")
 
         with tempfile.TemporaryDirectory(prefix="sparc-ranges-") as cache:
+            model32 = decoder32 if graph == decoder else models32[graph]
             m8, keep, decisions[graph] = choose_int8(
-                models32[graph],
+                model32,
                 graph,
                 s32[graph],
                 lambda graph=graph: calibration.feeds(graph),
@@ -125,10 +131,9 @@ def export_int8(
                 tuple(methods) if methods else tuple(CALIBRATION_METHODS),
                 qat,
             )
-        done[graph] = m8
         check_model(m8, s8[graph])
-        save_graph(m8, tmp / "int8" / f"{graph}.onnx")
-        kept += [{**k, "graph": graph} for k in int8_kept(models32[graph], keep)]
+        save_graph(m8, done.setdefault(graph, tmp / "int8" / f"{graph}.onnx"))
+        kept += [{**k, "graph": graph} for k in int8_kept(model32, keep)]
         quantised = sum(n.op_type == "DequantizeLinear" for n in m8.graph.node)
         log(
             f"      {quantised} DequantizeLinear, {len(keep)} nodes kept FP32, calibrated on "

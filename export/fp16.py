@@ -33,6 +33,7 @@ from sparc.export.validate import (
     judged_error,
     tolerance_for,
 )
+from sparc.runtime.procstats import release_free_heap
 from sparc.spec import GRAPH_NAMES, GraphSpec
 
 DECODER = GRAPH_NAMES[-1]
@@ -139,7 +140,9 @@ def choose_fp32_nodes(
     judge = judge or (lambda m16: measure(m16, graph, spec16, cases))
 
     def trial(gs: dict[str, set[str]]) -> Measurement:
-        return judge(convert_to_fp16(model32, spec16, set().union(*gs.values()) if gs else set()))
+        m = judge(convert_to_fp16(model32, spec16, set().union(*gs.values()) if gs else set()))
+        release_free_heap()  # the trial's sessions and candidate graph, freed
+        return m
 
     m_all = trial(keep_groups)
     decisions = [

@@ -43,10 +43,11 @@ from sparc.export.parity import validate, validate_bucket_graphs
 from sparc.export.publish import EXIT_FAILED, EXIT_OK, EXIT_PARTIAL, check_replaceable, discard, publish
 from sparc.export.qat import read_qat_meta
 from sparc.export.record import custom_ops_record, write_export_manifest
+from sparc.export.saved_graphs import SavedGraphs
 from sparc.export.summary import failure_reason, format_outcome
 from sparc.reference import TorchReference
 from sparc.runtime.engine.backends.ort import ORT_KEY
-from sparc.runtime.procstats import peak_rss_mb
+from sparc.runtime.procstats import peak_rss_mb, release_free_heap
 from sparc.spec import GRAPH_NAMES
 
 # ExportOptions and REPORT_NAME are the export's settings and report file, importable from here too.
@@ -108,10 +109,18 @@ def _export_into(model, opts: ExportOptions, tmp: Path, start: float, log) -> di
     """The export into `tmp`; returns {precision: why} of the rungs that failed (fp32 among them: the
     export fails; otherwise the failed rungs' graphs are removed and the manifest says why)."""
     cfg = model.cfg
-    models32 = export_fp32(model, opts, tmp, log)
-    buckets32 = export_buckets(model, opts, tmp, log)
+    # the graphs as written: each pass reads what it needs (saved_graphs), none stays in memory
+    models32 = SavedGraphs({g: tmp / "fp32" / f"{g}.onnx" for g in export_fp32(model, opts, tmp, log)})
+    buckets32 = {
+        p: SavedGraphs({g: tmp / radar_buckets.bucket_file("fp32", p, g) for g in graphs})
+        for p, graphs in export_buckets(model, opts, tmp, log).items()
+    }
     frames, desc = recording_frames(cfg, opts.validate_data, opts.frames, opts.validate_version)
+    release_free_heap()  # the tracing's and the checker's freed copies of the graphs
     chain32 = run_chain(TorchReference(model).run_graph, cfg, "fp32", frames)
+    # torch's freed activations: glibc keeps them resident, and every later ONNX Runtime session would
+    # come on top (large: 1.3 GB held after the chain, the export's peak in its FP16 pass)
+    release_free_heap()
     fp16 = {"kept": [], "decisions": {}}
     if "fp16" in opts.precisions:
         fp16 = export_fp16(
@@ -121,11 +130,11 @@ def _export_into(model, opts: ExportOptions, tmp: Path, start: float, log) -> di
             opts.buckets["fp16"] = bucket_files(
                 "fp16", radar_buckets.fp16_buckets(cfg, models32, buckets32, fp16["kept"], tmp, log)
             )
+    release_free_heap()  # the FP16 trials' sessions and candidate graphs
     if "int8" in opts.precisions:
         opts.int8 = _int8(model, models32, opts, cases_from_chain(cfg, chain32, frames), tmp, log)
     custom_ops = custom_ops_record({"fp32": models32}) if opts.ops_mode == "custom" else []
-    # validation reads the graph files: the in-memory graphs (tiny with buckets: ~300 MB) go first
-    del models32, buckets32
+    release_free_heap()
     report = validate(model, opts, tmp, frames, desc, chain32, log)
     failed = {p: failure_reason(report, p) for p in opts.precisions if not report.precision_passed(p)}
     bucket_checks = []
