@@ -118,9 +118,7 @@ def _export_into(model, opts: ExportOptions, tmp: Path, start: float, log) -> di
     frames, desc = recording_frames(cfg, opts.validate_data, opts.frames, opts.validate_version)
     release_free_heap()  # the tracing's and the checker's freed copies of the graphs
     chain32 = run_chain(TorchReference(model).run_graph, cfg, "fp32", frames)
-    # torch's freed activations: glibc keeps them resident, and every later ONNX Runtime session would
-    # come on top (large: 1.3 GB held after the chain, the export's peak in its FP16 pass)
-    release_free_heap()
+    release_free_heap()  # torch's freed activations (glibc keeps freed heap pages resident)
     fp16 = {"kept": [], "decisions": {}}
     if "fp16" in opts.precisions:
         fp16 = export_fp16(

@@ -26,6 +26,3 @@ class SavedGraphs(Mapping[str, onnx.ModelProto]):
 
     def __len__(self) -> int:
         return len(self._paths)
-
-    def path(self, graph: str) -> Path:
-        return self._paths[graph]

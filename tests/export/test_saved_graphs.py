@@ -28,4 +28,3 @@ def test_it_lists_its_graphs_in_the_order_given(tmp_path):
     paths = {g: tmp_path / f"{g}.onnx" for g in ("radar_encoder", "fusion_decoder")}
     graphs = SavedGraphs(paths)
     assert list(graphs) == ["radar_encoder", "fusion_decoder"] and len(graphs) == 2
-    assert graphs.path("fusion_decoder") == paths["fusion_decoder"]
