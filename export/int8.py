@@ -11,15 +11,15 @@ ranges).
 `choose_int8` decides per graph by the verdict `trial` gives (build.export_int8: the chain at
 detection level), on the standard-op form with every Conv -> BatchNormalization pair folded into one
 Conv first (sparc.export.batchnorm): the quantised Conv output is then the post-BN tensor the next
-layer reads. DESIGN's sensitive groups (sparc.export.precision.candidate_groups: geometry, box
-decoding, softmax, LayerNorm; plus the kNN / top-k inputs, the nodes a constant outside the FP16 range
-reaches and attention's products of two activations, no faster in INT8) stay FP32 without trying. Each op-type group (OP_GROUPS) is tried in INT8 in turn; on
-the graph's first group every calibration method (calibration.CALIBRATION_METHODS: MinMax,
-Percentile 99.99 / 99.999, Entropy) is measured and the best kept for the graph. A group that misses
-the verdict gets a sensitivity sweep (`sweep`: one unit of it in INT8 at a time, the error through
-the chain) and its worst units are kept FP32, 1, 2, 4, ... of them, until it passes (`keep_worst`).
-The decoder's MatMuls whose inputs have outlier channels are smoothed first (sparc.export.smoothquant).
-Every excluded node is recorded with its reason (`kept_nodes_report`).
+layer reads. DESIGN's sensitive groups (sparc.export.precision.candidate_groups: geometry, box decoding,
+softmax, LayerNorm; plus the kNN / top-k inputs, the nodes a constant outside the FP16 range reaches and
+attention's products of two activations, no faster in INT8) stay FP32 without trying. Each op-type group
+(OP_GROUPS) is tried in INT8 in turn; on the graph's first group every calibration method
+(calibration.CALIBRATION_METHODS: MinMax, Percentile 99.99 / 99.999, Entropy) is measured and the best
+kept for the graph. A group that misses the verdict gets a sensitivity sweep (`sweep`: one unit of it in
+INT8 at a time, the error through the chain) and its worst units are kept FP32, 1, 2, 4, ... of them,
+until it passes (`keep_worst`). The decoder's MatMuls whose inputs have outlier channels are smoothed
+first (sparc.export.smoothquant). Every excluded node is recorded with its reason (`kept_nodes_report`).
 """
 
 from __future__ import annotations
