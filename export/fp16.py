@@ -18,7 +18,8 @@ has no state) is the default of `choose_fp32_nodes` and the INT8 pass's measure.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,6 +44,10 @@ NOISE_MARGIN = 1.05  # a group may go to FP16 if the error grows by at most 5% o
 # nodes compute in FP32, so the measured growth understates what FP16 arithmetic on an accelerator does;
 # a group whose FP16 storage alone visibly grows the error (geometry, box decoding) stays FP32.
 GROWTH_LIMIT, GROWTH_SLACK = 1.25, 0.02
+# Graphs whose inputs and outputs all lead with the camera view and whose views never mix (the per-image
+# backbone): the trials run them one view at a time, so a trial session holds one image's activations
+# (the large preset's FP16 camera: 0.9 GB of them for six views at 512 x 1408).
+PER_VIEW = frozenset({GRAPH_NAMES[0]})
 
 
 @dataclass
@@ -78,14 +83,13 @@ def measure(
     A graph with state (the decoder) carries its own state from frame to frame, as deployed, and is
     judged at detection level; its memory outputs are not judged directly (entries near the k-th score
     may trade places; what that does shows in the next frames' detections)."""
-    sess = _session(model16)
-    names = [o.name for o in sess.get_outputs()]
+    run = trial_runner(graph, model16)
     pairs = spec16.state_pairs()
     state, results = {}, []
     for case in cases:
         available = {**case.inputs, **state}
         feeds = {t.name: np.ascontiguousarray(available[t.name], dtype=t.dtype) for t in spec16.inputs}
-        outs = dict(zip(names, sess.run(names, feeds)))
+        outs = run(feeds)
         state = {s_in: outs[s_out] for s_in, s_out in pairs}
         results.append(outs)
     if pairs:
@@ -193,17 +197,61 @@ def upstream_outputs(
     """The decoder's cases (default: cases[DECODER]; else `base`) with its feature inputs from `models`
     (upstream graphs in reduced precision, each on its own torch FP32 inputs of each frame, `specs`
     their interfaces), as their chain runs."""
-    sessions = {g: _session(m) for g, m in models.items()}
+    runners = {g: trial_runner(g, m) for g, m in models.items()}
     out = []
     for i, case in enumerate(base or cases[DECODER]):
         inputs = dict(case.inputs)
-        for g, sess in sessions.items():
+        for g, run in runners.items():
             up = cases[g][i].inputs
             feeds = {t.name: np.ascontiguousarray(up[t.name], dtype=t.dtype) for t in specs[g].inputs}
-            names = [o.name for o in sess.get_outputs()]
-            inputs.update({n: v for n, v in zip(names, sess.run(names, feeds)) if n in inputs})
+            inputs.update({n: v for n, v in run(feeds).items() if n in inputs})
         out.append(Case(inputs, case.outputs))
     return out
+
+
+def trial_runner(
+    graph: str, model: onnx.ModelProto
+) -> Callable[[dict[str, np.ndarray]], dict[str, np.ndarray]]:
+    """feeds -> {output: array} of a candidate graph on ONNX Runtime (validation's session set-up); a
+    PER_VIEW graph runs one view at a time (its leading axis made free) and its outputs are stacked."""
+    if graph not in PER_VIEW:
+        sess = _session(model)
+        names = [o.name for o in sess.get_outputs()]
+        return lambda feeds: dict(zip(names, sess.run(names, feeds)))
+    with _free_leading_axis(model):
+        sess = _session(model)
+    names = [o.name for o in sess.get_outputs()]
+
+    def run(feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        views = len(next(iter(feeds.values())))
+        per_view = [sess.run(names, {k: v[i : i + 1] for k, v in feeds.items()}) for i in range(views)]
+        # each (1, ...) -> (N_cam, ...)
+        return {n: np.concatenate([outs[j] for outs in per_view]) for j, n in enumerate(names)}
+
+    return run
+
+
+@contextmanager
+def _free_leading_axis(model: onnx.ModelProto) -> Iterator[None]:
+    """The model with the leading axis of its inputs and outputs symbolic ("views") and no recorded
+    intermediate shapes, while the block runs; put back as it was afterwards (candidates are large:
+    edited in place, not copied)."""
+    ends = [*model.graph.input, *model.graph.output]
+    saved = [onnx.TensorShapeProto.Dimension() for _ in ends]
+    infos = [onnx.ValueInfoProto() for _ in model.graph.value_info]
+    for info, v in zip(infos, model.graph.value_info):
+        info.CopyFrom(v)
+    for keep, v in zip(saved, ends):
+        keep.CopyFrom(v.type.tensor_type.shape.dim[0])
+        v.type.tensor_type.shape.dim[0].Clear()
+        v.type.tensor_type.shape.dim[0].dim_param = "views"
+    del model.graph.value_info[:]
+    try:
+        yield
+    finally:
+        for keep, v in zip(saved, ends):
+            v.type.tensor_type.shape.dim[0].CopyFrom(keep)
+        model.graph.value_info.extend(infos)
 
 
 def chain_judge(

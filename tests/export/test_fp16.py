@@ -4,8 +4,8 @@ import numpy as np
 import onnx
 from onnx import TensorProto, helper, numpy_helper
 
-from sparc.export.fp16 import Measurement, choose_fp32_nodes
-from sparc.spec import GraphSpec, TensorSpec
+from sparc.export.fp16 import Measurement, choose_fp32_nodes, trial_runner
+from sparc.spec import GRAPH_NAMES, GraphSpec, TensorSpec
 
 
 def _toy() -> onnx.ModelProto:
@@ -66,3 +66,56 @@ def test_every_group_goes_fp16_when_the_given_verdict_passes():
         lambda m16: Measurement(0.1, "ok"),
     )
     assert keep == {} and all(d.get("decision", "fp16") == "fp16" for d in decisions)
+
+
+def _views_graph(mix: bool) -> onnx.ModelProto:
+    """images (3 views, 2, 5, 5) -> feats: a 3x3 Conv, or (mix) each view minus the mean of all views."""
+    f = TensorProto.FLOAT
+    if mix:
+        axes = numpy_helper.from_array(np.array([0], np.int64), "axes")
+        nodes = [
+            helper.make_node("ReduceMean", ["images", "axes"], ["mean"], keepdims=1),
+            helper.make_node("Sub", ["images", "mean"], ["feats"]),
+        ]
+        inits, out_shape = [axes], [3, 2, 5, 5]
+    else:
+        w = np.random.default_rng(1).normal(size=(4, 2, 3, 3)).astype(np.float32)
+        nodes = [helper.make_node("Conv", ["images", "W"], ["feats"], pads=[1, 1, 1, 1])]
+        inits, out_shape = [numpy_helper.from_array(w, "W")], [3, 4, 5, 5]
+    graph = helper.make_graph(
+        nodes,
+        "views",
+        [helper.make_tensor_value_info("images", f, [3, 2, 5, 5])],
+        [helper.make_tensor_value_info("feats", f, out_shape)],
+        initializer=inits,
+    )
+    return helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)])
+
+
+def _images() -> dict[str, np.ndarray]:
+    return {"images": np.random.default_rng(2).normal(size=(3, 2, 5, 5)).astype(np.float32)}
+
+
+def test_a_per_view_graph_runs_one_view_at_a_time():
+    feats = trial_runner(GRAPH_NAMES[0], _views_graph(mix=True))(_images())["feats"]
+    assert feats.shape == (3, 2, 5, 5) and np.abs(feats).max() == 0.0  # each view is its own mean
+
+
+def test_per_view_outputs_match_the_whole_batch():
+    whole = trial_runner(GRAPH_NAMES[1], _views_graph(mix=False))(_images())["feats"]
+    per_view = trial_runner(GRAPH_NAMES[0], _views_graph(mix=False))(_images())["feats"]
+    np.testing.assert_allclose(per_view, whole, rtol=1e-6, atol=1e-6)
+
+
+def test_graphs_whose_views_may_mix_run_whole():
+    feats = trial_runner(GRAPH_NAMES[1], _views_graph(mix=True))(_images())["feats"]
+    x = _images()["images"]
+    np.testing.assert_allclose(feats, x - x.mean(0, keepdims=True), atol=1e-6)
+
+
+def test_a_per_view_candidate_is_left_as_it_was():
+    model = _views_graph(mix=False)
+    model.graph.value_info.append(helper.make_tensor_value_info("feats", TensorProto.FLOAT, [3, 4, 5, 5]))
+    before = model.SerializeToString()
+    trial_runner(GRAPH_NAMES[0], model)
+    assert model.SerializeToString() == before
