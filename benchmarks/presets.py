@@ -128,6 +128,7 @@ def export_preset(preset: str, precisions: list[str], ck: Path, work: Path, nice
         "peak_rss_mb": round(rss),
         "outcome": next((m.group(1) for m in _OUTCOME.finditer(console)), ""),
         "command": " ".join(["sparc-export", ck.name, "-o", out.name, "--precision", *precisions]),
+        "git": meta.git_commit(),  # each row may come from a separate run
     }
     if not keep:
         subprocess.run(["rm", "-rf", str(out), str(out.parent / f"{out.name}.failed")], check=False)
@@ -174,6 +175,12 @@ def parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--nice", type=int, default=10, help="niceness of the child processes")
     p.add_argument("--keep", action="store_true", help="keep the exports under --work")
+    p.add_argument(
+        "--note",
+        default="Measured on a shared, noisy machine (other jobs on the same cores): times and peak RSS "
+        "are indicative.",
+        help="the table's first line: how quiet the machine was",
+    )
     return p
 
 
@@ -186,9 +193,8 @@ def main(argv: list[str] | None = None) -> int:
     meta = {
         "cpu_class": cpu_class(),
         "seed": args.seed,
-        "note": "Measured on a shared, noisy machine (other jobs on the same cores): times and peak RSS "
-        "are indicative. Checkpoints: `sparc-init --variant V --seed 0` (random init, BatchNorm "
-        "calibrated); exports on the generated validation recording (3 frames).",
+        "note": f"{args.note} Checkpoints: `sparc-init --variant V --seed {args.seed}` (random init, "
+        "BatchNorm calibrated); exports on the generated validation recording (3 frames).",
     }
     for preset in args.presets:
         precisions = [*args.precisions, *(["int8"] if preset in args.int8 else [])]
