@@ -1,6 +1,8 @@
 """The graph chains of the validation: all three graphs per frame with the decoder memory carried from
 frame to frame (`run_chain`), each graph on a reference chain's inputs (`run_isolated`), and the ONNX
 Runtime runner (`ort_runner`: sessions from the runtime's session factory, as `sparc-run` makes them).
+Both chains run graph by graph (every frame through one graph before the next graph starts; only the
+decoder carries state), so a runner needs one graph's session at a time.
 
 A frame is a dict of the preprocessed inputs, `ego_delta`, `dt` and `prev_exists` included
 (sparc.export.frames computes them with the runtime's `MemoryState`); the chains carry only the memory
@@ -15,6 +17,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from sparc.runtime.procstats import release_free_heap
 from sparc.spec import GRAPH_NAMES, graph_specs, initial_state
 
 Runner = Callable[[str, dict[str, np.ndarray]], dict[str, np.ndarray]]
@@ -33,39 +36,48 @@ VALIDATION_SESSION = {
 
 
 def run_chain(run: Runner, cfg, precision: str, frames: list[dict[str, np.ndarray]]) -> list[dict]:
-    """Outputs of all three graphs per frame; the memory state is carried from frame to frame."""
+    """Outputs of all three graphs per frame; each graph's state (the decoder's memory) is carried from
+    frame to frame."""
     specs = graph_specs(cfg, precision)
-    dec = specs["fusion_decoder"]
-    state = initial_state(dec)
-    results = []
-    for frame in frames:
-        outs = {}
-        for graph in GRAPH_NAMES:
+    results: list[dict] = [{} for _ in frames]
+    for graph in GRAPH_NAMES:
+        spec = specs[graph]
+        state = initial_state(spec)
+        for frame, outs in zip(frames, results):
             available = {**frame, **state, **outs}
-            feeds = {
-                t.name: np.ascontiguousarray(available[t.name], dtype=t.dtype) for t in specs[graph].inputs
-            }
+            feeds = {t.name: np.ascontiguousarray(available[t.name], dtype=t.dtype) for t in spec.inputs}
             outs.update(run(graph, feeds))
-        state = {s_in: outs[s_out] for s_in, s_out in dec.state_pairs()}
-        results.append(outs)
+            state = {s_in: outs[s_out] for s_in, s_out in spec.state_pairs()}
     return results
 
 
 def ort_runner(
-    paths: dict[str, str], threads: int = VALIDATION_THREADS, timings: dict[str, list[float]] | None = None
+    paths: dict[str, str],
+    threads: int = VALIDATION_THREADS,
+    timings: dict[str, list[float]] | None = None,
+    one_at_a_time: bool = False,
 ) -> Runner:
     """ONNX Runtime CPU sessions from the runtime's session factory (registered kernels plugged in as
-    `sparc-run` plugs them in), set up as VALIDATION_SESSION. The sessions live as long as the runner;
-    `timings[graph]` collects the ms of each call when given."""
+    `sparc-run` plugs them in), set up as VALIDATION_SESSION, each made at its graph's first call. The
+    sessions live as long as the runner; with `one_at_a_time` a call to another graph ends the previous
+    graph's session first (for callers that run graph by graph, as run_chain and run_isolated do: the
+    large preset's camera runs without the other two sessions resident). `timings[graph]` collects the
+    ms of each call when given."""
     from sparc.runtime.engine.backends import ort_sessions
 
-    sessions = {
-        g: ort_sessions.create_session(p, **{**VALIDATION_SESSION, "intra_op_threads": threads})
-        for g, p in paths.items()
-    }
+    sessions: dict[str, object] = {}
+
+    def session(graph: str):
+        if graph not in sessions:
+            if one_at_a_time and sessions:
+                sessions.clear()
+                release_free_heap()
+            opts = {**VALIDATION_SESSION, "intra_op_threads": threads}
+            sessions[graph] = ort_sessions.create_session(paths[graph], **opts)
+        return sessions[graph]
 
     def run(graph: str, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        s = sessions[graph]
+        s = session(graph)
         names = [o.name for o in s.get_outputs()]
         start = time.perf_counter()
         outs = s.run(names, {i.name: feeds[i.name] for i in s.get_inputs()})
@@ -79,16 +91,13 @@ def ort_runner(
 def run_isolated(run: Runner, cfg, precision: str, frames: list[dict], ref_chain: list[dict]) -> list[dict]:
     """Each graph on the reference chain's inputs of that graph (its features and its memory)."""
     specs = graph_specs(cfg, precision)
-    dec = specs["fusion_decoder"]
-    state = initial_state(dec)
-    results = []
-    for frame, ref in zip(frames, ref_chain):
-        available, outs = {**frame, **state, **ref}, {}
-        for graph in GRAPH_NAMES:
-            feeds = {
-                t.name: np.ascontiguousarray(available[t.name], dtype=t.dtype) for t in specs[graph].inputs
-            }
+    results: list[dict] = [{} for _ in frames]
+    for graph in GRAPH_NAMES:
+        spec = specs[graph]
+        state = initial_state(spec)
+        for frame, ref, outs in zip(frames, ref_chain, results):
+            available = {**frame, **state, **ref}
+            feeds = {t.name: np.ascontiguousarray(available[t.name], dtype=t.dtype) for t in spec.inputs}
             outs.update(run(graph, feeds))
-        state = {s_in: ref[s_out] for s_in, s_out in dec.state_pairs()}
-        results.append(outs)
+            state = {s_in: ref[s_out] for s_in, s_out in spec.state_pairs()}
     return results

@@ -16,6 +16,7 @@ from sparc.export.options import REPORT_NAME, ExportOptions, detail_logger, log_
 from sparc.export.summary import format_checks, format_detection, format_summary, format_verdict
 from sparc.export.validate import compare_chains, detection_match
 from sparc.reference import TorchReference
+from sparc.runtime.procstats import release_free_heap
 from sparc.spec import GRAPH_NAMES
 
 
@@ -28,11 +29,14 @@ def validate(model, opts: ExportOptions, tmp: Path, frames, desc: str, chain32, 
     log(f"validation: {len(frames)} consecutive frames of {desc}; memory carried over by each backend")
     for prec in opts.precisions:
         _validate_ort(cfg, prec, tmp, frames, chain32, report)
+        release_free_heap()  # the precision's sessions and their runs, ended
         if prec == "fp16":
             half = run_chain(TorchReference(model, dtype=torch.float16).run_graph, cfg, "fp32", frames)
             src = "torch fp16 autocast chain vs torch fp32 chain"
             report.checks += compare_chains(cfg, chain32, half, prec, src, gating=False)
             report.detection.append(detection_match(cfg, chain32, half, src, gating=False, precision=prec))
+            del half
+            release_free_heap()  # torch's freed activations
     detail(format_checks(report.checks))
     for d in report.detection:
         detail(format_detection(d))
@@ -55,7 +59,8 @@ def _validate_ort(cfg, prec: str, tmp: Path, frames, chain32, report: Report) ->
     """One precision's ONNX Runtime rows into `report`: same inputs (FP32) and the chain against torch FP32.
     Its sessions end with this call, before the next precision's (or torch's) runs need the memory."""
     times: dict[str, list[float]] = {}
-    runner = ort_runner({g: tmp / prec / f"{g}.onnx" for g in GRAPH_NAMES}, timings=times)
+    paths = {g: tmp / prec / f"{g}.onnx" for g in GRAPH_NAMES}
+    runner = ort_runner(paths, timings=times, one_at_a_time=True)
     if prec == "fp32":
         same = run_isolated(runner, cfg, prec, frames, chain32)
         report.checks += compare_chains(

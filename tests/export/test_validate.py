@@ -295,7 +295,7 @@ def test_validation_and_fp16_measurement_sessions_keep_no_memory_between_runs(tm
 
     calls = _spy_factory(monkeypatch)
     model, path = _identity_file(tmp_path)
-    ort_runner({"g": str(path)})
+    ort_runner({"g": str(path)})("g", {"x": np.ones(2, np.float32)})
     fp16._session(model)
     assert [(k["arena"], k["memory_pattern"]) for _, k in calls] == [(False, False), (False, False)]
 
