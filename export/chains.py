@@ -38,16 +38,28 @@ VALIDATION_SESSION = {
 def run_chain(run: Runner, cfg, precision: str, frames: list[dict[str, np.ndarray]]) -> list[dict]:
     """Outputs of all three graphs per frame; each graph's state (the decoder's memory) is carried from
     frame to frame."""
+    return _graph_by_graph(run, cfg, precision, frames, None)
+
+
+def run_isolated(run: Runner, cfg, precision: str, frames: list[dict], ref_chain: list[dict]) -> list[dict]:
+    """Each graph on the reference chain's inputs of that graph (its features and its memory)."""
+    return _graph_by_graph(run, cfg, precision, frames, ref_chain)
+
+
+def _graph_by_graph(run: Runner, cfg, precision: str, frames: list[dict], ref_chain: list[dict] | None):
+    """Every frame through one graph, then the next graph. A graph's inputs and state come from its own
+    chain's outputs of that frame (ref_chain None) or from the reference chain's."""
     specs = graph_specs(cfg, precision)
     results: list[dict] = [{} for _ in frames]
     for graph in GRAPH_NAMES:
         spec = specs[graph]
         state = initial_state(spec)
-        for frame, outs in zip(frames, results):
-            available = {**frame, **state, **outs}
+        for i, (frame, outs) in enumerate(zip(frames, results)):
+            given = outs if ref_chain is None else ref_chain[i]
+            available = {**frame, **state, **given}
             feeds = {t.name: np.ascontiguousarray(available[t.name], dtype=t.dtype) for t in spec.inputs}
             outs.update(run(graph, feeds))
-            state = {s_in: outs[s_out] for s_in, s_out in spec.state_pairs()}
+            state = {s_in: given[s_out] for s_in, s_out in spec.state_pairs()}
     return results
 
 
@@ -86,18 +98,3 @@ def ort_runner(
         return dict(zip(names, outs))
 
     return run
-
-
-def run_isolated(run: Runner, cfg, precision: str, frames: list[dict], ref_chain: list[dict]) -> list[dict]:
-    """Each graph on the reference chain's inputs of that graph (its features and its memory)."""
-    specs = graph_specs(cfg, precision)
-    results: list[dict] = [{} for _ in frames]
-    for graph in GRAPH_NAMES:
-        spec = specs[graph]
-        state = initial_state(spec)
-        for frame, ref, outs in zip(frames, ref_chain, results):
-            available = {**frame, **state, **ref}
-            feeds = {t.name: np.ascontiguousarray(available[t.name], dtype=t.dtype) for t in spec.inputs}
-            outs.update(run(graph, feeds))
-            state = {s_in: ref[s_out] for s_in, s_out in spec.state_pairs()}
-    return results
