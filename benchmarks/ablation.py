@@ -123,10 +123,14 @@ def markdown(doc: dict) -> str:
         lines += [
             f"| {c} | {_f(full['class_AP'][c])} | {_f(full['class_ATE'][c], 2)} |" for c in full["class_AP"]
         ]
-        lines += ["", "| GT radar points | GT boxes | recall | ATE m | along heading m | across m |"]
-        lines += ["|---|---|---|---|---|---|"]
         lines += [
-            f"| {b['radar_points']} | {b['gt_boxes']} | {_f(b['recall'])} | {_f(b['ate_m'], 2)} "
+            "",
+            "| GT radar points | GT boxes | recall | recall, any class | ATE m | along heading m | across m |",
+        ]
+        lines += ["|---|---|---|---|---|---|---|"]
+        lines += [
+            f"| {b['radar_points']} | {b['gt_boxes']} | {_f(b['recall'])} "
+            f"| {_f(b['recall_any_class'])} | {_f(b['ate_m'], 2)} "
             f"| {_f(b['along_m'], 2)} | {_f(b['across_m'], 2)} |"
             for b in rec["ate_by_radar_points"]["bins"]
         ]

@@ -140,13 +140,15 @@ def _bin_label(lo: int, hi: int) -> str:
 
 
 def ate_by_radar_points(results: dict[str, list[dict]], dataroot, version: str, split: str) -> list[dict]:
-    """Per radar-point bin of the GT boxes: GT count, recall and mean centre error of the matches
-    (greedy by score, same class, centre within MATCH_DISTANCE, predictions scoring >= MATCH_SCORE),
+    """Per radar-point bin of the GT boxes: GT count, recall (and recall ignoring the class) and mean
+    centre error of the matches (greedy by score, same class, centre within MATCH_DISTANCE, predictions
+    scoring >= MATCH_SCORE),
     and that error's mean absolute parts along and across the GT box's heading: a radar that sees the
     sensor-facing surface misplaces a centre along the object, a camera's depth along the line of sight."""
     gt = load_ground_truth(dataroot, version, split)
     errors = {b: [] for b in RADAR_POINT_BINS}  # per match: (distance, |along|, |across|) metres
     counts = dict.fromkeys(RADAR_POINT_BINS, 0)
+    found_any = dict.fromkeys(RADAR_POINT_BINS, 0)  # matched when the class is not asked for
     for token in gt.sample_tokens:
         g = gt.boxes[token]
         points = g.radar_points if g.radar_points is not None else np.zeros(len(g), np.int64)
@@ -155,10 +157,12 @@ def ate_by_radar_points(results: dict[str, list[dict]], dataroot, version: str, 
             counts[b] += 1
         for j, offset in _matches(g, results.get(token, [])):
             errors[bins[j]].append((float(np.hypot(*offset)), *_heading_parts(offset, float(g.yaw[j]))))
-    return [_bin_row(b, counts[b], errors[b]) for b in RADAR_POINT_BINS]
+        for j, _ in _matches(g, results.get(token, []), same_class=False):
+            found_any[bins[j]] += 1
+    return [_bin_row(b, counts[b], errors[b], found_any[b]) for b in RADAR_POINT_BINS]
 
 
-def _matches(g, preds: list[dict]):
+def _matches(g, preds: list[dict], same_class: bool = True):
     """(GT index, prediction - GT centre offset [2] metres) of each greedy match in one sample."""
     taken = np.zeros(len(g), bool)
     for p in sorted(
@@ -166,7 +170,7 @@ def _matches(g, preds: list[dict]):
     ):
         offset = np.asarray(p["translation"][:2]) - g.translation[:, :2]  # (n_gt, 2)
         d = np.linalg.norm(offset, axis=1)  # (n_gt,)
-        d[taken | (g.names != p["detection_name"])] = np.inf
+        d[taken | ((g.names != p["detection_name"]) & same_class)] = np.inf
         j = int(np.argmin(d)) if len(d) else -1
         if j >= 0 and d[j] < MATCH_DISTANCE:
             taken[j] = True
@@ -179,13 +183,17 @@ def _heading_parts(offset: np.ndarray, yaw: float) -> tuple[float, float]:
     return abs(offset[0] * c + offset[1] * s), abs(-offset[0] * s + offset[1] * c)
 
 
-def _bin_row(b: tuple[int, int], count: int, errors: list[tuple[float, float, float]]) -> dict:
+def _bin_row(
+    b: tuple[int, int], count: int, errors: list[tuple[float, float, float]], found_any: int
+) -> dict:
     e = np.asarray(errors, float).reshape(-1, 3)  # (matches, 3): distance, along, across
     mean = e.mean(axis=0) if len(e) else np.full(3, np.nan)
     return {
         "radar_points": _bin_label(*b),
         "gt_boxes": count,
         "recall": len(e) / count if count else float("nan"),
+        # a box found at its place under another class name: misclassified, not missed
+        "recall_any_class": found_any / count if count else float("nan"),
         "ate_m": float(mean[0]),
         "along_m": float(mean[1]),
         "across_m": float(mean[2]),

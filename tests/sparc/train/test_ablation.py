@@ -106,3 +106,16 @@ def test_predictions_moved_along_their_boxes_show_as_along_heading_error(recordi
     rows = [b for b in ate_by_radar_points(moved, recording, "v1.0-mini", SPLIT) if b["gt_boxes"]]
     assert rows and all(b["recall"] == 1.0 for b in rows)
     assert all(np.isclose(b["along_m"], 0.5) and np.isclose(b["across_m"], 0.2) for b in rows)
+
+
+def test_boxes_found_under_another_class_count_only_in_the_any_class_recall(recording):
+    gt = load_ground_truth(recording, "v1.0-mini", SPLIT)
+    renamed = {  # every GT box predicted at its centre, under a name no GT box has
+        token: [
+            {"translation": [*g.translation[j, :2], 0.0], "detection_score": 0.9, "detection_name": "x"}
+            for j in range(len(g))
+        ]
+        for token, g in gt.boxes.items()
+    }
+    rows = [b for b in ate_by_radar_points(renamed, recording, "v1.0-mini", SPLIT) if b["gt_boxes"]]
+    assert rows and all(b["recall"] == 0.0 and b["recall_any_class"] == 1.0 for b in rows)
