@@ -37,7 +37,7 @@ import onnx
 import onnx.inliner
 
 from sparc.export import fp16
-from sparc.export.batchnorm import Folded, fold_batchnorm
+from sparc.export.batchnorm import fold_batchnorm
 from sparc.export.calibration import CALIBRATION_METHODS, activation_ranges
 from sparc.export.fp16 import GROWTH_LIMIT, GROWTH_SLACK, NOISE_MARGIN, Case, Measurement
 from sparc.export.logs import quiet_logger
@@ -398,7 +398,7 @@ def choose_int8(
     from sparc.export.smoothquant import smooth_outliers
 
     model, folded = fold_batchnorm(standard_form(model32))
-    overrides = _folded_overrides(qat_overrides(qat, standard_form(model32), graph), folded, log, graph)
+    overrides = qat_overrides(qat, model, graph, {f.conv for f in folded}, log)
     fixed = fixed_fp32(model, spec)
     groups = OP_GROUPS.get(graph, OP_GROUPS["fusion_decoder"])
     present = {n.op_type for n in model.graph.node}
@@ -422,15 +422,6 @@ def choose_int8(
     if overrides:
         log(f"    int8 {graph}: QAT scales for {len(overrides)} activation tensors (the checkpoint's)")
     return _choose_groups(t, groups, present, fixed, m_fp32, decisions)
-
-
-def _folded_overrides(overrides: dict, folded: list[Folded], log, graph: str) -> dict:
-    """A QAT checkpoint's overrides without the pre-BatchNorm Conv outputs folding removed: the QAT
-    scale learnt there is not the folded Conv's output range, which is calibrated instead."""
-    gone = {f.pre_bn for f in folded} & set(overrides)
-    if gone:
-        log(f"    int8 {graph}: {len(gone)} QAT output scales of folded Convs left to calibration")
-    return {t: v for t, v in overrides.items() if t not in gone}
 
 
 def _choose_groups(t: Trials, groups, present, fixed: dict[str, str], m_fp32, decisions):

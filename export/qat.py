@@ -7,13 +7,17 @@ initialisers after the stage's parameters). `qat_overrides` turns the meta into 
 `TensorQuantOverrides` for the node's input and output tensors; the weights' per-channel scales the
 quantiser computes from the weights themselves, as the fake quantisation did.
 
-The INT8 pass folds each BatchNorm into its Conv first (sparc.export.batchnorm). The folded weight is
-the original scaled per output channel, so its per-channel symmetric INT8 grid is the one QAT
-trained on; the folded Conv's output, though, is the post-BN tensor, not the pre-BN one whose scale
-QAT learnt: int8.choose_int8 drops those output scales and calibrates that range instead.
+The INT8 pass folds each BatchNorm into its Conv first (sparc.export.batchnorm) and maps the scales
+onto the folded graph. The folded weight is the original scaled per output channel, so its per-channel
+symmetric INT8 grid is the one QAT trained on; the folded Conv writes the post-BN tensor, whose scale a
+version-2 checkpoint learnt (its module's "out_after" names the BatchNorm). A version-1 checkpoint
+learnt the pre-BN output's: those output scales, and any whose Conv was folded in one and not the
+other, are left to calibration.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import numpy as np
 import onnx
@@ -21,7 +25,7 @@ import onnx
 from sparc.export.errors import ExportError
 
 META_KEY = "qat"  # sparc.train.qat.META_KEY (the export does not import the training package)
-META_VERSION = 1  # sparc.train.qat.META_VERSION
+META_VERSIONS = (1, 2)  # sparc.train.qat.META_VERSION: 2 observed folded Convs' outputs after the BN
 # sparc.train.qat.SCHEME: the scheme the scales were learnt under, the one quantize_graph runs
 SCHEME = {"weights": "QInt8 per-channel symmetric", "activations": "QUInt8 per-tensor asymmetric"}
 
@@ -32,10 +36,10 @@ def read_qat_meta(checkpoint) -> dict | None:
 
     _, _, meta = read_checkpoint(checkpoint)
     qat = meta.get(META_KEY)
-    if qat is not None and (qat.get("version") != META_VERSION or qat.get("scheme") != SCHEME):
+    if qat is not None and (qat.get("version") not in META_VERSIONS or qat.get("scheme") != SCHEME):
         raise ExportError(
             f"{checkpoint}: its QAT scales (version {qat.get('version')}, scheme {qat.get('scheme')}) are "
-            f"not this export's (version {META_VERSION}, {SCHEME}); fine-tune again with this sparc-train --qat"
+            f"not this export's (versions {META_VERSIONS}, {SCHEME}); fine-tune again with this sparc-train --qat"
         )
     return qat
 
@@ -50,9 +54,17 @@ def conv_modules(model: onnx.ModelProto) -> dict[str, onnx.NodeProto]:
     }
 
 
-def qat_overrides(qat: dict | None, model: onnx.ModelProto, graph: str) -> dict[str, list[dict]]:
+def qat_overrides(
+    qat: dict | None,
+    model: onnx.ModelProto,
+    graph: str,
+    folded_convs: frozenset[str] | set[str] = frozenset(),
+    log: Callable[[str], None] = print,
+) -> dict[str, list[dict]]:
     """{tensor: [{"scale", "zero_point"}]} for quantize_static's TensorQuantOverrides: the QAT scales of
-    `graph`'s quantised Conv inputs and outputs in `model` (standard-op form); {} without QAT meta."""
+    `graph`'s quantised Conv inputs and outputs in `model` (standard-op form, as quantised:
+    `folded_convs` the Conv nodes a BatchNorm was folded into); {} without QAT meta. An output scale
+    is used where it was learnt on the tensor the node writes (module docstring)."""
     modules = (qat or {}).get("graphs", {}).get(graph, {})
     if not modules:
         return {}
@@ -64,11 +76,21 @@ def qat_overrides(qat: dict | None, model: onnx.ModelProto, graph: str) -> dict[
             f"{' ...' if len(missing) > 4 else ''}); fine-tune again with this version's sparc-train --qat"
         )
     out: dict[str, list[dict]] = {}
+    left = 0
     for path, sides in modules.items():
         node = nodes[path]
-        for tensor, (scale, zero_point) in ((node.input[0], sides["in"]), (node.output[0], sides["out"])):
+        pairs = [(node.input[0], sides["in"])]
+        if bool(sides.get("out_after")) == (node.name in folded_convs):
+            pairs.append((node.output[0], sides["out"]))
+        else:
+            left += 1
+        for tensor, (scale, zero_point) in pairs:
             # a tensor read by two Convs had two observers of the same values: the first one's scale
             out.setdefault(
                 tensor, [{"scale": np.array(scale, np.float32), "zero_point": np.array(zero_point, np.uint8)}]
             )
+    if left:
+        log(
+            f"    int8 {graph}: {left} QAT output scales learnt on another tensor than the Conv writes, calibrated"
+        )
     return out

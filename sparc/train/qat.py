@@ -3,19 +3,21 @@
 The export's INT8 rung (sparc.export.int8) runs onnxruntime's quantize_static in QDQ format: per-channel
 symmetric INT8 weights ([-127, 127], scale = max|w| / 127 per output channel) and per-tensor asymmetric
 UINT8 activations on the input and the output of every quantised node. The export folds each camera
-BatchNorm into its Conv before quantising (sparc.export.batchnorm), while this fine-tune still fake-
-quantises a Conv's output before its BatchNorm: the weight grids agree (a per-channel BatchNorm scale does
-not move a symmetric per-channel INT8 grid), but the learnt output scales of folded Convs do not, so the
-export drops those and calibrates them instead. Emulating the fold here is not done yet.
+BatchNorm into its Conv before quantising (sparc.export.batchnorm), and this fine-tune emulates the fold:
+a Conv followed by a BatchNorm has its output fake-quantised after that BatchNorm (the tensor the folded
+Conv writes), and its weight fake-quantised unfolded, which is the folded weight's grid (a per-channel
+scale k moves a symmetric per-channel INT8 grid with it: k * fq(W) = fq(k * W)).
 
 Placement, by module type with the export's rule: every Conv2d of the camera backbone stage (the Conv
 group; DESIGN's always-FP32 parts hold no camera Conv). `attach` makes each such Conv2d compute
-`fq_out(conv(fq_in(x), fq_w(W)))`: the weight fake-quantised per output channel from its current values
+`fq_out(conv(fq_in(x), fq_w(W)))`, or `fq_out(bn(conv(fq_in(x), fq_w(W))))` where a BatchNorm follows it
+(`following_batchnorm`): the weight fake-quantised per output channel from its current values
 (as the quantiser computes it from the final weights), the activations through moving-average min/max
 observers that freeze after `QATSettings.freeze_observers_after` steps. The observers live outside the
 model, so its state_dict (and every checkpoint) keeps the plain keys; `QuantSim.meta()` is what a QAT
 checkpoint carries under meta["qat"]: per module (path inside the stage) its input and output
-(scale, zero_point), which the export's hook (sparc.export.qat_overrides) writes into the QDQ graph.
+(scale, zero_point) and, for a folded one, the BatchNorm its output scale was observed after
+("out_after"), which the export's hook (sparc.export.qat.qat_overrides) writes into the QDQ graph.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from torch.ao.quantization import FakeQuantize, MovingAverageMinMaxObserver
 from sparc.train.errors import TrainError
 
 META_KEY = "qat"  # the checkpoint meta entry holding QuantSim.meta()
-META_VERSION = 1
+META_VERSION = 2  # 2: output scales after a following BatchNorm (the fold emulated); 1: before it
 WEIGHT_QMAX = 127  # symmetric INT8 weights in [-WEIGHT_QMAX, WEIGHT_QMAX] (onnxruntime's QInt8, symmetric)
 ACT_QMIN, ACT_QMAX = 0, 255  # asymmetric UINT8 activations (onnxruntime's QUInt8, ActivationSymmetric off)
 # The scheme recorded in the meta; the export's hook refuses scales learnt under another one.
@@ -77,25 +79,51 @@ def activation_fake_quant(momentum: float) -> FakeQuantize:
     )
 
 
+def following_batchnorm(modules: dict[str, nn.Module], path: str) -> str | None:
+    """The path of the BatchNorm2d a Conv's output goes straight into, by the module tree's torchvision
+    naming (sparc.modules.resnet: `convK` -> `bnK`, a Sequential's `K` -> `K+1`, as in `downsample`);
+    None when none follows (the FPN's Convs). These are the pairs the export's fold_batchnorm folds."""
+    head, _, last = path.rpartition(".")
+    prefix = f"{head}." if head else ""
+    if last.startswith("conv"):
+        candidate = f"{prefix}bn{last[len('conv') :]}"
+    elif last.isdigit():
+        candidate = f"{prefix}{int(last) + 1}"
+    else:
+        return None
+    return candidate if isinstance(modules.get(candidate), nn.BatchNorm2d) else None
+
+
 class QuantSim:
     """The fake quantisers attached to a model's quantised Conv2d modules (see the module docstring)."""
 
     def __init__(self, model: nn.Module, settings: QATSettings):
         self.settings = settings
         self.convs: dict[tuple[str, str], nn.Conv2d] = {}
+        self.batchnorms: dict[tuple[str, str], tuple[str, nn.BatchNorm2d]] = {}  # per folded Conv
         self.quantisers = nn.ModuleDict()  # "<graph>:<path>:in|out" with dots as "/"; not in the model
         for graph in settings.stages:
+            modules = dict(getattr(model, _STAGE_ATTR[graph]).named_modules())
             for path, conv in quantised_modules(model, graph, settings.exclude).items():
-                self.convs[(graph, path)] = conv
-                fq_in, fq_out = (activation_fake_quant(settings.observer_momentum) for _ in range(2))
-                self.quantisers[_key(graph, path, "in")] = fq_in
-                self.quantisers[_key(graph, path, "out")] = fq_out
-                conv.forward = _fake_quant_forward(conv, fq_in, fq_out)
+                self._attach_one(graph, path, conv, following_batchnorm(modules, path), modules)
+
+    def _attach_one(self, graph: str, path: str, conv: nn.Conv2d, bn_path: str | None, modules) -> None:
+        self.convs[(graph, path)] = conv
+        fq_in, fq_out = (activation_fake_quant(self.settings.observer_momentum) for _ in range(2))
+        self.quantisers[_key(graph, path, "in")] = fq_in
+        self.quantisers[_key(graph, path, "out")] = fq_out
+        if bn_path is None:
+            conv.forward = _fake_quant_forward(conv, fq_in, fq_out)
+            return
+        bn = modules[bn_path]
+        self.batchnorms[(graph, path)] = (bn_path, bn)
+        conv.forward = _fake_quant_forward(conv, fq_in, None)
+        bn.forward = _quantised_output(bn, fq_out)
 
     def detach(self) -> None:
-        """The plain Conv2d forward back on every module (the model computes FP32 again)."""
-        for conv in self.convs.values():
-            conv.__dict__.pop("forward", None)
+        """The plain forwards back on every module (the model computes FP32 again)."""
+        for module in [*self.convs.values(), *(bn for _, bn in self.batchnorms.values())]:
+            module.__dict__.pop("forward", None)
 
     def on_step(self, step: int) -> None:
         """Freeze the observers once `step` (optimizer steps taken) reaches freeze_observers_after."""
@@ -111,9 +139,10 @@ class QuantSim:
         """The checkpoint's meta["qat"]: scheme and, per graph and module, input/output (scale, zp)."""
         graphs: dict[str, dict] = {}
         for graph, path in self.convs:
-            graphs.setdefault(graph, {})[path] = {
-                side: _qparams(self.quantisers[_key(graph, path, side)]) for side in ("in", "out")
-            }
+            entry = {side: _qparams(self.quantisers[_key(graph, path, side)]) for side in ("in", "out")}
+            if (graph, path) in self.batchnorms:
+                entry["out_after"] = self.batchnorms[(graph, path)][0]
+            graphs.setdefault(graph, {})[path] = entry
         return {"version": META_VERSION, "scheme": dict(SCHEME), "graphs": graphs}
 
 
@@ -126,12 +155,22 @@ def _qparams(fq: FakeQuantize) -> list:
     return [float(fq.scale.reshape(-1)[0]), int(fq.zero_point.reshape(-1)[0])]
 
 
-def _fake_quant_forward(conv: nn.Conv2d, fq_in: FakeQuantize, fq_out: FakeQuantize):
-    """The Conv2d forward with its input, weight and output fake-quantised."""
+def _fake_quant_forward(conv: nn.Conv2d, fq_in: FakeQuantize, fq_out: FakeQuantize | None):
+    """The Conv2d forward with its input, weight and (unless a BatchNorm follows) output fake-quantised."""
 
     def forward(x: torch.Tensor) -> torch.Tensor:
         y = conv._conv_forward(fq_in(x.float()), fake_quant_weight(conv.weight), conv.bias)
-        return fq_out(y.float())
+        return y if fq_out is None else fq_out(y.float())
+
+    return forward
+
+
+def _quantised_output(bn: nn.BatchNorm2d, fq_out: FakeQuantize):
+    """The BatchNorm2d forward with its output fake-quantised: the folded Conv's output."""
+    plain = type(bn).forward
+
+    def forward(x: torch.Tensor) -> torch.Tensor:
+        return fq_out(plain(bn, x).float())
 
     return forward
 

@@ -7,6 +7,7 @@ import torch
 
 from sparc.checkpoint import save_model
 from sparc.export import int8 as xi
+from sparc.export.batchnorm import fold_batchnorm
 from sparc.export.calibration import activation_ranges
 from sparc.export.frames import recording_frames
 from sparc.export.pipeline import ExportOptions, run
@@ -241,19 +242,29 @@ def test_qat_fake_quantises_exactly_the_convs_the_int8_pass_may_quantise(export)
     assert set(qat.quantised_modules(build_model(export[2]), "camera_backbone")) == mapped
 
 
-def test_qat_checkpoint_scales_round_trip_into_the_qdq_graph(export, tmp_path):
-    _, spec, model32 = _camera32(export)
+def _qat_meta(export, tmp_path) -> tuple[dict, np.ndarray]:
+    """(a QAT checkpoint's meta["qat"] as the export reads it, the frame its observers saw)."""
     images = recording_frames(export[2], export[3], 1)[0][0]["images"]
     model = build_model(export[2])
     sim = qat.attach(model)
     with torch.no_grad():
         model.camera(torch.from_numpy(images))  # the observers set every scale
     ckpt = save_model(tmp_path / "qat.pt", model, meta={qat.META_KEY: sim.meta()})
-    meta = read_qat_meta(ckpt)
-    ranges = activation_ranges(model32, iter([{"images": images}]), ("Conv",), tmp_path / "ranges")
-    fixed = set(xi.fixed_fp32(model32, spec))
-    overrides = qat_overrides(meta, model32, "camera_backbone")
-    model8 = xi.quantize_graph(model32, ("Conv",), fixed, ranges["MinMax"], overrides=overrides)
+    return read_qat_meta(ckpt), images
+
+
+def test_qat_checkpoint_scales_round_trip_into_the_qdq_graph(export, tmp_path):
+    _, spec, model32 = _camera32(export)
+    meta, images = _qat_meta(export, tmp_path)
+    folded_model, folded = fold_batchnorm(model32)  # as the INT8 pass quantises it
+    ops = ("Conv", *xi.FUSED_ACTIVATIONS)
+    ranges = activation_ranges(folded_model, iter([{"images": images}]), ops, tmp_path / "ranges")
+    fixed = set(xi.fixed_fp32(folded_model, spec))
+    convs = {n.name for n in folded_model.graph.node if n.op_type == "Conv"}
+    fused = xi.fused_activations(folded_model, convs, fixed)  # their Conv's output is quantised after them
+    gone = {n.input[0] for n in folded_model.graph.node if n.name in fused}
+    overrides = qat_overrides(meta, folded_model, "camera_backbone", {f.conv for f in folded})
+    model8 = xi.quantize_graph(folded_model, ("Conv",), fixed, ranges["MinMax"], overrides=overrides)
     inits = {i.name: onnx.numpy_helper.to_array(i) for i in model8.graph.initializer}
     # a graph output's QuantizeLinear reads the renamed producer output "<output>_QuantizeLinear_Input"
     quant = {
@@ -261,14 +272,29 @@ def test_qat_checkpoint_scales_round_trip_into_the_qdq_graph(export, tmp_path):
         for n in model8.graph.node
         if n.op_type == "QuantizeLinear"
     }
-    nodes, want = conv_modules(model32), {}
-    for path, sides in sim.meta()["graphs"]["camera_backbone"].items():
+    nodes, want = conv_modules(folded_model), {}
+    for path, sides in meta["graphs"]["camera_backbone"].items():
         # a tensor one Conv writes and another reads had two observers: the first one's scale is used
         want.setdefault(nodes[path].input[0], sides["in"])
-        want.setdefault(nodes[path].output[0], sides["out"])
+        if nodes[path].output[0] not in gone:  # a folded Conv's: after its BatchNorm
+            want.setdefault(nodes[path].output[0], sides["out"])
+    folded_outs = {n.output[0] for n in folded_model.graph.node if n.name in {f.conv for f in folded}}
+    assert folded_outs & set(want)  # the residual branches' Convs: post-BN scales in the graph
     for tensor, (scale, zero) in want.items():
         q = quant[tensor]
         assert inits[q.input[1]] == np.float32(scale) and inits[q.input[2]] == zero, tensor
+
+
+def test_output_scales_learnt_before_the_batchnorm_are_left_to_calibration(export, tmp_path):
+    _, _, model32 = _camera32(export)
+    meta, _ = _qat_meta(export, tmp_path)
+    for sides in meta["graphs"]["camera_backbone"].values():
+        sides.pop("out_after", None)  # as a version-1 checkpoint recorded them
+    folded_model, folded = fold_batchnorm(model32)
+    overrides = qat_overrides(meta, folded_model, "camera_backbone", {f.conv for f in folded}, log=LOG.append)
+    written = {n.name: n.output[0] for n in folded_model.graph.node if n.op_type == "Conv"}
+    assert folded and not {written[f.conv] for f in folded} & set(overrides)
+    assert any("calibrated" in line for line in LOG)
 
 
 def _shared_input_graph() -> onnx.ModelProto:

@@ -75,6 +75,40 @@ def test_fake_quant_changes_the_camera_output_and_detach_restores_it():
     assert all(torch.equal(a, b) for a, b in zip(ref, back))
 
 
+def test_following_batchnorm_reads_the_torchvision_names():
+    bn, conv = torch.nn.BatchNorm2d(4), torch.nn.Conv2d(4, 4, 1)
+    modules = {"conv1": conv, "bn1": bn, "l.0.conv2": conv, "l.0.bn2": bn, "l.0.downsample.0": conv}
+    modules |= {"l.0.downsample.1": bn, "fpn.lateral_convs.0": conv, "fpn.lateral_convs.1": conv}
+    assert q.following_batchnorm(modules, "conv1") == "bn1"
+    assert q.following_batchnorm(modules, "l.0.conv2") == "l.0.bn2"
+    assert q.following_batchnorm(modules, "l.0.downsample.0") == "l.0.downsample.1"
+    assert q.following_batchnorm(modules, "fpn.lateral_convs.0") is None  # followed by a Conv
+
+
+def test_every_camera_batchnorm_is_folded_into_exactly_one_fake_quantised_conv():
+    model = _fast_model()
+    sim = q.attach(model)
+    bns = {n for n, m in model.camera.named_modules() if isinstance(m, torch.nn.BatchNorm2d)}
+    paired = [bn_path for bn_path, _ in sim.batchnorms.values()]
+    assert sorted(paired) == sorted(bns) and len(bns) > 0
+
+
+def test_a_folded_convs_output_is_observed_after_its_batchnorm():
+    model = _fast_model()
+    sim = q.attach(model)
+    (graph, path), (bn_path, bn) = next(iter(sim.batchnorms.items()))
+    bn.running_var.fill_(4.0)  # a BatchNorm that moves its input: ranges halved, shifted by 0.5
+    bn.bias.data.fill_(0.5)
+    seen = []
+    bn.register_forward_pre_hook(lambda m, args: seen.append(args[0].detach().clone()))
+    with torch.no_grad():
+        model.camera(torch.randint(0, 256, (2, 64, 160, 3), dtype=torch.uint8))
+        after_bn = type(bn).forward(bn, seen[0])  # the plain BatchNorm of the Conv's output
+    obs = sim.quantisers[q._key(graph, path, "out")].activation_post_process
+    assert torch.isclose(obs.min_val, after_bn.min()) and torch.isclose(obs.max_val, after_bn.max())
+    assert not torch.isclose(obs.max_val, seen[0].max())  # not the pre-BN range
+
+
 def test_qat_without_an_init_checkpoint_is_refused(tmp_path):
     with pytest.raises(TrainError, match="--init"):
         TrainConfig(data="x", out=str(tmp_path / "x.pt"), qat=True)
@@ -97,5 +131,5 @@ def test_qat_checkpoint_carries_a_scale_for_every_fake_quantised_conv(qat_run):
     saved = meta[q.META_KEY]["graphs"]["camera_backbone"]
     assert set(saved) == {p for _, p in trainer.qat.convs}
     for path, sides in saved.items():
-        for scale, zero in sides.values():
+        for scale, zero in (sides["in"], sides["out"]):
             assert scale > 0 and q.ACT_QMIN <= zero <= q.ACT_QMAX, path
