@@ -6,7 +6,9 @@ UINT8 activations on the input and the output of every quantised node. The expor
 BatchNorm into its Conv before quantising (sparc.export.batchnorm), and this fine-tune emulates the fold:
 a Conv followed by a BatchNorm has its output fake-quantised after that BatchNorm (the tensor the folded
 Conv writes), and its weight fake-quantised unfolded, which is the folded weight's grid (a per-channel
-scale k moves a symmetric per-channel INT8 grid with it: k * fq(W) = fq(k * W)).
+scale k moves a symmetric per-channel INT8 grid with it: k * fq(W) = fq(k * W)). Where the quantiser
+fuses the ReLU after such a Conv, the deployed tensor is the ReLU's output, quantised with the next Conv's
+input scale (observed here after the ReLU too); the rounding before that ReLU is one the graph lacks.
 
 Placement, by module type with the export's rule: every Conv2d of the camera backbone stage (the Conv
 group; DESIGN's always-FP32 parts hold no camera Conv). `attach` makes each such Conv2d compute
