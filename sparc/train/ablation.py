@@ -142,9 +142,9 @@ def _bin_label(lo: int, hi: int) -> str:
 def ate_by_radar_points(results: dict[str, list[dict]], dataroot, version: str, split: str) -> list[dict]:
     """Per radar-point bin of the GT boxes: GT count, recall (and recall ignoring the class) and mean
     centre error of the matches (greedy by score, same class, centre within MATCH_DISTANCE, predictions
-    scoring >= MATCH_SCORE),
-    and that error's mean absolute parts along and across the GT box's heading: a radar that sees the
-    sensor-facing surface misplaces a centre along the object, a camera's depth along the line of sight."""
+    scoring >= MATCH_SCORE), and that error's mean absolute parts along and across the GT box's heading:
+    a radar that sees the sensor-facing surface misplaces a centre along the object, a camera's depth
+    along the line of sight."""
     gt = load_ground_truth(dataroot, version, split)
     errors = {b: [] for b in RADAR_POINT_BINS}  # per match: (distance, |along|, |across|) metres
     counts = dict.fromkeys(RADAR_POINT_BINS, 0)

@@ -107,9 +107,11 @@ class QuantSim:
         for graph in settings.stages:
             modules = dict(getattr(model, _STAGE_ATTR[graph]).named_modules())
             for path, conv in quantised_modules(model, graph, settings.exclude).items():
-                self._attach_one(graph, path, conv, following_batchnorm(modules, path), modules)
+                self._attach_one(graph, path, conv, modules)
 
-    def _attach_one(self, graph: str, path: str, conv: nn.Conv2d, bn_path: str | None, modules) -> None:
+    def _attach_one(self, graph: str, path: str, conv: nn.Conv2d, modules: dict[str, nn.Module]) -> None:
+        """Fake quantisers on one Conv (`modules`: its stage's, by path), its output's after its BN."""
+        bn_path = following_batchnorm(modules, path)
         self.convs[(graph, path)] = conv
         fq_in, fq_out = (activation_fake_quant(self.settings.observer_momentum) for _ in range(2))
         self.quantisers[_key(graph, path, "in")] = fq_in
