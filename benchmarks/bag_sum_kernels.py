@@ -9,13 +9,16 @@ Shapes: 556 queries (300 learned + 256 memory), 8 groups, 208 samples (13 points
 samples weigh zero in every group (a view the point is not seen in, a corner off the map), about as many
 as the decoder's own inputs on a stored frame have (54-56% of the weights per layer); the native kernel
 is also timed with no zero weights, to show what skipping them gives. BilinearBagSum: the same layer as
-one node per level, 26 (point, view) samples each, placed as the decoder's are (`bilinear_feeds`).
+one node per level, 26 (point, view) samples each, placed as the decoder's are (`bilinear_feeds`), on
+ONNX Runtime (its GridSample body) and on OpenVINO (the native BilinearBagSum kernel, and the corner
+body into EmbeddingBagPackedSum that runs without the library).
 """
 
 from __future__ import annotations
 
 import argparse
 import statistics
+import tempfile
 import time
 from collections.abc import Callable
 
@@ -73,16 +76,39 @@ def ort_runner(model, threads: int) -> Callable:
     return lambda f: session.run(None, f)
 
 
-def bilinear_runner(threads: int) -> Callable:
-    """Both levels' BilinearBagSum nodes on ONNX Runtime, one after the other (one layer's sampling)."""
+def bilinear_runner(threads: int, backend: Callable | None = None) -> Callable:
+    """Both levels' BilinearBagSum nodes one after the other (one layer's sampling), on ONNX Runtime or
+    on `backend(model, threads)`."""
     from sparc.export.ops import bilinear_bag_sum_model
 
+    backend = backend or ort_runner
     runs, first = [], 0
     for h, w in LEVELS:
         model = bilinear_bag_sum_model(CAMS, h, w, CHANNELS, QUERIES, GROUPS, VIEW_SAMPLES, offset=first)
         first += CAMS * h * w
-        runs.append((ort_runner(model, threads), first))
+        runs.append((backend(model, threads), first))
     return lambda f: [run({**f, "table": f["table"][:rows]}) for run, rows in runs]
+
+
+def openvino_bilinear_runner(threads: int, native: bool) -> Callable:
+    """Both levels' BilinearBagSum on OpenVINO as the runtime reads them (`read_graph`): the native
+    BilinearBagSum kernel, or (no library) the corner body into EmbeddingBagPackedSum."""
+    import onnx
+    import openvino
+
+    from sparc.runtime.engine.backends.openvino_graph import compile_config, read_graph
+
+    def backend(model, threads):
+        with tempfile.TemporaryDirectory() as tmp:
+            onnx.save(model, f"{tmp}/b.onnx")
+            core = openvino.Core()
+            compiled = core.compile_model(
+                read_graph(core, f"{tmp}/b.onnx", native), "CPU", compile_config("fp32", threads)
+            )
+        request = compiled.create_infer_request()
+        return lambda f: request.infer(f)
+
+    return bilinear_runner(threads, backend)
 
 
 def bilinear_feeds(seed: int = 0) -> dict[str, np.ndarray]:
@@ -129,6 +155,12 @@ def measure(threads: int, repeats: int, cpu_time: bool = False) -> dict[str, flo
         ),
         "ONNX Runtime BilinearBagSum (GridSample body)": median_ms(
             bilinear_runner(threads), bilinear_feeds(), repeats, clock
+        ),
+        "OpenVINO BilinearBagSum (native kernel)": median_ms(
+            openvino_bilinear_runner(threads, True), bilinear_feeds(), repeats, clock
+        ),
+        "OpenVINO BilinearBagSum (corners, EmbeddingBagPackedSum)": median_ms(
+            openvino_bilinear_runner(threads, False), bilinear_feeds(), repeats, clock
         ),
     }
 

@@ -36,14 +36,17 @@ def import_openvino():
     return openvino
 
 
-# sparc ops OpenVINO runs as one of its own operations (frontend conversion extensions, `add_sparc_ops`);
-# the other sparc ops are inlined to their standard-op bodies.
-NATIVE_OPS = ("GroupedBagSum",)
-# sparc ops OpenVINO runs through another body the graph carries: BilinearBagSum as its corner rows into
-# GroupedBagSum (the bag-sum kernel: 10 ms a decoder layer on tiny where the GridSample body takes ~40).
+# sparc ops the native extension library runs as OpenVINO operations (sparc.runtime.engine.backends.native)
+NATIVE_OPS = ("GroupedBagSum", "BilinearBagSum")
+# sparc ops OpenVINO runs as its own operations without the library (frontend conversion extensions,
+# `add_sparc_ops`); the other sparc ops are inlined to their standard-op bodies.
+CONVERTED_OPS = ("GroupedBagSum",)
+# sparc ops OpenVINO runs through another body the graph carries where it has no kernel of their own:
+# BilinearBagSum as its corner rows into GroupedBagSum (the bag-sum kernel: 10 ms a decoder layer on tiny
+# where the GridSample body takes ~40).
 BODY_FOR_OPENVINO = {"BilinearBagSum": "BilinearBagSumCorners"}
-# The NATIVE_OPS op an export's op runs through on OpenVINO (its own, or the one its body there calls).
-NATIVE_THROUGH = {**{op: op for op in NATIVE_OPS}, "BilinearBagSum": "GroupedBagSum"}
+# The op whose implementation each export op runs through on OpenVINO (reported by the backend)
+NATIVE_THROUGH = {op: op for op in NATIVE_OPS}
 
 
 def _grouped_bag_sum(context):
@@ -65,8 +68,10 @@ def _grouped_bag_sum(context):
 
 
 def add_sparc_ops(core, native: bool = True) -> str:
-    """Registers the NATIVE_OPS on `core` (once per Core): the native extension library when `native`
-    and it is built for this machine, else the EmbeddingBagPackedSum conversion. Returns which, and why."""
+    """Registers the sparc ops OpenVINO runs as its own operations on `core` (once per Core): the
+    NATIVE_OPS from the native extension library when `native` and it is built for this machine, else
+    the CONVERTED_OPS' EmbeddingBagPackedSum conversion. Returns which, and why (`kept_ops` says which
+    ops the reader keeps as nodes)."""
     from openvino.frontend.onnx import ConversionExtension
 
     from sparc.runtime.engine.backends.native import NativeStatus, openvino_kernels
@@ -81,15 +86,22 @@ def add_sparc_ops(core, native: bool = True) -> str:
             status = NativeStatus(None, f"OpenVINO could not load {status.library}: {e}")
     if not status.ok:
         core.add_extension(ConversionExtension("GroupedBagSum", "sparc", _grouped_bag_sum))
+    core._sparc_kept = NATIVE_OPS if status.ok else CONVERTED_OPS
     core._sparc_ops_build = status.library.parent.name if status.ok else ""  # the build's cache key
     core._sparc_ops = status.describe() if status.ok else f"EmbeddingBagPackedSum ({status.describe()})"
     return core._sparc_ops
 
 
+def kept_ops(core) -> tuple[str, ...]:
+    """The sparc ops `core` runs as OpenVINO operations (after `add_sparc_ops`); the reader inlines the
+    others or gives them their BODY_FOR_OPENVINO body."""
+    return getattr(core, "_sparc_kept", CONVERTED_OPS)
+
+
 def read_graph(core, path, native: bool = True):
-    """An ov.Model of an ONNX file: NATIVE_OPS nodes become OpenVINO operations (`add_sparc_ops`, the
-    native kernels unless `native` is False), the other sparc-domain nodes are inlined to their
-    standard-op bodies first."""
+    """An ov.Model of an ONNX file: the sparc ops `core` has operations for (`add_sparc_ops`, the native
+    kernels unless `native` is False) stay nodes, the others take their OpenVINO body or are inlined to
+    their standard-op bodies first."""
     import onnx
     import onnx.inliner
 
@@ -97,21 +109,23 @@ def read_graph(core, path, native: bool = True):
     if not proto.functions and all(n.domain in ("", "ai.onnx") for n in proto.graph.node):
         return core.read_model(str(path))
     add_sparc_ops(core, native)
-    use_openvino_bodies(proto, path)
-    inline = [(f.domain, f.name) for f in proto.functions if f.name not in NATIVE_OPS]
+    kept = kept_ops(core)
+    use_openvino_bodies(proto, path, kept)
+    inline = [(f.domain, f.name) for f in proto.functions if f.name not in kept]
     proto = onnx.inliner.inline_selected_functions(proto, inline, exclude=False)
     left = {n.domain for n in proto.graph.node} - {"", "ai.onnx"}
-    if left - {"sparc"} or {n.op_type for n in proto.graph.node if n.domain == "sparc"} - set(NATIVE_OPS):
+    if left - {"sparc"} or {n.op_type for n in proto.graph.node if n.domain == "sparc"} - set(kept):
         raise BackendError(f"{path}: nodes of domains {sorted(left)} have no standard-op body for OpenVINO")
     return core.read_model(proto.SerializeToString())
 
 
-def use_openvino_bodies(proto, path) -> None:
-    """Points every node of a BODY_FOR_OPENVINO op at the body OpenVINO runs (in place)."""
+def use_openvino_bodies(proto, path, kept: tuple[str, ...] = CONVERTED_OPS) -> None:
+    """Points every node of a BODY_FOR_OPENVINO op that is not `kept` (an OpenVINO operation of its own)
+    at the body OpenVINO runs (in place)."""
     have = {f.name for f in proto.functions if f.domain == "sparc"}
     for node in proto.graph.node:
         body = BODY_FOR_OPENVINO.get(node.op_type) if node.domain == "sparc" else None
-        if body is None:
+        if body is None or node.op_type in kept:
             continue
         if body not in have:
             raise BackendError(f"{path}: node {node.name!r} ({node.op_type}) has no {body} body for OpenVINO")

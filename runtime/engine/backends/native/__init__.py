@@ -1,11 +1,13 @@
 """Native kernels of the `sparc` ops for OpenVINO: a C++ extension library built on this machine.
 
-`sparc::GroupedBagSum` (perspective aggregation's sample-and-sum) as an OpenVINO operation
-(grouped_bag_sum.cpp): every sampled row read once where it lies, the group weights applied in
-registers, zero-weight samples skipped, bags split over OpenVINO's threads. The ONNX frontend maps the
-export's `sparc::GroupedBagSum` nodes onto it (extension.cpp). Without the library the op runs as
-OpenVINO's EmbeddingBagPackedSum (openvino.py); under ONNX Runtime it always runs its ONNX function body
-(docs/architecture.md, "Native kernels").
+Two ops of perspective aggregation's sample-and-sum, each an OpenVINO operation whose bags are split
+over OpenVINO's threads: `sparc::BilinearBagSum` (bilinear_bag_sum.cpp), the four corners of each
+sample computed in the kernel and their rows read once where they lie, the group and corner weights
+applied in registers, samples and corners that weigh nothing never read; and `sparc::GroupedBagSum`
+(grouped_bag_sum.cpp), the same sum over given rows (exports made before BilinearBagSum). The ONNX
+frontend maps the export's `sparc` nodes onto them (extension.cpp). Without the library BilinearBagSum
+runs as its corner rows into OpenVINO's EmbeddingBagPackedSum (openvino_graph.py); under ONNX Runtime
+the ops always run their ONNX function bodies (docs/architecture.md, "Native kernels").
 
 `openvino_kernels()` says whether the library is there and why, once per process, by the mode in
 `$SPARC_NATIVE_KERNELS`:
@@ -24,7 +26,7 @@ from sparc.runtime.errors import SparcRuntimeError
 
 MODE_ENV = "SPARC_NATIVE_KERNELS"
 MODES = ("build", "load", "off")
-OPS = ("GroupedBagSum",)  # the sparc ops the library implements
+OPS = ("GroupedBagSum", "BilinearBagSum")  # the sparc ops the library implements
 _STATUS: dict[str, NativeStatus] = {}  # mode -> this process's answer
 
 

@@ -214,7 +214,7 @@ def test_every_openvino_graph_passes_its_check_on_this_cpu(manifest):
 
 def test_the_report_names_the_bag_sum_implementation_the_decoder_reaches(manifest):
     native_ops = make_backend("openvino", manifest, "fp32").describe()["native_ops"]
-    assert native_ops["GroupedBagSum"].startswith(("native kernel", "EmbeddingBagPackedSum")), native_ops
+    assert native_ops["BilinearBagSum"].startswith(("native kernel", "EmbeddingBagPackedSum")), native_ops
 
 
 def test_a_planted_wrong_column_moves_that_graph_to_ort_with_the_reason(tiny_export, tmp_path):
