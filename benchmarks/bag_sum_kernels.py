@@ -34,7 +34,7 @@ ZERO_FRACTION = 0.55  # of the (query, group, sample) weights, as measured on a 
 
 def bag_sum_model():
     """One sparc::GroupedBagSum node with its function body, at the shapes above."""
-    from sparc.export.ops import grouped_bag_sum_model
+    from sparc.export.op_models import grouped_bag_sum_model
 
     return grouped_bag_sum_model(ROWS, CHANNELS, QUERIES, GROUPS, SAMPLES)
 
@@ -79,7 +79,7 @@ def ort_runner(model, threads: int) -> Callable:
 def bilinear_runner(threads: int, backend: Callable | None = None) -> Callable:
     """Both levels' BilinearBagSum nodes one after the other (one layer's sampling), on ONNX Runtime or
     on `backend(model, threads)`."""
-    from sparc.export.ops import bilinear_bag_sum_model
+    from sparc.export.op_models import bilinear_bag_sum_model
 
     backend = backend or ort_runner
     runs, first = [], 0

@@ -3,7 +3,7 @@
 Export path: the model runs with `sparc.ops.custom.custom_ops_enabled()`, so torch.export keeps
 `torch.ops.sparc.*` as single nodes; `translation_table()` turns each into one ONNX node
 `sparc::KNN` / `sparc::ColumnTopK` / `sparc::TopKGather` (attributes k, row_divisor) /
-`sparc::GroupedBagSum`.
+`sparc::GroupedBagSum` / `sparc::BilinearBagSum` / `sparc::NeighbourAttention` (attribute heads).
 `attach_functions` then adds, for every sparc op the graph uses, a model-local FunctionProto of the
 same domain and name whose body is the standard decomposition below. ONNX Runtime runs a registered
 native kernel for such a node when there is one (runtime/engine/backends/custom_ops.py) and inlines the function when
@@ -30,6 +30,7 @@ SPARC = values.Opset(DOMAIN, DOMAIN_VERSION)
 
 INVALID = 1e10  # sparc.ops.knn.INVALID_DISTANCE
 HALF_INVALID = 5e9  # INVALID * 0.5: the validity threshold of the reference
+MASKED_LOGIT = -1.0e4  # sparc.modules.embeddings.MASKED_LOGIT: the logit of a masked softmax entry
 
 
 # --- standard decompositions (function bodies) --------------------------------------------------
@@ -209,6 +210,30 @@ def BilinearBagSumCorners(table, uv, view, weights, offset: int, height: int, wi
     return GroupedBagSum(table, idx, wgt)
 
 
+@onnxscript.script(opset=SPARC, default_opset=op)
+def NeighbourAttention(q, keys, vals, nbr_idx, nbr_valid, heads: int):
+    """Multi-head attention of each query over its k neighbours' rows (sparc.ops.neighbour_attention):
+    the tables split into heads before one Gather each, per head a MatMul of the query with its
+    gathered keys and one of the float32 masked softmax with the gathered values."""
+    hh = op.Reshape(op.Constant(value_int=heads), op.Constant(value_ints=[1]))  # [H]
+    one, rest = op.Constant(value_ints=[1]), op.Constant(value_ints=[-1])
+    nq, c = op.Shape(q, start=0, end=1), op.Shape(q, start=1, end=2)  # [Q], [C]
+    dh = op.Div(c, hh)  # [dh]
+    grid = op.Concat(hh, nq, op.Shape(nbr_idx, start=1, end=2), dh, axis=0)  # [H, Q, k, dh]
+    flat = op.Reshape(nbr_idx, rest)  # (Q*k,)
+    kt = op.Transpose(op.Reshape(keys, op.Concat(rest, hh, dh, axis=0)), perm=[1, 0, 2])  # (H, R, dh)
+    vt = op.Transpose(op.Reshape(vals, op.Concat(rest, hh, dh, axis=0)), perm=[1, 0, 2])  # (H, R, dh)
+    kg = op.Reshape(op.Gather(kt, flat, axis=1), grid)  # (H, Q, k, dh)
+    vg = op.Reshape(op.Gather(vt, flat, axis=1), grid)  # (H, Q, k, dh)
+    qh = op.Transpose(op.Reshape(q, op.Concat(nq, hh, one, dh, axis=0)), perm=[1, 0, 2, 3])  # (H, Q, 1, dh)
+    logits = op.Cast(op.MatMul(qh, op.Transpose(kg, perm=[0, 1, 3, 2])), to=onnx.TensorProto.FLOAT)
+    valid = op.Unsqueeze(nbr_valid, op.Constant(value_ints=[0, 2]))  # (1, Q, 1, k)
+    x = op.Where(valid, logits, op.Constant(value_float=MASKED_LOGIT))  # (H, Q, 1, k)
+    w = op.Softmax(x, axis=-1) * op.Cast(valid, to=onnx.TensorProto.FLOAT)  # (H, Q, 1, k)
+    out = op.MatMul(op.CastLike(w, vg), vg)  # (H, Q, 1, dh)
+    return op.Reshape(op.Transpose(out, perm=[1, 0, 2, 3]), op.Concat(nq, c, axis=0))  # (Q, C)
+
+
 FUNCTIONS = {
     "KNN": KNN,
     "ColumnTopK": ColumnTopK,
@@ -216,6 +241,7 @@ FUNCTIONS = {
     "GroupedBagSum": GroupedBagSum,
     "BilinearBagSum": BilinearBagSum,
     "BilinearBagSumCorners": BilinearBagSumCorners,
+    "NeighbourAttention": NeighbourAttention,
 }
 # Functions a graph carries beside an op's own body (BilinearBagSum: the corner form OpenVINO runs).
 COMPANIONS = {"BilinearBagSum": ("BilinearBagSumCorners", "GroupedBagSum")}
@@ -275,6 +301,13 @@ SCHEMAS = {
         [("T", _FLOATS), ("F", _FLOATS), ("I", ["tensor(int64)"]), ("W", _FLOATS)],
         ["offset", "height", "width", "cams"],
     ),
+    "NeighbourAttention": _schema(
+        "NeighbourAttention",
+        [("q", "T"), ("keys", "T"), ("vals", "T"), ("nbr_idx", "I"), ("nbr_valid", "B")],
+        [("out", "T")],
+        [("T", _FLOATS), ("I", ["tensor(int64)"]), ("B", ["tensor(bool)"])],
+        ["heads"],
+    ),
 }
 _OPS = {name: values.Op(SPARC, name, op_schema=schema) for name, schema in SCHEMAS.items()}
 
@@ -302,6 +335,10 @@ def _bilinear_bag_sum_translation(table, uv, view, weights, offset: int, height:
     )
 
 
+def _neighbour_attention_translation(q, keys, vals, nbr_idx, nbr_valid, heads: int):
+    return _OPS["NeighbourAttention"](q, keys, vals, nbr_idx, nbr_valid, heads=heads)
+
+
 def translation_table() -> dict:
     """custom_translation_table for torch.onnx.export: torch.ops.sparc.* -> one sparc-domain node."""
     import torch
@@ -314,6 +351,7 @@ def translation_table() -> dict:
         torch.ops.sparc.topk_gather.default: _topk_gather_translation,
         torch.ops.sparc.grouped_bag_sum.default: _grouped_bag_sum_translation,
         torch.ops.sparc.bilinear_bag_sum.default: _bilinear_bag_sum_translation,
+        torch.ops.sparc.neighbour_attention.default: _neighbour_attention_translation,
     }
 
 
@@ -369,66 +407,6 @@ def inline_sparc(model: onnx.ModelProto) -> onnx.ModelProto:
     del out.opset_import[:]
     out.opset_import.extend(opsets)
     return out
-
-
-def grouped_bag_sum_model(
-    rows: int,
-    channels: int,
-    bags: int,
-    groups: int,
-    samples: int,
-    idx_type: int = onnx.TensorProto.INT64,
-    opset: int = DEFAULT_OPSET,
-) -> onnx.ModelProto:
-    """One sparc::GroupedBagSum node with its model-local function body, as the export writes it (for
-    the kernels' tests and benchmark): table (rows, channels) FP32, idx (bags, samples) of `idx_type`,
-    weights (bags, groups, samples) FP32 -> out (bags, channels) FP32."""
-    from onnx import helper
-
-    node = helper.make_node("GroupedBagSum", ["table", "idx", "weights"], ["out"], domain=DOMAIN)
-    graph = helper.make_graph(
-        [node],
-        "bag_sum",
-        [
-            helper.make_tensor_value_info("table", onnx.TensorProto.FLOAT, [rows, channels]),
-            helper.make_tensor_value_info("idx", idx_type, [bags, samples]),
-            helper.make_tensor_value_info("weights", onnx.TensorProto.FLOAT, [bags, groups, samples]),
-        ],
-        [helper.make_tensor_value_info("out", onnx.TensorProto.FLOAT, [bags, channels])],
-    )
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", opset)])
-    attach_functions(model)
-    onnx.checker.check_model(model)
-    return model
-
-
-def bilinear_bag_sum_model(
-    cams: int, height: int, width: int, channels: int, bags: int, groups: int, samples: int, offset: int = 0
-) -> onnx.ModelProto:
-    """One sparc::BilinearBagSum node with its model-local functions, as the export writes it (for the
-    tests and benchmark): table (offset + cams*height*width, channels), uv (bags, samples, 2), view
-    (bags, samples) int64, weights (bags, groups, samples) -> out (bags, channels), FP32."""
-    from onnx import helper
-
-    attrs = dict(offset=offset, height=height, width=width, cams=cams)
-    node = helper.make_node(
-        "BilinearBagSum", ["table", "uv", "view", "weights"], ["out"], domain=DOMAIN, **attrs
-    )
-    f32, i64 = onnx.TensorProto.FLOAT, onnx.TensorProto.INT64
-    inputs = [
-        helper.make_tensor_value_info("table", f32, [offset + cams * height * width, channels]),
-        helper.make_tensor_value_info("uv", f32, [bags, samples, 2]),
-        helper.make_tensor_value_info("view", i64, [bags, samples]),
-        helper.make_tensor_value_info("weights", f32, [bags, groups, samples]),
-    ]
-    out = [helper.make_tensor_value_info("out", f32, [bags, channels])]
-    model = helper.make_model(
-        helper.make_graph([node], "bilinear_bag_sum", inputs, out),
-        opset_imports=[helper.make_opsetid("", DEFAULT_OPSET)],
-    )
-    attach_functions(model)
-    onnx.checker.check_model(model)
-    return model
 
 
 def domains(model: onnx.ModelProto) -> set[str]:

@@ -2,9 +2,10 @@
 
 The key set is all queries plus the temporal memory entries that are not queries. Neighbours are found
 once per frame (`find_neighbours`, sparc.ops.knn on float32 positions, first decoder layer) and reused
-by every layer. Keys and values are projected first and then gathered (one Gather per head-split table),
-so the cost is O(Q k C) instead of O(Q (Q + M) C); the memory keys' projections are per-frame
-(`memory_keys`, computed for all layers before the layer loop).
+by every layer. Keys and values are projected first and then gathered (`sparc.ops.neighbour_attention`,
+one op the export keeps whole, so OpenVINO runs it as a native kernel), so the cost is O(Q k C) instead
+of O(Q (Q + M) C); the memory keys' projections are per-frame (`memory_keys`, computed for all layers
+before the layer loop).
 """
 
 from __future__ import annotations
@@ -12,8 +13,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from sparc.modules.embeddings import masked_softmax
-from sparc.ops import knn
+from sparc.ops import knn, neighbour_attention
 
 
 def find_neighbours(query_xyz: torch.Tensor, key_xyz: torch.Tensor, key_valid: torch.Tensor, k: int):
@@ -98,23 +98,6 @@ class LocalSelfAttention(nn.Module):
         return self._attend(q, keys, vals, nbr_idx, nbr_valid)
 
     def _attend(self, q, keys, vals, nbr_idx, nbr_valid):
-        """q [Q, C] (scaled), keys/vals [R, C] projected; the attention over each query's neighbours.
-
-        Per head, one batched matmul of each query with its gathered keys and one of the weights with
-        the gathered values: the key and value tables are split into heads [H, R, dh] before the Gather
-        (R rows, not the Q*k gathered ones), so no gathered tensor is transposed."""
-        q_len, c = q.shape
-        keys = self._gather_heads(keys, nbr_idx)  # (H, Q, k, dh)
-        vals = self._gather_heads(vals, nbr_idx)  # (H, Q, k, dh)
-        qh = q.reshape(q_len, self.heads, 1, c // self.heads).transpose(0, 1)  # (H, Q, 1, dh)
-        logits = torch.matmul(qh, keys.transpose(-1, -2)).float()  # (H, Q, 1, k)
-        w = masked_softmax(logits, nbr_valid[None, :, None, :], dim=-1)  # (H, Q, 1, k)
-        out = torch.matmul(w.to(vals.dtype), vals)  # (H, Q, 1, dh)
-        return self.out_proj(out.transpose(0, 1).reshape(q_len, c))  # (Q, C)
-
-    def _gather_heads(self, table: torch.Tensor, nbr_idx: torch.Tensor) -> torch.Tensor:
-        """table [R, C], nbr_idx [Q, k] -> [H, Q, k, C / H] (one Gather on axis 1)."""
-        r, c = table.shape
-        heads = table.reshape(r, self.heads, c // self.heads).transpose(0, 1)  # (H, R, dh)
-        flat = torch.index_select(heads, 1, nbr_idx.reshape(-1))  # (H, Q*k, dh)
-        return flat.reshape(self.heads, *nbr_idx.shape, c // self.heads)  # (H, Q, k, dh)
+        """q [Q, C] (scaled), keys/vals [R, C] projected; the attention over each query's neighbours
+        (`sparc.ops.neighbour_attention`), then the output projection."""
+        return self.out_proj(neighbour_attention(q, keys, vals, nbr_idx, nbr_valid, self.heads))  # (Q, C)

@@ -6,6 +6,8 @@
 - `grouped_bag_sum`: per-group weighted sums of gathered rows.
 - `bilinear_bag_sum`: per-group weighted sums of bilinear samples of one feature level (perspective
   aggregation's sampling; its reference is corner rows into `grouped_bag_sum`).
+- `neighbour_attention`: multi-head attention of each query over its k neighbours' rows of a key and a
+  value table (the decoder's local self-attention).
 - `gather_rows`: Gather on flattened indices (never Expand + GatherElements); a plain helper.
 
 The three selections (knn, column_topk, topk_gather) go through `sparc.ops.topk.ordered_topk`: ties go to
@@ -26,5 +28,14 @@ column_topk = dispatching("column_topk")
 topk_gather = dispatching("topk_gather")
 grouped_bag_sum = dispatching("grouped_bag_sum")
 bilinear_bag_sum = dispatching("bilinear_bag_sum")
+neighbour_attention = dispatching("neighbour_attention")
 
-__all__ = ["knn", "column_topk", "topk_gather", "grouped_bag_sum", "bilinear_bag_sum", "gather_rows"]
+__all__ = [
+    "knn",
+    "column_topk",
+    "topk_gather",
+    "grouped_bag_sum",
+    "bilinear_bag_sum",
+    "neighbour_attention",
+    "gather_rows",
+]

@@ -1,7 +1,7 @@
 """The sparc ops as torch custom ops, and the switch that routes `sparc.ops.*` to them.
 
-By default `sparc.ops.knn` / `column_topk` / `topk_gather` / `grouped_bag_sum` / `bilinear_bag_sum` run
-their torch reference code. Inside
+By default `sparc.ops.knn` / `column_topk` / `topk_gather` / `grouped_bag_sum` / `bilinear_bag_sum` /
+`neighbour_attention` run their torch reference code. Inside
 `custom_ops_enabled()` they call `torch.ops.sparc.*` instead: opaque ops (with fake kernels for
 tracing) that `torch.export` keeps as single nodes, so the ONNX exporter can translate each into one
 node of the ONNX domain `sparc` (sparc.export.ops). Eager results are identical in both modes: the
@@ -22,6 +22,7 @@ from sparc.ops.bag_sum import grouped_bag_sum as _grouped_bag_sum_ref
 from sparc.ops.bilinear_bag_sum import bilinear_bag_sum as _bilinear_bag_sum_ref
 from sparc.ops.column_topk import column_topk as _column_topk_ref
 from sparc.ops.knn import knn as _knn_ref
+from sparc.ops.neighbour_attention import neighbour_attention as _neighbour_attention_ref
 from sparc.ops.topk_gather import topk_gather as _topk_gather_ref
 
 _STATE = threading.local()
@@ -34,8 +35,8 @@ def current_mode() -> str:
 
 @contextlib.contextmanager
 def custom_ops_enabled(enabled: bool = True) -> Iterator[None]:
-    """Routes sparc.ops.knn / column_topk / topk_gather / grouped_bag_sum / bilinear_bag_sum to
-    torch.ops.sparc.*."""
+    """Routes sparc.ops.knn / column_topk / topk_gather / grouped_bag_sum / bilinear_bag_sum /
+    neighbour_attention to torch.ops.sparc.*."""
     previous = current_mode()
     _STATE.mode = "custom" if enabled else "reference"
     try:
@@ -119,12 +120,30 @@ def _bilinear_bag_sum_fake(table, uv, view, weights, offset, height, width, cams
     return table.new_empty((weights.shape[0], table.shape[1]))
 
 
+@torch.library.custom_op("sparc::neighbour_attention", mutates_args=())
+def neighbour_attention_op(
+    q: torch.Tensor,
+    keys: torch.Tensor,
+    vals: torch.Tensor,
+    nbr_idx: torch.Tensor,
+    nbr_valid: torch.Tensor,
+    heads: int,
+) -> torch.Tensor:
+    return _neighbour_attention_ref(q, keys, vals, nbr_idx, nbr_valid, heads).clone()
+
+
+@neighbour_attention_op.register_fake
+def _neighbour_attention_fake(q, keys, vals, nbr_idx, nbr_valid, heads):
+    return vals.new_empty((q.shape[0], vals.shape[1]))
+
+
 _CUSTOM = {
     "knn": knn_op,
     "column_topk": column_topk_op,
     "topk_gather": topk_gather_op,
     "grouped_bag_sum": grouped_bag_sum_op,
     "bilinear_bag_sum": bilinear_bag_sum_op,
+    "neighbour_attention": neighbour_attention_op,
 }
 REFERENCES = {
     "knn": _knn_ref,
@@ -132,6 +151,7 @@ REFERENCES = {
     "topk_gather": _topk_gather_ref,
     "grouped_bag_sum": _grouped_bag_sum_ref,
     "bilinear_bag_sum": _bilinear_bag_sum_ref,
+    "neighbour_attention": _neighbour_attention_ref,
 }
 
 

@@ -116,7 +116,13 @@ def test_custom_ops_are_recorded_and_present(export):
     ops = {c["name"]: c["graphs"] for c in m.custom_ops}
     assert "fusion_decoder" in ops["TopKGather"] and "fusion_decoder" in ops["ColumnTopK"]
     decoder = onnx.load(str(m.graph_path("fusion_decoder", "fp32")))
-    assert set(xo.used_ops(decoder)) == {"KNN", "ColumnTopK", "TopKGather", "BilinearBagSum"}
+    assert set(xo.used_ops(decoder)) == {
+        "KNN",
+        "ColumnTopK",
+        "TopKGather",
+        "BilinearBagSum",
+        "NeighbourAttention",
+    }
 
 
 def _frame_feeds(cfg, graph, prec="fp32"):

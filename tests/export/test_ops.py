@@ -18,17 +18,36 @@ torch.set_num_threads(2)
 
 class AllOps(torch.nn.Module):
     """Every sparc op once, as the model uses them (kNN on points, SFF columns, decoding top-k,
-    perspective sampling: the second level of a 2-camera table, 3 x 4 maps after 2 rows of level 0)."""
+    perspective sampling: the second level of a 2-camera table, 3 x 4 maps after 2 rows of level 0;
+    4-head attention over the kNN neighbours' rows)."""
 
     def forward(
-        self, q, keys, valid, u, u_valid, centres, scores, table, rows_idx, bag_w, maps, uv, view, uv_w
+        self,
+        q,
+        keys,
+        valid,
+        u,
+        u_valid,
+        centres,
+        scores,
+        table,
+        rows_idx,
+        bag_w,
+        maps,
+        uv,
+        view,
+        uv_w,
+        att_q,
+        att_keys,
+        att_vals,
     ):
         idx, nbr_valid = sops.knn(q, keys, valid, 6)
         col_idx, col_valid = sops.column_topk(u, u_valid, centres, 4)
         top, top_idx, rows = sops.topk_gather(scores, table, 5, row_divisor=3)
         bags = sops.grouped_bag_sum(table, rows_idx, bag_w)
         sampled = sops.bilinear_bag_sum(maps, uv, view, uv_w, 2, 3, 4, 2)
-        return idx, nbr_valid, col_idx, col_valid, top, top_idx, rows, bags, sampled
+        attended = sops.neighbour_attention(att_q, att_keys, att_vals, idx, nbr_valid, 4)
+        return idx, nbr_valid, col_idx, col_valid, top, top_idx, rows, bags, sampled, attended
 
 
 SPEC = GraphSpec(
@@ -48,6 +67,9 @@ SPEC = GraphSpec(
         TensorSpec("uv", (6, 7, 2), "float32"),
         TensorSpec("view", (6, 7), "int64"),
         TensorSpec("uv_w", (6, 2, 7), "float32"),
+        TensorSpec("att_q", (20, 16), "float32"),
+        TensorSpec("att_keys", (40, 16), "float32"),
+        TensorSpec("att_vals", (40, 16), "float32"),
     ),
     outputs=(
         TensorSpec("idx", (20, 6), "int64"),
@@ -59,6 +81,7 @@ SPEC = GraphSpec(
         TensorSpec("rows", (5, 4), "float32"),
         TensorSpec("bags", (6, 4), "float32"),
         TensorSpec("sampled", (6, 4), "float32"),
+        TensorSpec("attended", (20, 16), "float32"),
     ),
 )
 
@@ -85,6 +108,9 @@ def _arrays(seed=0):
         "uv": rng.uniform(-0.2, 1.2, (6, 7, 2)).astype(np.float32),  # some corners off the map
         "view": rng.integers(0, 2, (6, 7)),
         "uv_w": rng.random((6, 2, 7)).astype(np.float32),
+        "att_q": rng.normal(size=(20, 16)).astype(np.float32),
+        "att_keys": rng.normal(size=(40, 16)).astype(np.float32),
+        "att_vals": rng.normal(size=(40, 16)).astype(np.float32),
     }
 
 
@@ -104,8 +130,8 @@ def _reference_outputs(arrays):
 
 def _assert_same_semantics(got, want):
     """Indices only where the reference says the slot is valid (invalid slots point anywhere)."""
-    idx, nv, cidx, cv, top, tidx, rows, bags, sampled = want
-    g_idx, g_nv, g_cidx, g_cv, g_top, g_tidx, g_rows, g_bags, g_sampled = got
+    idx, nv, cidx, cv, top, tidx, rows, bags, sampled, attended = want
+    g_idx, g_nv, g_cidx, g_cv, g_top, g_tidx, g_rows, g_bags, g_sampled, g_attended = got
     np.testing.assert_array_equal(g_nv, nv)
     np.testing.assert_array_equal(g_idx[nv], idx[nv])
     np.testing.assert_array_equal(g_cv, cv)
@@ -115,17 +141,26 @@ def _assert_same_semantics(got, want):
     np.testing.assert_allclose(g_rows, rows, rtol=0, atol=0)
     np.testing.assert_allclose(g_bags, bags, rtol=1e-5, atol=1e-5)  # sums in another order
     np.testing.assert_allclose(g_sampled, sampled, rtol=1e-5, atol=1e-5)  # GridSample vs corner rows
+    np.testing.assert_allclose(g_attended, attended, rtol=1e-5, atol=1e-5)
 
 
 def test_custom_mode_emits_one_sparc_node_per_op_with_a_local_function(custom_model):
     sparc_nodes = [n.op_type for n in custom_model.graph.node if n.domain == xo.DOMAIN]
-    assert sorted(sparc_nodes) == ["BilinearBagSum", "ColumnTopK", "GroupedBagSum", "KNN", "TopKGather"]
+    assert sorted(sparc_nodes) == [
+        "BilinearBagSum",
+        "ColumnTopK",
+        "GroupedBagSum",
+        "KNN",
+        "NeighbourAttention",
+        "TopKGather",
+    ]
     assert {(f.domain, f.name) for f in custom_model.functions} == {(xo.DOMAIN, n) for n in xo.OP_NAMES}
     attrs = {
         n.op_type: {a.name: a.i for a in n.attribute} for n in custom_model.graph.node if n.domain == "sparc"
     }
     assert attrs["KNN"] == {"k": 6} and attrs["TopKGather"] == {"k": 5, "row_divisor": 3}
     assert attrs["BilinearBagSum"] == {"offset": 2, "height": 3, "width": 4, "cams": 2}
+    assert attrs["NeighbourAttention"] == {"heads": 4}
 
 
 def test_custom_graph_runs_on_onnxruntime_without_a_kernel(custom_model):
@@ -214,14 +249,3 @@ def test_mode_switch_routes_to_torch_custom_ops_and_restores():
     assert any("sparc.knn" in str(n.target) for n in graph.graph.nodes)
     for x, y in zip(ref, eager):
         assert torch.equal(x, y)
-
-
-def test_the_one_node_bag_sum_model_gives_the_torch_reference():
-    rng = np.random.default_rng(0)
-    table = rng.normal(size=(9, 8)).astype(np.float32)  # 2 groups of 4 channels
-    idx, weights = rng.integers(0, 9, (3, 5)), rng.random((3, 2, 5)).astype(np.float32)
-    model = xo.grouped_bag_sum_model(rows=9, channels=8, bags=3, groups=2, samples=5)
-    got = _ort(model).run(None, {"table": table, "idx": idx, "weights": weights})[0]
-    with torch.no_grad():
-        want = sops.grouped_bag_sum(*(torch.from_numpy(a) for a in (table, idx, weights)))
-    np.testing.assert_allclose(got, want.numpy(), rtol=1e-5, atol=1e-6)

@@ -1,7 +1,8 @@
 """Native kernels for the `sparc` custom ops, and the automatic fallback when there are none.
 
 An export made with `--ops custom` holds nodes `sparc::KNN`, `sparc::ColumnTopK`,
-`sparc::TopKGather` and `sparc::BilinearBagSum` (`sparc::GroupedBagSum` in exports made before it).
+`sparc::TopKGather`, `sparc::BilinearBagSum` (`sparc::GroupedBagSum` in exports made before it) and
+`sparc::NeighbourAttention` (exports made before it hold its standard ops).
 Every such graph also carries, for each of them, a model-local ONNX function
 with the same domain and name whose body is the standard-ONNX decomposition. ONNX Runtime uses a
 registered kernel for a node when one exists and otherwise inlines the function (measured on
@@ -51,7 +52,7 @@ if TYPE_CHECKING:
     ModelSource = str | os.PathLike | bytes | onnx.ModelProto  # a graph file, its bytes or its proto
 
 CUSTOM_DOMAIN = "sparc"
-CUSTOM_OPS = ("KNN", "ColumnTopK", "TopKGather", "GroupedBagSum", "BilinearBagSum")
+CUSTOM_OPS = ("KNN", "ColumnTopK", "TopKGather", "GroupedBagSum", "BilinearBagSum", "NeighbourAttention")
 FALLBACK = "fallback (model-local function, standard ONNX)"
 
 

@@ -37,7 +37,7 @@ def import_openvino():
 
 
 # sparc ops the native extension library runs as OpenVINO operations (sparc.runtime.engine.backends.native)
-NATIVE_OPS = ("GroupedBagSum", "BilinearBagSum")
+NATIVE_OPS = ("GroupedBagSum", "BilinearBagSum", "NeighbourAttention")
 # sparc ops OpenVINO runs as its own operations without the library (frontend conversion extensions,
 # `add_sparc_ops`); the other sparc ops are inlined to their standard-op bodies.
 CONVERTED_OPS = ("GroupedBagSum",)

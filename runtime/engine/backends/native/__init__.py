@@ -1,7 +1,10 @@
 """Native kernels of the `sparc` ops for OpenVINO: a C++ extension library built on this machine.
 
-Two ops of perspective aggregation's sample-and-sum, each an OpenVINO operation whose bags are split
-over OpenVINO's threads: `sparc::BilinearBagSum` (bilinear_bag_sum.cpp), the four corners of each
+`sparc::NeighbourAttention` (neighbour_attention.cpp), the decoder's local self-attention: per query,
+every head's dot products with its valid neighbours' key rows (each row read once for all heads, where
+it lies), the masked softmax and the values' rows added with the weights, nothing gathered; the queries
+split over OpenVINO's threads. And two ops of perspective aggregation's sample-and-sum, each an OpenVINO
+operation whose bags are split over OpenVINO's threads: `sparc::BilinearBagSum` (bilinear_bag_sum.cpp), the four corners of each
 sample computed in the kernel and their rows read once where they lie, the group and corner weights
 applied in registers, samples and corners that weigh nothing never read; and `sparc::GroupedBagSum`
 (grouped_bag_sum.cpp), the same sum over given rows (exports made before BilinearBagSum). The ONNX
@@ -26,7 +29,7 @@ from sparc.runtime.errors import SparcRuntimeError
 
 MODE_ENV = "SPARC_NATIVE_KERNELS"
 MODES = ("build", "load", "off")
-OPS = ("GroupedBagSum", "BilinearBagSum")  # the sparc ops the library implements
+OPS = ("GroupedBagSum", "BilinearBagSum", "NeighbourAttention")  # the sparc ops the library implements
 _STATUS: dict[str, NativeStatus] = {}  # mode -> this process's answer
 
 

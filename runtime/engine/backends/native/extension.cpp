@@ -6,6 +6,7 @@
 
 #include "bilinear_bag_sum.hpp"
 #include "grouped_bag_sum.hpp"
+#include "neighbour_attention.hpp"
 
 OPENVINO_CREATE_EXTENSIONS(std::vector<ov::Extension::Ptr>({
     std::make_shared<ov::OpExtension<sparc::GroupedBagSum>>(),
@@ -15,4 +16,7 @@ OPENVINO_CREATE_EXTENSIONS(std::vector<ov::Extension::Ptr>({
         "BilinearBagSum", "sparc",
         std::map<std::string, std::string>{
             {"offset", "offset"}, {"height", "height"}, {"width", "width"}, {"cams", "cams"}}),
+    std::make_shared<ov::OpExtension<sparc::NeighbourAttention>>(),
+    std::make_shared<ov::frontend::onnx::OpExtension<sparc::NeighbourAttention>>(
+        "NeighbourAttention", "sparc", std::map<std::string, std::string>{{"heads", "heads"}}),
 }));

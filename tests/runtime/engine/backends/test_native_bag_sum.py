@@ -28,7 +28,7 @@ def library():
 def _graph(shape=(ROWS, CHANNELS, BAGS, GROUPS, SAMPLES), **options):
     """One sparc::GroupedBagSum node with its model-local function body (rows, channels, bags, groups,
     samples), as the export writes it."""
-    from sparc.export.ops import grouped_bag_sum_model
+    from sparc.export.op_models import grouped_bag_sum_model
 
     return grouped_bag_sum_model(*shape, **options)
 

@@ -28,7 +28,7 @@ def library():
 
 def _graph(cams=CAMS, height=HEIGHT, width=WIDTH, channels=CHANNELS, groups=GROUPS, offset=OFFSET):
     """One sparc::BilinearBagSum node with its model-local functions, as the export writes it."""
-    from sparc.export.ops import bilinear_bag_sum_model
+    from sparc.export.op_models import bilinear_bag_sum_model
 
     return bilinear_bag_sum_model(cams, height, width, channels, BAGS, groups, SAMPLES, offset=offset)
 
@@ -146,7 +146,7 @@ def _bilinear_inputs(decoder_path, check_path) -> list[tuple[dict[str, int], dic
 
 
 def test_kernel_equals_the_onnx_body_on_a_stored_frames_decoder_inputs(library, tiny_export):
-    from sparc.export.ops import bilinear_bag_sum_model
+    from sparc.export.op_models import bilinear_bag_sum_model
     from sparc.runtime.engine.manifest import Manifest
 
     manifest = Manifest.load(tiny_export)

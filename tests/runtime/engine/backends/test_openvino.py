@@ -262,7 +262,7 @@ def test_grouped_bag_sum_runs_as_an_openvino_operation_equal_to_its_onnx_body(tm
     import onnx
     import onnxruntime
 
-    from sparc.export.ops import grouped_bag_sum_model
+    from sparc.export.op_models import grouped_bag_sum_model
     from sparc.runtime.engine.backends.openvino_graph import compile_config, read_graph
 
     model = grouped_bag_sum_model(rows=40, channels=16, bags=6, groups=4, samples=10)

@@ -73,7 +73,7 @@ def _bilinear_bag_sum_file(path):
     """A one-node sparc::BilinearBagSum graph (2 views of 5 x 6 maps, 2 groups) and feeds for it."""
     import onnx
 
-    from sparc.export.ops import bilinear_bag_sum_model
+    from sparc.export.op_models import bilinear_bag_sum_model
 
     onnx.save(bilinear_bag_sum_model(2, 5, 6, 8, 30, 2, 7, offset=3), str(path))
     rng = np.random.default_rng(0)
