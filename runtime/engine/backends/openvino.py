@@ -187,12 +187,12 @@ class OpenVinoBackend(Backend):
         )
         self.radar_buckets = tuple(self.buckets)
         self.specs = {g: s.spec for g, s in self.graphs.items()}
-        self.native_ops = self._native_ops(manifest, getattr(core, "_sparc_ops", None))
+        self.native_ops = self._native_ops(manifest, getattr(core, "_sparc_ran", {}))
 
-    def _native_ops(self, manifest, ran: str | None) -> dict[str, str]:
-        """Which implementation ran each NATIVE_OPS op the export reaches (NATIVE_THROUGH: its own ops
-        or their OpenVINO bodies): `add_sparc_ops`'s answer where a graph holding it runs on OpenVINO,
-        else that it ran in ONNX Runtime (its function body)."""
+    def _native_ops(self, manifest, ran: dict[str, str]) -> dict[str, str]:
+        """Which implementation ran each NATIVE_OPS op the export reaches: `add_sparc_ops`'s answer for
+        the op (`ran`, per op) where a graph holding it runs on OpenVINO, else that it ran in ONNX
+        Runtime (its function body)."""
         out = {}
         for entry in manifest.custom_ops:
             native = NATIVE_THROUGH.get(entry["name"])
@@ -201,8 +201,8 @@ class OpenVinoBackend(Backend):
             on_ov = any(
                 self.plan.get(g, {}).get("runner") == OPENVINO for g in entry.get("graphs", GRAPH_NAMES)
             )
-            if on_ov and ran:
-                out[native] = ran
+            if on_ov and native in ran:
+                out[native] = ran[native]
             else:
                 out.setdefault(native, NOT_ON_OPENVINO)
         return out
@@ -271,7 +271,7 @@ class OpenVinoBackend(Backend):
             f"{g}={s['runner']}/{s['precision']}{failed if s['runner'] == 'ort' and 'check' in s else ''}"
             for g, s in self.plan.items()
         ]
-        ops = [  # native / EmbeddingBagPackedSum, for an op that ran in OpenVINO
+        ops = [  # native / EmbeddingBagPackedSum / standard-op, for an op that ran in OpenVINO
             f"{op}={ran.split(' ')[0]}" for op, ran in self.native_ops.items() if ran != NOT_ON_OPENVINO
         ]
         return " ".join(graphs + ops)

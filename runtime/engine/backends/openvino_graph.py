@@ -47,6 +47,12 @@ CONVERTED_OPS = ("GroupedBagSum",)
 BODY_FOR_OPENVINO = {"BilinearBagSum": "BilinearBagSumCorners"}
 # The op whose implementation each export op runs through on OpenVINO (reported by the backend)
 NATIVE_THROUGH = {op: op for op in NATIVE_OPS}
+# What runs each NATIVE_OPS op without the library (the report's word before the reason)
+FALLBACK_FORM = {
+    "GroupedBagSum": "EmbeddingBagPackedSum",
+    "BilinearBagSum": "EmbeddingBagPackedSum",  # its corner body into the GroupedBagSum conversion
+    "NeighbourAttention": "standard-op body",
+}
 
 
 def _grouped_bag_sum(context):
@@ -88,6 +94,10 @@ def add_sparc_ops(core, native: bool = True) -> str:
         core.add_extension(ConversionExtension("GroupedBagSum", "sparc", _grouped_bag_sum))
     core._sparc_kept = NATIVE_OPS if status.ok else CONVERTED_OPS
     core._sparc_ops_build = status.library.parent.name if status.ok else ""  # the build's cache key
+    core._sparc_ran = {  # per op, what runs it and why (the backend's report)
+        op: status.describe() if status.ok else f"{FALLBACK_FORM[op]} ({status.describe()})"
+        for op in NATIVE_OPS
+    }
     core._sparc_ops = status.describe() if status.ok else f"EmbeddingBagPackedSum ({status.describe()})"
     return core._sparc_ops
 

@@ -96,3 +96,41 @@ def test_openvino_runs_bilinear_bag_sum_as_corner_rows_into_the_bag_sum(tmp_path
     got = openvino.Core().compile_model(model, "CPU")(feeds)[0]
     want = create_session(str(tmp_path / "b.onnx")).run(None, feeds)[0]  # the GridSample body
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("native", [True, False], ids=["native", "standard-ops"])
+def test_openvino_runs_neighbour_attention_as_the_kernel_or_its_standard_ops(tmp_path, native):
+    import onnx
+
+    from sparc.export.op_models import neighbour_attention_model
+    from sparc.runtime.engine.backends.native import build
+    from sparc.runtime.engine.backends.openvino_graph import read_graph
+    from sparc.runtime.engine.backends.ort_sessions import create_session
+
+    if native and not build().ok:
+        pytest.skip(f"the native kernels cannot be built here: {build().reason}")
+    onnx.save(neighbour_attention_model(9, 14, 16, 5, 4), str(tmp_path / "a.onnx"))
+    rng = np.random.default_rng(0)
+    feeds = {
+        "q": rng.normal(size=(9, 16)).astype(np.float32),
+        "keys": rng.normal(size=(14, 16)).astype(np.float32),
+        "vals": rng.normal(size=(14, 16)).astype(np.float32),
+        "nbr_idx": rng.integers(0, 14, (9, 5)),
+        "nbr_valid": rng.random((9, 5)) < 0.7,
+    }
+    model = read_graph(openvino.Core(), tmp_path / "a.onnx", native=native)
+    assert ("NeighbourAttention" in {o.get_type_name() for o in model.get_ops()}) == native
+    # f32 hint: the CPU plugin's default on a CPU with native bf16 is bf16
+    got = openvino.Core().compile_model(model, "CPU", {"INFERENCE_PRECISION_HINT": "f32"})(feeds)[0]
+    want = create_session(str(tmp_path / "a.onnx")).run(None, feeds)[0]
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+
+
+def test_without_the_library_the_report_names_each_ops_fallback():
+    from sparc.runtime.engine.backends.openvino_graph import NATIVE_OPS, add_sparc_ops
+
+    core = openvino.Core()
+    add_sparc_ops(core, native=False)
+    assert set(core._sparc_ran) == set(NATIVE_OPS)
+    assert core._sparc_ran["BilinearBagSum"].startswith("EmbeddingBagPackedSum (fallback: ")
+    assert core._sparc_ran["NeighbourAttention"].startswith("standard-op body (fallback: ")
