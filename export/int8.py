@@ -1,7 +1,8 @@
 """INT8 graphs: static QDQ post-training quantisation, calibrated on recorded frames, by measurement.
 
 `quantize_graph` runs onnxruntime.quantization.quantize_static on a graph's standard-op form (sparc
-domain nodes inlined to their model-local function bodies first: the quantiser does not know them):
+domain nodes inlined to their model-local function bodies first, except KEPT_WHOLE, which the quantiser
+passes through and OpenVINO runs natively):
 QDQ format and SCHEME (per-channel symmetric INT8 weights, per-tensor asymmetric UINT8 activations:
 the x86 U8S8 path ORT's CPU provider and OpenVINO's low-precision transformations both run) on the
 nodes `qdq_nodes` selects, with activation ranges read from a calibration cache
@@ -41,10 +42,14 @@ from sparc.export.batchnorm import fold_batchnorm
 from sparc.export.calibration import CALIBRATION_METHODS, activation_ranges
 from sparc.export.fp16 import GROWTH_LIMIT, GROWTH_SLACK, NOISE_MARGIN, Case, Measurement
 from sparc.export.logs import quiet_logger
+from sparc.export.ops import COMPANIONS
 from sparc.export.precision import activation_matmuls, always_fp32, candidate_groups
 from sparc.export.prune import prune
 from sparc.spec import GRAPH_NAMES, GraphSpec
 
+# sparc ops kept as nodes (OpenVINO runs their native kernels): nothing in them is quantised, and the
+# quantiser passes a node it does not know through
+KEPT_WHOLE = ("BilinearBagSum", "NeighbourAttention")
 # Op-type groups tried in INT8, in this order; every other op type stays FP32 (QDQ only around these).
 OP_GROUPS = {
     "camera_backbone": (("conv", ("Conv",)), ("matmul", ("MatMul", "Gemm")), ("add", ("Add",))),
@@ -69,8 +74,10 @@ def measure(model: onnx.ModelProto, graph: str, spec: GraphSpec, cases: list[Cas
 
 
 def standard_form(model: onnx.ModelProto) -> onnx.ModelProto:
-    """The graph with sparc-domain nodes inlined to their standard-op bodies; every node named."""
-    out = onnx.inliner.inline_local_functions(model) if model.functions else model
+    """The graph with sparc nodes inlined to their bodies, but KEPT_WHOLE (and what their bodies call)."""
+    whole = set(KEPT_WHOLE) | {c for op in KEPT_WHOLE for c in COMPANIONS.get(op, ())}
+    inline = [(f.domain, f.name) for f in model.functions if f.name not in whole]
+    out = onnx.inliner.inline_selected_functions(model, inline, exclude=False) if inline else model
     seen: set[str] = set()
     for i, node in enumerate(out.graph.node):
         if not node.name or node.name in seen:
