@@ -10,15 +10,19 @@ from sparc.ops import bilinear_bag_sum
 from sparc.runtime.engine.backends.native import build
 
 
-def test_the_bilinear_runner_gives_each_levels_reference_samples():
-    feeds = bench.bilinear_feeds()
-    got = bench.bilinear_runner(threads=2)(feeds)  # one output list per level
+def _assert_each_levels_reference(got, feeds):
+    """`got`: one output list per level, as the runners return them."""
     t = {k: torch.from_numpy(v) for k, v in feeds.items()}
     first = 0
     for (h, w), out in zip(bench.LEVELS, got):
         want = bilinear_bag_sum(t["table"], t["uv"], t["view"], t["weights"], first, h, w, bench.CAMS)
         np.testing.assert_allclose(out[0], want.numpy(), rtol=1e-4, atol=1e-4)
         first += bench.CAMS * h * w
+
+
+def test_the_bilinear_runner_gives_each_levels_reference_samples():
+    feeds = bench.bilinear_feeds()
+    _assert_each_levels_reference(bench.bilinear_runner(threads=2)(feeds), feeds)
 
 
 @pytest.mark.parametrize("native", [True, False], ids=["native", "corners"])
@@ -27,10 +31,4 @@ def test_the_openvino_bilinear_runner_gives_each_levels_reference_samples(native
     if native and not build().ok:
         pytest.skip(f"the native kernels cannot be built here: {build().reason}")
     feeds = bench.bilinear_feeds()
-    got = bench.openvino_bilinear_runner(2, native)(feeds)
-    t = {k: torch.from_numpy(v) for k, v in feeds.items()}
-    first = 0
-    for (h, w), out in zip(bench.LEVELS, got):
-        want = bilinear_bag_sum(t["table"], t["uv"], t["view"], t["weights"], first, h, w, bench.CAMS)
-        np.testing.assert_allclose(out[0], want.numpy(), rtol=1e-4, atol=1e-4)
-        first += bench.CAMS * h * w
+    _assert_each_levels_reference(bench.openvino_bilinear_runner(2, native)(feeds), feeds)

@@ -8,21 +8,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sparc.runtime.engine.backends.native import build
+from tests.runtime.engine.backends.native_cases import run_body
 
 openvino = pytest.importorskip("openvino", reason="the openvino extra is not installed")
 onnxruntime = pytest.importorskip("onnxruntime")
 
 ROWS, CHANNELS, BAGS, GROUPS, SAMPLES = 40, 64, 7, 4, 12  # D = 16: a specialised width
-
-
-@pytest.fixture(scope="module")
-def library():
-    """The extension library of this machine (built once into the per-user cache, then reused)."""
-    status = build()
-    if not status.ok:
-        pytest.skip(f"the native kernels cannot be built here: {status.reason}")
-    return status.library
 
 
 def _graph(shape=(ROWS, CHANNELS, BAGS, GROUPS, SAMPLES), **options):
@@ -33,18 +24,13 @@ def _graph(shape=(ROWS, CHANNELS, BAGS, GROUPS, SAMPLES), **options):
     return grouped_bag_sum_model(*shape, **options)
 
 
-def _native(library, model):
+def _native(native_library, model):
     """The model compiled by OpenVINO with the extension: the node is the library's operation."""
     core = openvino.Core()
-    core.add_extension(str(library))
+    core.add_extension(str(native_library))
     ov_model = core.read_model(model.SerializeToString())
     assert "GroupedBagSum" in {op.get_type_name() for op in ov_model.get_ops()}
     return core.compile_model(ov_model, "CPU", {"INFERENCE_NUM_THREADS": 2})
-
-
-def _body(model, feeds):
-    session = onnxruntime.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
-    return session.run(None, feeds)[0]
 
 
 def _feeds(rng, rows=ROWS, channels=CHANNELS, bags=BAGS, groups=GROUPS, samples=SAMPLES):
@@ -58,42 +44,44 @@ def _feeds(rng, rows=ROWS, channels=CHANNELS, bags=BAGS, groups=GROUPS, samples=
     }
 
 
-def test_kernel_equals_the_onnx_body_on_random_inputs_with_zero_weights_and_empty_bags(library):
+def test_kernel_equals_the_onnx_body_on_random_inputs_with_zero_weights_and_empty_bags(native_library):
     model, feeds = _graph(), _feeds(np.random.default_rng(0))
-    got = _native(library, model)(feeds)[0]
-    np.testing.assert_allclose(got, _body(model, feeds), rtol=1e-5, atol=1e-5)
+    got = _native(native_library, model)(feeds)[0]
+    np.testing.assert_allclose(got, run_body(model, feeds), rtol=1e-5, atol=1e-5)
     assert not got[0].any()  # the empty bag sums to zero
 
 
-def test_kernel_equals_the_onnx_body_for_any_group_width(library):
+def test_kernel_equals_the_onnx_body_for_any_group_width(native_library):
     shape = (ROWS, 60, BAGS, 5, SAMPLES)  # D = 12: the generic width
     model, feeds = _graph(shape), _feeds(np.random.default_rng(1), channels=60, groups=5)
-    np.testing.assert_allclose(_native(library, model)(feeds)[0], _body(model, feeds), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(
+        _native(native_library, model)(feeds)[0], run_body(model, feeds), rtol=1e-5, atol=1e-5
+    )
 
 
-def test_int32_indices_give_the_int64_result(library):
+def test_int32_indices_give_the_int64_result(native_library):
     from onnx import TensorProto
 
     model, feeds = _graph(), _feeds(np.random.default_rng(4))
-    want = _native(library, model)(feeds)[0]
-    got = _native(library, _graph(idx_type=TensorProto.INT32))(
+    want = _native(native_library, model)(feeds)[0]
+    got = _native(native_library, _graph(idx_type=TensorProto.INT32))(
         {**feeds, "idx": feeds["idx"].astype(np.int32)}
     )[0]
     np.testing.assert_array_equal(got, want)
 
 
-def test_a_zero_weight_samples_row_is_never_read(library):
+def test_a_zero_weight_samples_row_is_never_read(native_library):
     feeds = _feeds(np.random.default_rng(2))
     feeds["table"][3] = np.nan  # a row only zero-weight samples point at
     feeds["weights"][feeds["idx"][:, None, :].repeat(GROUPS, 1) == 3] = 0.0
-    assert np.isfinite(_native(library, _graph())(feeds)[0]).all()
+    assert np.isfinite(_native(native_library, _graph())(feeds)[0]).all()
 
 
-def test_an_index_outside_the_table_raises_naming_it(library):
+def test_an_index_outside_the_table_raises_naming_it(native_library):
     feeds = _feeds(np.random.default_rng(3))
     feeds["idx"][2, 5] = ROWS
     with pytest.raises(RuntimeError, match=r"idx\[2, 5\] = 40 is outside the table's 40 rows"):
-        _native(library, _graph())(feeds)
+        _native(native_library, _graph())(feeds)
 
 
 def _bag_sum_inputs(decoder_path, check_path) -> list[dict[str, np.ndarray]]:
@@ -125,7 +113,7 @@ def _bag_sum_inputs(decoder_path, check_path) -> list[dict[str, np.ndarray]]:
     ]
 
 
-def test_kernel_equals_the_onnx_body_on_a_stored_frames_decoder_inputs(library, tiny_export):
+def test_kernel_equals_the_onnx_body_on_a_stored_frames_decoder_inputs(native_library, tiny_export):
     from sparc.runtime.engine.manifest import Manifest
 
     manifest = Manifest.load(tiny_export)
@@ -138,5 +126,5 @@ def test_kernel_equals_the_onnx_body_on_a_stored_frames_decoder_inputs(library, 
         b, g, s = feeds["weights"].shape
         model = _graph((r, c, b, g, s))
         np.testing.assert_allclose(
-            _native(library, model)(feeds)[0], _body(model, feeds), rtol=1e-4, atol=1e-5
+            _native(native_library, model)(feeds)[0], run_body(model, feeds), rtol=1e-4, atol=1e-5
         )

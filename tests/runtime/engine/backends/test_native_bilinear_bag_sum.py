@@ -9,21 +9,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sparc.runtime.engine.backends.native import build
+from tests.runtime.engine.backends.native_cases import node_inputs, run_body
 
 openvino = pytest.importorskip("openvino", reason="the openvino extra is not installed")
 onnxruntime = pytest.importorskip("onnxruntime")
 
 CAMS, HEIGHT, WIDTH, CHANNELS, BAGS, GROUPS, SAMPLES, OFFSET = 3, 5, 7, 64, 9, 4, 11, 13  # D = 16
-
-
-@pytest.fixture(scope="module")
-def library():
-    """The extension library of this machine (built once into the per-user cache, then reused)."""
-    status = build()
-    if not status.ok:
-        pytest.skip(f"the native kernels cannot be built here: {status.reason}")
-    return status.library
 
 
 def _graph(cams=CAMS, height=HEIGHT, width=WIDTH, channels=CHANNELS, groups=GROUPS, offset=OFFSET):
@@ -33,7 +24,7 @@ def _graph(cams=CAMS, height=HEIGHT, width=WIDTH, channels=CHANNELS, groups=GROU
     return bilinear_bag_sum_model(cams, height, width, channels, BAGS, groups, SAMPLES, offset=offset)
 
 
-def _compiled(library, model, corners: bool = False):
+def _compiled(native_library, model, corners: bool = False):
     """The model compiled by OpenVINO with the extension: the node is the library's BilinearBagSum, or
     (`corners`) its corner rows into the library's GroupedBagSum, as OpenVINO ran it before."""
     import onnx
@@ -42,7 +33,7 @@ def _compiled(library, model, corners: bool = False):
     from sparc.runtime.engine.backends.openvino_graph import use_openvino_bodies
 
     core = openvino.Core()
-    core.add_extension(str(library))
+    core.add_extension(str(native_library))
     if corners:
         use_openvino_bodies(model, "test")
         model = onnx.inliner.inline_selected_functions(
@@ -52,11 +43,6 @@ def _compiled(library, model, corners: bool = False):
     want = "GroupedBagSum" if corners else "BilinearBagSum"
     assert want in {op.get_type_name() for op in ov_model.get_ops()}
     return core.compile_model(ov_model, "CPU", {"INFERENCE_NUM_THREADS": 2})
-
-
-def _body(model, feeds):
-    session = onnxruntime.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
-    return session.run(None, feeds)[0]
 
 
 def _feeds(rng, cams=CAMS, height=HEIGHT, width=WIDTH, channels=CHANNELS, groups=GROUPS, offset=OFFSET):
@@ -74,92 +60,74 @@ def _feeds(rng, cams=CAMS, height=HEIGHT, width=WIDTH, channels=CHANNELS, groups
     }
 
 
-def test_kernel_equals_the_onnx_body_on_random_inputs(library):
+def test_kernel_equals_the_onnx_body_on_random_inputs(native_library):
     model, feeds = _graph(), _feeds(np.random.default_rng(0))
-    got = _compiled(library, model)(feeds)[0]
-    np.testing.assert_allclose(got, _body(model, feeds), rtol=1e-5, atol=1e-5)
+    got = _compiled(native_library, model)(feeds)[0]
+    np.testing.assert_allclose(got, run_body(model, feeds), rtol=1e-5, atol=1e-5)
     assert not got[0].any()  # the empty bag sums to zero
 
 
-def test_kernel_equals_the_onnx_body_for_any_group_width(library):
+def test_kernel_equals_the_onnx_body_for_any_group_width(native_library):
     model = _graph(channels=60, groups=5)  # D = 12: the generic width
     feeds = _feeds(np.random.default_rng(1), channels=60, groups=5)
-    np.testing.assert_allclose(_compiled(library, model)(feeds)[0], _body(model, feeds), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(
+        _compiled(native_library, model)(feeds)[0], run_body(model, feeds), rtol=1e-5, atol=1e-5
+    )
 
 
-def test_kernel_equals_the_corner_rows_into_the_bag_sum_to_rounding(library):
+def test_kernel_equals_the_corner_rows_into_the_bag_sum_to_rounding(native_library):
     model, feeds = _graph(), _feeds(np.random.default_rng(2))
-    want = _compiled(library, _graph(), corners=True)(feeds)[0]  # how OpenVINO ran it before the kernel
-    np.testing.assert_allclose(_compiled(library, model)(feeds)[0], want, rtol=1e-6, atol=2e-7)
+    want = _compiled(native_library, _graph(), corners=True)(feeds)[
+        0
+    ]  # how OpenVINO ran it before the kernel
+    np.testing.assert_allclose(_compiled(native_library, model)(feeds)[0], want, rtol=1e-6, atol=2e-7)
 
 
-def test_int32_views_give_the_int64_result(library):
+def test_int32_views_give_the_int64_result(native_library):
     from onnx import TensorProto
 
     model, feeds = _graph(), _feeds(np.random.default_rng(3))
-    want = _compiled(library, model)(feeds)[0]
+    want = _compiled(native_library, model)(feeds)[0]
     narrow = _graph()
     narrow.graph.input[2].type.tensor_type.elem_type = TensorProto.INT32
-    got = _compiled(library, narrow)({**feeds, "view": feeds["view"].astype(np.int32)})[0]
+    got = _compiled(native_library, narrow)({**feeds, "view": feeds["view"].astype(np.int32)})[0]
     np.testing.assert_array_equal(got, want)
 
 
-def test_a_row_no_sample_weighs_is_never_read(library):
+def test_a_row_no_sample_weighs_is_never_read(native_library):
     feeds = _feeds(np.random.default_rng(4))
     feeds["table"][:OFFSET] = np.nan  # the rows before the level
     feeds["table"][OFFSET : OFFSET + HEIGHT * WIDTH] = np.nan  # view 0's map ...
     feeds["weights"][np.broadcast_to((feeds["view"] == 0)[:, None], feeds["weights"].shape)] = 0.0
-    assert np.isfinite(_compiled(library, _graph())(feeds)[0]).all()  # ... only zero weights point at
+    assert np.isfinite(_compiled(native_library, _graph())(feeds)[0]).all()  # ... only zero weights point at
 
 
-def test_a_view_outside_the_level_raises_naming_it(library):
+def test_a_view_outside_the_level_raises_naming_it(native_library):
     feeds = _feeds(np.random.default_rng(5))
     feeds["view"][2, 5] = CAMS
     with pytest.raises(RuntimeError, match=r"view\[2, 5\] = 3 is outside the level's 3 views"):
-        _compiled(library, _graph())(feeds)
+        _compiled(native_library, _graph())(feeds)
 
 
-def _bilinear_inputs(decoder_path, check_path) -> list[tuple[dict[str, int], dict[str, np.ndarray]]]:
-    """Every BilinearBagSum node's attributes and inputs in the decoder on the stored check frame (ONNX
-    Runtime)."""
+def test_kernel_equals_the_onnx_body_on_a_stored_frames_decoder_inputs(native_library, tiny_export):
     import onnx
-    from onnx import TensorProto, helper
+    from onnx import TensorProto
 
-    model = onnx.load(str(decoder_path))
-    nodes = [n for n in model.graph.node if n.op_type == "BilinearBagSum"]
-    types = (TensorProto.FLOAT, TensorProto.FLOAT, TensorProto.INT64, TensorProto.FLOAT)
-    for n in nodes:
-        model.graph.output.extend(helper.make_tensor_value_info(i, t, None) for i, t in zip(n.input, types))
-    frame = np.load(check_path)
-    feeds = {k[3:]: frame[k] for k in frame.files if k.startswith("in.")}
-    session = onnxruntime.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
-    values = dict(zip([o.name for o in session.get_outputs()], session.run(None, feeds)))
-    names = ("table", "uv", "view", "weights")
-    # ORT's int64 arrays are numpy longlong, which OpenVINO's feeds do not take: np.int64 (long)
-    return [
-        (
-            {a.name: a.i for a in n.attribute},
-            {k: values[i].astype(np.int64) if k == "view" else values[i] for k, i in zip(names, n.input)},
-        )
-        for n in nodes
-    ]
-
-
-def test_kernel_equals_the_onnx_body_on_a_stored_frames_decoder_inputs(library, tiny_export):
     from sparc.export.op_models import bilinear_bag_sum_model
     from sparc.runtime.engine.manifest import Manifest
 
     manifest = Manifest.load(tiny_export)
-    nodes = _bilinear_inputs(
-        manifest.graph_path("fusion_decoder", "fp32"), manifest.check_data("fusion_decoder")[0]
-    )
+    types = (TensorProto.FLOAT, TensorProto.FLOAT, TensorProto.INT64, TensorProto.FLOAT)
+    decoder = onnx.load(str(manifest.graph_path("fusion_decoder", "fp32")))
+    nodes = node_inputs(decoder, manifest.check_data("fusion_decoder")[0], "BilinearBagSum", types)
     assert nodes, "the decoder has no BilinearBagSum node: export with --ops custom"
-    for attrs, feeds in nodes:
+    for attrs, values in nodes:
+        feeds = dict(zip(("table", "uv", "view", "weights"), values))
         b, g, s = feeds["weights"].shape
         model = bilinear_bag_sum_model(
             attrs["cams"], attrs["height"], attrs["width"], feeds["table"].shape[1], b, g, s, attrs["offset"]
         )
         model.graph.input[0].type.tensor_type.shape.dim[0].dim_value = feeds["table"].shape[0]
         np.testing.assert_allclose(
-            _compiled(library, model)(feeds)[0], _body(model, feeds), rtol=1e-4, atol=1e-5
+            _compiled(native_library, model)(feeds)[0], run_body(model, feeds), rtol=1e-4, atol=1e-5
         )

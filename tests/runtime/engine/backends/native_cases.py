@@ -1,0 +1,34 @@
+"""Helpers of the native kernels' tests: a one-node model run through its ONNX body, and the inputs a
+stored frame gives every node of one op in an exported graph."""
+
+
+def run_body(model, feeds):
+    """A one-node model's output on ONNX Runtime, i.e. through the op's ONNX function body."""
+    import onnxruntime
+
+    session = onnxruntime.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
+    return session.run(None, feeds)[0]
+
+
+def node_inputs(model, check_path, op_type: str, types: tuple[int, ...]):
+    """[(attributes, feeds)] of every `op_type` node of `model` (an onnx.ModelProto) on the stored check
+    frame, computed by ONNX Runtime; `types`: the element types of the node's inputs, in order."""
+    import numpy as np
+    import onnxruntime
+    from onnx import TensorProto, helper
+
+    nodes = [n for n in model.graph.node if n.op_type == op_type]
+    have = {o.name for o in model.graph.output}
+    for n in nodes:
+        model.graph.output.extend(
+            helper.make_tensor_value_info(i, t, None) for i, t in zip(n.input, types) if i not in have
+        )
+        have |= set(n.input)
+    frame = np.load(check_path)
+    feeds = {k[3:]: frame[k] for k in frame.files if k.startswith("in.")}
+    session = onnxruntime.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
+    values = dict(zip([o.name for o in session.get_outputs()], session.run(None, feeds)))
+    # ORT's int64 arrays are numpy longlong, which OpenVINO's feeds do not take: np.int64 (long)
+    ints = {i for n in nodes for i, t in zip(n.input, types) if t == TensorProto.INT64}
+    fix = {k: v.astype(np.int64) if k in ints else v for k, v in values.items()}
+    return [({a.name: a.i for a in n.attribute}, [fix[i] for i in n.input]) for n in nodes]
