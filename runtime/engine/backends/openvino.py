@@ -64,7 +64,7 @@ from sparc.runtime.engine.backends.choice import (
 from sparc.runtime.engine.backends.custom_ops import manifest_ops
 from sparc.runtime.engine.backends.openvino_check import Verdict, VerdictCache, cpu_id, run_check
 from sparc.runtime.engine.backends.openvino_graph import (
-    NATIVE_THROUGH,
+    NATIVE_OPS,
     OV_PRECISIONS,
     OvGraph,
     compile_graph,
@@ -195,8 +195,8 @@ class OpenVinoBackend(Backend):
         Runtime (its function body)."""
         out = {}
         for entry in manifest.custom_ops:
-            native = NATIVE_THROUGH.get(entry["name"])
-            if native is None or entry["name"] not in manifest_ops(manifest):
+            native = entry["name"]
+            if native not in NATIVE_OPS or native not in manifest_ops(manifest):
                 continue
             on_ov = any(
                 self.plan.get(g, {}).get("runner") == OPENVINO for g in entry.get("graphs", GRAPH_NAMES)

@@ -45,8 +45,6 @@ CONVERTED_OPS = ("GroupedBagSum",)
 # BilinearBagSum as its corner rows into GroupedBagSum (the bag-sum kernel: 10 ms a decoder layer on tiny
 # where the GridSample body takes ~40).
 BODY_FOR_OPENVINO = {"BilinearBagSum": "BilinearBagSumCorners"}
-# The op whose implementation each export op runs through on OpenVINO (reported by the backend)
-NATIVE_THROUGH = {op: op for op in NATIVE_OPS}
 # What runs each NATIVE_OPS op without the library (the report's word before the reason)
 FALLBACK_FORM = {
     "GroupedBagSum": "EmbeddingBagPackedSum",
