@@ -9,7 +9,7 @@ from pathlib import Path
 from sparc.benchmarks import flops, matrix, prepare, scaling
 from sparc.benchmarks.errors import BenchError
 from sparc.config import PRESETS
-from sparc.spec import GRAPH_NAMES, PRECISIONS
+from sparc.spec import BUCKET_GRAPHS, GRAPH_NAMES, PRECISIONS
 
 
 def given_exports(items: list[str]) -> dict[str, prepare.ExportInfo]:
@@ -95,21 +95,32 @@ def prepare_exports(
     return out
 
 
-def graph_costs(cache: Path, export: prepare.ExportInfo) -> dict[str, dict[str, dict]]:
-    """{precision: {graph: {"flops", "bytes_moved"}}} counted from the export's graphs (cached by hash)."""
-    from sparc.runtime.engine.manifest import Manifest, file_sha256
+def graph_costs(cache: Path, export: prepare.ExportInfo) -> dict[str, dict[int, dict[str, dict]]]:
+    """{precision: {radar slots: {graph: {"flops", "bytes_moved", ...}}}} counted from the export's graphs
+    (cached by hash): the full-size graphs at max_radar_points, and each radar bucket's graphs at its
+    slot count (the camera backbone, which does not depend on the radar, as at full size)."""
+    from sparc.runtime.engine.manifest import Manifest
 
     m = Manifest.load(export.export_dir)
     store = cache / "flops.json"
     known = json.loads(store.read_text()) if store.is_file() else {}
-    out: dict[str, dict[str, dict]] = {}
+    full = int(m.config.max_radar_points)
+    out: dict[str, dict[int, dict[str, dict]]] = {}
     for prec in export.precisions:
-        out[prec] = {}
-        for g in GRAPH_NAMES:
-            path = m.graph_path(g, prec)
-            key = file_sha256(path)
-            if "weight_gemm_flops" not in known.get(key, {}):  # new, or counted before that field
-                known[key] = scaling.cost_dict(flops.count(str(path)))
-            out[prec][g] = known[key]
+        at_full = {g: _cost(known, m.graph_path(g, prec)) for g in GRAPH_NAMES}
+        out[prec] = {full: at_full}
+        for slots in m.radar_buckets(prec):
+            bucket = {g: _cost(known, m.graph_path(g, prec, slots)) for g in BUCKET_GRAPHS}
+            out[prec][slots] = {**at_full, **bucket}
     store.write_text(json.dumps(known, indent=1))
     return out
+
+
+def _cost(known: dict, path: Path) -> dict:
+    """The graph's cost from `known` (keyed by file hash), counted and added there when new."""
+    from sparc.runtime.engine.manifest import file_sha256
+
+    key = file_sha256(path)
+    if "weight_gemm_flops" not in known.get(key, {}):  # new, or counted before that field
+        known[key] = scaling.cost_dict(flops.count(str(path)))
+    return known[key]

@@ -17,6 +17,7 @@ from sparc.benchmarks.matrix import TORCH_BACKENDS
 from sparc.benchmarks.ratios import find_row, ratios
 from sparc.benchmarks.schema import SCHEMA_ID, check_schema
 from sparc.benchmarks.stats import GRAPH_STAGES
+from sparc.spec import BUCKET_GRAPHS
 
 # The results document's schema id, checker and ratios are importable from the report module too.
 __all__ = ["SCHEMA_ID", "check_schema", "ladder_table", "markdown", "ratios"]
@@ -171,15 +172,16 @@ def stage_table(rows: list[dict]) -> list[str]:
 
 def limit_table(rows: list[dict]) -> list[str]:
     lines = [
-        "| configuration | graph | GFLOP | MB moved (unfused) | MB min | p50 ms | achieved GFLOP/s | "
-        "peak GFLOP/s | % of peak | compute floor ms | memory floor ms | floor ms | x floor | "
-        "unfused traffic ms |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| configuration | graph | radar slots: frames | GFLOP | MB moved (unfused) | MB min | p50 ms | "
+        "achieved GFLOP/s | peak GFLOP/s | % of peak | compute floor ms | memory floor ms | floor ms | "
+        "x floor | unfused traffic ms |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
+        slots = ", ".join(f"{n}: {k}" for n, k in r.get("radar_slots", {}).items()) or "full size"
         for g, lim in r["limit"].items():
             lines.append(
-                f"| {r['label']} | {g} | {_f(lim['flops'] / 1e9, 1)} | {_f(lim['bytes_moved'] / 1e6)} | "
+                f"| {r['label']} | {g} | {slots if g in BUCKET_GRAPHS else '-'} | {_f(lim['flops'] / 1e9, 1)} | {_f(lim['bytes_moved'] / 1e6)} | "
                 f"{_f(lim['bytes_min'] / 1e6)} | {_f(r['stages'][g]['p50'])} | "
                 f"{_f(lim['achieved_gflops'], 1)} | {_f(lim['peak_gflops'], 0)} | "
                 f"{_f(100 * lim['fraction_of_peak'], 1)} | {_f(lim['compute_floor_ms'], 1)} | "
@@ -347,7 +349,8 @@ def markdown(doc: dict) -> str:
         "## The limit: FLOPs, bytes and fraction of peak",
         "",
         "FLOPs and bytes moved (unfused upper bound) are counted from the ONNX graphs (a multiply-add is 2 "
-        "FLOPs); achieved GFLOP/s = FLOPs / p50; the peak is the best matrix multiply of the same engine and "
+        "FLOPs), the radar encoder's and decoder's at the radar slots each measured frame ran at (its radar "
+        "bucket; averaged over the frames; radar slots: frames per slot count); achieved GFLOP/s = FLOPs / p50; the peak is the best matrix multiply of the same engine and "
         "precision on this machine, mixed with its 3x3 Conv's rate for the graph's Conv FLOPs (FLOPs over "
         "the time each part takes at its own peak). Floor = max(compute floor: FLOPs / peak, memory floor: MB min / the "
         "triad bandwidth), where MB min is the graph's inputs, outputs and weights once (no implementation "

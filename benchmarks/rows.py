@@ -3,6 +3,8 @@ that engine and precision, and the limit (achieved FLOP/s against that peak)."""
 
 from __future__ import annotations
 
+from collections import Counter
+
 from sparc.benchmarks import ladder, matrix, prepare
 from sparc.benchmarks.peak import TORCH_DTYPES, effective_peak
 from sparc.benchmarks.stats import aggregate, limit
@@ -67,15 +69,33 @@ def graph_peaks(
     return out
 
 
-def graph_costs_of(ran_as: dict[str, str], costs: dict) -> dict[str, dict]:
-    """{graph: FLOPs/bytes} of the exported graph each graph ran (OpenVINO bf16 and torch: the fp32 graph)."""
+def graph_costs_of(ran_as: dict[str, str], costs: dict, slots: dict[int, int]) -> dict[str, dict]:
+    """{graph: FLOPs/bytes} of the exported graphs each graph ran (OpenVINO bf16 and torch: the fp32
+    graphs), averaged over the measured frames at the radar slot counts they ran at (`slots`: {slot
+    count: frames}; a frame in a radar bucket does the bucket's work, not the full size's)."""
     out = {}
     for g, how in ran_as.items():
         prec = how.partition("/")[2]
         src = prec if prec in costs and not how.startswith("torch") else "fp32"
-        if g in costs.get(src, {}):
-            out[g] = costs[src][g]
+        by_slots = costs.get(src, {})
+        weights = {n: k for n, k in slots.items() if g in by_slots.get(n, {})}
+        if not weights:  # frames not recorded (an older worker): the full-size graph
+            full = max(by_slots, default=None)
+            weights = {full: 1} if full is not None and g in by_slots[full] else {}
+        if weights:
+            out[g] = _frame_mean([by_slots[n][g] for n in weights], list(weights.values()))
     return out
+
+
+def _frame_mean(cost_dicts: list[dict], frames: list[int]) -> dict:
+    """The frame-weighted mean of cost dicts (their numeric fields, rounded to integers)."""
+    total = sum(frames)
+    return {k: round(sum(c[k] * n for c, n in zip(cost_dicts, frames)) / total) for k in cost_dicts[0]}
+
+
+def radar_slots(repeats: list[dict]) -> dict[int, int]:
+    """{radar slot count: measured frames} over the repeats (the bucket each frame's graphs ran at)."""
+    return dict(sorted(Counter(s for r in repeats for s in r.get("radar_slots", ())).items()))
 
 
 def _validation(c: matrix.BenchConfig, v: ladder.Verdict, ran: dict[str, str], export) -> dict:
@@ -92,7 +112,9 @@ def make_row(
     c: matrix.BenchConfig = res["config"]
     agg = aggregate(res["repeats"])
     ran = ladder.ran_as(res["setup"]["describe"])
-    gpeaks = graph_peaks(c, ran, peaks, graph_costs_of(ran, costs))
+    slots = radar_slots(res["repeats"])
+    ran_costs = graph_costs_of(ran, costs, slots)
+    gpeaks = graph_peaks(c, ran, peaks, ran_costs)
     known = [p for p in gpeaks.values() if p]
     frames_run = sum(r["frames_run"] for r in res["repeats"])
     return {
@@ -114,7 +136,8 @@ def make_row(
         "frame_issues": sorted({x for r in res["repeats"] for x in r["reasons"]})[:5],
         "peak_gflops": max(known) if known else float("nan"),
         **agg,
-        "limit": limit(agg["stages"], graph_costs_of(ran, costs), gpeaks),
+        "radar_slots": {str(n): k for n, k in slots.items()},
+        "limit": limit(agg["stages"], ran_costs, gpeaks),
         **(
             {"cuda_peak_mb": max(r.get("cuda_peak_mb", 0) for r in res["repeats"])}
             if c.device == "cuda"

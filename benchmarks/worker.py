@@ -159,8 +159,10 @@ class Worker:
         order = [f for f in timings.done if f in rows]
         measured = order[warmup:]
         ms = [{k: v * 1e3 for k, v in rows[f].items()} for f in measured]
+        slots = {s.index: s.inputs.get("radar", {}).get("radar_bucket") for s in det.statuses}
         return {
             "frames": ms,
+            "radar_slots": [slots[f] for f in measured if slots.get(f) is not None],
             "frames_run": len(order),
             "frames_ok": sum(d.status == Status.OK for d in results),
             "reasons": sorted({r for d in results for r in d.reasons})[:5],

@@ -106,6 +106,11 @@ def test_every_graph_and_frame_has_its_floor_and_x_floor(bench_run):
     assert "x floor" in (bench_run["out"] / "results.md").read_text()
 
 
+def test_every_measured_frame_records_the_radar_slots_its_graphs_ran_at(bench_run):
+    for r in _ok(bench_run)["rows"]:
+        assert sum(r["radar_slots"].values()) == r["frames_measured"], r["label"]
+
+
 def test_results_carry_the_cpu_class_of_the_flags(bench_run):
     from sparc.benchmarks.cpu_class import classify
 
