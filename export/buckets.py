@@ -2,7 +2,7 @@
 equal to the full-size graphs on the valid points (`sparc.export.buckets`, in the `export/` folder via
 setup.py's package-dir mapping).
 
-Sizes: `sparc.spec.default_radar_buckets` (256, 512, 1024 under nuScenes' 2048 slots; plus 2048 under
+Sizes: `sparc.spec.default_radar_buckets` (256, 512, 768, 1024, 1536 under nuScenes' 2048 slots; plus 2048 under
 TruckScenes' 4096) or `sparc-export --radar-buckets`. Each bucket is a pair of static graphs, written as
 PRECISION/p<slots>/<graph>.onnx and listed in the manifest (`precisions.<p>.radar_buckets`).
 

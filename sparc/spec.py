@@ -218,13 +218,15 @@ def graph_specs(cfg: SpaRCConfig, precision: str = "fp32") -> dict[str, GraphSpe
 # points first, zero padding after), and the full-size graphs when none does. A bucket's interface is
 # the full one with P = the bucket's size; the camera backbone does not depend on P.
 BUCKET_GRAPHS = ("radar_encoder", "fusion_decoder")
-# Candidates of the default set: doubling keeps the padded work under 2x the valid points' with one
-# file pair per doubling; below 256 slots the radar work is small beside perspective aggregation.
-BUCKET_SIZES = (256, 512, 1024, 2048)
+# Candidates of the default set: from 512 slots up each size is at most 1.5x the one below, so a
+# frame's padded slots stay under a third of its radar work (the decoder's radar attention grows with
+# the slots: tiny's OpenVINO decoder at a frame's 1,250 points ran ~12% faster at 1,536 slots than at
+# 2,048); below 256 slots the radar work is small beside perspective aggregation.
+BUCKET_SIZES = (256, 512, 768, 1024, 1536, 2048)
 
 
 def default_radar_buckets(cfg: SpaRCConfig) -> tuple[int, ...]:
-    """The BUCKET_SIZES below the config's max_radar_points (nuScenes 2048: 256, 512, 1024)."""
+    """The BUCKET_SIZES below the config's max_radar_points (nuScenes 2048: 256, 512, 768, 1024, 1536)."""
     return tuple(b for b in BUCKET_SIZES if cfg.sff_k <= b < cfg.max_radar_points)
 
 

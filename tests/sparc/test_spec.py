@@ -52,9 +52,9 @@ def test_graph_names_are_the_three_stages():
     assert tuple(graph_specs(get_config("tiny"))) == GRAPH_NAMES
 
 
-def test_default_radar_buckets_double_up_to_below_max_radar_points():
-    assert default_radar_buckets(get_config("tiny")) == (256, 512, 1024)
-    assert default_radar_buckets(get_config("truckscenes")) == (256, 512, 1024, 2048)
+def test_default_radar_buckets_step_at_most_1_5x_from_512_below_max_radar_points():
+    assert default_radar_buckets(get_config("tiny")) == (256, 512, 768, 1024, 1536)
+    assert default_radar_buckets(get_config("truckscenes")) == (256, 512, 768, 1024, 1536, 2048)
 
 
 def test_radar_buckets_outside_sff_k_to_max_radar_points_are_refused():
