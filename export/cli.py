@@ -15,6 +15,7 @@ from sparc.export.errors import ExportError
 from sparc.export.frames import FramesError
 from sparc.export.graphs import DEFAULT_OPSET, OPS_MODES
 from sparc.export.pipeline import ExportOptions, run
+from sparc.runtime.procstats import large_blocks_from_system
 from sparc.spec import DEFAULT_PRECISIONS, PRECISIONS
 
 
@@ -47,7 +48,7 @@ def parser() -> argparse.ArgumentParser:
         default=None,
         metavar="SLOTS",
         help="radar shape buckets: the radar encoder and decoder also at these radar slot counts below P; "
-        "sparc-run runs the smallest that holds a frame's points (default: 256 512 1024 2048 below P; "
+        "sparc-run runs the smallest that holds a frame's points (default: 256 512 768 1024 1536 2048 below P; "
         "the flag alone: none)",
     )
     p.add_argument("--variant", default=None, help="refuse a checkpoint of another variant (e.g. tiny)")
@@ -151,5 +152,13 @@ def main(argv: list[str] | None = None) -> int:
         return 3
 
 
+def entry() -> int:
+    """The `sparc-export` command: `main` in a process of its own, whose large allocations (the
+    validation sessions' activations) go back to the system when freed; in-process callers of `main`
+    keep their allocator's settings."""
+    large_blocks_from_system()
+    return main()
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(entry())

@@ -5,7 +5,9 @@ resident set from /proc/self/statm (Linux), else the peak resident set from `res
 the current size is not available there without psutil). `peak_rss_mb()` is the peak resident set
 (the export's and the benchmark workers' reports). `open_fds()` counts /proc/self/fd (the soak
 benchmark's descriptor check); None where /proc is absent. `release_free_heap()` hands the C heap's
-free pages back to the system (the sessions call it after loading each graph).
+free pages back to the system (the sessions call it after loading each graph);
+`large_blocks_from_system()` makes every large allocation its own mapping, returned when freed (the
+export's process, whose sessions allocate and free activations of hundreds of MB).
 """
 
 from __future__ import annotations
@@ -57,3 +59,21 @@ def release_free_heap() -> bool:
     except (OSError, AttributeError, TypeError):  # TypeError: Windows takes no CDLL(None)
         return False
     return bool(trim(0))
+
+
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # glibc mallopt parameters (malloc.h)
+LARGE_BLOCK = 2**20  # bytes: allocations at least this large get their own mapping
+
+
+def large_blocks_from_system(threshold: int = LARGE_BLOCK) -> bool:
+    """Makes glibc serve every allocation of `threshold` bytes or more from its own mapping, unmapped
+    when freed, and trim the heap's top past `threshold` of free space. By default glibc raises its
+    mapping threshold to the largest block freed so far (up to 32 MB), so after the first large free
+    the activations of a session run come from the heap, whose freed pages stay resident between
+    runs. A process-wide setting (no getter to restore it): for processes that own their memory
+    policy, such as sparc-export's. True when both were set; False on other C libraries."""
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError, TypeError):  # TypeError: Windows takes no CDLL(None)
+        return False
+    return bool(mallopt(M_MMAP_THRESHOLD, int(threshold))) and bool(mallopt(M_TRIM_THRESHOLD, int(threshold)))

@@ -46,3 +46,50 @@ def test_release_free_heap_returns_freed_heap_pages():
     released = held - rss_mb()
     libc.free(pin)
     assert released > 32
+
+
+HEAP_PROBE = """
+import ctypes, sys, threading
+from sparc.runtime.procstats import large_blocks_from_system, rss_mb
+if sys.argv[1] == "on":
+    assert large_blocks_from_system()
+libc = ctypes.CDLL(None)
+libc.malloc.restype = ctypes.c_void_p
+libc.free.argtypes = [ctypes.c_void_p]
+MB, released = 2**20, []
+
+
+def run():  # in a thread of its own, as a session's worker: its own glibc arena
+    first = libc.malloc(24 * MB)  # mapped on its own; freeing it raises glibc's default threshold
+    ctypes.memset(first, 1, 24 * MB)
+    libc.free(first)
+    blocks = [libc.malloc(4 * MB) for _ in range(16)]  # 64 MB in blocks below the raised threshold
+    for b in blocks:
+        ctypes.memset(b, 1, 4 * MB)
+    pin = libc.malloc(4000)  # keeps the arena's top in use
+    ctypes.memset(pin, 1, 4000)
+    held = rss_mb()
+    for b in blocks:
+        libc.free(b)
+    released.append(held - rss_mb())
+
+
+worker = threading.Thread(target=run)
+worker.start()
+worker.join()
+print(released[0])
+"""
+
+
+@pytest.mark.parametrize("policy, released", [("off", False), ("on", True)])
+def test_large_blocks_from_system_returns_freed_large_blocks_at_once(policy, released):
+    import ctypes
+    import subprocess
+    import sys
+
+    if not hasattr(ctypes.CDLL(None), "mallopt"):
+        pytest.skip("this C library has no mallopt")
+    out = subprocess.run(
+        [sys.executable, "-c", HEAP_PROBE, policy], capture_output=True, text=True, check=True
+    )
+    assert (float(out.stdout) > 48) is released, out.stdout
