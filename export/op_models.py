@@ -12,16 +12,25 @@ F32, I64, BOOL = onnx.TensorProto.FLOAT, onnx.TensorProto.INT64, onnx.TensorProt
 
 
 def one_node_model(
-    op: str, inputs: list[tuple[str, int, list[int]]], out: list[int], opset: int = DEFAULT_OPSET, **attrs
+    op: str,
+    inputs: list[tuple[str, int, list[int]]],
+    out: list[int],
+    opset: int = DEFAULT_OPSET,
+    outputs: list[tuple[str, int, list[int]]] | None = None,
+    **attrs,
 ) -> onnx.ModelProto:
     """A checked model of one sparc::`op` node with its functions: `inputs` (name, element type, shape)
-    in the op's order, one FP32 output "out" of shape `out`, the node's attributes."""
-    node = helper.make_node(op, [name for name, _, _ in inputs], ["out"], domain=DOMAIN, **attrs)
+    in the op's order, one FP32 output "out" of shape `out` (or `outputs`, (name, type, shape) each, for
+    an op with several), the node's attributes."""
+    outputs = outputs or [("out", F32, out)]
+    node = helper.make_node(
+        op, [name for name, _, _ in inputs], [name for name, _, _ in outputs], domain=DOMAIN, **attrs
+    )
     graph = helper.make_graph(
         [node],
         op,
         [helper.make_tensor_value_info(name, t, shape) for name, t, shape in inputs],
-        [helper.make_tensor_value_info("out", F32, out)],
+        [helper.make_tensor_value_info(name, t, shape) for name, t, shape in outputs],
     )
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", opset)])
     attach_functions(model)
@@ -76,3 +85,19 @@ def neighbour_attention_model(
         ("nbr_valid", BOOL, [queries, neighbours]),
     ]
     return one_node_model("NeighbourAttention", inputs, [queries, channels], heads=heads)
+
+
+def knn_model(queries: int, keys: int, k: int) -> onnx.ModelProto:
+    """sparc::KNN: query (queries, 3), keys (keys, 3) FP32, key_valid (keys,) bool -> idx (queries, k)
+    int64, nbr_valid (queries, k) bool."""
+    inputs = [("query", F32, [queries, 3]), ("keys", F32, [keys, 3]), ("key_valid", BOOL, [keys])]
+    outputs = [("idx", I64, [queries, k]), ("nbr_valid", BOOL, [queries, k])]
+    return one_node_model("KNN", inputs, [], outputs=outputs, k=k)
+
+
+def column_topk_model(views: int, points: int, columns: int, k: int) -> onnx.ModelProto:
+    """sparc::ColumnTopK: u (views, points) FP32, valid (views, points) bool, centers (columns,) FP32 ->
+    idx (views, columns, k) int64, sel_valid (views, columns, k) bool."""
+    inputs = [("u", F32, [views, points]), ("valid", BOOL, [views, points]), ("centers", F32, [columns])]
+    outputs = [("idx", I64, [views, columns, k]), ("sel_valid", BOOL, [views, columns, k])]
+    return one_node_model("ColumnTopK", inputs, [], outputs=outputs, k=k)

@@ -39,3 +39,31 @@ def test_the_one_node_neighbour_attention_model_gives_the_torch_reference():
         want = sops.neighbour_attention(*(torch.from_numpy(a) for a in feeds.values()), 3)
     np.testing.assert_allclose(got, want.numpy(), rtol=1e-5, atol=1e-6)
     assert not got[2].any()
+
+
+def test_the_one_node_knn_model_gives_the_torch_reference():
+    rng = np.random.default_rng(2)
+    feeds = {
+        "query": rng.normal(size=(6, 3)).astype(np.float32),
+        "keys": rng.normal(size=(11, 3)).astype(np.float32),
+        "key_valid": rng.random(11) < 0.5,
+    }
+    idx, valid = _ort(op_models.knn_model(6, 11, 7)).run(None, feeds)
+    with torch.no_grad():
+        want_idx, want_valid = sops.knn(*(torch.from_numpy(a) for a in feeds.values()), 7)
+    np.testing.assert_array_equal(idx, want_idx.numpy())
+    np.testing.assert_array_equal(valid, want_valid.numpy())
+
+
+def test_the_one_node_column_topk_model_gives_the_torch_reference():
+    rng = np.random.default_rng(3)
+    feeds = {
+        "u": rng.uniform(0, 20, (2, 15)).astype(np.float32),
+        "valid": rng.random((2, 15)) < 0.6,
+        "centers": np.arange(0.5, 20, 4, dtype=np.float32),
+    }
+    idx, valid = _ort(op_models.column_topk_model(2, 15, 5, 4)).run(None, feeds)
+    with torch.no_grad():
+        want_idx, want_valid = sops.column_topk(*(torch.from_numpy(a) for a in feeds.values()), 4)
+    np.testing.assert_array_equal(idx, want_idx.numpy())
+    np.testing.assert_array_equal(valid, want_valid.numpy())

@@ -37,7 +37,7 @@ def import_openvino():
 
 
 # sparc ops the native extension library runs as OpenVINO operations (sparc.runtime.engine.backends.native)
-NATIVE_OPS = ("GroupedBagSum", "BilinearBagSum", "NeighbourAttention")
+NATIVE_OPS = ("GroupedBagSum", "BilinearBagSum", "NeighbourAttention", "KNN", "ColumnTopK")
 # sparc ops OpenVINO runs as its own operations without the library (frontend conversion extensions,
 # `add_sparc_ops`); the other sparc ops are inlined to their standard-op bodies.
 CONVERTED_OPS = ("GroupedBagSum",)
@@ -50,6 +50,8 @@ FALLBACK_FORM = {
     "GroupedBagSum": "EmbeddingBagPackedSum",
     "BilinearBagSum": "EmbeddingBagPackedSum",  # its corner body into the GroupedBagSum conversion
     "NeighbourAttention": "standard-op body",
+    "KNN": "standard-op body",  # the distance matrix and its TopK
+    "ColumnTopK": "standard-op body",
 }
 
 

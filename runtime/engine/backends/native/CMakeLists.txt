@@ -13,7 +13,8 @@ option(SPARC_NATIVE_ARCH "compile for this CPU (-march=native)" ON)
 
 find_package(OpenVINO REQUIRED COMPONENTS Runtime ONNX)
 
-add_library(sparc_ov_kernels MODULE extension.cpp grouped_bag_sum.cpp bilinear_bag_sum.cpp neighbour_attention.cpp)
+add_library(sparc_ov_kernels MODULE extension.cpp grouped_bag_sum.cpp bilinear_bag_sum.cpp neighbour_attention.cpp
+  knn.cpp column_topk.cpp)
 target_link_libraries(sparc_ov_kernels PRIVATE openvino::runtime openvino::frontend::onnx)
 target_compile_options(sparc_ov_kernels PRIVATE -O3 -Wall -Wextra)
 if(SPARC_NATIVE_ARCH)

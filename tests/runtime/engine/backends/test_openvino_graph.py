@@ -133,4 +133,5 @@ def test_without_the_library_the_report_names_each_ops_fallback():
     add_sparc_ops(core, native=False)
     assert set(core._sparc_ran) == set(NATIVE_OPS)
     assert core._sparc_ran["BilinearBagSum"].startswith("EmbeddingBagPackedSum (fallback: ")
-    assert core._sparc_ran["NeighbourAttention"].startswith("standard-op body (fallback: ")
+    for op in ("NeighbourAttention", "KNN", "ColumnTopK"):
+        assert core._sparc_ran[op].startswith("standard-op body (fallback: "), op

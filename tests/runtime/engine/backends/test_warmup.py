@@ -84,7 +84,8 @@ def test_best_runs_each_graph_in_the_faster_planted_configuration(tiny_export, t
     be = make_backend("openvino", _planted(tiny_export, tmp_path, PLANTED), "best")
     got = {g: (s["runner"], s["precision"]) for g, s in be.describe()["graphs"].items()}
     assert got == {CAM: (ORT, "fp32"), RAD: (OPENVINO, "fp32"), DEC: (ORT, "fp32")}
-    assert be.label() == "camera_backbone=ort/fp32 radar_encoder=openvino/fp32 fusion_decoder=ort/fp32"
+    graphs, ops = "camera_backbone=ort/fp32 radar_encoder=openvino/fp32 fusion_decoder=ort/fp32", " KNN="
+    assert be.label().startswith(graphs + ops)  # the radar encoder's KNN ran in OpenVINO: its form named
 
 
 @pytest.mark.parametrize("cpu", [None, "Another CPU [isa 000000000000]"], ids=["export's cpu", "another"])
