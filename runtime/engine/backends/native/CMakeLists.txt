@@ -17,6 +17,8 @@ add_library(sparc_ov_kernels MODULE extension.cpp grouped_bag_sum.cpp bilinear_b
   knn.cpp column_topk.cpp)
 target_link_libraries(sparc_ov_kernels PRIVATE openvino::runtime openvino::frontend::onnx)
 target_compile_options(sparc_ov_kernels PRIVATE -O3 -Wall -Wextra)
+# KNN rounds its distances as the reference does (knn.cpp: sq_norm): no fused multiply-adds but its own
+set_source_files_properties(knn.cpp PROPERTIES COMPILE_OPTIONS -ffp-contract=off)
 if(SPARC_NATIVE_ARCH)
   target_compile_options(sparc_ov_kernels PRIVATE -march=native)
 endif()

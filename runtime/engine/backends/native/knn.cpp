@@ -3,6 +3,7 @@
 #include <openvino/core/parallel.hpp>
 
 #include <algorithm>
+#include <cmath>
 #include <cstdint>
 #include <vector>
 
@@ -14,8 +15,19 @@ namespace {
 constexpr size_t QUERY = 0, KEYS = 1, KEY_VALID = 2;  // input ports, in the ONNX node's order
 constexpr float INVALID = 1e10f, HALF_INVALID = 5e9f;  // the reference's fill distance and threshold
 
+// The reference's rounding (torch, and OpenVINO's run of the body), which the neighbours' order near a
+// tie depends on: squares rounded one by one and added left to right (this file is compiled without
+// FP contraction, CMakeLists.txt), the dot product as its matmul computes it, a chain of fused
+// multiply-adds. On a recorded frame's 2,048 x 2,048 distances (emulated in numpy) this form equals
+// torch's float32 distances everywhere, where fused squares differ in 6% of the norms and separately
+// rounded products in 3% of the dot products; compiled with contraction, the kernel put 4 of that
+// frame's 32,768 neighbour slots in another order, and the export's validation failed the encoder.
 inline float sq_norm(const float* p) {
     return p[0] * p[0] + p[1] * p[1] + p[2] * p[2];
+}
+
+inline float dot3(float qx, float qy, float qz, float x, float y, float z) {
+    return std::fma(qz, z, std::fma(qy, y, qx * x));
 }
 
 struct Shapes {
@@ -40,7 +52,7 @@ void one_query(const float* q, const KeyColumns& kc, const uint8_t* valid, float
     const float qn = sq_norm(q), qx = q[0], qy = q[1], qz = q[2];
     const float *x = kc.x.data(), *y = kc.y.data(), *z = kc.z.data(), *norm = kc.norm.data();
     for (size_t j = 0; j < s.K; ++j) {
-        const float cross = qx * x[j] + qy * y[j] + qz * z[j];
+        const float cross = dot3(qx, qy, qz, x[j], y[j], z[j]);
         const float d2 = std::max(qn - 2.0f * cross + norm[j], 0.0f);
         row[j] = valid[j] ? d2 : INVALID;
     }

@@ -1,7 +1,8 @@
 """The native OpenVINO KNN kernel equals the op's ONNX function body (run by ONNX Runtime): on random
 points, on points with many equal distances (ONNX TopK's tie rule: the lower index first), with fewer
-valid keys than k, and on every KNN node's own inputs of a stored frame; it rejects k above the key
-count. Skipped with the reason when this machine cannot build the kernel."""
+valid keys than k; it gives the torch reference's neighbours in its order on a dense cloud and on every
+KNN node's own inputs of a stored frame (near-ties follow the reference's rounding); it rejects k above
+the key count. Skipped with the reason when this machine cannot build the kernel."""
 
 from __future__ import annotations
 
@@ -52,6 +53,26 @@ def test_kernel_equals_the_onnx_body_on_random_points(native_library):
     np.testing.assert_array_equal(got[1], want[1])
 
 
+def _reference(feeds, k):
+    import torch
+
+    from sparc.ops.knn import knn
+
+    with torch.no_grad():
+        idx, valid = knn(*(torch.from_numpy(feeds[n]) for n in ("query", "keys", "key_valid")), k)
+    return idx.numpy(), valid.numpy()
+
+
+def test_a_dense_cloud_gets_the_torch_references_neighbours_in_its_order(native_library):
+    rng = np.random.default_rng(5)  # the radar encoder's search: a cloud against itself
+    points = rng.normal(scale=3.0, size=(2048, 3)).astype(np.float32)
+    feeds = {"query": points, "keys": points, "key_valid": rng.random(2048) < 0.4}
+    got = _native(native_library, _model(2048, 2048, 16))(feeds)
+    want = _reference(feeds, 16)
+    np.testing.assert_array_equal(got[0], want[0])  # near-ties ordered as the reference rounds them
+    np.testing.assert_array_equal(got[1], want[1])
+
+
 def test_equal_distances_put_the_lower_index_first(native_library):
     rng = np.random.default_rng(1)
     feeds = {  # small integer coordinates: exact squared distances, many of them equal
@@ -99,7 +120,6 @@ def test_kernel_equals_the_onnx_body_on_a_stored_frames_inputs(native_library, t
     for attrs, values in nodes:
         feeds = dict(zip(("query", "keys", "key_valid"), values))
         model = _model(len(feeds["query"]), len(feeds["keys"]), attrs["k"])
-        got, want = _native(native_library, model)(feeds), _body(model, feeds)
+        got, want = _native(native_library, model)(feeds), _reference(feeds, attrs["k"])
+        np.testing.assert_array_equal(got[0], want[0])
         np.testing.assert_array_equal(got[1], want[1])
-        same = (got[0] == want[0]).mean()
-        assert same > 0.999, f"{graph}: {same:.4%} of the neighbour slots agree"
