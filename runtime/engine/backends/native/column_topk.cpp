@@ -6,13 +6,13 @@
 #include <cstdint>
 #include <vector>
 
+#include "element_types.hpp"
 #include "select_k.hpp"
 
 namespace sparc {
 namespace {
 
 constexpr size_t U = 0, VALID = 1, CENTERS = 2;        // input ports, in the ONNX node's order
-constexpr float INVALID = 1e10f, HALF_INVALID = 5e9f;  // the reference's fill distance and threshold
 
 struct Shapes {
     size_t N, P, W, k;
@@ -42,10 +42,6 @@ void column_topk(const float* u, const uint8_t* valid, const float* centers, int
                        sel_valid + r * s.k, s);
         }
     });
-}
-
-bool is_flag(const ov::element::Type& t) {
-    return t == ov::element::boolean || t == ov::element::u8;
 }
 
 }  // namespace

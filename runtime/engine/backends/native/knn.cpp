@@ -7,13 +7,13 @@
 #include <cstdint>
 #include <vector>
 
+#include "element_types.hpp"
 #include "select_k.hpp"
 
 namespace sparc {
 namespace {
 
 constexpr size_t QUERY = 0, KEYS = 1, KEY_VALID = 2;  // input ports, in the ONNX node's order
-constexpr float INVALID = 1e10f, HALF_INVALID = 5e9f;  // the reference's fill distance and threshold
 
 // The reference's rounding (torch, and OpenVINO's run of the body), which the neighbours' order near a
 // tie depends on: squares rounded one by one and added left to right (this file is compiled without
@@ -72,10 +72,6 @@ void knn(const float* query, const float* keys, const uint8_t* valid, int32_t* i
         for (size_t i = start; i < end; ++i)
             one_query(query + 3 * i, kc, valid, row.data(), best_d.data(), idx + i * s.k, nbr_valid + i * s.k, s);
     });
-}
-
-bool is_flag(const ov::element::Type& t) {
-    return t == ov::element::boolean || t == ov::element::u8;
 }
 
 }  // namespace

@@ -7,6 +7,8 @@
 #include <cstdint>
 #include <vector>
 
+#include "element_types.hpp"
+
 namespace sparc {
 namespace {
 
@@ -119,10 +121,6 @@ void attention(const float* q, const float* keys, const float* vals, const I* id
         for (size_t i = start; i < end; ++i)
             one_query(q + i * s.C, keys, vals, idx + i * s.K, valid + i * s.K, out + i * s.C, w.data(), s);
     });
-}
-
-bool is_flag(const ov::element::Type& t) {
-    return t == ov::element::boolean || t == ov::element::u8;
 }
 
 }  // namespace

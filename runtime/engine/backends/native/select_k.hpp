@@ -7,6 +7,10 @@
 
 namespace sparc {
 
+// The reference's distance of an invalid entry (it sorts after every valid one) and the threshold below
+// which a selected entry is valid (sparc.ops.knn.INVALID_DISTANCE and half of it).
+constexpr float INVALID = 1e10f, HALF_INVALID = 5e9f;
+
 // Inserts (v, j) into the sorted list best_d/best_i of m < k entries, or in place of its last entry
 // when m == k; a value equal to a listed one goes after it (j is the higher index). Returns the new m.
 template <typename I>

@@ -4,10 +4,29 @@ stored frame gives every node of one op in an exported graph."""
 
 def run_body(model, feeds):
     """A one-node model's output on ONNX Runtime, i.e. through the op's ONNX function body."""
+    return run_body_outputs(model, feeds)[0]
+
+
+def run_body_outputs(model, feeds):
+    """Every output of a one-node model on ONNX Runtime (the op's ONNX function body), in order."""
     import onnxruntime
 
     session = onnxruntime.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
-    return session.run(None, feeds)[0]
+    return session.run(None, feeds)
+
+
+def native_outputs(native_library, model, op_type: str):
+    """`feeds -> [outputs]` of a one-node model compiled by OpenVINO with the extension library, whose
+    node must be the library's `op_type` operation (2 threads)."""
+    import numpy as np
+    import openvino
+
+    core = openvino.Core()
+    core.add_extension(str(native_library))
+    ov_model = core.read_model(model.SerializeToString())
+    assert op_type in {op.get_type_name() for op in ov_model.get_ops()}
+    compiled = core.compile_model(ov_model, "CPU", {"INFERENCE_NUM_THREADS": 2})
+    return lambda feeds: [np.asarray(v) for v in compiled(feeds).values()]
 
 
 def node_inputs(model, check_path, op_type: str, types: tuple[int, ...]):

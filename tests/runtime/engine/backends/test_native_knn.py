@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.runtime.engine.backends.native_cases import node_inputs
+from tests.runtime.engine.backends.native_cases import native_outputs, node_inputs, run_body_outputs
 
 openvino = pytest.importorskip("openvino", reason="the openvino extra is not installed")
 onnxruntime = pytest.importorskip("onnxruntime")
@@ -18,18 +18,11 @@ QUERIES, KEYS, K = 13, 40, 6
 
 
 def _native(native_library, model):
-    """The model compiled by OpenVINO with the extension: the node is the library's operation."""
-    core = openvino.Core()
-    core.add_extension(str(native_library))
-    ov_model = core.read_model(model.SerializeToString())
-    assert "KNN" in {op.get_type_name() for op in ov_model.get_ops()}
-    compiled = core.compile_model(ov_model, "CPU", {"INFERENCE_NUM_THREADS": 2})
-    return lambda feeds: [np.asarray(v) for v in compiled(feeds).values()]
+    return native_outputs(native_library, model, "KNN")
 
 
 def _body(model, feeds):
-    session = onnxruntime.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
-    return session.run(None, feeds)
+    return run_body_outputs(model, feeds)
 
 
 def _model(queries=QUERIES, keys=KEYS, k=K):
